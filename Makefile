@@ -1,0 +1,36 @@
+# Handover Lab. The README's two commands: `make run` and `make test`.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: run test lint typecheck pytest bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+# Until the rating server lands (issue 4) `run` simulates a demo: a static and a dynamic
+# handover with their trajectories and 3D replays under demo/.
+run: $(STAMP)
+	$(BIN)/handover simulate --speed 0.2 --seed 0 --out demo/static
+	$(BIN)/handover simulate --speed 1.0 --seed 0 --out demo/dynamic
+
+lint: $(STAMP)
+	$(BIN)/ruff check sim app bench tests
+
+typecheck: $(STAMP)
+	$(BIN)/mypy
+
+pytest: $(STAMP)
+	$(BIN)/pytest -q
+
+test: lint typecheck pytest
+
+bench: $(STAMP)
+	$(BIN)/handover bench sim
+
+clean:
+	rm -rf $(VENV) demo .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,96 @@
+"""`handover` command line: simulate one trial, calibrate the fingers, run benchmarks.
+
+stdout carries only each command's result (JSON or the benchmark table); PyBullet's and
+viser's banners and all logs go to stderr.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from sim.world import stdout_to_stderr
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Handover Lab: learn dynamic robot-to-human handover from feedback.")
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print measured figures.")
+app.add_typer(bench_app, name="bench")
+
+
+def _parse_params(text: str) -> Any:
+    from sim.params import ControllerParams
+
+    if text == "default":
+        return ControllerParams.initial_mean()
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise typer.BadParameter(f"--params is neither 'default' nor JSON: {exc}") from exc
+    try:
+        if isinstance(value, dict):
+            return ControllerParams.from_mapping(value)
+        from sim.params import validate
+
+        return validate(value)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+
+
+@app.command()
+def simulate(
+    speed: Annotated[float, typer.Option(help="true approach speed of the person's hand, m/s")],
+    seed: Annotated[int, typer.Option(help="seed of the person and the tracker")] = 0,
+    params: Annotated[str, typer.Option(
+        help="ω as JSON (a list of 7 or an object by name) or 'default'")] = "default",
+    out: Annotated[Path, typer.Option(help="directory for trajectory, sidecar, replay")] = Path(
+        "trial"),
+) -> None:
+    """Run one handover; write trajectory.npz/.json and replay.viser; print the metrics."""
+    omega = _parse_params(params)
+    with stdout_to_stderr():
+        from sim import replay
+        from sim.trial import run_trial
+
+        try:
+            result = run_trial(speed, omega, seed)
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc)) from exc
+        result.trajectory.save(out)
+        replay.write_replay(replay.single_replay(result.trajectory), out / "replay.viser")
+    typer.echo(json.dumps(result.metrics.as_dict(), sort_keys=True))
+
+
+@app.command()
+def calibrate() -> None:
+    """Find p_min, the finger command that barely holds the bottle; print it as JSON."""
+    with stdout_to_stderr():
+        from sim.calibration import calibrate_p_min
+
+        value = calibrate_p_min()
+    typer.echo(json.dumps({"p_min_counts": value}))
+
+
+@bench_app.command("sim")
+def bench_sim(
+    trials: Annotated[int, typer.Option(help="trials per measurement")] = 6,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """Wall seconds per simulated second on one core; trials/s with 1 and 2 processes."""
+    from bench.sim_speed import format_table, run_benchmark
+
+    with stdout_to_stderr():
+        figures = run_benchmark(trials)
+    typer.echo(format_table(figures))
+    if json_out is not None:
+        json_out.write_text(json.dumps(figures, indent=2) + "\n")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

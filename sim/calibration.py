@@ -1,0 +1,53 @@
+"""Calibration of p_min: the finger position that barely holds the object.
+
+The routine the paper describes for its robot, run in simulation: hold the arm still at the
+handover pose, close the fingers at a constant command p, wait HOLD_S, and see whether the
+bottle slipped more than SLIP_TOLERANCE_M. Bisection over p in [0, 255] finds the lowest
+command that still holds, to within TOLERANCE_COUNTS.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet
+
+from sim import control, world
+
+HOLD_S = 1.0
+SLIP_TOLERANCE_M = 0.01
+TOLERANCE_COUNTS = 1.0
+
+
+def bottle_slip_m(p_counts: float, hold_s: float = HOLD_S) -> float:
+    """How far (m) the bottle slides in the grasp in hold_s at constant finger command p."""
+    client = world.connect()
+    try:
+        w = world.build_world(client)
+        start = np.array(client.getBasePositionAndOrientation(w.bottle)[0])
+        for _ in range(round(hold_s / world.TIME_STEP_S)):
+            q = np.array([s[0] for s in client.getJointStates(w.robot, w.finger_joints)])
+            target, caps = control.finger_motor_targets(p_counts, q)
+            client.setJointMotorControlArray(
+                w.robot, w.finger_joints, pybullet.POSITION_CONTROL,
+                targetPositions=target.tolist(), forces=caps.tolist())
+            client.setJointMotorControlArray(
+                w.robot, w.arm_joints, pybullet.POSITION_CONTROL,
+                targetPositions=w.home_q_rad.tolist(), forces=[300.0] * len(w.arm_joints))
+            client.stepSimulation()
+        end = np.array(client.getBasePositionAndOrientation(w.bottle)[0])
+        return float(np.linalg.norm(end - start))
+    finally:
+        client.disconnect()
+
+
+def calibrate_p_min(low: float = 0.0, high: float = control.FINGER_COUNTS_MAX) -> float:
+    """The lowest finger command (counts) that holds the bottle, by bisection."""
+    if bottle_slip_m(high) > SLIP_TOLERANCE_M:
+        raise RuntimeError(f"even a fully closed hand (p = {high:g}) does not hold the bottle")
+    while high - low > TOLERANCE_COUNTS:
+        mid = 0.5 * (low + high)
+        if bottle_slip_m(mid) <= SLIP_TOLERANCE_M:
+            high = mid
+        else:
+            low = mid
+    return high

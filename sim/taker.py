@@ -1,0 +1,384 @@
+"""The simulated person who takes the bottle, and the Kinect-like tracker that watches them.
+
+The person's hand is a rigid body driven towards a moving target by a force-limited
+constraint (never teleported), so every force between the person and the robot comes out
+of the physics. Phases: APPROACH at the context speed s from at least 1.5 m, REACH (a
+static taker stops walking and reaches out; a dynamic one keeps walking), GRASP (a grip
+constraint between hand and bottle whose force is capped at the person's grip strength),
+PULL (back towards the body when static, along the path when dynamic, harder the longer
+the robot holds on), then WALK ON with the bottle, or GIVE UP (let go) when the robot does
+not release in time. The grip closes over grip_close_s (its force cap ramps up from 10 % of
+the grip strength), and a bottle dragged more than GRIP_SLIP_OFF_M out of the person's grip
+slips out of it: a robot that lets go before the person holds firmly drops the bottle.
+A dynamic taker comes in diagonally from the front and, once the grip
+closes, walks on past the robot: the path bends from the approach direction
+−(cos θ, sin θ) to the leaving direction (cos θ, −sin θ), keeping its sideways part, as a
+person does who takes a bottle in passing and walks on round the robot.
+
+Per-seed variation of the person, all uniform in the ranges below:
+
+| quantity                               | static (s < 0.5 m/s) | dynamic (s ≥ 0.5 m/s) |
+|----------------------------------------|----------------------|-----------------------|
+| start distance from the bottle (m)     | 1.6 .. 2.0           | 1.6 .. 2.0            |
+| approach heading from +x (deg)         | −20 .. 20            | ±(15 .. 35)           |
+| hand height relative to the grip (m)   | −0.03 .. 0.03        | −0.03 .. 0.03         |
+| reach: stop walking at distance (m)    | 0.30 .. 0.40         | (keeps walking)       |
+| reach peak speed (m/s)                 | 0.6 .. 0.9           | s                     |
+| reaction delay before closing (s)      | 0.05 .. 0.15         | 0.02 .. 0.06          |
+| grip strength (N)                      | 70 .. 120            | 70 .. 120             |
+| grip closing time to full strength (s) | 0.15 .. 0.30         | 0.15 .. 0.30          |
+| pull: initial force (N)                | 25 .. 40             | 25 .. 40              |
+| pull: force growth (N/s)               | 60 .. 100            | 60 .. 120             |
+| pull: maximum force (N)                | 60 .. 90             | 70 .. 100             |
+| pull speed back to the body (m/s)      | 0.45 .. 0.70         | (walking speed s)     |
+| gives up after holding for (s)         | 1.5 .. 2.5           | 0.8 .. 1.4            |
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+
+Vec = npt.NDArray[np.float64]
+
+DYNAMIC_SPEED_M_PER_S = 0.5
+# The contexts a trial accepts: from a slow stroll up to a brisk walk past the robot.
+CONTEXT_MIN_M_PER_S = 0.1
+CONTEXT_MAX_M_PER_S = 1.6
+GRASP_RADIUS_M = 0.04
+GRIP_TOUCH_FRACTION = 0.1  # of the grip strength, at first touch
+GRIP_SLIP_OFF_M = 0.05  # the bottle slips out of the person's hand beyond this offset
+GRASP_SLOWDOWN = 0.3  # a dynamic taker's hand slows to this fraction of s while grasping
+# The hand's centre when its palm touches the bottle: bottle radius + half the hand's depth.
+HAND_STANDOFF_M = 0.045 + 0.045
+APPROACH_FORCE_N = 40.0
+CARRY_FORCE_N = 80.0
+MAX_TARGET_LEAD_M = 0.12
+CONTEXT_WINDOW_M = 1.0  # the robot estimates s while the hand is farther than this
+
+
+class Phase(enum.Enum):
+    APPROACH = "approach"
+    WAIT_TO_CLOSE = "wait_to_close"
+    PULL = "pull"
+    WALK_ON = "walk_on"
+    GAVE_UP = "gave_up"
+
+
+@dataclass(frozen=True)
+class Person:
+    """One person's way of taking the bottle (drawn per seed by :func:`sample_person`)."""
+
+    speed_m_per_s: float
+    dynamic: bool
+    start_distance_m: float
+    heading_rad: float
+    height_offset_m: float
+    reach_distance_m: float
+    reach_speed_m_per_s: float
+    reaction_delay_s: float
+    grip_strength_n: float
+    grip_close_s: float
+    pull_start_n: float
+    pull_rate_n_per_s: float
+    pull_max_n: float
+    pull_speed_m_per_s: float
+    give_up_after_s: float
+
+
+def sample_person(speed_m_per_s: float, rng: np.random.Generator) -> Person:
+    """Draw a person for the context speed s (m/s) from the ranges in the module docstring."""
+    if not (math.isfinite(speed_m_per_s)
+            and CONTEXT_MIN_M_PER_S <= speed_m_per_s <= CONTEXT_MAX_M_PER_S):
+        raise ValueError(f"context speed {speed_m_per_s} m/s is outside "
+                         f"[{CONTEXT_MIN_M_PER_S}, {CONTEXT_MAX_M_PER_S}] m/s")
+    dynamic = speed_m_per_s >= DYNAMIC_SPEED_M_PER_S
+    u = rng.uniform
+    if dynamic:
+        heading = math.radians(u(15.0, 35.0)) * (1.0 if u() < 0.5 else -1.0)
+    else:
+        heading = math.radians(u(-20.0, 20.0))
+    return Person(
+        speed_m_per_s=speed_m_per_s,
+        dynamic=dynamic,
+        start_distance_m=u(1.6, 2.0),
+        heading_rad=heading,
+        height_offset_m=u(-0.03, 0.03),
+        reach_distance_m=u(0.30, 0.40),
+        reach_speed_m_per_s=max(speed_m_per_s, u(0.6, 0.9)) if not dynamic else speed_m_per_s,
+        reaction_delay_s=u(0.02, 0.06) if dynamic else u(0.05, 0.15),
+        grip_strength_n=u(70.0, 120.0),
+        grip_close_s=u(0.15, 0.30),
+        pull_start_n=u(25.0, 40.0),
+        pull_rate_n_per_s=u(60.0, 120.0) if dynamic else u(60.0, 100.0),
+        pull_max_n=u(70.0, 100.0) if dynamic else u(60.0, 90.0),
+        pull_speed_m_per_s=speed_m_per_s if dynamic else u(0.45, 0.70),
+        give_up_after_s=u(0.8, 1.4) if dynamic else u(1.5, 2.5),
+    )
+
+
+def _unit(v: Vec) -> Vec:
+    n = float(np.linalg.norm(v))
+    return v / n if n > 1e-12 else np.zeros_like(v)
+
+
+class Taker:
+    """Drives the person's hand body through one handover. Call :meth:`step` every tick."""
+
+    def __init__(self, client: BulletClient, hand_body: int, bottle_body: int,
+                 person: Person, grip_point_world: Vec) -> None:
+        self.client = client
+        self.hand = hand_body
+        self.bottle = bottle_body
+        self.person = person
+        # Unit vector from the person's side towards the bottle along the approach.
+        self.approach_dir = -np.array([math.cos(person.heading_rad),
+                                       math.sin(person.heading_rad), 0.0])
+        start = (grip_point_world - self.approach_dir * person.start_distance_m
+                 + np.array([0.0, 0.0, person.height_offset_m]))
+        self.hand_orn = client.getQuaternionFromEuler([0.0, 0.0, person.heading_rad])
+        client.resetBasePositionAndOrientation(hand_body, start.tolist(), self.hand_orn)
+        client.resetBaseVelocity(hand_body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+        self.target = start.copy()
+        self.drive = client.createConstraint(
+            hand_body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
+            start.tolist(), childFrameOrientation=self.hand_orn)
+        client.changeConstraint(self.drive, start.tolist(), self.hand_orn,
+                                maxForce=APPROACH_FORCE_N)
+        self.phase = Phase.APPROACH
+        self.phase_time_s = 0.0
+        self.grip: int | None = None
+        self.grip_rel_pos: tuple[float, float, float] | None = None
+        self.slipped = False
+        self.grasp_time_s: float | None = None
+        self.walk_dir = self.approach_dir.copy()
+        self.pull_force_n = 0.0
+
+    # -- what the world knows about the hand -------------------------------------------
+    def hand_pos(self) -> Vec:
+        return np.array(self.client.getBasePositionAndOrientation(self.hand)[0])
+
+    def hand_vel(self) -> Vec:
+        return np.array(self.client.getBaseVelocity(self.hand)[0])
+
+    def grip_force_n(self) -> float:
+        """Magnitude of the force the person's grip applies to the bottle (0 when open)."""
+        if self.grip is None:
+            return 0.0
+        f = self.client.getConstraintState(self.grip)
+        return float(np.linalg.norm(f[:3]))
+
+    def drive_force_n(self) -> float:
+        f = self.client.getConstraintState(self.drive)
+        return float(np.linalg.norm(f[:3]))
+
+    # -- behaviour ----------------------------------------------------------------------
+    def step(self, t_s: float, dt_s: float, grip_point_world: Vec, robot_released: bool) -> None:
+        """Advance the person's intent by dt_s and move the drive target.
+
+        `grip_point_world` is the point on the bottle's axis where the person means to hold
+        it; the hand aims at the bottle's surface facing them, HAND_STANDOFF_M from the axis.
+        """
+        p = self.person
+        hand = self.hand_pos()
+        grip_point_world = grip_point_world - self.approach_dir * HAND_STANDOFF_M
+        self.phase_time_s += dt_s
+        max_force = APPROACH_FORCE_N
+        if self.phase is Phase.APPROACH:
+            to_grip = grip_point_world - hand
+            dist = float(np.linalg.norm(to_grip))
+            if p.dynamic:
+                speed = p.speed_m_per_s
+                if dist > 0.15:
+                    self.walk_dir = _unit(to_grip)
+            elif dist > p.reach_distance_m:
+                speed = p.speed_m_per_s
+                self.walk_dir = _unit(to_grip)
+            else:
+                # The reach: a smooth stop on the grip point (speed ∝ distance near the end).
+                speed = min(p.reach_speed_m_per_s, 8.0 * dist)
+                self.walk_dir = _unit(to_grip)
+            self.target = self._advance(hand, self.walk_dir * speed, dt_s)
+            if dist < GRASP_RADIUS_M:
+                self._set_phase(Phase.WAIT_TO_CLOSE)
+        elif self.phase is Phase.WAIT_TO_CLOSE:
+            speed = GRASP_SLOWDOWN * p.speed_m_per_s if p.dynamic else 0.0
+            if not p.dynamic:
+                self.target = grip_point_world.copy()
+            else:
+                self.target = self._advance(hand, self.walk_dir * speed, dt_s)
+            if self.phase_time_s >= p.reaction_delay_s:
+                self._close(t_s)
+                self._set_phase(Phase.PULL)
+                if p.dynamic:
+                    self.walk_dir = _unit(np.array([math.cos(p.heading_rad),
+                                                    -math.sin(p.heading_rad), 0.0]))
+                else:
+                    back = -self.approach_dir
+                    self.walk_dir = _unit(back + np.array([0.0, 0.0, 0.35]))
+        elif self.phase is Phase.PULL:
+            held = t_s - (self.grasp_time_s or t_s)
+            closed = self._tighten(held)
+            self.pull_force_n = min(p.pull_max_n, p.pull_start_n + p.pull_rate_n_per_s * held)
+            max_force = self.pull_force_n
+            speed = p.pull_speed_m_per_s
+            if p.dynamic:  # the hand slows to grasp, then walks on at full speed
+                speed *= GRASP_SLOWDOWN + (1.0 - GRASP_SLOWDOWN) * closed
+            self.target = self._advance(hand, self.walk_dir * speed, dt_s)
+            if self.grip is None:  # the bottle slipped out of the person's hand
+                self.walk_dir = _unit(-self.approach_dir) if not p.dynamic else self.walk_dir
+                self._set_phase(Phase.GAVE_UP)
+            elif robot_released:
+                self._set_phase(Phase.WALK_ON)
+            elif held >= p.give_up_after_s:
+                self._open()
+                self.walk_dir = _unit(-self.approach_dir) if not p.dynamic else self.walk_dir
+                self._set_phase(Phase.GAVE_UP)
+        else:  # WALK_ON or GAVE_UP: carry on, with or without the bottle
+            max_force = CARRY_FORCE_N
+            if self.grasp_time_s is not None:
+                self._tighten(t_s - self.grasp_time_s)
+            self.target = self._advance(hand, self.walk_dir * p.pull_speed_m_per_s, dt_s)
+        self.client.changeConstraint(self.drive, self.target.tolist(), self.hand_orn,
+                                     maxForce=max_force)
+
+    def _advance(self, hand: Vec, vel: Vec, dt_s: float) -> Vec:
+        """Move the target by vel·dt, but never more than MAX_TARGET_LEAD_M ahead of the hand."""
+        target = self.target + vel * dt_s
+        lead = target - hand
+        n = float(np.linalg.norm(lead))
+        if n > MAX_TARGET_LEAD_M:
+            target = hand + lead * (MAX_TARGET_LEAD_M / n)
+        return np.asarray(target, dtype=np.float64)
+
+    def _set_phase(self, phase: Phase) -> None:
+        self.phase = phase
+        self.phase_time_s = 0.0
+
+    def _close(self, t_s: float) -> None:
+        c = self.client
+        hand_pos, hand_orn = c.getBasePositionAndOrientation(self.hand)
+        bottle_pos, bottle_orn = c.getBasePositionAndOrientation(self.bottle)
+        inv_pos, inv_orn = c.invertTransform(hand_pos, hand_orn)
+        rel_pos, rel_orn = c.multiplyTransforms(inv_pos, inv_orn, bottle_pos, bottle_orn)
+        # From now on the grip holds the bottle; their contact would fight the constraint.
+        c.setCollisionFilterPair(self.hand, self.bottle, -1, -1, enableCollision=0)
+        self.grip = c.createConstraint(
+            self.hand, -1, self.bottle, -1, pybullet.JOINT_FIXED, [0, 0, 0],
+            rel_pos, [0, 0, 0], parentFrameOrientation=rel_orn)
+        c.changeConstraint(self.grip,
+                           maxForce=GRIP_TOUCH_FRACTION * self.person.grip_strength_n)
+        self.grip_rel_pos = rel_pos
+        self.grasp_time_s = t_s
+
+    def _tighten(self, held_s: float) -> float:
+        """Close the grip over grip_close_s; return how closed it is (0 .. 1).
+
+        The grip's force cap rises from GRIP_TOUCH_FRACTION of the grip strength at first
+        touch to all of it. A bottle dragged more than GRIP_SLIP_OFF_M out of the grip's pose
+        has slipped out of the person's hand: the grip opens.
+        """
+        closed = min(1.0, held_s / self.person.grip_close_s)
+        if self.grip is None:
+            return closed
+        if self.grip_offset_m() > GRIP_SLIP_OFF_M:
+            self._open()
+            self.slipped = True
+            return closed
+        cap = self.person.grip_strength_n * (GRIP_TOUCH_FRACTION
+                                             + (1.0 - GRIP_TOUCH_FRACTION) * closed)
+        self.client.changeConstraint(self.grip, maxForce=cap)
+        return closed
+
+    def grip_offset_m(self) -> float:
+        """How far the bottle has moved from where the person's grip closed on it (m)."""
+        if self.grip is None or self.grip_rel_pos is None:
+            return 0.0
+        c = self.client
+        hand_pos, hand_orn = c.getBasePositionAndOrientation(self.hand)
+        bottle_pos = c.getBasePositionAndOrientation(self.bottle)[0]
+        expected, _ = c.multiplyTransforms(hand_pos, hand_orn, self.grip_rel_pos, [0, 0, 0, 1])
+        return float(np.linalg.norm(np.array(bottle_pos) - np.array(expected)))
+
+    def _open(self) -> None:
+        if self.grip is not None:
+            self.client.removeConstraint(self.grip)
+            self.grip = None
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """A Kinect-like hand tracker as the robot sees it."""
+
+    rate_hz: float = 30.0
+    noise_std_m: float = 0.01
+    latency_s: float = 0.067
+    frame_drop_probability: float = 0.02
+    loss_probability: float = 0.03  # per trial: the hand is lost for good
+    loss_after_context_s: tuple[float, float] = (0.2, 2.0)
+
+
+class Tracker:
+    """Samples the true hand position at rate_hz with noise and latency; may lose the hand.
+
+    A lost hand is lost for the rest of the trial. It happens, with loss_probability per
+    trial, at a random time after the context estimate (so the robot always has its context).
+    """
+
+    def __init__(self, config: TrackerConfig, rng: np.random.Generator) -> None:
+        self.config = config
+        self.rng = rng
+        self.period_s = 1.0 / config.rate_hz
+        self.next_sample_s = 0.0
+        self.pending: list[tuple[float, Vec]] = []  # (time it becomes visible, position)
+        self.latest: Vec | None = None
+        self.latest_time_s = -math.inf
+        self.samples: list[tuple[float, Vec]] = []  # what the robot received
+        self.will_lose = bool(rng.uniform() < config.loss_probability)
+        self.loss_delay_s = float(rng.uniform(*config.loss_after_context_s))
+        self.lost_at_s: float | None = None
+        self.context_time_s: float | None = None
+
+    def observe(self, t_s: float, true_hand_world: Vec) -> None:
+        """Feed the true position at time t_s; sample when a camera frame is due."""
+        if t_s + 1e-12 >= self.next_sample_s:
+            self.next_sample_s += self.period_s
+            noise = self.rng.normal(0.0, self.config.noise_std_m, size=3)
+            dropped = self.rng.uniform() < self.config.frame_drop_probability
+            if (self.will_lose and self.context_time_s is not None and self.lost_at_s is None
+                    and t_s >= self.context_time_s + self.loss_delay_s):
+                self.lost_at_s = t_s
+            if not dropped and self.lost_at_s is None:
+                self.pending.append((t_s + self.config.latency_s, true_hand_world + noise))
+        while self.pending and self.pending[0][0] <= t_s + 1e-12:
+            _, pos = self.pending.pop(0)
+            self.latest = pos
+            self.latest_time_s = t_s
+            self.samples.append((t_s, pos))
+
+    def hand(self, t_s: float, max_age_s: float = 0.3) -> Vec | None:
+        """The latest tracked hand position, or None when nothing arrived for max_age_s."""
+        if self.latest is None or t_s - self.latest_time_s > max_age_s:
+            return None
+        return self.latest
+
+
+def estimate_speed(samples: list[tuple[float, Vec]]) -> float:
+    """Least-squares speed ‖v‖ (m/s) from tracked samples [(t, pos (3,))] of a straight walk.
+
+    Fits pos(t) = p0 + v t per axis (ordinary least squares) over the given samples.
+    """
+    if len(samples) < 3:
+        raise ValueError(
+            f"need at least 3 tracked samples to estimate the speed, got {len(samples)}")
+    t = np.array([s[0] for s in samples])
+    pos = np.stack([s[1] for s in samples])
+    design = np.stack([np.ones_like(t), t - t.mean()], axis=1)
+    coef, *_ = np.linalg.lstsq(design, pos, rcond=None)
+    return float(np.linalg.norm(coef[1]))

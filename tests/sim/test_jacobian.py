@@ -1,0 +1,43 @@
+"""PyBullet's Jacobian at the bottle's centre agrees with finite differences of the kinematics.
+
+It pins down the convention the controller relies on: calculateJacobian's local position is
+taken in the link's URDF frame (measured; not in its centre-of-mass frame).
+"""
+
+import numpy as np
+
+from sim import world
+
+
+def test_linear_jacobian_matches_finite_differences_at_the_tool_point() -> None:
+    client = world.connect()
+    try:
+        w = world.build_world(client)
+        q0 = np.array([s[0] for s in client.getJointStates(w.robot, w.movable_joints)])
+        zeros = [0.0] * w.n_movable
+        point = world.BOTTLE_POS_HAND
+
+        def tool(q: np.ndarray) -> np.ndarray:
+            for j, v in zip(w.movable_joints, q, strict=True):
+                client.resetJointState(w.robot, j, float(v))
+            pos, rot = world.palm_pose(client, w.robot, w.palm_link)
+            return pos + rot @ point
+
+        h = 1e-3  # link poses come back in single precision: smaller steps only add noise
+        numeric = np.zeros((3, 7))
+        for i in range(7):
+            step = np.zeros(w.n_movable)
+            step[i] = h
+            numeric[:, i] = (tool(q0 + step) - tool(q0 - step)) / (2 * h)
+        tool(q0)
+        jac_t, _ = client.calculateJacobian(w.robot, w.palm_link, point.tolist(), q0.tolist(),
+                                            zeros, zeros)
+        analytic = np.array(jac_t)[:, :7]
+        # Central differences are exact to O(h²) ≈ 1e-6 here; allow for float32 poses.
+        assert np.max(np.abs(analytic - numeric)) < 2e-4
+        com = np.array(client.getDynamicsInfo(w.robot, w.palm_link)[3])
+        jac_com, _ = client.calculateJacobian(w.robot, w.palm_link, (point - com).tolist(),
+                                              q0.tolist(), zeros, zeros)
+        assert np.max(np.abs(np.array(jac_com)[:, :7] - numeric)) > 1e-2
+    finally:
+        client.disconnect()

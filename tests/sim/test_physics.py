@@ -1,0 +1,159 @@
+"""Physical outcomes of simulated handovers (each assertion is about the physics)."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from sim import taker
+from sim.params import HIGH, INITIAL_MEAN, LOW
+from sim.trial import G_BOTTLE_N, TrialConfig, run_trial
+from tests.sim.conftest import cached_trial, omega_with
+
+STATIC_SEEDS = range(4)
+NO_TRACKING_LOSS = TrialConfig(tracker=taker.TrackerConfig(loss_probability=0.0))
+
+
+@pytest.mark.parametrize("seed", STATIC_SEEDS)
+def test_initial_policy_static_handover_lands_in_the_real_robots_ranges(seed: int) -> None:
+    """FIELD-NOTES: the real handovers had peak force 20-75 N, contact 0.16-0.46 s and were
+    done in 0.4-1.0 s."""
+    m = cached_trial(0.2, tuple(INITIAL_MEAN), seed, NO_TRACKING_LOSS).metrics
+    assert m.success, m.failure_kind
+    assert 20.0 <= m.peak_human_force_n <= 75.0
+    assert m.contact_to_release_s is not None and 0.16 <= m.contact_to_release_s <= 0.46
+    assert m.handover_duration_s is not None and 0.4 <= m.handover_duration_s <= 1.0
+    assert m.context_estimated_m_per_s == pytest.approx(0.2, rel=0.1)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_initial_policy_dynamic_handover_completes_or_says_why(seed: int) -> None:
+    result = cached_trial(1.0, tuple(INITIAL_MEAN), seed)
+    m = result.metrics
+    assert m.dynamic
+    assert m.success or m.failure_kind in ("tracking_lost", "collision", "dropped",
+                                           "not_released")
+    if m.success:
+        assert m.contact_to_release_s is not None and m.contact_to_release_s > 0
+        # The person walked on with the bottle: it ended up well away from the robot's hand.
+        bottle = result.trajectory.arrays["bottle_pos_world"]
+        palm = result.trajectory.arrays["palm_pos_world"]
+        assert np.linalg.norm(bottle[-1] - palm[-1]) > 0.3
+    assert m.context_estimated_m_per_s == pytest.approx(1.0, rel=0.1)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_firmer_finger_releases_later_and_at_higher_force(seed: int) -> None:
+    """A smaller slope opens the fingers more slowly as the person pulls (sim/params.py)."""
+    firm = cached_trial(0.2, tuple(omega_with(finger_slope_counts_per_n=0.5)), seed,
+                        NO_TRACKING_LOSS).metrics
+    soft = cached_trial(0.2, tuple(omega_with(finger_slope_counts_per_n=5.0)), seed,
+                        NO_TRACKING_LOSS).metrics
+    assert firm.success and soft.success
+    assert firm.contact_to_release_s > soft.contact_to_release_s  # type: ignore[operator]
+    assert firm.release_force_n > soft.release_force_n  # type: ignore[operator]
+    assert firm.peak_human_force_n > soft.peak_human_force_n
+
+
+def test_a_hand_that_cannot_hold_drops_the_bottle_and_says_so() -> None:
+    """With p_min far below the holding position the fingers never grip: the bottle falls."""
+    result = run_trial(0.4, INITIAL_MEAN, 0, config=TrialConfig(p_min_counts=0.0,
+                                                                pre_context_slope_counts_per_n=0.5))
+    assert result.metrics.failure_kind == "dropped"
+    bottle = result.trajectory.arrays["bottle_pos_world"]
+    assert bottle[-1, 2] < 0.6  # it fell from its 1.05 m handover height
+
+
+def test_window_that_never_contains_the_hand_keeps_the_arm_home() -> None:
+    empty = cached_trial(0.2, tuple(omega_with(track_min_distance_m=0.3,
+                                               track_max_distance_m=0.3)), 0, NO_TRACKING_LOSS)
+    normal = cached_trial(0.2, tuple(INITIAL_MEAN), 0, NO_TRACKING_LOSS)
+
+    def moved_before_contact(result) -> float:  # type: ignore[no-untyped-def]
+        arrays = result.trajectory.arrays
+        before = arrays["step_time_s"] < result.events.first_contact_s
+        ref = arrays["reference_pos_world"][before]
+        palm = arrays["palm_pos_world"][before]
+        assert np.ptp(ref, axis=0).max() <= 1e-9 or result is normal
+        return float(np.max(np.linalg.norm(palm - palm[0], axis=1)))
+
+    assert moved_before_contact(empty) < 0.01
+    assert moved_before_contact(normal) > 0.10
+
+
+def test_lost_track_is_reported_and_the_arm_stops_following() -> None:
+    config = TrialConfig(tracker=taker.TrackerConfig(loss_probability=1.0,
+                                                     loss_after_context_s=(0.5, 0.5)))
+    result = run_trial(0.4, INITIAL_MEAN, 5, config=config)
+    assert result.metrics.failure_kind == "tracking_lost"
+    assert not result.metrics.success
+    lost = result.events.track_lost_s
+    assert lost is not None and result.events.context_time_s is not None
+    arrays = result.trajectory.arrays
+    after = arrays["step_time_s"] > lost + 0.35  # past the tracker's staleness limit
+    ref = arrays["reference_pos_world"][after]
+    assert np.ptp(ref, axis=0).max() < 1e-9
+
+
+def test_wrist_sensor_reads_the_bottle_weight_while_holding() -> None:
+    result = cached_trial(0.2, tuple(INITIAL_MEAN), 0, NO_TRACKING_LOSS)
+    arrays = result.trajectory.arrays
+    holding = arrays["step_time_s"] < 1.0  # the person is still far away
+    load = arrays["ft_force_world_n"][holding]
+    assert np.median(load[:, 2]) == pytest.approx(G_BOTTLE_N, rel=0.03)
+    assert np.median(np.linalg.norm(load[:, :2], axis=1)) < 0.03 * G_BOTTLE_N
+    # After the handover the sensor no longer carries the bottle.
+    after = arrays["step_time_s"] > result.events.release_s + 0.3
+    assert abs(np.median(arrays["ft_force_world_n"][after][:, 2])) < 0.2 * G_BOTTLE_N
+
+
+def test_same_inputs_give_identical_bytes() -> None:
+    a = run_trial(0.7, INITIAL_MEAN, 11)
+    b = run_trial(0.7, INITIAL_MEAN, 11)
+    assert a.trajectory.npz_bytes() == b.trajectory.npz_bytes()
+    assert a.trajectory.sidecar_bytes() == b.trajectory.sidecar_bytes()
+    c = run_trial(0.7, INITIAL_MEAN, 12)
+    assert c.trajectory.npz_bytes() != a.trajectory.npz_bytes()
+
+
+def test_policy_is_called_with_the_estimated_context() -> None:
+    seen: list[float] = []
+
+    def policy(speed: float) -> np.ndarray:
+        seen.append(speed)
+        return omega_with(trans_stiffness_x_n_per_m=100.0)
+
+    result = run_trial(0.6, policy, 3, config=NO_TRACKING_LOSS)
+    assert len(seen) == 1
+    assert seen[0] == result.estimated_context_m_per_s
+    assert seen[0] != 0.6 and seen[0] == pytest.approx(0.6, rel=0.1)
+    assert result.params is not None and result.params.trans_stiffness_x_n_per_m == 100.0
+
+
+def test_bad_inputs_raise_clear_errors() -> None:
+    with pytest.raises(ValueError, match=r"context speed 5.0 m/s is outside"):
+        run_trial(5.0, INITIAL_MEAN, 0)
+    with pytest.raises(ValueError, match="seed must be a non-negative integer"):
+        run_trial(0.5, INITIAL_MEAN, -1)
+    with pytest.raises(ValueError, match=r"trans_stiffness_y_n_per_m = 900 is outside"):
+        run_trial(0.5, omega_with(trans_stiffness_y_n_per_m=900.0), 0)
+
+
+CORNERS = list(itertools.product(*zip(LOW, HIGH, strict=True)))
+
+
+@pytest.mark.parametrize("context", [taker.CONTEXT_MIN_M_PER_S, taker.CONTEXT_MAX_M_PER_S])
+@pytest.mark.parametrize("corner", range(len(CORNERS)))
+def test_no_divergence_at_any_corner_of_the_box(context: float, corner: int) -> None:
+    omega = np.array(CORNERS[corner])
+    result = run_trial(context, omega, corner, config=TrialConfig(record=True))
+    arrays = result.trajectory.arrays
+    for name in ("body_pos_world", "ft_force_world_n", "finger_q_rad", "bottle_pos_world"):
+        assert np.all(np.isfinite(arrays[name])), name
+    assert np.max(np.abs(arrays["ft_force_world_n"])) < 400.0
+    assert np.max(np.abs(arrays["pull_force_world_n"])) < 200.0
+    palm = arrays["palm_pos_world"]
+    assert np.max(np.linalg.norm(palm - palm[0], axis=1)) < 0.6
+    assert result.metrics.success or result.metrics.failure_kind is not None
