@@ -41,7 +41,7 @@ def finger_command_counts(f_human_n: float, slope_counts_per_n: float, p_min_cou
     human force in newtons, m the slope in counts per newton.
     """
     p = (g_bottle_n - f_human_n) * slope_counts_per_n + p_min_counts
-    return float(np.clip(p, 0.0, FINGER_COUNTS_MAX))
+    return min(FINGER_COUNTS_MAX, max(0.0, float(p)))
 
 
 def finger_motor_targets(p_counts: float, q_fingers_rad: Vec) -> tuple[Vec, Vec]:

@@ -179,14 +179,15 @@ class Taker:
         return float(np.linalg.norm(f[:3]))
 
     # -- behaviour ----------------------------------------------------------------------
-    def step(self, t_s: float, dt_s: float, grip_point_world: Vec, robot_released: bool) -> None:
+    def step(self, t_s: float, dt_s: float, grip_point_world: Vec, robot_released: bool,
+             hand: Vec) -> None:
         """Advance the person's intent by dt_s and move the drive target.
 
         `grip_point_world` is the point on the bottle's axis where the person means to hold
         it; the hand aims at the bottle's surface facing them, HAND_STANDOFF_M from the axis.
+        `hand` is the hand's position now (world, m).
         """
         p = self.person
-        hand = self.hand_pos()
         grip_point_world = grip_point_world - self.approach_dir * HAND_STANDOFF_M
         self.phase_time_s += dt_s
         max_force = APPROACH_FORCE_N

@@ -52,7 +52,7 @@ class TrialConfig:
 
     # Time after the person's approach would reach the bottle before the trial is cut off.
     max_after_arrival_s: float = 5.0
-    settle_s: float = 0.4
+    settle_s: float = 0.25  # the fingers close on the bottle within 60 steps (0.25 s)
     after_release_s: float = 0.6
     after_failure_s: float = 0.4
     tracker: taker.TrackerConfig = field(default_factory=taker.TrackerConfig)
@@ -199,7 +199,9 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
         joint_states = client.getJointStates(w.robot, w.movable_joints)
         q = np.array([s[0] for s in joint_states])
         qd = np.array([s[1] for s in joint_states])
-        palm_state = client.getLinkState(w.robot, w.palm_link, computeForwardKinematics=1)
+        # After a step PyBullet's link states are current; only the first read needs FK.
+        palm_state = client.getLinkState(w.robot, w.palm_link,
+                                         computeForwardKinematics=int(k == 0))
         pos_palm = np.array(palm_state[4])
         r_palm = np.array(client.getMatrixFromQuaternion(palm_state[5])).reshape(3, 3)
         bottle_pos = np.array(client.getBasePositionAndOrientation(w.bottle)[0])
@@ -289,7 +291,7 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
             if ev["reach_start_s"] is None and \
                     np.linalg.norm(hand_true - grip_point) < outcome.REACH_ZONE_M:
                 ev["reach_start_s"] = t
-            the_taker.step(t, dt, grip_point, robot_released=released)
+            the_taker.step(t, dt, grip_point, robot_released=released, hand=hand_true)
             if the_taker.grasp_time_s is not None and ev["first_contact_s"] is None:
                 ev["first_contact_s"] = the_taker.grasp_time_s
             if the_taker.phase is taker.Phase.GAVE_UP and ev["gave_up_s"] is None:
@@ -300,8 +302,8 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
 
         # Events that follow from contacts and positions after the step.
         if settled and the_taker is not None:
-            touching = len(client.getContactPoints(w.robot, w.bottle)) > 0
             if ev["first_contact_s"] is not None and ev["release_s"] is None:
+                touching = len(client.getContactPoints(w.robot, w.bottle)) > 0
                 if touching:
                     no_contact_since = None
                 elif no_contact_since is None:

@@ -12,6 +12,7 @@ import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -35,7 +36,7 @@ BOTTLE_POS_HAND = np.array([
     0.0,
     assets.PALM_SIZE_M[2] + assets.BOTTLE.radius_m + 0.003,
 ])
-SOLVER_ITERATIONS = 30
+SOLVER_ITERATIONS = 20
 
 
 @contextlib.contextmanager
@@ -50,10 +51,24 @@ def stdout_to_stderr() -> Iterator[None]:
         os.close(saved)
 
 
-def connect() -> BulletClient:
+class Client(BulletClient):
+    """A BulletClient that binds each PyBullet function to its client id once.
+
+    BulletClient builds a new functools.partial on every attribute access; a trial makes
+    about 30 calls a physics step, and the rebinding cost 5 % of a trial.
+    """
+
+    def __getattr__(self, name: str) -> Any:
+        attribute = super().__getattr__(name)
+        if name != "disconnect":  # BulletClient marks itself closed when this is looked up
+            self.__dict__[name] = attribute
+        return attribute
+
+
+def connect() -> Client:
     """A fresh DIRECT physics client with its banner kept off stdout."""
     with stdout_to_stderr():
-        return BulletClient(connection_mode=pybullet.DIRECT)
+        return Client(connection_mode=pybullet.DIRECT)
 
 
 def quat_xyzw_from_matrix(rot: npt.NDArray[np.float64]) -> tuple[float, float, float, float]:
@@ -118,9 +133,21 @@ def _create_taker_hand(client: BulletClient, pos_world: npt.NDArray[np.float64])
         baseVisualShapeIndex=visual, basePosition=pos_world.tolist()))
 
 
-def _home_configuration(client: BulletClient, robot: int, palm_link: int,
-                        arm_joints: list[int], movable: list[int]) -> npt.NDArray[np.float64]:
-    """Arm joint angles (7,) that put the palm where the bottle sits at its home position."""
+# The arm's home configuration (rad): home_configuration_by_ik() computed it; a test keeps
+# the two in agreement. Stored so that a trial need not solve the IK (a third of building
+# a world) and every machine starts from the very same angles.
+HOME_Q_RAD = np.array([
+    0.9893181372525832, 1.263872685023632, -1.7227896702966554, -1.9566391241239307,
+    -0.3540946575895416, -0.9945012097537779, -1.5462597449563822])
+
+
+def home_configuration_by_ik(client: BulletClient, robot: int, palm_link: int,
+                             arm_joints: list[int], movable: list[int]
+                             ) -> npt.NDArray[np.float64]:
+    """Arm joint angles (7,) that put the palm where the bottle sits at its home position.
+
+    Null-space IK from an elbow-up rest posture, iterated until it settles.
+    """
     pos_world_palm = BOTTLE_HOME_POS_WORLD - R_WORLD_HAND @ BOTTLE_POS_HAND
     quat = quat_xyzw_from_matrix(R_WORLD_HAND)
     lower, upper = [], []
@@ -206,7 +233,9 @@ def build_world(client: BulletClient) -> World:
     client.changeDynamics(robot, palm_link, lateralFriction=assets.FINGER_FRICTION)
     client.enableJointForceTorqueSensor(robot, ft_joint, enableSensor=True)
 
-    home = _home_configuration(client, robot, palm_link, arm, movable)
+    home = HOME_Q_RAD.copy()
+    for j, q in zip(arm, home, strict=True):
+        client.resetJointState(robot, j, float(q))
     bottle = _create_bottle(client, bottle_pos_in_grasp(client, robot, palm_link))
     taker = _create_taker_hand(client, BOTTLE_HOME_POS_WORLD + np.array([2.0, 0.0, 0.0]))
     return World(client=client, robot=robot, bottle=bottle, taker_hand=taker, floor=floor,

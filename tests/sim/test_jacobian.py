@@ -1,4 +1,4 @@
-"""PyBullet's Jacobian at the bottle's centre agrees with finite differences of the kinematics.
+"""Kinematics the controller relies on: the Jacobian convention and the home configuration.
 
 It pins down the convention the controller relies on: calculateJacobian's local position is
 taken in the link's URDF frame (measured; not in its centre-of-mass frame).
@@ -39,5 +39,22 @@ def test_linear_jacobian_matches_finite_differences_at_the_tool_point() -> None:
         jac_com, _ = client.calculateJacobian(w.robot, w.palm_link, (point - com).tolist(),
                                               q0.tolist(), zeros, zeros)
         assert np.max(np.abs(np.array(jac_com)[:, :7] - numeric)) > 1e-2
+    finally:
+        client.disconnect()
+
+
+def test_stored_home_configuration_is_the_ik_solution_and_reaches_the_handover_pose() -> None:
+    client = world.connect()
+    try:
+        w = world.build_world(client)
+        solved = world.home_configuration_by_ik(client, w.robot, w.palm_link, w.arm_joints,
+                                                w.movable_joints)
+        np.testing.assert_allclose(solved, world.HOME_Q_RAD, atol=1e-6)
+        for j, q in zip(w.arm_joints, world.HOME_Q_RAD, strict=True):
+            client.resetJointState(w.robot, j, float(q))
+        pos, rot = world.palm_pose(client, w.robot, w.palm_link)
+        bottle = pos + rot @ world.BOTTLE_POS_HAND
+        assert np.linalg.norm(bottle - world.BOTTLE_HOME_POS_WORLD) < 0.01
+        np.testing.assert_allclose(rot, world.R_WORLD_HAND, atol=0.02)
     finally:
         client.disconnect()
