@@ -184,13 +184,20 @@ class TaskModel:
 
 def task_model(jacobian: Vec, mass_matrix: Vec, stiffness: Vec) -> TaskModel:
     """Build the :class:`TaskModel` for jacobian (6, 7), mass matrix (7, 7), stiffness (6, 6)."""
-    m_inv = np.linalg.inv(mass_matrix)
-    task_inertia = np.linalg.inv(jacobian @ m_inv @ jacobian.T + 1e-6 * np.eye(6))
-    task_inertia = 0.5 * (task_inertia + task_inertia.T)
-    j_bar = m_inv @ jacobian.T @ task_inertia
+    m_inv_jt = np.linalg.solve(mass_matrix, jacobian.T)  # M⁻¹ Jᵀ (7, 6)
+    inverse_inertia = jacobian @ m_inv_jt + 1e-6 * np.eye(6)  # Λ⁻¹ = J M⁻¹ Jᵀ
+    # One eigendecomposition of Λ⁻¹ = V diag(w) Vᵀ gives Λ, Λ^{1/2} and Λ^{-1/2}; the damping
+    # is then critical_damping(Λ, P) without inverting anything twice.
+    w, v = np.linalg.eigh(0.5 * (inverse_inertia + inverse_inertia.T))
+    w = np.maximum(w, 1e-12)
+    task_inertia = (v / w) @ v.T
+    lam_half = (v / np.sqrt(w)) @ v.T
+    lam_inv_half = (v * np.sqrt(w)) @ v.T
+    omega, _ = _sym_sqrt(lam_inv_half @ stiffness @ lam_inv_half)
+    j_bar = m_inv_jt @ task_inertia
     return TaskModel(
         jacobian=jacobian, task_inertia=task_inertia,
-        damping=critical_damping(task_inertia, stiffness),
+        damping=2.0 * lam_half @ omega @ lam_half,
         nullspace=np.eye(mass_matrix.shape[0]) - jacobian.T @ j_bar.T,
         null_damping=2.0 * np.sqrt(NULLSPACE_STIFFNESS_NM_PER_RAD * np.diag(mass_matrix)))
 

@@ -238,6 +238,12 @@ def build_world(client: BulletClient) -> World:
         client.resetJointState(robot, j, float(q))
     bottle = _create_bottle(client, bottle_pos_in_grasp(client, robot, palm_link))
     taker = _create_taker_hand(client, BOTTLE_HOME_POS_WORLD + np.array([2.0, 0.0, 0.0]))
+    # The arm's mesh hulls never reach the floor, and the bottle sits in front of the palm,
+    # clear of the arm's links: testing those pairs cost a fifth of every physics step. The
+    # hand's links, and the whole robot against the person's hand, keep their collisions.
+    for link in [-1, *range(assets.ARM_JOINT_COUNT)]:
+        client.setCollisionFilterPair(robot, bottle, link, -1, enableCollision=0)
+        client.setCollisionFilterPair(robot, floor, link, -1, enableCollision=0)
     return World(client=client, robot=robot, bottle=bottle, taker_hand=taker, floor=floor,
                  arm_joints=arm, finger_joints=fingers, movable_joints=movable,
                  ft_joint=ft_joint, palm_link=palm_link, home_q_rad=home, robot_links=names)

@@ -109,3 +109,22 @@ def test_generator_stays_in_reach_and_returns_home() -> None:
     for _ in range(2000):
         gen.update(None, gen.ref_world, returning=True, dt_s=dt)
     np.testing.assert_allclose(gen.ref_world, np.zeros(3), atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_task_model_is_the_operational_space_model(seed: int) -> None:
+    """Λ = (J M⁻¹ Jᵀ)⁻¹, D = critical_damping(Λ, P), dynamically consistent null space."""
+    rng = np.random.default_rng(seed)
+    jac = rng.normal(size=(6, 7))
+    mass = _random_spd(rng, 7, 0.2)
+    stiffness = np.diag(rng.uniform(0.5, 800, size=6))
+    model = control.task_model(jac, mass, stiffness)
+    lam = np.linalg.inv(jac @ np.linalg.inv(mass) @ jac.T + 1e-6 * np.eye(6))
+    np.testing.assert_allclose(model.task_inertia, lam, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(model.damping, control.critical_damping(lam, stiffness),
+                               rtol=1e-6, atol=1e-8)
+    # Null-space torques produce no task-space acceleration: J M⁻¹ N τ = 0 for any τ.
+    tau = rng.normal(size=7)
+    accel = jac @ np.linalg.solve(mass, model.nullspace @ tau)
+    unprojected = jac @ np.linalg.solve(mass, tau)
+    assert np.linalg.norm(accel) < 1e-4 * np.linalg.norm(unprojected)  # up to the 1e-6 ridge
