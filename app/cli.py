@@ -88,6 +88,21 @@ def bench_sim(
         json_out.write_text(json.dumps(figures, indent=2) + "\n")
 
 
+@bench_app.command("outcomes")
+def bench_outcomes(
+    seeds: Annotated[int, typer.Option(help="seeds per context")] = 8,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """The initial policy's handover outcomes beside the real robot's ranges."""
+    from bench.outcomes import format_outcomes, run_outcomes
+
+    with stdout_to_stderr():
+        figures = run_outcomes(seeds)
+    typer.echo(format_outcomes(figures))
+    if json_out is not None:
+        json_out.write_text(json.dumps(figures, indent=2) + "\n")
+
+
 def main() -> None:
     app()
 

@@ -113,7 +113,9 @@ def compute_metrics(arrays: dict[str, npt.NDArray[Any]], events: Events, *,
     t = arrays["step_time_s"]
     end = float(t[-1]) if len(t) else 0.0
     kind = failure_kind(events)
-    start = events.reach_start_s if events.reach_start_s is not None else end
+    # The handover's window: from the reach (the whole trial if the person never reached)
+    # to just after the release (or the end).
+    start = events.reach_start_s if events.reach_start_s is not None else 0.0
     stop = events.release_s if events.release_s is not None else end
     window = (start, min(end, stop + 0.3))
     in_window = (t >= window[0]) & (t <= window[1])

@@ -72,7 +72,7 @@ INITIAL_STD = np.array([p.initial_std for p in PARAMS])
 
 @dataclass(frozen=True)
 class ControllerParams:
-    """A validated ω. Build it with :func:`validate` or :meth:`from_mapping`."""
+    """A validated ω: construction checks every value against the box."""
 
     rot_stiffness_nm_per_rad: float
     trans_stiffness_x_n_per_m: float
@@ -81,6 +81,10 @@ class ControllerParams:
     finger_slope_counts_per_n: float
     track_min_distance_m: float
     track_max_distance_m: float
+
+    def __post_init__(self) -> None:
+        for spec in PARAMS:
+            _check_value(spec, getattr(self, spec.name))
 
     def as_array(self) -> npt.NDArray[np.float64]:
         """ω as a float array of shape (7,), in the order of :data:`PARAMS`."""
@@ -106,31 +110,27 @@ class ControllerParams:
         return validate(INITIAL_MEAN)
 
 
+def _check_value(spec: ParamSpec, value: float) -> None:
+    if not math.isfinite(value):
+        raise ValueError(f"{spec.name} must be finite, got {value}")
+    if not spec.low <= value <= spec.high:
+        raise ValueError(
+            f"{spec.name} = {value:g} is outside its bounds "
+            f"[{spec.low:g}, {spec.high:g}] {spec.unit}"
+        )
+
+
 def validate(omega: Sequence[float] | npt.ArrayLike) -> ControllerParams:
     """Check ω of shape (7,) against the box and return it typed.
 
     Raises ValueError naming the parameter and its bounds when a value is non-finite or
-    outside [low, high], and when d_min exceeds d_max (equal
-    values are an empty window: the arm never follows).
+    outside [low, high]. The two tracking distances need no order check: the box puts
+    d_min ≤ 0.30 m ≤ d_max; d_min = d_max = 0.30 m is an empty window (the arm never follows).
     """
     arr = np.asarray(omega, dtype=np.float64)
     if arr.shape != (N_PARAMS,):
         raise ValueError(f"controller parameters must have shape ({N_PARAMS},), got {arr.shape}")
-    for spec, value in zip(PARAMS, arr, strict=True):
-        if not math.isfinite(value):
-            raise ValueError(f"{spec.name} must be finite, got {value}")
-        if not spec.low <= value <= spec.high:
-            raise ValueError(
-                f"{spec.name} = {value:g} is outside its bounds "
-                f"[{spec.low:g}, {spec.high:g}] {spec.unit}"
-            )
-    params = ControllerParams(*(float(v) for v in arr))
-    if params.track_min_distance_m > params.track_max_distance_m:
-        raise ValueError(
-            f"track_min_distance_m = {params.track_min_distance_m:g} must not exceed "
-            f"track_max_distance_m = {params.track_max_distance_m:g}"
-        )
-    return params
+    return ControllerParams(*(float(v) for v in arr))
 
 
 def clip_to_box(omega: npt.ArrayLike) -> npt.NDArray[np.float64]:

@@ -137,8 +137,7 @@ def _place(server: viser.ViserServer, traj: Trajectory, prefix: str, offset: Vec
         when = events.get(key)
         if when is None:
             continue
-        frame = int(np.searchsorted(traj.arrays["frame_time_s"], when))
-        frame = min(frame, len(traj.arrays["frame_time_s"]) - 1)
+        frame = _index_at(traj.arrays["frame_time_s"], when)
         pos = traj.arrays["body_pos_world"][frame, bottle_idx] + offset + np.array(
             [0.0, 0.0, assets.BOTTLE.height_m / 2 + 0.05])
         sphere = scene.add_icosphere(f"{prefix}/{text}_marker", radius=0.025, color=color,
@@ -159,10 +158,14 @@ def human_force_on_bottle_world(traj: Trajectory) -> Vec:
     return np.array([0.0, 0.0, G_BOTTLE_N]) - load
 
 
+def _index_at(times: npt.NDArray[np.float64], t_s: float) -> int:
+    """Index of the last sample at or before t_s (the first one before the recording)."""
+    return max(0, int(np.searchsorted(times, t_s + 1e-9, side="right")) - 1)
+
+
 def _update(server: viser.ViserServer, placed: _Placed, t_s: float) -> None:
     arrays = placed.traj.arrays
-    times = arrays["frame_time_s"]
-    frame = min(int(np.searchsorted(times, t_s)), len(times) - 1)
+    frame = _index_at(arrays["frame_time_s"], t_s)
     pos = arrays["body_pos_world"][frame]
     quat = arrays["body_quat_xyzw"][frame]
     for i, node in enumerate(placed.nodes):
@@ -175,8 +178,7 @@ def _update(server: viser.ViserServer, placed: _Placed, t_s: float) -> None:
             for handle in handles:
                 if not handle.visible:
                     handle.visible = True
-    step_times = arrays["step_time_s"]
-    step = min(int(np.searchsorted(step_times, t_s)), len(step_times) - 1)
+    step = _index_at(arrays["step_time_s"], t_s)
     showing = contact is not None and t_s >= contact and (
         release is None or t_s <= release + 0.3)
     bottle_idx = placed.traj.body_names.index("bottle")

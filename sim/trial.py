@@ -6,7 +6,9 @@ number from generators seeded by `seed` alone.
 
 The robot acts on the context it ESTIMATES: `params` may be a fixed ω or a policy, a
 callable from the estimated approach speed (m/s) to ω, called once when the tracked hand
-first comes within 1 m of the bottle.
+first comes within 1 m of the bottle (the estimate uses the tracker's samples from beyond
+1 m, or all it delivered if fewer than 3 came from there). Until then the arm holds still
+and the fingers hold with the initial policy's slope.
 """
 
 from __future__ import annotations
@@ -59,7 +61,6 @@ class TrialConfig:
     p_min_counts: float = P_MIN_COUNTS
     # Holding command before ω is known (the initial policy's slope).
     pre_context_slope_counts_per_n: float = 2.75
-    record: bool = True
 
 
 @dataclass(frozen=True)
@@ -78,7 +79,13 @@ def _resolve(params: ParamsOrPolicy, estimated: float) -> ControllerParams:
         return params
     if callable(params):
         chosen = params(estimated)
-        return chosen if isinstance(chosen, ControllerParams) else validate(chosen)
+        if isinstance(chosen, ControllerParams):
+            return chosen
+        try:
+            return validate(chosen)
+        except ValueError as exc:
+            raise ValueError(f"the policy returned an invalid ω for the estimated context "
+                             f"{estimated:.3f} m/s: {exc}") from exc
     return validate(params)
 
 
@@ -199,9 +206,9 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
         joint_states = client.getJointStates(w.robot, w.movable_joints)
         q = np.array([s[0] for s in joint_states])
         qd = np.array([s[1] for s in joint_states])
-        # After a step PyBullet's link states are current; only the first read needs FK.
-        palm_state = client.getLinkState(w.robot, w.palm_link,
-                                         computeForwardKinematics=int(k == 0))
+        # computeForwardKinematics: without it PyBullet returns the pose from before the
+        # last step.
+        palm_state = client.getLinkState(w.robot, w.palm_link, computeForwardKinematics=1)
         pos_palm = np.array(palm_state[4])
         r_palm = np.array(client.getMatrixFromQuaternion(palm_state[5])).reshape(3, 3)
         bottle_pos = np.array(client.getBasePositionAndOrientation(w.bottle)[0])
@@ -234,15 +241,19 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
         if the_taker is not None and hand_true is not None:
             tracker.observe(t, hand_true)
             tracked = tracker.hand(t)
-            if tracker.lost_at_s is not None and ev["track_lost_s"] is None:
+            if (tracker.lost_at_s is not None and ev["track_lost_s"] is None
+                    and ev["release_s"] is None):  # a loss after the handover harms nothing
                 ev["track_lost_s"] = tracker.lost_at_s
             if estimated is None and tracker.samples and (
                     len(far_samples) == 0 or tracker.samples[-1] is not far_samples[-1]):
                 latest = tracker.samples[-1]
                 if np.linalg.norm(latest[1] - grip_home) > taker.CONTEXT_WINDOW_M:
                     far_samples.append(latest)
-                elif len(far_samples) >= 3:
-                    estimated = taker.estimate_speed(far_samples)
+                elif len(far_samples) >= 3 or len(tracker.samples) >= 3:
+                    # Normally from the samples beyond 1 m; if the tracker delivered too
+                    # few of those, from everything it delivered so far.
+                    estimated = taker.estimate_speed(
+                        far_samples if len(far_samples) >= 3 else tracker.samples)
                     ev["context_time_s"] = t
                     tracker.context_time_s = t
                     chosen = _resolve(params, estimated)
@@ -252,9 +263,10 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
                     generator.d_min_m = active.track_min_distance_m
                     generator.d_max_m = active.track_max_distance_m
 
-        # Finger law (frozen in the safe hold once the hand is lost).
-        if ev["track_lost_s"] is None:
-            p_cmd = control.finger_command_counts(f_human, slope, cfg.p_min_counts, G_BOTTLE_N)
+        # Finger law; once the hand is lost, the safe hold: the grip of an untouched bottle.
+        f_for_fingers = f_human if ev["track_lost_s"] is None else 0.0
+        p_cmd = control.finger_command_counts(f_for_fingers, slope, cfg.p_min_counts,
+                                              G_BOTTLE_N)
         q_fingers = q[finger_cols]
         q_target, caps = control.finger_motor_targets(p_cmd, q_fingers)
         client.setJointMotorControlArray(w.robot, w.finger_joints, pybullet.POSITION_CONTROL,
@@ -298,28 +310,8 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
                 ev["gave_up_s"] = t
                 end_step = min(end_step, k + int(cfg.after_failure_s / dt))
 
-        client.stepSimulation()
-
-        # Events that follow from contacts and positions after the step.
-        if settled and the_taker is not None:
-            if ev["first_contact_s"] is not None and ev["release_s"] is None:
-                touching = len(client.getContactPoints(w.robot, w.bottle)) > 0
-                if touching:
-                    no_contact_since = None
-                elif no_contact_since is None:
-                    no_contact_since = t
-                elif t - no_contact_since >= RELEASE_CLEAR_S:
-                    ev["release_s"] = no_contact_since
-                    end_step = min(end_step, k + int(cfg.after_release_s / dt))
-            if ev["drop_s"] is None and bottle_pos[2] < DROP_HEIGHT_M:
-                ev["drop_s"] = t
-                end_step = min(end_step, k + int(cfg.after_failure_s / dt))
-            if ev["collision_s"] is None:
-                hits = client.getContactPoints(w.taker_hand, w.robot)
-                if sum(c[9] for c in hits) > COLLISION_FORCE_N:
-                    ev["collision_s"] = t
-
-        if settled and cfg.record:
+        # Record the state at time t, before the step moves it on.
+        if settled:
             rec = recorder.steps
             rec["step_time_s"].append(t)
             rec["ft_force_world_n"].append(f_load)
@@ -338,6 +330,28 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
                                                else np.zeros(3))
             if (k - settle_steps) % frame_every == 0:
                 _record_frame(client, w, robot_links, recorder, t)
+
+        client.stepSimulation()
+        t_after = t + dt
+
+        # Events that follow from contacts and positions after the step.
+        if settled and the_taker is not None:
+            if ev["first_contact_s"] is not None and ev["release_s"] is None:
+                touching = len(client.getContactPoints(w.robot, w.bottle)) > 0
+                if touching:
+                    no_contact_since = None
+                elif no_contact_since is None:
+                    no_contact_since = t_after
+                elif t_after - no_contact_since >= RELEASE_CLEAR_S:
+                    ev["release_s"] = no_contact_since
+                    end_step = min(end_step, k + int(cfg.after_release_s / dt))
+            if ev["drop_s"] is None and bottle_pos[2] < DROP_HEIGHT_M:
+                ev["drop_s"] = t
+                end_step = min(end_step, k + int(cfg.after_failure_s / dt))
+            if ev["collision_s"] is None:
+                hits = client.getContactPoints(w.taker_hand, w.robot)
+                if sum(c[9] for c in hits) > COLLISION_FORCE_N:
+                    ev["collision_s"] = t_after
 
     events = outcome.Events(**ev)
     arrays = recorder.arrays(tracker.samples)

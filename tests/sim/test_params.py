@@ -54,14 +54,14 @@ def test_wrong_shape_and_unknown_names() -> None:
         ControllerParams.from_mapping({"rot_stiffness_nm_per_rad": 1.0})
 
 
-def test_window_order_is_checked() -> None:
+def test_empty_window_is_allowed_and_direct_construction_is_checked() -> None:
     omega = INITIAL_MEAN.copy()
     omega[5], omega[6] = 0.3, 0.3
-    assert validate(omega).track_min_distance_m == 0.3  # an empty window is allowed
-    omega[5] = 0.3
-    omega[6] = 0.3 - 1e-9
-    with pytest.raises(ValueError, match="track_max_distance_m"):
-        validate(omega)
+    assert validate(omega).track_min_distance_m == 0.3  # an empty window: never follows
+    values = dict(zip(PARAM_NAMES, INITIAL_MEAN, strict=True))
+    values["trans_stiffness_z_n_per_m"] = 20.0
+    with pytest.raises(ValueError, match=r"trans_stiffness_z_n_per_m = 20 is outside"):
+        ControllerParams(**values)
 
 
 def test_round_trip_and_clipping() -> None:

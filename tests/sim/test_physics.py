@@ -28,20 +28,37 @@ def test_initial_policy_static_handover_lands_in_the_real_robots_ranges(seed: in
     assert m.context_estimated_m_per_s == pytest.approx(0.2, rel=0.1)
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_initial_policy_dynamic_handover_completes_or_says_why(seed: int) -> None:
-    result = cached_trial(1.0, tuple(INITIAL_MEAN), seed)
-    m = result.metrics
-    assert m.dynamic
-    assert m.success or m.failure_kind in ("tracking_lost", "collision", "dropped",
-                                           "not_released")
+EVENT_OF_FAILURE = {"tracking_lost": "track_lost_s", "collision": "collision_s",
+                    "dropped": "drop_s"}
+
+
+def assert_outcome_matches_events(result) -> None:  # type: ignore[no-untyped-def]
+    """The reported outcome is the one the trial's events imply."""
+    m, ev = result.metrics, result.events
     if m.success:
-        assert m.contact_to_release_s is not None and m.contact_to_release_s > 0
-        # The person walked on with the bottle: it ended up well away from the robot's hand.
-        bottle = result.trajectory.arrays["bottle_pos_world"]
-        palm = result.trajectory.arrays["palm_pos_world"]
-        assert np.linalg.norm(bottle[-1] - palm[-1]) > 0.3
-    assert m.context_estimated_m_per_s == pytest.approx(1.0, rel=0.1)
+        assert ev.release_s is not None and ev.first_contact_s is not None
+        assert ev.release_s > ev.first_contact_s
+        assert all(getattr(ev, e) is None for e in EVENT_OF_FAILURE.values())
+    elif m.failure_kind == "not_released":
+        assert ev.release_s is None or ev.gave_up_s is not None
+    else:
+        assert getattr(ev, EVENT_OF_FAILURE[m.failure_kind]) is not None
+
+
+def test_initial_policy_dynamic_handover_completes_or_says_why() -> None:
+    results = [cached_trial(1.0, tuple(INITIAL_MEAN), seed) for seed in range(3)]
+    for result in results:
+        m = result.metrics
+        assert m.dynamic
+        assert m.context_estimated_m_per_s == pytest.approx(1.0, rel=0.1)
+        assert_outcome_matches_events(result)
+        if m.success:
+            # The person walked on with the bottle, well away from the robot's hand.
+            bottle = result.trajectory.arrays["bottle_pos_world"]
+            palm = result.trajectory.arrays["palm_pos_world"]
+            assert np.linalg.norm(bottle[-1] - palm[-1]) > 0.3
+            assert m.taker_speed_kept_ratio is not None and 0.0 < m.taker_speed_kept_ratio < 1.0
+    assert any(r.metrics.success for r in results)
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -109,6 +126,26 @@ def test_wrist_sensor_reads_the_bottle_weight_while_holding() -> None:
     assert abs(np.median(arrays["ft_force_world_n"][after][:, 2])) < 0.2 * G_BOTTLE_N
 
 
+def test_a_hand_lost_after_the_handover_does_not_spoil_it() -> None:
+    late_loss = TrialConfig(tracker=taker.TrackerConfig(loss_probability=1.0,
+                                                        loss_after_context_s=(1.0, 1.0)))
+    result = run_trial(1.2, INITIAL_MEAN, 0, config=late_loss)
+    assert result.events.release_s is not None
+    assert result.events.release_s < result.events.context_time_s + 1.0  # lost afterwards
+    assert result.metrics.success and result.events.track_lost_s is None
+
+
+def test_frames_and_steps_describe_the_same_moments() -> None:
+    arrays = cached_trial(1.0, tuple(INITIAL_MEAN), 0).trajectory.arrays
+    steps = np.searchsorted(arrays["step_time_s"], arrays["frame_time_s"])
+    np.testing.assert_allclose(arrays["step_time_s"][steps], arrays["frame_time_s"])
+    # Body 0 of every frame is the bottle; the step channel holds the same positions.
+    np.testing.assert_allclose(arrays["body_pos_world"][:, 0], arrays["bottle_pos_world"][steps],
+                               atol=1e-12)
+    np.testing.assert_allclose(arrays["body_pos_world"][:, 1],
+                               arrays["taker_hand_pos_world"][steps], atol=1e-12)
+
+
 def test_same_inputs_give_identical_bytes() -> None:
     a = run_trial(0.7, INITIAL_MEAN, 11)
     b = run_trial(0.7, INITIAL_MEAN, 11)
@@ -148,7 +185,7 @@ CORNERS = list(itertools.product(*zip(LOW, HIGH, strict=True)))
 @pytest.mark.parametrize("corner", range(len(CORNERS)))
 def test_no_divergence_at_any_corner_of_the_box(context: float, corner: int) -> None:
     omega = np.array(CORNERS[corner])
-    result = run_trial(context, omega, corner, config=TrialConfig(record=True))
+    result = run_trial(context, omega, corner, config=TrialConfig())
     arrays = result.trajectory.arrays
     for name in ("body_pos_world", "ft_force_world_n", "finger_q_rad", "bottle_pos_world"):
         assert np.all(np.isfinite(arrays[name])), name
@@ -156,4 +193,7 @@ def test_no_divergence_at_any_corner_of_the_box(context: float, corner: int) -> 
     assert np.max(np.abs(arrays["pull_force_world_n"])) < 200.0
     palm = arrays["palm_pos_world"]
     assert np.max(np.linalg.norm(palm - palm[0], axis=1)) < 0.6
-    assert result.metrics.success or result.metrics.failure_kind is not None
+    m = result.metrics
+    assert np.isfinite([m.peak_human_force_n, m.peak_bottle_jerk_m_per_s3,
+                        m.robot_peak_speed_m_per_s]).all()
+    assert_outcome_matches_events(result)
