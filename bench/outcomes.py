@@ -19,6 +19,7 @@ REAL_ROBOT = {
     "peak_human_force_n": "24-74",
     "contact_to_release_s": "0.16-0.46",
     "handover_duration_s": "0.4-1.0",
+    "peak_bottle_jerk_m_per_s3": "?",  # their log's jerk column (116-412) has no unit
 }
 CONTEXTS = {"static": 0.2, "dynamic": 1.6}
 

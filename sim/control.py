@@ -11,6 +11,7 @@ Kupcsik, Hsu, Lee (ISRR 2015, arXiv 1603.06390), section "Robot controller":
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +59,30 @@ def finger_motor_targets(p_counts: float, q_fingers_rad: Vec) -> tuple[Vec, Vec]
     caps = np.clip(FINGER_SPRING_NM_PER_RAD * np.abs(q_target - q_fingers_rad),
                    FINGER_HOLDING_TORQUE_NM, FINGER_TORQUE_LIMIT_NM)
     return q_target, caps
+
+
+FINGER_CAP_SMOOTHING = 0.2  # per step: a low-pass with a time constant of about 17 ms
+
+
+class FingerDrive:
+    """Finger motor commands whose torque caps follow low-passed joint angles.
+
+    With caps from the raw angles, the caps and the angles chase each other at 120 Hz and
+    the grasp's contact forces chatter by ±1.4 N; low-passing the angles that set the caps
+    (q_s ← q_s + 0.2 (q − q_s) each step) removes it without PyBullet's friction anchors,
+    which cost a third of every physics step.
+    """
+
+    def __init__(self) -> None:
+        self.q_smooth_rad: Vec | None = None
+
+    def command(self, p_counts: float, q_fingers_rad: Vec) -> tuple[Vec, Vec]:
+        """Joint targets (9,) and force caps (9,) for finger command p (counts)."""
+        if self.q_smooth_rad is None:
+            self.q_smooth_rad = q_fingers_rad.copy()
+        else:
+            self.q_smooth_rad += FINGER_CAP_SMOOTHING * (q_fingers_rad - self.q_smooth_rad)
+        return finger_motor_targets(p_counts, self.q_smooth_rad)
 
 
 @dataclass
@@ -143,7 +168,8 @@ def critical_damping(task_inertia: Vec, stiffness: Vec) -> Vec:
     return 2.0 * lam_half @ omega @ lam_half
 
 
-def orientation_error(q_ref_xyzw: Vec, q_now_xyzw: Vec) -> Vec:
+def orientation_error(q_ref_xyzw: Sequence[float] | Vec,
+                      q_now_xyzw: Sequence[float] | Vec) -> Vec:
     """Rotation vector (3,) of q_ref ⊗ q_now⁻¹ (world frame, rad), shortest way round.
 
     Quaternions in PyBullet's (x, y, z, w) order. The error quaternion's vector part v and

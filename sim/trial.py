@@ -13,6 +13,7 @@ and the fingers hold with the initial policy's slope.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -41,10 +42,11 @@ FORCE_FILTER_TIME_CONSTANT_S = 0.015
 RELEASE_CLEAR_S = 0.05
 COLLISION_FORCE_N = 10.0
 DROP_HEIGHT_M = 0.6
+HAND_WEIGHT_WORLD_N = np.array([0.0, 0.0, assets.HAND_MASS_KG * world.GRAVITY_M_PER_S2])
 # The control law runs every physics step; its model terms (J, M, Λ, D, null space) are
-# refreshed every MODEL_EVERY_STEPS steps (60 Hz), as robot controllers update their
+# refreshed every MODEL_EVERY_STEPS steps (30 Hz), as robot controllers update their
 # dynamics model slower than the servo loop. Errors and velocities are always current.
-MODEL_EVERY_STEPS = 4
+MODEL_EVERY_STEPS = 8
 PAYLOAD_FADE_S = 0.1
 
 
@@ -89,6 +91,7 @@ def _resolve(params: ParamsOrPolicy, estimated: float) -> ControllerParams:
     return validate(params)
 
 
+@functools.cache
 def _versions() -> dict[str, str]:
     out = {"sim": SIM_VERSION, "numpy": np.__version__}
     for pkg in ("pybullet", "scipy"):
@@ -198,6 +201,7 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
 
     model: control.TaskModel | None = None
     model_stiffness = stiffness
+    fingers = control.FingerDrive()
     for k in range(max_steps):
         if k >= end_step:
             break
@@ -222,10 +226,10 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
 
         # Wrist F/T: reaction on the hand, sensor frame -> world, tared for the hand's weight.
         ft = client.getJointState(w.robot, w.ft_joint)[2]
-        f_load = r_palm @ np.array(ft[:3]) - np.array(
-            [0.0, 0.0, assets.HAND_MASS_KG * world.GRAVITY_M_PER_S2])
+        f_load = r_palm @ np.array(ft[:3]) - HAND_WEIGHT_WORLD_N
         if k > 0:
-            f_human_raw = float(np.linalg.norm(f_load - np.array([0.0, 0.0, G_BOTTLE_N])))
+            fx, fy, fz = f_load
+            f_human_raw = math.sqrt(fx * fx + fy * fy + (fz - G_BOTTLE_N) ** 2)
             f_human += alpha * (f_human_raw - f_human)
             # The configured payload: the bottle's weight while the fingers hold it, fading
             # out once the finger law opens below p_min (the robot knows it let go).
@@ -268,7 +272,7 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
         p_cmd = control.finger_command_counts(f_for_fingers, slope, cfg.p_min_counts,
                                               G_BOTTLE_N)
         q_fingers = q[finger_cols]
-        q_target, caps = control.finger_motor_targets(p_cmd, q_fingers)
+        q_target, caps = fingers.command(p_cmd, q_fingers)
         client.setJointMotorControlArray(w.robot, w.finger_joints, pybullet.POSITION_CONTROL,
                                          targetPositions=q_target.tolist(),
                                          forces=caps.tolist())
@@ -291,9 +295,9 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
         tau, _ = control.impedance_torques(
             model, qd_rad_per_s=qd[arm_cols], q_rad=q[arm_cols],
             q_home_rad=w.home_q_rad, pos_error_m=x_ref - tool,
-            rot_error_rad=control.orientation_error(q_ref, np.array(palm_state[5])),
+            rot_error_rad=control.orientation_error(q_ref, palm_state[5]),
             vel_ref_m_per_s=generator.vel_world, stiffness=stiffness)
-        tau += bias[arm_cols] + jac[:3].T @ np.array([0.0, 0.0, payload_up_n])
+        tau += bias[arm_cols] + jac[2] * payload_up_n  # Jᵀ (0, 0, payload): the z row
         client.setJointMotorControlArray(w.robot, w.arm_joints, pybullet.TORQUE_CONTROL,
                                          forces=tau.tolist())
 
@@ -366,7 +370,7 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
         "params": chosen.as_dict() if chosen else None,
         "param_names": list(PARAM_NAMES),
         "seed": seed,
-        "versions": _versions(),
+        "versions": dict(_versions()),
         "physics_hz": world.PHYSICS_HZ,
         "record_fps": RECORD_FPS,
         "body_names": body_names,

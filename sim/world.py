@@ -118,7 +118,7 @@ def _create_bottle(client: BulletClient, pos_world: npt.NDArray[np.float64]) -> 
     body = int(client.createMultiBody(
         baseMass=spec.mass_kg, baseCollisionShapeIndex=collision,
         baseVisualShapeIndex=visual, basePosition=pos_world.tolist()))
-    client.changeDynamics(body, -1, lateralFriction=spec.lateral_friction, frictionAnchor=1)
+    client.changeDynamics(body, -1, lateralFriction=spec.lateral_friction)
     return body
 
 
@@ -229,7 +229,7 @@ def build_world(client: BulletClient) -> World:
     client.setJointMotorControlArray(
         robot, movable, pybullet.VELOCITY_CONTROL, forces=[0.0] * len(movable))
     for j in fingers:
-        client.changeDynamics(robot, j, lateralFriction=assets.FINGER_FRICTION, frictionAnchor=1)
+        client.changeDynamics(robot, j, lateralFriction=assets.FINGER_FRICTION)
     client.changeDynamics(robot, palm_link, lateralFriction=assets.FINGER_FRICTION)
     client.enableJointForceTorqueSensor(robot, ft_joint, enableSensor=True)
 
