@@ -30,7 +30,8 @@ pytest: $(STAMP)
 test: lint typecheck pytest
 
 bench: $(STAMP)
-	$(BIN)/handover bench sim
+	$(BIN)/handover bench sim --trials 12
+	$(BIN)/handover bench outcomes --seeds 8
 
 clean:
 	rm -rf $(VENV) demo .pytest_cache .mypy_cache .ruff_cache

@@ -56,8 +56,8 @@ def finger_motor_targets(p_counts: float, q_fingers_rad: Vec) -> tuple[Vec, Vec]
     """
     q_target = FINGER_OPEN_RAD + (FINGER_CLOSED_RAD - FINGER_OPEN_RAD) * (
         p_counts / FINGER_COUNTS_MAX)
-    caps = np.clip(FINGER_SPRING_NM_PER_RAD * np.abs(q_target - q_fingers_rad),
-                   FINGER_HOLDING_TORQUE_NM, FINGER_TORQUE_LIMIT_NM)
+    caps = np.minimum(np.maximum(FINGER_SPRING_NM_PER_RAD * np.abs(q_target - q_fingers_rad),
+                                 FINGER_HOLDING_TORQUE_NM), FINGER_TORQUE_LIMIT_NM)
     return q_target, caps
 
 
@@ -114,8 +114,8 @@ class TrajectoryGenerator:
         if returning:
             goal = self.home_world
         elif hand_tracked_world is not None:
-            distance = float(np.linalg.norm(hand_tracked_world - (bottle_world
-                                                                  + self.grip_offset_world)))
+            distance = math.hypot(*(hand_tracked_world - bottle_world
+                                    - self.grip_offset_world))
             if self.d_min_m < distance < self.d_max_m:
                 goal = self._clamp(hand_tracked_world - self.grip_offset_world)
                 self.following = True
@@ -123,7 +123,7 @@ class TrajectoryGenerator:
             self.vel_world = np.zeros(3)
             return self.ref_world
         delta = goal - self.ref_world
-        dist = float(np.linalg.norm(delta))
+        dist = math.hypot(*delta)
         step = min(dist, self.speed_m_per_s * dt_s)
         if dist < 1e-9:
             self.vel_world = np.zeros(3)
@@ -135,7 +135,7 @@ class TrajectoryGenerator:
     def _clamp(self, target_world: Vec) -> Vec:
         offset = target_world - self.home_world
         offset[2] = float(np.clip(offset[2], -MAX_LIFT_M, MAX_LIFT_M))
-        norm = float(np.linalg.norm(offset))
+        norm = math.hypot(*offset)
         if norm > MAX_REACH_M:
             offset *= MAX_REACH_M / norm
         return self.home_world + offset

@@ -6,7 +6,8 @@ Definitions (all times in seconds from the start of the trial):
 - release: the robot's fingers and palm stop touching the bottle (for at least 50 ms);
 - contact_to_release_s = release − first contact (the real robot: 0.16-0.46 s);
 - handover_duration_s = release − reach start (the real robot: 0.4-1.0 s, a few up to 2 s);
-- peak_human_force_n: peak of ‖F_human‖ as the wrist F/T sensor measures it (real: 24-74 N);
+- peak_human_force_n: peak of ‖F_human‖ as the wrist F/T sensor measures it (real: 24-74 N):
+  the pull it took to get the bottle (once the grip gives way the force falls);
 - peak_bottle_jerk_m_per_s3: peak ‖d³x/dt³‖ of the bottle's centre, low-passed at 15 Hz;
 - robot_displacement_m: the palm's largest distance from where it started.
 
@@ -56,7 +57,6 @@ class Metrics:
     contact_to_release_s: float | None
     handover_duration_s: float | None
     peak_human_force_n: float
-    release_force_n: float | None
     peak_bottle_jerk_m_per_s3: float
     robot_displacement_m: float
     robot_peak_speed_m_per_s: float
@@ -121,9 +121,6 @@ def compute_metrics(arrays: dict[str, npt.NDArray[Any]], events: Events, *,
     in_window = (t >= window[0]) & (t <= window[1])
     force = arrays["human_force_n"]
     peak_force = float(force[in_window].max()) if in_window.any() else 0.0
-    release_force = None
-    if events.release_s is not None:
-        release_force = float(np.interp(events.release_s, t, force))
     palm = arrays["palm_pos_world"]
     displacement = float(np.max(np.linalg.norm(palm - palm[0], axis=1))) if len(palm) else 0.0
     palm_speed = _speeds(t, palm)
@@ -153,7 +150,6 @@ def compute_metrics(arrays: dict[str, npt.NDArray[Any]], events: Events, *,
         contact_to_release_s=diff(events.release_s, events.first_contact_s),
         handover_duration_s=diff(events.release_s, events.reach_start_s),
         peak_human_force_n=peak_force,
-        release_force_n=release_force,
         peak_bottle_jerk_m_per_s3=peak_jerk(t, arrays["bottle_pos_world"], window),
         robot_displacement_m=displacement,
         robot_peak_speed_m_per_s=float(palm_speed.max()) if len(palm_speed) else 0.0,

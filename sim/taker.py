@@ -124,7 +124,7 @@ def sample_person(speed_m_per_s: float, rng: np.random.Generator) -> Person:
 
 
 def _unit(v: Vec) -> Vec:
-    n = float(np.linalg.norm(v))
+    n = math.hypot(*v)
     return v / n if n > 1e-12 else np.zeros_like(v)
 
 
@@ -155,28 +155,12 @@ class Taker:
         self.phase_time_s = 0.0
         self.grip: int | None = None
         self.grip_rel_pos: tuple[float, float, float] | None = None
-        self.slipped = False
         self.grasp_time_s: float | None = None
         self.walk_dir = self.approach_dir.copy()
-        self.pull_force_n = 0.0
 
     # -- what the world knows about the hand -------------------------------------------
     def hand_pos(self) -> Vec:
         return np.array(self.client.getBasePositionAndOrientation(self.hand)[0])
-
-    def hand_vel(self) -> Vec:
-        return np.array(self.client.getBaseVelocity(self.hand)[0])
-
-    def grip_force_n(self) -> float:
-        """Magnitude of the force the person's grip applies to the bottle (0 when open)."""
-        if self.grip is None:
-            return 0.0
-        f = self.client.getConstraintState(self.grip)
-        return float(np.linalg.norm(f[:3]))
-
-    def drive_force_n(self) -> float:
-        f = self.client.getConstraintState(self.drive)
-        return float(np.linalg.norm(f[:3]))
 
     # -- behaviour ----------------------------------------------------------------------
     def step(self, t_s: float, dt_s: float, grip_point_world: Vec, robot_released: bool,
@@ -193,7 +177,7 @@ class Taker:
         max_force = APPROACH_FORCE_N
         if self.phase is Phase.APPROACH:
             to_grip = grip_point_world - hand
-            dist = float(np.linalg.norm(to_grip))
+            dist = math.hypot(*to_grip)
             if p.dynamic:
                 speed = p.speed_m_per_s
                 if dist > 0.15:
@@ -226,8 +210,7 @@ class Taker:
         elif self.phase is Phase.PULL:
             held = t_s - (self.grasp_time_s or t_s)
             closed = self._tighten(held)
-            self.pull_force_n = min(p.pull_max_n, p.pull_start_n + p.pull_rate_n_per_s * held)
-            max_force = self.pull_force_n
+            max_force = min(p.pull_max_n, p.pull_start_n + p.pull_rate_n_per_s * held)
             speed = p.pull_speed_m_per_s
             if p.dynamic:  # the hand slows to grasp, then walks on at full speed
                 speed *= GRASP_SLOWDOWN + (1.0 - GRASP_SLOWDOWN) * closed
@@ -253,7 +236,7 @@ class Taker:
         """Move the target by vel·dt, but never more than MAX_TARGET_LEAD_M ahead of the hand."""
         target = self.target + vel * dt_s
         lead = target - hand
-        n = float(np.linalg.norm(lead))
+        n = math.hypot(*lead)
         if n > MAX_TARGET_LEAD_M:
             target = hand + lead * (MAX_TARGET_LEAD_M / n)
         return np.asarray(target, dtype=np.float64)
@@ -290,7 +273,6 @@ class Taker:
             return closed
         if self.grip_offset_m() > GRIP_SLIP_OFF_M:
             self._open()
-            self.slipped = True
             return closed
         cap = self.person.grip_strength_n * (GRIP_TOUCH_FRACTION
                                              + (1.0 - GRIP_TOUCH_FRACTION) * closed)

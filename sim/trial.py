@@ -56,7 +56,7 @@ class TrialConfig:
 
     # Time after the person's approach would reach the bottle before the trial is cut off.
     max_after_arrival_s: float = 5.0
-    settle_s: float = 0.25  # the fingers close on the bottle within 60 steps (0.25 s)
+    settle_s: float = 0.1  # from world.FINGER_GRASP_Q_RAD the grasp settles within 0.1 s
     after_release_s: float = 0.6
     after_failure_s: float = 0.4
     tracker: taker.TrackerConfig = field(default_factory=taker.TrackerConfig)
@@ -158,6 +158,8 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
               fixed: ControllerParams | None, seed: int, person: taker.Person,
               tracker: taker.Tracker) -> TrialResult:
     w = world.build_world(client)
+    for j, q_rad in zip(w.finger_joints, world.FINGER_GRASP_Q_RAD, strict=True):
+        client.resetJointState(w.robot, j, float(q_rad))
     dt = world.TIME_STEP_S
     n_mov = w.n_movable
     zeros = [0.0] * n_mov
@@ -251,7 +253,7 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
             if estimated is None and tracker.samples and (
                     len(far_samples) == 0 or tracker.samples[-1] is not far_samples[-1]):
                 latest = tracker.samples[-1]
-                if np.linalg.norm(latest[1] - grip_home) > taker.CONTEXT_WINDOW_M:
+                if math.hypot(*(latest[1] - grip_home)) > taker.CONTEXT_WINDOW_M:
                     far_samples.append(latest)
                 elif len(far_samples) >= 3 or len(tracker.samples) >= 3:
                     # Normally from the samples beyond 1 m; if the tracker delivered too
@@ -305,7 +307,7 @@ def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPol
         if the_taker is not None and hand_true is not None:
             grip_point = bottle_pos + grip_offset_bottle
             if ev["reach_start_s"] is None and \
-                    np.linalg.norm(hand_true - grip_point) < outcome.REACH_ZONE_M:
+                    math.hypot(*(hand_true - grip_point)) < outcome.REACH_ZONE_M:
                 ev["reach_start_s"] = t
             the_taker.step(t, dt, grip_point, robot_released=released, hand=hand_true)
             if the_taker.grasp_time_s is not None and ev["first_contact_s"] is None:

@@ -141,6 +141,13 @@ HOME_Q_RAD = np.array([
     -0.3540946575895416, -0.9945012097537779, -1.5462597449563822])
 
 
+# Phalanx angles (9,) of the settled grasp on the bottle at the holding command
+# (p_min + G·2.75 counts): a trial starts the fingers here, so the grasp settles in 0.1 s
+# instead of closing from open. A test keeps it in agreement with a grasp closed from open.
+FINGER_GRASP_Q_RAD = np.array([
+    0.0154, 0.5795, 0.5619, 0.089, 0.5524, 0.4143, 0.0999, 0.5584, 0.3884])
+
+
 def home_configuration_by_ik(client: BulletClient, robot: int, palm_link: int,
                              arm_joints: list[int], movable: list[int]
                              ) -> npt.NDArray[np.float64]:

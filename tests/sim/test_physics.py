@@ -70,8 +70,8 @@ def test_firmer_finger_releases_later_and_at_higher_force(seed: int) -> None:
                         NO_TRACKING_LOSS).metrics
     assert firm.success and soft.success
     assert firm.contact_to_release_s > soft.contact_to_release_s  # type: ignore[operator]
-    assert firm.release_force_n > soft.release_force_n  # type: ignore[operator]
-    assert firm.peak_human_force_n > soft.peak_human_force_n
+    # The pull it takes before the grip gives way (the force falls once the bottle is free).
+    assert firm.peak_human_force_n > soft.peak_human_force_n + 5.0
 
 
 def test_a_hand_that_cannot_hold_drops_the_bottle_and_says_so() -> None:
