@@ -9,6 +9,7 @@ command that still holds, to within TOLERANCE_COUNTS.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 import pybullet
 
 from sim import control, world
@@ -18,26 +19,34 @@ SLIP_TOLERANCE_M = 0.01
 TOLERANCE_COUNTS = 1.0
 
 
+def hold_still(w: world.World, p_counts: float, steps: int) -> npt.NDArray[np.float64]:
+    """Hold the arm at home (position motors) and the fingers at command p for `steps`.
+
+    Returns the phalanx angles (9,) at the end.
+    """
+    client = w.client
+    fingers = control.FingerDrive()
+    q = np.zeros(len(w.finger_joints))
+    for _ in range(steps):
+        q = np.array([s[0] for s in client.getJointStates(w.robot, w.finger_joints)])
+        target, caps = fingers.command(p_counts, q)
+        client.setJointMotorControlArray(
+            w.robot, w.finger_joints, pybullet.POSITION_CONTROL,
+            targetPositions=target.tolist(), forces=caps.tolist())
+        client.setJointMotorControlArray(
+            w.robot, w.arm_joints, pybullet.POSITION_CONTROL,
+            targetPositions=w.home_q_rad.tolist(), forces=[300.0] * len(w.arm_joints))
+        client.stepSimulation()
+    return q
+
+
 def bottle_slip_m(p_counts: float, hold_s: float = HOLD_S) -> float:
     """How far (m) the bottle slides in the grasp in hold_s at constant finger command p."""
-    client = world.connect()
-    try:
-        w = world.build_world(client)
-        start = np.array(client.getBasePositionAndOrientation(w.bottle)[0])
-        for _ in range(round(hold_s / world.TIME_STEP_S)):
-            q = np.array([s[0] for s in client.getJointStates(w.robot, w.finger_joints)])
-            target, caps = control.finger_motor_targets(p_counts, q)
-            client.setJointMotorControlArray(
-                w.robot, w.finger_joints, pybullet.POSITION_CONTROL,
-                targetPositions=target.tolist(), forces=caps.tolist())
-            client.setJointMotorControlArray(
-                w.robot, w.arm_joints, pybullet.POSITION_CONTROL,
-                targetPositions=w.home_q_rad.tolist(), forces=[300.0] * len(w.arm_joints))
-            client.stepSimulation()
-        end = np.array(client.getBasePositionAndOrientation(w.bottle)[0])
+    with world.fresh_world() as w:
+        start = np.array(w.client.getBasePositionAndOrientation(w.bottle)[0])
+        hold_still(w, p_counts, round(hold_s / world.TIME_STEP_S))
+        end = np.array(w.client.getBasePositionAndOrientation(w.bottle)[0])
         return float(np.linalg.norm(end - start))
-    finally:
-        client.disconnect()
 
 
 def calibrate_p_min(low: float = 0.0, high: float = control.FINGER_COUNTS_MAX) -> float:

@@ -36,7 +36,7 @@ ParamsOrPolicy = ControllerParams | Sequence[float] | npt.NDArray[np.float64] | 
 SIM_VERSION = "1"
 RECORD_FPS = 30
 # Calibrated by sim.calibration.calibrate_p_min (a test keeps the two in agreement).
-P_MIN_COUNTS = 95.0
+P_MIN_COUNTS = 92.0
 G_BOTTLE_N = assets.BOTTLE.mass_kg * world.GRAVITY_M_PER_S2
 FORCE_FILTER_TIME_CONSTANT_S = 0.015
 RELEASE_CLEAR_S = 0.05
@@ -147,17 +147,14 @@ def run_trial(context: float, params: ParamsOrPolicy, seed: int, *,
     person = taker.sample_person(float(context), np.random.default_rng(person_seq))
     tracker = taker.Tracker(cfg.tracker, np.random.default_rng(tracker_seq))
 
-    client = world.connect()
-    try:
-        return _simulate(client, cfg, float(context), params, fixed, seed, person, tracker)
-    finally:
-        client.disconnect()
+    with world.fresh_world() as w:
+        return _simulate(w, cfg, float(context), params, fixed, seed, person, tracker)
 
 
-def _simulate(client: Any, cfg: TrialConfig, context: float, params: ParamsOrPolicy,
+def _simulate(w: world.World, cfg: TrialConfig, context: float, params: ParamsOrPolicy,
               fixed: ControllerParams | None, seed: int, person: taker.Person,
               tracker: taker.Tracker) -> TrialResult:
-    w = world.build_world(client)
+    client = w.client
     for j, q_rad in zip(w.finger_joints, world.FINGER_GRASP_Q_RAD, strict=True):
         client.resetJointState(w.robot, j, float(q_rad))
     dt = world.TIME_STEP_S

@@ -71,6 +71,16 @@ def connect() -> Client:
         return Client(connection_mode=pybullet.DIRECT)
 
 
+@contextlib.contextmanager
+def fresh_world() -> Iterator[World]:
+    """A new client with a newly built world; the client is closed afterwards."""
+    client = connect()
+    try:
+        yield build_world(client)
+    finally:
+        client.disconnect()
+
+
 def quat_xyzw_from_matrix(rot: npt.NDArray[np.float64]) -> tuple[float, float, float, float]:
     x, y, z, w = Rotation.from_matrix(rot).as_quat()
     return (float(x), float(y), float(z), float(w))
@@ -145,7 +155,7 @@ HOME_Q_RAD = np.array([
 # (p_min + G·2.75 counts): a trial starts the fingers here, so the grasp settles in 0.1 s
 # instead of closing from open. A test keeps it in agreement with a grasp closed from open.
 FINGER_GRASP_Q_RAD = np.array([
-    0.0154, 0.5795, 0.5619, 0.089, 0.5524, 0.4143, 0.0999, 0.5584, 0.3884])
+    0.0157, 0.5613, 0.5958, 0.0968, 0.5482, 0.4041, 0.1112, 0.5396, 0.3974])
 
 
 def home_configuration_by_ik(client: BulletClient, robot: int, palm_link: int,

@@ -6,16 +6,15 @@ taken in the link's URDF frame (measured; not in its centre-of-mass frame).
 """
 
 import numpy as np
-import pybullet
 
 from sim import control, world
+from sim.calibration import hold_still
 from sim.trial import G_BOTTLE_N, P_MIN_COUNTS, TrialConfig
 
 
 def test_linear_jacobian_matches_finite_differences_at_the_tool_point() -> None:
-    client = world.connect()
-    try:
-        w = world.build_world(client)
+    with world.fresh_world() as w:
+        client = w.client
         q0 = np.array([s[0] for s in client.getJointStates(w.robot, w.movable_joints)])
         zeros = [0.0] * w.n_movable
         point = world.BOTTLE_POS_HAND
@@ -42,14 +41,11 @@ def test_linear_jacobian_matches_finite_differences_at_the_tool_point() -> None:
         jac_com, _ = client.calculateJacobian(w.robot, w.palm_link, (point - com).tolist(),
                                               q0.tolist(), zeros, zeros)
         assert np.max(np.abs(np.array(jac_com)[:, :7] - numeric)) > 1e-2
-    finally:
-        client.disconnect()
 
 
 def test_stored_home_configuration_is_the_ik_solution_and_reaches_the_handover_pose() -> None:
-    client = world.connect()
-    try:
-        w = world.build_world(client)
+    with world.fresh_world() as w:
+        client = w.client
         solved = world.home_configuration_by_ik(client, w.robot, w.palm_link, w.arm_joints,
                                                 w.movable_joints)
         np.testing.assert_allclose(solved, world.HOME_Q_RAD, atol=1e-6)
@@ -59,27 +55,11 @@ def test_stored_home_configuration_is_the_ik_solution_and_reaches_the_handover_p
         bottle = pos + rot @ world.BOTTLE_POS_HAND
         assert np.linalg.norm(bottle - world.BOTTLE_HOME_POS_WORLD) < 0.01
         np.testing.assert_allclose(rot, world.R_WORLD_HAND, atol=0.02)
-    finally:
-        client.disconnect()
 
 
 def test_stored_grasp_is_where_fingers_closing_from_open_come_to_rest() -> None:
-    client = world.connect()
-    try:
-        w = world.build_world(client)
-        drive = control.FingerDrive()
-        p_hold = control.finger_command_counts(0.0, TrialConfig().pre_context_slope_counts_per_n,
-                                               P_MIN_COUNTS, G_BOTTLE_N)
-        for _ in range(240):
-            q = np.array([s[0] for s in client.getJointStates(w.robot, w.finger_joints)])
-            target, caps = drive.command(p_hold, q)
-            client.setJointMotorControlArray(w.robot, w.finger_joints, pybullet.POSITION_CONTROL,
-                                             targetPositions=target.tolist(),
-                                             forces=caps.tolist())
-            client.setJointMotorControlArray(w.robot, w.arm_joints, pybullet.POSITION_CONTROL,
-                                             targetPositions=world.HOME_Q_RAD.tolist(),
-                                             forces=[300.0] * 7)
-            client.stepSimulation()
-        np.testing.assert_allclose(q, world.FINGER_GRASP_Q_RAD, atol=0.01)
-    finally:
-        client.disconnect()
+    p_hold = control.finger_command_counts(0.0, TrialConfig().pre_context_slope_counts_per_n,
+                                           P_MIN_COUNTS, G_BOTTLE_N)
+    with world.fresh_world() as w:
+        q = hold_still(w, p_hold, 240)
+    np.testing.assert_allclose(q, world.FINGER_GRASP_Q_RAD, atol=0.01)
