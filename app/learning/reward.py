@@ -1,0 +1,318 @@
+"""Latent reward from preferences, ties and 1-10 scores: a GP with a Laplace posterior.
+
+The paper's model (Kupcsik, Hsu, Lee 2015, section "Learning the latent reward"; Chu &
+Ghahramani 2005 for preferences): latent rewards f (n,) at the trial inputs X (n, D) with
+prior f ~ N(0, K), K the SE-ARD kernel plus jitter, and the likelihood terms
+
+- preference i ≻ j:  P = Φ((f_i − f_j) / (√2 σ_p))                    (Chu & Ghahramani eq. 3)
+- "equal" (ours, not in the paper; the answer is kept, not dropped):
+  P = Φ((τ − d) / (√2 σ_p)) − Φ((−τ − d) / (√2 σ_p)),  d = f_i − f_j: the probability that
+  the noisy difference falls within ±τ. Log-concave in d, so the MAP stays convex.
+- score y_k (raw 1-10, the paper's Gaussian model):  y_k ~ N(f_k, σ_a²).
+
+"Can't tell" answers carry no information and are not terms at all.
+
+Every term is a function of one linear functional u_t = c_tᵀ f (c_t = e_i − e_j for a pair,
+e_k for a score), so the negative log posterior
+
+    S(f) = −Σ_t ℓ_t(c_tᵀ f) + ½ fᵀ K⁻¹ f
+
+has gradient ∇S = −Cᵀ ℓ' + K⁻¹ f and Hessian K⁻¹ + W with W = Cᵀ diag(−ℓ'') C ⪰ 0
+(the paper's Λ). The MAP is found by Newton's method written without K⁻¹ (f = K α):
+f_new = K (I + W K)⁻¹ (W f + Cᵀ ℓ'), with backtracking on S so every step decreases it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from scipy.special import log_ndtr
+
+from app.learning import kernels
+
+Array = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+SQRT2 = math.sqrt(2.0)
+LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+SCORE_MIN, SCORE_MAX = 1.0, 10.0
+
+
+def _log_phi(z: Array) -> Array:
+    """log of the standard normal density."""
+    return -0.5 * z**2 - LOG_SQRT_2PI
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """Feedback on n points, as indices into the rows of X.
+
+    preferred / other (m,): preferred[i] was judged better than other[i];
+    tie_a / tie_b (t,): judged equal; score_index (q,) with score_value (q,) in [1, 10].
+    """
+
+    n_points: int
+    preferred: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    other: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    tie_a: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    tie_b: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    score_index: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    score_value: Array = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self) -> None:
+        for name in ("preferred", "other", "tie_a", "tie_b", "score_index"):
+            arr = np.asarray(getattr(self, name))
+            if arr.size and not np.issubdtype(arr.dtype, np.integer):
+                raise ValueError(f"{name} must hold integer trial indices")
+            arr = arr.astype(np.int64).reshape(-1)
+            if np.any((arr < 0) | (arr >= self.n_points)):
+                bad = arr[(arr < 0) | (arr >= self.n_points)][0]
+                raise ValueError(f"{name} refers to trial {bad}, but there are only "
+                                 f"{self.n_points} trials")
+            object.__setattr__(self, name, arr)
+        values = np.asarray(self.score_value, dtype=np.float64).reshape(-1)
+        object.__setattr__(self, "score_value", values)
+        for a, b, what in (("preferred", "other", "preference"), ("tie_a", "tie_b", "tie")):
+            if len(getattr(self, a)) != len(getattr(self, b)):
+                raise ValueError(f"{a} and {b} differ in length")
+            same = getattr(self, a) == getattr(self, b)
+            if np.any(same):
+                raise ValueError(f"a {what} compares trial {getattr(self, a)[same][0]} with "
+                                 "itself")
+        if len(values) != len(self.score_index):
+            raise ValueError("score_index and score_value differ in length")
+        if not np.all(np.isfinite(values)):
+            raise ValueError("scores must be finite")
+        if np.any((values < SCORE_MIN) | (values > SCORE_MAX)):
+            raise ValueError(f"scores must lie in [{SCORE_MIN:g}, {SCORE_MAX:g}], got "
+                             f"{values[(values < SCORE_MIN) | (values > SCORE_MAX)][0]:g}")
+
+    @property
+    def n_terms(self) -> int:
+        return len(self.preferred) + len(self.tie_a) + len(self.score_index)
+
+
+@dataclass(frozen=True)
+class Hyperparameters:
+    """σ_f, lengthscales ℓ (D,) over normalised inputs, σ_p, σ_a, tie margin τ, jitter.
+
+    Defaults follow the paper where it gives them (σ_a = 1 on the raw 1-10 scale, jitter
+    1e-4); τ = 0.5 is ours.
+    """
+
+    signal_std: float
+    lengthscales: Array
+    preference_noise_std: float = 1.0
+    score_noise_std: float = 1.0
+    tie_margin: float = 0.5
+    jitter: float = 1e-4
+
+    def __post_init__(self) -> None:
+        ls = np.asarray(self.lengthscales, dtype=np.float64).reshape(-1)
+        object.__setattr__(self, "lengthscales", ls)
+        for name in ("signal_std", "preference_noise_std", "score_noise_std", "tie_margin"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive and finite, got {value}")
+        if not (np.all(np.isfinite(ls)) and np.all(ls > 0)):
+            raise ValueError("lengthscales must be positive and finite")
+
+
+@dataclass(frozen=True)
+class _Terms:
+    """All likelihood terms: C (n_terms, n) and what each term needs."""
+
+    c: Array
+    kind: IntArray  # 0 preference, 1 tie, 2 score
+    target: Array  # the score for score terms, unused otherwise
+
+
+PREF, TIE, SCORE = 0, 1, 2
+
+
+def _terms(fb: Feedback) -> _Terms:
+    n = fb.n_points
+    rows = fb.n_terms
+    c = np.zeros((rows, n))
+    kind = np.zeros(rows, dtype=np.int64)
+    target = np.zeros(rows)
+    r = 0
+    for a, b, k in ((fb.preferred, fb.other, PREF), (fb.tie_a, fb.tie_b, TIE)):
+        idx = np.arange(r, r + len(a))
+        c[idx, a] += 1.0
+        c[idx, b] -= 1.0
+        kind[idx] = k
+        r += len(a)
+    idx = np.arange(r, r + len(fb.score_index))
+    c[idx, fb.score_index] = 1.0
+    kind[idx] = SCORE
+    target[idx] = fb.score_value
+    return _Terms(c=c, kind=kind, target=target)
+
+
+def term_log_likelihoods(u: Array, terms: _Terms, hyp: Hyperparameters
+                         ) -> tuple[Array, Array, Array]:
+    """(ℓ, dℓ/du, d²ℓ/du²), each (n_terms,), at the term values u = C f.
+
+    Preferences: ℓ = log Φ(z), z = u/s, s = √2 σ_p; ℓ' = λ(z)/s, ℓ'' = −λ(z)(z + λ(z))/s²
+    with λ = φ/Φ computed as exp(log φ − log Φ) (no overflow in the far tail).
+    Ties: ℓ = log(Φ(h) − Φ(l)), h = (τ − u)/s, l = (−τ − u)/s, evaluated on the side of zero
+    where both arguments are lower tails. Scores: ℓ = −(u − y)²/(2σ_a²) − log(σ_a √(2π)).
+    """
+    s = SQRT2 * hyp.preference_noise_std
+    ell = np.zeros_like(u)
+    d1 = np.zeros_like(u)
+    d2 = np.zeros_like(u)
+
+    pref = terms.kind == PREF
+    if pref.any():
+        z = u[pref] / s
+        log_cdf = log_ndtr(z)
+        lam = np.exp(_log_phi(z) - log_cdf)
+        ell[pref] = log_cdf
+        d1[pref] = lam / s
+        d2[pref] = -lam * (z + lam) / s**2
+
+    tie = terms.kind == TIE
+    if tie.any():
+        d = u[tie]
+        tau = hyp.tie_margin
+        # Φ(h) − Φ(l) = Φ(−l) − Φ(−h): use the form whose arguments are ≤ the other side.
+        flip = d < 0
+        hi = np.where(flip, (tau + d) / s, (tau - d) / s)  # the larger argument
+        lo = np.where(flip, (-tau + d) / s, (-tau - d) / s)
+        log_hi = log_ndtr(hi)
+        log_lo = log_ndtr(lo)
+        log_p = log_hi + np.log1p(-np.exp(log_lo - log_hi))
+        # dP/du and d²P/du² in the unflipped variables, divided by P in log space.
+        h = (tau - d) / s
+        lo_arg = (-tau - d) / s
+        r_h = np.exp(_log_phi(h) - log_p)
+        r_l = np.exp(_log_phi(lo_arg) - log_p)
+        dp_over_p = (r_l - r_h) / s
+        d2p_over_p = (lo_arg * r_l - h * r_h) / s**2
+        ell[tie] = log_p
+        d1[tie] = dp_over_p
+        d2[tie] = d2p_over_p - dp_over_p**2
+
+    score = terms.kind == SCORE
+    if score.any():
+        var = hyp.score_noise_std**2
+        resid = u[score] - terms.target[score]
+        ell[score] = -0.5 * resid**2 / var - math.log(hyp.score_noise_std) - LOG_SQRT_2PI
+        d1[score] = -resid / var
+        d2[score] = -1.0 / var
+    return ell, d1, d2
+
+
+def prior_covariance(x: Array, hyp: Hyperparameters) -> Array:
+    """K + jitter·I (n, n) at normalised inputs x (n, D)."""
+    k = kernels.se_ard(x, x, hyp.signal_std, hyp.lengthscales)
+    return k + hyp.jitter * np.eye(len(x))
+
+
+@dataclass(frozen=True)
+class LaplaceFit:
+    """The MAP f̂ (n,), α = K⁻¹ f̂, W at f̂, and what prediction and the evidence need."""
+
+    x: Array
+    hyp: Hyperparameters
+    f_map: Array
+    alpha: Array
+    w: Array
+    k: Array
+    objective: float  # S(f̂)
+    log_evidence: float  # −S(f̂) − ½ log|I + K W|
+    newton_iterations: int
+
+    def predict(self, x_new: Array) -> tuple[Array, Array]:
+        """Predictive mean (m,) and variance (m,) of the latent reward at x_new (m, D).
+
+        mean = k*ᵀ α;  var = k** − k*ᵀ (I + W K)⁻¹ W k*  (= k** − k*ᵀ (K + W⁻¹)⁻¹ k*, written
+        so that a singular W, as preferences alone give, needs no inverse).
+        """
+        k_star = kernels.se_ard(self.x, x_new, self.hyp.signal_std, self.hyp.lengthscales)
+        mean = k_star.T @ self.alpha
+        b = np.linalg.solve(np.eye(len(self.x)) + self.w @ self.k, self.w @ k_star)
+        var = self.hyp.signal_std**2 - np.sum(k_star * b, axis=0)
+        return mean, np.maximum(var, 0.0)
+
+    def posterior_covariance(self) -> Array:
+        """(K⁻¹ + W)⁻¹ = (I + K W)⁻¹ K, symmetrised (n, n)."""
+        cov = np.linalg.solve(np.eye(len(self.x)) + self.k @ self.w, self.k)
+        return 0.5 * (cov + cov.T)
+
+
+def negative_log_posterior(f: Array, alpha: Array, terms: _Terms, hyp: Hyperparameters
+                           ) -> float:
+    """S(f) = −Σ ℓ_t(c_tᵀ f) + ½ fᵀ α with α = K⁻¹ f."""
+    ell, _, _ = term_log_likelihoods(terms.c @ f, terms, hyp)
+    return float(-ell.sum() + 0.5 * f @ alpha)
+
+
+def fit_map(x: Array, feedback: Feedback, hyp: Hyperparameters, *, f0: Array | None = None,
+            tol: float = 1e-6, max_iterations: int = 100) -> LaplaceFit:
+    """MAP of the latent rewards by damped Newton, and the Laplace approximation there.
+
+    Stops when the Newton step moves f by less than tol (max norm). Raises ValueError for
+    non-finite inputs or a feedback set that does not match x.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 2 or len(x) != feedback.n_points:
+        raise ValueError(f"x must have shape ({feedback.n_points}, D), got {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("inputs must be finite")
+    n = len(x)
+    terms = _terms(feedback)
+    k = prior_covariance(x, hyp)
+    chol = np.linalg.cholesky(k)
+
+    def alpha_of(f: Array) -> Array:
+        return np.asarray(np.linalg.solve(chol.T, np.linalg.solve(chol, f)))
+
+    f = np.zeros(n) if f0 is None else np.asarray(f0, dtype=np.float64).copy()
+    alpha = alpha_of(f)
+    objective = negative_log_posterior(f, alpha, terms, hyp)
+    eye = np.eye(n)
+    iterations = 0
+    for iterations in range(1, max_iterations + 1):  # noqa: B007 - reported below
+        _, d1, d2 = term_log_likelihoods(terms.c @ f, terms, hyp)
+        w = terms.c.T @ ((-d2)[:, None] * terms.c)
+        grad_ll = terms.c.T @ d1
+        alpha_new = np.linalg.solve(eye + w @ k, w @ f + grad_ll)
+        f_new = k @ alpha_new
+        step = 1.0
+        while True:
+            f_try = f + step * (f_new - f)
+            alpha_try = alpha + step * (alpha_new - alpha)
+            objective_try = negative_log_posterior(f_try, alpha_try, terms, hyp)
+            if objective_try <= objective + 1e-12 or step < 1e-8:
+                break
+            step *= 0.5
+        moved = float(np.max(np.abs(f_try - f))) if n else 0.0
+        f, alpha, objective = f_try, alpha_try, objective_try
+        if moved < tol:
+            break
+    _, _, d2 = term_log_likelihoods(terms.c @ f, terms, hyp)
+    w = terms.c.T @ ((-d2)[:, None] * terms.c)
+    _, logdet = np.linalg.slogdet(eye + k @ w)
+    return LaplaceFit(x=x, hyp=hyp, f_map=f, alpha=alpha, w=w, k=k, objective=objective,
+                      log_evidence=-objective - 0.5 * float(logdet),
+                      newton_iterations=iterations)
+
+
+def objective_gradient(f: Array, x: Array, feedback: Feedback, hyp: Hyperparameters) -> Array:
+    """∇S(f) (n,) = −Cᵀ ℓ' + K⁻¹ f, for checking the MAP and its derivatives."""
+    terms = _terms(feedback)
+    k = prior_covariance(x, hyp)
+    _, d1, _ = term_log_likelihoods(terms.c @ f, terms, hyp)
+    return np.asarray(-terms.c.T @ d1 + np.linalg.solve(k, f))
+
+
+def objective_value(f: Array, x: Array, feedback: Feedback, hyp: Hyperparameters) -> float:
+    """S(f) computed directly (with K⁻¹ f by a linear solve)."""
+    terms = _terms(feedback)
+    k = prior_covariance(x, hyp)
+    return negative_log_posterior(f, np.linalg.solve(k, f), terms, hyp)

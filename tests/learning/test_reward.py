@@ -1,0 +1,154 @@
+"""The latent-reward GP: derivatives, the MAP, the Laplace evidence, and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.learning import reward
+from app.learning.reward import Feedback, Hyperparameters
+
+RNG = np.random.default_rng(7)
+
+
+def _hyp(d: int, **kw: float) -> Hyperparameters:
+    return Hyperparameters(signal_std=kw.pop("signal_std", 2.0),
+                           lengthscales=np.full(d, 0.4), **kw)
+
+
+def _mixed_feedback(n: int, rng: np.random.Generator) -> Feedback:
+    pairs = rng.choice(n, size=(12, 2), replace=True)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    ties = np.array([[0, 1], [2, 3]])
+    scored = rng.choice(n, size=5, replace=False)
+    return Feedback(n_points=n, preferred=pairs[:6, 0], other=pairs[:6, 1],
+                    tie_a=ties[:, 0], tie_b=ties[:, 1], score_index=scored,
+                    score_value=rng.uniform(1, 10, size=5))
+
+
+@pytest.mark.parametrize("kind", [reward.PREF, reward.TIE, reward.SCORE])
+def test_term_derivatives_match_finite_differences(kind: int) -> None:
+    hyp = _hyp(1, preference_noise_std=0.7, score_noise_std=0.8, tie_margin=0.6)
+    u = np.array([-30.0, -6.0, -1.3, -0.2, 0.0, 0.4, 2.5, 7.0, 25.0])
+    terms = reward._Terms(c=np.eye(len(u)), kind=np.full(len(u), kind),
+                          target=np.full(len(u), 4.0))
+    ell, d1, d2 = reward.term_log_likelihoods(u, terms, hyp)
+    h = 1e-5
+    ell_p, d1_p, _ = reward.term_log_likelihoods(u + h, terms, hyp)
+    ell_m, d1_m, _ = reward.term_log_likelihoods(u - h, terms, hyp)
+    assert np.all(np.isfinite(ell))
+    if kind != reward.SCORE:  # log-probabilities of an answer
+        assert np.all(ell <= 0.0)
+    np.testing.assert_allclose(d1, (ell_p - ell_m) / (2 * h), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(d2, (d1_p - d1_m) / (2 * h), rtol=1e-4, atol=1e-6)
+    assert np.all(d2 <= 1e-12)  # every term is log-concave: the MAP problem is convex
+
+
+def test_tie_likelihood_is_a_probability_band() -> None:
+    hyp = _hyp(1, preference_noise_std=1.0, tie_margin=0.5)
+    d = np.linspace(-4, 4, 81)
+    terms = reward._Terms(c=np.eye(len(d)), kind=np.full(len(d), reward.TIE),
+                          target=np.zeros(len(d)))
+    ell, _, _ = reward.term_log_likelihoods(d, terms, hyp)
+    p = np.exp(ell)
+    assert np.all((p > 0) & (p < 1))
+    assert np.argmax(p) == len(d) // 2  # most likely "equal" when the rewards are equal
+    np.testing.assert_allclose(p, p[::-1], rtol=1e-10)  # symmetric in the difference
+    from scipy.stats import norm
+
+    s = np.sqrt(2.0)
+    assert p[len(d) // 2] == pytest.approx(norm.cdf(0.5 / s) - norm.cdf(-0.5 / s))
+
+
+def test_objective_gradient_matches_finite_differences() -> None:
+    n, dim = 9, 3
+    x = RNG.uniform(size=(n, dim))
+    fb = _mixed_feedback(n, RNG)
+    hyp = _hyp(dim)
+    f = RNG.normal(size=n)
+    grad = reward.objective_gradient(f, x, fb, hyp)
+    h = 1e-6
+    numeric = np.array([
+        (reward.objective_value(f + h * e, x, fb, hyp)
+         - reward.objective_value(f - h * e, x, fb, hyp)) / (2 * h) for e in np.eye(n)])
+    np.testing.assert_allclose(grad, numeric, rtol=1e-5, atol=1e-6)
+
+
+def test_map_is_the_unique_optimum_from_any_start() -> None:
+    n, dim = 12, 2
+    x = RNG.uniform(size=(n, dim))
+    fb = _mixed_feedback(n, RNG)
+    hyp = _hyp(dim)
+    fits = [reward.fit_map(x, fb, hyp, f0=start, tol=1e-10)
+            for start in (None, RNG.normal(scale=5, size=n), np.full(n, 8.0))]
+    for fit in fits[1:]:
+        np.testing.assert_allclose(fit.f_map, fits[0].f_map, atol=1e-6)
+    assert np.max(np.abs(reward.objective_gradient(fits[0].f_map, x, fb, hyp))) < 1e-5
+
+
+def test_scores_only_gives_exact_gp_regression_and_evidence() -> None:
+    """With Gaussian scores only, the Laplace approximation is exact (Rasmussen & Williams
+    eqs. 2.25-2.26 and 2.30)."""
+    n, dim = 10, 2
+    x = RNG.uniform(size=(n, dim))
+    y = RNG.uniform(1, 10, size=n)
+    hyp = _hyp(dim, score_noise_std=0.7)
+    fb = Feedback(n_points=n, score_index=np.arange(n), score_value=y)
+    fit = reward.fit_map(x, fb, hyp, tol=1e-12)
+    k = reward.prior_covariance(x, hyp)
+    ky = k + hyp.score_noise_std**2 * np.eye(n)
+    np.testing.assert_allclose(fit.f_map, k @ np.linalg.solve(ky, y), atol=1e-8)
+    _, logdet = np.linalg.slogdet(ky)
+    exact = -0.5 * y @ np.linalg.solve(ky, y) - 0.5 * logdet - 0.5 * n * np.log(2 * np.pi)
+    assert fit.log_evidence == pytest.approx(exact, rel=1e-9)
+    x_new = RNG.uniform(size=(4, dim))
+    k_star = reward.kernels.se_ard(x, x_new, hyp.signal_std, hyp.lengthscales)
+    mean, var = fit.predict(x_new)
+    np.testing.assert_allclose(mean, k_star.T @ np.linalg.solve(ky, y), atol=1e-8)
+    np.testing.assert_allclose(
+        var, hyp.signal_std**2 - np.sum(k_star * np.linalg.solve(ky, k_star), axis=0),
+        atol=1e-8)
+
+
+def test_preferences_order_the_map_and_shrink_the_variance() -> None:
+    n = 6
+    x = np.linspace(0, 1, n)[:, None]
+    chain = Feedback(n_points=n, preferred=np.arange(1, n), other=np.arange(0, n - 1))
+    hyp = _hyp(1)
+    fit = reward.fit_map(x, chain, hyp)
+    assert np.all(np.diff(fit.f_map) > 0)  # each later point was preferred to the one before
+    _, var = fit.predict(x)
+    assert np.all(var < hyp.signal_std**2)
+    assert np.all(var >= 0)
+
+
+def test_a_tie_pulls_two_rewards_together() -> None:
+    n = 4
+    x = np.linspace(0, 1, n)[:, None]
+    hyp = _hyp(1)
+    base = dict(n_points=n, preferred=np.array([1, 2, 3]), other=np.array([0, 1, 2]))
+    without = reward.fit_map(x, Feedback(**base), hyp)
+    with_tie = reward.fit_map(x, Feedback(**base, tie_a=np.array([3]), tie_b=np.array([0])),
+                              hyp)
+    gap = lambda fit: fit.f_map[3] - fit.f_map[0]  # noqa: E731
+    assert gap(with_tie) < gap(without)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(preferred=np.array([0]), other=np.array([7])), "refers to trial 7"),
+    (dict(preferred=np.array([2]), other=np.array([2])), "compares trial 2 with itself"),
+    (dict(score_index=np.array([1]), score_value=np.array([11.0])), r"scores must lie in \[1, 10\]"),
+    (dict(score_index=np.array([1]), score_value=np.array([np.nan])), "scores must be finite"),
+    (dict(tie_a=np.array([0, 1]), tie_b=np.array([2])), "differ in length"),
+])
+def test_bad_feedback_is_refused_by_name(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        Feedback(n_points=5, **kwargs)
+
+
+def test_non_finite_inputs_and_hyperparameters_are_refused() -> None:
+    fb = Feedback(n_points=2, preferred=np.array([0]), other=np.array([1]))
+    with pytest.raises(ValueError, match="inputs must be finite"):
+        reward.fit_map(np.array([[0.0], [np.inf]]), fb, _hyp(1))
+    with pytest.raises(ValueError, match="signal_std must be positive"):
+        Hyperparameters(signal_std=-1.0, lengthscales=np.ones(1))
