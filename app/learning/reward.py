@@ -315,4 +315,110 @@ def objective_value(f: Array, x: Array, feedback: Feedback, hyp: Hyperparameters
     """S(f) computed directly (with K⁻¹ f by a linear solve)."""
     terms = _terms(feedback)
     k = prior_covariance(x, hyp)
-    return negative_log_posterior(f, np.linalg.solve(k, f), terms, hyp)
+    alpha = np.asarray(np.linalg.solve(k, f), dtype=np.float64)
+    return negative_log_posterior(f, alpha, terms, hyp)
+
+
+def _third_derivatives(u: Array, terms: _Terms, hyp: Hyperparameters) -> Array:
+    """d³ℓ/du³ (n_terms,): analytic for preferences (0 for scores); ties by a central
+    difference of the analytic ℓ'' (the band's closed form is long and this is exact to
+    ~1e-8 relative, far below what the evidence's gradient needs)."""
+    d3 = np.zeros_like(u)
+    s = SQRT2 * hyp.preference_noise_std
+    pref = terms.kind == PREF
+    if pref.any():
+        z = u[pref] / s
+        lam = np.exp(_log_phi(z) - log_ndtr(z))
+        dlam = -lam * (z + lam)
+        d3[pref] = -(dlam * (z + 2.0 * lam) + lam) / s**3
+    tie = terms.kind == TIE
+    if tie.any():
+        h = 1e-4 * max(1.0, s)
+        sub = _Terms(c=np.zeros((int(tie.sum()), 0)), kind=terms.kind[tie],
+                     target=terms.target[tie])
+        _, _, up = term_log_likelihoods(u[tie] + h, sub, hyp)
+        _, _, down = term_log_likelihoods(u[tie] - h, sub, hyp)
+        d3[tie] = (up - down) / (2.0 * h)
+    return d3
+
+
+def log_evidence_gradient(x: Array, feedback: Feedback, hyp: Hyperparameters,
+                          fit: LaplaceFit | None = None) -> Array:
+    """∂ log Z / ∂(log σ_f, log ℓ_1..D) (1 + D,) of the Laplace evidence, σ_p, σ_a held.
+
+    log Z = Σ ℓ_t(c_tᵀ f̂) − ½ f̂ᵀK⁻¹f̂ − ½ log|I + K W(f̂)|; with K_j = ∂K/∂θ_j
+    (Rasmussen & Williams eqs. 5.22-5.24, generalised to a W that is not diagonal):
+      explicit  ½ α̂ᵀ K_j α̂ − ½ tr((I + K W)⁻¹ K_j W)
+      implicit  sᵀ (I + K W)⁻¹ K_j Cᵀ ℓ',  s = ½ Cᵀ (ℓ''' ⊙ diag(C Σ Cᵀ)),  Σ = (I + K W)⁻¹ K.
+    """
+    fit = fit or fit_map(x, feedback, hyp)
+    terms = _terms(feedback)
+    u = terms.c @ fit.f_map
+    _, d1, _ = term_log_likelihoods(u, terms, hyp)
+    d3 = _third_derivatives(u, terms, hyp)
+    n = len(x)
+    _, k_grads = kernels.se_ard_gradients(fit.x, hyp.signal_std, hyp.lengthscales)
+    b = np.eye(n) + fit.k @ fit.w
+    b_inv = np.linalg.inv(b)
+    sigma = b_inv @ fit.k
+    v = np.einsum("ti,ij,tj->t", terms.c, sigma, terms.c)
+    s_vec = 0.5 * terms.c.T @ (d3 * v)
+    grad_ll = terms.c.T @ d1
+    out = np.empty(len(k_grads))
+    for j, k_j in enumerate(k_grads):
+        explicit = 0.5 * fit.alpha @ k_j @ fit.alpha - 0.5 * np.trace(b_inv @ k_j @ fit.w)
+        implicit = s_vec @ (b_inv @ (k_j @ grad_ll))
+        out[j] = explicit + implicit
+    return out
+
+
+@dataclass(frozen=True)
+class HyperparameterFit:
+    hyp: Hyperparameters
+    fit: LaplaceFit
+    restarts: int
+    log_evidence: float
+
+
+LOG_BOUNDS_SIGNAL = (math.log(0.05), math.log(20.0))
+LOG_BOUNDS_LENGTHSCALE = (math.log(0.02), math.log(50.0))
+
+
+def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, *,
+                        rng: np.random.Generator, restarts: int = 3) -> HyperparameterFit:
+    """Maximise the Laplace evidence over (log σ_f, log ℓ) by L-BFGS-B with the analytic
+    gradient, from `initial` (the warm start: pass the previous fit) and `restarts` random
+    starts drawn inside the bounds. σ_p, σ_a, τ and the jitter stay as in `initial`.
+    """
+    from scipy.optimize import minimize
+
+    dim = len(initial.lengthscales)
+    bounds = [LOG_BOUNDS_SIGNAL] + [LOG_BOUNDS_LENGTHSCALE] * dim
+
+    def unpack(theta: Array) -> Hyperparameters:
+        return Hyperparameters(
+            signal_std=float(np.exp(theta[0])), lengthscales=np.exp(theta[1:]),
+            preference_noise_std=initial.preference_noise_std,
+            score_noise_std=initial.score_noise_std, tie_margin=initial.tie_margin,
+            jitter=initial.jitter)
+
+    def negative(theta: Array) -> tuple[float, Array]:
+        hyp = unpack(theta)
+        fit = fit_map(x, feedback, hyp)
+        return -fit.log_evidence, -log_evidence_gradient(x, feedback, hyp, fit)
+
+    starts = [np.concatenate([[math.log(initial.signal_std)], np.log(initial.lengthscales)])]
+    for _ in range(restarts):
+        starts.append(np.array([rng.uniform(*b) for b in bounds]))
+    best: tuple[float, Array] | None = None
+    for theta0 in starts:
+        result = minimize(negative, np.clip(theta0, [b[0] for b in bounds],
+                                            [b[1] for b in bounds]),
+                          jac=True, method="L-BFGS-B", bounds=bounds)
+        if np.isfinite(result.fun) and (best is None or result.fun < best[0]):
+            best = (float(result.fun), np.asarray(result.x))
+    if best is None:
+        raise RuntimeError("the evidence could not be evaluated at any start")
+    hyp = unpack(best[1])
+    fit = fit_map(x, feedback, hyp)
+    return HyperparameterFit(hyp=hyp, fit=fit, restarts=restarts, log_evidence=fit.log_evidence)

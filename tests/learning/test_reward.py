@@ -137,7 +137,8 @@ def test_a_tie_pulls_two_rewards_together() -> None:
 @pytest.mark.parametrize("kwargs, message", [
     (dict(preferred=np.array([0]), other=np.array([7])), "refers to trial 7"),
     (dict(preferred=np.array([2]), other=np.array([2])), "compares trial 2 with itself"),
-    (dict(score_index=np.array([1]), score_value=np.array([11.0])), r"scores must lie in \[1, 10\]"),
+    (dict(score_index=np.array([1]), score_value=np.array([11.0])),
+     r"scores must lie in \[1, 10\]"),
     (dict(score_index=np.array([1]), score_value=np.array([np.nan])), "scores must be finite"),
     (dict(tie_a=np.array([0, 1]), tie_b=np.array([2])), "differ in length"),
 ])
@@ -152,3 +153,37 @@ def test_non_finite_inputs_and_hyperparameters_are_refused() -> None:
         reward.fit_map(np.array([[0.0], [np.inf]]), fb, _hyp(1))
     with pytest.raises(ValueError, match="signal_std must be positive"):
         Hyperparameters(signal_std=-1.0, lengthscales=np.ones(1))
+
+
+def test_evidence_gradient_matches_finite_differences() -> None:
+    n, dim = 10, 2
+    x = RNG.uniform(size=(n, dim))
+    fb = _mixed_feedback(n, RNG)
+    hyp = Hyperparameters(signal_std=1.7, lengthscales=np.array([0.3, 0.8]),
+                          preference_noise_std=0.8, score_noise_std=1.2)
+    analytic = reward.log_evidence_gradient(x, fb, hyp)
+
+    def evidence(theta: np.ndarray) -> float:
+        h = Hyperparameters(signal_std=float(np.exp(theta[0])), lengthscales=np.exp(theta[1:]),
+                            preference_noise_std=0.8, score_noise_std=1.2)
+        return reward.fit_map(x, fb, h, tol=1e-12).log_evidence
+
+    theta = np.log([1.7, 0.3, 0.8])
+    step = 1e-5
+    numeric = np.array([(evidence(theta + step * e) - evidence(theta - step * e)) / (2 * step)
+                        for e in np.eye(3)])
+    np.testing.assert_allclose(analytic, numeric, rtol=1e-4, atol=1e-6)
+
+
+def test_hyperparameter_fit_does_not_lose_evidence_and_finds_the_relevant_input() -> None:
+    """Scores that depend on input 0 only: the fitted lengthscale of input 1 grows."""
+    rng = np.random.default_rng(3)
+    n = 30
+    x = rng.uniform(size=(n, 2))
+    y = np.clip(5.5 + 4.0 * np.sin(3.0 * x[:, 0]) - 2.0, 1, 10)
+    fb = Feedback(n_points=n, score_index=np.arange(n), score_value=y)
+    start = Hyperparameters(signal_std=2.0, lengthscales=np.array([0.5, 0.5]),
+                            score_noise_std=0.5)
+    result = reward.fit_hyperparameters(x, fb, start, rng=rng, restarts=2)
+    assert result.log_evidence >= reward.fit_map(x, fb, start).log_evidence - 1e-9
+    assert result.hyp.lengthscales[1] > 3 * result.hyp.lengthscales[0]
