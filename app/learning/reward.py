@@ -38,6 +38,10 @@ IntArray = npt.NDArray[np.int64]
 SQRT2 = math.sqrt(2.0)
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 SCORE_MIN, SCORE_MAX = 1.0, 10.0
+N_SCORE_LEVELS = 10
+# Ordinal model: score k when the noisy latent reward lies in (b_{k-1}, b_k]; by default the
+# cutpoints sit halfway between the levels, so both score models start on the same scale.
+DEFAULT_CUTPOINTS: Array = np.arange(1, N_SCORE_LEVELS, dtype=np.float64) + 0.5
 
 
 def _log_phi(z: Array) -> Array:
@@ -60,8 +64,17 @@ class Feedback:
     tie_b: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     score_index: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     score_value: Array = field(default_factory=lambda: np.zeros(0))
+    score_rater: IntArray | None = None  # (q,) who gave each score; None: one rater
 
     def __post_init__(self) -> None:
+        raters = (np.zeros(len(np.asarray(self.score_index).reshape(-1)), dtype=np.int64)
+                  if self.score_rater is None else np.asarray(self.score_rater))
+        if raters.size and (not np.issubdtype(raters.dtype, np.integer) or raters.min() < 0):
+            raise ValueError("score_rater must hold non-negative integer rater numbers")
+        raters = raters.astype(np.int64).reshape(-1)
+        object.__setattr__(self, "score_rater", raters)
+        if len(raters) != len(np.asarray(self.score_index).reshape(-1)):
+            raise ValueError("score_rater and score_index differ in length")
         for name in ("preferred", "other", "tie_a", "tie_b", "score_index"):
             arr = np.asarray(getattr(self, name))
             if arr.size and not np.issubdtype(arr.dtype, np.integer):
@@ -93,6 +106,11 @@ class Feedback:
     def n_terms(self) -> int:
         return len(self.preferred) + len(self.tie_a) + len(self.score_index)
 
+    @property
+    def n_raters(self) -> int:
+        raters = np.asarray(self.score_rater)
+        return int(raters.max()) + 1 if raters.size else 0
+
 
 @dataclass(frozen=True)
 class Hyperparameters:
@@ -108,10 +126,22 @@ class Hyperparameters:
     score_noise_std: float = 1.0
     tie_margin: float = 0.5
     jitter: float = 1e-4
+    score_model: str = "gaussian"  # or "ordinal"
+    cutpoints: Array = field(default_factory=lambda: DEFAULT_CUTPOINTS.copy())
+    rater_offset_std: float | None = None  # None: no per-rater offsets
 
     def __post_init__(self) -> None:
         ls = np.asarray(self.lengthscales, dtype=np.float64).reshape(-1)
         object.__setattr__(self, "lengthscales", ls)
+        cuts = np.asarray(self.cutpoints, dtype=np.float64).reshape(-1)
+        object.__setattr__(self, "cutpoints", cuts)
+        if self.score_model not in ("gaussian", "ordinal"):
+            raise ValueError(f"score_model must be 'gaussian' or 'ordinal', got "
+                             f"{self.score_model!r}")
+        if len(cuts) != N_SCORE_LEVELS - 1 or not np.all(np.diff(cuts) > 0):
+            raise ValueError(f"cutpoints must be {N_SCORE_LEVELS - 1} increasing values")
+        if self.rater_offset_std is not None and not self.rater_offset_std > 0:
+            raise ValueError("rater_offset_std must be positive (or None for no offsets)")
         for name in ("signal_std", "preference_noise_std", "score_noise_std", "tie_margin"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -124,20 +154,31 @@ class Hyperparameters:
 class _Terms:
     """All likelihood terms: C (n_terms, n) and what each term needs."""
 
-    c: Array
-    kind: IntArray  # 0 preference, 1 tie, 2 score
-    target: Array  # the score for score terms, unused otherwise
+    c: Array  # (n_terms, n_points + n_offsets)
+    kind: IntArray  # PREF, TIE, SCORE (Gaussian) or ORDINAL
+    target: Array  # the score for Gaussian score terms
+    lo: Array  # the interval of an ordinal score term (lower, upper cutpoint)
+    hi: Array
 
 
-PREF, TIE, SCORE = 0, 1, 2
+PREF, TIE, SCORE, ORDINAL = 0, 1, 2, 3
 
 
-def _terms(fb: Feedback) -> _Terms:
+def n_offsets(fb: Feedback, hyp: Hyperparameters) -> int:
+    """How many per-rater offset variables the latent vector carries (0 without offsets)."""
+    return fb.n_raters if hyp.rater_offset_std is not None else 0
+
+
+def _terms(fb: Feedback, hyp: Hyperparameters) -> _Terms:
+    """One row per likelihood term. A rater's score sees f_k + o_r when offsets are on:
+    the offsets o (n_raters,) are extra latent variables with prior N(0, σ_o² I)."""
     n = fb.n_points
     rows = fb.n_terms
-    c = np.zeros((rows, n))
+    c = np.zeros((rows, n + n_offsets(fb, hyp)))
     kind = np.zeros(rows, dtype=np.int64)
     target = np.zeros(rows)
+    lo = np.full(rows, -np.inf)
+    hi = np.full(rows, np.inf)
     r = 0
     for a, b, k in ((fb.preferred, fb.other, PREF), (fb.tie_a, fb.tie_b, TIE)):
         idx = np.arange(r, r + len(a))
@@ -147,9 +188,18 @@ def _terms(fb: Feedback) -> _Terms:
         r += len(a)
     idx = np.arange(r, r + len(fb.score_index))
     c[idx, fb.score_index] = 1.0
-    kind[idx] = SCORE
-    target[idx] = fb.score_value
-    return _Terms(c=c, kind=kind, target=target)
+    if hyp.rater_offset_std is not None:
+        c[idx, n + np.asarray(fb.score_rater)] = 1.0
+    if hyp.score_model == "gaussian":
+        kind[idx] = SCORE
+        target[idx] = fb.score_value
+    else:
+        kind[idx] = ORDINAL
+        level = np.rint(fb.score_value).astype(np.int64)  # 1..10
+        edges = np.concatenate([[-np.inf], hyp.cutpoints, [np.inf]])
+        lo[idx] = edges[level - 1]
+        hi[idx] = edges[level]
+    return _Terms(c=c, kind=kind, target=target, lo=lo, hi=hi)
 
 
 def term_log_likelihoods(u: Array, terms: _Terms, hyp: Hyperparameters
@@ -177,25 +227,13 @@ def term_log_likelihoods(u: Array, terms: _Terms, hyp: Hyperparameters
 
     tie = terms.kind == TIE
     if tie.any():
-        d = u[tie]
-        tau = hyp.tie_margin
-        # Φ(h) − Φ(l) = Φ(−l) − Φ(−h): use the form whose arguments are ≤ the other side.
-        flip = d < 0
-        hi = np.where(flip, (tau + d) / s, (tau - d) / s)  # the larger argument
-        lo = np.where(flip, (-tau + d) / s, (-tau - d) / s)
-        log_hi = log_ndtr(hi)
-        log_lo = log_ndtr(lo)
-        log_p = log_hi + np.log1p(-np.exp(log_lo - log_hi))
-        # dP/du and d²P/du² in the unflipped variables, divided by P in log space.
-        h = (tau - d) / s
-        lo_arg = (-tau - d) / s
-        r_h = np.exp(_log_phi(h) - log_p)
-        r_l = np.exp(_log_phi(lo_arg) - log_p)
-        dp_over_p = (r_l - r_h) / s
-        d2p_over_p = (lo_arg * r_l - h * r_h) / s**2
-        ell[tie] = log_p
-        d1[tie] = dp_over_p
-        d2[tie] = d2p_over_p - dp_over_p**2
+        ell[tie], d1[tie], d2[tie] = interval_log_prob(
+            u[tie], -hyp.tie_margin, hyp.tie_margin, s)
+
+    ordinal = terms.kind == ORDINAL
+    if ordinal.any():
+        ell[ordinal], d1[ordinal], d2[ordinal] = interval_log_prob(
+            u[ordinal], terms.lo[ordinal], terms.hi[ordinal], hyp.score_noise_std)
 
     score = terms.kind == SCORE
     if score.any():
@@ -207,10 +245,51 @@ def term_log_likelihoods(u: Array, terms: _Terms, hyp: Hyperparameters
     return ell, d1, d2
 
 
-def prior_covariance(x: Array, hyp: Hyperparameters) -> Array:
-    """K + jitter·I (n, n) at normalised inputs x (n, D)."""
-    k = kernels.se_ard(x, x, hyp.signal_std, hyp.lengthscales)
-    return k + hyp.jitter * np.eye(len(x))
+def _density_ratios(z: Array, log_p: Array) -> tuple[Array, Array]:
+    """(φ(z)/P, z φ(z)/P), both 0 where z is infinite (an open end of the interval)."""
+    ratio = np.zeros_like(z)
+    finite = np.isfinite(z)
+    ratio[finite] = np.exp(_log_phi(z[finite]) - log_p[finite])
+    z_ratio = np.zeros_like(z)
+    z_ratio[finite] = z[finite] * ratio[finite]
+    return ratio, z_ratio
+
+
+def interval_log_prob(u: Array, lo: Array | float, hi: Array | float, s: float
+                      ) -> tuple[Array, Array, Array]:
+    """log P(lo < u + ε < hi), ε ~ N(0, s²), and its first two derivatives in u.
+
+    P = Φ(b) − Φ(a), a = (lo − u)/s, b = (hi − u)/s (lo may be −∞, hi +∞). Evaluated on
+    the side where both arguments are lower tails (Φ(b) − Φ(a) = Φ(−a) − Φ(−b)), so that
+    neither the difference nor its logarithm loses precision far from the interval.
+    dP/du = (φ(a) − φ(b))/s,  d²P/du² = (a φ(a) − b φ(b))/s²; both divided by P in log space.
+    The log of an interval probability of a log-concave density is concave in u.
+    """
+    lo_arr = np.broadcast_to(np.asarray(lo, dtype=np.float64), u.shape)
+    hi_arr = np.broadcast_to(np.asarray(hi, dtype=np.float64), u.shape)
+    a = (lo_arr - u) / s
+    b = (hi_arr - u) / s
+    upper = a > 0
+    big = np.where(upper, -a, b)
+    small = np.where(upper, -b, a)
+    log_big = log_ndtr(big)
+    log_p = log_big + np.log1p(-np.exp(log_ndtr(small) - log_big))
+    r_a, a_r_a = _density_ratios(a, log_p)
+    r_b, b_r_b = _density_ratios(b, log_p)
+    d1 = (r_a - r_b) / s
+    d2 = (a_r_a - b_r_b) / s**2 - d1**2
+    return log_p, d1, d2
+
+
+def prior_covariance(x: Array, hyp: Hyperparameters, n_extra: int = 0) -> Array:
+    """Prior covariance of (f, o): blockdiag(K + jitter·I, σ_o² I) (n + n_extra, n + n_extra)
+    at normalised inputs x (n, D); n_extra per-rater offsets."""
+    n = len(x)
+    k = np.zeros((n + n_extra, n + n_extra))
+    k[:n, :n] = kernels.se_ard(x, x, hyp.signal_std, hyp.lengthscales) + hyp.jitter * np.eye(n)
+    if n_extra:
+        k[n:, n:] = (hyp.rater_offset_std or 0.0) ** 2 * np.eye(n_extra)
+    return k
 
 
 @dataclass(frozen=True)
@@ -233,15 +312,17 @@ class LaplaceFit:
         mean = k*ᵀ α;  var = k** − k*ᵀ (I + W K)⁻¹ W k*  (= k** − k*ᵀ (K + W⁻¹)⁻¹ k*, written
         so that a singular W, as preferences alone give, needs no inverse).
         """
-        k_star = kernels.se_ard(self.x, x_new, self.hyp.signal_std, self.hyp.lengthscales)
+        k_star = np.zeros((len(self.k), len(x_new)))  # offsets are independent of f*
+        k_star[:len(self.x)] = kernels.se_ard(self.x, x_new, self.hyp.signal_std,
+                                              self.hyp.lengthscales)
         mean = k_star.T @ self.alpha
-        b = np.linalg.solve(np.eye(len(self.x)) + self.w @ self.k, self.w @ k_star)
+        b = np.linalg.solve(np.eye(len(self.k)) + self.w @ self.k, self.w @ k_star)
         var = self.hyp.signal_std**2 - np.sum(k_star * b, axis=0)
         return mean, np.maximum(var, 0.0)
 
     def posterior_covariance(self) -> Array:
         """(K⁻¹ + W)⁻¹ = (I + K W)⁻¹ K, symmetrised (n, n)."""
-        cov = np.linalg.solve(np.eye(len(self.x)) + self.k @ self.w, self.k)
+        cov = np.linalg.solve(np.eye(len(self.k)) + self.k @ self.w, self.k)
         return 0.5 * (cov + cov.T)
 
 
@@ -264,9 +345,9 @@ def fit_map(x: Array, feedback: Feedback, hyp: Hyperparameters, *, f0: Array | N
         raise ValueError(f"x must have shape ({feedback.n_points}, D), got {x.shape}")
     if not np.all(np.isfinite(x)):
         raise ValueError("inputs must be finite")
-    n = len(x)
-    terms = _terms(feedback)
-    k = prior_covariance(x, hyp)
+    terms = _terms(feedback, hyp)
+    k = prior_covariance(x, hyp, n_offsets(feedback, hyp))
+    n = len(k)
     chol = np.linalg.cholesky(k)
 
     def alpha_of(f: Array) -> Array:
@@ -305,16 +386,16 @@ def fit_map(x: Array, feedback: Feedback, hyp: Hyperparameters, *, f0: Array | N
 
 def objective_gradient(f: Array, x: Array, feedback: Feedback, hyp: Hyperparameters) -> Array:
     """∇S(f) (n,) = −Cᵀ ℓ' + K⁻¹ f, for checking the MAP and its derivatives."""
-    terms = _terms(feedback)
-    k = prior_covariance(x, hyp)
+    terms = _terms(feedback, hyp)
+    k = prior_covariance(x, hyp, n_offsets(feedback, hyp))
     _, d1, _ = term_log_likelihoods(terms.c @ f, terms, hyp)
     return np.asarray(-terms.c.T @ d1 + np.linalg.solve(k, f))
 
 
 def objective_value(f: Array, x: Array, feedback: Feedback, hyp: Hyperparameters) -> float:
     """S(f) computed directly (with K⁻¹ f by a linear solve)."""
-    terms = _terms(feedback)
-    k = prior_covariance(x, hyp)
+    terms = _terms(feedback, hyp)
+    k = prior_covariance(x, hyp, n_offsets(feedback, hyp))
     alpha = np.asarray(np.linalg.solve(k, f), dtype=np.float64)
     return negative_log_posterior(f, alpha, terms, hyp)
 
@@ -331,11 +412,11 @@ def _third_derivatives(u: Array, terms: _Terms, hyp: Hyperparameters) -> Array:
         lam = np.exp(_log_phi(z) - log_ndtr(z))
         dlam = -lam * (z + lam)
         d3[pref] = -(dlam * (z + 2.0 * lam) + lam) / s**3
-    tie = terms.kind == TIE
+    tie = (terms.kind == TIE) | (terms.kind == ORDINAL)
     if tie.any():
         h = 1e-4 * max(1.0, s)
         sub = _Terms(c=np.zeros((int(tie.sum()), 0)), kind=terms.kind[tie],
-                     target=terms.target[tie])
+                     target=terms.target[tie], lo=terms.lo[tie], hi=terms.hi[tie])
         _, _, up = term_log_likelihoods(u[tie] + h, sub, hyp)
         _, _, down = term_log_likelihoods(u[tie] - h, sub, hyp)
         d3[tie] = (up - down) / (2.0 * h)
@@ -352,12 +433,14 @@ def log_evidence_gradient(x: Array, feedback: Feedback, hyp: Hyperparameters,
       implicit  sᵀ (I + K W)⁻¹ K_j Cᵀ ℓ',  s = ½ Cᵀ (ℓ''' ⊙ diag(C Σ Cᵀ)),  Σ = (I + K W)⁻¹ K.
     """
     fit = fit or fit_map(x, feedback, hyp)
-    terms = _terms(feedback)
+    terms = _terms(feedback, hyp)
     u = terms.c @ fit.f_map
     _, d1, _ = term_log_likelihoods(u, terms, hyp)
     d3 = _third_derivatives(u, terms, hyp)
-    n = len(x)
-    _, k_grads = kernels.se_ard_gradients(fit.x, hyp.signal_std, hyp.lengthscales)
+    n = len(fit.k)
+    _, k_small = kernels.se_ard_gradients(fit.x, hyp.signal_std, hyp.lengthscales)
+    k_grads = np.zeros((len(k_small), n, n))  # the offsets' prior does not depend on these
+    k_grads[:, :len(fit.x), :len(fit.x)] = k_small
     b = np.eye(n) + fit.k @ fit.w
     b_inv = np.linalg.inv(b)
     sigma = b_inv @ fit.k
@@ -388,7 +471,8 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
                         rng: np.random.Generator, restarts: int = 3) -> HyperparameterFit:
     """Maximise the Laplace evidence over (log σ_f, log ℓ) by L-BFGS-B with the analytic
     gradient, from `initial` (the warm start: pass the previous fit) and `restarts` random
-    starts drawn inside the bounds. σ_p, σ_a, τ and the jitter stay as in `initial`.
+    starts drawn inside the bounds. Everything else (σ_p, σ_a, τ, jitter, score model,
+    cutpoints, rater offsets) stays as in `initial`.
     """
     from scipy.optimize import minimize
 
@@ -400,7 +484,8 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
             signal_std=float(np.exp(theta[0])), lengthscales=np.exp(theta[1:]),
             preference_noise_std=initial.preference_noise_std,
             score_noise_std=initial.score_noise_std, tie_margin=initial.tie_margin,
-            jitter=initial.jitter)
+            jitter=initial.jitter, score_model=initial.score_model, cutpoints=initial.cutpoints,
+            rater_offset_std=initial.rater_offset_std)
 
     def negative(theta: Array) -> tuple[float, Array]:
         hyp = unpack(theta)

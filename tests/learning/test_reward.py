@@ -26,12 +26,20 @@ def _mixed_feedback(n: int, rng: np.random.Generator) -> Feedback:
                     score_value=rng.uniform(1, 10, size=5))
 
 
-@pytest.mark.parametrize("kind", [reward.PREF, reward.TIE, reward.SCORE])
-def test_term_derivatives_match_finite_differences(kind: int) -> None:
+def _terms_of(kind: int, n: int, lo: float = -np.inf, hi: float = np.inf
+              ) -> reward._Terms:
+    return reward._Terms(c=np.eye(n), kind=np.full(n, kind), target=np.full(n, 4.0),
+                         lo=np.full(n, lo), hi=np.full(n, hi))
+
+
+@pytest.mark.parametrize("kind, lo, hi", [
+    (reward.PREF, -np.inf, np.inf), (reward.TIE, -np.inf, np.inf),
+    (reward.SCORE, -np.inf, np.inf), (reward.ORDINAL, 4.5, 5.5),
+    (reward.ORDINAL, -np.inf, 1.5), (reward.ORDINAL, 9.5, np.inf)])
+def test_term_derivatives_match_finite_differences(kind: int, lo: float, hi: float) -> None:
     hyp = _hyp(1, preference_noise_std=0.7, score_noise_std=0.8, tie_margin=0.6)
     u = np.array([-30.0, -6.0, -1.3, -0.2, 0.0, 0.4, 2.5, 7.0, 25.0])
-    terms = reward._Terms(c=np.eye(len(u)), kind=np.full(len(u), kind),
-                          target=np.full(len(u), 4.0))
+    terms = _terms_of(kind, len(u), lo, hi)
     ell, d1, d2 = reward.term_log_likelihoods(u, terms, hyp)
     h = 1e-5
     ell_p, d1_p, _ = reward.term_log_likelihoods(u + h, terms, hyp)
@@ -47,8 +55,7 @@ def test_term_derivatives_match_finite_differences(kind: int) -> None:
 def test_tie_likelihood_is_a_probability_band() -> None:
     hyp = _hyp(1, preference_noise_std=1.0, tie_margin=0.5)
     d = np.linspace(-4, 4, 81)
-    terms = reward._Terms(c=np.eye(len(d)), kind=np.full(len(d), reward.TIE),
-                          target=np.zeros(len(d)))
+    terms = _terms_of(reward.TIE, len(d))
     ell, _, _ = reward.term_log_likelihoods(d, terms, hyp)
     p = np.exp(ell)
     assert np.all((p > 0) & (p < 1))
@@ -187,3 +194,70 @@ def test_hyperparameter_fit_does_not_lose_evidence_and_finds_the_relevant_input(
     result = reward.fit_hyperparameters(x, fb, start, rng=rng, restarts=2)
     assert result.log_evidence >= reward.fit_map(x, fb, start).log_evidence - 1e-9
     assert result.hyp.lengthscales[1] > 3 * result.hyp.lengthscales[0]
+
+
+def test_ordinal_probabilities_of_the_ten_levels_sum_to_one() -> None:
+    hyp = _hyp(1, score_model="ordinal", score_noise_std=0.9)
+    f = np.array([-40.0, -2.0, 0.3, 3.7, 5.5, 8.9, 14.0, 60.0])
+    edges = np.concatenate([[-np.inf], hyp.cutpoints, [np.inf]])
+    total = np.zeros_like(f)
+    for level in range(1, 11):
+        log_p, _, _ = reward.interval_log_prob(f, edges[level - 1], edges[level],
+                                               hyp.score_noise_std)
+        total += np.exp(log_p)
+    np.testing.assert_allclose(total, 1.0, atol=1e-12)
+
+
+def test_ordinal_scores_order_the_map_like_the_scores() -> None:
+    n = 8
+    x = np.linspace(0, 1, n)[:, None]
+    y = np.array([2, 3, 3, 5, 6, 8, 9, 10], dtype=float)
+    fb = Feedback(n_points=n, score_index=np.arange(n), score_value=y)
+    fit = reward.fit_map(x, fb, _hyp(1, signal_std=4.0, score_model="ordinal"))
+    assert np.all(np.diff(fit.f_map) >= -1e-9)
+    assert fit.f_map[-1] > 9.5 - 1.0 and fit.f_map[0] < 2.5 + 1.0
+
+
+def test_rater_offsets_absorb_a_raters_habit() -> None:
+    """Rater 1 scores every trial 2 points above rater 0: the offsets take the difference."""
+    rng = np.random.default_rng(11)
+    n = 12
+    x = rng.uniform(size=(n, 1))
+    truth = 4.0 + 3.0 * np.sin(4.0 * x[:, 0])
+    idx = np.concatenate([np.arange(n), np.arange(n)])
+    raters = np.concatenate([np.zeros(n, dtype=np.int64), np.ones(n, dtype=np.int64)])
+    values = np.clip(np.concatenate([truth, truth + 2.0]), 1, 10)
+    fb = Feedback(n_points=n, score_index=idx, score_value=values, score_rater=raters)
+    hyp = _hyp(1, signal_std=5.0, score_noise_std=0.3, rater_offset_std=2.0)
+    fit = reward.fit_map(x, fb, hyp)
+    offsets = fit.f_map[n:]
+    assert offsets[1] - offsets[0] == pytest.approx(2.0, abs=0.15)
+    mean, _ = fit.predict(x)
+    # prediction sees f, not o (up to the jitter on the diagonal of K, 1e-4 · α)
+    np.testing.assert_allclose(mean, fit.f_map[:n], atol=1e-3)
+    assert np.ptp(mean + offsets[0] - truth) < 0.5  # f tracks the truth up to one shift
+
+
+def test_evidence_gradient_with_ordinal_scores_and_rater_offsets() -> None:
+    n, dim = 9, 2
+    x = RNG.uniform(size=(n, dim))
+    base = _mixed_feedback(n, RNG)
+    fb = Feedback(n_points=n, preferred=base.preferred, other=base.other, tie_a=base.tie_a,
+                  tie_b=base.tie_b, score_index=base.score_index,
+                  score_value=np.rint(base.score_value),
+                  score_rater=np.array([0, 1, 1, 2, 0]))
+    kw = dict(preference_noise_std=0.9, score_noise_std=0.8, score_model="ordinal",
+              rater_offset_std=1.5)
+    hyp = Hyperparameters(signal_std=2.2, lengthscales=np.array([0.5, 0.3]), **kw)
+    analytic = reward.log_evidence_gradient(x, fb, hyp)
+
+    def evidence(theta: np.ndarray) -> float:
+        h = Hyperparameters(signal_std=float(np.exp(theta[0])), lengthscales=np.exp(theta[1:]),
+                            **kw)
+        return reward.fit_map(x, fb, h, tol=1e-12).log_evidence
+
+    theta = np.log([2.2, 0.5, 0.3])
+    step = 1e-5
+    numeric = np.array([(evidence(theta + step * e) - evidence(theta - step * e)) / (2 * step)
+                        for e in np.eye(3)])
+    np.testing.assert_allclose(analytic, numeric, rtol=1e-4, atol=1e-6)
