@@ -1,0 +1,61 @@
+"""Query choice: the information of a pair is the BALD quantity, checked by Monte Carlo."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from app.learning import queries, reward
+from app.learning.reward import Feedback, Hyperparameters
+
+
+@pytest.mark.parametrize("m, v", [(0.0, 4.0), (1.5, 2.0), (-0.5, 0.3), (3.0, 9.0)])
+def test_pair_information_matches_monte_carlo(m: float, v: float) -> None:
+    sp = 0.8
+    rng = np.random.default_rng(0)
+    d = rng.normal(m, np.sqrt(v), size=400_000)
+    p_given_d = norm.cdf(d / (np.sqrt(2) * sp))
+    exact = (queries.binary_entropy_bits(np.array(p_given_d.mean()))
+             - queries.binary_entropy_bits(p_given_d).mean())
+    approx = queries.pair_information_bits(np.array(m), np.array(v), sp)
+    # Houlsby et al.'s approximation is within a few hundredths of a bit.
+    assert float(approx) == pytest.approx(float(exact), abs=0.03)
+
+
+def test_information_is_bounded_and_vanishes_without_uncertainty() -> None:
+    m = np.linspace(-3, 3, 13)
+    for v in (0.0, 0.5, 5.0, 50.0):
+        gain = queries.pair_information_bits(m, np.full_like(m, v), 1.0)
+        assert np.all(gain >= 0) and np.all(gain <= 1.0)
+    assert np.max(queries.pair_information_bits(m, np.zeros_like(m), 1.0)) < 1e-9
+    # The most uncertain, least decided comparison is the most informative.
+    gains = queries.pair_information_bits(np.array([0.0, 2.0]), np.array([4.0, 4.0]), 1.0)
+    assert gains[0] > gains[1]
+
+
+def test_most_informative_pair_prefers_unexplored_trials() -> None:
+    n = 6
+    x = np.linspace(0, 1, n)[:, None]
+    # Trials 0-3 compared a lot; 4 and 5 never.
+    pref = np.array([1, 2, 3, 2, 3, 3])
+    other = np.array([0, 1, 2, 0, 1, 0])
+    fb = Feedback(n_points=n, preferred=pref, other=other)
+    fit = reward.fit_map(x, fb, Hyperparameters(signal_std=2.0, lengthscales=np.array([0.15])))
+    pair, gain = queries.most_informative_pair(fit, [(1, 0), (2, 1), (5, 4), (3, 2)])
+    assert pair == (5, 4) and gain > 0
+
+
+def test_design_helpers_and_bad_input() -> None:
+    assert queries.consecutive_pair(7) == (7, 6)
+    pairs = queries.random_earlier_pairs(5, 3, np.random.default_rng(1))
+    assert len(pairs) == 3 and len({j for _, j in pairs}) == 3
+    assert all(i == 5 and 0 <= j < 5 for i, j in pairs)
+    assert len(queries.random_earlier_pairs(2, 3, np.random.default_rng(1))) == 2
+    with pytest.raises(ValueError, match="no previous trial"):
+        queries.consecutive_pair(0)
+    fit = reward.fit_map(np.array([[0.0], [1.0]]),
+                         Feedback(n_points=2, preferred=np.array([1]), other=np.array([0])),
+                         Hyperparameters(signal_std=1.0, lengthscales=np.array([0.5])))
+    with pytest.raises(ValueError, match="two different fitted trials"):
+        queries.most_informative_pair(fit, [(0, 0)])
