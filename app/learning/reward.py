@@ -65,6 +65,9 @@ class Feedback:
     score_index: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     score_value: Array = field(default_factory=lambda: np.zeros(0))
     score_rater: IntArray | None = None  # (q,) who gave each score; None: one rater
+    # The scale absolute feedback lives on: people's 1-10 scores, or any other range (the
+    # toy task scores its raw reward, −12 .. 0).
+    score_range: tuple[float, float] = (SCORE_MIN, SCORE_MAX)
 
     def __post_init__(self) -> None:
         raters = (np.zeros(len(np.asarray(self.score_index).reshape(-1)), dtype=np.int64)
@@ -98,9 +101,11 @@ class Feedback:
             raise ValueError("score_index and score_value differ in length")
         if not np.all(np.isfinite(values)):
             raise ValueError("scores must be finite")
-        if np.any((values < SCORE_MIN) | (values > SCORE_MAX)):
-            raise ValueError(f"scores must lie in [{SCORE_MIN:g}, {SCORE_MAX:g}], got "
-                             f"{values[(values < SCORE_MIN) | (values > SCORE_MAX)][0]:g}")
+        low, high = self.score_range
+        outside = (values < low) | (values > high)
+        if np.any(outside):
+            raise ValueError(f"scores must lie in [{low:g}, {high:g}], got "
+                             f"{values[outside][0]:g}")
 
     @property
     def n_terms(self) -> int:
@@ -194,6 +199,8 @@ def _terms(fb: Feedback, hyp: Hyperparameters) -> _Terms:
         kind[idx] = SCORE
         target[idx] = fb.score_value
     else:
+        if fb.score_range != (SCORE_MIN, SCORE_MAX):
+            raise ValueError("the ordinal score model needs scores on the 1-10 scale")
         kind[idx] = ORDINAL
         level = np.rint(fb.score_value).astype(np.int64)  # 1..10
         edges = np.concatenate([[-np.inf], hyp.cutpoints, [np.inf]])
