@@ -1,0 +1,121 @@
+"""Synthetic raters: a simulated person who scores and compares handovers from their outcome.
+
+Ground-truth utility u(outcome) on the 1-10 scale, encoding the paper's findings
+(Kupcsik, Hsu, Lee 2015, section "Experiments"; FIELD-NOTES section 1):
+
+- failures are rated lowest: dropped 1.0, collision 1.5, not released 2.0, hand lost 3.0;
+- a successful handover starts from BASE_UTILITY and loses
+  - FORCE_POINTS_PER_10N for every 10 N of peak pull beyond FORCE_FREE_N (people disliked
+    having to pull; their scores fall with peak force, Spearman −0.60 on the real robot),
+  - TIME_POINTS_PER_100MS for every 100 ms the handover took beyond TIME_FREE_S (good ones
+    took 0.4-0.6 s; −0.68), doubled in dynamic handovers (a strong preference for speed),
+  - JERK_POINTS_PER_100 for every 100 m/s³ of peak bottle jerk beyond JERK_FREE (−0.42),
+  - in dynamic handovers, SLOWDOWN_POINTS times the fraction of walking speed the person lost;
+- clipped to [1, 10].
+
+The rater answers with noise: a score is the utility plus N(0, score_noise²), rounded to
+1..10, and is given mostly for very good or very bad trials (as the paper observed): with
+probability 0.2 + 0.8 ((u − 5.5) / 4.5)². A comparison looks at u_a − u_b plus
+N(0, 2 compare_noise²) and answers "equal" within ±tie_threshold.
+
+The utility is pluggable: :func:`load_utility` takes "path/to/file.py:function".
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+Outcome = Mapping[str, Any]
+Utility = Callable[[Outcome], float]
+
+FAILURE_UTILITY = {"dropped": 1.0, "collision": 1.5, "not_released": 2.0,
+                   "tracking_lost": 3.0}
+# A perfect handover's utility before the penalties; calibrated (with the weights below) on
+# simulated trials of the paper's initial policy, so that it averages about 6.8 (the paper's
+# figure) and the utility falls with force, time and jerk about as people's scores did on
+# the real robot (a test checks both).
+BASE_UTILITY = 12.8
+FORCE_FREE_N = 20.0
+FORCE_POINTS_PER_10N = 1.5
+TIME_FREE_S = 0.35
+TIME_POINTS_PER_100MS = 0.45
+JERK_FREE = 250.0
+JERK_POINTS_PER_100 = 0.9
+SLOWDOWN_POINTS = 1.5
+
+
+def handover_utility(outcome: Outcome) -> float:
+    """The default ground truth: see the module docstring for every term."""
+    kind = outcome.get("failure_kind")
+    if not outcome.get("success", False):
+        return FAILURE_UTILITY.get(str(kind), 1.0)
+    dynamic = bool(outcome.get("dynamic", False))
+    force = float(outcome["peak_human_force_n"])
+    total = float(outcome["handover_duration_s"])
+    jerk = float(outcome["peak_bottle_jerk_m_per_s3"])
+    u = BASE_UTILITY
+    u -= FORCE_POINTS_PER_10N * max(0.0, force - FORCE_FREE_N) / 10.0
+    u -= (2.0 if dynamic else 1.0) * TIME_POINTS_PER_100MS * max(0.0, total - TIME_FREE_S) / 0.1
+    u -= JERK_POINTS_PER_100 * max(0.0, jerk - JERK_FREE) / 100.0
+    kept = outcome.get("taker_speed_kept_ratio")
+    if dynamic and kept is not None:
+        u -= SLOWDOWN_POINTS * (1.0 - min(1.0, max(0.0, float(kept))))
+    return float(min(10.0, max(1.0, u)))
+
+
+def load_utility(spec: str) -> Utility:
+    """A utility from "path/to/file.py:function" (a callable from an outcome to a float)."""
+    path_text, sep, name = spec.rpartition(":")
+    if not sep or not path_text or not name:
+        raise ValueError(f"utility must be given as path/to/file.py:function, got {spec!r}")
+    path = Path(path_text)
+    if not path.is_file():
+        raise ValueError(f"utility file {path} does not exist")
+    module_spec = importlib.util.spec_from_file_location(f"user_utility_{path.stem}", path)
+    if module_spec is None or module_spec.loader is None:
+        raise ValueError(f"cannot load {path} as a Python module")
+    module = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(module)
+    function = getattr(module, name, None)
+    if not callable(function):
+        raise ValueError(f"{path} has no function {name!r}")
+    return function
+
+
+@dataclass(frozen=True)
+class SyntheticRater:
+    """A noisy person with a ground-truth utility (defaults: the paper-like handover rater)."""
+
+    utility: Utility = handover_utility
+    score_noise: float = 0.7
+    compare_noise: float = 0.4
+    tie_threshold: float = 0.3
+    always_score: bool = False
+
+    def score_probability(self, u: float) -> float:
+        """How likely this rater gives a score at all for a trial of utility u."""
+        if self.always_score:
+            return 1.0
+        return 0.2 + 0.8 * min(1.0, ((u - 5.5) / 4.5) ** 2)
+
+    def score(self, outcome: Outcome, rng: np.random.Generator) -> int | None:
+        """A 1-10 score, or None when the rater does not bother."""
+        u = self.utility(outcome)
+        if rng.uniform() >= self.score_probability(u):
+            return None
+        return int(min(10, max(1, round(u + rng.normal(0.0, self.score_noise)))))
+
+    def compare(self, outcome_a: Outcome, outcome_b: Outcome, rng: np.random.Generator) -> str:
+        """"a", "b" or "equal"."""
+        diff = (self.utility(outcome_a) - self.utility(outcome_b)
+                + rng.normal(0.0, math.sqrt(2.0) * self.compare_noise))
+        if abs(diff) <= self.tie_threshold:
+            return "equal"
+        return "a" if diff > 0 else "b"
