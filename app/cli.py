@@ -103,7 +103,26 @@ def bench_outcomes(
         json_out.write_text(json.dumps(figures, indent=2) + "\n")
 
 
+@bench_app.command("refit")
+def bench_refit(
+    trials: Annotated[int, typer.Option(help="trials in the session")] = 300,
+    restarts: Annotated[int, typer.Option(help="random restarts beside the warm start")] = 3,
+    repeats: Annotated[int, typer.Option(help="timed refits (median)")] = 3,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """Time one refit: evidence fit of the reward GP, MAP and a C-REPS update."""
+    from bench.refit import format_table, run_benchmark
+
+    figures = run_benchmark(trials, repeats=repeats, restarts=restarts)
+    typer.echo(format_table(figures))
+    if json_out is not None:
+        json_out.write_text(json.dumps(figures, indent=2) + "\n")
+
+
 def main() -> None:
+    from app.learning.blas import single_threaded_blas
+
+    single_threaded_blas()
     app()
 
 

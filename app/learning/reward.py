@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
+from scipy import sparse
 from scipy.special import log_ndtr
 
 from app.learning import kernels
@@ -159,7 +160,7 @@ class Hyperparameters:
 class _Terms:
     """All likelihood terms: C (n_terms, n) and what each term needs."""
 
-    c: Array  # (n_terms, n_points + n_offsets)
+    c: sparse.csr_matrix  # (n_terms, n_points + n_offsets); one or two entries a row
     kind: IntArray  # PREF, TIE, SCORE (Gaussian) or ORDINAL
     target: Array  # the score for Gaussian score terms
     lo: Array  # the interval of an ordinal score term (lower, upper cutpoint)
@@ -206,7 +207,7 @@ def _terms(fb: Feedback, hyp: Hyperparameters) -> _Terms:
         edges = np.concatenate([[-np.inf], hyp.cutpoints, [np.inf]])
         lo[idx] = edges[level - 1]
         hi[idx] = edges[level]
-    return _Terms(c=c, kind=kind, target=target, lo=lo, hi=hi)
+    return _Terms(c=sparse.csr_matrix(c), kind=kind, target=target, lo=lo, hi=hi)
 
 
 def term_log_likelihoods(u: Array, terms: _Terms, hyp: Hyperparameters
@@ -288,6 +289,11 @@ def interval_log_prob(u: Array, lo: Array | float, hi: Array | float, s: float
     return log_p, d1, d2
 
 
+def _curvature(terms: _Terms, d2: Array) -> Array:
+    """W = Cᵀ diag(−ℓ'') C (dense, n x n), from the sparse term matrix."""
+    return np.asarray((terms.c.T @ sparse.diags(-d2) @ terms.c).toarray())
+
+
 def prior_covariance(x: Array, hyp: Hyperparameters, n_extra: int = 0) -> Array:
     """Prior covariance of (f, o): blockdiag(K + jitter·I, σ_o² I) (n + n_extra, n + n_extra)
     at normalised inputs x (n, D); n_extra per-rater offsets."""
@@ -367,7 +373,7 @@ def fit_map(x: Array, feedback: Feedback, hyp: Hyperparameters, *, f0: Array | N
     iterations = 0
     for iterations in range(1, max_iterations + 1):  # noqa: B007 - reported below
         _, d1, d2 = term_log_likelihoods(terms.c @ f, terms, hyp)
-        w = terms.c.T @ ((-d2)[:, None] * terms.c)
+        w = _curvature(terms, d2)
         grad_ll = terms.c.T @ d1
         alpha_new = np.linalg.solve(eye + w @ k, w @ f + grad_ll)
         f_new = k @ alpha_new
@@ -384,7 +390,7 @@ def fit_map(x: Array, feedback: Feedback, hyp: Hyperparameters, *, f0: Array | N
         if moved < tol:
             break
     _, _, d2 = term_log_likelihoods(terms.c @ f, terms, hyp)
-    w = terms.c.T @ ((-d2)[:, None] * terms.c)
+    w = _curvature(terms, d2)
     _, logdet = np.linalg.slogdet(eye + k @ w)
     return LaplaceFit(x=x, hyp=hyp, f_map=f, alpha=alpha, w=w, k=k, objective=objective,
                       log_evidence=-objective - 0.5 * float(logdet),
@@ -422,7 +428,7 @@ def _third_derivatives(u: Array, terms: _Terms, hyp: Hyperparameters) -> Array:
     tie = (terms.kind == TIE) | (terms.kind == ORDINAL)
     if tie.any():
         h = 1e-4 * max(1.0, s)
-        sub = _Terms(c=np.zeros((int(tie.sum()), 0)), kind=terms.kind[tie],
+        sub = _Terms(c=sparse.csr_matrix((int(tie.sum()), 0)), kind=terms.kind[tie],
                      target=terms.target[tie], lo=terms.lo[tie], hi=terms.hi[tie])
         _, _, up = term_log_likelihoods(u[tie] + h, sub, hyp)
         _, _, down = term_log_likelihoods(u[tie] - h, sub, hyp)
@@ -448,17 +454,19 @@ def log_evidence_gradient(x: Array, feedback: Feedback, hyp: Hyperparameters,
     _, k_small = kernels.se_ard_gradients(fit.x, hyp.signal_std, hyp.lengthscales)
     k_grads = np.zeros((len(k_small), n, n))  # the offsets' prior does not depend on these
     k_grads[:, :len(fit.x), :len(fit.x)] = k_small
-    b = np.eye(n) + fit.k @ fit.w
-    b_inv = np.linalg.inv(b)
+    b_inv = np.linalg.inv(np.eye(n) + fit.k @ fit.w)  # (I + K W)⁻¹
     sigma = b_inv @ fit.k
-    v = np.einsum("ti,ij,tj->t", terms.c, sigma, terms.c)
+    v = np.asarray(terms.c.multiply(terms.c @ sigma).sum(axis=1)).ravel()  # c_tᵀ Σ c_t
     s_vec = 0.5 * terms.c.T @ (d3 * v)
     grad_ll = terms.c.T @ d1
+    # tr((I + KW)⁻¹ K_j W) = Σ K_j ⊙ (W (I + KW)⁻¹)ᵀ and sᵀ (I + KW)⁻¹ K_j g = rᵀ K_j g with
+    # r = (I + KW)⁻ᵀ s: one n³ product for all hyperparameters, then O(n²) each.
+    w_b_inv_t = (fit.w @ b_inv).T
+    r = b_inv.T @ s_vec
     out = np.empty(len(k_grads))
     for j, k_j in enumerate(k_grads):
-        explicit = 0.5 * fit.alpha @ k_j @ fit.alpha - 0.5 * np.trace(b_inv @ k_j @ fit.w)
-        implicit = s_vec @ (b_inv @ (k_j @ grad_ll))
-        out[j] = explicit + implicit
+        explicit = 0.5 * fit.alpha @ k_j @ fit.alpha - 0.5 * float(np.sum(k_j * w_b_inv_t))
+        out[j] = explicit + float(r @ (k_j @ grad_ll))
     return out
 
 
@@ -475,7 +483,8 @@ LOG_BOUNDS_LENGTHSCALE = (math.log(0.02), math.log(50.0))
 
 
 def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, *,
-                        rng: np.random.Generator, restarts: int = 3) -> HyperparameterFit:
+                        rng: np.random.Generator, restarts: int = 3,
+                        max_iterations: int = 50) -> HyperparameterFit:
     """Maximise the Laplace evidence over (log σ_f, log ℓ) by L-BFGS-B with the analytic
     gradient, from `initial` (the warm start: pass the previous fit) and `restarts` random
     starts drawn inside the bounds. Everything else (σ_p, σ_a, τ, jitter, score model,
@@ -494,9 +503,12 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
             jitter=initial.jitter, score_model=initial.score_model, cutpoints=initial.cutpoints,
             rater_offset_std=initial.rater_offset_std)
 
+    last_f: list[Array] = []  # the previous evaluation's MAP: Newton starts next to it
+
     def negative(theta: Array) -> tuple[float, Array]:
         hyp = unpack(theta)
-        fit = fit_map(x, feedback, hyp)
+        fit = fit_map(x, feedback, hyp, f0=last_f[-1] if last_f else None)
+        last_f[:] = [fit.f_map]
         return -fit.log_evidence, -log_evidence_gradient(x, feedback, hyp, fit)
 
     starts = [np.concatenate([[math.log(initial.signal_std)], np.log(initial.lengthscales)])]
@@ -506,7 +518,8 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
     for theta0 in starts:
         result = minimize(negative, np.clip(theta0, [b[0] for b in bounds],
                                             [b[1] for b in bounds]),
-                          jac=True, method="L-BFGS-B", bounds=bounds)
+                          jac=True, method="L-BFGS-B", bounds=bounds,
+                          options={"maxiter": max_iterations})
         if np.isfinite(result.fun) and (best is None or result.fun < best[0]):
             best = (float(result.fun), np.asarray(result.x))
     if best is None:

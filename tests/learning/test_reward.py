@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import sparse
 
 from app.learning import reward
 from app.learning.reward import Feedback, Hyperparameters
@@ -28,8 +29,8 @@ def _mixed_feedback(n: int, rng: np.random.Generator) -> Feedback:
 
 def _terms_of(kind: int, n: int, lo: float = -np.inf, hi: float = np.inf
               ) -> reward._Terms:
-    return reward._Terms(c=np.eye(n), kind=np.full(n, kind), target=np.full(n, 4.0),
-                         lo=np.full(n, lo), hi=np.full(n, hi))
+    return reward._Terms(c=sparse.csr_matrix(np.eye(n)), kind=np.full(n, kind),
+                         target=np.full(n, 4.0), lo=np.full(n, lo), hi=np.full(n, hi))
 
 
 @pytest.mark.parametrize("kind, lo, hi", [
