@@ -119,6 +119,25 @@ def bench_refit(
         json_out.write_text(json.dumps(figures, indent=2) + "\n")
 
 
+@bench_app.command("human-feedback")
+def bench_human_feedback(
+    data: Annotated[Path, typer.Option(help="folder of the study's subject files (*.json)")],
+    fold_every: Annotated[int, typer.Option(help="hold out every k-th rated trial")] = 1,
+    restarts: Annotated[int, typer.Option(help="evidence-fit restarts per fold")] = 0,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """Leave-one-trial-out prediction of real people's ratings and direct choices."""
+    from bench.human_feedback import format_table, run_benchmark
+
+    try:
+        result = run_benchmark(data, fold_every=fold_every, restarts=restarts)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    typer.echo(format_table(result))
+    if json_out is not None:
+        json_out.write_text(json.dumps(result, indent=2) + "\n")
+
+
 def main() -> None:
     from app.learning.blas import single_threaded_blas
 

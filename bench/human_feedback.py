@@ -1,0 +1,132 @@
+"""The reward model on real people: the 2016 follow-up study's ratings and preferences.
+
+Per subject and score model (the paper's Gaussian, our ordinal), leave one rated trial out:
+drop its rating and every direct preference that names it, fit the GP (hyperparameters on
+the evidence, in every fold, so nothing of the held-out trial leaks in), and predict its
+latent reward. Report the rank correlation of the predictions with the held-out ratings
+over all folds, and the accuracy on the held-out direct preferences.
+
+The study's tool also derived a pair from every two ratings that differ by more than 1
+(`direct: false`); those are a function of the ratings, so only ratings and direct pairs
+are used. Scores with decimals (6.5, 8.55) enter the ordinal model rounded.
+"""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.stats import spearmanr
+
+from app.learning import kernels, reward
+from app.learning.blas import single_threaded_blas
+
+SCORE_MODELS = ("gaussian", "ordinal")
+
+
+@dataclass(frozen=True)
+class Subject:
+    name: str
+    x: np.ndarray  # (n, 4) normalised parameters
+    rated: np.ndarray  # (r,) trial indices
+    scores: np.ndarray  # (r,)
+    preferred: np.ndarray  # (p,) direct pairs only
+    other: np.ndarray
+
+
+def load_subject(path: Path) -> Subject:
+    data = json.loads(path.read_text())
+    params = np.asarray(data["parameters"], dtype=np.float64)
+    x = kernels.normalise(params, data["parameter_min"], data["parameter_max"])
+    ratings = data["ratings"]
+    direct = [p for p in data["preferences"] if p["direct"]]
+    return Subject(
+        name=str(data.get("subject", path.stem)), x=np.clip(x, 0.0, 1.0),
+        rated=np.array([r["trial"] for r in ratings], dtype=np.int64),
+        scores=np.array([r["score"] for r in ratings], dtype=np.float64),
+        preferred=np.array([p["preferred"] for p in direct], dtype=np.int64),
+        other=np.array([p["other"] for p in direct], dtype=np.int64))
+
+
+def _initial(score_model: str, dim: int) -> reward.Hyperparameters:
+    return reward.Hyperparameters(signal_std=3.0, lengthscales=np.full(dim, 0.5),
+                                  preference_noise_std=1.0, score_noise_std=1.0,
+                                  score_model=score_model)
+
+
+def leave_one_out(subject: Subject, score_model: str, *, fold_every: int = 1,
+                  restarts: int = 0, seed: int = 0) -> dict[str, Any]:
+    """Rank correlation and held-out direct-pair accuracy for one subject and score model.
+
+    fold_every > 1 holds out only every k-th rated trial (a quicker estimate).
+    """
+    single_threaded_blas()
+    rng = np.random.default_rng(seed)
+    scores = subject.scores if score_model == "gaussian" else np.rint(subject.scores)
+    predictions, truths, correct, asked = [], [], 0, 0
+    for k in range(0, len(subject.rated), fold_every):
+        held = int(subject.rated[k])
+        keep = subject.rated != held
+        pair_keep = (subject.preferred != held) & (subject.other != held)
+        fb = reward.Feedback(
+            n_points=len(subject.x), preferred=subject.preferred[pair_keep],
+            other=subject.other[pair_keep], score_index=subject.rated[keep],
+            score_value=scores[keep])
+        fitted = reward.fit_hyperparameters(subject.x, fb, _initial(score_model,
+                                                                     subject.x.shape[1]),
+                                            rng=rng, restarts=restarts)
+        mean, _ = fitted.fit.predict(subject.x)
+        predictions.append(float(mean[held]))
+        truths.append(float(subject.scores[k]))
+        for i, j in zip(subject.preferred[~pair_keep], subject.other[~pair_keep],
+                        strict=True):
+            asked += 1
+            correct += int(mean[i] > mean[j])
+    rho = float(spearmanr(predictions, truths)[0]) if len(set(truths)) > 1 else float("nan")
+    return {"subject": subject.name, "score_model": score_model, "folds": len(predictions),
+            "rank_correlation": rho, "direct_pairs_held_out": asked,
+            "direct_pair_accuracy": correct / asked if asked else None}
+
+
+def _job(args: tuple[str, str, int, int]) -> dict[str, Any]:
+    path, model, fold_every, restarts = args
+    return leave_one_out(load_subject(Path(path)), model, fold_every=fold_every,
+                         restarts=restarts)
+
+
+def run_benchmark(data_dir: Path, *, fold_every: int = 1, restarts: int = 0,
+                  workers: int = 2) -> dict[str, Any]:
+    files = sorted(data_dir.glob("*.json"))
+    if not files:
+        raise ValueError(f"no subject files (*.json) in {data_dir}")
+    jobs = [(str(f), model, fold_every, restarts) for f in files for model in SCORE_MODELS]
+    with ProcessPoolExecutor(max_workers=workers, initializer=single_threaded_blas) as pool:
+        rows = list(pool.map(_job, jobs))
+    summary = {}
+    for model in SCORE_MODELS:
+        mine = [r for r in rows if r["score_model"] == model]
+        accs = [r["direct_pair_accuracy"] for r in mine if r["direct_pair_accuracy"] is not None]
+        summary[model] = {
+            "mean_rank_correlation": float(np.nanmean([r["rank_correlation"] for r in mine])),
+            "mean_direct_pair_accuracy": float(np.mean(accs)) if accs else None}
+    return {"rows": rows, "summary": summary, "fold_every": fold_every}
+
+
+def format_table(result: dict[str, Any]) -> str:
+    lines = [f"{'subject':<10}{'model':<10}{'folds':>6}{'rank corr':>11}{'pairs':>7}"
+             f"{'pair acc':>10}"]
+    for r in result["rows"]:
+        acc = r["direct_pair_accuracy"]
+        lines.append(f"{r['subject']:<10}{r['score_model']:<10}{r['folds']:>6}"
+                     f"{r['rank_correlation']:>11.2f}{r['direct_pairs_held_out']:>7}"
+                     f"{'-' if acc is None else f'{acc:.2f}':>10}")
+    for model, s in result["summary"].items():
+        acc = s["mean_direct_pair_accuracy"]
+        lines.append(f"mean {model:<10} rank correlation {s['mean_rank_correlation']:.2f}, "
+                     f"direct-pair accuracy {'-' if acc is None else f'{acc:.2f}'}"
+                     " (chance: 0 and 0.5)")
+    return "\n".join(lines)
