@@ -138,6 +138,27 @@ def bench_human_feedback(
         json_out.write_text(json.dumps(result, indent=2) + "\n")
 
 
+@bench_app.command("toy-cannon")
+def bench_toy_cannon(
+    seeds: Annotated[int, typer.Option(help="seeds per setting (the authors used 15)")] = 15,
+    settings: Annotated[str, typer.Option(help="comma-separated setting names, or 'all'")] = "all",
+    workers: Annotated[int, typer.Option(help="worker processes")] = 2,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """The authors' toy task, every setting of their table plus the oracle and ours."""
+    from app.learning.toy_study import SETTINGS
+    from bench.toy_cannon import format_table, run_benchmark
+
+    names = list(SETTINGS) if settings == "all" else [s.strip() for s in settings.split(",")]
+    try:
+        result = run_benchmark(names, seeds=seeds, workers=workers)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    typer.echo(format_table(result))
+    if json_out is not None:
+        json_out.write_text(json.dumps(result, indent=2) + "\n")
+
+
 def main() -> None:
     from app.learning.blas import single_threaded_blas
 
