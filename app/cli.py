@@ -39,6 +39,13 @@ def _parse_params(text: str) -> Any:
         raise typer.BadParameter(str(exc)) from exc
 
 
+def _report(table: str, figures: dict[str, Any], json_out: Path | None) -> None:
+    """Print a benchmark's table on stdout and write its figures as JSON when asked."""
+    typer.echo(table)
+    if json_out is not None:
+        json_out.write_text(json.dumps(figures, indent=2) + "\n")
+
+
 @app.command()
 def simulate(
     speed: Annotated[float, typer.Option(help="true approach speed of the person's hand, m/s")],
@@ -83,9 +90,7 @@ def bench_sim(
 
     with stdout_to_stderr():
         figures = run_benchmark(trials)
-    typer.echo(format_table(figures))
-    if json_out is not None:
-        json_out.write_text(json.dumps(figures, indent=2) + "\n")
+    _report(format_table(figures), figures, json_out)
 
 
 @bench_app.command("outcomes")
@@ -98,9 +103,7 @@ def bench_outcomes(
 
     with stdout_to_stderr():
         figures = run_outcomes(seeds)
-    typer.echo(format_outcomes(figures))
-    if json_out is not None:
-        json_out.write_text(json.dumps(figures, indent=2) + "\n")
+    _report(format_outcomes(figures), figures, json_out)
 
 
 @bench_app.command("refit")
@@ -114,9 +117,7 @@ def bench_refit(
     from bench.refit import format_table, run_benchmark
 
     figures = run_benchmark(trials, repeats=repeats, restarts=restarts)
-    typer.echo(format_table(figures))
-    if json_out is not None:
-        json_out.write_text(json.dumps(figures, indent=2) + "\n")
+    _report(format_table(figures), figures, json_out)
 
 
 @bench_app.command("human-feedback")
@@ -133,9 +134,7 @@ def bench_human_feedback(
         result = run_benchmark(data, fold_every=fold_every, restarts=restarts)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
-    typer.echo(format_table(result))
-    if json_out is not None:
-        json_out.write_text(json.dumps(result, indent=2) + "\n")
+    _report(format_table(result), result, json_out)
 
 
 @bench_app.command("toy-cannon")
@@ -154,9 +153,7 @@ def bench_toy_cannon(
         result = run_benchmark(names, seeds=seeds, workers=workers)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
-    typer.echo(format_table(result))
-    if json_out is not None:
-        json_out.write_text(json.dumps(result, indent=2) + "\n")
+    _report(format_table(result), result, json_out)
 
 
 def main() -> None:

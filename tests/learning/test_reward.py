@@ -163,24 +163,28 @@ def test_non_finite_inputs_and_hyperparameters_are_refused() -> None:
         Hyperparameters(signal_std=-1.0, lengthscales=np.ones(1))
 
 
-def test_evidence_gradient_matches_finite_differences() -> None:
-    n, dim = 10, 2
-    x = RNG.uniform(size=(n, dim))
-    fb = _mixed_feedback(n, RNG)
-    hyp = Hyperparameters(signal_std=1.7, lengthscales=np.array([0.3, 0.8]),
-                          preference_noise_std=0.8, score_noise_std=1.2)
-    analytic = reward.log_evidence_gradient(x, fb, hyp)
+def _assert_evidence_gradient(x: np.ndarray, fb: Feedback, signal_std: float,
+                              lengthscales: list[float], **likelihood: object) -> None:
+    """The analytic ∂ log Z / ∂(log σ_f, log ℓ) against central differences of refits."""
 
-    def evidence(theta: np.ndarray) -> float:
-        h = Hyperparameters(signal_std=float(np.exp(theta[0])), lengthscales=np.exp(theta[1:]),
-                            preference_noise_std=0.8, score_noise_std=1.2)
-        return reward.fit_map(x, fb, h, tol=1e-12).log_evidence
+    def hyp_at(theta: np.ndarray) -> Hyperparameters:
+        return Hyperparameters(signal_std=float(np.exp(theta[0])), lengthscales=np.exp(theta[1:]),
+                               **likelihood)
 
-    theta = np.log([1.7, 0.3, 0.8])
+    theta = np.log([signal_std, *lengthscales])
+    analytic = reward.log_evidence_gradient(x, fb, hyp_at(theta))
     step = 1e-5
-    numeric = np.array([(evidence(theta + step * e) - evidence(theta - step * e)) / (2 * step)
-                        for e in np.eye(3)])
+    numeric = np.array([
+        (reward.fit_map(x, fb, hyp_at(theta + step * e), tol=1e-12).log_evidence
+         - reward.fit_map(x, fb, hyp_at(theta - step * e), tol=1e-12).log_evidence) / (2 * step)
+        for e in np.eye(len(theta))])
     np.testing.assert_allclose(analytic, numeric, rtol=1e-4, atol=1e-6)
+
+
+def test_evidence_gradient_matches_finite_differences() -> None:
+    x = RNG.uniform(size=(10, 2))
+    _assert_evidence_gradient(x, _mixed_feedback(10, RNG), 1.7, [0.3, 0.8],
+                              preference_noise_std=0.8, score_noise_std=1.2)
 
 
 def test_hyperparameter_fit_does_not_lose_evidence_and_finds_the_relevant_input() -> None:
@@ -247,18 +251,5 @@ def test_evidence_gradient_with_ordinal_scores_and_rater_offsets() -> None:
                   tie_b=base.tie_b, score_index=base.score_index,
                   score_value=np.rint(base.score_value),
                   score_rater=np.array([0, 1, 1, 2, 0]))
-    kw = dict(preference_noise_std=0.9, score_noise_std=0.8, score_model="ordinal",
-              rater_offset_std=1.5)
-    hyp = Hyperparameters(signal_std=2.2, lengthscales=np.array([0.5, 0.3]), **kw)
-    analytic = reward.log_evidence_gradient(x, fb, hyp)
-
-    def evidence(theta: np.ndarray) -> float:
-        h = Hyperparameters(signal_std=float(np.exp(theta[0])), lengthscales=np.exp(theta[1:]),
-                            **kw)
-        return reward.fit_map(x, fb, h, tol=1e-12).log_evidence
-
-    theta = np.log([2.2, 0.5, 0.3])
-    step = 1e-5
-    numeric = np.array([(evidence(theta + step * e) - evidence(theta - step * e)) / (2 * step)
-                        for e in np.eye(3)])
-    np.testing.assert_allclose(analytic, numeric, rtol=1e-4, atol=1e-6)
+    _assert_evidence_gradient(x, fb, 2.2, [0.5, 0.3], preference_noise_std=0.9,
+                              score_noise_std=0.8, score_model="ordinal", rater_offset_std=1.5)
