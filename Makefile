@@ -32,6 +32,7 @@ test: lint typecheck pytest
 bench: $(STAMP)
 	$(BIN)/handover bench sim --trials 12
 	$(BIN)/handover bench outcomes --seeds 8
+	$(BIN)/handover bench refit
 
 clean:
 	rm -rf $(VENV) demo .pytest_cache .mypy_cache .ruff_cache
