@@ -8,7 +8,13 @@ over all folds, and the accuracy on the held-out direct preferences.
 
 The study's tool also derived a pair from every two ratings that differ by more than 1
 (`direct: false`); those are a function of the ratings, so only ratings and direct pairs
-are used. Scores with decimals (6.5, 8.55) enter the ordinal model rounded.
+are used. Scores with decimals (6.5, 8.55) enter the ordinal model rounded, halves up.
+
+The scores' unknown mean is a latent offset (one rater, σ_o = 5): with a zero-mean prior on
+raw 1-10 scores a flat fit predicts the mean of the other ratings, which under
+leave-one-out is exactly anti-monotone in the held-out score (rank correlation −1).
+Beside the GP the table shows a baseline: the mean rating of the 5 nearest rated trials in
+parameter space.
 """
 
 from __future__ import annotations
@@ -52,10 +58,22 @@ def load_subject(path: Path) -> Subject:
         other=np.array([p["other"] for p in direct], dtype=np.int64))
 
 
+SCORE_MEAN_STD = 5.0
+NEIGHBOURS = 5
+
+
 def _initial(score_model: str, dim: int) -> reward.Hyperparameters:
     return reward.Hyperparameters(signal_std=3.0, lengthscales=np.full(dim, 0.5),
                                   preference_noise_std=1.0, score_noise_std=1.0,
-                                  score_model=score_model)
+                                  score_model=score_model, rater_offset_std=SCORE_MEAN_STD)
+
+
+def nearest_neighbour_prediction(subject: Subject, held: int, keep: np.ndarray) -> float:
+    """Mean rating of the NEIGHBOURS rated trials nearest to trial `held` (kept ones only)."""
+    others = subject.rated[keep]
+    distances = np.linalg.norm(subject.x[others] - subject.x[held], axis=1)
+    nearest = np.argsort(distances)[:NEIGHBOURS]
+    return float(subject.scores[keep][nearest].mean())
 
 
 def leave_one_out(subject: Subject, score_model: str, *, fold_every: int = 1,
@@ -66,8 +84,9 @@ def leave_one_out(subject: Subject, score_model: str, *, fold_every: int = 1,
     """
     single_threaded_blas()
     rng = np.random.default_rng(seed)
-    scores = subject.scores if score_model == "gaussian" else np.rint(subject.scores)
-    predictions, truths, correct, asked = [], [], 0, 0
+    scores = (subject.scores if score_model == "gaussian"
+              else reward.score_levels(subject.scores).astype(np.float64))
+    predictions, baseline, truths, correct, asked = [], [], [], 0, 0
     for k in range(0, len(subject.rated), fold_every):
         held = int(subject.rated[k])
         keep = subject.rated != held
@@ -81,14 +100,18 @@ def leave_one_out(subject: Subject, score_model: str, *, fold_every: int = 1,
                                             rng=rng, restarts=restarts)
         mean, _ = fitted.fit.predict(subject.x)
         predictions.append(float(mean[held]))
+        baseline.append(nearest_neighbour_prediction(subject, held, keep))
         truths.append(float(subject.scores[k]))
         for i, j in zip(subject.preferred[~pair_keep], subject.other[~pair_keep],
                         strict=True):
             asked += 1
             correct += int(mean[i] > mean[j])
-    rho = float(spearmanr(predictions, truths)[0]) if len(set(truths)) > 1 else float("nan")
+    def rank(pred: list[float]) -> float:
+        return float(spearmanr(pred, truths)[0]) if len(set(truths)) > 1 else float("nan")
+
     return {"subject": subject.name, "score_model": score_model, "folds": len(predictions),
-            "rank_correlation": rho, "direct_pairs_held_out": asked,
+            "rank_correlation": rank(predictions),
+            "neighbour_rank_correlation": rank(baseline), "direct_pairs_held_out": asked,
             "direct_pair_accuracy": correct / asked if asked else None}
 
 
@@ -112,21 +135,23 @@ def run_benchmark(data_dir: Path, *, fold_every: int = 1, restarts: int = 0,
         accs = [r["direct_pair_accuracy"] for r in mine if r["direct_pair_accuracy"] is not None]
         summary[model] = {
             "mean_rank_correlation": float(np.nanmean([r["rank_correlation"] for r in mine])),
+            "mean_neighbour_rank_correlation": float(
+                np.nanmean([r["neighbour_rank_correlation"] for r in mine])),
             "mean_direct_pair_accuracy": float(np.mean(accs)) if accs else None}
     return {"rows": rows, "summary": summary, "fold_every": fold_every}
 
 
 def format_table(result: dict[str, Any]) -> str:
-    lines = [f"{'subject':<10}{'model':<10}{'folds':>6}{'rank corr':>11}{'pairs':>7}"
-             f"{'pair acc':>10}"]
+    lines = [f"{'subject':<10}{'model':<10}{'folds':>6}{'rank corr':>11}{'5-NN':>7}"
+             f"{'pairs':>7}{'pair acc':>10}"]
     for r in result["rows"]:
         acc = r["direct_pair_accuracy"]
         lines.append(f"{r['subject']:<10}{r['score_model']:<10}{r['folds']:>6}"
-                     f"{r['rank_correlation']:>11.2f}{r['direct_pairs_held_out']:>7}"
-                     f"{'-' if acc is None else f'{acc:.2f}':>10}")
+                     f"{r['rank_correlation']:>11.2f}{r['neighbour_rank_correlation']:>7.2f}"
+                     f"{r['direct_pairs_held_out']:>7}{'-' if acc is None else f'{acc:.2f}':>10}")
     for model, s in result["summary"].items():
         acc = s["mean_direct_pair_accuracy"]
-        lines.append(f"mean {model:<10} rank correlation {s['mean_rank_correlation']:.2f}, "
-                     f"direct-pair accuracy {'-' if acc is None else f'{acc:.2f}'}"
-                     " (chance: 0 and 0.5)")
+        lines.append(f"mean {model:<10} rank correlation {s['mean_rank_correlation']:.2f} "
+                     f"(5-NN {s['mean_neighbour_rank_correlation']:.2f}), direct-pair accuracy "
+                     f"{'-' if acc is None else f'{acc:.2f}'} (chance 0.5)")
     return "\n".join(lines)

@@ -2,7 +2,7 @@
 C-REPS update on 500 artificial samples scored by the posterior mean.
 
 The data are synthetic but shaped like a session's: n trials with ω (7,) and a context,
-n preferences between consecutive trials and n/3 scores, from a smooth hidden reward.
+n − 1 preferences between consecutive trials and n/3 scores, from a smooth hidden reward.
 """
 
 from __future__ import annotations
@@ -17,13 +17,14 @@ from app.learning import creps, kernels, reward
 
 N_PARAMS = 7
 CONTEXT_BOX = (0.1, 1.6)
+LOW = np.r_[np.zeros(N_PARAMS), CONTEXT_BOX[0]]  # ω here already lives in [0, 1]
+HIGH = np.r_[np.ones(N_PARAMS), CONTEXT_BOX[1]]
 
 
 def _session(n: int, rng: np.random.Generator) -> tuple[np.ndarray, reward.Feedback]:
     omega = rng.uniform(size=(n, N_PARAMS))
     context = rng.uniform(*CONTEXT_BOX, size=(n, 1))
-    x = kernels.normalise(np.hstack([omega, context]), np.zeros(N_PARAMS + 1),
-                          np.r_[np.ones(N_PARAMS), CONTEXT_BOX[1]])
+    x = kernels.normalise(np.hstack([omega, context]), LOW, HIGH)
     hidden = 6.0 + 2.0 * np.sin(3 * x[:, 0]) - 1.5 * (x[:, 4] - 0.5) ** 2 + x[:, -1]
     noisy = hidden + rng.normal(0, 0.5, n)
     first, second = np.arange(1, n), np.arange(0, n - 1)
@@ -45,8 +46,7 @@ def time_refit(n: int, rng: np.random.Generator, restarts: int) -> dict[str, flo
     policy = creps.LinearGaussianPolicy.initial(np.full(N_PARAMS, 0.5), np.full(N_PARAMS, 0.2))
     contexts = rng.uniform(*CONTEXT_BOX, size=500)
     samples = policy.sample(contexts, rng, low=np.zeros(N_PARAMS), high=np.ones(N_PARAMS))
-    x_art = kernels.normalise(np.hstack([samples, contexts[:, None]]), np.zeros(N_PARAMS + 1),
-                              np.r_[np.ones(N_PARAMS), CONTEXT_BOX[1]])
+    x_art = kernels.normalise(np.hstack([samples, contexts[:, None]]), LOW, HIGH)
     scores, _ = fitted.fit.predict(x_art)
     creps.update(policy, contexts, samples, scores, epsilon=0.5,
                  min_std=np.full(N_PARAMS, 0.01))

@@ -8,7 +8,12 @@ prior f ~ N(0, K), K the SE-ARD kernel plus jitter, and the likelihood terms
 - "equal" (ours, not in the paper; the answer is kept, not dropped):
   P = Φ((τ − d) / (√2 σ_p)) − Φ((−τ − d) / (√2 σ_p)),  d = f_i − f_j: the probability that
   the noisy difference falls within ±τ. Log-concave in d, so the MAP stays convex.
-- score y_k (raw 1-10, the paper's Gaussian model):  y_k ~ N(f_k, σ_a²).
+- score y_k (raw 1-10, the paper's Gaussian model):  y_k ~ N(f_k, σ_a²);
+  or (ours) ordinal: P(y_k = l) = Φ((b_l − f_k)/σ_a) − Φ((b_{l−1} − f_k)/σ_a) with ordered
+  cutpoints b (Chu & Ghahramani's ordinal regression), halves rounded up;
+- optionally a per-rater offset o_r ~ N(0, σ_o²) added to f_k in that rater's scores (extra
+  latent variables; with one rater it is the scores' unknown mean, which a zero-mean prior
+  on raw 1-10 scores otherwise lacks).
 
 "Can't tell" answers carry no information and are not terms at all.
 
@@ -170,6 +175,11 @@ class _Terms:
 PREF, TIE, SCORE, ORDINAL = 0, 1, 2, 3
 
 
+def score_levels(values: Array) -> IntArray:
+    """Scores as ordinal levels 1..10, halves rounded up (6.5 -> 7, 9.5 -> 10)."""
+    return np.floor(np.asarray(values, dtype=np.float64) + 0.5).astype(np.int64)
+
+
 def n_offsets(fb: Feedback, hyp: Hyperparameters) -> int:
     """How many per-rater offset variables the latent vector carries (0 without offsets)."""
     return fb.n_raters if hyp.rater_offset_std is not None else 0
@@ -203,7 +213,7 @@ def _terms(fb: Feedback, hyp: Hyperparameters) -> _Terms:
         if fb.score_range != (SCORE_MIN, SCORE_MAX):
             raise ValueError("the ordinal score model needs scores on the 1-10 scale")
         kind[idx] = ORDINAL
-        level = np.rint(fb.score_value).astype(np.int64)  # 1..10
+        level = score_levels(fb.score_value)
         edges = np.concatenate([[-np.inf], hyp.cutpoints, [np.inf]])
         lo[idx] = edges[level - 1]
         hi[idx] = edges[level]
@@ -414,9 +424,9 @@ def objective_value(f: Array, x: Array, feedback: Feedback, hyp: Hyperparameters
 
 
 def _third_derivatives(u: Array, terms: _Terms, hyp: Hyperparameters) -> Array:
-    """d³ℓ/du³ (n_terms,): analytic for preferences (0 for scores); ties by a central
-    difference of the analytic ℓ'' (the band's closed form is long and this is exact to
-    ~1e-8 relative, far below what the evidence's gradient needs)."""
+    """d³ℓ/du³ (n_terms,): analytic for preferences (0 for Gaussian scores); ties and ordinal
+    scores by a central difference of the analytic ℓ'' (the interval's closed form is long
+    and this is exact to ~1e-6 relative, far below what the evidence's gradient needs)."""
     d3 = np.zeros_like(u)
     s = SQRT2 * hyp.preference_noise_std
     pref = terms.kind == PREF

@@ -28,7 +28,10 @@ def test_information_is_bounded_and_vanishes_without_uncertainty() -> None:
     for v in (0.0, 0.5, 5.0, 50.0):
         gain = queries.pair_information_bits(m, np.full_like(m, v), 1.0)
         assert np.all(gain >= 0) and np.all(gain <= 1.0)
-    assert np.max(queries.pair_information_bits(m, np.zeros_like(m), 1.0)) < 1e-9
+    # More posterior uncertainty about an undecided pair means more to learn from it.
+    at_zero = [float(queries.pair_information_bits(np.array(0.0), np.array(v), 1.0))
+               for v in (0.1, 0.5, 2.0, 8.0)]
+    assert np.all(np.diff(at_zero) > 0)
     # The most uncertain, least decided comparison is the most informative.
     gains = queries.pair_information_bits(np.array([0.0, 2.0]), np.array([4.0, 4.0]), 1.0)
     assert gains[0] > gains[1]

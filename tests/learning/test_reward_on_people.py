@@ -19,7 +19,12 @@ def test_held_out_ratings_and_direct_choices_are_predicted(name: str, model: str
         pytest.skip("the shared data folder is not beside the project")
     result = leave_one_out(load_subject(path), model, fold_every=2)
     assert result["folds"] >= 30
-    assert result["rank_correlation"] > 0.4  # chance is 0
+    # A constant predictor scores −1 under leave-one-out, so "0 is chance" does not hold:
+    # the ordinal model must beat the mean rating of the 5 nearest rated trials; the paper's
+    # Gaussian model (measured: 0.49 vs 0.53 on ziquan) must at least predict clearly.
+    if model == "ordinal":
+        assert result["rank_correlation"] > result["neighbour_rank_correlation"]
+    assert result["rank_correlation"] > 0.4
     assert result["direct_pairs_held_out"] >= 10
     # chance is 0.5; with 12-25 held-out pairs one wrong answer moves this by 0.04-0.08
     assert result["direct_pair_accuracy"] >= 0.6
