@@ -109,7 +109,7 @@ def bench_outcomes(
 @bench_app.command("refit")
 def bench_refit(
     trials: Annotated[int, typer.Option(help="trials in the session")] = 300,
-    restarts: Annotated[int, typer.Option(help="random restarts beside the warm start")] = 3,
+    restarts: Annotated[int, typer.Option(help="random restarts beside the warm start")] = 0,
     repeats: Annotated[int, typer.Option(help="timed refits (median)")] = 3,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
 ) -> None:

@@ -488,6 +488,10 @@ class HyperparameterFit:
     log_evidence: float
 
 
+# L-BFGS-B stops when the evidence improves by less than this fraction (|log Z| is a few
+# hundred at study size, so about 1e-4 nats): scipy's default (2.2e-9) spent the last third
+# of the evaluations on changes of 1e-6.
+EVIDENCE_FTOL = 1e-6
 LOG_BOUNDS_SIGNAL = (math.log(0.05), math.log(20.0))
 LOG_BOUNDS_LENGTHSCALE = (math.log(0.02), math.log(50.0))
 
@@ -529,7 +533,7 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
         result = minimize(negative, np.clip(theta0, [b[0] for b in bounds],
                                             [b[1] for b in bounds]),
                           jac=True, method="L-BFGS-B", bounds=bounds,
-                          options={"maxiter": max_iterations})
+                          options={"maxiter": max_iterations, "ftol": EVIDENCE_FTOL})
         if np.isfinite(result.fun) and (best is None or result.fun < best[0]):
             best = (float(result.fun), np.asarray(result.x))
     if best is None:
