@@ -163,7 +163,11 @@ def critical_damping(task_inertia: Vec, stiffness: Vec) -> Vec:
     D = 2 Λ^{1/2} (Λ^{-1/2} P Λ^{-1/2})^{1/2} Λ^{1/2}: in the coordinates y = Λ^{1/2} x the
     system decouples into modes ÿ + 2ω ẏ + ω² y = 0.
     """
-    lam_half, lam_inv_half = _sym_sqrt(task_inertia)
+    return _critical_damping_from_roots(*_sym_sqrt(task_inertia), stiffness)
+
+
+def _critical_damping_from_roots(lam_half: Vec, lam_inv_half: Vec, stiffness: Vec) -> Vec:
+    """critical_damping given Λ^{1/2} and Λ^{-1/2} already."""
     omega, _ = _sym_sqrt(lam_inv_half @ stiffness @ lam_inv_half)
     return 2.0 * lam_half @ omega @ lam_half
 
@@ -219,11 +223,10 @@ def task_model(jacobian: Vec, mass_matrix: Vec, stiffness: Vec) -> TaskModel:
     task_inertia = (v / w) @ v.T
     lam_half = (v / np.sqrt(w)) @ v.T
     lam_inv_half = (v * np.sqrt(w)) @ v.T
-    omega, _ = _sym_sqrt(lam_inv_half @ stiffness @ lam_inv_half)
     j_bar = m_inv_jt @ task_inertia
     return TaskModel(
         jacobian=jacobian, task_inertia=task_inertia,
-        damping=2.0 * lam_half @ omega @ lam_half,
+        damping=_critical_damping_from_roots(lam_half, lam_inv_half, stiffness),
         nullspace=np.eye(mass_matrix.shape[0]) - jacobian.T @ j_bar.T,
         null_damping=2.0 * np.sqrt(NULLSPACE_STIFFNESS_NM_PER_RAD * np.diag(mass_matrix)))
 
