@@ -5,8 +5,8 @@ constraint (never teleported), so every force between the person and the robot c
 of the physics. Phases: APPROACH at the context speed s from at least 1.5 m, REACH (a
 static taker stops walking and reaches out; a dynamic one keeps walking), GRASP (a grip
 constraint between hand and bottle whose force is capped at the person's grip strength),
-PULL (back towards the body when static, along the path when dynamic, harder the longer
-the robot holds on), then WALK ON with the bottle, or GIVE UP (let go) when the robot does
+PULL (back towards the body when static, speeding up smoothly over PULL_RAMP_S; along the
+path when dynamic; harder the longer the robot holds on), then WALK ON with the bottle, or GIVE UP (let go) when the robot does
 not release in time. The grip closes over grip_close_s (its force cap ramps up from 10 % of
 the grip strength), and a bottle dragged more than GRIP_SLIP_OFF_M out of the person's grip
 slips out of it: a robot that lets go before the person holds firmly drops the bottle.
@@ -60,6 +60,11 @@ HAND_STANDOFF_M = 0.045 + 0.045
 APPROACH_FORCE_N = 40.0
 CARRY_FORCE_N = 80.0
 MAX_TARGET_LEAD_M = 0.12
+# A static taker's pull back speeds up over this time (minimum-jerk profile), calibrated so
+# the initial policy's static contact time, handover time and bottle jerk land on the real
+# robot's medians (0.29 s, 0.56 s, 225; handover-outcomes-2015): a pull started at full
+# speed made the bottle jerk 430-600 m/s³, twice the real figures.
+PULL_RAMP_S = 0.1
 CONTEXT_WINDOW_M = 1.0  # the robot estimates s while the hand is farther than this
 
 
@@ -121,6 +126,12 @@ def sample_person(speed_m_per_s: float, rng: np.random.Generator) -> Person:
         pull_speed_m_per_s=speed_m_per_s if dynamic else u(0.45, 0.70),
         give_up_after_s=u(0.8, 1.4) if dynamic else u(1.5, 2.5),
     )
+
+
+def smooth_step(x: float) -> float:
+    """Minimum-jerk step 10x³ − 15x⁴ + 6x⁵ on [0, 1] (0 below, 1 above)."""
+    x = min(1.0, max(0.0, x))
+    return x * x * x * (10.0 - 15.0 * x + 6.0 * x * x)
 
 
 def _unit(v: Vec) -> Vec:
@@ -214,6 +225,8 @@ class Taker:
             speed = p.pull_speed_m_per_s
             if p.dynamic:  # the hand slows to grasp, then walks on at full speed
                 speed *= GRASP_SLOWDOWN + (1.0 - GRASP_SLOWDOWN) * closed
+            else:  # the pull back starts smoothly (a minimum-jerk velocity profile)
+                speed *= smooth_step(held / PULL_RAMP_S)
             self.target = self._advance(hand, self.walk_dir * speed, dt_s)
             if self.grip is None:  # the bottle slipped out of the person's hand
                 self.walk_dir = _unit(-self.approach_dir) if not p.dynamic else self.walk_dir

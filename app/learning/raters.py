@@ -38,16 +38,18 @@ Utility = Callable[[Outcome], float]
 FAILURE_UTILITY = {"dropped": 1.0, "collision": 1.5, "not_released": 2.0,
                    "tracking_lost": 3.0}
 # A perfect handover's utility before the penalties; calibrated (with the weights below) on
-# simulated trials of the paper's initial policy, so that it averages about 6.8 (the paper's
-# figure) and the utility falls with force, time and jerk about as people's scores did on
-# the real robot (a test checks both).
-BASE_UTILITY = 12.8
+# 160 simulated trials of the paper's initial policy (seeds 5000-5039 and 7000-7119, contexts
+# U[0.2, 1.2] m/s), so that it averages 6.8 (the paper's figure) and its rank correlations
+# with peak force, handover time and jerk over the successful ones (−0.55, −0.56, −0.32)
+# come near people's on the real robot (−0.60, −0.68, −0.42). A test checks both on 80
+# other trials; it also ranks the real robot's 20 scored handovers as people did.
+BASE_UTILITY = 11.15
 FORCE_FREE_N = 20.0
 FORCE_POINTS_PER_10N = 1.5
-TIME_FREE_S = 0.35
-TIME_POINTS_PER_100MS = 0.45
-JERK_FREE = 250.0
-JERK_POINTS_PER_100 = 0.9
+TIME_FREE_S = 0.5
+TIME_POINTS_PER_100MS = 1.2
+JERK_FREE = 300.0
+JERK_POINTS_PER_100 = 0.4
 SLOWDOWN_POINTS = 1.5
 
 

@@ -15,15 +15,16 @@ from app.learning.raters import handover_utility
 from sim.params import INITIAL_MEAN, INITIAL_STD, clip_to_box
 from sim.trial import run_trial
 
-N_TRIALS = 40
+N_TRIALS = 80
 
 
 def _initial_policy_trial(i: int) -> dict[str, Any]:
-    rng = np.random.default_rng(5000 + i)  # other seeds than the calibration used
+    # Other seeds than the calibration used (5000-5039 and 7000-7119).
+    rng = np.random.default_rng(6000 + i)
     context = float(rng.uniform(0.2, 1.2))
     omega = clip_to_box(rng.normal(INITIAL_MEAN, INITIAL_STD))
     omega[6] = max(omega[6], omega[5])
-    return run_trial(context, omega, 5000 + i).metrics.as_dict()
+    return run_trial(context, omega, 6000 + i).metrics.as_dict()
 
 
 @pytest.fixture(scope="module")
@@ -33,8 +34,11 @@ def outcomes() -> list[dict[str, Any]]:
 
 
 def test_initial_policy_averages_about_six_point_eight(outcomes: list[dict[str, Any]]) -> None:
-    mean = float(np.mean([handover_utility(o) for o in outcomes]))
-    assert mean == pytest.approx(6.8, abs=0.4)
+    utilities = [handover_utility(o) for o in outcomes]
+    # The utility's spread over initial-policy trials is about 2 points, so the mean of 80
+    # has a standard error of about 0.25: allow two of them.
+    assert float(np.std(utilities)) < 2.5
+    assert float(np.mean(utilities)) == pytest.approx(6.8, abs=0.5)
 
 
 @pytest.mark.parametrize("key, people", [("peak_human_force_n", -0.60),
@@ -45,5 +49,5 @@ def test_utility_falls_with_what_people_disliked(outcomes: list[dict[str, Any]],
     done = [o for o in outcomes if o["success"]]
     rho = spearmanr([handover_utility(o) for o in done], [o[key] for o in done])[0]
     assert rho < 0
-    # 40 trials: a rank correlation's standard error is about 0.15, so allow two of them.
+    # 80 trials: a rank correlation's standard error is about 0.1; allow three of them.
     assert abs(rho - people) < 0.3

@@ -57,7 +57,7 @@ def test_scores_come_mostly_for_very_good_or_very_bad_trials() -> None:
     assert rater.score_probability(10.0) == pytest.approx(1.0)
     assert rater.score_probability(5.5) == pytest.approx(0.2)
     rng = np.random.default_rng(1)
-    middling = _success(force=55.0, total=0.7)
+    middling = _success(force=45.0, total=0.65)
     u = handover_utility(middling)
     assert 4.5 < u < 6.5
     given = sum(rater.score(middling, rng) is not None for _ in range(2000)) / 2000
