@@ -3,7 +3,7 @@
 Runs the initial policy mean for a set of seeds at a static and a dynamic context and
 prints min / median / max of each outcome beside the ranges measured on the real robot
 (trials 151-196 of the authors' log: peak force 24-74 N, contact 0.16-0.46 s, done in
-0.4-1.0 s).
+0.4-1.0 s, and a jerk of 116-412 in a unit the log does not give).
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ REAL_ROBOT = {
     "peak_human_force_n": "24-74",
     "contact_to_release_s": "0.16-0.46",
     "handover_duration_s": "0.4-1.0",
-    "peak_bottle_jerk_m_per_s3": "?",  # their log's jerk column (116-412) has no unit
+    # Their log's jerk column has no unit; its range beside ours in m/s³, marked unitless.
+    "peak_bottle_jerk_m_per_s3": "116-412 (?)",
 }
 CONTEXTS = {"static": 0.2, "dynamic": 1.6}
 

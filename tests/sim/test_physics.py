@@ -72,6 +72,9 @@ def test_firmer_finger_releases_later_and_at_higher_force(seed: int) -> None:
     assert firm.contact_to_release_s > soft.contact_to_release_s  # type: ignore[operator]
     # The pull it takes before the grip gives way (the force falls once the bottle is free).
     assert firm.peak_human_force_n > soft.peak_human_force_n + 5.0
+    # The harder pull is let go at once when the firm grip finally gives: the bottle snaps
+    # into the person's hand (FIELD-NOTES: people prefer a quick, smooth release).
+    assert firm.peak_bottle_jerk_m_per_s3 > soft.peak_bottle_jerk_m_per_s3
 
 
 def test_a_hand_that_cannot_hold_drops_the_bottle_and_says_so() -> None:
