@@ -179,13 +179,19 @@ def experiment(
     initial_trials: Annotated[int, typer.Option(help="initial trials (the paper: 40)")] = 40,
     batch_size: Annotated[int, typer.Option(help="trials per update (the paper: 10)")] = 10,
     eval_seeds: Annotated[int, typer.Option(help="evaluation seeds per context")] = 3,
+    score_model: Annotated[str, typer.Option(
+        help="score likelihood: gaussian (the paper's) or ordinal")] = "gaussian",
+    query: Annotated[str, typer.Option(
+        help="which pair to ask: consecutive (the paper's), random or information")
+    ] = "consecutive",
 ) -> None:
     """The headless study: the paper's protocol on the simulator with a synthetic rater."""
     from app.learning.loop import EvaluationConfig, ProtocolConfig
     from bench.experiment import format_table, run_benchmark, write_plot
 
     try:
-        config = ProtocolConfig(n_initial=initial_trials, batch_size=batch_size).validate()
+        config = ProtocolConfig(n_initial=initial_trials, batch_size=batch_size,
+                                score_model=score_model, query_strategy=query).validate()
         if eval_seeds < 1:
             raise ValueError(f"eval_seeds must be at least 1, got {eval_seeds}")
         evaluation = EvaluationConfig(seeds=tuple(910_001 + i for i in range(eval_seeds)))

@@ -46,7 +46,8 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "app.cli", "experiment", "--trials", "8", "--seeds", "1",
          "--initial-trials", "4", "--batch-size", "4", "--eval-seeds", "1", "--workers", "2",
-         "--utility", f"{utility}:success_only", "--json", str(out), "--plot", str(png)],
+         "--utility", f"{utility}:success_only", "--json", str(out), "--plot", str(png),
+         "--score-model", "ordinal", "--query", "random"],
         capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("trials")  # the table, no banner, on stdout
@@ -58,6 +59,8 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
         assert key in result
     assert result["trials"] == [4, 8]
     assert result["utility"].endswith("mine.py:success_only")
+    assert result["config"]["score_model"] == "ordinal"
+    assert result["config"]["query_strategy"] == "random"
     # the plugged-in utility is the ground truth: 10 for a success, 1 for a failure
     for u, ok in zip(result["true_utility_mean"], result["eval_success_rate_mean"],
                      strict=True):
