@@ -77,6 +77,26 @@ def test_firmer_finger_releases_later_and_at_higher_force(seed: int) -> None:
     assert firm.peak_bottle_jerk_m_per_s3 > soft.peak_bottle_jerk_m_per_s3
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_a_fast_takers_first_touch_opens_a_soft_finger_but_not_a_firm_one(seed: int) -> None:
+    """The hand's impact at 1.5 m/s reads as human force on the wrist sensor before the
+    person's grip closes: the finger law opens a soft finger (slope 5) far below p_min, a
+    firm one (slope 0.5) only a little (README, known gaps: why this drops nothing)."""
+    lowest = {}
+    for slope in (0.5, 5.0):
+        result = cached_trial(1.5, tuple(omega_with(finger_slope_counts_per_n=slope)), seed,
+                              NO_TRACKING_LOSS)
+        contact = result.events.first_contact_s
+        assert contact is not None
+        t = result.trajectory.arrays["step_time_s"]
+        before = (t > contact - 0.1) & (t <= contact)
+        lowest[slope] = float(result.trajectory.arrays["finger_command_counts"][before].min())
+        assert float(result.trajectory.arrays["human_force_n"][before].max()) > G_BOTTLE_N
+    p_min = TrialConfig().p_min_counts
+    assert lowest[5.0] < p_min - 30.0
+    assert lowest[0.5] > p_min - 15.0
+
+
 def test_a_hand_that_cannot_hold_drops_the_bottle_and_says_so() -> None:
     """With p_min far below the holding position the fingers never grip: the bottle falls."""
     result = run_trial(0.4, INITIAL_MEAN, 0, config=TrialConfig(p_min_counts=0.0,
