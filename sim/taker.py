@@ -6,14 +6,14 @@ of the physics. Phases: APPROACH at the context speed s from at least 1.5 m, REA
 static taker stops walking and reaches out; a dynamic one keeps walking), GRASP (a grip
 constraint between hand and bottle whose force is capped at the person's grip strength),
 PULL (back towards the body when static, speeding up smoothly over PULL_RAMP_S; along the
-path when dynamic; harder the longer the robot holds on), then WALK ON with the bottle, or GIVE UP (let go) when the robot does
-not release in time. The grip closes over grip_close_s (its force cap ramps up from 10 % of
-the grip strength), and a bottle dragged more than GRIP_SLIP_OFF_M out of the person's grip
-slips out of it: a robot that lets go before the person holds firmly drops the bottle.
-A dynamic taker comes in diagonally from the front and, once the grip
-closes, walks on past the robot: the path bends from the approach direction
-−(cos θ, sin θ) to the leaving direction (cos θ, −sin θ), keeping its sideways part, as a
-person does who takes a bottle in passing and walks on round the robot.
+path when dynamic; harder the longer the robot holds on), then WALK ON with the bottle, or
+GIVE UP (let go) when the robot does not release in time. The grip closes over
+grip_close_s (its force cap ramps up from 10 % of the grip strength), and a bottle dragged
+more than GRIP_SLIP_OFF_M out of the person's grip slips out of it: a robot that lets go
+before the person holds firmly drops the bottle. A dynamic taker comes in diagonally from
+the front and, once the grip closes, walks on past the robot: the path bends from the
+approach direction −(cos θ, sin θ) to the leaving direction (cos θ, −sin θ), keeping its
+sideways part, as a person does who takes a bottle in passing and walks on round the robot.
 
 Per-seed variation of the person, all uniform in the ranges below:
 
