@@ -88,11 +88,15 @@ def bench_server(
     study_s: Annotated[float, typer.Option(help="seconds of the 32-rater study load")] = 60.0,
     workers: Annotated[int, typer.Option(help="trial processes of the server")] = 2,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+    capacity_only: Annotated[bool, typer.Option(help="only the capacity test")] = False,
+    repeats: Annotated[int, typer.Option(min=1, help="capacity runs, each on a fresh "
+                                                     "server (median and range)")] = 1,
 ) -> None:
     """The rating server under load: capacity, a 32-rater study, batch turnaround."""
     from bench.server_load import format_table, run_benchmark
 
-    figures = run_benchmark(capacity_s=capacity_s, study_s=study_s, workers=workers)
+    figures = run_benchmark(capacity_s=capacity_s, study_s=study_s, workers=workers,
+                            capacity_only=capacity_only, repeats=repeats)
     typer.echo(format_table(figures))
     if json_out is not None:
         json_out.write_text(json.dumps(figures, indent=2, sort_keys=True) + "\n")

@@ -3,6 +3,7 @@ viser's client, and the lifespan that migrates the database and runs the orchest
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import secrets
@@ -22,10 +23,11 @@ from app.api import dashboard, exports, feedback, sessions, trials
 from app.db import models
 from app.db.engine import make_engine, make_sessionmaker, upgrade_to_head
 from app.services import tokens
+from app.services.feedback import FeedbackError
 from app.services.orchestrator import Orchestrator
 from app.services.session_config import SessionConfig
 from app.services.sessions import create_session
-from app.services.writing import writing
+from app.services.writing import GroupWriter, writing
 from app.settings import Settings, get_settings
 
 log = logging.getLogger("handover.server")
@@ -167,12 +169,16 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
         app.state.pair_secret = secrets.token_bytes(32)  # signs pair replay URLs
         app.state.settings = settings
         app.state.orchestrator = orchestrator
+        answer_writer = GroupWriter(make_db, expected=(FeedbackError,))
+        app.state.answer_writer = answer_writer  # raters' answers, committed in groups
+        answer_writer.start()
         if run_orchestrator:
             await orchestrator.start()
         try:
             yield
         finally:
             await orchestrator.stop()
+            await asyncio.to_thread(answer_writer.stop)
             engine.dispose()
             if read_engine is not engine:
                 read_engine.dispose()

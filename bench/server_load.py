@@ -5,7 +5,10 @@ process), so the figures include the client's own cost.
 
 1. capacity: 8 closed-loop raters post scores as fast as they can (each score after the
    first on a trial is an edit: the old row is withdrawn, a new one inserted) for
-   `capacity_s` seconds: submissions/s and p50/p99 latency.
+   `capacity_s` seconds: submissions/s, p50/p99 latency, and the CPU time per answer of
+   the server process and of the load generator. `repeats` runs, each on a fresh server,
+   give the median run and the range; the study load and turnaround then run on one more
+   fresh server.
 2. study load: 32 raters, each fetching "next" and answering every 2 s, for `study_s`
    seconds, on a session of 40 simulated trials with overlap on and every rater wanted on
    every trial, so every rater has an item every time: p50/p95/p99 of "next" and of the answers.
@@ -16,6 +19,7 @@ process), so the figures include the client's own cost.
 from __future__ import annotations
 
 import asyncio
+import os
 import statistics
 import tempfile
 import time
@@ -62,7 +66,20 @@ async def _done_trials(client: httpx.AsyncClient, url: str, sid: int, n: int,
     raise RuntimeError(f"fewer than {n} trials finished in {timeout_s} s")
 
 
-async def capacity(url: str, seconds: float, clients: int = 8) -> dict[str, Any]:
+def _cpu_s(pid: int | None) -> float | None:
+    """CPU seconds (user + system) the process has used, from /proc (None elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+async def capacity(url: str, seconds: float, clients: int = 8, server_pid: int | None = None
+                   ) -> dict[str, Any]:
+    """Closed-loop score edits; with `server_pid`, also the server's and this load
+    generator's CPU time per answer (figures that depend less on what else the machine
+    runs than the rate does)."""
     async with httpx.AsyncClient(timeout=30) as client:
         sid, raters = await _session(client, url, {"n_initial_trials": 4, "max_trials": 4},
                                      clients)
@@ -84,11 +101,17 @@ async def capacity(url: str, seconds: float, clients: int = 8) -> dict[str, Any]
                 n += 1
 
         start = time.monotonic()
+        server_cpu, client_cpu = _cpu_s(server_pid), time.process_time()
         await asyncio.gather(*(loop(k) for k in range(clients)))
         elapsed = time.monotonic() - start
+        server_cpu_end, client_cpu_end = _cpu_s(server_pid), time.process_time()
+    n = max(len(latencies), 1)
+    cpu: dict[str, float] = {"client_cpu_ms_per_answer": 1e3 * (client_cpu_end - client_cpu) / n}
+    if server_cpu is not None and server_cpu_end is not None:
+        cpu["server_cpu_ms_per_answer"] = 1e3 * (server_cpu_end - server_cpu) / n
     return {"clients": clients, "seconds": elapsed, "submissions": len(latencies),
             "submissions_per_s": len(latencies) / elapsed, "errors": errors,
-            **_percentiles(latencies)}
+            **_percentiles(latencies), **cpu}
 
 
 async def study_load(url: str, seconds: float, raters_n: int = 32, period_s: float = 2.0
@@ -178,29 +201,59 @@ async def _first_done_of_batch(client: httpx.AsyncClient, url: str, sid: int, ba
         await asyncio.sleep(0.05)
 
 
-def run_benchmark(capacity_s: float = 10.0, study_s: float = 60.0, workers: int = 2
-                  ) -> dict[str, Any]:
+def run_benchmark(capacity_s: float = 10.0, study_s: float = 60.0, workers: int = 2, *,
+                  capacity_only: bool = False, repeats: int = 1) -> dict[str, Any]:
+    """Capacity `repeats` times (a fresh server each: the figures of the median run, and
+    every run's rate), then unless `capacity_only` the study load and batch turnaround."""
     with tempfile.TemporaryDirectory(prefix="handover-bench-") as root:
-        server = LiveServer(Path(root), workers=workers)
+        runs = []
+        for k in range(repeats):
+            server = LiveServer(Path(root) / f"capacity-{k}", workers=workers)
+            server.root.mkdir()
+            server.start()
+            try:
+                pid = server.process.pid if server.process is not None else None
+                runs.append(asyncio.run(capacity(server.url, capacity_s, server_pid=pid)))
+            finally:
+                server.stop()
+        runs.sort(key=lambda run: run["submissions_per_s"])
+        figures: dict[str, Any] = {"capacity": {
+            **runs[(len(runs) - 1) // 2],
+            "runs_submissions_per_s": [run["submissions_per_s"] for run in runs]}}
+        if capacity_only:
+            return figures
+        server = LiveServer(Path(root) / "study", workers=workers)
+        server.root.mkdir()
         server.start()
         try:
-            return {"capacity": asyncio.run(capacity(server.url, capacity_s)),
-                    "study_load": asyncio.run(study_load(server.url, study_s)),
-                    "turnaround": asyncio.run(turnaround(server.url))}
+            figures["study_load"] = asyncio.run(study_load(server.url, study_s))
+            figures["turnaround"] = asyncio.run(turnaround(server.url))
         finally:
             server.stop()
+        return figures
 
 
 def format_table(figures: dict[str, Any]) -> str:
-    cap, study, turn = figures["capacity"], figures["study_load"], figures["turnaround"]
+    cap = figures["capacity"]
+    rates = cap.get("runs_submissions_per_s", [cap["submissions_per_s"]])
+    runs = (f"; the middle of {len(rates)} runs, whose median is "
+            f"{statistics.median(rates):.0f}/s, range {min(rates):.0f}-{max(rates):.0f}"
+            if len(rates) > 1 else "")
     lines = [
         "rating server, uvicorn + SQLite on loopback, load generator on the same machine",
         f"capacity  ({cap['clients']} closed-loop raters, {cap['seconds']:.0f} s): "
         f"{cap['submissions_per_s']:.0f} submissions/s (target >= 500), "
-        f"p50 {cap['p50_ms']:.1f} ms, p99 {cap['p99_ms']:.1f} ms, errors {cap['errors']}",
-        f"study load ({study['raters']} raters, one answer every {study['period_s']:.0f} s, "
-        f"{study['seconds']:.0f} s):",
+        f"p50 {cap['p50_ms']:.1f} ms, p99 {cap['p99_ms']:.1f} ms, errors {cap['errors']}"
+        + runs,
     ]
+    if "server_cpu_ms_per_answer" in cap:
+        lines.append(f"  CPU per answer: server {cap['server_cpu_ms_per_answer']:.2f} ms, "
+                     f"load generator {cap['client_cpu_ms_per_answer']:.2f} ms")
+    if "study_load" not in figures:
+        return "\n".join(lines)
+    study, turn = figures["study_load"], figures["turnaround"]
+    lines.append(f"study load ({study['raters']} raters, one answer every "
+                 f"{study['period_s']:.0f} s, {study['seconds']:.0f} s):")
     for name in ("next", "answer"):
         p = study[name]
         if p["n"]:

@@ -1,7 +1,9 @@
 """FastAPI dependencies: the database session and who is calling (admin or rater).
 
-The dependencies that do no I/O are `async def`: FastAPI runs every sync dependency in its
-thread pool, one hop each, which cost more than the work on the answer path.
+The dependencies are `async def`: FastAPI runs every sync dependency in its thread pool,
+one hop each, which cost more than the work on the answer path. Authentication needs the
+database only for a token it has not seen yet (raters are cached), and then asks it in the
+thread pool; a known rater costs no hop and no query.
 
 `Authorization: Bearer <token>`: the admin token (the setting, or the one generated at first
 start) or a rater's token. No token: 401. Admin-only routes answer 403 to raters; a rater
@@ -10,18 +12,20 @@ reaches only its own session (403 otherwise).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
+from fastapi.concurrency import run_in_threadpool
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import models
 from app.services import tokens
 from app.services.orchestrator import Orchestrator
-from app.services.writing import writing
+from app.services.writing import GroupWriter, writing
 from app.settings import Settings
 
 
@@ -48,6 +52,12 @@ async def get_writer(request: Request) -> Writer:
     return Writer(request.app.state.make_db)
 
 
+async def get_answer_writer(request: Request) -> GroupWriter:
+    """The group writer that commits raters' answers (app.services.writing)."""
+    answers: GroupWriter = request.app.state.answer_writer
+    return answers
+
+
 async def get_settings_dep(request: Request) -> Settings:
     settings: Settings = request.app.state.settings
     return settings
@@ -60,6 +70,7 @@ async def get_orchestrator(request: Request) -> Orchestrator:
 
 DbDep = Annotated[Session, Depends(get_db)]
 WriterDep = Annotated[Writer, Depends(get_writer)]
+AnswersDep = Annotated[GroupWriter, Depends(get_answer_writer)]
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
 OrchestratorDep = Annotated[Orchestrator, Depends(get_orchestrator)]
 
@@ -83,21 +94,40 @@ def _bearer(request: Request) -> str | None:
     return token.strip()
 
 
-def optional_caller(request: Request, db: DbDep, settings: SettingsDep) -> Caller | None:
-    """The caller if a valid token came with the request, None without any token."""
+async def optional_caller(request: Request) -> Caller | None:
+    """The caller if a valid token came with the request, None without any token.
+
+    Async: a known rater (the common caller) is found in the cache without a thread hop;
+    only an unknown token is looked up in the database, in the thread pool. The
+    `require_*` dependencies call it directly (one dependency per route, not a chain)."""
+    settings: Settings = request.app.state.settings
     token = _bearer(request)
     if token is None:
         if request.headers.get("authorization"):
             raise HTTPException(401, "the Authorization header must be 'Bearer <token>'")
         return None
-    if settings.admin_token and tokens.same_token(token, tokens.hash_token(
-            settings.admin_token)):
+    if settings.admin_token and tokens.same_token(token, _admin_digest(settings.admin_token)):
         return Caller(None)
-    rater = _rater_for_token(request, db, token)  # raters are the common caller: ask first
+    digest = tokens.hash_token(token)
+    cache: dict[str, models.Rater] = request.app.state.rater_cache
+    rater = cache.get(digest)
     if rater is not None:
         return Caller(rater)
-    if tokens.is_admin_token(db, token):
-        return Caller(None)
+    return await run_in_threadpool(_caller_from_db, request, token)
+
+
+@functools.lru_cache(maxsize=4)
+def _admin_digest(admin_token: str) -> str:
+    return tokens.hash_token(admin_token)
+
+
+def _caller_from_db(request: Request, token: str) -> Caller:
+    with request.app.state.make_read_db() as db:
+        rater = _rater_for_token(request, db, token)  # raters are the common caller: first
+        if rater is not None:
+            return Caller(rater)
+        if tokens.is_admin_token(db, token):
+            return Caller(None)
     raise HTTPException(401, "unknown token")
 
 
@@ -120,20 +150,23 @@ def _rater_for_token(request: Request, db: Session, token: str) -> models.Rater 
     return rater
 
 
-async def require_caller(caller: Annotated[Caller | None, Depends(optional_caller)]) -> Caller:
+async def require_caller(request: Request) -> Caller:
+    caller = await optional_caller(request)
     if caller is None:
         raise HTTPException(401, "this route needs 'Authorization: Bearer <token>'",
                             headers={"WWW-Authenticate": "Bearer"})
     return caller
 
 
-async def require_admin(caller: Annotated[Caller, Depends(require_caller)]) -> Caller:
+async def require_admin(request: Request) -> Caller:
+    caller = await require_caller(request)
     if not caller.is_admin:
         raise HTTPException(403, "only the admin may do this")
     return caller
 
 
-async def require_rater(caller: Annotated[Caller, Depends(require_caller)]) -> models.Rater:
+async def require_rater(request: Request) -> models.Rater:
+    caller = await require_caller(request)
     if caller.rater is None:
         raise HTTPException(403, "this route answers as a rater: use a rater's token "
                                  "(POST /api/sessions/{id}/raters makes one)")

@@ -1,14 +1,23 @@
-"""Feedback routes: scores, preferences, skips, undo. A 2xx means the row is committed."""
+"""Feedback routes: scores, preferences, skips, undo. A 2xx means the row is committed.
+
+The routes are async: the answer's database work runs in the group writer's thread
+(`app.services.writing.GroupWriter`), which commits the answers waiting at that moment in
+one transaction, each in its own savepoint, and only then hands each route its result.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from fastapi import APIRouter, HTTPException, Request, Response
+from sqlalchemy.orm import Session
 
 from app.api import schemas, views
-from app.api.deps import DbDep, OrchestratorDep, RaterDep, WriterDep, get_session_or_404
+from app.api.deps import AnswersDep, OrchestratorDep, RaterDep
 from app.db import models
 from app.services import feedback
 from app.services.feedback import FeedbackError, Stored
+from app.services.writing import GroupWriter
 
 router = APIRouter(prefix="/api", tags=["feedback"])
 
@@ -21,81 +30,74 @@ def _out(stored: Stored, response: Response) -> schemas.FeedbackOut:
                                submitted_at=stored.submitted_at)
 
 
-def _raise(exc: FeedbackError) -> HTTPException:
-    return HTTPException(exc.status, exc.message)
+async def _record(answers: GroupWriter, rater: models.Rater, orchestrator: OrchestratorDep,
+                  write: Callable[[Session], Stored], *, check_batch: bool = True) -> Stored:
+    """Run the answer's write in the group writer; the error as an HTTP error. Once it is
+    committed (its holds released with it), the batch may be complete: check it."""
+    try:
+        stored = await answers.run(write)
+    except FeedbackError as exc:
+        raise HTTPException(exc.status, exc.message) from exc
+    if check_batch:
+        orchestrator.check_session(rater.session_id)
+    return stored
 
 
-def _own_session(db: DbDep, rater: models.Rater, session_id: int) -> None:
+def _own_session(db: Session, rater: models.Rater, session_id: int) -> None:
     """404 for an unknown session, 403 for another session than the rater's."""
-    get_session_or_404(db, session_id)
+    if db.get(models.LearningSession, session_id) is None:
+        raise FeedbackError(404, f"session {session_id} does not exist")
     if rater.session_id != session_id:
-        raise HTTPException(403, "this rater belongs to another session")
-
-
-def _after_answer(rater: models.Rater, orchestrator: OrchestratorDep) -> None:
-    """The answer is committed (its holds released with it): maybe the batch is complete."""
-    orchestrator.check_session(rater.session_id)
+        raise FeedbackError(403, "this rater belongs to another session")
 
 
 @router.post("/trials/{trial_id}/scores", status_code=201, response_model=schemas.FeedbackOut,
              responses={200: {"description": "a retry: the stored answer"}})
-def post_score(trial_id: int, body: schemas.ScoreIn, writer: WriterDep, rater: RaterDep,
-               orchestrator: OrchestratorDep, response: Response) -> schemas.FeedbackOut:
+async def post_score(trial_id: int, body: schemas.ScoreIn, answers: AnswersDep,
+                     rater: RaterDep, orchestrator: OrchestratorDep, response: Response
+                     ) -> schemas.FeedbackOut:
     """Score a finished trial 1-10 (a new score replaces the rater's earlier one)."""
-    try:
-        with writer() as db:
-            stored = feedback.record_score(db, rater=rater, trial_id=trial_id,
-                                           score=body.score, client_id=body.client_id)
-    except FeedbackError as exc:
-        raise _raise(exc) from exc
-    _after_answer(rater, orchestrator)
+    stored = await _record(answers, rater, orchestrator, lambda db: feedback.record_score(
+        db, rater=rater, trial_id=trial_id, score=body.score, client_id=body.client_id,
+        commit=False))
     return _out(stored, response)
 
 
 @router.post("/sessions/{session_id}/preferences", status_code=201,
              response_model=schemas.FeedbackOut)
-def post_preference(session_id: int, body: schemas.PreferenceIn, db: DbDep, rater: RaterDep,
-                    writer: WriterDep, orchestrator: OrchestratorDep, response: Response
-                    ) -> schemas.FeedbackOut:
+async def post_preference(session_id: int, body: schemas.PreferenceIn, answers: AnswersDep,
+                          rater: RaterDep, orchestrator: OrchestratorDep, response: Response
+                          ) -> schemas.FeedbackOut:
     """A (trial_a) or B (trial_b), equal, or can't tell."""
-    _own_session(db, rater, session_id)
-    try:
-        with writer() as wdb:
-            stored = feedback.record_preference(wdb, rater=rater, trial_a=body.trial_a,
-                                                trial_b=body.trial_b, choice=body.choice,
-                                                client_id=body.client_id)
-    except FeedbackError as exc:
-        raise _raise(exc) from exc
-    _after_answer(rater, orchestrator)
-    return _out(stored, response)
+    def write(db: Session) -> Stored:
+        _own_session(db, rater, session_id)
+        return feedback.record_preference(db, rater=rater, trial_a=body.trial_a,
+                                          trial_b=body.trial_b, choice=body.choice,
+                                          client_id=body.client_id, commit=False)
+
+    return _out(await _record(answers, rater, orchestrator, write), response)
 
 
 @router.post("/trials/{trial_id}/skips", status_code=201, response_model=schemas.FeedbackOut)
-def post_skip(trial_id: int, body: schemas.SkipIn, writer: WriterDep, rater: RaterDep,
-              orchestrator: OrchestratorDep, response: Response) -> schemas.FeedbackOut:
+async def post_skip(trial_id: int, body: schemas.SkipIn, answers: AnswersDep, rater: RaterDep,
+                    orchestrator: OrchestratorDep, response: Response) -> schemas.FeedbackOut:
     """Skip a trial (or, with other_trial_id, the comparison of the two)."""
-    try:
-        with writer() as db:
-            stored = feedback.record_skip(db, rater=rater, trial_id=trial_id,
-                                          other_trial_id=body.other_trial_id,
-                                          client_id=body.client_id)
-    except FeedbackError as exc:
-        raise _raise(exc) from exc
-    _after_answer(rater, orchestrator)
+    stored = await _record(answers, rater, orchestrator, lambda db: feedback.record_skip(
+        db, rater=rater, trial_id=trial_id, other_trial_id=body.other_trial_id,
+        client_id=body.client_id, commit=False))
     return _out(stored, response)
 
 
 @router.post("/sessions/{session_id}/undo", response_model=schemas.FeedbackOut)
-def post_undo(session_id: int, body: schemas.UndoIn, request: Request, db: DbDep,
-              rater: RaterDep, writer: WriterDep, orchestrator: OrchestratorDep,
-              response: Response) -> schemas.FeedbackOut:
+async def post_undo(session_id: int, body: schemas.UndoIn, request: Request,
+                    answers: AnswersDep, rater: RaterDep, orchestrator: OrchestratorDep,
+                    response: Response) -> schemas.FeedbackOut:
     """Withdraw the rater's last live answer (it is kept, marked withdrawn). Returns it."""
-    _own_session(db, rater, session_id)
-    try:
-        with writer() as wdb:
-            stored = feedback.undo_last(wdb, rater=rater, client_id=body.client_id)
-    except FeedbackError as exc:
-        raise _raise(exc) from exc
+    def write(db: Session) -> Stored:
+        _own_session(db, rater, session_id)
+        return feedback.undo_last(db, rater=rater, client_id=body.client_id, commit=False)
+
+    stored = await _record(answers, rater, orchestrator, write, check_batch=False)
     out = _out(stored, response)
     response.status_code = 200
     pair = ((stored.trial_id, stored.other_trial_id) if stored.kind == "preference" else

@@ -2,9 +2,10 @@
 
 SQLite is the embedded default and is tuned here for a web server with a worker pool beside
 it: WAL journal (readers never block the writer), a busy timeout (a writer waits for the
-lock instead of failing), foreign keys enforced, ``synchronous=NORMAL`` (durable across a
-process crash, which is what WAL needs; a power cut may lose the last commits). Any other
-URL, e.g. PostgreSQL, is used unchanged.
+lock instead of failing), foreign keys enforced, ``synchronous=FULL`` (every commit is
+fsynced before it returns, so an acknowledged rating survives a power cut too, not only a
+crash of the server process; the server's answers are committed in groups, one fsync per
+group: app/services/writing.py). Any other URL, e.g. PostgreSQL, is used unchanged.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ def make_engine(url: str, *, sqlite_foreign_keys: bool = True, echo: bool = Fals
             cursor.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
             if not in_memory:
                 cursor.execute("PRAGMA journal_mode = WAL")
-            cursor.execute("PRAGMA synchronous = NORMAL")
+            cursor.execute("PRAGMA synchronous = FULL")
             cursor.execute(f"PRAGMA foreign_keys = {'ON' if sqlite_foreign_keys else 'OFF'}")
         finally:
             cursor.close()

@@ -6,21 +6,36 @@ the same client id returns the stored answer and stores nothing new; the same cl
 a different answer is a conflict. A new score for a trial the rater already scored (an
 edit) withdraws the old row and points it at the new one; undo withdraws the rater's last
 live answer and records an `undos` row. Nothing is ever deleted.
+
+Each `record_*` / `undo_last` runs inside a SAVEPOINT and, by default, commits. With
+`commit=False` it leaves the commit to the caller (the server's group writer,
+`app.services.writing.GroupWriter`, commits several answers in one transaction); a
+rejected answer (`FeedbackError`) or a lost unique-constraint race then rolls back only its
+own savepoint, never the other answers of the group. The hot path (scores, preferences,
+skips) uses SQLAlchemy Core statements: no ORM objects are built for it.
 """
 
 from __future__ import annotations
 
 import datetime as dt
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Literal, TypeVar
+from typing import Any, Literal
 
-from sqlalchemy import select
+from sqlalchemy import (
+    Connection,
+    CursorResult,
+    bindparam,
+    delete,
+    insert,
+    select,
+    update,
+)
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.services.tasks import release_hold
 
 Choice = Literal["a", "b", "equal", "cant_tell"]
 CHOICES: tuple[str, ...] = ("a", "b", "equal", "cant_tell")
@@ -59,23 +74,63 @@ def _check_client_id(client_id: str) -> None:
         raise FeedbackError(422, f"client_id must be 1 to {MAX_CLIENT_ID_LENGTH} characters")
 
 
-def _trial_for(db: Session, rater: models.Rater, trial_id: int, field: str) -> models.Trial:
+# Prepared Core statements of the hot path (built once; values bound per call). They run
+# on the session's connection, inside its transaction and savepoints.
+_S, _T, _SC, _P = models.Submission, models.Trial, models.Score, models.Preference
+_SUBMISSION_BY_CLIENT_ID = select(_S.id).where(_S.rater_id == bindparam("rater_id"),
+                                               _S.client_id == bindparam("client_id"))
+_TRIAL_CHECK = select(_T.session_id, _T.state).where(_T.id == bindparam("trial_id"))
+# A score's reads in one statement: the submission with its client id (a retry), the
+# trial's session and state (NULL: no such trial), the rater's live score on it (an edit).
+_SCORE_LOOKUP = select(
+    _SUBMISSION_BY_CLIENT_ID.scalar_subquery(),
+    select(_T.session_id).where(_T.id == bindparam("trial_id")).scalar_subquery(),
+    select(_T.state).where(_T.id == bindparam("trial_id")).scalar_subquery(),
+    select(_SC.id).where(_SC.rater_id == bindparam("rater_id"),
+                         _SC.trial_id == bindparam("trial_id"),
+                         _SC.withdrawn_at.is_(None)).scalar_subquery())
+_LIVE_PREFERENCE = select(_P.id).where(_P.rater_id == bindparam("rater_id"),
+                                       _P.trial_a_id == bindparam("trial_a"),
+                                       _P.trial_b_id == bindparam("trial_b"),
+                                       _P.withdrawn_at.is_(None))
+_INSERT_SUBMISSION = insert(_S)
+_INSERT_SKIP = insert(models.Skip)
+_INSERT: dict[type[models.Score] | type[models.Preference], Any] = {
+    table: insert(table) for table in (_SC, _P)}
+_WITHDRAW: dict[type[models.Score] | type[models.Preference], Any] = {
+    table: update(table).where(table.id == bindparam("live_id"))
+    .values(withdrawn_at=bindparam("at")) for table in (_SC, _P)}
+_LINK: dict[type[models.Score] | type[models.Preference], Any] = {
+    table: update(table).where(table.id == bindparam("live_id"))
+    .values(replaced_by_id=bindparam("new_id")) for table in (_SC, _P)}
+_RELEASE_HOLD = delete(models.Hold).where(models.Hold.rater_id == bindparam("rater_id"),
+                                          models.Hold.trial_id == bindparam("trial_id"))
+
+
+def _trial_for(c: Connection, rater: models.Rater, trial_id: int, field: str) -> None:
     """The trial, checked: it exists (404), is in the rater's session (422), is done (409)."""
-    trial = db.get(models.Trial, trial_id)
-    if trial is None:
+    row = c.execute(_TRIAL_CHECK, {"trial_id": trial_id}).first()
+    _check_trial(row, rater, trial_id, field)
+
+
+def _check_trial(row: Sequence[Any] | None, rater: models.Rater, trial_id: int, field: str
+                 ) -> None:
+    """Checks of a (session_id, state, ...) row of the trial; see `_trial_for`."""
+    if row is None:
         raise FeedbackError(404, f"{field}: trial {trial_id} does not exist")
-    if trial.session_id != rater.session_id:
+    session_id, state = row[0], row[1]
+    if session_id != rater.session_id:
         raise FeedbackError(422, f"{field}: trial {trial_id} belongs to another session")
-    if trial.state != "done":
-        raise FeedbackError(409, f"{field}: trial {trial_id} is {trial.state}, not done; "
+    if state != "done":
+        raise FeedbackError(409, f"{field}: trial {trial_id} is {state}, not done; "
                                  "feedback is taken only on finished trials")
-    return trial
 
 
 def _existing_submission(db: Session, rater_id: int, client_id: str
                          ) -> models.Submission | None:
-    return db.scalar(select(models.Submission).where(
-        models.Submission.rater_id == rater_id, models.Submission.client_id == client_id))
+    submission_id = _connection(db).execute(
+        _SUBMISSION_BY_CLIENT_ID, {"rater_id": rater_id, "client_id": client_id}).scalar()
+    return None if submission_id is None else db.get_one(models.Submission, submission_id)
 
 
 def stored_answer(db: Session, submission: models.Submission) -> Stored:
@@ -116,76 +171,124 @@ def _replay_or_conflict(db: Session, submission: models.Submission, expected: St
     return stored
 
 
-def _commit_or_replay(db: Session, rater: models.Rater, client_id: str, expected: Stored
-                      ) -> Stored | None:
-    """Release the rater's holds on the answered trials and commit, in one transaction; on
-    a unique-constraint race with the same client id, return the stored answer instead.
+def _connection(db: Session) -> Connection:
+    """The session's connection, in its transaction (begun at the first statement)."""
+    return db.connection()
 
-    Returns None when the commit succeeded (the caller then reports its new row).
-    """
-    for trial_id in (expected.trial_id, expected.other_trial_id):
-        if trial_id is not None:
-            release_hold(db, rater_id=rater.id, trial_id=trial_id)
+
+@contextmanager
+def _savepoint(c: Connection) -> Iterator[None]:
+    """A SAVEPOINT around Core-only writes, as plain SQL (SQLite and PostgreSQL alike):
+    SQLAlchemy's `Connection.begin_nested` compiles its SAVEPOINT clause anew every time.
+    An exception rolls back to it; the transaction goes on."""
+    c.exec_driver_sql("SAVEPOINT answer")
     try:
-        db.commit()
+        yield
+    except BaseException:
+        c.exec_driver_sql("ROLLBACK TO SAVEPOINT answer")
+        c.exec_driver_sql("RELEASE SAVEPOINT answer")
+        raise
+    c.exec_driver_sql("RELEASE SAVEPOINT answer")
+
+
+def _record(db: Session, rater: models.Rater, client_id: str, expected: Stored,
+            stage: Callable[[Connection], Stored], *, commit: bool, orm: bool = False,
+            replayed: Callable[[Stored], Stored] = lambda stored: stored) -> Stored:
+    """Run `stage` (checks and writes, no commit) inside a SAVEPOINT, then commit unless
+    `commit` is False (the caller commits, e.g. a group of answers at once).
+
+    A FeedbackError rolls back the savepoint only. On a unique-constraint race with the same
+    client id (another transaction stored it first) the savepoint (or, at commit, the
+    transaction) is rolled back and the stored answer is returned (`replayed` maps it to
+    the response, for undo), or 409 for a different answer.
+
+    `orm`: the stage writes through the ORM (undo), so the savepoint is the session's; the
+    Core stages take a plain-SQL savepoint (`_savepoint`), which costs a quarter as much.
+    """
+    try:
+        connection = _connection(db)
+        with db.begin_nested() if orm else _savepoint(connection):
+            stored = stage(connection)
+        if commit:
+            db.commit()
     except IntegrityError:
-        db.rollback()
+        if commit:
+            db.rollback()
         submission = _existing_submission(db, rater.id, client_id)
         if submission is None:
             raise
-        return _replay_or_conflict(db, submission, expected)
-    return None
+        return replayed(_replay_or_conflict(db, submission, expected))
+    return stored
 
 
-AnswerRow = TypeVar("AnswerRow", models.Score, models.Preference)
+def _insert_submission(c: Connection, rater: models.Rater, client_id: str, kind: str,
+                       now: dt.datetime) -> int:
+    result = c.execute(_INSERT_SUBMISSION, {
+        "rater_id": rater.id, "client_id": client_id, "kind": kind, "created_at": now})
+    return _new_id(result)
 
 
-def _supersede(db: Session, rater: models.Rater, client_id: str, kind: str,
-               live: AnswerRow | None, now: dt.datetime,
-               make_row: Callable[[int], AnswerRow]) -> AnswerRow:
-    """Add the submission and the new answer row; the rater's live answer to the same
-    item (if any) is withdrawn first (the database allows one live answer) and then
-    pointed at its replacement. Not committed here."""
-    submission = models.Submission(rater_id=rater.id, client_id=client_id, kind=kind,
-                                   created_at=now)
-    db.add(submission)
-    if live is not None:
-        live.withdrawn_at = now
-    db.flush()
-    row = make_row(submission.id)
-    db.add(row)
-    db.flush()
-    if live is not None:
-        live.replaced_by_id = row.id
-    return row
+def _new_id(result: CursorResult[Any]) -> int:
+    """The primary key of the row a one-row INSERT made."""
+    key = result.inserted_primary_key
+    assert key is not None
+    return int(key[0])
+
+
+def _release_holds(c: Connection, rater: models.Rater, *trial_ids: int | None) -> None:
+    """Drop the rater's holds on the answered trials (in the answer's transaction)."""
+    for trial_id in trial_ids:
+        if trial_id is not None:
+            c.execute(_RELEASE_HOLD, {"rater_id": rater.id, "trial_id": trial_id})
+
+
+def _supersede(c: Connection, rater: models.Rater, client_id: str, kind: str,
+               table: type[models.Score] | type[models.Preference], live_id: int | None,
+               now: dt.datetime, values: dict[str, Any]) -> int:
+    """Add the submission and the new answer row (`values` + submission, rater, time); the
+    rater's live answer to the same item (`live_id`, if any) is withdrawn first (the
+    database allows one live answer) and then pointed at its replacement. Returns the new
+    row's id. Not committed here."""
+    submission_id = _insert_submission(c, rater, client_id, kind, now)
+    withdraw, link = _WITHDRAW[table], _LINK[table]
+    if live_id is not None:
+        c.execute(withdraw, {"live_id": live_id, "at": now})
+    result = c.execute(_INSERT[table], {
+        **values, "submission_id": submission_id, "rater_id": rater.id, "created_at": now})
+    row_id = _new_id(result)
+    if live_id is not None:
+        c.execute(link, {"live_id": live_id, "new_id": row_id})
+    return row_id
 
 
 def record_score(db: Session, *, rater: models.Rater, trial_id: int, score: int,
-                 client_id: str) -> Stored:
+                 client_id: str, commit: bool = True) -> Stored:
     """Store a 1-10 score (an edit if the rater scored this trial before)."""
     _check_client_id(client_id)
     if isinstance(score, bool) or not isinstance(score, int) or not 1 <= score <= 10:
         raise FeedbackError(422, f"score must be an integer from 1 to 10, got {score!r}")
     expected = Stored("score", 0, False, trial_id=trial_id, score=score)
-    previous = _existing_submission(db, rater.id, client_id)
-    if previous is not None:
-        return _replay_or_conflict(db, previous, expected)
-    _trial_for(db, rater, trial_id, "trial")
-    live = db.scalar(select(models.Score).where(
-        models.Score.rater_id == rater.id, models.Score.trial_id == trial_id,
-        models.Score.withdrawn_at.is_(None)))
-    now = _now()
-    row = _supersede(db, rater, client_id, "score", live, now, lambda submission_id:
-                     models.Score(submission_id=submission_id, rater_id=rater.id,
-                                  trial_id=trial_id, score=score, created_at=now))
-    replay = _commit_or_replay(db, rater, client_id, expected)
-    if replay is not None:
-        return replay
-    return Stored("score", row.id, True, trial_id=trial_id, score=score, submitted_at=now)
+
+    def stage(c: Connection) -> Stored:
+        previous_id, session_id, state, live_id = c.execute(_SCORE_LOOKUP, {
+            "rater_id": rater.id, "client_id": client_id, "trial_id": trial_id}).one()
+        if previous_id is not None:
+            return _replay_or_conflict(db, db.get_one(models.Submission, previous_id),
+                                       expected)
+        _check_trial(None if session_id is None else (session_id, state), rater, trial_id,
+                     "trial")
+        now = _now()
+        row_id = _supersede(c, rater, client_id, "score", models.Score, live_id, now,
+                            {"trial_id": trial_id, "score": score})
+        _release_holds(c, rater, trial_id)
+        return Stored("score", row_id, True, trial_id=trial_id, score=score,
+                      submitted_at=now)
+
+    return _record(db, rater, client_id, expected, stage, commit=commit)
 
 
 def record_preference(db: Session, *, rater: models.Rater, trial_a: int, trial_b: int,
-                      choice: str, client_id: str) -> Stored:
+                      choice: str, client_id: str, commit: bool = True) -> Stored:
     """Store A / B / equal / can't tell for the ordered pair (trial_a, trial_b)."""
     _check_client_id(client_id)
     if choice not in CHOICES:
@@ -195,58 +298,57 @@ def record_preference(db: Session, *, rater: models.Rater, trial_a: int, trial_b
                                  "compared with itself")
     expected = Stored("preference", 0, False, trial_id=trial_a, other_trial_id=trial_b,
                       choice=choice)
-    previous = _existing_submission(db, rater.id, client_id)
-    if previous is not None:
-        return _replay_or_conflict(db, previous, expected)
-    _trial_for(db, rater, trial_a, "trial_a")
-    _trial_for(db, rater, trial_b, "trial_b")
-    live = db.scalar(select(models.Preference).where(
-        models.Preference.rater_id == rater.id, models.Preference.trial_a_id == trial_a,
-        models.Preference.trial_b_id == trial_b, models.Preference.withdrawn_at.is_(None)))
-    now = _now()
-    row = _supersede(db, rater, client_id, "preference", live, now, lambda submission_id:
-                     models.Preference(submission_id=submission_id, rater_id=rater.id,
-                                       session_id=rater.session_id, trial_a_id=trial_a,
-                                       trial_b_id=trial_b, choice=choice, created_at=now))
-    replay = _commit_or_replay(db, rater, client_id, expected)
-    if replay is not None:
-        return replay
-    return Stored("preference", row.id, True, trial_id=trial_a, other_trial_id=trial_b,
-                  choice=choice, submitted_at=now)
+
+    def stage(c: Connection) -> Stored:
+        previous = _existing_submission(db, rater.id, client_id)
+        if previous is not None:
+            return _replay_or_conflict(db, previous, expected)
+        _trial_for(c, rater, trial_a, "trial_a")
+        _trial_for(c, rater, trial_b, "trial_b")
+        live_id = c.execute(_LIVE_PREFERENCE, {
+            "rater_id": rater.id, "trial_a": trial_a, "trial_b": trial_b}).scalar()
+        now = _now()
+        row_id = _supersede(c, rater, client_id, "preference", models.Preference, live_id,
+                            now, {"session_id": rater.session_id, "trial_a_id": trial_a,
+                                  "trial_b_id": trial_b, "choice": choice})
+        _release_holds(c, rater, trial_a, trial_b)
+        return Stored("preference", row_id, True, trial_id=trial_a, other_trial_id=trial_b,
+                      choice=choice, submitted_at=now)
+
+    return _record(db, rater, client_id, expected, stage, commit=commit)
 
 
 def record_skip(db: Session, *, rater: models.Rater, trial_id: int,
-                other_trial_id: int | None, client_id: str) -> Stored:
+                other_trial_id: int | None, client_id: str, commit: bool = True) -> Stored:
     """Store a skip of a trial (or of the comparison trial vs other_trial_id)."""
     _check_client_id(client_id)
     expected = Stored("skip", 0, False, trial_id=trial_id, other_trial_id=other_trial_id)
-    previous = _existing_submission(db, rater.id, client_id)
-    if previous is not None:
-        return _replay_or_conflict(db, previous, expected)
-    _trial_for(db, rater, trial_id, "trial")
-    if other_trial_id is not None:
-        if other_trial_id == trial_id:
-            raise FeedbackError(422, "other_trial_id must differ from the trial")
-        other = db.get(models.Trial, other_trial_id)
-        if other is None:
-            raise FeedbackError(404, f"other_trial_id: trial {other_trial_id} does not exist")
-        if other.session_id != rater.session_id:
-            raise FeedbackError(422, f"other_trial_id: trial {other_trial_id} belongs to "
-                                     "another session")
-    now = _now()
-    submission = models.Submission(rater_id=rater.id, client_id=client_id, kind="skip",
-                                   created_at=now)
-    db.add(submission)
-    db.flush()
-    row = models.Skip(submission_id=submission.id, rater_id=rater.id, trial_id=trial_id,
-                      other_trial_id=other_trial_id, created_at=now)
-    db.add(row)
-    db.flush()
-    replay = _commit_or_replay(db, rater, client_id, expected)
-    if replay is not None:
-        return replay
-    return Stored("skip", row.id, True, trial_id=trial_id, other_trial_id=other_trial_id,
-                  submitted_at=now)
+
+    def stage(c: Connection) -> Stored:
+        previous = _existing_submission(db, rater.id, client_id)
+        if previous is not None:
+            return _replay_or_conflict(db, previous, expected)
+        _trial_for(c, rater, trial_id, "trial")
+        if other_trial_id is not None:
+            if other_trial_id == trial_id:
+                raise FeedbackError(422, "other_trial_id must differ from the trial")
+            other = c.execute(_TRIAL_CHECK, {"trial_id": other_trial_id}).first()
+            if other is None:
+                raise FeedbackError(404, f"other_trial_id: trial {other_trial_id} does not "
+                                         "exist")
+            if other.session_id != rater.session_id:
+                raise FeedbackError(422, f"other_trial_id: trial {other_trial_id} belongs to "
+                                         "another session")
+        now = _now()
+        submission_id = _insert_submission(c, rater, client_id, "skip", now)
+        result = c.execute(_INSERT_SKIP, {
+            "submission_id": submission_id, "rater_id": rater.id, "trial_id": trial_id,
+            "other_trial_id": other_trial_id, "created_at": now})
+        _release_holds(c, rater, trial_id, other_trial_id)
+        return Stored("skip", _new_id(result), True, trial_id=trial_id,
+                      other_trial_id=other_trial_id, submitted_at=now)
+
+    return _record(db, rater, client_id, expected, stage, commit=commit)
 
 
 def _last_live_answer(db: Session, rater_id: int
@@ -266,36 +368,42 @@ def _last_live_answer(db: Session, rater_id: int
     return max(candidates, key=lambda row: row.submission_id, default=None)
 
 
-def undo_last(db: Session, *, rater: models.Rater, client_id: str) -> Stored:
+def undo_last(db: Session, *, rater: models.Rater, client_id: str,
+              commit: bool = True) -> Stored:
     """Withdraw the rater's last live answer; 409 if there is none.
 
     Returns the withdrawn answer (kind, id and values) with created=True, or for a retried
     client id the undo as stored before.
     """
     _check_client_id(client_id)
-    previous = _existing_submission(db, rater.id, client_id)
-    if previous is not None:
-        undo = _replay_or_conflict(db, previous, Stored("undo", 0, False))
+    expected = Stored("undo", 0, False)
+
+    def target_of(undo: Stored) -> Stored:
         undo_row = db.get_one(models.Undo, undo.id)
         return _target_answer(db, undo_row.target_kind, undo_row.target_id, created=False)
-    target = _last_live_answer(db, rater.id)
-    if target is None:
-        raise FeedbackError(409, "nothing to undo: the rater has no live answer")
-    now = _now()
-    target.withdrawn_at = now
-    kind = ("score" if isinstance(target, models.Score)
-            else "preference" if isinstance(target, models.Preference) else "skip")
-    submission = models.Submission(rater_id=rater.id, client_id=client_id, kind="undo",
-                                   created_at=now)
-    db.add(submission)
-    db.flush()
-    db.add(models.Undo(submission_id=submission.id, rater_id=rater.id, target_kind=kind,
-                       target_id=target.id, created_at=now))
-    replay = _commit_or_replay(db, rater, client_id, Stored("undo", 0, False))
-    if replay is not None:
-        target_row = db.scalars(select(models.Undo).where(models.Undo.id == replay.id)).one()
-        return _target_answer(db, target_row.target_kind, target_row.target_id, created=False)
-    return _target_answer(db, kind, target.id, created=True)
+
+    def stage(_: Connection) -> Stored:
+        previous = _existing_submission(db, rater.id, client_id)
+        if previous is not None:
+            return target_of(_replay_or_conflict(db, previous, expected))
+        target = _last_live_answer(db, rater.id)
+        if target is None:
+            raise FeedbackError(409, "nothing to undo: the rater has no live answer")
+        now = _now()
+        target.withdrawn_at = now
+        kind = ("score" if isinstance(target, models.Score)
+                else "preference" if isinstance(target, models.Preference) else "skip")
+        submission = models.Submission(rater_id=rater.id, client_id=client_id, kind="undo",
+                                       created_at=now)
+        db.add(submission)
+        db.flush()
+        db.add(models.Undo(submission_id=submission.id, rater_id=rater.id, target_kind=kind,
+                           target_id=target.id, created_at=now))
+        db.flush()
+        return _target_answer(db, kind, target.id, created=True)
+
+    return _record(db, rater, client_id, expected, stage, commit=commit, orm=True,
+                   replayed=target_of)
 
 
 def _target_answer(db: Session, kind: str, row_id: int, *, created: bool) -> Stored:

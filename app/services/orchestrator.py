@@ -43,6 +43,8 @@ RETRY_DELAY_S = 2.0
 STORE_ATTEMPTS = 5
 REFIT_RETRY_DELAY_S = 10.0
 STOP_TIMEOUT_S = 5.0
+# A batch check waits this long before it reads, so answers arriving meanwhile share it.
+BATCH_CHECK_DELAY_S = 0.02
 T = TypeVar("T")
 
 
@@ -249,8 +251,9 @@ class Orchestrator:
         """Refit the session if its newest batch is complete.
 
         Callable from any thread (the sync routes run in a thread pool). Checks are
-        coalesced: answers arriving while a check is queued share it, and a check asked for
-        while another one runs is run again after it, so no completing answer is missed.
+        coalesced: answers arriving while a check is queued (it waits
+        `BATCH_CHECK_DELAY_S` before reading) share it, and a check asked for while another
+        one runs is run again after it, so no completing answer is missed.
         """
         def check() -> None:
             if session_id in self._busy:
@@ -279,7 +282,10 @@ class Orchestrator:
         return True, "refit started"
 
     async def _maybe_refit(self, session_id: int) -> None:
-        """The batch check: refit when the newest batch is complete."""
+        """The batch check: refit when the newest batch is complete. It starts
+        `BATCH_CHECK_DELAY_S` after the first answer that asked for it, so that the answers
+        of that moment share one check (under load, one check per delay, not per answer)."""
+        await asyncio.sleep(BATCH_CHECK_DELAY_S)
         self._checks_pending.discard(session_id)
         if session_id in self._busy:
             self._recheck.add(session_id)
@@ -294,7 +300,7 @@ class Orchestrator:
             self._retry_later(session_id)
             return
         if inputs is None:
-            self._release(session_id)
+            self._release(session_id, queued=False)
             return
         await self._refit(session_id, inputs)
 
@@ -319,11 +325,14 @@ class Orchestrator:
             self._retry_later(session_id)
         finally:
             self._refitting.discard(session_id)
-            self._release(session_id)
+            self._release(session_id, queued=True)
 
-    def _release(self, session_id: int) -> None:
+    def _release(self, session_id: int, *, queued: bool) -> None:
+        """The session's check or refit ended; `queued`: trials may have been queued (the
+        dispatcher is woken only then: a check that found nothing to do queued nothing)."""
         self._busy.discard(session_id)
-        self.wake()
+        if queued:
+            self.wake()
         if session_id in self._recheck:
             self._recheck.discard(session_id)
             self.check_session(session_id)

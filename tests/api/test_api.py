@@ -318,3 +318,10 @@ def test_a_forced_refit_moves_a_batch_stuck_on_cant_tell_and_skips(server: Serve
                                and s)
     assert status["progress"]["policy_version"] == 1
     c.post(f"/api/sessions/{sid}/state", json={"state": "paused"}, headers=ADMIN)
+
+
+def test_fastapi_telemetry_stays_off_without_an_opentelemetry_provider(server: Server) -> None:
+    # fastapi 0.163 with opentelemetry-api 1.46 took the unconfigured logger proxy for a
+    # configured provider and wrapped every request in its telemetry (pyproject pins 1.45).
+    app = server.client.app
+    assert app._native_telemetry.enabled() is False  # type: ignore[attr-defined]

@@ -26,7 +26,7 @@ def test_sqlite_file_connections_have_wal_busy_timeout_foreign_keys_and_normal_s
     assert pragma(engine, "journal_mode") == "wal"
     assert pragma(engine, "busy_timeout") == SQLITE_BUSY_TIMEOUT_MS
     assert pragma(engine, "foreign_keys") == 1
-    assert pragma(engine, "synchronous") == 1  # NORMAL
+    assert pragma(engine, "synchronous") == 2  # FULL: fsynced before the commit returns
 
 
 def test_migration_connections_may_leave_foreign_keys_off(db_url: str) -> None:
