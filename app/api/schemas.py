@@ -86,6 +86,10 @@ class SessionStatusOut(SessionOut):
     feedback_counts: dict[str, int]
     n_raters: int
     n_fits: int
+    last_refit_error: str | None = Field(
+        default=None, description="why the last refit failed (it is retried every few "
+                                  "seconds and the session keeps its policy); null after "
+                                  "a refit succeeds")
 
 
 class RaterOut(BaseModel):

@@ -60,7 +60,8 @@ def session_status(session_id: int, db: DbDep, caller: CallerDep,
     return schemas.SessionStatusOut(
         **base.model_dump(), progress=progress,
         trial_counts=st.trial_counts, feedback_counts=st.feedback_counts,
-        n_raters=st.n_raters, n_fits=st.n_fits)
+        n_raters=st.n_raters, n_fits=st.n_fits,
+        last_refit_error=orchestrator.last_refit_error.get(session_id))
 
 
 @router.post("/{session_id}/raters", status_code=201, response_model=schemas.RaterOut)

@@ -96,6 +96,11 @@ function showStatus(s) {
   const busy = p.refitting ? "Refitting…" : p.simulating ? "Simulating trials…" : "";
   $("s-busy").textContent = busy;
   $("s-busy").hidden = !busy;
+  const failed = s.last_refit_error;
+  $("refit-error").textContent = failed
+    ? `The last refit failed and is being retried; the session keeps policy v${p.policy_version}: ${failed}`
+    : "";
+  $("refit-error").hidden = !failed;
   if (isAdmin && s.join_code) {
     const link = `${location.origin}/ui/join.html?session=${s.id}&code=${encodeURIComponent(s.join_code)}`;
     $("join-link").href = link;

@@ -325,3 +325,41 @@ def test_fastapi_telemetry_stays_off_without_an_opentelemetry_provider(server: S
     # configured provider and wrapped every request in its telemetry (pyproject pins 1.45).
     app = server.client.app
     assert app._native_telemetry.enabled() is False  # type: ignore[attr-defined]
+
+
+def test_a_failing_refit_is_reported_in_the_status_and_the_policy_is_kept(
+        server: Server) -> None:
+    """A done trial whose stored parameters are corrupt (NaN) makes the reward model refuse
+    the batch: the status names the error, the session keeps policy 0, nothing is lost."""
+    c = server.client
+    session = server.create_session(name="corrupt")
+    sid = session["id"]
+    rater = server.join(session)
+    first = server.next_task(sid, rater)
+    if first["kind"] == "rate":
+        trial_id = first["trial"]["id"]
+        r = c.post(f"/api/trials/{trial_id}/scores", json={"score": 7, "client_id": "x1"},
+                   headers=rater)
+    else:
+        trial_id = first["trial_b"]["id"]
+        r = c.post(f"/api/sessions/{sid}/preferences",
+                   json={"trial_a": first["trial_a"]["id"], "trial_b": trial_id,
+                         "choice": "b", "client_id": "x1"}, headers=rater)
+    assert r.status_code == 201, r.text
+    engine = create_engine(server.settings.database_url)
+    with engine.begin() as db:
+        params = json.loads(db.execute(text("SELECT params FROM trials WHERE id = :i"),
+                                       {"i": trial_id}).scalar_one())
+        params[0] = float("nan")
+        db.execute(text("UPDATE trials SET params = :p WHERE id = :i"),
+                   {"p": json.dumps(params), "i": trial_id})
+    engine.dispose()
+    server.wait_until(lambda: server.status(sid)["trial_counts"].get("done", 0) == 3)
+    assert server.status(sid)["last_refit_error"] is None
+    r = c.post(f"/api/sessions/{sid}/refit", headers=ADMIN)
+    assert r.status_code == 202 and r.json()["started"], r.text
+    status = server.wait_until(lambda: (s := server.status(sid))["last_refit_error"] and s)
+    assert "ValueError" in status["last_refit_error"]
+    assert "finite" in status["last_refit_error"]
+    assert status["progress"]["policy_version"] == 0 and status["n_fits"] == 0
+    c.post(f"/api/sessions/{sid}/state", json={"state": "paused"}, headers=ADMIN)
