@@ -152,7 +152,12 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if migrate:
             upgrade_to_head(settings.database_url)
-        engine = make_engine(settings.database_url)  # writes: under the write gate
+        # Writes, under the write gate. Raters' answers have an engine of their own whose
+        # commits are fsynced (an acknowledged rating survives a power cut); the server's
+        # other writes (item holds, trial states) need only survive a crash of this process.
+        engine = make_engine(settings.database_url, sqlite_synchronous="NORMAL")
+        answer_engine = (engine if _in_memory(settings.database_url)
+                         else make_engine(settings.database_url, pool_size=1))
         read_engine = (engine if _in_memory(settings.database_url) else make_engine(
             settings.database_url, sqlite_immediate=False, pool_size=READ_POOL_SIZE))
         make_db = make_sessionmaker(engine)
@@ -169,7 +174,7 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
         app.state.pair_secret = secrets.token_bytes(32)  # signs pair replay URLs
         app.state.settings = settings
         app.state.orchestrator = orchestrator
-        answer_writer = GroupWriter(make_db, expected=(FeedbackError,))
+        answer_writer = GroupWriter(make_sessionmaker(answer_engine), expected=(FeedbackError,))
         app.state.answer_writer = answer_writer  # raters' answers, committed in groups
         answer_writer.start()
         if run_orchestrator:
@@ -180,8 +185,9 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
             await orchestrator.stop()
             await asyncio.to_thread(answer_writer.stop)
             engine.dispose()
-            if read_engine is not engine:
-                read_engine.dispose()
+            for other in (read_engine, answer_engine):
+                if other is not engine:
+                    other.dispose()
 
     app = FastAPI(title="Handover Lab", version="0.1.0", lifespan=lifespan,
                   description="Rate simulated robot-to-human handovers; the ratings teach "

@@ -2,10 +2,13 @@
 
 SQLite is the embedded default and is tuned here for a web server with a worker pool beside
 it: WAL journal (readers never block the writer), a busy timeout (a writer waits for the
-lock instead of failing), foreign keys enforced, ``synchronous=FULL`` (every commit is
-fsynced before it returns, so an acknowledged rating survives a power cut too, not only a
-crash of the server process; the server's answers are committed in groups, one fsync per
-group: app/services/writing.py). Any other URL, e.g. PostgreSQL, is used unchanged.
+lock instead of failing), foreign keys enforced, and ``synchronous`` FULL by default: every
+commit is fsynced before it returns, so an acknowledged rating survives a power cut too,
+not only a crash of the server process (the server commits its raters' answers in groups,
+one fsync per group: app/services/writing.py). An engine for writes that may be lost in a
+power cut (the server's item holds and trial states: holds expire, trials are re-run) may
+choose NORMAL, durable across a process crash, which is what WAL needs. Any other URL,
+e.g. PostgreSQL, is used unchanged.
 """
 
 from __future__ import annotations
@@ -31,8 +34,12 @@ ALEMBIC_INI = PROJECT_ROOT / "alembic.ini"
 MIGRATIONS_DIR = PROJECT_ROOT / "migrations"
 
 
+SQLITE_SYNCHRONOUS = ("FULL", "NORMAL")
+
+
 def make_engine(url: str, *, sqlite_foreign_keys: bool = True, echo: bool = False,
-                sqlite_immediate: bool = True, pool_size: int | None = None) -> Engine:
+                sqlite_immediate: bool = True, pool_size: int | None = None,
+                sqlite_synchronous: str = "FULL") -> Engine:
     """An engine for ``url``; for SQLite, every new connection gets the pragmas above.
 
     ``sqlite_immediate``: every SQLite transaction starts with ``BEGIN IMMEDIATE``, taking
@@ -45,11 +52,17 @@ def make_engine(url: str, *, sqlite_foreign_keys: bool = True, echo: bool = Fals
     ``pool_size``: connections kept by the pool (SQLAlchemy's default, 5, when None), with
     as many again allowed beyond it.
 
+    ``sqlite_synchronous``: "FULL" (each commit fsynced: survives a power cut) or "NORMAL"
+    (survives a crash of the process; a power cut may lose the last commits).
+
     ``sqlite_foreign_keys=False`` is for migrations only: Alembic's batch mode on SQLite
     copies and drops tables, which enforced foreign keys would refuse or cascade.
     An in-memory SQLite database is shared by all threads (one connection, StaticPool),
     so that a test server in another thread sees the same tables.
     """
+    if sqlite_synchronous not in SQLITE_SYNCHRONOUS:
+        raise ValueError(f"sqlite_synchronous must be one of {SQLITE_SYNCHRONOUS}, got "
+                         f"{sqlite_synchronous!r}")
     parsed = make_url(url)
     sizing: dict[str, Any] = ({} if pool_size is None
                               else {"pool_size": pool_size, "max_overflow": pool_size})
@@ -71,7 +84,7 @@ def make_engine(url: str, *, sqlite_foreign_keys: bool = True, echo: bool = Fals
             cursor.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
             if not in_memory:
                 cursor.execute("PRAGMA journal_mode = WAL")
-            cursor.execute("PRAGMA synchronous = FULL")
+            cursor.execute(f"PRAGMA synchronous = {sqlite_synchronous}")
             cursor.execute(f"PRAGMA foreign_keys = {'ON' if sqlite_foreign_keys else 'OFF'}")
         finally:
             cursor.close()

@@ -363,3 +363,15 @@ def test_a_failing_refit_is_reported_in_the_status_and_the_policy_is_kept(
     assert "finite" in status["last_refit_error"]
     assert status["progress"]["policy_version"] == 0 and status["n_fits"] == 0
     c.post(f"/api/sessions/{sid}/state", json={"state": "paused"}, headers=ADMIN)
+
+
+def test_answers_are_fsynced_and_the_servers_other_writes_survive_a_crash(
+        server: Server) -> None:
+    """DESIGN: an acknowledged rating is durable before its 2xx, a power cut included."""
+    def synchronous(make_db: object) -> int:
+        with make_db.kw["bind"].connect() as connection:  # type: ignore[attr-defined]
+            return int(connection.exec_driver_sql("PRAGMA synchronous").scalar())
+
+    state = server.client.app.state  # type: ignore[attr-defined]
+    assert synchronous(state.answer_writer._make_db) == 2  # FULL
+    assert synchronous(state.make_db) == 1  # NORMAL: holds and trial states

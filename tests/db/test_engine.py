@@ -20,13 +20,21 @@ def pragma(engine: Engine, name: str) -> object:
         return connection.exec_driver_sql(f"PRAGMA {name}").scalar()
 
 
-def test_sqlite_file_connections_have_wal_busy_timeout_foreign_keys_and_normal_sync(
+def test_sqlite_file_connections_have_wal_busy_timeout_foreign_keys_and_full_sync(
     engine: Engine,
 ) -> None:
     assert pragma(engine, "journal_mode") == "wal"
     assert pragma(engine, "busy_timeout") == SQLITE_BUSY_TIMEOUT_MS
     assert pragma(engine, "foreign_keys") == 1
     assert pragma(engine, "synchronous") == 2  # FULL: fsynced before the commit returns
+
+
+def test_an_engine_may_trade_power_cut_durability_for_speed(db_url: str) -> None:
+    engine = make_engine(db_url, sqlite_synchronous="NORMAL")
+    assert pragma(engine, "synchronous") == 1  # NORMAL: survives a crash of the process
+    engine.dispose()
+    with pytest.raises(ValueError, match="sqlite_synchronous must be one of"):
+        make_engine(db_url, sqlite_synchronous="OFF")
 
 
 def test_migration_connections_may_leave_foreign_keys_off(db_url: str) -> None:
