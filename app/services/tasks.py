@@ -108,6 +108,17 @@ def _answered_by(db: Session, rater_id: int, session_id: int) -> set[tuple[str, 
     return done
 
 
+@dataclass(frozen=True)
+class _TrialRef:
+    """The four columns of a trial that choosing an item needs (no JSON columns: loading
+    whole trials for every /next cost most of its time)."""
+
+    id: int
+    index_in_session: int
+    batch_index: int
+    state: str
+
+
 @dataclass(frozen=True, eq=False)
 class _InfoContext:
     """The posterior the "info" strategy asks about: a Laplace fit over the session's done
@@ -138,7 +149,7 @@ def _info_context(db: Session, session: models.LearningSession) -> _InfoContext 
     return _InfoContext(fit, {t: k for k, t in enumerate(inputs.trial_ids)})
 
 
-def _partner(config: SessionConfig, trial: models.Trial, earlier: list[models.Trial],
+def _partner(config: SessionConfig, trial: _TrialRef, earlier: list[_TrialRef],
              rater_id: int, info: _InfoContext | None) -> int | None:
     """The earlier finished trial t is compared with (module docstring), or None."""
     if not earlier:
@@ -155,7 +166,7 @@ def _partner(config: SessionConfig, trial: models.Trial, earlier: list[models.Tr
     return earlier[-1].id
 
 
-def _items_for(config: SessionConfig, trial: models.Trial, earlier: list[models.Trial],
+def _items_for(config: SessionConfig, trial: _TrialRef, earlier: list[_TrialRef],
                rater_id: int, info: _InfoContext | None) -> list[Item]:
     items: list[Item] = []
     partner = _partner(config, trial, earlier, rater_id, info)
@@ -228,8 +239,11 @@ def _open_items(db: Session, session: models.LearningSession, config: SessionCon
     """The rater's open items of the batch in order (module docstring), whether some were
     left out because other raters hold them, and how many of the batch's trials are still
     queued or running."""
-    trials = db.scalars(select(models.Trial).where(models.Trial.session_id == session.id)
-                        .order_by(models.Trial.index_in_session)).all()
+    trials = [_TrialRef(*row) for row in db.execute(
+        select(models.Trial.id, models.Trial.index_in_session, models.Trial.batch_index,
+               models.Trial.state)
+        .where(models.Trial.session_id == session.id)
+        .order_by(models.Trial.index_in_session))]
     in_batch = [t for t in trials if t.batch_index == batch]
     counts = raters_with_feedback(db, [t.id for t in in_batch])
     held_by_others = {h.trial_id for h in db.scalars(select(models.Hold).where(
@@ -238,7 +252,13 @@ def _open_items(db: Session, session: models.LearningSession, config: SessionCon
     info = _info_context(db, session) if config.query_strategy == "info" else None
     waiting_on_others = False
     items: list[Item] = []
+    earlier: list[_TrialRef] = []  # the finished trials before `trial` (trials are in order)
+    next_finished = 0
     for trial in in_batch:
+        while (next_finished < len(finished)
+               and finished[next_finished].index_in_session < trial.index_in_session):
+            earlier.append(finished[next_finished])
+            next_finished += 1
         if trial.state != "done":
             continue
         enough = len(counts[trial.id]) >= config.raters_per_trial
@@ -247,8 +267,7 @@ def _open_items(db: Session, session: models.LearningSession, config: SessionCon
         if not config.overlap and trial.id in held_by_others:
             waiting_on_others = True
             continue
-        earlier = [t for t in finished if t.index_in_session < trial.index_in_session]
-        for item in _items_for(config, trial, earlier, rater.id, info):
+        for item in _items_for(config, trial, list(earlier), rater.id, info):
             if (item.kind, item.trial_id, item.other_trial_id) in answered:
                 continue
             if enough and item.kind == "compare":
