@@ -91,12 +91,15 @@ def bench_server(
     capacity_only: Annotated[bool, typer.Option(help="only the capacity test")] = False,
     repeats: Annotated[int, typer.Option(min=1, help="capacity runs, each on a fresh "
                                                      "server (median and range)")] = 1,
+    client: Annotated[str, typer.Option(
+        help="the capacity clients' HTTP library: aiohttp or httpx")] = "aiohttp",
 ) -> None:
     """The rating server under load: capacity, a 32-rater study, batch turnaround."""
     from bench.server_load import format_table, run_benchmark
 
     figures = run_benchmark(capacity_s=capacity_s, study_s=study_s, workers=workers,
-                            capacity_only=capacity_only, repeats=repeats)
+                            capacity_only=capacity_only, repeats=repeats,
+                            client_library=client)
     typer.echo(format_table(figures))
     if json_out is not None:
         json_out.write_text(json.dumps(figures, indent=2, sort_keys=True) + "\n")

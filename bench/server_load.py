@@ -1,7 +1,9 @@
 """`handover bench server`: the rating server under load, uvicorn + SQLite on loopback.
 
-The load generator runs on the same 2-core machine as the server (asyncio + httpx, one
-process), so the figures include the client's own cost.
+The load generator runs on the same 2-core machine as the server (asyncio, one process),
+so the figures include the client's own cost. The capacity clients post with aiohttp
+(`client="aiohttp"`, the default), whose CPU per request is a fraction of httpx's; httpx,
+the earlier figures' client, is still selectable, and does the set-up and the other parts.
 
 1. capacity: 8 closed-loop raters post scores as fast as they can (each score after the
    first on a trial is an edit: the old row is withdrawn, a new one inserted) for
@@ -26,6 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import aiohttp
 import httpx
 import numpy as np
 
@@ -75,12 +78,19 @@ def _cpu_s(pid: int | None) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-async def capacity(url: str, seconds: float, clients: int = 8, server_pid: int | None = None
-                   ) -> dict[str, Any]:
+CLIENTS = ("aiohttp", "httpx")
+
+
+async def capacity(url: str, seconds: float, clients: int = 8, server_pid: int | None = None,
+                   client_library: str = "aiohttp") -> dict[str, Any]:
     """Closed-loop score edits; with `server_pid`, also the server's and this load
     generator's CPU time per answer (figures that depend less on what else the machine
-    runs than the rate does)."""
-    async with httpx.AsyncClient(timeout=30) as client:
+    runs than the rate does). `client_library` ("aiohttp" or "httpx") posts the scores."""
+    if client_library not in CLIENTS:
+        raise ValueError(f"client_library must be one of {CLIENTS}, got {client_library!r}")
+    async with httpx.AsyncClient(timeout=30) as client, aiohttp.ClientSession(
+            connector=aiohttp.TCPConnector(limit=clients),
+            timeout=aiohttp.ClientTimeout(total=30)) as light:
         sid, raters = await _session(client, url, {"n_initial_trials": 4, "max_trials": 4},
                                      clients)
         trials = await _done_trials(client, url, sid, 4)
@@ -88,16 +98,23 @@ async def capacity(url: str, seconds: float, clients: int = 8, server_pid: int |
         errors = 0
         stop_at = time.monotonic() + seconds
 
+        async def post(path: str, headers: dict[str, str], body: dict[str, Any]) -> int:
+            if client_library == "httpx":
+                return (await client.post(url + path, headers=headers, json=body)).status_code
+            async with light.post(url + path, headers=headers, json=body) as response:
+                await response.read()
+                return response.status
+
         async def loop(k: int) -> None:
             nonlocal errors
             n = 0
             while time.monotonic() < stop_at:
                 trial = trials[n % len(trials)]
                 t0 = time.perf_counter()
-                r = await client.post(f"{url}/api/trials/{trial}/scores", headers=raters[k],
-                                      json={"score": 1 + n % 10, "client_id": f"c{k}-{n}"})
+                status = await post(f"/api/trials/{trial}/scores", raters[k],
+                                    {"score": 1 + n % 10, "client_id": f"c{k}-{n}"})
                 latencies.append(time.perf_counter() - t0)
-                errors += r.status_code not in (200, 201)
+                errors += status not in (200, 201)
                 n += 1
 
         start = time.monotonic()
@@ -109,7 +126,8 @@ async def capacity(url: str, seconds: float, clients: int = 8, server_pid: int |
     cpu: dict[str, float] = {"client_cpu_ms_per_answer": 1e3 * (client_cpu_end - client_cpu) / n}
     if server_cpu is not None and server_cpu_end is not None:
         cpu["server_cpu_ms_per_answer"] = 1e3 * (server_cpu_end - server_cpu) / n
-    return {"clients": clients, "seconds": elapsed, "submissions": len(latencies),
+    return {"clients": clients, "client_library": client_library, "seconds": elapsed,
+            "submissions": len(latencies),
             "submissions_per_s": len(latencies) / elapsed, "errors": errors,
             **_percentiles(latencies), **cpu}
 
@@ -202,7 +220,8 @@ async def _first_done_of_batch(client: httpx.AsyncClient, url: str, sid: int, ba
 
 
 def run_benchmark(capacity_s: float = 10.0, study_s: float = 60.0, workers: int = 2, *,
-                  capacity_only: bool = False, repeats: int = 1) -> dict[str, Any]:
+                  capacity_only: bool = False, repeats: int = 1,
+                  client_library: str = "aiohttp") -> dict[str, Any]:
     """Capacity `repeats` times (a fresh server each: the figures of the median run, and
     every run's rate), then unless `capacity_only` the study load and batch turnaround."""
     with tempfile.TemporaryDirectory(prefix="handover-bench-") as root:
@@ -213,7 +232,8 @@ def run_benchmark(capacity_s: float = 10.0, study_s: float = 60.0, workers: int 
             server.start()
             try:
                 pid = server.process.pid if server.process is not None else None
-                runs.append(asyncio.run(capacity(server.url, capacity_s, server_pid=pid)))
+                runs.append(asyncio.run(capacity(server.url, capacity_s, server_pid=pid,
+                                                 client_library=client_library)))
             finally:
                 server.stop()
         runs.sort(key=lambda run: run["submissions_per_s"])
@@ -241,7 +261,8 @@ def format_table(figures: dict[str, Any]) -> str:
             if len(rates) > 1 else "")
     lines = [
         "rating server, uvicorn + SQLite on loopback, load generator on the same machine",
-        f"capacity  ({cap['clients']} closed-loop raters, {cap['seconds']:.0f} s): "
+        f"capacity  ({cap['clients']} closed-loop raters, {cap['client_library']}, "
+        f"{cap['seconds']:.0f} s): "
         f"{cap['submissions_per_s']:.0f} submissions/s (target >= 500), "
         f"p50 {cap['p50_ms']:.1f} ms, p99 {cap['p99_ms']:.1f} ms, errors {cap['errors']}"
         + runs,
