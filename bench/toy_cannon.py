@@ -40,6 +40,19 @@ PAPER_CURVE: dict[str, tuple[float, ...]] = {
 }
 
 
+# The paper's best figure at 190 evaluations; the table reports when each mean curve gets there.
+TARGET_REWARD = PAPER_RESULTS["consecutive+abs5"][0]
+
+
+def first_reaching(evaluations: list[int], curve: list[float],
+                   target: float = TARGET_REWARD) -> int | None:
+    """The first evaluation count whose mean reward is at least `target` (None: never)."""
+    for n, value in zip(evaluations, curve, strict=True):
+        if value >= target:
+            return n
+    return None
+
+
 def _job(job: tuple[str, int, int | None]) -> dict[str, Any]:
     """One (setting, seed, max_updates) run as a plain dict (top-level: picklable)."""
     setting, seed, max_updates = job
@@ -72,6 +85,8 @@ def _summary(name: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
         "dense_mean": float(np.mean(dense)),
         "dense_std": _std(dense),
         "curve_mean": [float(v) for v in curves.mean(axis=0)],
+        "first_reaching_target": first_reaching(list(runs[0]["evaluations"]),
+                                                [float(v) for v in curves.mean(axis=0)]),
         "dense_curve_mean": [float(v) for v in dense_curves.mean(axis=0)],
         "per_seed": [
             {"seed": r["seed"], "a": r["a"], "A": r["A"], "authors": r["authors"],
@@ -91,9 +106,10 @@ def run_benchmark(settings: list[str], seeds: int, workers: int = 2,
     """Run every (setting, seed) for seeds 0..seeds−1 with `workers` processes.
 
     Returns a JSON-able dict {"settings": [{"name", "evaluations", "mean", "std",
-    "dense_mean", "dense_std", "curve_mean", "dense_curve_mean", "per_seed": [{"seed", "a",
-    "A", "authors", "dense", "failed_updates", "seconds", "phase_seconds"}], "paper":
-    {"mean", "std"} or None, "paper_curve"}], "seeds", "max_updates", "workers",
+    "dense_mean", "dense_std", "curve_mean", "first_reaching_target", "dense_curve_mean",
+    "per_seed": [{"seed", "a", "A", "authors", "dense", "failed_updates", "seconds",
+    "phase_seconds"}], "paper": {"mean", "std"} or None, "paper_curve"}], "seeds",
+    "max_updates", "workers",
     "wall_seconds"}. mean/std: the authors' evaluation at the last evaluation over seeds.
     """
     for name in settings:
@@ -123,13 +139,22 @@ def run_benchmark(settings: list[str], seeds: int, workers: int = 2,
     }
 
 
+def _reach_cell(summary: dict[str, Any]) -> str:
+    """The table cell for `first_reaching_target` (recomputed for older result dicts)."""
+    reach = summary.get("first_reaching_target",
+                        first_reaching(summary["evaluations"], summary["curve_mean"]))
+    return "never" if reach is None else str(reach)
+
+
 def format_table(result: dict[str, Any]) -> str:
     """One row per setting: ours (authors' evaluation, dense) beside the paper's numbers.
 
-    All figures are raw rewards at the last evaluation, mean ± std over seeds.
+    All figures are raw rewards at the last evaluation, mean ± std over seeds, except the
+    first evaluation count at which the mean curve (authors' evaluation) reaches the
+    paper's best figure, −0.48.
     """
     header = ("setting", "evals", "ours (authors' eval)", "ours (dense)", "paper @190",
-              "failed upd.")
+              f"mean ≥ {TARGET_REWARD:.2f} at", "failed upd.")
     rows: list[tuple[str, ...]] = [header]
     for s in result["settings"]:
         paper = s["paper"]
@@ -139,6 +164,7 @@ def format_table(result: dict[str, Any]) -> str:
             f"{s['mean']:.2f} ± {s['std']:.2f}",
             f"{s['dense_mean']:.2f} ± {s['dense_std']:.2f}",
             "—" if paper is None else f"{paper['mean']:.2f} ± {paper['std']:.2f}",
+            _reach_cell(s),
             str(failed),
         ))
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]

@@ -23,7 +23,8 @@ exactly as the field notes describe it:
   evidence at every update (3 restarts, warm start from the previous update's fit).
 - *policy update*: 500 artificial (s, ω), s ~ N(5, 1.5), ω from the current policy (clipped),
   scored by the GP posterior mean ("oracle": by the true `expected_reward` instead), then
-  C-REPS with ε = 0.75 and a covariance floor of 0.01 rad; a failed update keeps the policy.
+  C-REPS with ε = 0.75 and a covariance floor of 0.01 rad; a failed update keeps the policy
+  (our "+floor2" / "+floor2eps1.5" settings change the floor and ε, see below).
 
 Where the notes are silent, our choices (each marked "ours" where it is made):
 - Order inside one update: fit the reward model on all trials so far, update the policy, run
@@ -34,7 +35,29 @@ Where the notes are silent, our choices (each marked "ours" where it is made):
   are raw r. `StudyConfig.score_offset` sets it.
 - Every random number comes from generators spawned from a `numpy.random.SeedSequence` keyed
   by (setting name, seed), one stream per purpose; the 30 evaluation contexts come from the
-  seed alone, so every setting is evaluated on the same contexts for a given seed.
+  seed alone, so every setting is evaluated on the same contexts for a given seed. A setting
+  with a policy-update suffix (below) is keyed by its base name: same initial trials, same
+  noise, so the suffix's effect is seen seed by seed.
+
+Policy-update settings (ours; the paper's nine settings and the oracle are unchanged). On the
+15 seeds the spread of the GP-driven settings came from two failures of the update, not of
+the feedback designs:
+- exploration collapse: the policy std reaches the 0.01 rad floor (below the cannon's 1°
+  angle noise) while the slope A is still wrong. Samples that close together differ in
+  expected reward by less than the shot and comparison noise, so the GP cannot rank them
+  (rank correlation with the true reward fell from 0.95 to 0.55-0.85) and the mean stops
+  moving; the evaluation over s ∈ [2, 10] punishes the wrong slope that the update contexts
+  s ~ N(5, 1.5) hardly see. "+floor2" floors the std at `EXPLORATION_FLOOR_RAD`, twice the
+  execution noise. The evaluation uses the policy mean, so the floor costs it nothing.
+- a policy straddling both solutions of the task (low shots a ≈ 0.05, A ≈ 0.055; lobs a ≈ 1.6,
+  A ≈ −0.063): with ε = 0.75 the weights stay spread over both, the Gaussian M-step averages
+  them into a mean between the branches and the std grows to 0.5 rad for tens of updates.
+  "+floor2eps1.5" also widens the KL bound to `WIDE_EPSILON`, so the weights commit to one
+  branch sooner; the floor keeps the faster-shrinking std from collapsing (the field notes'
+  oracle with ε = 1.5 and the 0.01 floor stalled on some seeds). Measured on 15 seeds it
+  rescues the straddling info+abs5 seed but is not robust: with preferences alone one seed
+  stepped to a ≈ −1.2, where most samples are clipped to 1° and the GP extrapolates. The
+  floor alone ("+floor2") is the change that holds up (README, the toy task).
 
 The loop shape (`ToyStudy.initial_trials`, then `ToyStudy.update` repeatedly) is the one the
 real study will drive; its parts (`run_trials`, `fit_reward_model`, `improve_policy`,
@@ -76,8 +99,26 @@ SETTINGS: tuple[str, ...] = (
     "abs-only-5",
     "oracle",
     "info+abs5",
+    "random3+abs5+floor2",
+    "random3+abs5+floor2eps1.5",
+    "info+abs5+floor2eps1.5",
+    "random3+floor2eps1.5",
 )
-"""Every setting name `ToyStudy` and `run` accept (protocol: feedback designs, oracle)."""
+"""Every setting name `ToyStudy` and `run` accept (protocol: feedback designs, oracle).
+
+Suffixes of ours change only the policy update (module docstring, "ours"): "+floor2" raises
+the C-REPS covariance floor from 0.01 rad to `EXPLORATION_FLOOR_RAD` (2°, twice the
+cannon's angle noise); "+floor2eps1.5" also sets the KL bound ε to `WIDE_EPSILON`."""
+
+EXPLORATION_FLOOR_RAD = 2.0 * tc.ANGLE_NOISE_STD_RAD
+"""Policy std floor of the "+floor2" settings (ours): twice the 1° execution noise."""
+WIDE_EPSILON = 1.5
+"""C-REPS KL bound of the "+floor2eps1.5" settings (ours; the protocol's is 0.75)."""
+# suffix -> (covariance floor, ε); the longest suffix is matched first
+_POLICY_SUFFIXES: dict[str, tuple[float, float | None]] = {
+    "+floor2eps1.5": (EXPLORATION_FLOOR_RAD, WIDE_EPSILON),
+    "+floor2": (EXPLORATION_FLOOR_RAD, None),
+}
 
 # GP input box (protocol: reward model): ω ∈ [1°, 89°] (rad), s ∈ [0, 12] (terrain extent).
 INPUT_LOW: FloatArray = np.array([tc.ANGLE_MIN_RAD, tc.X_MIN])
@@ -96,6 +137,17 @@ class Design:
     preference: str | None
     score_every: int | None
     oracle: bool = False
+    min_std_rad: float | None = None  # None: the config's floor; else this one (ours)
+    epsilon: float | None = None  # None: the config's KL bound; else this one (ours)
+
+    @property
+    def stream_key(self) -> str:
+        """The name that keys the run's random numbers: the setting without a suffix of
+        ours (`_POLICY_SUFFIXES`), so that suffixed and base settings share their streams."""
+        for suffix in _POLICY_SUFFIXES:
+            if self.name.endswith(suffix):
+                return self.name.removesuffix(suffix)
+        return self.name
 
     @property
     def comparisons_per_trial(self) -> int:
@@ -112,8 +164,14 @@ def parse_setting(name: str) -> Design:
         return Design(name, None, None, oracle=True)
     if name.startswith("abs-only-"):
         return Design(name, None, int(name.removeprefix("abs-only-")))
-    pref, _, score = name.partition("+")
-    return Design(name, pref, int(score.removeprefix("abs")) if score else None)
+    base, floor, epsilon = name, None, None
+    for suffix, (suffix_floor, suffix_epsilon) in _POLICY_SUFFIXES.items():
+        if name.endswith(suffix):
+            base, floor, epsilon = name.removesuffix(suffix), suffix_floor, suffix_epsilon
+            break
+    pref, _, score = base.partition("+")
+    return Design(name, pref, int(score.removeprefix("abs")) if score else None,
+                  min_std_rad=floor, epsilon=epsilon)
 
 
 @dataclass(frozen=True)
@@ -193,7 +251,9 @@ class ToyStudy:
         self.design = parse_setting(setting)
         self.seed = seed
         self.config = config or StudyConfig()
-        streams = study_seed_sequence(setting, seed).spawn(len(_STREAMS))
+        # a suffixed setting of ours draws the same numbers as its base setting, so the two
+        # differ only by the policy update (a paired comparison seed by seed)
+        streams = study_seed_sequence(self.design.stream_key, seed).spawn(len(_STREAMS))
         self._rng = {name: np.random.default_rng(ss) for name, ss in
                      zip(_STREAMS, streams, strict=True)}
         self.eval_contexts = tc.draw_eval_contexts(
@@ -371,8 +431,8 @@ class ToyStudy:
         self._tick("scoring", start)
         start = time.perf_counter()
         result = creps.update(self.policy, s, omega[:, None], rewards,
-                              epsilon=self.config.epsilon, ridge=self.config.ridge,
-                              min_std=self.config.min_std_rad)
+                              epsilon=self.epsilon, ridge=self.config.ridge,
+                              min_std=self.min_std_rad)
         self._tick("creps", start)
         self.policy = result.policy
         self.n_updates += 1
@@ -393,6 +453,20 @@ class ToyStudy:
         self.dense_reward.append(dense)
         self._tick("evaluation", start)
         return authors, dense
+
+    @property
+    def min_std_rad(self) -> float:
+        """The C-REPS covariance floor of this run: the setting's own ("+floor2", ours) or
+        the config's (protocol: policy update)."""
+        if self.design.min_std_rad is not None:
+            return self.design.min_std_rad
+        return self.config.min_std_rad
+
+    @property
+    def epsilon(self) -> float:
+        """The C-REPS KL bound of this run: the setting's own ("+floor2eps1.5", ours) or the
+        config's (protocol: policy update)."""
+        return self.design.epsilon if self.design.epsilon is not None else self.config.epsilon
 
     def policy_mean_coefficients(self) -> tuple[float, float]:
         """(a, A) of the current policy mean a + A s."""

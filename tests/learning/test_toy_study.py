@@ -85,6 +85,8 @@ def test_consecutive_with_scores_learns() -> None:
         ("consecutive+abs5", 39, 8),
         ("random3+abs5", sum(min(3, i) for i in range(40)), 8),
         ("info+abs5", 39, 8),
+        ("random3+abs5+floor2eps1.5", sum(min(3, i) for i in range(40)), 8),
+        ("random3+floor2eps1.5", sum(min(3, i) for i in range(40)), 0),
         ("abs-only-1", 0, 40),
         ("abs-only-3", 0, 14),  # trials 0, 3, ..., 39
         ("abs-only-5", 0, 8),
@@ -160,6 +162,58 @@ def test_every_known_setting_parses() -> None:
         assert design.oracle == (name == "oracle")
 
 
+@pytest.mark.parametrize(
+    ("name", "base", "floor", "epsilon"),
+    [
+        ("random3+abs5+floor2", "random3+abs5", 2.0, None),
+        ("random3+abs5+floor2eps1.5", "random3+abs5", 2.0, 1.5),
+        ("info+abs5+floor2eps1.5", "info+abs5", 2.0, 1.5),
+        ("random3+floor2eps1.5", "random3", 2.0, 1.5),
+    ],
+)
+def test_policy_update_suffixes_change_only_the_update(
+    name: str, base: str, floor: float, epsilon: float | None
+) -> None:
+    design, plain = ts.parse_setting(name), ts.parse_setting(base)
+    assert (design.preference, design.score_every) == (plain.preference, plain.score_every)
+    assert design.stream_key == base
+    # the floor is twice the cannon's 1° angle noise
+    assert design.min_std_rad == pytest.approx(floor * tc.ANGLE_NOISE_STD_RAD)
+    assert design.epsilon == epsilon
+    study = ts.ToyStudy(name, 3)
+    assert study.min_std_rad == pytest.approx(floor * math.pi / 180.0)
+    assert study.epsilon == (epsilon if epsilon is not None else study.config.epsilon)
+    # same random streams as the base setting: identical initial trials and feedback
+    other = ts.ToyStudy(base, 3)
+    study.initial_trials()
+    other.initial_trials()
+    np.testing.assert_array_equal(study.rewards, other.rewards)
+    np.testing.assert_array_equal(study.feedback().preferred, other.feedback().preferred)
+    assert study.authors_reward == other.authors_reward
+
+
+def test_the_paper_settings_keep_the_protocol_update() -> None:
+    for name in [*PAPER_RESULTS, "oracle", "info+abs5"]:
+        study = ts.ToyStudy(name, 0)
+        assert study.design.stream_key == name
+        assert study.min_std_rad == study.config.min_std_rad == 0.01
+        assert study.epsilon == study.config.epsilon == 0.75
+
+
+def test_wide_kl_update_meets_its_bound_and_the_floor() -> None:
+    study = ts.ToyStudy("random3+abs5+floor2eps1.5", 1)
+    study.initial_trials()
+    for _ in range(4):
+        study.fit_reward_model()
+        result = study.improve_policy()
+        assert result.success
+        # the dual's KL constraint is active at ε = 1.5 (within the solver's slack)
+        assert result.kl == pytest.approx(ts.WIDE_EPSILON, rel=1e-2)
+        std = math.sqrt(float(study.policy.Sigma[0, 0]))
+        assert std >= ts.EXPLORATION_FLOOR_RAD * (1.0 - 1e-9)
+        study.run_trials(study.config.schedule.update_contexts(study._rng["trials"]))
+
+
 # --- 6. the benchmark ----------------------------------------------------------------------
 
 
@@ -190,3 +244,13 @@ def test_benchmark_returns_the_documented_dict_and_table() -> None:
     assert "oracle" in table and "consecutive+abs5" in table
     mean, std = PAPER_RESULTS["consecutive+abs5"]
     assert f"{mean:.2f} ± {std:.2f}" in table
+
+
+def test_first_reaching_the_target() -> None:
+    from bench.toy_cannon import TARGET_REWARD, first_reaching
+
+    assert PAPER_RESULTS["consecutive+abs5"][0] == TARGET_REWARD
+    evals = [40, 45, 50, 55]
+    assert first_reaching(evals, [-4.0, -0.5, -0.48, -0.3]) == 50  # "at least", inclusive
+    assert first_reaching(evals, [-4.0, -0.3, -0.6, -0.3]) == 45  # the first time, not the last
+    assert first_reaching(evals, [-4.0, -1.0, -0.6, -0.49]) is None
