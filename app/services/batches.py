@@ -38,13 +38,15 @@ def batch_progress(db: Session, session: models.LearningSession) -> BatchProgres
     batch = current_batch(db, session.id)
     if batch is None:
         return BatchProgress(None, config.n_initial_trials, 0, 0, 0, 0, False)
-    trials = db.scalars(select(models.Trial).where(models.Trial.session_id == session.id,
-                                                   models.Trial.batch_index == batch)).all()
+    # Ids and states only: whole rows (with their JSON columns) cost most of this call,
+    # which runs for every /next and every batch check.
+    trials = db.execute(select(models.Trial.id, models.Trial.state).where(
+        models.Trial.session_id == session.id, models.Trial.batch_index == batch)).all()
     expected = len(config.batch_range(batch))
-    done = [t for t in trials if t.state == "done"]
-    failed = [t for t in trials if t.state == "failed"]
-    counts = raters_with_feedback(db, [t.id for t in done])
-    short = sum(1 for t in done if len(counts[t.id]) < config.raters_per_trial)
+    done = [trial_id for trial_id, state in trials if state == "done"]
+    failed = [trial_id for trial_id, state in trials if state == "failed"]
+    counts = raters_with_feedback(db, done)
+    short = sum(1 for trial_id in done if len(counts[trial_id]) < config.raters_per_trial)
     complete = (len(trials) == expected and len(done) + len(failed) == expected
                 and short == 0)
     return BatchProgress(batch, expected, len(trials), len(done) + len(failed), len(failed),
