@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import datetime as dt
-import shutil
 import threading
 from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path
@@ -21,28 +20,12 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import models
-from app.db.engine import make_engine, make_sessionmaker, upgrade_to_head
+from app.db.engine import make_sessionmaker
 from app.services import feedback, orchestrator, sessions
 from app.services.feedback import FeedbackError, Stored
 from app.services.orchestrator import Orchestrator
 from app.services.session_config import SessionConfig
 from app.services.writing import GroupWriter
-
-
-@pytest.fixture(scope="module")
-def template(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("group") / "template.db"
-    upgrade_to_head(f"sqlite:///{path}")
-    return path
-
-
-@pytest.fixture
-def engine(tmp_path: Path, template: Path) -> Iterator[Engine]:
-    path = tmp_path / "h.db"
-    shutil.copyfile(template, path)
-    engine = make_engine(f"sqlite:///{path}")
-    yield engine
-    engine.dispose()
 
 
 @pytest.fixture

@@ -7,36 +7,23 @@ gets and when a batch counts as complete, not the simulator.
 from __future__ import annotations
 
 import datetime as dt
-import shutil
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
-from sqlalchemy import select, update
+from sqlalchemy import Engine, select, update
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.db.engine import make_engine, make_sessionmaker, upgrade_to_head
+from app.db.engine import make_sessionmaker
 from app.services import feedback, sessions, tasks
 from app.services.batches import batch_progress
 from app.services.session_config import SessionConfig
 
 
-@pytest.fixture(scope="module")
-def template(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("tasks") / "template.db"
-    upgrade_to_head(f"sqlite:///{path}")
-    return path
-
-
 @pytest.fixture
-def db(tmp_path: Path, template: Path) -> Iterator[Session]:
-    path = tmp_path / "h.db"
-    shutil.copyfile(template, path)
-    engine = make_engine(f"sqlite:///{path}")
+def db(engine: Engine) -> Iterator[Session]:
     with make_sessionmaker(engine)() as session:
         yield session
-    engine.dispose()
 
 
 def _session(db: Session, **config: object) -> models.LearningSession:
