@@ -101,9 +101,22 @@ class GroupWriter:
         if self._thread is not None:
             self._queue.put(None)
             self._thread.join(timeout_s)
+            if not self._thread.is_alive():
+                # A job queued between run()'s check and the thread's exit: nobody else
+                # will answer it (the thread only drains the queue before it ends).
+                self._fail_queued()
             self._thread = None
             log.info("group writer: %d answers committed in %d groups (largest %d)",
                      self.jobs, self.groups, self.largest_group)
+
+    def _fail_queued(self) -> None:
+        while True:
+            try:
+                late = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if late is not None:
+                _resolve([(late, RuntimeError("the group writer stopped"), False)])
 
     async def run(self, fn: Callable[[Session], T]) -> T:
         """fn(db)'s result (or its exception) once its transaction is committed."""
@@ -135,13 +148,7 @@ class GroupWriter:
             self._run_group(jobs)
             if last:
                 break
-        while True:  # jobs queued after stop(): nobody will run them
-            try:
-                late = self._queue.get_nowait()
-            except queue.Empty:
-                break
-            if late is not None:
-                _resolve([(late, RuntimeError("the group writer stopped"), False)])
+        self._fail_queued()  # jobs queued after stop(): nobody will run them
 
     def _run_group(self, jobs: list[_Job]) -> None:
         outcomes = self._attempt(jobs)

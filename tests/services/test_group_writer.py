@@ -25,7 +25,7 @@ from app.services import feedback, orchestrator, sessions
 from app.services.feedback import FeedbackError, Stored
 from app.services.orchestrator import Orchestrator
 from app.services.session_config import SessionConfig
-from app.services.writing import GroupWriter
+from app.services.writing import GroupWriter, _Job
 
 
 @pytest.fixture
@@ -173,6 +173,29 @@ def test_a_stopped_writer_refuses_new_answers(make_db: sessionmaker[Session]) ->
     writer.stop()
     with pytest.raises(RuntimeError, match="not running"):
         asyncio.run(writer.run(lambda db: None))
+
+
+def test_an_answer_queued_as_the_writer_stops_gets_an_error_not_silence(
+        make_db: sessionmaker[Session]) -> None:
+    """run() checked that the writer accepts, then the thread ended before the job was
+    queued: stop() must still answer it (a request would otherwise wait forever)."""
+    writer = GroupWriter(make_db)
+    writer.start()
+
+    async def race() -> None:
+        thread = writer._thread
+        assert thread is not None
+        writer._queue.put(None)  # the thread ends, as at stop() ...
+        await asyncio.to_thread(thread.join, 5.0)
+        assert not thread.is_alive()
+        loop = asyncio.get_running_loop()
+        future: asyncio.Future[Any] = loop.create_future()
+        writer._queue.put(_Job(lambda db: None, future, loop))  # ... and then the job came
+        await asyncio.to_thread(writer.stop)
+        with pytest.raises(RuntimeError, match="stopped"):
+            await asyncio.wait_for(future, 5.0)
+
+    asyncio.run(race())
 
 
 def test_answers_arriving_together_share_one_batch_check(
