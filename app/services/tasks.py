@@ -275,9 +275,3 @@ def _open_items(db: Session, session: models.LearningSession, config: SessionCon
             items.append(item)
     pending = sum(1 for t in in_batch if t.state in ("queued", "running"))
     return items, waiting_on_others, pending
-
-
-def release_hold(db: Session, *, rater_id: int, trial_id: int) -> None:
-    """Drop the rater's holds on a trial once it is answered (not committed here)."""
-    db.execute(delete(models.Hold).where(models.Hold.rater_id == rater_id,
-                                         models.Hold.trial_id == trial_id))
