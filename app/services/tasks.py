@@ -267,7 +267,7 @@ def _open_items(db: Session, session: models.LearningSession, config: SessionCon
         if not config.overlap and trial.id in held_by_others:
             waiting_on_others = True
             continue
-        for item in _items_for(config, trial, list(earlier), rater.id, info):
+        for item in _items_for(config, trial, earlier, rater.id, info):
             if (item.kind, item.trial_id, item.other_trial_id) in answered:
                 continue
             if enough and item.kind == "compare":
