@@ -128,7 +128,7 @@ def _check_trial(row: Sequence[Any] | None, rater: models.Rater, trial_id: int, 
 
 def _existing_submission(db: Session, rater_id: int, client_id: str
                          ) -> models.Submission | None:
-    submission_id = _connection(db).execute(
+    submission_id = db.connection().execute(
         _SUBMISSION_BY_CLIENT_ID, {"rater_id": rater_id, "client_id": client_id}).scalar()
     return None if submission_id is None else db.get_one(models.Submission, submission_id)
 
@@ -171,11 +171,6 @@ def _replay_or_conflict(db: Session, submission: models.Submission, expected: St
     return stored
 
 
-def _connection(db: Session) -> Connection:
-    """The session's connection, in its transaction (begun at the first statement)."""
-    return db.connection()
-
-
 @contextmanager
 def _savepoint(c: Connection) -> Iterator[None]:
     """A SAVEPOINT around Core-only writes, as plain SQL (SQLite and PostgreSQL alike):
@@ -206,7 +201,7 @@ def _record(db: Session, rater: models.Rater, client_id: str, expected: Stored,
     Core stages take a plain-SQL savepoint (`_savepoint`), which costs a quarter as much.
     """
     try:
-        connection = _connection(db)
+        connection = db.connection()
         with db.begin_nested() if orm else _savepoint(connection):
             stored = stage(connection)
         if commit:
