@@ -113,7 +113,7 @@ async def optional_caller(request: Request) -> Caller | None:
     rater = cache.get(digest)
     if rater is not None:
         return Caller(rater)
-    return await run_in_threadpool(_caller_from_db, request, token)
+    return await run_in_threadpool(_caller_from_db, request, token, digest)
 
 
 @functools.lru_cache(maxsize=4)
@@ -121,9 +121,10 @@ def _admin_digest(admin_token: str) -> str:
     return tokens.hash_token(admin_token)
 
 
-def _caller_from_db(request: Request, token: str) -> Caller:
+def _caller_from_db(request: Request, token: str, digest: str) -> Caller:
+    """A token the rater cache does not hold (`digest`: its hash), asked of the database."""
     with request.app.state.make_read_db() as db:
-        rater = _rater_for_token(request, db, token)  # raters are the common caller: first
+        rater = _remember_rater(request, db, token, digest)  # raters are the common caller
         if rater is not None:
             return Caller(rater)
         if tokens.is_admin_token(db, token):
@@ -134,19 +135,17 @@ def _caller_from_db(request: Request, token: str) -> Caller:
 RATER_CACHE_SIZE = 10_000
 
 
-def _rater_for_token(request: Request, db: Session, token: str) -> models.Rater | None:
-    """The token's rater; found raters are remembered (a rater row never changes or goes
-    away), so the common request costs no query for its caller."""
-    cache: dict[str, models.Rater] = request.app.state.rater_cache
-    digest = tokens.hash_token(token)
-    rater = cache.get(digest)
-    if rater is None:
-        rater = tokens.rater_for_token(db, token)
-        if rater is not None:
-            db.expunge(rater)  # readable after this session closes, in any thread
-            if len(cache) >= RATER_CACHE_SIZE:
-                cache.clear()
-            cache[digest] = rater
+def _remember_rater(request: Request, db: Session, token: str, digest: str
+                    ) -> models.Rater | None:
+    """The token's rater from the database; a found one is cached under `digest` (a rater
+    row never changes or goes away), so its later requests cost no query."""
+    rater = tokens.rater_for_token(db, token)
+    if rater is not None:
+        cache: dict[str, models.Rater] = request.app.state.rater_cache
+        db.expunge(rater)  # readable after this session closes, in any thread
+        if len(cache) >= RATER_CACHE_SIZE:
+            cache.clear()
+        cache[digest] = rater
     return rater
 
 
