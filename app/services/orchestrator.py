@@ -45,6 +45,8 @@ REFIT_RETRY_DELAY_S = 10.0
 STOP_TIMEOUT_S = 5.0
 # A batch check waits this long before it reads, so answers arriving meanwhile share it.
 BATCH_CHECK_DELAY_S = 0.02
+# A forced refit waits at most this long for a batch check in flight to end.
+CHECK_WAIT_S = 2.0
 T = TypeVar("T")
 
 
@@ -265,7 +267,15 @@ class Orchestrator:
         self._call_soon(check)
 
     async def force_refit(self, session_id: int) -> tuple[bool, str]:
-        """Admin: refit now on the feedback there is. Returns (started, why not)."""
+        """Admin: refit now on the feedback there is. Returns (started, why not).
+
+        A batch check in flight (milliseconds: every answer asks for one) is waited for,
+        at most `CHECK_WAIT_S`; a running refit is not."""
+        waited_s = 0.0
+        while (session_id in self._busy and session_id not in self._refitting
+               and waited_s < CHECK_WAIT_S):
+            await asyncio.sleep(0.01)
+            waited_s += 0.01
         if session_id in self._busy:
             return False, "a refit or batch check of this session is running; try again"
         self._busy.add(session_id)
