@@ -93,13 +93,15 @@ def bench_server(
                                                      "server (median and range)")] = 1,
     client: Annotated[str, typer.Option(
         help="the capacity clients' HTTP library: aiohttp or httpx")] = "aiohttp",
+    study_repeats: Annotated[int, typer.Option(min=1, help="study-load runs, each on a "
+                                                           "fresh server (median)")] = 1,
 ) -> None:
     """The rating server under load: capacity, a 32-rater study, batch turnaround."""
     from bench.server_load import format_table, run_benchmark
 
     figures = run_benchmark(capacity_s=capacity_s, study_s=study_s, workers=workers,
                             capacity_only=capacity_only, repeats=repeats,
-                            client_library=client)
+                            study_repeats=study_repeats, client_library=client)
     typer.echo(format_table(figures))
     if json_out is not None:
         json_out.write_text(json.dumps(figures, indent=2, sort_keys=True) + "\n")

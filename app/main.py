@@ -20,10 +20,12 @@ from fastapi.staticfiles import StaticFiles
 from sqlalchemy import func, select
 
 from app.api import dashboard, exports, feedback, sessions, trials
+from app.api.timing import ServerTiming
 from app.db import models
 from app.db.engine import make_engine, make_sessionmaker, upgrade_to_head
 from app.services import tokens
 from app.services.feedback import FeedbackError
+from app.services.holds import HoldBook
 from app.services.orchestrator import Orchestrator
 from app.services.session_config import SessionConfig
 from app.services.sessions import create_session
@@ -154,7 +156,7 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
             upgrade_to_head(settings.database_url)
         # Writes, under the write gate. Raters' answers have an engine of their own whose
         # commits are fsynced (an acknowledged rating survives a power cut); the server's
-        # other writes (item holds, trial states) need only survive a crash of this process.
+        # other writes (trial states, fits) need only survive a crash of this process.
         engine = make_engine(settings.database_url, sqlite_synchronous="NORMAL")
         answer_engine = (engine if _in_memory(settings.database_url)
                          else make_engine(settings.database_url, pool_size=1))
@@ -171,6 +173,7 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
         app.state.make_db = make_db
         app.state.make_read_db = make_read_db
         app.state.rater_cache = {}  # token hash -> rater (app.api.deps)
+        app.state.holds = HoldBook()  # items held for raters, in this process's memory
         app.state.pair_secret = secrets.token_bytes(32)  # signs pair replay URLs
         app.state.settings = settings
         app.state.orchestrator = orchestrator
@@ -196,6 +199,7 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
     for module in (sessions, feedback, trials, exports, dashboard):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(ServerTiming)  # outermost: its duration includes the body limit
 
     @app.get("/api/health", tags=["health"])
     def health() -> dict[str, str]:

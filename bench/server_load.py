@@ -25,6 +25,7 @@ import os
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +33,7 @@ import aiohttp
 import httpx
 import numpy as np
 
+from app.api.timing import server_timing_ms
 from bench.live_server import ADMIN, LiveServer
 
 
@@ -141,9 +143,17 @@ async def study_load(url: str, seconds: float, raters_n: int = 32, period_s: flo
                                                    "overlap": True,
                                                    "raters_per_trial": raters_n}, raters_n)
         await _done_trials(client, url, sid, 40)
-        next_s: list[float] = []
-        answer_s: list[float] = []
+        # Per kind of request: the latency the rater saw, and the server's own share of it
+        # (its Server-Timing header).
+        seen_s: dict[str, list[float]] = {"next": [], "answer": []}
+        server_s: dict[str, list[float]] = {"next": [], "answer": []}
         stop_at = time.monotonic() + seconds
+
+        def record(kind: str, t0: float, response: httpx.Response) -> None:
+            seen_s[kind].append(time.perf_counter() - t0)
+            server_ms = server_timing_ms(response.headers)
+            if server_ms is not None:
+                server_s[kind].append(server_ms / 1e3)
 
         async def rater(k: int) -> None:
             await asyncio.sleep(period_s * k / raters_n)  # spread the raters over the period
@@ -151,29 +161,31 @@ async def study_load(url: str, seconds: float, raters_n: int = 32, period_s: flo
             while time.monotonic() < stop_at:
                 tick = time.monotonic()
                 t0 = time.perf_counter()
-                task = (await client.get(f"{url}/api/sessions/{sid}/next",
-                                         headers=raters[k])).json()
-                next_s.append(time.perf_counter() - t0)
+                response = await client.get(f"{url}/api/sessions/{sid}/next",
+                                            headers=raters[k])
+                record("next", t0, response)
+                task = response.json()
                 if task["kind"] == "rate":
                     t0 = time.perf_counter()
-                    await client.post(f"{url}/api/trials/{task['trial']['id']}/scores",
-                                      headers=raters[k],
-                                      json={"score": 5, "client_id": f"s{k}-{n}"})
-                    answer_s.append(time.perf_counter() - t0)
+                    response = await client.post(
+                        f"{url}/api/trials/{task['trial']['id']}/scores", headers=raters[k],
+                        json={"score": 5, "client_id": f"s{k}-{n}"})
+                    record("answer", t0, response)
                 elif task["kind"] == "compare":
                     t0 = time.perf_counter()
-                    await client.post(f"{url}/api/sessions/{sid}/preferences",
-                                      headers=raters[k],
-                                      json={"trial_a": task["trial_a"]["id"],
-                                            "trial_b": task["trial_b"]["id"], "choice": "a",
-                                            "client_id": f"s{k}-{n}"})
-                    answer_s.append(time.perf_counter() - t0)
+                    response = await client.post(
+                        f"{url}/api/sessions/{sid}/preferences", headers=raters[k],
+                        json={"trial_a": task["trial_a"]["id"],
+                              "trial_b": task["trial_b"]["id"], "choice": "a",
+                              "client_id": f"s{k}-{n}"})
+                    record("answer", t0, response)
                 n += 1
                 await asyncio.sleep(max(0.0, period_s - (time.monotonic() - tick)))
 
         await asyncio.gather(*(rater(k) for k in range(raters_n)))
     return {"raters": raters_n, "period_s": period_s, "seconds": seconds,
-            "next": _percentiles(next_s), "answer": _percentiles(answer_s)}
+            **{kind: _percentiles(seen_s[kind]) for kind in seen_s},
+            **{f"{kind}_server": _percentiles(server_s[kind]) for kind in server_s}}
 
 
 async def turnaround(url: str, repeats: int = 2) -> dict[str, Any]:
@@ -219,11 +231,19 @@ async def _first_done_of_batch(client: httpx.AsyncClient, url: str, sid: int, ba
         await asyncio.sleep(0.05)
 
 
+def _middle(runs: list[dict[str, Any]], key: Callable[[dict[str, Any]], float]
+            ) -> dict[str, Any]:
+    """The run in the middle when sorted by `key` (the lower middle of an even number)."""
+    return sorted(runs, key=key)[(len(runs) - 1) // 2]
+
+
 def run_benchmark(capacity_s: float = 10.0, study_s: float = 60.0, workers: int = 2, *,
-                  capacity_only: bool = False, repeats: int = 1,
+                  capacity_only: bool = False, repeats: int = 1, study_repeats: int = 1,
                   client_library: str = "aiohttp") -> dict[str, Any]:
     """Capacity `repeats` times (a fresh server each: the figures of the median run, and
-    every run's rate), then unless `capacity_only` the study load and batch turnaround."""
+    every run's rate), then unless `capacity_only` the study load `study_repeats` times
+    (a fresh server each: the run whose "next" p99 is the median, and every run's p99s)
+    and the batch turnaround on the last of those servers."""
     with tempfile.TemporaryDirectory(prefix="handover-bench-") as root:
         runs = []
         for k in range(repeats):
@@ -236,20 +256,26 @@ def run_benchmark(capacity_s: float = 10.0, study_s: float = 60.0, workers: int 
                                                  client_library=client_library)))
             finally:
                 server.stop()
-        runs.sort(key=lambda run: run["submissions_per_s"])
         figures: dict[str, Any] = {"capacity": {
-            **runs[(len(runs) - 1) // 2],
-            "runs_submissions_per_s": [run["submissions_per_s"] for run in runs]}}
+            **_middle(runs, lambda run: run["submissions_per_s"]),
+            "runs_submissions_per_s": sorted(run["submissions_per_s"] for run in runs)}}
         if capacity_only:
             return figures
-        server = LiveServer(Path(root) / "study", workers=workers)
-        server.root.mkdir()
-        server.start()
-        try:
-            figures["study_load"] = asyncio.run(study_load(server.url, study_s))
-            figures["turnaround"] = asyncio.run(turnaround(server.url))
-        finally:
-            server.stop()
+        studies = []
+        for k in range(study_repeats):
+            server = LiveServer(Path(root) / f"study-{k}", workers=workers)
+            server.root.mkdir()
+            server.start()
+            try:
+                studies.append(asyncio.run(study_load(server.url, study_s)))
+                if k == study_repeats - 1:
+                    figures["turnaround"] = asyncio.run(turnaround(server.url))
+            finally:
+                server.stop()
+        figures["study_load"] = {
+            **_middle(studies, lambda run: run["next"].get("p99_ms", 0.0)),
+            "runs_next_p99_ms": [run["next"].get("p99_ms") for run in studies],
+            "runs_answer_p99_ms": [run["answer"].get("p99_ms") for run in studies]}
         return figures
 
 
@@ -273,13 +299,23 @@ def format_table(figures: dict[str, Any]) -> str:
     if "study_load" not in figures:
         return "\n".join(lines)
     study, turn = figures["study_load"], figures["turnaround"]
+    runs_next = study.get("runs_next_p99_ms", [])
     lines.append(f"study load ({study['raters']} raters, one answer every "
-                 f"{study['period_s']:.0f} s, {study['seconds']:.0f} s):")
+                 f"{study['period_s']:.0f} s, {study['seconds']:.0f} s"
+                 + (f"; the run of median 'next' p99 of {len(runs_next)}" if len(runs_next) > 1
+                    else "") + "):")
     for name in ("next", "answer"):
-        p = study[name]
+        p, own = study[name], study.get(f"{name}_server", {"n": 0})
         if p["n"]:
             lines.append(f"  {name:<7} n={p['n']:<5} p50 {p['p50_ms']:.1f} ms  "
                          f"p95 {p['p95_ms']:.1f} ms  p99 {p['p99_ms']:.1f} ms (target < 25)")
+        if own["n"]:
+            lines.append(f"    in the server (Server-Timing): p50 {own['p50_ms']:.1f} ms  "
+                         f"p95 {own['p95_ms']:.1f} ms  p99 {own['p99_ms']:.1f} ms")
+    if len(runs_next) > 1:
+        lines.append("  every run's p99: next " + ", ".join(f"{v:.1f}" for v in runs_next)
+                     + " ms; answer " + ", ".join(f"{v:.1f}" for v in
+                                                  study["runs_answer_p99_ms"]) + " ms")
     lines.append(f"batch turnaround (last answer -> next batch's first trial done): "
                  f"median {turn['median_s']:.2f} s over {turn['repeats']} batches "
                  f"({', '.join(f'{s:.2f}' for s in turn['seconds'])})")

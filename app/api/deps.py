@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import models
 from app.services import tokens
+from app.services.holds import HoldBook
 from app.services.orchestrator import Orchestrator
 from app.services.writing import GroupWriter, writing
 from app.settings import Settings
@@ -58,6 +59,12 @@ async def get_answer_writer(request: Request) -> GroupWriter:
     return answers
 
 
+async def get_holds(request: Request) -> HoldBook:
+    """The items held for raters (app.services.holds)."""
+    holds: HoldBook = request.app.state.holds
+    return holds
+
+
 async def get_settings_dep(request: Request) -> Settings:
     settings: Settings = request.app.state.settings
     return settings
@@ -71,6 +78,7 @@ async def get_orchestrator(request: Request) -> Orchestrator:
 DbDep = Annotated[Session, Depends(get_db)]
 WriterDep = Annotated[Writer, Depends(get_writer)]
 AnswersDep = Annotated[GroupWriter, Depends(get_answer_writer)]
+HoldsDep = Annotated[HoldBook, Depends(get_holds)]
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
 OrchestratorDep = Annotated[Orchestrator, Depends(get_orchestrator)]
 

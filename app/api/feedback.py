@@ -13,10 +13,11 @@ from fastapi import APIRouter, HTTPException, Request, Response
 from sqlalchemy.orm import Session
 
 from app.api import schemas, views
-from app.api.deps import AnswersDep, OrchestratorDep, RaterDep
+from app.api.deps import AnswersDep, HoldsDep, OrchestratorDep, RaterDep
 from app.db import models
 from app.services import feedback
 from app.services.feedback import FeedbackError, Stored
+from app.services.holds import HoldBook
 from app.services.writing import GroupWriter
 
 router = APIRouter(prefix="/api", tags=["feedback"])
@@ -30,14 +31,17 @@ def _out(stored: Stored, response: Response) -> schemas.FeedbackOut:
                                submitted_at=stored.submitted_at)
 
 
-async def _record(answers: GroupWriter, rater: models.Rater, orchestrator: OrchestratorDep,
-                  write: Callable[[Session], Stored], *, check_batch: bool = True) -> Stored:
+async def _record(answers: GroupWriter, holds: HoldBook, rater: models.Rater,
+                  orchestrator: OrchestratorDep, write: Callable[[Session], Stored], *,
+                  check_batch: bool = True) -> Stored:
     """Run the answer's write in the group writer; the error as an HTTP error. Once it is
-    committed (its holds released with it), the batch may be complete: check it."""
+    committed, the rater's hold on the answered item is released, and the batch may be
+    complete: check it."""
     try:
         stored = await answers.run(write)
     except FeedbackError as exc:
         raise HTTPException(exc.status, exc.message) from exc
+    holds.release(rater.id, stored.trial_id, stored.other_trial_id)
     if check_batch:
         orchestrator.check_session(rater.session_id)
     return stored
@@ -53,11 +57,11 @@ def _own_session(db: Session, rater: models.Rater, session_id: int) -> None:
 
 @router.post("/trials/{trial_id}/scores", status_code=201, response_model=schemas.FeedbackOut,
              responses={200: {"description": "a retry: the stored answer"}})
-async def post_score(trial_id: int, body: schemas.ScoreIn, answers: AnswersDep,
+async def post_score(trial_id: int, body: schemas.ScoreIn, answers: AnswersDep, holds: HoldsDep,
                      rater: RaterDep, orchestrator: OrchestratorDep, response: Response
                      ) -> schemas.FeedbackOut:
     """Score a finished trial 1-10 (a new score replaces the rater's earlier one)."""
-    stored = await _record(answers, rater, orchestrator, lambda db: feedback.record_score(
+    stored = await _record(answers, holds, rater, orchestrator, lambda db: feedback.record_score(
         db, rater=rater, trial_id=trial_id, score=body.score, client_id=body.client_id,
         commit=False))
     return _out(stored, response)
@@ -66,8 +70,8 @@ async def post_score(trial_id: int, body: schemas.ScoreIn, answers: AnswersDep,
 @router.post("/sessions/{session_id}/preferences", status_code=201,
              response_model=schemas.FeedbackOut)
 async def post_preference(session_id: int, body: schemas.PreferenceIn, answers: AnswersDep,
-                          rater: RaterDep, orchestrator: OrchestratorDep, response: Response
-                          ) -> schemas.FeedbackOut:
+                          holds: HoldsDep, rater: RaterDep, orchestrator: OrchestratorDep,
+                          response: Response) -> schemas.FeedbackOut:
     """A (trial_a) or B (trial_b), equal, or can't tell."""
     def write(db: Session) -> Stored:
         _own_session(db, rater, session_id)
@@ -75,14 +79,15 @@ async def post_preference(session_id: int, body: schemas.PreferenceIn, answers: 
                                           trial_b=body.trial_b, choice=body.choice,
                                           client_id=body.client_id, commit=False)
 
-    return _out(await _record(answers, rater, orchestrator, write), response)
+    return _out(await _record(answers, holds, rater, orchestrator, write), response)
 
 
 @router.post("/trials/{trial_id}/skips", status_code=201, response_model=schemas.FeedbackOut)
-async def post_skip(trial_id: int, body: schemas.SkipIn, answers: AnswersDep, rater: RaterDep,
-                    orchestrator: OrchestratorDep, response: Response) -> schemas.FeedbackOut:
+async def post_skip(trial_id: int, body: schemas.SkipIn, answers: AnswersDep, holds: HoldsDep,
+                    rater: RaterDep, orchestrator: OrchestratorDep, response: Response
+                    ) -> schemas.FeedbackOut:
     """Skip a trial (or, with other_trial_id, the comparison of the two)."""
-    stored = await _record(answers, rater, orchestrator, lambda db: feedback.record_skip(
+    stored = await _record(answers, holds, rater, orchestrator, lambda db: feedback.record_skip(
         db, rater=rater, trial_id=trial_id, other_trial_id=body.other_trial_id,
         client_id=body.client_id, commit=False))
     return _out(stored, response)
@@ -90,14 +95,14 @@ async def post_skip(trial_id: int, body: schemas.SkipIn, answers: AnswersDep, ra
 
 @router.post("/sessions/{session_id}/undo", response_model=schemas.FeedbackOut)
 async def post_undo(session_id: int, body: schemas.UndoIn, request: Request,
-                    answers: AnswersDep, rater: RaterDep, orchestrator: OrchestratorDep,
-                    response: Response) -> schemas.FeedbackOut:
+                    answers: AnswersDep, holds: HoldsDep, rater: RaterDep,
+                    orchestrator: OrchestratorDep, response: Response) -> schemas.FeedbackOut:
     """Withdraw the rater's last live answer (it is kept, marked withdrawn). Returns it."""
     def write(db: Session) -> Stored:
         _own_session(db, rater, session_id)
         return feedback.undo_last(db, rater=rater, client_id=body.client_id, commit=False)
 
-    stored = await _record(answers, rater, orchestrator, write, check_batch=False)
+    stored = await _record(answers, holds, rater, orchestrator, write, check_batch=False)
     out = _out(stored, response)
     response.status_code = 200
     pair = ((stored.trial_id, stored.other_trial_id) if stored.kind == "preference" else

@@ -11,6 +11,7 @@ from app.api.deps import (
     AdminDep,
     CallerDep,
     DbDep,
+    HoldsDep,
     OptionalCallerDep,
     OrchestratorDep,
     SettingsDep,
@@ -82,35 +83,34 @@ def join_session(session_id: int, body: schemas.RaterCreate, db: DbDep, writer: 
 
 @router.get("/{session_id}/next",
             response_model=schemas.NextRate | schemas.NextCompare | schemas.NextWait)
-def next_item(session_id: int, request: Request, db: DbDep, writer: WriterDep,
+def next_item(session_id: int, request: Request, db: DbDep, holds: HoldsDep,
               caller: CallerDep, settings: SettingsDep, orchestrator: OrchestratorDep,
               response: Response) -> schemas.NextRate | schemas.NextCompare | schemas.NextWait:
-    """What the calling rater should judge next (held for it for `hold_seconds`)."""
+    """What the calling rater should judge next (held for it for `hold_seconds`).
+
+    Only reads the database (the hold is kept in memory), so it never waits for a write."""
     check_session_access(caller, session_id)
     if caller.rater is None:
         raise HTTPException(403, "next answers a rater: use a rater's token")
     session = get_session_or_404(db, session_id)
     refitting = orchestrator.is_refitting(session_id)
-    with writer() as wdb:  # holding the item is a write
-        item = tasks.next_item(wdb, session=session, rater=caller.rater,
-                               hold_seconds=settings.hold_seconds, refitting=refitting)
+    item = tasks.next_item(db, holds=holds, session=session, rater=caller.rater,
+                           hold_seconds=settings.hold_seconds, refitting=refitting)
     progress = views.progress_out(db, session, refitting=refitting)
     if isinstance(item, tasks.Wait):
         response.headers["Retry-After"] = str(int(np.ceil(item.retry_after_s)))
         return schemas.NextWait(reason=item.reason, message=item.message,
                                 retry_after_s=item.retry_after_s, progress=progress)
-    trial = db.get_one(models.Trial, item.trial_id)
+    trial = views.trial_brief_of(db, item.trial_id)
     secret: bytes = request.app.state.pair_secret
     upcoming = views.upcoming_out(item.upcoming, secret)
     if item.kind == "rate":
-        return schemas.NextRate(trial=views.trial_brief(trial), progress=progress,
-                                upcoming=upcoming)
+        return schemas.NextRate(trial=trial, progress=progress, upcoming=upcoming)
     assert item.other_trial_id is not None
-    earlier = db.get_one(models.Trial, item.other_trial_id)
+    earlier = views.trial_brief_of(db, item.other_trial_id)
     return schemas.NextCompare(
-        trial_a=views.trial_brief(earlier), trial_b=views.trial_brief(trial),
-        replay_url=views.pair_url(secret, earlier.id, trial.id), progress=progress,
-        upcoming=upcoming)
+        trial_a=earlier, trial_b=trial, replay_url=views.pair_url(secret, earlier.id, trial.id),
+        progress=progress, upcoming=upcoming)
 
 
 @router.get("/{session_id}/curve", response_model=list[schemas.CurvePoint])
@@ -179,16 +179,17 @@ async def force_refit(session_id: int, db: DbDep, _: AdminDep,
 
 
 @router.post("/{session_id}/synthetic-rater", response_model=schemas.SyntheticRaterOut)
-def synthetic_rater(session_id: int, db: DbDep, writer: WriterDep, _: AdminDep,
-                    settings: SettingsDep, orchestrator: OrchestratorDep,
+def synthetic_rater(session_id: int, db: DbDep, writer: WriterDep, holds: HoldsDep,
+                    _: AdminDep, settings: SettingsDep, orchestrator: OrchestratorDep,
                     body: schemas.SyntheticRaterIn | None = None) -> schemas.SyntheticRaterOut:
     """Admin: let the session's synthetic rater answer every open item (to watch the loop
     turn, or to demonstrate it). Its answers are stored like anyone's."""
     get_session_or_404(db, session_id)
     body = body or schemas.SyntheticRaterIn()
     db.close()  # the answers are written one by one below; no read connection held
-    run = synthetic.answer_open_items(writer, session_id, max_answers=body.max_answers,
-                                      seed=body.seed, hold_seconds=settings.hold_seconds)
+    run = synthetic.answer_open_items(writer, holds, session_id,
+                                      max_answers=body.max_answers, seed=body.seed,
+                                      hold_seconds=settings.hold_seconds)
     orchestrator.check_session(session_id)
     return schemas.SyntheticRaterOut(rater_id=run.rater_id, answers=run.answers,
                                      scores=run.scores, preferences=run.preferences,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-from typing import Literal
+from typing import Literal, Protocol
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -13,7 +13,7 @@ from app.api import schemas
 from app.db import models
 from app.services import queue, tasks
 from app.services.batches import BatchProgress, batch_progress
-from app.services.reads import latest_policy
+from app.services.reads import latest_policy_version
 from app.services.session_config import SessionConfig
 
 
@@ -27,10 +27,9 @@ def session_out(session: models.LearningSession, *, admin: bool) -> schemas.Sess
 def progress_out(db: Session, session: models.LearningSession, *, refitting: bool
                  ) -> schemas.ProgressOut:
     """The progress block of a session, read from the database."""
-    policy = latest_policy(db, session.id)
+    version = latest_policy_version(db, session.id)
     return progress_of(SessionConfig.model_validate(session.config),
-                       batch_progress(db, session),
-                       -1 if policy is None else policy.version,
+                       batch_progress(db, session), -1 if version is None else version,
                        queue.counts_by_state(db, session.id), refitting=refitting)
 
 
@@ -75,7 +74,23 @@ def upcoming_out(item: tasks.Item | None, secret: bytes) -> schemas.UpcomingOut 
                                other_trial_id=item.other_trial_id, replay_url=url)
 
 
-def trial_brief(trial: models.Trial) -> schemas.TrialBrief:
+class _BriefColumns(Protocol):
+    id: int
+    index_in_session: int
+    batch_index: int
+    state: str
+
+
+def trial_brief_of(db: Session, trial_id: int) -> schemas.TrialBrief:
+    """The brief of a trial read by id: four columns, not the whole row (its JSON
+    columns are most of the cost of loading a trial, and /next needs one or two)."""
+    row = db.execute(select(models.Trial.id, models.Trial.index_in_session,
+                            models.Trial.batch_index, models.Trial.state)
+                     .where(models.Trial.id == trial_id)).one()
+    return trial_brief(row)
+
+
+def trial_brief(trial: _BriefColumns) -> schemas.TrialBrief:
     done = trial.state == "done"
     return schemas.TrialBrief(
         id=trial.id, index_in_session=trial.index_in_session, batch_index=trial.batch_index,

@@ -41,7 +41,6 @@ FIT_TRIGGERS = ("batch", "admin")
 SUBMISSION_KINDS = ("score", "preference", "skip", "undo")
 PREFERENCE_CHOICES = ("a", "b", "equal", "cant_tell")
 UNDO_TARGET_KINDS = ("score", "preference", "skip")
-HOLD_KINDS = ("rate", "compare")
 SCORE_MIN, SCORE_MAX = 1, 10
 
 # Named constraints, so that Alembic's batch mode on SQLite can find them again.
@@ -297,24 +296,6 @@ class LatentReward(Base):
     trial_id: Mapped[int] = mapped_column(ForeignKey("trials.id"), primary_key=True, index=True)
     mean: Mapped[float] = mapped_column(Float)
     std: Mapped[float] = mapped_column(Float)
-
-
-class Hold(Base):
-    """An item handed to a rater, kept for that rater until ``expires_at``."""
-
-    __tablename__ = "holds"
-    __table_args__ = (
-        CheckConstraint(one_of("kind", HOLD_KINDS), name="kind"),
-        Index(None, "session_id", "expires_at"),
-    )
-
-    id: Mapped[int] = mapped_column(primary_key=True)
-    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"))
-    rater_id: Mapped[int] = mapped_column(ForeignKey("raters.id"), index=True)
-    kind: Mapped[str] = mapped_column(String(16))
-    trial_id: Mapped[int] = mapped_column(ForeignKey("trials.id"))
-    other_trial_id: Mapped[int | None] = mapped_column(ForeignKey("trials.id"))
-    expires_at: Mapped[dt.datetime]
 
 
 class AdminCredential(Base):

@@ -27,7 +27,6 @@ from sqlalchemy import (
     Connection,
     CursorResult,
     bindparam,
-    delete,
     insert,
     select,
     update,
@@ -103,9 +102,6 @@ _WITHDRAW: dict[type[models.Score] | type[models.Preference], Any] = {
 _LINK: dict[type[models.Score] | type[models.Preference], Any] = {
     table: update(table).where(table.id == bindparam("live_id"))
     .values(replaced_by_id=bindparam("new_id")) for table in (_SC, _P)}
-_RELEASE_HOLD = delete(models.Hold).where(models.Hold.rater_id == bindparam("rater_id"),
-                                          models.Hold.trial_id == bindparam("trial_id"))
-
 
 def _trial_for(c: Connection, rater: models.Rater, trial_id: int, field: str) -> None:
     """The trial, checked: it exists (404), is in the rater's session (422), is done (409)."""
@@ -230,13 +226,6 @@ def _new_id(result: CursorResult[Any]) -> int:
     return int(key[0])
 
 
-def _release_holds(c: Connection, rater: models.Rater, *trial_ids: int | None) -> None:
-    """Drop the rater's holds on the answered trials (in the answer's transaction)."""
-    for trial_id in trial_ids:
-        if trial_id is not None:
-            c.execute(_RELEASE_HOLD, {"rater_id": rater.id, "trial_id": trial_id})
-
-
 def _supersede(c: Connection, rater: models.Rater, client_id: str, kind: str,
                table: type[models.Score] | type[models.Preference], live_id: int | None,
                now: dt.datetime, values: dict[str, Any]) -> int:
@@ -275,7 +264,6 @@ def record_score(db: Session, *, rater: models.Rater, trial_id: int, score: int,
         now = _now()
         row_id = _supersede(c, rater, client_id, "score", models.Score, live_id, now,
                             {"trial_id": trial_id, "score": score})
-        _release_holds(c, rater, trial_id)
         return Stored("score", row_id, True, trial_id=trial_id, score=score,
                       submitted_at=now)
 
@@ -306,7 +294,6 @@ def record_preference(db: Session, *, rater: models.Rater, trial_a: int, trial_b
         row_id = _supersede(c, rater, client_id, "preference", models.Preference, live_id,
                             now, {"session_id": rater.session_id, "trial_a_id": trial_a,
                                   "trial_b_id": trial_b, "choice": choice})
-        _release_holds(c, rater, trial_a, trial_b)
         return Stored("preference", row_id, True, trial_id=trial_a, other_trial_id=trial_b,
                       choice=choice, submitted_at=now)
 
@@ -339,7 +326,6 @@ def record_skip(db: Session, *, rater: models.Rater, trial_id: int,
         result = c.execute(_INSERT_SKIP, {
             "submission_id": submission_id, "rater_id": rater.id, "trial_id": trial_id,
             "other_trial_id": other_trial_id, "created_at": now})
-        _release_holds(c, rater, trial_id, other_trial_id)
         return Stored("skip", _new_id(result), True, trial_id=trial_id,
                       other_trial_id=other_trial_id, submitted_at=now)
 

@@ -23,6 +23,14 @@ def latest_policy(db: Session, session_id: int) -> models.PolicyVersion | None:
                      .order_by(models.PolicyVersion.version.desc()).limit(1))
 
 
+def latest_policy_version(db: Session, session_id: int) -> int | None:
+    """The version number of the session's newest policy (None before the first); reads
+    the one column (a whole policy row carries its mean, gains and covariance)."""
+    value = db.scalar(select(func.max(models.PolicyVersion.version))
+                      .where(models.PolicyVersion.session_id == session_id))
+    return None if value is None else int(value)
+
+
 def latest_fit(db: Session, session_id: int) -> models.RewardFit | None:
     """The session's newest reward fit."""
     return db.scalar(select(models.RewardFit).where(models.RewardFit.session_id == session_id)

@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session
 from app.db import models
 from app.learning.raters import SyntheticRater
 from app.services import feedback, sessions, tasks
+from app.services.holds import HoldBook
 from app.services.session_config import SessionConfig
 
 SYNTHETIC_RATER_NAME = "synthetic rater"
@@ -53,8 +54,9 @@ def synthetic_rater_row(db: Session, session: models.LearningSession) -> models.
 
 
 def answer_open_items(open_writer: Callable[[], AbstractContextManager[Session]],
-                      session_id: int, *, max_answers: int, seed: int, hold_seconds: float,
-                      person: SyntheticRater | None = None) -> SyntheticRun:
+                      holds: HoldBook, session_id: int, *, max_answers: int, seed: int,
+                      hold_seconds: float, person: SyntheticRater | None = None
+                      ) -> SyntheticRun:
     """Answer the session's open items until the server says wait (or max_answers).
 
     Each answer is its own short write (`open_writer()` gives a writer session, e.g. under
@@ -72,7 +74,7 @@ def answer_open_items(open_writer: Callable[[], AbstractContextManager[Session]]
     reason = "max_answers"
     for _ in range(max_answers):
         with open_writer() as db:
-            kind = _answer_one(db, session_id, rater, person, rng, hold_seconds)
+            kind = _answer_one(db, holds, session_id, rater, person, rng, hold_seconds)
         if kind.startswith("wait:"):
             reason = kind.removeprefix("wait:")
             break
@@ -81,15 +83,24 @@ def answer_open_items(open_writer: Callable[[], AbstractContextManager[Session]]
                         reason)
 
 
-def _answer_one(db: Session, session_id: int, rater: models.Rater, person: SyntheticRater,
-                rng: np.random.Generator, hold_seconds: float) -> str:
-    """Ask for the next item and answer it; return the kind stored, or "wait:<reason>"."""
+def _answer_one(db: Session, holds: HoldBook, session_id: int, rater: models.Rater,
+                person: SyntheticRater, rng: np.random.Generator, hold_seconds: float) -> str:
+    """Ask for the next item and answer it; return the kind stored, or "wait:<reason>".
+    Each answer is committed by the feedback service, then its hold is released (so that
+    other raters may have the trial)."""
     session = db.get_one(models.LearningSession, session_id)
-    item = tasks.next_item(db, session=session, rater=rater, hold_seconds=hold_seconds,
-                           refitting=False)
+    item = tasks.next_item(db, holds=holds, session=session, rater=rater,
+                           hold_seconds=hold_seconds, refitting=False)
     if isinstance(item, tasks.Wait):
         return f"wait:{item.reason}"
-    client_id = f"synthetic-{uuid.uuid4().hex}"
+    kind = _answer(db, item, rater, person, rng, client_id=f"synthetic-{uuid.uuid4().hex}")
+    holds.release(rater.id, item.trial_id)
+    return kind
+
+
+def _answer(db: Session, item: tasks.Item, rater: models.Rater, person: SyntheticRater,
+            rng: np.random.Generator, client_id: str) -> str:
+    """Judge the item as `person` and store (commit) the answer; return its kind."""
     trial = db.get_one(models.Trial, item.trial_id)
     if item.kind == "compare":
         assert item.other_trial_id is not None

@@ -14,7 +14,8 @@ made. For a trial t the items are, in order:
   trial (it has nobody to be compared with).
 
 A rater never gets an item it has answered (a live answer) or skipped; an item is held for
-the rater it was shown to for `hold_seconds` so that two raters do not get the same trial
+the rater it was shown to for `hold_seconds` (in the server's `HoldBook`, in memory:
+app.services.holds) so that two raters do not get the same trial
 unless the session asks for overlap; a trial stops being offered once it has feedback from
 `raters_per_trial` raters. Asking again returns the rater's own unexpired hold, so a rater
 who comes back after a break continues where it was.
@@ -22,11 +23,10 @@ who comes back after a break continues where it was.
 
 from __future__ import annotations
 
-import datetime as dt
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from sqlalchemy import delete, or_, select
+from sqlalchemy import Select, bindparam, case, distinct, func, select, union_all
 from sqlalchemy.orm import Session
 
 from app.db import models
@@ -34,6 +34,7 @@ from app.learning import loop
 from app.learning.queries import most_informative_pair
 from app.learning.reward import LaplaceFit
 from app.services import refits
+from app.services.holds import HoldBook
 from app.services.protocol import parameter_space, protocol_config
 from app.services.reads import current_batch
 from app.services.session_config import SessionConfig
@@ -59,34 +60,57 @@ class Wait:
     retry_after_s: float
 
 
-def _now() -> dt.datetime:
-    return dt.datetime.now(dt.UTC)
+@dataclass(frozen=True)
+class FeedbackCount:
+    """A trial's informative feedback: from how many raters, and whether one of them is the
+    rater asked about."""
+
+    n_raters: int
+    from_rater: bool
 
 
-def raters_with_feedback(db: Session, trial_ids: list[int]) -> dict[int, set[int]]:
-    """trial id -> ids of raters with a live score or a live informative preference on it.
+def _batch_feedback_statement() -> Select[int, int, int]:
+    """Per trial of batch :batch of session :session_id: the number of distinct raters
+    with live informative feedback on it, and 1 if rater :rater_id is one of them.
 
-    "can't tell" answers and skips do not count.
+    Built once (building a statement this size cost twice its execution): the parameters
+    are bound at execution.
     """
-    out: dict[int, set[int]] = {t: set() for t in trial_ids}
-    if not trial_ids:
-        return out
-    for trial_id, rater_id in db.execute(
-            select(models.Score.trial_id, models.Score.rater_id)
-            .where(models.Score.trial_id.in_(trial_ids), models.Score.withdrawn_at.is_(None))):
-        out[trial_id].add(rater_id)
-    prefs = db.execute(
-        select(models.Preference.trial_a_id, models.Preference.trial_b_id,
-               models.Preference.rater_id)
-        .where(or_(models.Preference.trial_a_id.in_(trial_ids),
-                   models.Preference.trial_b_id.in_(trial_ids)),
-               models.Preference.withdrawn_at.is_(None),
-               models.Preference.choice != "cant_tell"))
-    for a, b, rater_id in prefs:
-        for t in (a, b):
-            if t in out:
-                out[t].add(rater_id)
-    return out
+    score, pref, trial = models.Score, models.Preference, models.Trial
+    in_batch = select(trial.id).where(trial.session_id == bindparam("session_id"),
+                                      trial.batch_index == bindparam("batch")
+                                      ).scalar_subquery()
+    live = (pref.withdrawn_at.is_(None), pref.choice != "cant_tell")
+    feedback = union_all(
+        select(score.trial_id.label("trial_id"), score.rater_id.label("rater_id"))
+        .where(score.trial_id.in_(in_batch), score.withdrawn_at.is_(None)),
+        select(pref.trial_a_id, pref.rater_id).where(pref.trial_a_id.in_(in_batch), *live),
+        select(pref.trial_b_id, pref.rater_id).where(pref.trial_b_id.in_(in_batch), *live),
+    ).subquery()
+    from_rater = func.max(case((feedback.c.rater_id == bindparam("rater_id"), 1), else_=0))
+    return (select(feedback.c.trial_id, func.count(distinct(feedback.c.rater_id)), from_rater)
+            .group_by(feedback.c.trial_id))
+
+
+_BATCH_FEEDBACK = _batch_feedback_statement()
+
+
+def feedback_counts(db: Session, session_id: int, batch: int, rater_id: int | None = None
+                    ) -> dict[int, FeedbackCount]:
+    """trial id -> the raters with a live score or a live informative preference on it,
+    for the trials of the session's batch `batch` that have any ("can't tell" answers and
+    skips do not count; a trial missing from the result has none).
+
+    Counted by the database in one aggregate over scores and both sides of preferences:
+    loading every feedback row of a batch for each /next cost most of its time.
+    """
+    rows = db.execute(_BATCH_FEEDBACK, {"session_id": session_id, "batch": batch,
+                                        "rater_id": -1 if rater_id is None else rater_id})
+    return {int(trial_id): FeedbackCount(int(n_raters), bool(from_rater))
+            for trial_id, n_raters, from_rater in rows}
+
+
+NO_FEEDBACK = FeedbackCount(0, False)
 
 
 def _answered_by(db: Session, rater_id: int, session_id: int) -> set[tuple[str, int, int | None]]:
@@ -177,50 +201,43 @@ def _items_for(config: SessionConfig, trial: _TrialRef, earlier: list[_TrialRef]
     return items
 
 
-def next_item(db: Session, *, session: models.LearningSession, rater: models.Rater,
-              hold_seconds: float, refitting: bool) -> Item | Wait:
-    """The rater's next item (and hold it), or why to wait. Commits the hold.
+def next_item(db: Session, *, holds: HoldBook, session: models.LearningSession,
+              rater: models.Rater, hold_seconds: float, refitting: bool) -> Item | Wait:
+    """The rater's next item (held for it in `holds`), or why to wait.
 
-    Choosing and holding is check-then-write: the server calls this inside the write gate
-    (`app.services.writing`), so two raters never choose at the same moment.
+    Choosing and holding is check-then-hold: it runs under the book's lock, so two raters
+    never choose at the same moment. `db` is only read (any session: the server passes a
+    read session, so choosing never waits for the database's write lock).
     """
-    return _next_item(db, session, rater, hold_seconds, refitting)
+    with holds.lock:
+        return _next_item(db, holds, session, rater, hold_seconds, refitting)
 
 
-def _next_item(db: Session, session: models.LearningSession, rater: models.Rater,
-               hold_seconds: float, refitting: bool) -> Item | Wait:
+def _next_item(db: Session, holds: HoldBook, session: models.LearningSession,
+               rater: models.Rater, hold_seconds: float, refitting: bool) -> Item | Wait:
     if session.state == "paused":
         return Wait("paused", "The researcher has paused this session.", 10.0)
     if session.state == "finished":
         return Wait("finished", "This session is finished: thank you!", 60.0)
     config = SessionConfig.model_validate(session.config)
-    now = _now()
-    db.execute(delete(models.Hold).where(models.Hold.expires_at < now))
-    mine = db.scalar(select(models.Hold).where(models.Hold.rater_id == rater.id,
-                                               models.Hold.expires_at >= now)
-                     .order_by(models.Hold.id.desc()).limit(1))
+    mine = holds.held_by(rater.id)
     answered = _answered_by(db, rater.id, session.id)
     batch = current_batch(db, session.id)
     if batch is None:
-        db.commit()
         return Wait("simulating", "The first trials are being simulated.", 2.0)
-    items, waiting_on_others, pending = _open_items(db, session, config, rater, answered,
-                                                    batch)
-    if mine is not None:
+    items, waiting_on_others, pending = _open_items(db, holds, session, config, rater,
+                                                    answered, batch)
+    if mine is not None and mine.session_id == session.id:
         held = Item(mine.kind, mine.trial_id, mine.other_trial_id)
         if (held.kind, held.trial_id, held.other_trial_id) not in answered:
-            db.commit()
             following = [i for i in items if i != held]
             return replace(held, upcoming=following[0] if following else None)
-        db.delete(mine)
+        holds.drop(rater.id)
     if items:
         item = items[0]
-        db.add(models.Hold(session_id=session.id, rater_id=rater.id, kind=item.kind,
-                           trial_id=item.trial_id, other_trial_id=item.other_trial_id,
-                           expires_at=now + dt.timedelta(seconds=hold_seconds)))
-        db.commit()
+        holds.hold(session.id, rater.id, item.kind, item.trial_id, item.other_trial_id,
+                   hold_seconds)
         return replace(item, upcoming=items[1] if len(items) > 1 else None)
-    db.commit()
     if refitting:
         return Wait("refitting", "Learning from the last batch: the next trials come in a "
                                  "few seconds.", 2.0)
@@ -233,8 +250,9 @@ def _next_item(db: Session, session: models.LearningSession, rater: models.Rater
                            "raters or the next batch.", 5.0)
 
 
-def _open_items(db: Session, session: models.LearningSession, config: SessionConfig,
-                rater: models.Rater, answered: set[tuple[str, int, int | None]], batch: int
+def _open_items(db: Session, holds: HoldBook, session: models.LearningSession,
+                config: SessionConfig, rater: models.Rater,
+                answered: set[tuple[str, int, int | None]], batch: int
                 ) -> tuple[list[Item], bool, int]:
     """The rater's open items of the batch in order (module docstring), whether some were
     left out because other raters hold them, and how many of the batch's trials are still
@@ -245,9 +263,8 @@ def _open_items(db: Session, session: models.LearningSession, config: SessionCon
         .where(models.Trial.session_id == session.id)
         .order_by(models.Trial.index_in_session))]
     in_batch = [t for t in trials if t.batch_index == batch]
-    counts = raters_with_feedback(db, [t.id for t in in_batch])
-    held_by_others = {h.trial_id for h in db.scalars(select(models.Hold).where(
-        models.Hold.session_id == session.id, models.Hold.rater_id != rater.id))}
+    counts = feedback_counts(db, session.id, batch, rater.id)
+    held_by_others = holds.trials_held_by_others(session.id, rater.id)
     finished = [t for t in trials if t.state == "done"]
     info = _info_context(db, session) if config.query_strategy == "info" else None
     waiting_on_others = False
@@ -261,8 +278,9 @@ def _open_items(db: Session, session: models.LearningSession, config: SessionCon
             next_finished += 1
         if trial.state != "done":
             continue
-        enough = len(counts[trial.id]) >= config.raters_per_trial
-        if enough and rater.id not in counts[trial.id]:
+        feedback = counts.get(trial.id, NO_FEEDBACK)
+        enough = feedback.n_raters >= config.raters_per_trial
+        if enough and not feedback.from_rater:
             continue
         if not config.overlap and trial.id in held_by_others:
             waiting_on_others = True

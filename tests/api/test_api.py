@@ -8,11 +8,15 @@ from __future__ import annotations
 
 import io
 import json
+import sqlite3
+import threading
 import zipfile
 from collections.abc import Iterator
 
 from sqlalchemy import create_engine, text
 
+from app.api.timing import server_timing_ms
+from app.services.writing import WRITE_GATE
 from tests.api.conftest import ADMIN, Server
 
 
@@ -374,4 +378,44 @@ def test_answers_are_fsynced_and_the_servers_other_writes_survive_a_crash(
 
     state = server.client.app.state  # type: ignore[attr-defined]
     assert synchronous(state.answer_writer._make_db) == 2  # FULL
-    assert synchronous(state.make_db) == 1  # NORMAL: holds and trial states
+    assert synchronous(state.make_db) == 1  # NORMAL: trial states, fits
+
+
+def test_next_never_waits_for_the_database_write_lock(server: Server) -> None:
+    """An answer's fsynced commit holds SQLite's write lock (and the server's write gate)
+    for as long as the disk takes; /next only reads (holds live in memory), so it answers
+    while both are held, and the item stays held for its rater."""
+    c = server.client
+    session = server.create_session(max_trials=3)
+    rater, other = server.join(session, "a"), server.join(session, "b")
+    sid = session["id"]
+    server.wait_until(lambda: server.status(sid)["trial_counts"]["done"] == 3)
+    locked, finished = threading.Event(), threading.Event()
+
+    def hold_the_write_lock() -> None:
+        blocker = sqlite3.connect(server.settings.database_url.removeprefix("sqlite:///"),
+                                  isolation_level=None)
+        with WRITE_GATE:
+            blocker.execute("BEGIN IMMEDIATE")
+            locked.set()
+            finished.wait(timeout=30)
+            blocker.execute("ROLLBACK")
+        blocker.close()
+
+    holder = threading.Thread(target=hold_the_write_lock)
+    holder.start()
+    try:
+        assert locked.wait(timeout=10)
+        first = c.get(f"/api/sessions/{sid}/next", headers=rater)
+        second = c.get(f"/api/sessions/{sid}/next", headers=other)
+        lock_still_held = not finished.is_set()
+    finally:
+        finished.set()
+        holder.join()
+    assert lock_still_held
+    assert first.status_code == 200 and first.json()["kind"] == "rate", first.text
+    assert second.status_code == 200 and second.json()["kind"] == "compare", second.text
+    # the first trial is held for rater a: b is offered the next trial
+    assert second.json()["trial_b"]["id"] != first.json()["trial"]["id"]
+    timing = server_timing_ms(first.headers)
+    assert timing is not None and timing > 0.0

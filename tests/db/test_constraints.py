@@ -226,7 +226,6 @@ def test_preference_choice_is_one_of_the_four(world: World) -> None:
         (models.Submission, "kind", "edit", "undo"),
         (models.RewardFit, "trigger", "cron", "admin"),
         (models.Undo, "target_kind", "undo", "skip"),
-        (models.Hold, "kind", "score", "compare"),
     ],
 )
 def test_kinds_and_states_are_checked(
@@ -254,12 +253,6 @@ def test_kinds_and_states_are_checked(
         ),
         models.Undo: lambda: dict(
             submission_id=world.submission(ann, "undo"), rater_id=ann, target_id=1
-        ),
-        models.Hold: lambda: dict(
-            session_id=world.session_id,
-            rater_id=ann,
-            trial_id=world.trial_ids[0],
-            expires_at=NOW,
         ),
     }
     assert refused(

@@ -17,6 +17,7 @@ from app.db import models
 from app.db.engine import make_sessionmaker
 from app.services import feedback, sessions, tasks
 from app.services.batches import batch_progress
+from app.services.holds import HoldBook
 from app.services.session_config import SessionConfig
 
 
@@ -44,36 +45,41 @@ def _finish(db: Session, session: models.LearningSession, n: int | None = None) 
     return ids
 
 
-def _next(db: Session, session: models.LearningSession, rater: models.Rater
+@pytest.fixture
+def holds() -> HoldBook:
+    return HoldBook()
+
+
+def _next(db: Session, holds: HoldBook, session: models.LearningSession, rater: models.Rater
           ) -> tasks.Item | tasks.Wait:
-    return tasks.next_item(db, session=session, rater=rater, hold_seconds=60.0,
+    return tasks.next_item(db, holds=holds, session=session, rater=rater, hold_seconds=60.0,
                            refitting=False)
 
 
 def test_consecutive_design_rates_the_first_then_compares_each_with_the_previous(
-        db: Session) -> None:
+        db: Session, holds: HoldBook) -> None:
     session = _session(db)
     rater, _ = sessions.add_rater(db, session=session, name="a")
-    assert isinstance(_next(db, session, rater), tasks.Wait)  # nothing simulated yet
+    assert isinstance(_next(db, holds, session, rater), tasks.Wait)  # nothing simulated yet
     ids = _finish(db, session)
-    first = _next(db, session, rater)
+    first = _next(db, holds, session, rater)
     assert first == tasks.Item("rate", ids[0])
-    assert _next(db, session, rater) == first  # held: asking again returns the same item
+    assert _next(db, holds, session, rater) == first  # held: asking again returns the same item
     feedback.record_score(db, rater=rater, trial_id=ids[0], score=5, client_id="1")
-    second = _next(db, session, rater)
+    second = _next(db, holds, session, rater)
     assert second == tasks.Item("compare", ids[1], ids[0])
     feedback.record_preference(db, rater=rater, trial_a=ids[0], trial_b=ids[1], choice="b",
                                client_id="2")
-    assert _next(db, session, rater) == tasks.Item("rate", ids[1])  # the optional score
+    assert _next(db, holds, session, rater) == tasks.Item("rate", ids[1])  # the optional score
 
 
-def test_without_scores_only_comparisons_and_the_first_rating(db: Session) -> None:
+def test_without_scores_only_comparisons_and_the_first_rating(db: Session, holds: HoldBook) -> None:
     session = _session(db, ask_scores=False)
     rater, _ = sessions.add_rater(db, session=session, name="a")
     ids = _finish(db, session)
     kinds = []
     for k in range(4):
-        item = _next(db, session, rater)
+        item = _next(db, holds, session, rater)
         assert isinstance(item, tasks.Item)
         kinds.append(item.kind)
         if item.kind == "rate":
@@ -88,15 +94,33 @@ def test_without_scores_only_comparisons_and_the_first_rating(db: Session) -> No
     assert len(ids) == 4
 
 
-def test_two_raters_never_get_the_same_held_trial_unless_overlap(db: Session) -> None:
+def test_two_raters_never_get_the_same_held_trial_unless_overlap(
+        db: Session, holds: HoldBook) -> None:
     for overlap in (False, True):
         session = _session(db, overlap=overlap)
         a, _ = sessions.add_rater(db, session=session, name="a")
         b, _ = sessions.add_rater(db, session=session, name="b")
         _finish(db, session)
-        item_a, item_b = _next(db, session, a), _next(db, session, b)
+        item_a, item_b = _next(db, holds, session, a), _next(db, holds, session, b)
         assert isinstance(item_a, tasks.Item) and isinstance(item_b, tasks.Item)
         assert (item_a.trial_id == item_b.trial_id) == overlap
+
+
+def test_a_trial_held_by_another_rater_is_offered_once_the_hold_is_released_or_expires(
+        db: Session) -> None:
+    clock = [0.0]
+    holds = HoldBook(clock=lambda: clock[0])
+    session = _session(db, overlap=False, raters_per_trial=3)
+    a, b, c = (sessions.add_rater(db, session=session, name=n)[0] for n in "abc")
+    ids = _finish(db, session, 1)  # one trial done, three simulating: one item
+    assert _next(db, holds, session, a) == tasks.Item("rate", ids[0])
+    assert isinstance(_next(db, holds, session, b), tasks.Wait)
+    feedback.record_score(db, rater=a, trial_id=ids[0], score=4, client_id="a1")
+    holds.release(a.id, ids[0])  # what the server does once the answer is committed
+    assert _next(db, holds, session, b) == tasks.Item("rate", ids[0])
+    assert isinstance(_next(db, holds, session, c), tasks.Wait)
+    clock[0] = 60.5  # b's hold (60 s) has expired unanswered: c gets the trial
+    assert _next(db, holds, session, c) == tasks.Item("rate", ids[0])
 
 
 def test_a_batch_is_complete_only_when_every_done_trial_has_feedback(db: Session) -> None:
@@ -120,13 +144,14 @@ def test_a_batch_is_complete_only_when_every_done_trial_has_feedback(db: Session
     assert not progress.complete and progress.n_need_feedback == 1
 
 
-def test_a_rater_never_gets_an_item_it_answered_or_skipped(db: Session) -> None:
+def test_a_rater_never_gets_an_item_it_answered_or_skipped(
+        db: Session, holds: HoldBook) -> None:
     session = _session(db)
     rater, _ = sessions.add_rater(db, session=session, name="a")
     _finish(db, session)
     seen = set()
     for k in range(12):
-        item = _next(db, session, rater)
+        item = _next(db, holds, session, rater)
         if isinstance(item, tasks.Wait):
             break
         key = (item.kind, item.trial_id, item.other_trial_id)
@@ -139,7 +164,7 @@ def test_a_rater_never_gets_an_item_it_answered_or_skipped(db: Session) -> None:
 
 
 def test_info_strategy_never_asks_about_a_pair_it_already_knows_the_answer_to(
-        db: Session) -> None:
+        db: Session, holds: HoldBook) -> None:
     """BALD: a pair with identical inputs has f_t = f_j under the GP, so its outcome is
     known and carries no information; the paper's design would ask exactly that pair."""
     for strategy, expect_previous in (("consecutive", True), ("info", False)):
@@ -161,7 +186,7 @@ def test_info_strategy_never_asks_about_a_pair_it_already_knows_the_answer_to(
                                    choice="a", client_id="p1")
         feedback.record_preference(db, rater=rater, trial_a=ids[1], trial_b=ids[2],
                                    choice="b", client_id="p2")
-        item = _next(db, session, rater)
+        item = _next(db, holds, session, rater)
         assert isinstance(item, tasks.Item) and item.kind == "compare"
         assert item.trial_id == ids[3]
         assert (item.other_trial_id == ids[2]) == expect_previous, strategy

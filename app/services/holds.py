@@ -1,0 +1,82 @@
+"""HoldBook: the items handed to raters, each kept for its rater for a few minutes.
+
+A hold lives in the server process's memory, not in the database: choosing a rater's next
+item is then a read of the database plus a reservation here, and never waits for the
+database's write lock (which an answer's fsynced commit holds for as long as the disk takes:
+up to a few hundred milliseconds on a busy disk). The server runs one process per database
+(the orchestrator requires it), so one book per process sees every hold. A restart forgets
+the holds: the items are then offered afresh, which costs at most a repeated judgement.
+
+`lock` makes choose-and-hold atomic: `app.services.tasks.next_item` chooses and holds under
+it, so two raters never choose at the same moment.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Hold:
+    """Item (kind, trial_id, other_trial_id) held for a rater of a session until
+    `expires_at_s` (seconds on the book's clock)."""
+
+    session_id: int
+    rater_id: int
+    kind: str
+    trial_id: int
+    other_trial_id: int | None
+    expires_at_s: float
+
+
+class HoldBook:
+    """At most one hold per rater (a new hold replaces the rater's old one)."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self.lock = threading.RLock()
+        self._clock = clock
+        self._by_rater: dict[int, Hold] = {}
+
+    def _expire(self) -> None:
+        now = self._clock()
+        for rater_id in [r for r, h in self._by_rater.items() if h.expires_at_s < now]:
+            del self._by_rater[rater_id]
+
+    def held_by(self, rater_id: int) -> Hold | None:
+        """The rater's unexpired hold, if any."""
+        with self.lock:
+            self._expire()
+            return self._by_rater.get(rater_id)
+
+    def trials_held_by_others(self, session_id: int, rater_id: int) -> set[int]:
+        """Trial ids that other raters of the session hold now (the B trial of a pair)."""
+        with self.lock:
+            self._expire()
+            return {h.trial_id for h in self._by_rater.values()
+                    if h.session_id == session_id and h.rater_id != rater_id}
+
+    def hold(self, session_id: int, rater_id: int, kind: str, trial_id: int,
+             other_trial_id: int | None, seconds: float) -> Hold:
+        """Hold the item for the rater for `seconds` (replacing its earlier hold)."""
+        if seconds <= 0:
+            raise ValueError(f"seconds must be positive, got {seconds}")
+        held = Hold(session_id, rater_id, kind, trial_id, other_trial_id,
+                    self._clock() + seconds)
+        with self.lock:
+            self._by_rater[rater_id] = held
+        return held
+
+    def release(self, rater_id: int, *trial_ids: int | None) -> None:
+        """Drop the rater's hold if it is on one of `trial_ids` (it answered or skipped)."""
+        with self.lock:
+            held = self._by_rater.get(rater_id)
+            if held is not None and held.trial_id in trial_ids:
+                del self._by_rater[rater_id]
+
+    def drop(self, rater_id: int) -> None:
+        """Drop the rater's hold, whatever it is on."""
+        with self.lock:
+            self._by_rater.pop(rater_id, None)
