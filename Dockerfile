@@ -18,7 +18,7 @@ COPY app app
 COPY bench bench
 COPY migrations migrations
 COPY frontend frontend
-RUN pip install --no-cache-dir -e . && chown -R handover /app
+RUN pip install --no-cache-dir -e '.[postgresql]' && chown -R handover /app
 
 USER handover
 VOLUME ["/data"]

@@ -184,14 +184,19 @@ def experiment(
     query: Annotated[str, typer.Option(
         help="which pair to ask: consecutive (the paper's), random or information")
     ] = "consecutive",
+    kl_bound: Annotated[float, typer.Option(
+        help="C-REPS KL bound per update (the paper: 0.5)")] = 0.5,
 ) -> None:
     """The headless study: the paper's protocol on the simulator with a synthetic rater."""
     from app.learning.loop import EvaluationConfig, ProtocolConfig
     from bench.experiment import format_table, run_benchmark, write_plot
 
     try:
+        if not kl_bound > 0:
+            raise ValueError(f"kl_bound must be positive, got {kl_bound}")
         config = ProtocolConfig(n_initial=initial_trials, batch_size=batch_size,
-                                score_model=score_model, query_strategy=query).validate()
+                                score_model=score_model, query_strategy=query,
+                                epsilon=kl_bound).validate()
         if eval_seeds < 1:
             raise ValueError(f"eval_seeds must be at least 1, got {eval_seeds}")
         evaluation = EvaluationConfig(seeds=tuple(910_001 + i for i in range(eval_seeds)))

@@ -13,6 +13,7 @@ from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.settings import Settings
+from tests.databases import BACKENDS, database_url
 
 ADMIN_TOKEN = "test-admin-token"
 ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
@@ -23,6 +24,10 @@ SMALL = {"n_initial_trials": 3, "batch_size": 2, "max_trials": 5}
 class Server:
     client: TestClient
     settings: Settings
+
+    @property
+    def is_sqlite(self) -> bool:
+        return self.settings.database_url.startswith("sqlite")
 
     def create_session(self, name: str = "s", **config: Any) -> dict[str, Any]:
         r = self.client.post("/api/sessions", json={"name": name, "config": {**SMALL, **config}},
@@ -58,11 +63,14 @@ class Server:
         return dict(self.wait_until(ready))
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+@pytest.fixture(scope="module", params=BACKENDS)
+def server(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+           ) -> Iterator[Server]:
+    """The app on a real SQLite file, and again on a real PostgreSQL database when one is
+    configured (tests.databases)."""
     root: Path = tmp_path_factory.mktemp("server")
-    settings = Settings(database_url=f"sqlite:///{root / 'handover.db'}",
-                        data_dir=root / "data", admin_token=ADMIN_TOKEN, worker_processes=1,
-                        max_body_bytes=4096)
-    with TestClient(create_app(settings)) as client:
-        yield Server(client, settings)
+    with database_url(request.param, root) as url:
+        settings = Settings(database_url=url, data_dir=root / "data",
+                            admin_token=ADMIN_TOKEN, worker_processes=1, max_body_bytes=4096)
+        with TestClient(create_app(settings)) as client:
+            yield Server(client, settings)

@@ -8,14 +8,16 @@ from __future__ import annotations
 
 import io
 import json
-import sqlite3
 import threading
 import zipfile
 from collections.abc import Iterator
 
+import pytest
 from sqlalchemy import create_engine, text
 
 from app.api.timing import server_timing_ms
+from app.db import models
+from app.db.engine import make_engine
 from app.services.writing import WRITE_GATE
 from tests.api.conftest import ADMIN, Server
 
@@ -335,6 +337,8 @@ def test_a_failing_refit_is_reported_in_the_status_and_the_policy_is_kept(
         server: Server) -> None:
     """A done trial whose stored parameters are corrupt (NaN) makes the reward model refuse
     the batch: the status names the error, the session keeps policy 0, nothing is lost."""
+    if not server.is_sqlite:
+        pytest.skip("PostgreSQL's json type refuses NaN, the corruption this test injects")
     c = server.client
     session = server.create_session(name="corrupt")
     sid = session["id"]
@@ -376,15 +380,17 @@ def test_answers_are_fsynced_and_the_servers_other_writes_survive_a_crash(
         with make_db.kw["bind"].connect() as connection:  # type: ignore[attr-defined]
             return int(connection.exec_driver_sql("PRAGMA synchronous").scalar())
 
+    if not server.is_sqlite:
+        pytest.skip("SQLite's pragmas: PostgreSQL's durability is its server's setting")
     state = server.client.app.state  # type: ignore[attr-defined]
     assert synchronous(state.answer_writer._make_db) == 2  # FULL
     assert synchronous(state.make_db) == 1  # NORMAL: trial states, fits
 
 
 def test_next_never_waits_for_the_database_write_lock(server: Server) -> None:
-    """An answer's fsynced commit holds SQLite's write lock (and the server's write gate)
-    for as long as the disk takes; /next only reads (holds live in memory), so it answers
-    while both are held, and the item stays held for its rater."""
+    """An answer's fsynced commit holds the database's write lock (and the server's write
+    gate) for as long as the disk takes; /next only reads (holds live in memory), so it
+    answers while both are held, and the item stays held for its rater."""
     c = server.client
     session = server.create_session(max_trials=3)
     rater, other = server.join(session, "a"), server.join(session, "b")
@@ -393,14 +399,17 @@ def test_next_never_waits_for_the_database_write_lock(server: Server) -> None:
     locked, finished = threading.Event(), threading.Event()
 
     def hold_the_write_lock() -> None:
-        blocker = sqlite3.connect(server.settings.database_url.removeprefix("sqlite:///"),
-                                  isolation_level=None)
-        with WRITE_GATE:
-            blocker.execute("BEGIN IMMEDIATE")
+        """SQLite: the database's write lock (BEGIN IMMEDIATE); PostgreSQL: every table
+        locked against writes (EXCLUSIVE lets reads through)."""
+        blocker = make_engine(server.settings.database_url)
+        with WRITE_GATE, blocker.begin() as connection:
+            if not server.is_sqlite:
+                connection.execute(text(f"LOCK TABLE {', '.join(models.Base.metadata.tables)}"
+                                        " IN EXCLUSIVE MODE"))
             locked.set()
             finished.wait(timeout=30)
-            blocker.execute("ROLLBACK")
-        blocker.close()
+            connection.rollback()
+        blocker.dispose()
 
     holder = threading.Thread(target=hold_the_write_lock)
     holder.start()
