@@ -107,6 +107,36 @@ def bench_outcomes(
     _report(format_outcomes(figures), figures, json_out)
 
 
+@bench_app.command("sweep")
+def bench_sweep(
+    param: Annotated[str, typer.Option(help="the parameter to vary (sim/params.py's name)")],
+    values: Annotated[str, typer.Option(help="its values, comma-separated")],
+    contexts: Annotated[str, typer.Option(
+        help="approach speeds in m/s, comma-separated")] = "0.2,0.6,0.9,1.2",
+    seeds: Annotated[int, typer.Option(help="simulated people per (context, value)")] = 6,
+    utility: Annotated[str | None, typer.Option(
+        help="the rater's ground truth as path/file.py:function (default: raters.py's)")] = None,
+    workers: Annotated[int, typer.Option(help="simulation worker processes")] = 2,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """One parameter swept at the initial mean: the rater's true utility per context."""
+    from bench.sweep import format_sweep, run_sweep
+
+    try:
+        numbers = [float(v) for v in values.split(",")]
+        speeds = [float(c) for c in contexts.split(",")]
+    except ValueError as exc:
+        raise typer.BadParameter(f"values and contexts are comma-separated numbers: {exc}"
+                                 ) from exc
+    try:
+        with stdout_to_stderr():
+            figures = run_sweep(param, numbers, speeds, seeds, utility=utility,
+                                workers=workers)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    _report(format_sweep(figures), figures, json_out)
+
+
 @bench_app.command("refit")
 def bench_refit(
     trials: Annotated[int, typer.Option(help="trials in the session")] = 300,
