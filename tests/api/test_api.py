@@ -428,3 +428,39 @@ def test_next_never_waits_for_the_database_write_lock(server: Server) -> None:
     assert second.json()["trial_b"]["id"] != first.json()["trial"]["id"]
     timing = server_timing_ms(first.headers)
     assert timing is not None and timing > 0.0
+
+
+def test_a_forced_refit_waits_for_a_batch_check_in_flight_but_not_for_a_refit(
+        server: Server) -> None:
+    """Every answer starts a batch check 20 ms later, so an admin's refit right after an
+    answer meets one: it waits for the check (at most CHECK_WAIT_S) and starts. A refit
+    that is running is not waited for."""
+    c = server.client
+    session = server.create_session(max_trials=3)
+    sid = session["id"]
+    rater = server.join(session)
+    task = server.next_task(sid, rater)
+    assert task["kind"] == "rate"
+    r = c.post(f"/api/trials/{task['trial']['id']}/scores",
+               json={"score": 6, "client_id": "w1"}, headers=rater)
+    assert r.status_code == 201, r.text
+    server.wait_until(lambda: server.status(sid)["trial_counts"]["done"] == 3)
+    orchestrator = server.client.app.state.orchestrator  # type: ignore[attr-defined]
+    server.wait_until(lambda: sid not in orchestrator._busy)
+    # A refit in progress: refused at once.
+    orchestrator._busy.add(sid)
+    orchestrator._refitting.add(sid)
+    try:
+        r = c.post(f"/api/sessions/{sid}/refit", headers=ADMIN).json()
+    finally:
+        orchestrator._refitting.discard(sid)
+    assert (r["started"], "running" in r["message"]) == (False, True), r
+    # A batch check in flight (busy, not refitting) that ends in 0.3 s: waited for.
+    ends = threading.Timer(0.3, orchestrator._busy.discard, args=(sid,))
+    ends.start()
+    r = c.post(f"/api/sessions/{sid}/refit", headers=ADMIN).json()
+    ends.join()
+    assert r["started"], r
+    status = server.wait_until(lambda: (s := server.status(sid))["n_fits"] == 1 and s)
+    assert status["last_refit_error"] is None
+    c.post(f"/api/sessions/{sid}/state", json={"state": "paused"}, headers=ADMIN)
