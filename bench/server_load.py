@@ -313,9 +313,10 @@ def format_table(figures: dict[str, Any]) -> str:
             lines.append(f"    in the server (Server-Timing): p50 {own['p50_ms']:.1f} ms  "
                          f"p95 {own['p95_ms']:.1f} ms  p99 {own['p99_ms']:.1f} ms")
     if len(runs_next) > 1:
-        lines.append("  every run's p99: next " + ", ".join(f"{v:.1f}" for v in runs_next)
-                     + " ms; answer " + ", ".join(f"{v:.1f}" for v in
-                                                  study["runs_answer_p99_ms"]) + " ms")
+        def listed(values: list[float | None]) -> str:
+            return ", ".join("-" if v is None else f"{v:.1f}" for v in values)
+        lines.append(f"  every run's p99: next {listed(runs_next)} ms; answer "
+                     f"{listed(study['runs_answer_p99_ms'])} ms")
     lines.append(f"batch turnaround (last answer -> next batch's first trial done): "
                  f"median {turn['median_s']:.2f} s over {turn['repeats']} batches "
                  f"({', '.join(f'{s:.2f}' for s in turn['seconds'])})")

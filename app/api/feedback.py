@@ -33,16 +33,17 @@ def _out(stored: Stored, response: Response) -> schemas.FeedbackOut:
 
 async def _record(answers: GroupWriter, holds: HoldBook, rater: models.Rater,
                   orchestrator: OrchestratorDep, write: Callable[[Session], Stored], *,
-                  check_batch: bool = True) -> Stored:
-    """Run the answer's write in the group writer; the error as an HTTP error. Once it is
-    committed, the rater's hold on the answered item is released, and the batch may be
-    complete: check it."""
+                  is_answer: bool = True) -> Stored:
+    """Run the write in the group writer; the error as an HTTP error. Once an answer is
+    committed, the rater's hold on the answered item is released (others may now have the
+    trial), and the batch may be complete: check it. An undo (`is_answer=False`) does
+    neither: the undone item goes back to its rater, whose hold stays."""
     try:
         stored = await answers.run(write)
     except FeedbackError as exc:
         raise HTTPException(exc.status, exc.message) from exc
-    holds.release(rater.id, stored.trial_id, stored.other_trial_id)
-    if check_batch:
+    if is_answer:
+        holds.release(rater.id, stored.trial_id, stored.other_trial_id)
         orchestrator.check_session(rater.session_id)
     return stored
 
@@ -102,7 +103,7 @@ async def post_undo(session_id: int, body: schemas.UndoIn, request: Request,
         _own_session(db, rater, session_id)
         return feedback.undo_last(db, rater=rater, client_id=body.client_id, commit=False)
 
-    stored = await _record(answers, holds, rater, orchestrator, write, check_batch=False)
+    stored = await _record(answers, holds, rater, orchestrator, write, is_answer=False)
     out = _out(stored, response)
     response.status_code = 200
     pair = ((stored.trial_id, stored.other_trial_id) if stored.kind == "preference" else

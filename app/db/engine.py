@@ -6,7 +6,7 @@ lock instead of failing), foreign keys enforced, and ``synchronous`` FULL by def
 commit is fsynced before it returns, so an acknowledged rating survives a power cut too,
 not only a crash of the server process (the server commits its raters' answers in groups,
 one fsync per group: app/services/writing.py). An engine for writes that may be lost in a
-power cut (the server's item holds and trial states: holds expire, trials are re-run) may
+power cut (the server's trial states and fits: trials are re-run, fits redone) may
 choose NORMAL, durable across a process crash, which is what WAL needs. Any other URL,
 e.g. PostgreSQL, is used unchanged.
 """

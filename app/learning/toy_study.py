@@ -103,6 +103,8 @@ SETTINGS: tuple[str, ...] = (
     "random3+abs5+floor2eps1.5",
     "info+abs5+floor2eps1.5",
     "random3+floor2eps1.5",
+    "info+abs5+floor2",
+    "random3+floor2",
 )
 """Every setting name `ToyStudy` and `run` accept (protocol: feedback designs, oracle).
 

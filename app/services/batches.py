@@ -16,7 +16,7 @@ from sqlalchemy.orm import Session
 from app.db import models
 from app.services.reads import current_batch
 from app.services.session_config import SessionConfig
-from app.services.tasks import NO_FEEDBACK, feedback_counts
+from app.services.tasks import NO_FEEDBACK, batch_feedback_counts
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ def batch_progress(db: Session, session: models.LearningSession) -> BatchProgres
     expected = len(config.batch_range(batch))
     done = [trial_id for trial_id, state in trials if state == "done"]
     failed = [trial_id for trial_id, state in trials if state == "failed"]
-    counts = feedback_counts(db, session.id, batch)
+    counts = batch_feedback_counts(db, session.id, batch)
     short = sum(1 for trial_id in done
                 if counts.get(trial_id, NO_FEEDBACK).n_raters < config.raters_per_trial)
     complete = (len(trials) == expected and len(done) + len(failed) == expected

@@ -7,8 +7,12 @@ up to a few hundred milliseconds on a busy disk). The server runs one process pe
 (the orchestrator requires it), so one book per process sees every hold. A restart forgets
 the holds: the items are then offered afresh, which costs at most a repeated judgement.
 
-`lock` makes choose-and-hold atomic: `app.services.tasks.next_item` chooses and holds under
-it, so two raters never choose at the same moment.
+`choosing` makes choose-and-hold atomic: `app.services.tasks.next_item` chooses and holds
+under it, so two raters never choose at the same moment. The book's own reads and writes
+take only a short internal lock, so releasing a hold (on the event loop, after an answer's
+commit) never waits for a choice in progress. A choice reads the holds before the database
+(tasks.py): a hold released before that read belongs to an answer already committed, so the
+database reads that follow see the answer.
 """
 
 from __future__ import annotations
@@ -36,7 +40,8 @@ class HoldBook:
     """At most one hold per rater (a new hold replaces the rater's old one)."""
 
     def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
-        self.lock = threading.RLock()
+        self.choosing = threading.Lock()
+        self._lock = threading.Lock()  # guards _by_rater, held only for dict operations
         self._clock = clock
         self._by_rater: dict[int, Hold] = {}
 
@@ -47,13 +52,13 @@ class HoldBook:
 
     def held_by(self, rater_id: int) -> Hold | None:
         """The rater's unexpired hold, if any."""
-        with self.lock:
+        with self._lock:
             self._expire()
             return self._by_rater.get(rater_id)
 
     def trials_held_by_others(self, session_id: int, rater_id: int) -> set[int]:
         """Trial ids that other raters of the session hold now (the B trial of a pair)."""
-        with self.lock:
+        with self._lock:
             self._expire()
             return {h.trial_id for h in self._by_rater.values()
                     if h.session_id == session_id and h.rater_id != rater_id}
@@ -65,18 +70,18 @@ class HoldBook:
             raise ValueError(f"seconds must be positive, got {seconds}")
         held = Hold(session_id, rater_id, kind, trial_id, other_trial_id,
                     self._clock() + seconds)
-        with self.lock:
+        with self._lock:
             self._by_rater[rater_id] = held
         return held
 
     def release(self, rater_id: int, *trial_ids: int | None) -> None:
         """Drop the rater's hold if it is on one of `trial_ids` (it answered or skipped)."""
-        with self.lock:
+        with self._lock:
             held = self._by_rater.get(rater_id)
             if held is not None and held.trial_id in trial_ids:
                 del self._by_rater[rater_id]
 
     def drop(self, rater_id: int) -> None:
         """Drop the rater's hold, whatever it is on."""
-        with self.lock:
+        with self._lock:
             self._by_rater.pop(rater_id, None)

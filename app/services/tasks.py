@@ -95,7 +95,7 @@ def _batch_feedback_statement() -> Select[int, int, int]:
 _BATCH_FEEDBACK = _batch_feedback_statement()
 
 
-def feedback_counts(db: Session, session_id: int, batch: int, rater_id: int | None = None
+def batch_feedback_counts(db: Session, session_id: int, batch: int, rater_id: int | None = None
                     ) -> dict[int, FeedbackCount]:
     """trial id -> the raters with a live score or a live informative preference on it,
     for the trials of the session's batch `batch` that have any ("can't tell" answers and
@@ -205,11 +205,14 @@ def next_item(db: Session, *, holds: HoldBook, session: models.LearningSession,
               rater: models.Rater, hold_seconds: float, refitting: bool) -> Item | Wait:
     """The rater's next item (held for it in `holds`), or why to wait.
 
-    Choosing and holding is check-then-hold: it runs under the book's lock, so two raters
-    never choose at the same moment. `db` is only read (any session: the server passes a
-    read session, so choosing never waits for the database's write lock).
+    Choosing and holding is check-then-hold: it runs under the book's `choosing` lock, so
+    two raters never choose at the same moment. `db` is only read (the server passes a read
+    session, so choosing never waits for the database's write lock), and each of its reads
+    must see the commits made before it (SQLite's driver runs reads outside a transaction;
+    PostgreSQL's default is READ COMMITTED): a snapshot older than the holds would count
+    feedback without the answers whose holds are already released.
     """
-    with holds.lock:
+    with holds.choosing:
         return _next_item(db, holds, session, rater, hold_seconds, refitting)
 
 
@@ -220,13 +223,16 @@ def _next_item(db: Session, holds: HoldBook, session: models.LearningSession,
     if session.state == "finished":
         return Wait("finished", "This session is finished: thank you!", 60.0)
     config = SessionConfig.model_validate(session.config)
+    # The holds first, then the database: a hold released before this read belongs to an
+    # answer already committed, which the reads below see (app.services.holds).
     mine = holds.held_by(rater.id)
+    held_by_others = holds.trials_held_by_others(session.id, rater.id)
     answered = _answered_by(db, rater.id, session.id)
     batch = current_batch(db, session.id)
     if batch is None:
         return Wait("simulating", "The first trials are being simulated.", 2.0)
-    items, waiting_on_others, pending = _open_items(db, holds, session, config, rater,
-                                                    answered, batch)
+    items, waiting_on_others, pending = _open_items(db, held_by_others, session, config,
+                                                    rater, answered, batch)
     if mine is not None and mine.session_id == session.id:
         held = Item(mine.kind, mine.trial_id, mine.other_trial_id)
         if (held.kind, held.trial_id, held.other_trial_id) not in answered:
@@ -250,7 +256,7 @@ def _next_item(db: Session, holds: HoldBook, session: models.LearningSession,
                            "raters or the next batch.", 5.0)
 
 
-def _open_items(db: Session, holds: HoldBook, session: models.LearningSession,
+def _open_items(db: Session, held_by_others: set[int], session: models.LearningSession,
                 config: SessionConfig, rater: models.Rater,
                 answered: set[tuple[str, int, int | None]], batch: int
                 ) -> tuple[list[Item], bool, int]:
@@ -263,8 +269,7 @@ def _open_items(db: Session, holds: HoldBook, session: models.LearningSession,
         .where(models.Trial.session_id == session.id)
         .order_by(models.Trial.index_in_session))]
     in_batch = [t for t in trials if t.batch_index == batch]
-    counts = feedback_counts(db, session.id, batch, rater.id)
-    held_by_others = holds.trials_held_by_others(session.id, rater.id)
+    counts = batch_feedback_counts(db, session.id, batch, rater.id)
     finished = [t for t in trials if t.state == "done"]
     info = _info_context(db, session) if config.query_strategy == "info" else None
     waiting_on_others = False

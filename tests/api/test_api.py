@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import json
 import threading
+import time
 import zipfile
 from collections.abc import Iterator
 
@@ -18,6 +19,7 @@ from sqlalchemy import create_engine, text
 from app.api.timing import server_timing_ms
 from app.db import models
 from app.db.engine import make_engine
+from app.services import orchestrator as orchestration
 from app.services.writing import WRITE_GATE
 from tests.api.conftest import ADMIN, Server
 
@@ -431,7 +433,7 @@ def test_next_never_waits_for_the_database_write_lock(server: Server) -> None:
 
 
 def test_a_forced_refit_waits_for_a_batch_check_in_flight_but_not_for_a_refit(
-        server: Server) -> None:
+        server: Server, monkeypatch: pytest.MonkeyPatch) -> None:
     """Every answer starts a batch check 20 ms later, so an admin's refit right after an
     answer meets one: it waits for the check (at most CHECK_WAIT_S) and starts. A refit
     that is running is not waited for."""
@@ -447,13 +449,17 @@ def test_a_forced_refit_waits_for_a_batch_check_in_flight_but_not_for_a_refit(
     server.wait_until(lambda: server.status(sid)["trial_counts"]["done"] == 3)
     orchestrator = server.client.app.state.orchestrator  # type: ignore[attr-defined]
     server.wait_until(lambda: sid not in orchestrator._busy)
-    # A refit in progress: refused at once.
+    # A refit in progress: refused at once, even with a check wait far longer than the
+    # refusal may take.
+    monkeypatch.setattr(orchestration, "CHECK_WAIT_S", 60.0)
     orchestrator._busy.add(sid)
     orchestrator._refitting.add(sid)
+    start = time.monotonic()
     try:
         r = c.post(f"/api/sessions/{sid}/refit", headers=ADMIN).json()
     finally:
         orchestrator._refitting.discard(sid)
+    assert time.monotonic() - start < 30.0
     assert (r["started"], "running" in r["message"]) == (False, True), r
     # A batch check in flight (busy, not refitting) that ends in 0.3 s: waited for.
     ends = threading.Timer(0.3, orchestrator._busy.discard, args=(sid,))
@@ -464,3 +470,50 @@ def test_a_forced_refit_waits_for_a_batch_check_in_flight_but_not_for_a_refit(
     status = server.wait_until(lambda: (s := server.status(sid))["n_fits"] == 1 and s)
     assert status["last_refit_error"] is None
     c.post(f"/api/sessions/{sid}/state", json={"state": "paused"}, headers=ADMIN)
+
+
+def test_an_answer_frees_its_trial_for_other_raters(server: Server) -> None:
+    """No overlap, 2 raters wanted per trial: while raters a, b, c hold the three trials,
+    d waits; once a's answer is committed its hold is released and d gets that trial."""
+    c = server.client
+    session = server.create_session(max_trials=3, raters_per_trial=2)
+    sid = session["id"]
+    a, b, third, d = (server.join(session, name) for name in "abcd")
+    server.wait_until(lambda: server.status(sid)["trial_counts"]["done"] == 3)
+
+    def next_of(rater: dict[str, str]) -> dict[str, object]:
+        return dict(c.get(f"/api/sessions/{sid}/next", headers=rater).json())
+
+    first = next_of(a)
+    assert first["kind"] == "rate"
+    t1 = first["trial"]["id"]  # type: ignore[index]
+    assert {next_of(b)["kind"], next_of(third)["kind"]} == {"compare"}
+    assert next_of(d)["kind"] == "wait"
+    r = c.post(f"/api/trials/{t1}/scores", json={"score": 7, "client_id": "a1"}, headers=a)
+    assert r.status_code == 201, r.text
+    freed = next_of(d)
+    assert (freed["kind"], freed["trial"]["id"]) == ("rate", t1), freed  # type: ignore[index]
+
+
+def test_an_undo_keeps_the_raters_hold(server: Server) -> None:
+    """The rater answers "B vs A", is handed B's optional score, then undoes the
+    comparison: B stays held for that rater, so another rater is not offered B."""
+    c = server.client
+    session = server.create_session(max_trials=3)
+    sid = session["id"]
+    a, b = server.join(session, "a"), server.join(session, "b")
+    server.wait_until(lambda: server.status(sid)["trial_counts"]["done"] == 3)
+    first = c.get(f"/api/sessions/{sid}/next", headers=a).json()
+    c.post(f"/api/trials/{first['trial']['id']}/scores", json={"score": 6, "client_id": "1"},
+           headers=a)
+    pair = c.get(f"/api/sessions/{sid}/next", headers=a).json()
+    assert pair["kind"] == "compare"
+    t2 = pair["trial_b"]["id"]
+    c.post(f"/api/sessions/{sid}/preferences", headers=a, json={
+        "trial_a": pair["trial_a"]["id"], "trial_b": t2, "choice": "b", "client_id": "2"})
+    score_of_t2 = c.get(f"/api/sessions/{sid}/next", headers=a).json()
+    assert (score_of_t2["kind"], score_of_t2["trial"]["id"]) == ("rate", t2)
+    r = c.post(f"/api/sessions/{sid}/undo", json={"client_id": "3"}, headers=a)
+    assert r.status_code == 200 and r.json()["kind"] == "preference", r.text
+    other = c.get(f"/api/sessions/{sid}/next", headers=b).json()
+    assert other["kind"] == "compare" and other["trial_b"]["id"] != t2, other
