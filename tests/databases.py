@@ -30,27 +30,31 @@ def fresh_postgresql_database(base_url: str) -> Iterator[str]:
     name = f"handover_test_{uuid.uuid4().hex[:12]}"
     admin = sa.create_engine(base_url, isolation_level="AUTOCOMMIT")
     try:
-        _create_database(admin, name)
+        _execute_retried(admin, f'CREATE DATABASE "{name}"')
         try:
             yield make_url(base_url).set(database=name).render_as_string(hide_password=False)
         finally:
-            with admin.connect() as connection:
-                connection.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+            _execute_retried(admin, f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
     finally:
         admin.dispose()
 
 
-def _create_database(admin: sa.Engine, name: str, attempts: int = 10) -> None:
-    """CREATE DATABASE, tried again while another one is being created from the same
-    template (PostgreSQL refuses a template "being accessed by other users", and tests in
-    parallel workers create theirs at the same moment)."""
+# Refusals that pass within moments: another CREATE DATABASE copying the same template, or
+# a server process (autovacuum) still in the database that DROP ... WITH (FORCE) may not
+# end without pg_signal_backend.
+PASSING_REFUSALS = ("being accessed by other users", "pg_signal_backend")
+
+
+def _execute_retried(admin: sa.Engine, statement: str, attempts: int = 10) -> None:
+    """Run `statement` (autocommit), again while the server gives a passing refusal."""
     for attempt in range(attempts):
         try:
             with admin.connect() as connection:
-                connection.execute(sa.text(f'CREATE DATABASE "{name}"'))
+                connection.execute(sa.text(statement))
             return
-        except sa.exc.OperationalError as exc:
-            if "being accessed by other users" not in str(exc) or attempt == attempts - 1:
+        except sa.exc.DBAPIError as exc:
+            passing = any(refusal in str(exc) for refusal in PASSING_REFUSALS)
+            if not passing or attempt == attempts - 1:
                 raise
             time.sleep(0.2 * (attempt + 1))
 
