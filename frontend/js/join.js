@@ -7,6 +7,10 @@ const $ = (id) => document.getElementById(id);
 const errorBox = $("error");
 
 async function start() {
+  // The form is handled from the start; its button (disabled in the page) is enabled once
+  // the sessions are listed, so an early click can neither submit the form natively
+  // (reloading the page) nor join before a session is chosen.
+  $("join-form").addEventListener("submit", join);
   const wanted = param("session");
   if (param("code")) $("code").value = param("code");
   let sessions = [];
@@ -25,7 +29,7 @@ async function start() {
   }
   showContinue();
   select.addEventListener("change", showContinue);
-  $("join-form").addEventListener("submit", join);
+  $("join-submit").disabled = false;
   $("name").focus();
 }
 
