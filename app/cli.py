@@ -216,6 +216,12 @@ def experiment(
     ] = "consecutive",
     kl_bound: Annotated[float, typer.Option(
         help="C-REPS KL bound per update (the paper: 0.5)")] = 0.5,
+    artificial: Annotated[int, typer.Option(
+        help="artificial samples per policy update (the paper: 500)")] = 500,
+    oracle: Annotated[bool, typer.Option(
+        help="score the artificial samples by the rater's TRUE utility of a simulated "
+             "handover each instead of the reward model (the protocol's ceiling; "
+             "--artificial simulations per update)")] = False,
 ) -> None:
     """The headless study: the paper's protocol on the simulator with a synthetic rater."""
     from app.learning.loop import EvaluationConfig, ProtocolConfig
@@ -226,13 +232,13 @@ def experiment(
             raise ValueError(f"kl_bound must be positive, got {kl_bound}")
         config = ProtocolConfig(n_initial=initial_trials, batch_size=batch_size,
                                 score_model=score_model, query_strategy=query,
-                                epsilon=kl_bound).validate()
+                                epsilon=kl_bound, n_artificial=artificial).validate()
         if eval_seeds < 1:
             raise ValueError(f"eval_seeds must be at least 1, got {eval_seeds}")
         evaluation = EvaluationConfig(seeds=tuple(910_001 + i for i in range(eval_seeds)))
         with stdout_to_stderr():
             result = run_benchmark(trials, seeds, utility=utility, workers=workers,
-                                   config=config, evaluation=evaluation)
+                                   config=config, evaluation=evaluation, oracle=oracle)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     _report(format_table(result), result, json_out)

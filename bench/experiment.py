@@ -135,14 +135,15 @@ def goals(summary: dict[str, Any], names: tuple[str, ...]) -> dict[str, Any]:
 def run_benchmark(trials: int = 150, seeds: int = 5, *, utility: str | None = None,
                   workers: int = 2, config: loop.ProtocolConfig | None = None,
                   evaluation: loop.EvaluationConfig | None = None,
-                  progress: bool = True) -> dict[str, Any]:
+                  progress: bool = True, oracle: bool = False) -> dict[str, Any]:
     """Run the study for seeds 0..seeds−1 up to `trials` trials each; JSON-able figures.
 
     Keys: "trials", "<series>_mean" / "<series>_std" for every name in SERIES (with
     "true_utility_mean", "true_utility_std", "latent_reward_mean"), "success_rate" (the
     batches' success, mean over seeds), feedback counts, "policy_mean_static" /
     "policy_mean_dynamic" ({name: [per record]}), "per_seed" (every record), "goals",
-    "config", "seeds", "workers".
+    "config", "seeds", "workers", "oracle" (the artificial samples scored by the true
+    utility of simulated handovers instead of the GP: `loop.HandoverStudy`'s oracle).
     """
     from tqdm import tqdm
 
@@ -164,14 +165,15 @@ def run_benchmark(trials: int = 150, seeds: int = 5, *, utility: str | None = No
                                           disable=not progress, desc="experiment") as bar:
         for seed in range(seeds):
             study = loop.HandoverStudy(space, simulate_trial, seed=seed, rater=rater,
-                                       config=cfg, evaluation=ev, map_fn=map_fn)
+                                       config=cfg, evaluation=ev, map_fn=map_fn,
+                                       oracle=oracle)
             for _ in study.run(trials):
                 bar.update(1)
             per_seed.append(loop.study_records_as_dicts(study.records))
     summary = summarise(per_seed, space.names)
     return {**summary, "goals": goals(summary, space.names), "per_seed": per_seed,
             "parameter_names": list(space.names), "seeds": seeds, "workers": workers,
-            "utility": utility or "default", "config": _jsonable(vars(cfg)),
+            "utility": utility or "default", "oracle": oracle, "config": _jsonable(vars(cfg)),
             "report_static": ev.report_static_m_per_s,
             "report_dynamic": ev.report_dynamic_m_per_s}
 
@@ -207,7 +209,9 @@ def format_table(result: dict[str, Any]) -> str:
     lines.insert(1, "  ".join("-" * w for w in widths))
     lines.append(f"true utility 1-10 (the rater's ground truth), mean ± std over "
                  f"{result['seeds']} seed(s); feedback counts summed over seeds; "
-                 f"failed updates {result['failed_updates']}; utility {result['utility']}")
+                 f"failed updates {result['failed_updates']}; utility {result['utility']}"
+                 + ("; ORACLE: updates weigh the true utility, not the model"
+                    if result.get("oracle") else ""))
     lines.append("")
     names = result["parameter_names"]
     first, last = result["trials"][0], result["trials"][-1]

@@ -62,7 +62,8 @@ Outcome = Mapping[str, Any]
 
 SCORE_MODELS = ("gaussian", "ordinal")
 PREFERENCE_ANSWERS = ("a", "b", "equal", "cant_tell")
-_STREAMS = ("plan", "feedback", "queries", "refit")
+_STREAMS = ("plan", "feedback", "queries", "refit", "oracle")
+SampleScorer = Callable[[FloatArray, FloatArray], FloatArray]
 
 
 # --------------------------------------------------------------------------- the spaces
@@ -465,8 +466,8 @@ def fit_reward(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike,
 def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.ArrayLike,
           scores: Sequence[Score], preferences: Sequence[Preference],
           previous_hyp: Hyperparameters | None, policy: creps.LinearGaussianPolicy,
-          space: ParameterSpace, config: ProtocolConfig, rng: np.random.Generator
-          ) -> RefitResult:
+          space: ParameterSpace, config: ProtocolConfig, rng: np.random.Generator, *,
+          score_samples: SampleScorer | None = None) -> RefitResult:
     """Reward refit and policy update from all trials so far (protocol: refit).
 
     omega (n, d): the ω each trial used; contexts_m_per_s (n,): the context the trial is
@@ -480,6 +481,9 @@ def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.Ar
        the box, R = the posterior mean of f at [ω, s] (the paper); maximise E_d[R] subject
        to KL(d ‖ uniform) ≤ ε (Kupcsik et al. 2013, eqs. 6-8) with the covariance floor
        `config.min_std(space)`. A failed update keeps `policy`.
+       score_samples(s (N,), ω (N, d)) -> R (N,), when given, scores the artificial samples
+       instead of the GP (an oracle study: the rater's true utility of simulated outcomes,
+       the ceiling for any reward model); the GP is still fitted for the latent report.
     """
     start = time.perf_counter()
     config.validate()
@@ -512,7 +516,13 @@ def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.Ar
 
     art_s = config.draw_contexts(config.n_artificial, rng)
     art_omega = policy.sample(art_s, rng, space.low, space.high)
-    art_r, _ = fit.predict(space.gp_inputs(art_omega, art_s))
+    if score_samples is None:
+        art_r, _ = fit.predict(space.gp_inputs(art_omega, art_s))
+    else:
+        art_r = np.asarray(score_samples(art_s, art_omega), dtype=np.float64).reshape(-1)
+        if art_r.shape != (len(art_s),) or not np.all(np.isfinite(art_r)):
+            raise ValueError(f"score_samples must return {len(art_s)} finite rewards, got "
+                             f"shape {art_r.shape}")
     update = creps.update(policy, art_s, art_omega, art_r, epsilon=config.epsilon,
                           ridge=config.ridge, min_std=config.min_std(space))
     return RefitResult(
@@ -635,13 +645,18 @@ class HandoverStudy:
     process pool's map to run a batch in parallel; simulate must then be picklable).
     Trials: omega (n, d), contexts (n,) used for learning (the estimate, or the true
     context when there is none), outcomes (n,) metrics dicts, jobs (n,).
+
+    With `oracle`, every update scores its artificial samples by the rater's TRUE utility
+    of one simulated handover each (`oracle_rewards`) instead of the GP: the ceiling of
+    the protocol for any reward model, as the toy task's oracle. It costs n_artificial
+    simulations per update.
     """
 
     def __init__(self, space: ParameterSpace, simulate: Simulate, *, seed: int,
                  rater: raters.SyntheticRater | None = None,
                  config: ProtocolConfig | None = None,
                  evaluation: EvaluationConfig | None = None,
-                 map_fn: MapFn | None = None) -> None:
+                 map_fn: MapFn | None = None, oracle: bool = False) -> None:
         self.space = space
         self.simulate = simulate
         self.seed = seed
@@ -649,6 +664,7 @@ class HandoverStudy:
         self.config = (config or ProtocolConfig()).validate()
         self.evaluation = evaluation or EvaluationConfig()
         self.map_fn: MapFn = map_fn or map
+        self.oracle = oracle
         streams = study_seed_sequence(seed).spawn(len(_STREAMS))
         self._rng = {k: np.random.default_rng(ss) for k, ss in zip(_STREAMS, streams,
                                                                    strict=True)}
@@ -734,11 +750,25 @@ class HandoverStudy:
                 n_score += 1
         return n_pref, n_tie, n_score
 
+    def oracle_rewards(self, contexts_m_per_s: FloatArray, omega: FloatArray) -> FloatArray:
+        """R (N,): the rater's true utility of one handover per artificial sample, simulated
+        at its (true) context s (N,) with ω (N, d) held fixed (whatever the estimate), on
+        seeds from the study's oracle stream."""
+        seeds = self._rng["oracle"].integers(0, 2**31, size=len(contexts_m_per_s))
+        zero = np.zeros(self.space.n_params)
+        fns = [PolicyCallable(a=np.asarray(w, dtype=np.float64), K=np.zeros((len(w), 1)),
+                              L=np.zeros((len(w), len(w))), z=zero, low=self.space.low,
+                              high=self.space.high) for w in omega]
+        results = self._simulate_all([float(c) for c in contexts_m_per_s], fns,
+                                     [int(s) for s in seeds])
+        return np.array([self.rater.utility(r.metrics) for r in results])
+
     def refit(self) -> RefitResult:
         """`refit` on everything so far; adopts the new hyperparameters and policy."""
         result = refit(self.omega, self.contexts, self.success > 0.5, self.scores,
                        self.preferences, self.hyp, self.policy, self.space, self.config,
-                       self._rng["refit"])
+                       self._rng["refit"],
+                       score_samples=self.oracle_rewards if self.oracle else None)
         self.hyp = result.hyp
         self.policy = result.policy
         self.last_refit = result

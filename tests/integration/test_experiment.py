@@ -1,5 +1,5 @@
 """The headless study on the real simulator: jobs replay, and `handover experiment` runs
-end to end (a tiny study) with a pluggable utility, writing JSON and a plot."""
+end to end (a tiny oracle study) with a pluggable utility, writing JSON and a plot."""
 
 from __future__ import annotations
 
@@ -47,7 +47,7 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
         [sys.executable, "-m", "app.cli", "experiment", "--trials", "8", "--seeds", "1",
          "--initial-trials", "4", "--batch-size", "4", "--eval-seeds", "1", "--workers", "2",
          "--utility", f"{utility}:success_only", "--json", str(out), "--plot", str(png),
-         "--score-model", "ordinal", "--query", "random"],
+         "--score-model", "ordinal", "--query", "random", "--oracle", "--artificial", "12"],
         capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("trials")  # the table, no banner, on stdout
@@ -61,6 +61,9 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
     assert result["utility"].endswith("mine.py:success_only")
     assert result["config"]["score_model"] == "ordinal"
     assert result["config"]["query_strategy"] == "random"
+    # the update weighed 12 simulated handovers by the true utility (the oracle)
+    assert result["oracle"] is True and result["config"]["n_artificial"] == 12
+    assert "ORACLE" in proc.stdout
     # the plugged-in utility is the ground truth: 10 for a success, 1 for a failure
     for u, ok in zip(result["true_utility_mean"], result["eval_success_rate_mean"],
                      strict=True):

@@ -198,6 +198,49 @@ def test_learning_improves_the_true_utility_on_the_analytic_task() -> None:
     assert min(gains) > 1.0, gains
 
 
+def test_an_oracle_update_weighs_the_scorers_rewards_not_the_model() -> None:
+    study = _study(7)
+    study.initial_trials()
+    seen: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def prefers_low_stiffness(s: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        seen.append((s, omega))
+        return -omega[:, 0] / 100.0  # the lower the stiffness, the better, whatever s is
+
+    result = loop.refit(study.omega, study.contexts, study.success > 0.5, study.scores,
+                        study.preferences, None, study.policy, SPACE, SMALL,
+                        np.random.default_rng(0), score_samples=prefers_low_stiffness)
+    (s, omega), = seen
+    assert s.shape == (SMALL.n_artificial,) and omega.shape == (SMALL.n_artificial, 2)
+    np.testing.assert_array_equal(result.artificial_rewards, -omega[:, 0] / 100.0)
+    # the initial mean (275 N/m) is near the stand-in's static optimum: the model alone
+    # would not push it down everywhere, the scorer does, at both ends of the contexts
+    for c in (0.25, 1.1):
+        mean = result.policy.mean(np.array([c]))[0]
+        assert mean[0] < SPACE.initial_mean[0] - 20.0, (c, mean)
+    with pytest.raises(ValueError, match="score_samples must return"):
+        loop.refit(study.omega, study.contexts, study.success > 0.5, study.scores,
+                   study.preferences, None, study.policy, SPACE, SMALL,
+                   np.random.default_rng(0), score_samples=lambda s, w: np.zeros(3))
+
+
+def test_the_oracle_study_scores_simulated_samples_by_the_true_utility() -> None:
+    study = loop.HandoverStudy(SPACE, _analytic, seed=8, rater=RATER, config=SMALL,
+                               evaluation=EVAL, oracle=True)
+    study.initial_trials()
+    result = study.refit()
+    # each artificial sample's reward is the stand-in's utility of ω held fixed at its
+    # TRUE context (the oracle simulates it; the estimate does not move ω)
+    x = (result.artificial_omega - SPACE.low) / (SPACE.high - SPACE.low)
+    best = np.array([_best_normalised(c) for c in result.artificial_contexts])
+    truth = np.maximum(1.0, 10.0 - 25.0 * np.sum((x - best) ** 2, axis=1))
+    np.testing.assert_allclose(result.artificial_rewards, truth)
+    fresh = loop.HandoverStudy(SPACE, _analytic, seed=8, rater=RATER, config=SMALL,
+                               evaluation=EVAL, oracle=True)
+    records = list(fresh.run(SMALL.n_initial + 3 * SMALL.batch_size))
+    assert records[-1].true_utility > records[0].true_utility + 1.0
+
+
 def test_same_seed_same_study_and_the_seed_matters() -> None:
     a, b, c = _study(5), _study(5), _study(6)
     for s in (a, b, c):
