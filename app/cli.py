@@ -200,7 +200,10 @@ def bench_toy_cannon(
 @app.command()
 def experiment(
     trials: Annotated[int, typer.Option(help="trials per seed (40 initial, then batches)")] = 150,
-    seeds: Annotated[int, typer.Option(help="independent studies (seeds 0..n-1)")] = 5,
+    seeds: Annotated[int, typer.Option(
+        help="independent studies (seeds first-seed .. first-seed + n - 1)")] = 5,
+    first_seed: Annotated[int, typer.Option(
+        help="the first study seed (runs split over seeds can be pooled)")] = 0,
     utility: Annotated[str | None, typer.Option(
         help="the rater's ground truth as path/file.py:function (default: raters.py's)")] = None,
     workers: Annotated[int, typer.Option(help="simulation worker processes")] = 2,
@@ -238,12 +241,35 @@ def experiment(
         evaluation = EvaluationConfig(seeds=tuple(910_001 + i for i in range(eval_seeds)))
         with stdout_to_stderr():
             result = run_benchmark(trials, seeds, utility=utility, workers=workers,
-                                   config=config, evaluation=evaluation, oracle=oracle)
+                                   config=config, evaluation=evaluation, oracle=oracle,
+                                   first_seed=first_seed)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     _report(format_table(result), result, json_out)
     if plot is not None:
         write_plot(result, plot)
+
+
+@app.command("experiment-pool")
+def experiment_pool(
+    files: Annotated[list[Path], typer.Argument(
+        help="`handover experiment --json` files of the same settings on disjoint seeds")],
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """One table over the seeds of several headless-study runs (split runs pooled)."""
+    from bench.experiment import format_table, pool
+
+    try:
+        results = []
+        for path in files:
+            try:
+                results.append(json.loads(path.read_text()))
+            except (OSError, json.JSONDecodeError) as exc:
+                raise ValueError(f"cannot read {path}: {exc}") from exc
+        pooled = pool(results)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    _report(format_table(pooled), pooled, json_out)
 
 
 register_server_commands(app, bench_app)

@@ -135,8 +135,10 @@ def goals(summary: dict[str, Any], names: tuple[str, ...]) -> dict[str, Any]:
 def run_benchmark(trials: int = 150, seeds: int = 5, *, utility: str | None = None,
                   workers: int = 2, config: loop.ProtocolConfig | None = None,
                   evaluation: loop.EvaluationConfig | None = None,
-                  progress: bool = True, oracle: bool = False) -> dict[str, Any]:
-    """Run the study for seeds 0..seeds−1 up to `trials` trials each; JSON-able figures.
+                  progress: bool = True, oracle: bool = False,
+                  first_seed: int = 0) -> dict[str, Any]:
+    """Run the study for seeds first_seed .. first_seed + seeds − 1 up to `trials` trials
+    each; JSON-able figures.
 
     Keys: "trials", "<series>_mean" / "<series>_std" for every name in SERIES (with
     "true_utility_mean", "true_utility_std", "latent_reward_mean"), "success_rate" (the
@@ -154,6 +156,8 @@ def run_benchmark(trials: int = 150, seeds: int = 5, *, utility: str | None = No
         raise ValueError(f"need at least n_initial = {cfg.n_initial} trials, got {trials}")
     if workers < 1:
         raise ValueError(f"need at least 1 worker, got {workers}")
+    if first_seed < 0:
+        raise ValueError(f"first_seed must be >= 0, got {first_seed}")
     rater = raters.SyntheticRater() if utility is None else raters.SyntheticRater(
         utility=raters.load_utility(utility))
     ev = evaluation or loop.EvaluationConfig()
@@ -163,7 +167,7 @@ def run_benchmark(trials: int = 150, seeds: int = 5, *, utility: str | None = No
     per_seed: list[list[dict[str, Any]]] = []
     with _mapper(workers) as map_fn, tqdm(total=seeds * n_records, unit="batch",
                                           disable=not progress, desc="experiment") as bar:
-        for seed in range(seeds):
+        for seed in range(first_seed, first_seed + seeds):
             study = loop.HandoverStudy(space, simulate_trial, seed=seed, rater=rater,
                                        config=cfg, evaluation=ev, map_fn=map_fn,
                                        oracle=oracle)
@@ -172,10 +176,47 @@ def run_benchmark(trials: int = 150, seeds: int = 5, *, utility: str | None = No
             per_seed.append(loop.study_records_as_dicts(study.records))
     summary = summarise(per_seed, space.names)
     return {**summary, "goals": goals(summary, space.names), "per_seed": per_seed,
-            "parameter_names": list(space.names), "seeds": seeds, "workers": workers,
+            "parameter_names": list(space.names), "seeds": seeds,
+            "study_seeds": list(range(first_seed, first_seed + seeds)), "workers": workers,
             "utility": utility or "default", "oracle": oracle, "config": _jsonable(vars(cfg)),
             "report_static": ev.report_static_m_per_s,
             "report_dynamic": ev.report_dynamic_m_per_s}
+
+
+_POOL_MUST_AGREE = ("utility", "oracle", "config", "parameter_names", "report_static",
+                    "report_dynamic")
+
+
+def pool(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """One result over the seeds of several `run_benchmark` results (JSON as written by
+    `handover experiment --json`) run with the same settings on disjoint seeds: their
+    per-seed records concatenated and summarised again, cut to the shortest run.
+
+    Raises ValueError naming the setting that differs, or the seed that repeats.
+    """
+    if not results:
+        raise ValueError("nothing to pool: give at least one result")
+    first = results[0]
+    for k, other in enumerate(results[1:], start=2):
+        for key in _POOL_MUST_AGREE:
+            if other.get(key) != first.get(key):
+                raise ValueError(f"result {k} differs from result 1 in {key!r}: "
+                                 f"{other.get(key)!r} against {first.get(key)!r}")
+    seen: set[int] = set()
+    for k, result in enumerate(results, start=1):
+        if "study_seeds" not in result:
+            raise ValueError(f"result {k} does not list its study_seeds")
+        repeated = seen & set(result["study_seeds"])
+        if repeated:
+            raise ValueError(f"result {k} repeats study seed {min(repeated)}")
+        seen |= set(result["study_seeds"])
+    per_seed = [records for result in results for records in result["per_seed"]]
+    names = tuple(first["parameter_names"])
+    summary = summarise(per_seed, names)
+    seeds = [s for result in results for s in result["study_seeds"]]
+    keep = {key: first[key] for key in _POOL_MUST_AGREE if key in first}
+    return {**summary, "goals": goals(summary, names), "per_seed": per_seed,
+            "seeds": len(seeds), "study_seeds": seeds, **keep}
 
 
 def _jsonable(values: dict[str, Any]) -> dict[str, Any]:
