@@ -202,18 +202,21 @@ def pool(results: list[dict[str, Any]]) -> dict[str, Any]:
             if other.get(key) != first.get(key):
                 raise ValueError(f"result {k} differs from result 1 in {key!r}: "
                                  f"{other.get(key)!r} against {first.get(key)!r}")
-    seen: set[int] = set()
+    seeds: list[int] = []
     for k, result in enumerate(results, start=1):
-        if "study_seeds" not in result:
-            raise ValueError(f"result {k} does not list its study_seeds")
-        repeated = seen & set(result["study_seeds"])
+        # files written before study_seeds was recorded ran seeds 0 .. seeds - 1
+        start = int(result.get("first_seed", 0))
+        ran = result.get("study_seeds") or list(range(start, start + int(result["seeds"])))
+        if len(ran) != len(result["per_seed"]):
+            raise ValueError(f"result {k} lists {len(ran)} study seeds but holds "
+                             f"{len(result['per_seed'])} studies")
+        repeated = set(seeds) & set(ran)
         if repeated:
             raise ValueError(f"result {k} repeats study seed {min(repeated)}")
-        seen |= set(result["study_seeds"])
+        seeds += ran
     per_seed = [records for result in results for records in result["per_seed"]]
     names = tuple(first["parameter_names"])
     summary = summarise(per_seed, names)
-    seeds = [s for result in results for s in result["study_seeds"]]
     keep = {key: first[key] for key in _POOL_MUST_AGREE if key in first}
     return {**summary, "goals": goals(summary, names), "per_seed": per_seed,
             "seeds": len(seeds), "study_seeds": seeds, **keep}

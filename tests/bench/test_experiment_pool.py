@@ -79,6 +79,13 @@ def test_runs_that_do_not_belong_together_are_refused(runs: Any) -> None:
         pool([first, {**second, "oracle": True}])
     with pytest.raises(ValueError, match="'config'"):
         pool([first, {**second, "config": {"epsilon": 1.5}}])
+    with pytest.raises(ValueError, match="lists 2 study seeds but holds 1"):
+        pool([first, {**second, "study_seeds": [5, 6]}])
+    # a file from before study_seeds were recorded ran seeds 0 .. seeds - 1
+    old = {k: v for k, v in first.items() if k != "study_seeds"} | {"seeds": 2}
+    assert pool([old, second])["study_seeds"] == [0, 1, 2]
+    with pytest.raises(ValueError, match="repeats study seed 0"):
+        pool([old, {**second, "study_seeds": [0]}])
     with pytest.raises(ValueError, match="at least one"):
         pool([])
 
