@@ -35,7 +35,7 @@ SERIES = ("true_utility", "true_utility_static", "true_utility_dynamic",
           "true_utility_exploring", "true_utility_exploring_static",
           "true_utility_exploring_dynamic", "latent_reward", "latent_reward_static",
           "latent_reward_dynamic", "eval_success_rate", "eval_success_rate_exploring",
-          "batch_success_rate")
+          "batch_success_rate", "model_rank_correlation")
 
 
 def parameter_space() -> loop.ParameterSpace:
@@ -84,7 +84,8 @@ def summarise(per_seed: list[list[dict[str, Any]]], names: tuple[str, ...]) -> d
     n_records = min(len(r) for r in per_seed)
     out: dict[str, Any] = {"trials": [per_seed[0][k]["trials"] for k in range(n_records)]}
     for key in SERIES:
-        rows = [[float(r[k][key]) for r in per_seed] for k in range(n_records)]
+        # records of files from before a series existed count as not measured
+        rows = [[float(r[k].get(key, math.nan)) for r in per_seed] for k in range(n_records)]
         out[f"{key}_mean"] = [_mean(v) for v in rows]
         out[f"{key}_std"] = [_std(v) for v in rows]
     out["success_rate"] = out["batch_success_rate_mean"]
@@ -256,6 +257,13 @@ def format_table(result: dict[str, Any]) -> str:
                  f"failed updates {result['failed_updates']}; utility {result['utility']}"
                  + ("; ORACLE: updates weigh the true utility, not the model"
                     if result.get("oracle") else ""))
+    if result.get("oracle"):
+        rho = [f"{n}: {_pm(m, sd)}" for n, m, sd in zip(
+            result["trials"], result["model_rank_correlation_mean"],
+            result["model_rank_correlation_std"], strict=True) if math.isfinite(m)]
+        lines.append("Spearman ρ of the GP's posterior mean against the true utility on "
+                     "the artificial samples of the update that made each row's policy: "
+                     + ", ".join(rho))
     lines.append("")
     names = result["parameter_names"]
     first, last = result["trials"][0], result["trials"][-1]

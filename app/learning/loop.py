@@ -46,6 +46,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
+from scipy.stats import spearmanr
 
 from app.learning import creps, kernels, queries, raters
 from app.learning.reward import (
@@ -431,7 +432,9 @@ class RefitResult:
     offsets (f + score_offset is on the 1-10 scale; 0 without offsets); log_evidence;
     policy: the new policy (the old one when the update failed); kl, ess, success, reason:
     the C-REPS report; artificial_contexts (N,), artificial_omega (N, d),
-    artificial_rewards (N,): the samples the update weighed; seconds: wall time.
+    artificial_rewards (N,): the samples the update weighed and their rewards;
+    model_rewards (N,): the GP's posterior mean at the same samples (the rewards themselves
+    unless `score_samples` scored them); seconds: wall time.
     """
 
     hyp: Hyperparameters
@@ -448,6 +451,7 @@ class RefitResult:
     artificial_contexts: FloatArray
     artificial_omega: FloatArray
     artificial_rewards: FloatArray
+    model_rewards: FloatArray
     seconds: float
 
 
@@ -516,8 +520,9 @@ def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.Ar
 
     art_s = config.draw_contexts(config.n_artificial, rng)
     art_omega = policy.sample(art_s, rng, space.low, space.high)
+    model_r, _ = fit.predict(space.gp_inputs(art_omega, art_s))
     if score_samples is None:
-        art_r, _ = fit.predict(space.gp_inputs(art_omega, art_s))
+        art_r = model_r
     else:
         art_r = np.asarray(score_samples(art_s, art_omega), dtype=np.float64).reshape(-1)
         if art_r.shape != (len(art_s),) or not np.all(np.isfinite(art_r)):
@@ -530,7 +535,7 @@ def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.Ar
         score_offset=offset, log_evidence=fitted.log_evidence, policy=update.policy,
         kl=update.kl, ess=update.ess, success=update.success, reason=update.reason,
         artificial_contexts=art_s, artificial_omega=art_omega, artificial_rewards=art_r,
-        seconds=time.perf_counter() - start)
+        model_rewards=model_r, seconds=time.perf_counter() - start)
 
 
 # --------------------------------------------------------------------------- the study
@@ -601,7 +606,10 @@ class BatchRecord:
     batch_success_rate: success of the batch's (exploring) trials;
     n_preferences, n_ties, n_scores: feedback given in the batch; policy_mean_static /
     _dynamic: the policy mean ω (d,) at the two report contexts; kl, ess, update_success,
-    reason: the C-REPS report of the update that made this policy (None for the initial).
+    reason: the C-REPS report of the update that made this policy (None for the initial);
+    model_rank_correlation: in an oracle study, Spearman's ρ between the GP's posterior mean
+    and the true utility on that update's artificial samples (how well the reward model
+    ranks what C-REPS weighs; NaN otherwise).
     """
 
     trials: int
@@ -627,6 +635,7 @@ class BatchRecord:
     update_success: bool | None = None
     reason: str = ""
     refit_seconds: float = 0.0
+    model_rank_correlation: float = math.nan
 
 
 def study_seed_sequence(seed: int) -> np.random.SeedSequence:
@@ -835,7 +844,10 @@ class HandoverStudy:
             ess=None if result is None else float(result.ess),
             update_success=None if result is None else bool(result.success),
             reason="" if result is None else result.reason,
-            refit_seconds=0.0 if result is None else result.seconds, **figures)
+            refit_seconds=0.0 if result is None else result.seconds,
+            model_rank_correlation=(
+                float(spearmanr(result.model_rewards, result.artificial_rewards)[0])
+                if result is not None and self.oracle else math.nan), **figures)
         self.records.append(record)
         return record
 

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import pytest
+from scipy.stats import rankdata
 
 from app.learning import creps, loop, raters
 
@@ -239,6 +241,23 @@ def test_the_oracle_study_scores_simulated_samples_by_the_true_utility() -> None
                                evaluation=EVAL, oracle=True)
     records = list(fresh.run(SMALL.n_initial + 3 * SMALL.batch_size))
     assert records[-1].true_utility > records[0].true_utility + 1.0
+    # each update reports how well the GP ranks the samples it did not weigh
+    again = loop.HandoverStudy(SPACE, _analytic, seed=8, rater=RATER, config=SMALL,
+                               evaluation=EVAL, oracle=True)
+    again.initial_trials()
+    record = again.update()
+    refit = again.last_refit
+    assert refit is not None
+    model, _ = refit.fit.predict(SPACE.gp_inputs(refit.artificial_omega,
+                                                 refit.artificial_contexts))
+    np.testing.assert_allclose(refit.model_rewards, model)
+    ranks = [rankdata(v) for v in (model, refit.artificial_rewards)]  # ties: mean rank
+    assert record.model_rank_correlation == pytest.approx(np.corrcoef(*ranks)[0, 1])
+    assert record.model_rank_correlation > 0.3  # the stand-in is easy to learn
+    assert math.isnan(records[0].model_rank_correlation)  # the initial policy: no update
+    plain = _study(8)
+    list(plain.run(SMALL.n_initial + SMALL.batch_size))
+    assert math.isnan(plain.records[-1].model_rank_correlation)  # no truth to rank against
 
 
 def test_same_seed_same_study_and_the_seed_matters() -> None:
