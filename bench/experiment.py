@@ -198,11 +198,15 @@ def pool(results: list[dict[str, Any]]) -> dict[str, Any]:
     if not results:
         raise ValueError("nothing to pool: give at least one result")
     first = results[0]
+
+    def setting(result: dict[str, Any], key: str) -> Any:
+        # files from before the oracle existed ran without it
+        return result.get(key, False if key == "oracle" else None)
     for k, other in enumerate(results[1:], start=2):
         for key in _POOL_MUST_AGREE:
-            if other.get(key) != first.get(key):
+            if setting(other, key) != setting(first, key):
                 raise ValueError(f"result {k} differs from result 1 in {key!r}: "
-                                 f"{other.get(key)!r} against {first.get(key)!r}")
+                                 f"{setting(other, key)!r} against {setting(first, key)!r}")
     seeds: list[int] = []
     for k, result in enumerate(results, start=1):
         # files written before study_seeds was recorded ran seeds 0 .. seeds - 1
@@ -218,7 +222,7 @@ def pool(results: list[dict[str, Any]]) -> dict[str, Any]:
     per_seed = [records for result in results for records in result["per_seed"]]
     names = tuple(first["parameter_names"])
     summary = summarise(per_seed, names)
-    keep = {key: first[key] for key in _POOL_MUST_AGREE if key in first}
+    keep = {key: setting(first, key) for key in _POOL_MUST_AGREE}
     return {**summary, "goals": goals(summary, names), "per_seed": per_seed,
             "seeds": len(seeds), "study_seeds": seeds, **keep}
 

@@ -84,6 +84,8 @@ def test_runs_that_do_not_belong_together_are_refused(runs: Any) -> None:
     # a file from before study_seeds were recorded ran seeds 0 .. seeds - 1
     old = {k: v for k, v in first.items() if k != "study_seeds"} | {"seeds": 2}
     assert pool([old, second])["study_seeds"] == [0, 1, 2]
+    older = {k: v for k, v in old.items() if k != "oracle"}  # from before the oracle
+    assert pool([older, second])["oracle"] is False
     with pytest.raises(ValueError, match="repeats study seed 0"):
         pool([old, {**second, "study_seeds": [0]}])
     with pytest.raises(ValueError, match="at least one"):
