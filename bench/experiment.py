@@ -165,10 +165,11 @@ def run_benchmark(trials: int = 150, seeds: int = 5, *, utility: str | None = No
     space = parameter_space()
     n_records = 1 + math.ceil((trials - cfg.n_initial) / cfg.batch_size)
     single_threaded_blas()
+    study_seeds = list(range(first_seed, first_seed + seeds))
     per_seed: list[list[dict[str, Any]]] = []
     with _mapper(workers) as map_fn, tqdm(total=seeds * n_records, unit="batch",
                                           disable=not progress, desc="experiment") as bar:
-        for seed in range(first_seed, first_seed + seeds):
+        for seed in study_seeds:
             study = loop.HandoverStudy(space, simulate_trial, seed=seed, rater=rater,
                                        config=cfg, evaluation=ev, map_fn=map_fn,
                                        oracle=oracle)
@@ -178,7 +179,7 @@ def run_benchmark(trials: int = 150, seeds: int = 5, *, utility: str | None = No
     summary = summarise(per_seed, space.names)
     return {**summary, "goals": goals(summary, space.names), "per_seed": per_seed,
             "parameter_names": list(space.names), "seeds": seeds,
-            "study_seeds": list(range(first_seed, first_seed + seeds)), "workers": workers,
+            "study_seeds": study_seeds, "workers": workers,
             "utility": utility or "default", "oracle": oracle, "config": _jsonable(vars(cfg)),
             "report_static": ev.report_static_m_per_s,
             "report_dynamic": ev.report_dynamic_m_per_s}
@@ -210,8 +211,7 @@ def pool(results: list[dict[str, Any]]) -> dict[str, Any]:
     seeds: list[int] = []
     for k, result in enumerate(results, start=1):
         # files written before study_seeds was recorded ran seeds 0 .. seeds - 1
-        start = int(result.get("first_seed", 0))
-        ran = result.get("study_seeds") or list(range(start, start + int(result["seeds"])))
+        ran = result.get("study_seeds") or list(range(int(result["seeds"])))
         if len(ran) != len(result["per_seed"]):
             raise ValueError(f"result {k} lists {len(ran)} study seeds but holds "
                              f"{len(result['per_seed'])} studies")
