@@ -215,8 +215,18 @@ def experiment(
     score_model: Annotated[str, typer.Option(
         help="score likelihood: gaussian (the paper's) or ordinal")] = "gaussian",
     query: Annotated[str, typer.Option(
-        help="which pair to ask: consecutive (the paper's), random or information")
+        help="which pair to ask: consecutive (the paper's), random, nearest (the earlier "
+             "trials of the closest contexts) or information")
     ] = "consecutive",
+    comparisons: Annotated[int, typer.Option(
+        help="earlier trials each new trial is compared with (random and nearest)")] = 1,
+    fixed_hyperparameters: Annotated[bool, typer.Option(
+        help="hold the GP's signal std and lengthscales at --signal-std and --lengthscale "
+             "instead of fitting them on the evidence")] = False,
+    lengthscale: Annotated[float, typer.Option(
+        help="the GP's (initial) lengthscale over the normalised inputs")] = 0.5,
+    signal_std: Annotated[float, typer.Option(
+        help="the GP's (initial) signal std on the score scale")] = 2.0,
     kl_bound: Annotated[float, typer.Option(
         help="C-REPS KL bound per update (the paper: 0.5)")] = 0.5,
     artificial: Annotated[int, typer.Option(
@@ -233,9 +243,11 @@ def experiment(
     try:
         if not kl_bound > 0:
             raise ValueError(f"kl_bound must be positive, got {kl_bound}")
-        config = ProtocolConfig(n_initial=initial_trials, batch_size=batch_size,
-                                score_model=score_model, query_strategy=query,
-                                epsilon=kl_bound, n_artificial=artificial).validate()
+        config = ProtocolConfig(
+            n_initial=initial_trials, batch_size=batch_size, score_model=score_model,
+            query_strategy=query, comparisons_per_trial=comparisons, epsilon=kl_bound,
+            n_artificial=artificial, learn_hyperparameters=not fixed_hyperparameters,
+            initial_lengthscale=lengthscale, initial_signal_std=signal_std).validate()
         if eval_seeds < 1:
             raise ValueError(f"eval_seeds must be at least 1, got {eval_seeds}")
         evaluation = EvaluationConfig(seeds=tuple(910_001 + i for i in range(eval_seeds)))

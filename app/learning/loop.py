@@ -51,6 +51,7 @@ from scipy.stats import spearmanr
 from app.learning import creps, kernels, queries, raters
 from app.learning.reward import (
     Feedback,
+    HyperparameterFit,
     Hyperparameters,
     LaplaceFit,
     fit_hyperparameters,
@@ -157,6 +158,11 @@ class ProtocolConfig:
     mean is a per-rater latent offset with prior std `rater_offset_std` (the zero-mean
     prior otherwise pulls every latent reward towards 0 instead of the scores' mean).
 
+    `learn_hyperparameters` False holds σ_f and ℓ at `initial_signal_std` and
+    `initial_lengthscale` (no evidence fit); `lengthscale_prior` (median, log-std) puts a
+    log-normal prior on every lengthscale of the evidence fit
+    (`reward.fit_hyperparameters`).
+
     Covariance floor (ours): every marginal std of Σ stays at least
     `min_std_fraction` · initial_std, so exploration never collapses.
     """
@@ -172,6 +178,8 @@ class ProtocolConfig:
     comparisons_per_trial: int = 1
     score_every: int = 1
     restarts: int = 1
+    learn_hyperparameters: bool = True
+    lengthscale_prior: tuple[float, float] | None = None
     initial_signal_std: float = 2.0
     initial_lengthscale: float = 0.5
     preference_noise_std: float = 1.56  # the paper's evidence-fitted σ_p (FIELD-NOTES §2)
@@ -211,6 +219,14 @@ class ProtocolConfig:
                 math.isfinite(self.rater_offset_std) and self.rater_offset_std > 0):
             raise ValueError(f"rater_offset_std must be positive or None, got "
                              f"{self.rater_offset_std!r}")
+        if not isinstance(self.learn_hyperparameters, bool):
+            raise ValueError(f"learn_hyperparameters must be True or False, got "
+                             f"{self.learn_hyperparameters!r}")
+        if self.lengthscale_prior is not None:
+            median, log_std = self.lengthscale_prior
+            if not all(math.isfinite(v) and v > 0 for v in (median, log_std)):
+                raise ValueError(f"lengthscale_prior must be (median, log-std), both positive "
+                                 f"and finite, got {self.lengthscale_prior!r}")
         if self.score_model not in SCORE_MODELS:
             raise ValueError(f"score_model must be one of {SCORE_MODELS}, got "
                              f"{self.score_model!r}")
@@ -357,7 +373,9 @@ def to_feedback(n_trials: int, scores: Sequence[Score], preferences: Sequence[Pr
         return bool(kept[i])
     preferred, other, tie_a, tie_b = [], [], [], []
     for p in preferences:
-        if p.answer == "cant_tell" or not (ok(p.a) & ok(p.b)):
+        if p.a == p.b:
+            raise ValueError(f"a preference compares trial {p.a} with itself")
+        if not (ok(p.a) & ok(p.b)) or p.answer == "cant_tell":
             continue
         a, b = int(new_index[p.a]), int(new_index[p.b])
         if p.answer == "a":
@@ -396,12 +414,16 @@ class QueryChoice:
 
 
 def choose_queries(new: int, config: ProtocolConfig, rng: np.random.Generator, *,
-                   fit: LaplaceFit | None = None) -> QueryChoice:
+                   fit: LaplaceFit | None = None,
+                   contexts_m_per_s: npt.ArrayLike | None = None) -> QueryChoice:
     """Queries for trial `new` (its index among all trials).
 
     "consecutive": the previous trial (the paper); "random": `comparisons_per_trial`
-    distinct earlier trials uniformly; "information": the earlier trial j with the largest
-    expected information (BALD, `queries.most_informative_pair`) under `fit`, a Laplace fit
+    distinct earlier trials uniformly; "nearest": the `comparisons_per_trial` earlier trials
+    whose context (`contexts_m_per_s` (≥ new + 1,), the contexts learned with) is closest to
+    the new one's (`queries.nearest_context_pairs`); "information": the earlier trial j
+    with the largest expected information (BALD, `queries.most_informative_pair`) under
+    `fit`, a Laplace fit
     over at least the first new + 1 trials (the new one known through the prior only).
     A score is asked for when new mod score_every = 0.
     """
@@ -412,6 +434,12 @@ def choose_queries(new: int, config: ProtocolConfig, rng: np.random.Generator, *
         return QueryChoice([queries.consecutive_pair(new)[1]], ask)
     if config.query_strategy == "random":
         pairs = queries.random_earlier_pairs(new, config.comparisons_per_trial, rng)
+        return QueryChoice([j for _, j in pairs], ask)
+    if config.query_strategy == "nearest":
+        if contexts_m_per_s is None:
+            raise ValueError("the nearest strategy needs the trials' contexts")
+        pairs = queries.nearest_context_pairs(new, contexts_m_per_s,
+                                              config.comparisons_per_trial)
         return QueryChoice([j for _, j in pairs], ask)
     if fit is None:
         raise ValueError("the information strategy needs a fit that includes the new trial")
@@ -479,7 +507,9 @@ def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.Ar
     config.drop_failed_trials. previous_hyp: the warm start (None: the config's initial
     hyperparameters).
 
-    1. σ_f, ℓ maximise the Laplace evidence −S(f̂) − ½ log|I + K W| (`fit_hyperparameters`).
+    1. σ_f, ℓ maximise the Laplace evidence −S(f̂) − ½ log|I + K W| (`fit_hyperparameters`;
+       plus the log prior of ℓ with `config.lengthscale_prior`), or stay at previous_hyp
+       when `config.learn_hyperparameters` is False.
     2. Latent rewards: f̂ and sqrt(diag((K⁻¹ + W)⁻¹)) at the trials.
     3. C-REPS: N = n_artificial contexts from the config's mixture, ω ~ π(ω | s) clipped to
        the box, R = the posterior mean of f at [ω, s] (the paper); maximise E_d[R] subject
@@ -508,7 +538,13 @@ def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.Ar
         raise ValueError("no feedback to fit the reward model to")
     x = space.gp_inputs(om[keep], s[keep])
     start_hyp = previous_hyp or config.initial_hyperparameters(space.n_params + 1)
-    fitted = fit_hyperparameters(x, fb, start_hyp, rng=rng, restarts=config.restarts)
+    if config.learn_hyperparameters:
+        fitted = fit_hyperparameters(x, fb, start_hyp, rng=rng, restarts=config.restarts,
+                                     lengthscale_prior=config.lengthscale_prior)
+    else:
+        held = fit_map(x, fb, start_hyp)
+        fitted = HyperparameterFit(hyp=start_hyp, fit=held, restarts=0,
+                                   log_evidence=held.log_evidence)
     fit = fitted.fit
     n_kept = int(keep.sum())
     std = np.sqrt(np.maximum(np.diag(fit.posterior_covariance())[:n_kept], 0.0))
@@ -745,7 +781,8 @@ class HandoverStudy:
             hyp = self.hyp or self.config.initial_hyperparameters(self.space.n_params + 1)
             fit, _ = fit_reward(self.omega[:new + 1], self.contexts[:new + 1], self.scores,
                                 self.preferences, hyp, self.space)
-        choice = choose_queries(new, self.config, self._rng["queries"], fit=fit)
+        choice = choose_queries(new, self.config, self._rng["queries"], fit=fit,
+                                contexts_m_per_s=self.contexts)
         n_pref = n_tie = n_score = 0
         for j in choice.partners:
             answer = self.rater.compare(self.outcomes[new], self.outcomes[j], rng)

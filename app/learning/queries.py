@@ -2,6 +2,10 @@
 
 - the paper's design: each new trial against the previous one (`consecutive_pair`);
 - k random earlier trials (`random_earlier_pairs`), as in the authors' toy-task variants;
+- the k earlier trials of the nearest contexts (`nearest_context_pairs`, ours): a pair at
+  (almost) the same context compares the parameters ω alone, which is what C-REPS needs
+  (its weights exp((R − V(s)) / η) subtract a baseline per context), while a pair across
+  contexts is mostly decided by the context (a static handover against a fast one);
 - the most informative pair under the current reward model (`most_informative_pair`):
   the expected information gain about the latent rewards from the answer (BALD, Houlsby,
   Huszár, Ghahramani, Lengyel 2011, eq. 3, with their probit approximation of the
@@ -28,7 +32,7 @@ from app.learning.reward import LaplaceFit
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
-STRATEGIES = ("consecutive", "random", "information")
+STRATEGIES = ("consecutive", "random", "nearest", "information")
 PAIR_CRITERIA = ("information", "eubo")
 _C2_PER_VAR = math.pi * math.log(2.0)  # h(Φ(x)) ≈ exp(−x² / (π ln 2)) (Houlsby et al.)
 
@@ -47,6 +51,29 @@ def random_earlier_pairs(new_index: int, k: int, rng: np.random.Generator
         raise ValueError("the first trial has no earlier trial to compare with")
     chosen = rng.choice(new_index, size=min(k, new_index), replace=False)
     return [(new_index, int(j)) for j in chosen]
+
+
+def nearest_context_pairs(new_index: int, contexts: npt.ArrayLike, k: int
+                          ) -> list[tuple[int, int]]:
+    """(new, j) for the k earlier trials j whose context s_j (contexts[:new_index]) is
+    closest to the new trial's s_new = contexts[new_index], nearest first; among equally
+    near ones the most recent first (fewer pairs if there are fewer earlier trials).
+
+    contexts: (n,) with n > new_index, any unit (the robot's estimates, in m/s, in the loop).
+    """
+    if new_index < 1:
+        raise ValueError("the first trial has no earlier trial to compare with")
+    if k < 1:
+        raise ValueError(f"k must be at least 1, got {k}")
+    s = np.asarray(contexts, dtype=np.float64).reshape(-1)
+    if len(s) <= new_index:
+        raise ValueError(f"contexts has {len(s)} entries; trial {new_index} has none")
+    if not np.all(np.isfinite(s[:new_index + 1])):
+        raise ValueError("contexts must be finite")
+    distance = np.abs(s[:new_index] - s[new_index])
+    earlier = np.arange(new_index)
+    order = np.lexsort((-earlier, distance))  # by distance, then most recent first
+    return [(new_index, int(j)) for j in order[:k]]
 
 
 def binary_entropy_bits(p: Array) -> Array:

@@ -160,9 +160,12 @@ class Hyperparameters:
         if (len(cuts) != N_SCORE_LEVELS - 1 or not np.all(np.isfinite(cuts))
                 or not np.all(np.diff(cuts) > 0)):
             raise ValueError(f"cutpoints must be {N_SCORE_LEVELS - 1} increasing values")
-        if self.rater_offset_std is not None and not self.rater_offset_std > 0:
-            raise ValueError("rater_offset_std must be positive (or None for no offsets)")
-        for name in ("signal_std", "preference_noise_std", "score_noise_std", "tie_margin"):
+        if self.rater_offset_std is not None and not (
+                math.isfinite(self.rater_offset_std) and self.rater_offset_std > 0):
+            raise ValueError("rater_offset_std must be positive and finite (or None for no "
+                             f"offsets), got {self.rater_offset_std}")
+        for name in ("signal_std", "preference_noise_std", "score_noise_std", "tie_margin",
+                     "jitter"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive and finite, got {value}")
@@ -542,6 +545,10 @@ class LaplaceFit:
         var = k** − ‖v‖² + ‖L_B⁻¹ v‖² (Rasmussen & Williams, Algorithm 3.2, for this W).
         """
         x_new = np.atleast_2d(np.asarray(x_new, dtype=np.float64))
+        if x_new.shape[1] != self.x.shape[1]:
+            raise ValueError(f"x_new must have {self.x.shape[1]} columns, got {x_new.shape[1]}")
+        if not np.all(np.isfinite(x_new)):
+            raise ValueError("x_new must be finite")
         k_star = np.zeros((len(self.k), len(x_new)))  # offsets are independent of f*
         k_star[:len(self.x)] = kernels.se_ard(self.x, x_new, self.hyp.signal_std,
                                               self.hyp.lengthscales)
@@ -867,6 +874,7 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
                         learn_preference_noise: bool = False,
                         learn_score_noise: bool = False,
                         cutpoint_gap_prior_std: float | None = None,
+                        lengthscale_prior: tuple[float, float] | None = None,
                         f0: Array | None = None) -> HyperparameterFit:
     """Maximise the Laplace evidence by L-BFGS-B with the analytic gradient.
 
@@ -884,6 +892,12 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
     on the gaps between cutpoints (median one level, as the fixed cutpoints), maximising
     log Z + log p(β) instead of log Z alone (type-II MAP). Levels nobody used otherwise
     let their gaps collapse or grow to the bounds. None: the evidence alone.
+
+    lengthscale_prior (median m, log-std v): a prior log ℓ_d ~ N(log m, v²) on every
+    lengthscale, maximising log Z + Σ_d log p(ℓ_d) (type-II MAP). With few trials in many
+    dimensions the evidence alone tends to pick a few short lengthscales that fit the
+    noise of individual trials (automatic relevance determination overfits); the prior
+    keeps such a choice only where the evidence for it is strong. None: the evidence alone.
     """
     from scipy.optimize import minimize
 
@@ -897,6 +911,12 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
     if cutpoint_gap_prior_std is not None and not (
             math.isfinite(cutpoint_gap_prior_std) and cutpoint_gap_prior_std > 0):
         raise ValueError("cutpoint_gap_prior_std must be positive and finite (or None)")
+    if lengthscale_prior is not None:
+        median, log_std = lengthscale_prior
+        if not (math.isfinite(median) and median > 0 and math.isfinite(log_std)
+                and log_std > 0):
+            raise ValueError("lengthscale_prior must be (median > 0, log-std > 0), finite, "
+                             f"got {lengthscale_prior!r}")
     dim = len(initial.lengthscales)
     gap_slice = slice(2 + dim, 1 + dim + N_SCORE_LEVELS - 1)  # the log gaps inside θ
     bounds = [LOG_BOUNDS_SIGNAL] + [LOG_BOUNDS_LENGTHSCALE] * dim
@@ -930,7 +950,7 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
 
     last_f: list[Array] = [] if f0 is None else [np.asarray(f0, dtype=np.float64)]
     last: list[tuple[Array, LaplaceFit]] = []  # the previous evaluation's (θ, fit)
-    best_fit: list[tuple[Array, LaplaceFit]] = []  # (θ, fit) at the best θ evaluated so far
+    best_fit: list[tuple[Array, LaplaceFit, float]] = []  # (θ, fit, objective) at the best θ
 
     def evaluate(theta: Array) -> tuple[LaplaceFit, _Terms]:
         hyp = unpack(theta)
@@ -946,9 +966,6 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
         fit, terms = evaluate(theta)
         last_f[:] = [fit.f_map]  # the next evaluation's Newton starts next to it
         last[:] = [(np.array(theta, copy=True), fit)]
-        if np.isfinite(fit.log_evidence) and (
-                not best_fit or fit.log_evidence > best_fit[0][1].log_evidence):
-            best_fit[:] = [(np.array(theta, copy=True), fit)]
         grad = _evidence_gradient(fit, terms, cutpoints=learn_cutpoints,
                                   preference_noise=learn_preference_noise,
                                   score_noise=learn_score_noise)
@@ -957,6 +974,12 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
             gaps = theta[gap_slice]
             value -= 0.5 * float(np.sum(gaps**2)) / cutpoint_gap_prior_std**2
             grad[gap_slice] -= gaps / cutpoint_gap_prior_std**2
+        if lengthscale_prior is not None:
+            centred = theta[1:1 + dim] - math.log(lengthscale_prior[0])
+            value -= 0.5 * float(np.sum(centred**2)) / lengthscale_prior[1]**2
+            grad[1:1 + dim] -= centred / lengthscale_prior[1]**2
+        if np.isfinite(value) and (not best_fit or value > best_fit[0][2]):
+            best_fit[:] = [(np.array(theta, copy=True), fit, value)]
         return -value, -grad
 
     starts = [np.concatenate([[math.log(initial.signal_std)], np.log(initial.lengthscales),

@@ -117,6 +117,13 @@ def test_feedback_answers_map_to_terms_and_cant_tell_carries_nothing() -> None:
     assert list(dropped.score_index) == [0, 1, 2] and list(dropped.tie_a) == [2]
     with pytest.raises(ValueError, match="trial 9"):
         loop.to_feedback(4, [loop.Score(9, 5.0)], [])
+    # an answer that carries nothing is still checked, and so is one about a dropped trial
+    with pytest.raises(ValueError, match="trial 9"):
+        loop.to_feedback(4, [], [loop.Preference(9, 0, "cant_tell")])
+    for answer in ("cant_tell", "a"):
+        with pytest.raises(ValueError, match="trial 2 with itself"):
+            loop.to_feedback(4, [], [loop.Preference(2, 2, answer)],
+                             keep=[True, True, False, True])
     with pytest.raises(ValueError, match="answer must be one of"):
         loop.Preference(1, 0, "maybe")
 
@@ -130,6 +137,12 @@ def test_query_choice_by_strategy() -> None:
     choice = loop.choose_queries(5, random3, rng)
     assert len(set(choice.partners)) == 3 and all(0 <= j < 5 for j in choice.partners)
     assert not choice.ask_score and loop.choose_queries(6, random3, rng).ask_score
+    nearest2 = dataclasses.replace(SMALL, query_strategy="nearest", comparisons_per_trial=2)
+    contexts = [0.3, 1.1, 0.33, 0.9, 1.05, 0.31]
+    assert loop.choose_queries(5, nearest2, rng, contexts_m_per_s=contexts).partners == [0, 2]
+    assert loop.choose_queries(4, nearest2, rng, contexts_m_per_s=contexts).partners == [1, 3]
+    with pytest.raises(ValueError, match="needs the trials' contexts"):
+        loop.choose_queries(3, nearest2, rng)
     info = dataclasses.replace(SMALL, query_strategy="information")
     with pytest.raises(ValueError, match="needs a fit"):
         loop.choose_queries(3, info, rng)
@@ -140,6 +153,42 @@ def test_information_queries_run_in_the_study() -> None:
     study.initial_trials()
     assert all(p.b < p.a for p in study.preferences)
     assert len(study.preferences) == SMALL.n_initial - 1
+
+
+def test_nearest_queries_in_the_study_pair_each_trial_with_its_closest_context() -> None:
+    config = dataclasses.replace(SMALL, query_strategy="nearest")
+    study = _study(1, config)
+    study.initial_trials()
+    s = study.contexts
+    assert len(study.preferences) == config.n_initial - 1
+    for p in study.preferences:
+        assert p.b < p.a
+        assert abs(s[p.b] - s[p.a]) == pytest.approx(np.min(np.abs(s[:p.a] - s[p.a])))
+    # closer than the paper's consecutive partners on average (contexts are drawn i.i.d.)
+    near = np.mean([abs(s[p.a] - s[p.b]) for p in study.preferences])
+    consecutive = np.mean(np.abs(np.diff(s)))
+    assert near < 0.5 * consecutive
+
+
+def test_held_hyperparameters_stay_put_and_a_lengthscale_prior_reaches_the_fit() -> None:
+    study = _study(4)
+    study.initial_trials()
+    args = (study.omega, study.contexts, study.success > 0.5, study.scores, study.preferences)
+    held_config = dataclasses.replace(SMALL, learn_hyperparameters=False,
+                                      initial_lengthscale=3.0, initial_signal_std=1.0)
+    held = loop.refit(*args, None, study.policy, SPACE, held_config, np.random.default_rng(0))
+    np.testing.assert_array_equal(held.hyp.lengthscales, np.full(SPACE.n_params + 1, 3.0))
+    assert held.hyp.signal_std == 1.0 and held.success
+    learned_config = dataclasses.replace(held_config, learn_hyperparameters=True)
+    fitted = loop.refit(*args, None, study.policy, SPACE, learned_config,
+                        np.random.default_rng(0))
+    # the evidence fit starts at the held values, so it can only gain evidence
+    assert fitted.log_evidence >= held.log_evidence - 1e-9
+    assert not np.array_equal(fitted.hyp.lengthscales, held.hyp.lengthscales)
+    # a tight prior around 3 holds the fitted lengthscales near 3
+    tight = dataclasses.replace(SMALL, lengthscale_prior=(3.0, 0.01))
+    pulled = loop.refit(*args, None, study.policy, SPACE, tight, np.random.default_rng(0))
+    np.testing.assert_allclose(pulled.hyp.lengthscales, 3.0, rtol=0.1)
 
 
 # --- refit ---------------------------------------------------------------------------------
@@ -281,7 +330,8 @@ def test_same_seed_same_study_and_the_seed_matters() -> None:
     ("n_artificial", 1), ("score_model", "poisson"), ("query_strategy", "psychic"),
     ("min_std_fraction", -0.1), ("restarts", -1), ("dynamic_fraction", 1.5),
     ("static_context_m_per_s", (0.4, 0.2)), ("rater_offset_std", 0.0), ("score_every", 0),
-    ("comparisons_per_trial", 2.5),
+    ("comparisons_per_trial", 2.5), ("learn_hyperparameters", 1),
+    ("lengthscale_prior", (0.0, 1.0)), ("lengthscale_prior", (1.0, float("inf"))),
 ])
 def test_bad_config_names_the_field(field: str, value: Any) -> None:
     with pytest.raises(ValueError, match=field):

@@ -49,6 +49,23 @@ def test_most_informative_pair_prefers_unexplored_trials() -> None:
     assert pair == (5, 4) and gain > 0
 
 
+def test_nearest_context_pairs_take_the_closest_earlier_contexts_most_recent_first() -> None:
+    contexts = np.array([0.30, 1.00, 0.90, 0.35, 0.95, 0.25, 0.95])
+    # trial 6 (0.95 m/s): trial 4 at distance 0 first, then 1 and 2 (0.05 each: 2 is newer)
+    assert queries.nearest_context_pairs(6, contexts, 3) == [(6, 4), (6, 2), (6, 1)]
+    # trial 5 (0.25 m/s) looks only at trials 0-4, never at the later trial 6
+    assert queries.nearest_context_pairs(5, contexts, 2) == [(5, 0), (5, 3)]
+    assert queries.nearest_context_pairs(1, contexts, 4) == [(1, 0)]
+    with pytest.raises(ValueError, match="no earlier trial"):
+        queries.nearest_context_pairs(0, contexts, 1)
+    with pytest.raises(ValueError, match="k must be"):
+        queries.nearest_context_pairs(3, contexts, 0)
+    with pytest.raises(ValueError, match="trial 7 has none"):
+        queries.nearest_context_pairs(7, contexts, 1)
+    with pytest.raises(ValueError, match="finite"):
+        queries.nearest_context_pairs(2, [0.3, np.nan, 0.4], 1)
+
+
 def test_design_helpers_and_bad_input() -> None:
     assert queries.consecutive_pair(7) == (7, 6)
     pairs = queries.random_earlier_pairs(5, 3, np.random.default_rng(1))

@@ -163,6 +163,16 @@ def test_non_finite_inputs_and_hyperparameters_are_refused() -> None:
         reward.fit_map(np.array([[0.0], [np.inf]]), fb, _hyp(1))
     with pytest.raises(ValueError, match="signal_std must be positive"):
         Hyperparameters(signal_std=-1.0, lengthscales=np.ones(1))
+    for bad in (np.nan, np.inf, 0.0):
+        with pytest.raises(ValueError, match="jitter must be positive and finite"):
+            Hyperparameters(signal_std=1.0, lengthscales=np.ones(1), jitter=bad)
+    with pytest.raises(ValueError, match="rater_offset_std must be positive and finite"):
+        Hyperparameters(signal_std=1.0, lengthscales=np.ones(1), rater_offset_std=np.inf)
+    fit = reward.fit_map(np.array([[0.0], [1.0]]), fb, _hyp(1))
+    with pytest.raises(ValueError, match="x_new must be finite"):
+        fit.predict(np.array([[0.5], [np.nan]]))
+    with pytest.raises(ValueError, match="x_new must have 1 columns"):
+        fit.predict(np.zeros((3, 2)))
 
 
 def _assert_evidence_gradient(x: np.ndarray, fb: Feedback, signal_std: float,
@@ -201,6 +211,41 @@ def test_hyperparameter_fit_does_not_lose_evidence_and_finds_the_relevant_input(
     result = reward.fit_hyperparameters(x, fb, start, rng=rng, restarts=2)
     assert result.log_evidence >= reward.fit_map(x, fb, start).log_evidence - 1e-9
     assert result.hyp.lengthscales[1] > 3 * result.hyp.lengthscales[0]
+
+
+def test_lengthscale_prior_is_a_type_ii_map_that_keeps_short_lengthscales_off_noise() -> None:
+    """Noisy scores of a function of input 0 only. With a log-normal prior on the
+    lengthscales around a long one, the fit must (a) end with an evidence + log prior no
+    lower than the evidence-only optimum has under the same objective, and so (b) end
+    closer to the prior's median in sum, at some cost in evidence."""
+    rng = np.random.default_rng(5)
+    n = 25
+    x = rng.uniform(size=(n, 3))
+    y = np.clip(5.5 + 1.5 * x[:, 0] + rng.normal(0.0, 1.0, n), 1, 10)
+    fb = Feedback(n_points=n, score_index=np.arange(n), score_value=y)
+    start = Hyperparameters(signal_std=2.0, lengthscales=np.full(3, 0.5))
+    prior = (4.0, 0.5)
+
+    def objective(hyp: Hyperparameters) -> float:
+        log_prior = -0.5 * np.sum((np.log(hyp.lengthscales) - np.log(prior[0]))**2) \
+            / prior[1]**2
+        return reward.fit_map(x, fb, hyp).log_evidence + float(log_prior)
+
+    plain = reward.fit_hyperparameters(x, fb, start, rng=np.random.default_rng(0), restarts=2)
+    with_prior = reward.fit_hyperparameters(x, fb, start, rng=np.random.default_rng(0),
+                                            restarts=2, lengthscale_prior=prior)
+    assert objective(with_prior.hyp) >= objective(plain.hyp) - 1e-6
+    assert plain.log_evidence >= with_prior.log_evidence - 1e-6  # the prior costs evidence
+    # (a) and the evidence's ordering imply log p(ℓ_prior) >= log p(ℓ_plain): closer in sum
+    def squared_log_distance(hyp: Hyperparameters) -> float:
+        return float(np.sum((np.log(hyp.lengthscales) - np.log(prior[0]))**2))
+    assert squared_log_distance(with_prior.hyp) <= squared_log_distance(plain.hyp) + 1e-6
+    # the reported fit is the one at the returned hyperparameters
+    assert with_prior.fit.log_evidence == pytest.approx(
+        reward.fit_map(x, fb, with_prior.hyp).log_evidence, abs=1e-6)
+    for bad in [(0.0, 1.0), (2.0, -1.0), (np.nan, 1.0)]:
+        with pytest.raises(ValueError, match="lengthscale_prior"):
+            reward.fit_hyperparameters(x, fb, start, rng=rng, lengthscale_prior=bad)
 
 
 def test_ordinal_probabilities_of_the_ten_levels_sum_to_one() -> None:
