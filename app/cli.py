@@ -44,7 +44,9 @@ def _report(table: str, figures: dict[str, Any], json_out: Path | None) -> None:
     """Print a benchmark's table on stdout and write its figures as JSON when asked."""
     typer.echo(table)
     if json_out is not None:
-        json_out.write_text(json.dumps(figures, indent=2) + "\n")
+        from bench.jsonio import figures_json
+
+        json_out.write_text(figures_json(figures))
 
 
 @app.command()
@@ -216,7 +218,7 @@ def experiment(
         help="score likelihood: gaussian (the paper's) or ordinal")] = "gaussian",
     query: Annotated[str, typer.Option(
         help="which pair to ask: consecutive (the paper's), random, nearest (the earlier "
-             "trials of the closest contexts) or information")
+             "trials of the closest contexts), information (BALD) or eubo")
     ] = "consecutive",
     comparisons: Annotated[int, typer.Option(
         help="earlier trials each new trial is compared with (random and nearest)")] = 1,

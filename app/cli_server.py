@@ -104,7 +104,9 @@ def bench_server(
                             study_repeats=study_repeats, client_library=client)
     typer.echo(format_table(figures))
     if json_out is not None:
-        json_out.write_text(json.dumps(figures, indent=2, sort_keys=True) + "\n")
+        from bench.jsonio import figures_json
+
+        json_out.write_text(figures_json(figures, sort_keys=True))
 
 
 def register_server_commands(app: typer.Typer, bench_app: typer.Typer) -> None:

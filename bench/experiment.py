@@ -35,7 +35,7 @@ SERIES = ("true_utility", "true_utility_static", "true_utility_dynamic",
           "true_utility_exploring", "true_utility_exploring_static",
           "true_utility_exploring_dynamic", "latent_reward", "latent_reward_static",
           "latent_reward_dynamic", "eval_success_rate", "eval_success_rate_exploring",
-          "batch_success_rate", "model_rank_correlation")
+          "batch_success_rate", "model_rank_correlation", "kl", "ess")
 
 
 def parameter_space() -> loop.ParameterSpace:
@@ -84,8 +84,9 @@ def summarise(per_seed: list[list[dict[str, Any]]], names: tuple[str, ...]) -> d
     n_records = min(len(r) for r in per_seed)
     out: dict[str, Any] = {"trials": [per_seed[0][k]["trials"] for k in range(n_records)]}
     for key in SERIES:
-        # records of files from before a series existed count as not measured
-        rows = [[float(r[k].get(key, math.nan)) for r in per_seed] for k in range(n_records)]
+        # records of files from before a series existed, and the initial record's update
+        # figures (there was no update), count as not measured
+        rows = [[_measured(r[k].get(key)) for r in per_seed] for k in range(n_records)]
         out[f"{key}_mean"] = [_mean(v) for v in rows]
         out[f"{key}_std"] = [_std(v) for v in rows]
     out["success_rate"] = out["batch_success_rate_mean"]
@@ -231,15 +232,29 @@ def _jsonable(values: dict[str, Any]) -> dict[str, Any]:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
 
 
+def _measured(value: Any) -> float:
+    """A record's figure as a float; None (not measured) as NaN."""
+    return math.nan if value is None else float(value)
+
+
 def _pm(mean: float, std: float) -> str:
     return "-" if not math.isfinite(mean) else f"{mean:.2f} ± {std:.2f}"
+
+
+def _kl_ess(result: dict[str, Any], k: int) -> str:
+    """The achieved KL and the effective sample size of the update that made record k's
+    policy, means over seeds ("-" for the initial policy, or a file without them)."""
+    kl = result.get("kl_mean", [math.nan] * (k + 1))[k]
+    ess = result.get("ess_mean", [math.nan] * (k + 1))[k]
+    return "-" if not (math.isfinite(kl) and math.isfinite(ess)) else f"{kl:.2f} / {ess:.0f}"
 
 
 def format_table(result: dict[str, Any]) -> str:
     """Curve table (true utility of the policy mean and of the exploring policy, static /
     dynamic, the model's estimate, success, feedback), then the policy's adaptation."""
     header = ("trials", "mean policy", "static", "dynamic", "exploring", "expl. static",
-              "expl. dynamic", "latent (mean)", "batch succ.", "pref/tie/score", "paper")
+              "expl. dynamic", "latent (mean)", "KL / ESS", "batch succ.", "pref/tie/score",
+              "paper")
     rows: list[tuple[str, ...]] = [header]
     for k, n in enumerate(result["trials"]):
         def cell(key: str, k: int = k) -> str:
@@ -249,7 +264,8 @@ def format_table(result: dict[str, Any]) -> str:
             str(n), cell("true_utility"), cell("true_utility_static"),
             cell("true_utility_dynamic"), cell("true_utility_exploring"),
             cell("true_utility_exploring_static"), cell("true_utility_exploring_dynamic"),
-            cell("latent_reward"), f"{result['batch_success_rate_mean'][k]:.0%}",
+            cell("latent_reward"), _kl_ess(result, k),
+            f"{result['batch_success_rate_mean'][k]:.0%}",
             f"{result['n_preferences'][k]}/{result['n_ties'][k]}/{result['n_scores'][k]}",
             "-" if paper is None else f"{paper[0]:.2f} ± {paper[1]:.2f}"))
     widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
@@ -257,7 +273,10 @@ def format_table(result: dict[str, Any]) -> str:
              for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     lines.append(f"true utility 1-10 (the rater's ground truth), mean ± std over "
-                 f"{result['seeds']} seed(s); feedback counts summed over seeds; "
+                 f"{result['seeds']} seed(s); KL: the update's achieved KL (bound "
+                 f"{result.get('config', {}).get('epsilon', '?')}), ESS: its effective "
+                 f"sample size of {result.get('config', {}).get('n_artificial', '?')}; "
+                 f"feedback counts summed over seeds; "
                  f"failed updates {result['failed_updates']}; utility {result['utility']}"
                  + ("; ORACLE: updates weigh the true utility, not the model"
                     if result.get("oracle") else ""))

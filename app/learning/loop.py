@@ -421,9 +421,9 @@ def choose_queries(new: int, config: ProtocolConfig, rng: np.random.Generator, *
     "consecutive": the previous trial (the paper); "random": `comparisons_per_trial`
     distinct earlier trials uniformly; "nearest": the `comparisons_per_trial` earlier trials
     whose context (`contexts_m_per_s` (≥ new + 1,), the contexts learned with) is closest to
-    the new one's (`queries.nearest_context_pairs`); "information": the earlier trial j
-    with the largest expected information (BALD, `queries.most_informative_pair`) under
-    `fit`, a Laplace fit
+    the new one's (`queries.nearest_context_pairs`); "information" / "eubo": the earlier
+    trial j with the largest expected information (BALD, `queries.most_informative_pair`)
+    / the largest EUBO (`queries.best_eubo_pair`) under `fit`, a Laplace fit
     over at least the first new + 1 trials (the new one known through the prior only).
     A score is asked for when new mod score_every = 0.
     """
@@ -442,8 +442,10 @@ def choose_queries(new: int, config: ProtocolConfig, rng: np.random.Generator, *
                                               config.comparisons_per_trial)
         return QueryChoice([j for _, j in pairs], ask)
     if fit is None:
-        raise ValueError("the information strategy needs a fit that includes the new trial")
-    (_, j), _ = queries.most_informative_pair(fit, [(new, j) for j in range(new)])
+        raise ValueError(f"the {config.query_strategy} strategy needs a fit that includes "
+                         "the new trial")
+    (_, j), _ = queries.choose_pair(fit, [(new, j) for j in range(new)],
+                                    config.query_strategy)
     return QueryChoice([j], ask)
 
 
@@ -508,8 +510,8 @@ def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.Ar
     hyperparameters).
 
     1. σ_f, ℓ maximise the Laplace evidence −S(f̂) − ½ log|I + K W| (`fit_hyperparameters`;
-       plus the log prior of ℓ with `config.lengthscale_prior`), or stay at previous_hyp
-       when `config.learn_hyperparameters` is False.
+       plus the log prior of ℓ with `config.lengthscale_prior`), or are held at the
+       config's initial values when `config.learn_hyperparameters` is False.
     2. Latent rewards: f̂ and sqrt(diag((K⁻¹ + W)⁻¹)) at the trials.
     3. C-REPS: N = n_artificial contexts from the config's mixture, ω ~ π(ω | s) clipped to
        the box, R = the posterior mean of f at [ω, s] (the paper); maximise E_d[R] subject
@@ -542,8 +544,9 @@ def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.Ar
         fitted = fit_hyperparameters(x, fb, start_hyp, rng=rng, restarts=config.restarts,
                                      lengthscale_prior=config.lengthscale_prior)
     else:
-        held = fit_map(x, fb, start_hyp)
-        fitted = HyperparameterFit(hyp=start_hyp, fit=held, restarts=0,
+        fixed = config.initial_hyperparameters(space.n_params + 1)
+        held = fit_map(x, fb, fixed)
+        fitted = HyperparameterFit(hyp=fixed, fit=held, restarts=0,
                                    log_evidence=held.log_evidence)
     fit = fitted.fit
     n_kept = int(keep.sum())
@@ -777,7 +780,7 @@ class HandoverStudy:
         Returns (preferences, ties, scores) given."""
         rng = self._rng["feedback"]
         fit = None
-        if self.config.query_strategy == "information" and new > 0:
+        if self.config.query_strategy in queries.PAIR_CRITERIA and new > 0:
             hyp = self.hyp or self.config.initial_hyperparameters(self.space.n_params + 1)
             fit, _ = fit_reward(self.omega[:new + 1], self.contexts[:new + 1], self.scores,
                                 self.preferences, hyp, self.space)

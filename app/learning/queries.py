@@ -16,7 +16,7 @@
   form (Clark 1961).
 
 `choose_pair(fit, candidates, criterion)` selects between the two model-based choices
-(`PAIR_CRITERIA`). `STRATEGIES` (the names other modules validate against) is unchanged.
+(`PAIR_CRITERIA`). `STRATEGIES` are the names the loop's configuration accepts.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from app.learning.reward import LaplaceFit
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
-STRATEGIES = ("consecutive", "random", "nearest", "information")
+STRATEGIES = ("consecutive", "random", "nearest", "information", "eubo")
 PAIR_CRITERIA = ("information", "eubo")
 _C2_PER_VAR = math.pi * math.log(2.0)  # h(Φ(x)) ≈ exp(−x² / (π ln 2)) (Houlsby et al.)
 

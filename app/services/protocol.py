@@ -33,6 +33,9 @@ def protocol_config(config: SessionConfig) -> loop.ProtocolConfig:
     return loop.ProtocolConfig(
         n_initial=config.n_initial_trials, batch_size=config.batch_size,
         epsilon=config.kl_bound, score_model=config.score_model,
+        learn_hyperparameters=config.reward_hyperparameters == "evidence",
+        initial_lengthscale=config.reward_lengthscale,
+        initial_signal_std=config.reward_signal_std,
         query_strategy=QUERY_STRATEGIES[config.query_strategy],
         dynamic_fraction=c.dynamic_fraction,
         static_context_m_per_s=(c.static_low_m_per_s, c.static_high_m_per_s),

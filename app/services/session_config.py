@@ -59,6 +59,11 @@ class SessionConfig(BaseModel):
     max_trials: int = Field(default=150, ge=2, le=5000)
     kl_bound: float = Field(default=0.5, gt=0.0, le=5.0)
     score_model: Literal["gaussian", "ordinal"] = "gaussian"
+    # the reward GP's signal std and lengthscale (over the normalised [ω, s]): fitted on the
+    # evidence from these starting values at every refit (the paper), or held at them
+    reward_hyperparameters: Literal["evidence", "fixed"] = "evidence"
+    reward_lengthscale: float = Field(default=0.5, gt=0.0, le=100.0)
+    reward_signal_std: float = Field(default=2.0, gt=0.0, le=100.0)
     query_strategy: Literal["consecutive", "random", "info"] = "consecutive"
     ask_scores: bool = True
     raters_per_trial: int = Field(default=1, ge=1, le=50)

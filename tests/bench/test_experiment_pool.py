@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from app.learning import loop, raters
-from bench.experiment import parameter_space, pool
+from bench.experiment import format_table, parameter_space, pool
 
 SPACE = parameter_space()  # the handover's 7 parameters: the goals read them by name
 SMALL = loop.ProtocolConfig(n_initial=12, batch_size=6, n_artificial=200, restarts=0)
@@ -46,7 +46,8 @@ def _result(seeds: list[int], **overrides: Any) -> dict[str, Any]:
         per_seed.append(loop.study_records_as_dicts(study.records))
     result: dict[str, Any] = {
         "per_seed": per_seed, "study_seeds": seeds, "utility": "default", "oracle": False,
-        "config": {"epsilon": SMALL.epsilon}, "parameter_names": list(SPACE.names),
+        "config": {"epsilon": SMALL.epsilon, "n_artificial": SMALL.n_artificial},
+        "parameter_names": list(SPACE.names),
         "report_static": 0.2, "report_dynamic": 1.2}
     result.update(overrides)
     return result
@@ -69,6 +70,17 @@ def test_the_pool_summarises_every_seed_of_every_run(runs: Any) -> None:
     assert pooled["trials"] == [r["trials"] for r in records[0]]
     assert pooled["goals"]["batch_success_after_learning"] == pytest.approx(
         np.mean(pooled["batch_success_rate_mean"][1:]))
+    # every update reports its achieved KL (within the bound) and ESS; the initial policy none
+    assert records[0][0]["kl"] is None and np.isnan(pooled["kl_mean"][0])
+    for k in range(1, len(pooled["trials"])):
+        kl = [r[k]["kl"] for r in records]
+        assert pooled["kl_mean"][k] == pytest.approx(np.mean(kl))
+        assert 0 < pooled["kl_mean"][k] <= first["config"]["epsilon"] * 1.01
+        assert 1 <= pooled["ess_mean"][k] <= first["config"]["n_artificial"]
+    table = format_table(pooled).splitlines()
+    assert "KL / ESS" in table[0]
+    last = f"{pooled['kl_mean'][-1]:.2f} / {pooled['ess_mean'][-1]:.0f}"
+    assert last in table[1 + len(pooled["trials"])]
 
 
 def test_runs_that_do_not_belong_together_are_refused(runs: Any) -> None:
@@ -101,7 +113,9 @@ def test_the_command_prints_the_pooled_table(runs: Any, tmp_path: Path) -> None:
                           capture_output=True, text=True, timeout=60, check=False)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("trials") and "over 3 seed(s)" in proc.stdout
-    assert json.loads(paths[2].read_text())["study_seeds"] == [0, 1, 2]
+    written = json.loads(paths[2].read_text())
+    assert written["study_seeds"] == [0, 1, 2]
+    assert written["kl_mean"][0] is None  # not measured: standard JSON's null, not NaN
     bad = subprocess.run([sys.executable, "-m", "app.cli", "experiment-pool", str(paths[0]),
                           str(paths[0])], capture_output=True, text=True, timeout=60,
                          check=False)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from scipy.stats import rankdata
 
-from app.learning import creps, loop, raters
+from app.learning import creps, loop, queries, raters
 
 SPACE = loop.ParameterSpace(
     names=("stiffness_n_per_m", "slope_counts_per_n"), low=np.array([50.0, 0.5]),
@@ -153,6 +153,22 @@ def test_information_queries_run_in_the_study() -> None:
     study.initial_trials()
     assert all(p.b < p.a for p in study.preferences)
     assert len(study.preferences) == SMALL.n_initial - 1
+
+
+def test_eubo_queries_pick_the_partner_with_the_largest_expected_best_utility() -> None:
+    config = dataclasses.replace(SMALL, query_strategy="eubo")
+    study = _study(2, config)
+    study.initial_trials()
+    assert len(study.preferences) == config.n_initial - 1
+    new = study.n_trials - 1
+    hyp = config.initial_hyperparameters(SPACE.n_params + 1)
+    fit, _ = loop.fit_reward(study.omega, study.contexts, study.scores, study.preferences,
+                             hyp, SPACE)
+    mean, cov = fit.f_map, fit.posterior_covariance()
+    eubo = [queries.pair_eubo(mean[new], mean[j], cov[new, new], cov[j, j], cov[new, j])
+            for j in range(new)]
+    choice = loop.choose_queries(new, config, np.random.default_rng(0), fit=fit)
+    assert choice.partners == [int(np.argmax(eubo))]
 
 
 def test_nearest_queries_in_the_study_pair_each_trial_with_its_closest_context() -> None:
