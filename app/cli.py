@@ -145,12 +145,23 @@ def bench_refit(
     restarts: Annotated[int, typer.Option(help="random restarts beside the warm start")] = 0,
     repeats: Annotated[int, typer.Option(help="timed refits (median)")] = 3,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+    plot: Annotated[Path | None, typer.Option(
+        help="also time a quarter, half and three quarters of --trials and draw the time "
+             "against the session's size to this PNG")] = None,
 ) -> None:
     """Time one refit: evidence fit of the reward GP, MAP and a C-REPS update."""
     from bench.refit import format_table, run_benchmark
 
-    figures = run_benchmark(trials, repeats=repeats, restarts=restarts)
+    sizes = None if plot is None else sorted({max(3, trials * k // 4) for k in (1, 2, 3, 4)})
+    try:
+        figures = run_benchmark(trials, repeats=repeats, restarts=restarts, sizes=sizes)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
     _report(format_table(figures), figures, json_out)
+    if plot is not None:
+        from bench.plots import refit_plot
+
+        refit_plot(figures, plot)
 
 
 @bench_app.command("human-feedback")

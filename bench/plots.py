@@ -82,3 +82,25 @@ def human_feedback_plot(result: dict[str, Any], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def refit_plot(result: dict[str, Any], path: Path) -> None:
+    """Median seconds per refit against the session's size (`handover bench refit`'s
+    "scaling"), total and its two phases, with the issue's 1 s target."""
+    plt = _pyplot()
+    rows = sorted(result["scaling"], key=lambda r: r["trials"])
+    n = [r["trials"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for key, label in (("median_total_s", "total"),
+                       ("median_hyperparameters_and_map_s", "hyperparameters + MAP"),
+                       ("median_policy_update_s", "policy update (C-REPS)")):
+        ax.plot(n, [r[key] for r in rows], marker="o", label=label)
+    ax.axhline(1.0, color="k", ls="--", lw=0.8, label="target (1 s)")
+    ax.set_xlabel("trials in the session (n − 1 preferences, n / 3 scores)")
+    ax.set_ylabel("median seconds per refit")
+    ax.set_title(f"refit time, {result['restarts']} restart(s), median of "
+                 f"{result['repeats']}")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

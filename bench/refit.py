@@ -55,11 +55,27 @@ def time_refit(n: int, rng: np.random.Generator, restarts: int) -> dict[str, flo
             "total_s": t2 - t0}
 
 
-def run_benchmark(n: int = 300, repeats: int = 3, restarts: int = 3) -> dict[str, Any]:
-    rng = np.random.default_rng(0)
+def _medians(n: int, repeats: int, restarts: int, rng: np.random.Generator
+             ) -> dict[str, float]:
     runs = [time_refit(n, rng, restarts) for _ in range(repeats)]
-    return {"trials": n, "restarts": restarts, "repeats": repeats,
-            **{f"median_{k}": statistics.median(r[k] for r in runs) for k in runs[0]}}
+    return {f"median_{k}": statistics.median(r[k] for r in runs) for k in runs[0]}
+
+
+def run_benchmark(n: int = 300, repeats: int = 3, restarts: int = 3,
+                  sizes: list[int] | None = None) -> dict[str, Any]:
+    """Median times of `repeats` refits at n trials; with `sizes`, also at each of those
+    session sizes ("scaling": one dict of medians per size, in the order given)."""
+    if n < 3 or repeats < 1 or restarts < 0:
+        raise ValueError(f"need trials >= 3, repeats >= 1 and restarts >= 0, got {n}, "
+                         f"{repeats}, {restarts}")
+    if sizes is not None and any(m < 3 for m in sizes):
+        raise ValueError(f"every scaling size must be at least 3 trials, got {sizes}")
+    rng = np.random.default_rng(0)
+    out: dict[str, Any] = {"trials": n, "restarts": restarts, "repeats": repeats,
+                           **_medians(n, repeats, restarts, rng)}
+    if sizes is not None:
+        out["scaling"] = [{"trials": m, **_medians(m, repeats, restarts, rng)} for m in sizes]
+    return out
 
 
 def format_table(figures: dict[str, Any]) -> str:
@@ -70,4 +86,7 @@ def format_table(figures: dict[str, Any]) -> str:
         f"hyperparameters + MAP   {figures['median_hyperparameters_and_map_s']:.2f} s",
         f"policy update (C-REPS)  {figures['median_policy_update_s']:.2f} s",
         f"total                   {figures['median_total_s']:.2f} s   (target: at most 1 s)",
+        *[f"  at {row['trials']:>4} trials: total {row['median_total_s']:.2f} s "
+          f"(hyperparameters + MAP {row['median_hyperparameters_and_map_s']:.2f} s)"
+          for row in figures.get("scaling", [])],
     ])
