@@ -164,6 +164,33 @@ def bench_refit(
         refit_plot(figures, plot)
 
 
+@bench_app.command("reward-models")
+def bench_reward_models(
+    seeds: Annotated[int, typer.Option(help="study seeds (each: the 40 initial trials)")] = 5,
+    held_out: Annotated[int, typer.Option(help="held-out samples of the initial policy")] = 150,
+    people: Annotated[int, typer.Option(help="simulated people per held-out sample")] = 4,
+    variants: Annotated[str, typer.Option(help="comma-separated model names, or 'all'")] = "all",
+    workers: Annotated[int, typer.Option(help="simulation worker processes")] = 2,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+    plot: Annotated[Path | None, typer.Option(help="also draw the per-seed figures here")] = None,
+) -> None:
+    """Which reward model ranks the policy's samples best (the handover simulator)."""
+    from bench.reward_models import format_table, run_benchmark
+
+    names = None if variants == "all" else [v.strip() for v in variants.split(",")]
+    try:
+        with stdout_to_stderr():
+            figures = run_benchmark(seeds, held_out=held_out, people=people, variants=names,
+                                    workers=workers)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    _report(format_table(figures), figures, json_out)
+    if plot is not None:
+        from bench.plots import reward_models_plot
+
+        reward_models_plot(figures, plot)
+
+
 @bench_app.command("human-feedback")
 def bench_human_feedback(
     data: Annotated[Path, typer.Option(help="folder of the study's subject files (*.json)")],

@@ -104,3 +104,27 @@ def refit_plot(result: dict[str, Any], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def reward_models_plot(result: dict[str, Any], path: Path) -> None:
+    """Per reward model: ρ and ρ within context of every seed (dots) and their mean (bar),
+    with one simulated person against the others dashed (`handover bench reward-models`)."""
+    plt = _pyplot()
+    rows = result["variants"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, key, title in ((axes[0], "rho", "ρ"), (axes[1], "rho_within", "ρ within context")):
+        x = np.arange(len(rows))
+        ax.bar(x, [float(np.mean(r[key])) for r in rows], color="0.8")
+        for k, r in enumerate(rows):
+            ax.plot(np.full(len(r[key]), k), r[key], "o", color="C0", ms=4)
+        ax.axhline(result["noise_ceiling"][key], color="k", ls="--", lw=0.8,
+                   label="one person vs the others")
+        ax.set_xticks(x, [r["name"] for r in rows], rotation=20, fontsize=8)
+        ax.set_title(title)
+    axes[0].set_ylabel("Spearman ρ against the true utility (held out)")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"reward models on {result['held_out']} held-out samples, "
+                 f"{result['seeds']} seed(s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -497,6 +497,24 @@ def fit_reward(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike,
     return fit_map(x, fb, hyp), fb
 
 
+def fit_reward_model(x: FloatArray, feedback: Feedback, previous_hyp: Hyperparameters | None,
+                     config: ProtocolConfig, rng: np.random.Generator) -> HyperparameterFit:
+    """The protocol's reward GP on inputs x (n, d + 1) (`ParameterSpace.gp_inputs`).
+
+    σ_f, ℓ maximise the Laplace evidence from previous_hyp (None: the config's initial
+    values) and `config.restarts` random starts, plus the log prior of ℓ when
+    `config.lengthscale_prior` is set; with `config.learn_hyperparameters` False they are
+    held at the config's initial values and only the MAP is found.
+    """
+    if config.learn_hyperparameters:
+        start = previous_hyp or config.initial_hyperparameters(x.shape[1])
+        return fit_hyperparameters(x, feedback, start, rng=rng, restarts=config.restarts,
+                                   lengthscale_prior=config.lengthscale_prior)
+    fixed = config.initial_hyperparameters(x.shape[1])
+    held = fit_map(x, feedback, fixed)
+    return HyperparameterFit(hyp=fixed, fit=held, restarts=0, log_evidence=held.log_evidence)
+
+
 def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.ArrayLike,
           scores: Sequence[Score], preferences: Sequence[Preference],
           previous_hyp: Hyperparameters | None, policy: creps.LinearGaussianPolicy,
@@ -539,15 +557,7 @@ def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.Ar
     if fb.n_terms == 0:
         raise ValueError("no feedback to fit the reward model to")
     x = space.gp_inputs(om[keep], s[keep])
-    start_hyp = previous_hyp or config.initial_hyperparameters(space.n_params + 1)
-    if config.learn_hyperparameters:
-        fitted = fit_hyperparameters(x, fb, start_hyp, rng=rng, restarts=config.restarts,
-                                     lengthscale_prior=config.lengthscale_prior)
-    else:
-        fixed = config.initial_hyperparameters(space.n_params + 1)
-        held = fit_map(x, fb, fixed)
-        fitted = HyperparameterFit(hyp=fixed, fit=held, restarts=0,
-                                   log_evidence=held.log_evidence)
+    fitted = fit_reward_model(x, fb, previous_hyp, config, rng)
     fit = fitted.fit
     n_kept = int(keep.sum())
     std = np.sqrt(np.maximum(np.diag(fit.posterior_covariance())[:n_kept], 0.0))
@@ -940,6 +950,7 @@ __all__ = [
     "TrialJob",
     "choose_queries",
     "fit_reward",
+    "fit_reward_model",
     "plan_batch",
     "policy_callable",
     "refit",

@@ -1,0 +1,168 @@
+"""Which reward model ranks the policy's samples best: a bake-off on the headless study.
+
+C-REPS weighs its artificial samples (s, ω) ~ π by the reward model's posterior mean, so
+what matters is how well that mean ranks samples it was not fitted on, at one context.
+Per study seed, the paper's 40 initial trials with the synthetic rater's feedback are run
+once; every model variant is fitted to that same feedback. A held-out set of (s, ω) drawn
+from the initial policy (the samples the first update weighs) is simulated `people` times
+each, with ω fixed, and the target is the mean of the rater's TRUE utility over those
+people. Per variant and seed:
+
+- ρ: Spearman's rank correlation of the posterior mean with the target;
+- ρ within context: the same after removing from both the least-squares fit on C-REPS's
+  value features ψ(s) = [1, s, s²] (what C-REPS subtracts: its weights are
+  exp((R − V(s)) / η) with V(s) = θᵀψ(s)), so a model is not credited for knowing that
+  static handovers score higher than fast ones.
+
+For scale, `noise_ceiling` is the same two figures for ONE simulated person's utility
+against the mean of the other people: what a perfect model of one noisy trial would show.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from contextlib import nullcontext
+from typing import Any
+
+import numpy as np
+from scipy.stats import spearmanr
+
+from app.learning import creps, loop, raters
+from app.learning.blas import single_threaded_blas
+from app.learning.reward import LaplaceFit
+
+# name -> ProtocolConfig fields changed from the paper's protocol
+VARIANTS: dict[str, dict[str, Any]] = {
+    "evidence": {},
+    "evidence+prior": {"lengthscale_prior": (4.0, 0.5)},
+    "fixed-0.5": {"learn_hyperparameters": False},
+    "fixed-2": {"learn_hyperparameters": False, "initial_lengthscale": 2.0,
+                "initial_signal_std": 1.0},
+    "smooth": {"learn_hyperparameters": False, "initial_lengthscale": 5.0,
+               "initial_signal_std": 1.0},
+}
+DESCRIPTIONS = {
+    "evidence": "the paper's: σ_f, ℓ fitted on the evidence (ARD)",
+    "evidence+prior": "evidence + log-normal prior on ℓ (median 4, log-std 0.5)",
+    "fixed-0.5": "held at the paper's start: ℓ 0.5, σ_f 2",
+    "fixed-2": "held at ℓ 2, σ_f 1",
+    "smooth": "held at ℓ 5, σ_f 1 (ours)",
+}
+HELD_OUT_SEED = 777_001  # the held-out set's own study seed (its oracle stream)
+
+
+def within_context(values: np.ndarray, contexts_m_per_s: np.ndarray) -> np.ndarray:
+    """values (n,) minus their least-squares fit on ψ(s) = [1, s, s²] (n,)."""
+    psi = creps.value_features(np.asarray(contexts_m_per_s, dtype=np.float64).reshape(-1, 1))
+    coef, *_ = np.linalg.lstsq(psi, values, rcond=None)
+    return np.asarray(values - psi @ coef)
+
+
+def rank_correlations(predicted: np.ndarray, target: np.ndarray,
+                      contexts_m_per_s: np.ndarray) -> tuple[float, float]:
+    """(ρ, ρ within context) of predicted (n,) against target (n,) at contexts (n,)."""
+    overall = float(spearmanr(predicted, target)[0])
+    within = float(spearmanr(within_context(predicted, contexts_m_per_s),
+                             within_context(target, contexts_m_per_s))[0])
+    return overall, within
+
+
+def _fit(study: loop.HandoverStudy, config: loop.ProtocolConfig) -> LaplaceFit:
+    feedback, _ = loop.to_feedback(study.n_trials, study.scores, study.preferences)
+    x = study.space.gp_inputs(study.omega, study.contexts)
+    return loop.fit_reward_model(x, feedback, None, config, np.random.default_rng(0)).fit
+
+
+def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
+                  variants: list[str] | None = None, workers: int = 2,
+                  simulate: loop.Simulate | None = None,
+                  space: loop.ParameterSpace | None = None,
+                  rater: raters.SyntheticRater | None = None,
+                  config: loop.ProtocolConfig | None = None,
+                  map_fn: Callable[..., Any] | None = None,
+                  progress: bool = True) -> dict[str, Any]:
+    """The bake-off (module docstring); JSON-able figures.
+
+    Keys: "variants" [{"name", "description", "rho", "rho_within" (per seed), "rho_mean",
+    "rho_within_mean"}], "noise_ceiling" {"rho", "rho_within"}, "seeds", "held_out",
+    "people", "n_initial". simulate, space, rater and map_fn default to the handover
+    simulator, its 7 parameters, the default rater and a pool of `workers` processes.
+    """
+    from tqdm import tqdm
+
+    from bench.experiment import _mapper, parameter_space, simulate_trial
+
+    names = list(VARIANTS) if variants is None else variants
+    unknown = [n for n in names if n not in VARIANTS]
+    if unknown:
+        raise ValueError(f"unknown variant(s) {unknown}; known: {list(VARIANTS)}")
+    if seeds < 1 or held_out < 3 or people < 2:
+        raise ValueError(f"need seeds >= 1, held_out >= 3 and people >= 2, got {seeds}, "
+                         f"{held_out}, {people}")
+    base = (config or loop.ProtocolConfig()).validate()
+    space = space or parameter_space()
+    rater = rater or raters.SyntheticRater()
+    sim = simulate or simulate_trial
+    evaluation = loop.EvaluationConfig(seeds=(1,))
+    single_threaded_blas()
+
+    def study(seed: int, mapper: Callable[..., Any]) -> loop.HandoverStudy:
+        return loop.HandoverStudy(space, sim, seed=seed, rater=rater, config=base,
+                                  evaluation=evaluation, map_fn=mapper)
+
+    configs = {n: dataclasses.replace(base, **VARIANTS[n]).validate() for n in names}
+    scores: dict[str, list[tuple[float, float]]] = {n: [] for n in names}
+    with (_mapper(workers) if map_fn is None else nullcontext(map_fn)) as mapper, \
+            tqdm(total=seeds + people, unit="step", disable=not progress,
+                 desc="reward models") as bar:
+        rng = np.random.default_rng(HELD_OUT_SEED)
+        contexts = base.draw_contexts(held_out, rng)
+        omega = space.initial_policy().sample(contexts, rng, space.low, space.high)
+        judge = study(HELD_OUT_SEED, mapper)
+        utilities = []
+        for _ in range(people):
+            utilities.append(judge.oracle_rewards(contexts, omega))
+            bar.update(1)
+        target = np.mean(utilities, axis=0)
+        x_held = space.gp_inputs(omega, contexts)
+        for seed in range(seeds):
+            trials = study(seed, mapper)
+            trials.initial_trials()
+            for n in names:
+                mean, _ = _fit(trials, configs[n]).predict(x_held)
+                scores[n].append(rank_correlations(mean, target, contexts))
+            bar.update(1)
+    others = np.mean(utilities[1:], axis=0)
+    ceiling = rank_correlations(utilities[0], others, contexts)
+    rows = []
+    for n in names:
+        rho = [r for r, _ in scores[n]]
+        within = [w for _, w in scores[n]]
+        rows.append({"name": n, "description": DESCRIPTIONS[n], "rho": rho,
+                     "rho_within": within, "rho_mean": float(np.mean(rho)),
+                     "rho_within_mean": float(np.mean(within))})
+    return {"variants": rows, "noise_ceiling": {"rho": ceiling[0], "rho_within": ceiling[1]},
+            "seeds": seeds, "held_out": held_out, "people": people,
+            "n_initial": base.n_initial}
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """One row per variant: mean ρ and ρ within context, and the per-seed values."""
+    width = max(len(r["name"]) for r in result["variants"])
+    lines = [f"{'model':<{width}}  {'rho':>5}  {'within':>6}  per seed (rho / within)  "
+             f"description"]
+    for r in result["variants"]:
+        per_seed = " ".join(f"{a:.2f}/{b:.2f}" for a, b in zip(r["rho"], r["rho_within"],
+                                                                 strict=True))
+        lines.append(f"{r['name']:<{width}}  {r['rho_mean']:>5.2f}  "
+                     f"{r['rho_within_mean']:>6.2f}  {per_seed}  {r['description']}")
+    ceiling = result["noise_ceiling"]
+    lines.append(
+        f"Spearman ρ of each model's posterior mean (fitted to a seed's "
+        f"{result['n_initial']} initial trials "
+        f"and their feedback) against the true utility, averaged over {result['people']} "
+        f"simulated people, of {result['held_out']} held-out samples of the initial "
+        f"policy; {result['seeds']} seed(s). One person against the others: ρ "
+        f"{ceiling['rho']:.2f}, within context {ceiling['rho_within']:.2f}.")
+    return "\n".join(lines)

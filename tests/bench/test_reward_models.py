@@ -1,0 +1,78 @@
+"""The reward-model bake-off (`handover bench reward-models`) on a 7-D analytic stand-in
+for the simulator: the within-context correlation ignores what C-REPS's value function
+removes, and the figures are bounded and reach the table, JSON and plot."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.learning import creps, loop, raters
+from bench.experiment import parameter_space
+from bench.plots import reward_models_plot
+from bench.reward_models import format_table, rank_correlations, run_benchmark, within_context
+from tests.bench.test_plots import _png_size
+
+SPACE = parameter_space()
+SMALL = loop.ProtocolConfig(n_initial=14, n_artificial=100, restarts=0)
+
+
+def _analytic(context_m_per_s: float, policy: Any, seed: int) -> loop.SimulatedTrial:
+    """u = 10 − 10‖x − 0.7‖² − 2 s in box units x, the same for every person."""
+    omega = policy(context_m_per_s)
+    x = (omega - SPACE.low) / (SPACE.high - SPACE.low)
+    u = 10.0 - 10.0 * float(np.sum((x - 0.7) ** 2)) - 2.0 * context_m_per_s
+    return loop.SimulatedTrial(omega=omega, estimated_context_m_per_s=None,
+                               metrics={"success": True, "u": u})
+
+
+def test_within_context_removes_exactly_a_quadratic_in_the_context() -> None:
+    rng = np.random.default_rng(0)
+    s = rng.uniform(0.2, 1.2, 60)
+    predicted, target = rng.normal(size=60), rng.normal(size=60)
+    residual = within_context(predicted, s)
+    psi = creps.value_features(s[:, None])
+    np.testing.assert_allclose(psi.T @ residual, 0.0, atol=1e-9)  # orthogonal to ψ(s)
+    shifted = predicted + 3.0 - 2.0 * s + 5.0 * s**2  # a different value function V(s)
+    assert rank_correlations(shifted, target, s)[1] == pytest.approx(
+        rank_correlations(predicted, target, s)[1], abs=1e-12)
+    # a model right about ω but wrong about how the context matters (a quadratic in s)
+    # ranks perfectly within context, and not overall
+    target = predicted + 4.0 * s**2
+    overall, within = rank_correlations(predicted - 4.0 * s**2, target, s)
+    assert within == pytest.approx(1.0) and overall < 0.99
+
+
+def test_the_bake_off_on_a_noiseless_smooth_truth(tmp_path: Path) -> None:
+    rater = raters.SyntheticRater(utility=lambda outcome: float(outcome["u"]))
+    result = run_benchmark(2, held_out=40, people=2, variants=["evidence", "smooth"],
+                           simulate=_analytic, space=SPACE, rater=rater, config=SMALL,
+                           map_fn=map, progress=False)
+    # every simulated person has the same utility here: one of them ranks like all of them
+    assert result["noise_ceiling"] == {"rho": pytest.approx(1.0), "rho_within": pytest.approx(1.0)}
+    for row in result["variants"]:
+        assert len(row["rho"]) == len(row["rho_within"]) == 2
+        assert all(-1.0 <= v <= 1.0 for v in row["rho"] + row["rho_within"])
+        assert row["rho_mean"] == pytest.approx(np.mean(row["rho"]))
+    smooth = next(r for r in result["variants"] if r["name"] == "smooth")
+    assert smooth["rho_mean"] > 0.3  # a quadratic truth is what the smooth model can fit
+    table = format_table(result)
+    assert table.splitlines()[1].startswith("evidence") and "14 initial trials" in table
+    out = tmp_path / "models.png"
+    reward_models_plot(result, out)
+    assert _png_size(out) == (1320, 480)
+    with pytest.raises(ValueError, match="unknown variant"):
+        run_benchmark(1, variants=["psychic"], simulate=_analytic, space=SPACE, rater=rater,
+                      config=SMALL, map_fn=map, progress=False)
+
+
+def test_the_command_refuses_an_unknown_model_by_name() -> None:
+    proc = subprocess.run([sys.executable, "-m", "app.cli", "bench", "reward-models",
+                           "--variants", "smooth,psychic"], capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert proc.returncode == 2 and "psychic" in proc.stderr
