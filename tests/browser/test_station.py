@@ -74,6 +74,7 @@ def test_home_admin_creates_a_session_and_a_new_rater_joins_by_its_link(
     page.get_by_label("Initial trials").fill("3")
     page.get_by_label("Batch size").fill("2")
     page.get_by_label("Trials in all").fill("5")
+    page.get_by_label("Reward model").select_option("smooth")
     page.get_by_role("button", name="Create session").click()
     link = page.locator("#new-join-link")
     link.wait_for()
@@ -83,6 +84,8 @@ def test_home_admin_creates_a_session_and_a_new_rater_joins_by_its_link(
     sessions = live.get("/api/sessions")
     created = next(s for s in sessions if s["name"] == "Browser study")
     assert created["config"]["batch_size"] == 2
+    assert (created["config"]["reward_hyperparameters"], created["config"]["reward_lengthscale"],
+            created["config"]["reward_signal_std"]) == ("fixed", 5.0, 1.0)
 
     # a new rater in another browser opens the join link
     rater_page = new_page()
