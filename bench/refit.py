@@ -73,8 +73,11 @@ def run_benchmark(n: int = 300, repeats: int = 3, restarts: int = 3,
     rng = np.random.default_rng(0)
     out: dict[str, Any] = {"trials": n, "restarts": restarts, "repeats": repeats,
                            **_medians(n, repeats, restarts, rng)}
-    if sizes is not None:
-        out["scaling"] = [{"trials": m, **_medians(m, repeats, restarts, rng)} for m in sizes]
+    if sizes is not None:  # the size n itself is the measurement above
+        main = {k: v for k, v in out.items() if k.startswith("median_")}
+        out["scaling"] = [{"trials": m, **(main if m == n else
+                                           _medians(m, repeats, restarts, rng))}
+                          for m in sizes]
     return out
 
 
