@@ -201,8 +201,13 @@ def pool(results: list[dict[str, Any]]) -> dict[str, Any]:
         raise ValueError("nothing to pool: give at least one result")
     first = results[0]
 
+    defaults = _jsonable(vars(loop.ProtocolConfig()))
+
     def setting(result: dict[str, Any], key: str) -> Any:
-        # files from before the oracle existed ran without it
+        # files from before the oracle existed ran without it, and files from before a
+        # protocol field existed ran with its default
+        if key == "config" and "config" in result:
+            return {**defaults, **result["config"]}
         return result.get(key, False if key == "oracle" else None)
     for k, other in enumerate(results[1:], start=2):
         for key in _POOL_MUST_AGREE:

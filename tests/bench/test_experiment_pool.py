@@ -98,6 +98,12 @@ def test_runs_that_do_not_belong_together_are_refused(runs: Any) -> None:
     assert pool([old, second])["study_seeds"] == [0, 1, 2]
     older = {k: v for k, v in old.items() if k != "oracle"}  # from before the oracle
     assert pool([older, second])["oracle"] is False
+    # a file from before a protocol field existed ran with its default
+    held = {**second, "config": {**second["config"], "learn_hyperparameters": False}}
+    learned = {**second, "config": {**second["config"], "learn_hyperparameters": True}}
+    assert pool([first, learned])["seeds"] == 3
+    with pytest.raises(ValueError, match="'config'"):
+        pool([first, held])
     with pytest.raises(ValueError, match="repeats study seed 0"):
         pool([old, {**second, "study_seeds": [0]}])
     with pytest.raises(ValueError, match="at least one"):
