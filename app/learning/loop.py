@@ -223,8 +223,9 @@ class ProtocolConfig:
             raise ValueError(f"learn_hyperparameters must be True or False, got "
                              f"{self.learn_hyperparameters!r}")
         if self.lengthscale_prior is not None:
-            median, log_std = self.lengthscale_prior
-            if not all(math.isfinite(v) and v > 0 for v in (median, log_std)):
+            prior = tuple(self.lengthscale_prior)
+            if len(prior) != 2 or not all(
+                    isinstance(v, int | float) and math.isfinite(v) and v > 0 for v in prior):
                 raise ValueError(f"lengthscale_prior must be (median, log-std), both positive "
                                  f"and finite, got {self.lengthscale_prior!r}")
         if self.score_model not in SCORE_MODELS:

@@ -348,6 +348,7 @@ def test_same_seed_same_study_and_the_seed_matters() -> None:
     ("static_context_m_per_s", (0.4, 0.2)), ("rater_offset_std", 0.0), ("score_every", 0),
     ("comparisons_per_trial", 2.5), ("learn_hyperparameters", 1),
     ("lengthscale_prior", (0.0, 1.0)), ("lengthscale_prior", (1.0, float("inf"))),
+    ("lengthscale_prior", (1.0, 2.0, 3.0)),
 ])
 def test_bad_config_names_the_field(field: str, value: Any) -> None:
     with pytest.raises(ValueError, match=field):
