@@ -32,6 +32,14 @@ from app.learning import creps, loop, raters
 from app.learning.blas import single_threaded_blas
 from app.learning.reward import LaplaceFit
 
+# The authors' evidence-fitted handover hyperparameters (FIELD-NOTES §2): lengthscales
+# (0.88, 328, 5866, 235, 5.74, 191 mm, 293 mm, 18.8) for (ω1..ω7, s) in their units, here
+# divided by the width of each input's box (sim.params; the context's 0.1-1.6 m/s) to be
+# lengthscales over our normalised inputs.
+AUTHORS_SIGNAL_STD = 4.87
+AUTHORS_LENGTHSCALES = (0.88 / 4.5, 328.0 / 450.0, 5866.0 / 700.0, 235.0 / 450.0, 5.74 / 4.5,
+                        0.191 / 0.2, 0.293 / 0.5, 18.8 / 1.5)
+
 # name -> ProtocolConfig fields changed from the paper's protocol
 VARIANTS: dict[str, dict[str, Any]] = {
     "evidence": {},
@@ -41,6 +49,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
                 "initial_signal_std": 1.0},
     "smooth": {"learn_hyperparameters": False, "initial_lengthscale": 5.0,
                "initial_signal_std": 1.0},
+    "authors": {"learn_hyperparameters": False, "initial_lengthscales": AUTHORS_LENGTHSCALES,
+                "initial_signal_std": AUTHORS_SIGNAL_STD},
 }
 DESCRIPTIONS = {
     "evidence": "the paper's: σ_f, ℓ fitted on the evidence (ARD)",
@@ -48,6 +58,7 @@ DESCRIPTIONS = {
     "fixed-0.5": "held at the paper's start: ℓ 0.5, σ_f 2",
     "fixed-2": "held at ℓ 2, σ_f 1",
     "smooth": "held at ℓ 5, σ_f 1 (ours)",
+    "authors": "held at the authors' fitted σ_f 4.87 and ARD lengthscales",
 }
 HELD_OUT_SEED = 777_001  # the held-out set's own study seed (its oracle stream)
 

@@ -159,9 +159,9 @@ class ProtocolConfig:
     prior otherwise pulls every latent reward towards 0 instead of the scores' mean).
 
     `learn_hyperparameters` False holds σ_f and ℓ at `initial_signal_std` and
-    `initial_lengthscale` (no evidence fit); `lengthscale_prior` (median, log-std) puts a
-    log-normal prior on every lengthscale of the evidence fit
-    (`reward.fit_hyperparameters`).
+    `initial_lengthscale` (or per input, `initial_lengthscales` (d + 1,)): no evidence
+    fit. `lengthscale_prior` (median, log-std) puts a log-normal prior on every lengthscale
+    of the evidence fit (`reward.fit_hyperparameters`).
 
     Covariance floor (ours): every marginal std of Σ stays at least
     `min_std_fraction` · initial_std, so exploration never collapses.
@@ -182,6 +182,7 @@ class ProtocolConfig:
     lengthscale_prior: tuple[float, float] | None = None
     initial_signal_std: float = 2.0
     initial_lengthscale: float = 0.5
+    initial_lengthscales: tuple[float, ...] | None = None  # per input [ω, s]; overrides
     preference_noise_std: float = 1.56  # the paper's evidence-fitted σ_p (FIELD-NOTES §2)
     score_noise_std: float = 1.0
     tie_margin: float = 0.3
@@ -222,6 +223,11 @@ class ProtocolConfig:
         if not isinstance(self.learn_hyperparameters, bool):
             raise ValueError(f"learn_hyperparameters must be True or False, got "
                              f"{self.learn_hyperparameters!r}")
+        if self.initial_lengthscales is not None and not all(
+                isinstance(v, int | float) and math.isfinite(v) and v > 0
+                for v in self.initial_lengthscales):
+            raise ValueError(f"initial_lengthscales must be positive and finite, got "
+                             f"{self.initial_lengthscales!r}")
         if self.lengthscale_prior is not None:
             prior = tuple(self.lengthscale_prior)
             if len(prior) != 2 or not all(
@@ -247,11 +253,20 @@ class ProtocolConfig:
         """The GP's starting hyperparameters over n_inputs = d + 1 normalised inputs."""
         return Hyperparameters(
             signal_std=self.initial_signal_std,
-            lengthscales=np.full(n_inputs, self.initial_lengthscale),
+            lengthscales=(np.full(n_inputs, self.initial_lengthscale)
+                          if self.initial_lengthscales is None
+                          else self._lengthscales_for(n_inputs)),
             preference_noise_std=self.preference_noise_std,
             score_noise_std=self.score_noise_std, tie_margin=self.tie_margin,
             jitter=self.jitter, score_model=self.score_model,
             rater_offset_std=self.rater_offset_std)
+
+    def _lengthscales_for(self, n_inputs: int) -> FloatArray:
+        values = np.asarray(self.initial_lengthscales, dtype=np.float64).reshape(-1)
+        if len(values) != n_inputs:
+            raise ValueError(f"initial_lengthscales has {len(values)} values for {n_inputs} "
+                             "GP inputs")
+        return values
 
     def min_std(self, space: ParameterSpace) -> FloatArray:
         """The covariance floor (d,): min_std_fraction · initial_std."""

@@ -201,6 +201,11 @@ def test_held_hyperparameters_stay_put_and_a_lengthscale_prior_reaches_the_fit()
     # the evidence fit starts at the held values, so it can only gain evidence
     assert fitted.log_evidence >= held.log_evidence - 1e-9
     assert not np.array_equal(fitted.hyp.lengthscales, held.hyp.lengthscales)
+    per_input = dataclasses.replace(held_config, initial_lengthscales=(0.5, 2.0, 9.0))
+    held3 = loop.refit(*args, None, study.policy, SPACE, per_input, np.random.default_rng(0))
+    np.testing.assert_array_equal(held3.hyp.lengthscales, [0.5, 2.0, 9.0])
+    with pytest.raises(ValueError, match="2 values for 3 GP inputs"):
+        dataclasses.replace(held_config, initial_lengthscales=(1.0, 2.0)).initial_hyperparameters(3)
     # a tight prior around 3 holds the fitted lengthscales near 3
     tight = dataclasses.replace(SMALL, lengthscale_prior=(3.0, 0.01))
     pulled = loop.refit(*args, None, study.policy, SPACE, tight, np.random.default_rng(0))
@@ -348,7 +353,7 @@ def test_same_seed_same_study_and_the_seed_matters() -> None:
     ("static_context_m_per_s", (0.4, 0.2)), ("rater_offset_std", 0.0), ("score_every", 0),
     ("comparisons_per_trial", 2.5), ("learn_hyperparameters", 1),
     ("lengthscale_prior", (0.0, 1.0)), ("lengthscale_prior", (1.0, float("inf"))),
-    ("lengthscale_prior", (1.0, 2.0, 3.0)),
+    ("lengthscale_prior", (1.0, 2.0, 3.0)), ("initial_lengthscales", (1.0, -2.0)),
 ])
 def test_bad_config_names_the_field(field: str, value: Any) -> None:
     with pytest.raises(ValueError, match=field):
