@@ -96,8 +96,9 @@ def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
     """The bake-off (module docstring); JSON-able figures.
 
     Keys: "variants" [{"name", "description", "rho", "rho_within" (per seed), "rho_mean",
-    "rho_within_mean"}], "noise_ceiling" {"rho", "rho_within"}, "seeds", "held_out",
-    "people", "n_initial". simulate, space, rater and map_fn default to the handover
+    "rho_within_mean", "lengthscales" (per seed, one per input)}], "noise_ceiling" {"rho",
+    "rho_within"}, "seeds", "held_out", "people", "n_initial", "inputs" (the GP's input
+    names). simulate, space, rater and map_fn default to the handover
     simulator, its 7 parameters, the default rater and a pool of `workers` processes.
     """
     from tqdm import tqdm
@@ -124,6 +125,7 @@ def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
 
     configs = {n: dataclasses.replace(base, **VARIANTS[n]).validate() for n in names}
     scores: dict[str, list[tuple[float, float]]] = {n: [] for n in names}
+    lengthscales: dict[str, list[list[float]]] = {n: [] for n in names}
     with (_mapper(workers) if map_fn is None else nullcontext(map_fn)) as mapper, \
             tqdm(total=seeds + people, unit="step", disable=not progress,
                  desc="reward models") as bar:
@@ -141,8 +143,10 @@ def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
             trials = study(seed, mapper)
             trials.initial_trials()
             for n in names:
-                mean, _ = _fit(trials, configs[n]).predict(x_held)
+                fit = _fit(trials, configs[n])
+                mean, _ = fit.predict(x_held)
                 scores[n].append(rank_correlations(mean, target, contexts))
+                lengthscales[n].append([float(v) for v in fit.hyp.lengthscales])
             bar.update(1)
     others = np.mean(utilities[1:], axis=0)
     ceiling = rank_correlations(utilities[0], others, contexts)
@@ -152,10 +156,11 @@ def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
         within = [w for _, w in scores[n]]
         rows.append({"name": n, "description": DESCRIPTIONS[n], "rho": rho,
                      "rho_within": within, "rho_mean": float(np.mean(rho)),
-                     "rho_within_mean": float(np.mean(within))})
+                     "rho_within_mean": float(np.mean(within)),
+                     "lengthscales": lengthscales[n]})
     return {"variants": rows, "noise_ceiling": {"rho": ceiling[0], "rho_within": ceiling[1]},
             "seeds": seeds, "held_out": held_out, "people": people,
-            "n_initial": base.n_initial}
+            "n_initial": base.n_initial, "inputs": [*space.names, "context_m_per_s"]}
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -168,6 +173,15 @@ def format_table(result: dict[str, Any]) -> str:
                                                                  strict=True))
         lines.append(f"{r['name']:<{width}}  {r['rho_mean']:>5.2f}  "
                      f"{r['rho_within_mean']:>6.2f}  {per_seed}  {r['description']}")
+    for r in result["variants"]:
+        if r["name"].startswith("evidence"):
+            short = "; ".join(
+                f"seed {k}: " + (", ".join(f"{name} {v:.2f}" for name, v in
+                                           zip(result["inputs"], ls, strict=True) if v < 1.0)
+                                 or "none")
+                for k, ls in enumerate(r["lengthscales"]))
+            lines.append(f"{r['name']}: fitted lengthscales below 1 (normalised inputs): "
+                         f"{short}")
     ceiling = result["noise_ceiling"]
     lines.append(
         f"Spearman ρ of each model's posterior mean (fitted to a seed's "

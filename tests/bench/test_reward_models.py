@@ -59,10 +59,13 @@ def test_the_bake_off_on_a_noiseless_smooth_truth(tmp_path: Path) -> None:
         assert len(row["rho"]) == len(row["rho_within"]) == 2
         assert all(-1.0 <= v <= 1.0 for v in row["rho"] + row["rho_within"])
         assert row["rho_mean"] == pytest.approx(np.mean(row["rho"]))
+        assert all(len(ls) == SPACE.n_params + 1 for ls in row["lengthscales"])
+    assert result["variants"][1]["lengthscales"] == [[5.0] * 8] * 2  # smooth: held
     smooth = next(r for r in result["variants"] if r["name"] == "smooth")
     assert smooth["rho_mean"] > 0.3  # a quadratic truth is what the smooth model can fit
     table = format_table(result)
     assert table.splitlines()[1].startswith("evidence") and "14 initial trials" in table
+    assert "evidence: fitted lengthscales below 1" in table
     out = tmp_path / "models.png"
     reward_models_plot(result, out)
     assert _png_size(out) == (1320, 480)
