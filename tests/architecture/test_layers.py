@@ -10,23 +10,40 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 FORBIDDEN = {
     "sim": ("app", "sqlalchemy", "fastapi", "bench"),
-    "app/learning": ("pybullet", "sqlalchemy", "fastapi", "sim", "app.db", "app.api",
-                     "app.services"),
+    "app/learning": ("pybullet", "sqlalchemy", "fastapi", "starlette", "uvicorn", "viser",
+                     "sim", "bench", "app.db", "app.api", "app.services", "app.main",
+                     "app.cli", "app.cli_server", "app.settings"),
     "app/db": ("fastapi", "starlette", "app.api", "app.services", "sim", "pybullet"),
 }
 # Only the settings module reads the environment (DESIGN.md, Conventions).
 READS_THE_ENVIRONMENT = {"app/settings.py"}
 
 
-def imported_modules(path: Path) -> list[str]:
+def imported_modules(path: Path, root: Path = ROOT) -> list[str]:
+    """Absolute names of every module `path` imports, relative imports resolved against
+    its package (`from ..db import models` in app/learning/x.py is app.db.models), and
+    `from package import module` also as package.module."""
     tree = ast.parse(path.read_text(), filename=str(path))
+    package = list(path.relative_to(root).parent.parts)
     names: list[str] = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             names.extend(alias.name for alias in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.append(node.module)
+        elif isinstance(node, ast.ImportFrom):
+            base = package[:len(package) - node.level + 1] if node.level else []
+            module = ".".join([*base, *([node.module] if node.module else [])])
+            if module:
+                names.append(module)
+                names.extend(f"{module}.{alias.name}" for alias in node.names)
     return names
+
+
+def test_relative_and_from_imports_resolve_to_absolute_names(tmp_path: Path) -> None:
+    source = tmp_path / "app" / "learning" / "probe.py"
+    source.parent.mkdir(parents=True)
+    source.write_text("from ..db import models\nfrom . import reward\nfrom app import api\n")
+    names = imported_modules(source, tmp_path)
+    assert {"app.db", "app.db.models", "app.learning.reward", "app.api"} <= set(names)
 
 
 def _violations(package: str, forbidden: tuple[str, ...]) -> list[str]:
@@ -94,4 +111,5 @@ def test_the_environment_checker_tells_reading_from_writing(tmp_path: Path) -> N
 def test_the_checker_sees_a_violation(tmp_path: Path) -> None:
     bad = tmp_path / "bad.py"
     bad.write_text("import os\nfrom app.db import models\nimport sqlalchemy.orm\n")
-    assert imported_modules(bad) == ["os", "app.db", "sqlalchemy.orm"]
+    assert imported_modules(bad, tmp_path) == ["os", "app.db", "app.db.models",
+                                                "sqlalchemy.orm"]
