@@ -7,6 +7,7 @@ viser's banners and all logs go to stderr.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -281,8 +282,10 @@ def experiment(
     from bench.experiment import format_table, run_benchmark, write_plot
 
     try:
-        if not kl_bound > 0:
-            raise ValueError(f"kl_bound must be positive, got {kl_bound}")
+        for option, value in (("--kl-bound", kl_bound), ("--lengthscale", lengthscale),
+                              ("--signal-std", signal_std)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{option} must be positive and finite, got {value}")
         config = ProtocolConfig(
             n_initial=initial_trials, batch_size=batch_size, score_model=score_model,
             query_strategy=query, comparisons_per_trial=comparisons, epsilon=kl_bound,

@@ -61,7 +61,8 @@ def simulate_trial(context_m_per_s: float, policy: Callable[[float], np.ndarray]
 
 
 @contextmanager
-def _mapper(workers: int) -> Iterator[loop.MapFn]:
+def worker_map(workers: int) -> Iterator[loop.MapFn]:
+    """A map over `workers` processes with one BLAS thread each (the builtin map for 1)."""
     if workers <= 1:
         yield map
         return
@@ -168,7 +169,7 @@ def run_benchmark(trials: int = 150, seeds: int = 5, *, utility: str | None = No
     single_threaded_blas()
     study_seeds = list(range(first_seed, first_seed + seeds))
     per_seed: list[list[dict[str, Any]]] = []
-    with _mapper(workers) as map_fn, tqdm(total=seeds * n_records, unit="batch",
+    with worker_map(workers) as map_fn, tqdm(total=seeds * n_records, unit="batch",
                                           disable=not progress, desc="experiment") as bar:
         for seed in study_seeds:
             study = loop.HandoverStudy(space, simulate_trial, seed=seed, rater=rater,

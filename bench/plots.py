@@ -108,7 +108,7 @@ def refit_plot(result: dict[str, Any], path: Path) -> None:
 
 def reward_models_plot(result: dict[str, Any], path: Path) -> None:
     """Per reward model: ρ and ρ within context of every seed (dots) and their mean (bar),
-    with one simulated person against the others dashed (`handover bench reward-models`)."""
+    with the estimated score of a perfect model dashed (`handover bench reward-models`)."""
     plt = _pyplot()
     rows = result["variants"]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
@@ -117,8 +117,8 @@ def reward_models_plot(result: dict[str, Any], path: Path) -> None:
         ax.bar(x, [float(np.mean(r[key])) for r in rows], color="0.8")
         for k, r in enumerate(rows):
             ax.plot(np.full(len(r[key]), k), r[key], "o", color="C0", ms=4)
-        ax.axhline(result["noise_ceiling"][key], color="k", ls="--", lw=0.8,
-                   label="one person vs the others")
+        ax.axhline(result["ceiling"][key], color="k", ls="--", lw=0.8,
+                   label="a perfect model (estimate)")
         ax.set_xticks(x, [r["name"] for r in rows], rotation=20, fontsize=8)
         ax.set_title(title)
     axes[0].set_ylabel("Spearman ρ against the true utility (held out)")

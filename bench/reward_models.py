@@ -14,13 +14,17 @@ people. Per variant and seed:
   exp((R − V(s)) / η) with V(s) = θᵀψ(s)), so a model is not credited for knowing that
   static handovers score higher than fast ones.
 
-For scale, `noise_ceiling` is the same two figures for ONE simulated person's utility
-against the mean of the other people: what a perfect model of one noisy trial would show.
+For scale, `ceiling` estimates what a perfect model (the true expected utility) would
+score against this noisy target: with r the rank correlation between the means of two
+halves of the people, the target's reliability is ρ_tt = 2r / (1 + r) (Spearman-Brown) and
+a perfect model correlates with it by about √ρ_tt. It is an estimate (exact for Pearson
+correlations of Gaussian noise), so a seed's model can land above it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from contextlib import nullcontext
 from typing import Any
@@ -34,11 +38,12 @@ from app.learning.reward import LaplaceFit
 
 # The authors' evidence-fitted handover hyperparameters (FIELD-NOTES §2): lengthscales
 # (0.88, 328, 5866, 235, 5.74, 191 mm, 293 mm, 18.8) for (ω1..ω7, s) in their units, here
-# divided by the width of each input's box (sim.params; the context's 0.1-1.6 m/s) to be
-# lengthscales over our normalised inputs.
+# divided by the width of each input's box (sim.params) to be lengthscales over our
+# normalised inputs. Their context was a level 1-4 (width 3), taken to span our context
+# range: 18.8 levels is 18.8 / 3 of it.
 AUTHORS_SIGNAL_STD = 4.87
 AUTHORS_LENGTHSCALES = (0.88 / 4.5, 328.0 / 450.0, 5866.0 / 700.0, 235.0 / 450.0, 5.74 / 4.5,
-                        0.191 / 0.2, 0.293 / 0.5, 18.8 / 1.5)
+                        0.191 / 0.2, 0.293 / 0.5, 18.8 / 3.0)
 
 # name -> ProtocolConfig fields changed from the paper's protocol
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -79,9 +84,26 @@ def rank_correlations(predicted: np.ndarray, target: np.ndarray,
     return overall, within
 
 
+def split_half_ceiling(utilities: np.ndarray, contexts_m_per_s: np.ndarray
+                       ) -> tuple[float, float]:
+    """(overall, within context) √(2r / (1 + r)) for utilities (people, n): r is the rank
+    correlation of the mean of the first ⌊people / 2⌋ people with the mean of the rest."""
+    half = len(utilities) // 2
+    if half < 1:
+        raise ValueError("the ceiling needs at least 2 people")
+    first, second = utilities[:half].mean(axis=0), utilities[half:].mean(axis=0)
+    overall, within = rank_correlations(first, second, contexts_m_per_s)
+
+    def spearman_brown_root(r: float) -> float:
+        return math.sqrt(max(0.0, 2.0 * r / (1.0 + r)))
+    return spearman_brown_root(overall), spearman_brown_root(within)
+
+
 def _fit(study: loop.HandoverStudy, config: loop.ProtocolConfig) -> LaplaceFit:
-    feedback, _ = loop.to_feedback(study.n_trials, study.scores, study.preferences)
-    x = study.space.gp_inputs(study.omega, study.contexts)
+    keep = study.success > 0.5 if config.drop_failed_trials else None
+    feedback, _ = loop.to_feedback(study.n_trials, study.scores, study.preferences, keep)
+    kept = np.ones(study.n_trials, dtype=bool) if keep is None else keep
+    x = study.space.gp_inputs(study.omega[kept], study.contexts[kept])
     return loop.fit_reward_model(x, feedback, None, config, np.random.default_rng(0)).fit
 
 
@@ -96,14 +118,15 @@ def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
     """The bake-off (module docstring); JSON-able figures.
 
     Keys: "variants" [{"name", "description", "rho", "rho_within" (per seed), "rho_mean",
-    "rho_within_mean", "lengthscales" (per seed, one per input)}], "noise_ceiling" {"rho",
-    "rho_within"}, "seeds", "held_out", "people", "n_initial", "inputs" (the GP's input
-    names). simulate, space, rater and map_fn default to the handover
-    simulator, its 7 parameters, the default rater and a pool of `workers` processes.
+    "rho_within_mean", "lengthscales" (per seed, one per input)}], "ceiling" {"rho",
+    "rho_within"}, "held_out_contexts_m_per_s" (held_out,), "held_out_utilities" (people,
+    held_out), "seeds", "held_out", "people", "n_initial", "inputs" (the GP's input
+    names). simulate, space, rater and map_fn default to the handover simulator, its 7
+    parameters, the default rater and a pool of `workers` processes.
     """
     from tqdm import tqdm
 
-    from bench.experiment import _mapper, parameter_space, simulate_trial
+    from bench.experiment import parameter_space, simulate_trial, worker_map
 
     names = list(VARIANTS) if variants is None else variants
     unknown = [n for n in names if n not in VARIANTS]
@@ -126,7 +149,7 @@ def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
     configs = {n: dataclasses.replace(base, **VARIANTS[n]).validate() for n in names}
     scores: dict[str, list[tuple[float, float]]] = {n: [] for n in names}
     lengthscales: dict[str, list[list[float]]] = {n: [] for n in names}
-    with (_mapper(workers) if map_fn is None else nullcontext(map_fn)) as mapper, \
+    with (worker_map(workers) if map_fn is None else nullcontext(map_fn)) as mapper, \
             tqdm(total=seeds + people, unit="step", disable=not progress,
                  desc="reward models") as bar:
         rng = np.random.default_rng(HELD_OUT_SEED)
@@ -148,8 +171,7 @@ def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
                 scores[n].append(rank_correlations(mean, target, contexts))
                 lengthscales[n].append([float(v) for v in fit.hyp.lengthscales])
             bar.update(1)
-    others = np.mean(utilities[1:], axis=0)
-    ceiling = rank_correlations(utilities[0], others, contexts)
+    ceiling = split_half_ceiling(np.asarray(utilities), contexts)
     rows = []
     for n in names:
         rho = [r for r, _ in scores[n]]
@@ -158,7 +180,9 @@ def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
                      "rho_within": within, "rho_mean": float(np.mean(rho)),
                      "rho_within_mean": float(np.mean(within)),
                      "lengthscales": lengthscales[n]})
-    return {"variants": rows, "noise_ceiling": {"rho": ceiling[0], "rho_within": ceiling[1]},
+    return {"variants": rows, "ceiling": {"rho": ceiling[0], "rho_within": ceiling[1]},
+            "held_out_contexts_m_per_s": [float(v) for v in contexts],
+            "held_out_utilities": [[float(v) for v in u] for u in utilities],
             "seeds": seeds, "held_out": held_out, "people": people,
             "n_initial": base.n_initial, "inputs": [*space.names, "context_m_per_s"]}
 
@@ -182,12 +206,13 @@ def format_table(result: dict[str, Any]) -> str:
                 for k, ls in enumerate(r["lengthscales"]))
             lines.append(f"{r['name']}: fitted lengthscales below 1 (normalised inputs): "
                          f"{short}")
-    ceiling = result["noise_ceiling"]
+    ceiling = result["ceiling"]
     lines.append(
         f"Spearman ρ of each model's posterior mean (fitted to a seed's "
         f"{result['n_initial']} initial trials "
         f"and their feedback) against the true utility, averaged over {result['people']} "
         f"simulated people, of {result['held_out']} held-out samples of the initial "
-        f"policy; {result['seeds']} seed(s). One person against the others: ρ "
-        f"{ceiling['rho']:.2f}, within context {ceiling['rho_within']:.2f}.")
+        f"policy; {result['seeds']} seed(s). A perfect model would reach about ρ "
+        f"{ceiling['rho']:.2f}, within context {ceiling['rho_within']:.2f} (split-half "
+        f"reliability of the target, Spearman-Brown).")
     return "\n".join(lines)

@@ -223,17 +223,18 @@ class ProtocolConfig:
         if not isinstance(self.learn_hyperparameters, bool):
             raise ValueError(f"learn_hyperparameters must be True or False, got "
                              f"{self.learn_hyperparameters!r}")
-        if self.initial_lengthscales is not None and not all(
-                isinstance(v, int | float) and math.isfinite(v) and v > 0
-                for v in self.initial_lengthscales):
-            raise ValueError(f"initial_lengthscales must be positive and finite, got "
-                             f"{self.initial_lengthscales!r}")
-        if self.lengthscale_prior is not None:
-            prior = tuple(self.lengthscale_prior)
-            if len(prior) != 2 or not all(
-                    isinstance(v, int | float) and math.isfinite(v) and v > 0 for v in prior):
-                raise ValueError(f"lengthscale_prior must be (median, log-std), both positive "
-                                 f"and finite, got {self.lengthscale_prior!r}")
+        if self.initial_lengthscales is not None and not _positive_finite_sequence(
+                self.initial_lengthscales):
+            raise ValueError(f"initial_lengthscales must be a non-empty sequence of positive "
+                             f"finite numbers, got {self.initial_lengthscales!r}")
+        if self.lengthscale_prior is not None and not self.learn_hyperparameters:
+            raise ValueError("lengthscale_prior needs learn_hyperparameters (held "
+                             "hyperparameters are not fitted)")
+        if self.lengthscale_prior is not None and not (
+                _positive_finite_sequence(self.lengthscale_prior)
+                and len(self.lengthscale_prior) == 2):
+            raise ValueError(f"lengthscale_prior must be (median, log-std), both positive "
+                             f"and finite, got {self.lengthscale_prior!r}")
         if self.score_model not in SCORE_MODELS:
             raise ValueError(f"score_model must be one of {SCORE_MODELS}, got "
                              f"{self.score_model!r}")
@@ -262,6 +263,7 @@ class ProtocolConfig:
             rater_offset_std=self.rater_offset_std)
 
     def _lengthscales_for(self, n_inputs: int) -> FloatArray:
+        """`initial_lengthscales` as an array (n_inputs,), or ValueError for another count."""
         values = np.asarray(self.initial_lengthscales, dtype=np.float64).reshape(-1)
         if len(values) != n_inputs:
             raise ValueError(f"initial_lengthscales has {len(values)} values for {n_inputs} "
@@ -279,6 +281,15 @@ class ProtocolConfig:
         lo_s, hi_s = self.static_context_m_per_s
         lo_d, hi_d = self.dynamic_context_m_per_s
         return np.where(dynamic, lo_d + (hi_d - lo_d) * u, lo_s + (hi_s - lo_s) * u)
+
+
+def _positive_finite_sequence(values: Any) -> bool:
+    """A non-empty list or tuple of real numbers (not booleans), each positive and finite."""
+    if not isinstance(values, list | tuple) or not values:
+        return False
+    return all(isinstance(v, int | float | np.integer | np.floating)
+               and not isinstance(v, bool) and math.isfinite(float(v)) and float(v) > 0
+               for v in values)
 
 
 # --------------------------------------------------------------------------- trial jobs
@@ -389,9 +400,10 @@ def to_feedback(n_trials: int, scores: Sequence[Score], preferences: Sequence[Pr
         return bool(kept[i])
     preferred, other, tie_a, tie_b = [], [], [], []
     for p in preferences:
+        kept_pair = ok(p.a) & ok(p.b)  # raises for an unknown trial
         if p.a == p.b:
             raise ValueError(f"a preference compares trial {p.a} with itself")
-        if not (ok(p.a) & ok(p.b)) or p.answer == "cant_tell":
+        if not kept_pair or p.answer == "cant_tell":
             continue
         a, b = int(new_index[p.a]), int(new_index[p.b])
         if p.answer == "a":

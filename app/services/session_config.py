@@ -60,10 +60,11 @@ class SessionConfig(BaseModel):
     kl_bound: float = Field(default=0.5, gt=0.0, le=5.0)
     score_model: Literal["gaussian", "ordinal"] = "gaussian"
     # the reward GP's signal std and lengthscale (over the normalised [ω, s]): fitted on the
-    # evidence from these starting values at every refit (the paper), or held at them
+    # evidence at every refit, the first from these values and each later one from the
+    # previous fit (the paper), or held at these values
     reward_hyperparameters: Literal["evidence", "fixed"] = "evidence"
-    reward_lengthscale: float = Field(default=0.5, gt=0.0, le=100.0)
-    reward_signal_std: float = Field(default=2.0, gt=0.0, le=100.0)
+    reward_lengthscale: float = Field(default=0.5, gt=0.0, le=50.0)  # the evidence fit's bound
+    reward_signal_std: float = Field(default=2.0, gt=0.0, le=20.0)  # the evidence fit's bound
     query_strategy: Literal["consecutive", "random", "info"] = "consecutive"
     ask_scores: bool = True
     raters_per_trial: int = Field(default=1, ge=1, le=50)

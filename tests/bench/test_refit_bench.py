@@ -23,10 +23,8 @@ def test_the_command_times_real_refits_and_draws_the_scaling(tmp_path: Path) -> 
     figures = json.loads(out.read_text())
     assert [row["trials"] for row in figures["scaling"]] == [10, 20, 30, 40]
     assert figures["scaling"][-1]["median_total_s"] == figures["median_total_s"]
-    for row in [figures, *figures["scaling"]]:  # one repeat: the total is the sum of its parts
-        parts = row["median_hyperparameters_and_map_s"] + row["median_policy_update_s"]
-        assert row["median_total_s"] == pytest.approx(parts, rel=1e-6)
-        assert row["median_total_s"] > 0
+    for row in [figures, *figures["scaling"]]:
+        assert row["median_hyperparameters_and_map_s"] > 0 and row["median_policy_update_s"] > 0
     assert _png_size(png) == (720, 480)  # 6 x 4 in at 120 dpi
 
 

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from scipy.stats import spearmanr
 
 from app.learning import creps, loop, raters
 from bench.experiment import parameter_space
@@ -23,10 +24,11 @@ SMALL = loop.ProtocolConfig(n_initial=14, n_artificial=100, restarts=0)
 
 
 def _analytic(context_m_per_s: float, policy: Any, seed: int) -> loop.SimulatedTrial:
-    """u = 10 − 10‖x − 0.7‖² − 2 s in box units x, the same for every person."""
+    """u = 10 − 10‖x − 0.7‖² − 2 s in box units x, plus N(0, 0.3²) for the person `seed`."""
     omega = policy(context_m_per_s)
     x = (omega - SPACE.low) / (SPACE.high - SPACE.low)
-    u = 10.0 - 10.0 * float(np.sum((x - 0.7) ** 2)) - 2.0 * context_m_per_s
+    u = (10.0 - 10.0 * float(np.sum((x - 0.7) ** 2)) - 2.0 * context_m_per_s
+         + 0.3 * float(np.random.default_rng(seed).normal()))
     return loop.SimulatedTrial(omega=omega, estimated_context_m_per_s=None,
                                metrics={"success": True, "u": u})
 
@@ -50,11 +52,23 @@ def test_within_context_removes_exactly_a_quadratic_in_the_context() -> None:
 
 def test_the_bake_off_on_a_noiseless_smooth_truth(tmp_path: Path) -> None:
     rater = raters.SyntheticRater(utility=lambda outcome: float(outcome["u"]))
-    result = run_benchmark(2, held_out=40, people=2, variants=["evidence", "smooth"],
+    result = run_benchmark(2, held_out=40, people=4, variants=["evidence", "smooth"],
                            simulate=_analytic, space=SPACE, rater=rater, config=SMALL,
                            map_fn=map, progress=False)
-    # every simulated person has the same utility here: one of them ranks like all of them
-    assert result["noise_ceiling"] == {"rho": pytest.approx(1.0), "rho_within": pytest.approx(1.0)}
+    # the ceiling, computed here independently from the held-out utilities it reports:
+    # split halves of the people, Spearman-Brown, and a quadratic fit in s for "within"
+    u = np.array(result["held_out_utilities"])
+    s = np.array(result["held_out_contexts_m_per_s"])
+    assert u.shape == (4, 40) and s.shape == (40,)
+    first, second = u[:2].mean(axis=0), u[2:].mean(axis=0)
+
+    def residual(v: np.ndarray) -> np.ndarray:
+        return v - np.polyval(np.polyfit(s, v, 2), s)
+    for key, (a, b) in (("rho", (first, second)),
+                        ("rho_within", (residual(first), residual(second)))):
+        r = spearmanr(a, b)[0]
+        assert result["ceiling"][key] == pytest.approx(np.sqrt(2 * r / (1 + r)), rel=1e-9)
+        assert 0 < result["ceiling"][key] < 1  # the people differ: no model ranks perfectly
     for row in result["variants"]:
         assert len(row["rho"]) == len(row["rho_within"]) == 2
         assert all(-1.0 <= v <= 1.0 for v in row["rho"] + row["rho_within"])

@@ -47,7 +47,9 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
         [sys.executable, "-m", "app.cli", "experiment", "--trials", "8", "--seeds", "1",
          "--initial-trials", "4", "--batch-size", "4", "--eval-seeds", "1", "--workers", "2",
          "--utility", f"{utility}:success_only", "--json", str(out), "--plot", str(png),
-         "--score-model", "ordinal", "--query", "random", "--oracle", "--artificial", "12"],
+         "--score-model", "ordinal", "--query", "random", "--comparisons", "2", "--oracle",
+         "--artificial", "12", "--fixed-hyperparameters", "--lengthscale", "5",
+         "--signal-std", "1"],
         capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("trials")  # the table, no banner, on stdout
@@ -61,6 +63,12 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
     assert result["utility"].endswith("mine.py:success_only")
     assert result["config"]["score_model"] == "ordinal"
     assert result["config"]["query_strategy"] == "random"
+    assert result["config"]["comparisons_per_trial"] == 2
+    assert result["config"]["learn_hyperparameters"] is False
+    assert (result["config"]["initial_lengthscale"], result["config"]["initial_signal_std"]) \
+        == (5.0, 1.0)
+    # each trial after the first is compared with 2 earlier ones (1 for the second trial)
+    assert result["per_seed"][0][0]["n_preferences"] + result["per_seed"][0][0]["n_ties"] == 5
     # the update weighed 12 simulated handovers by the true utility (the oracle)
     assert result["oracle"] is True and result["config"]["n_artificial"] == 12
     assert "ORACLE" in proc.stdout
@@ -74,3 +82,9 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
     record = result["per_seed"][0][1]
     assert record["update_success"] and record["kl"] <= 0.5 * 1.01
     assert png.stat().st_size > 0
+
+
+def test_experiment_cli_refuses_a_bad_option_by_name() -> None:
+    proc = subprocess.run([sys.executable, "-m", "app.cli", "experiment", "--lengthscale", "0"],
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 2 and "--lengthscale must be positive" in proc.stderr

@@ -120,6 +120,8 @@ def test_feedback_answers_map_to_terms_and_cant_tell_carries_nothing() -> None:
     # an answer that carries nothing is still checked, and so is one about a dropped trial
     with pytest.raises(ValueError, match="trial 9"):
         loop.to_feedback(4, [], [loop.Preference(9, 0, "cant_tell")])
+    with pytest.raises(ValueError, match="refers to trial 9"):  # unknown before "itself"
+        loop.to_feedback(4, [], [loop.Preference(9, 9, "a")])
     for answer in ("cant_tell", "a"):
         with pytest.raises(ValueError, match="trial 2 with itself"):
             loop.to_feedback(4, [], [loop.Preference(2, 2, answer)],
@@ -207,6 +209,8 @@ def test_held_hyperparameters_stay_put_and_a_lengthscale_prior_reaches_the_fit()
     with pytest.raises(ValueError, match="2 values for 3 GP inputs"):
         dataclasses.replace(held_config, initial_lengthscales=(1.0, 2.0)).initial_hyperparameters(3)
     # a tight prior around 3 holds the fitted lengthscales near 3
+    with pytest.raises(ValueError, match="lengthscale_prior needs learn_hyperparameters"):
+        dataclasses.replace(held_config, lengthscale_prior=(3.0, 0.5)).validate()
     tight = dataclasses.replace(SMALL, lengthscale_prior=(3.0, 0.01))
     pulled = loop.refit(*args, None, study.policy, SPACE, tight, np.random.default_rng(0))
     np.testing.assert_allclose(pulled.hyp.lengthscales, 3.0, rtol=0.1)
@@ -354,6 +358,8 @@ def test_same_seed_same_study_and_the_seed_matters() -> None:
     ("comparisons_per_trial", 2.5), ("learn_hyperparameters", 1),
     ("lengthscale_prior", (0.0, 1.0)), ("lengthscale_prior", (1.0, float("inf"))),
     ("lengthscale_prior", (1.0, 2.0, 3.0)), ("initial_lengthscales", (1.0, -2.0)),
+    ("initial_lengthscales", ()), ("initial_lengthscales", 2.0),
+    ("initial_lengthscales", (True, 1.0)),
 ])
 def test_bad_config_names_the_field(field: str, value: Any) -> None:
     with pytest.raises(ValueError, match=field):

@@ -51,8 +51,11 @@ def test_most_informative_pair_prefers_unexplored_trials() -> None:
 
 def test_nearest_context_pairs_take_the_closest_earlier_contexts_most_recent_first() -> None:
     contexts = np.array([0.30, 1.00, 0.90, 0.35, 0.95, 0.25, 0.95])
-    # trial 6 (0.95 m/s): trial 4 at distance 0 first, then 1 and 2 (0.05 each: 2 is newer)
+    # trial 6 (0.95 m/s): trial 4 at distance 0 first, then 2 and 1 (about 0.05 each)
     assert queries.nearest_context_pairs(6, contexts, 3) == [(6, 4), (6, 2), (6, 1)]
+    # exact ties (binary fractions): the most recent of equally near trials comes first
+    tied = np.array([0.5, 0.25, 0.75, 0.5, 0.5])
+    assert queries.nearest_context_pairs(4, tied, 4) == [(4, 3), (4, 0), (4, 2), (4, 1)]
     # trial 5 (0.25 m/s) looks only at trials 0-4, never at the later trial 6
     assert queries.nearest_context_pairs(5, contexts, 2) == [(5, 0), (5, 3)]
     assert queries.nearest_context_pairs(1, contexts, 4) == [(1, 0)]

@@ -213,11 +213,13 @@ def test_hyperparameter_fit_does_not_lose_evidence_and_finds_the_relevant_input(
     assert result.hyp.lengthscales[1] > 3 * result.hyp.lengthscales[0]
 
 
-def test_lengthscale_prior_is_a_type_ii_map_that_keeps_short_lengthscales_off_noise() -> None:
+def test_lengthscale_prior_fit_is_the_optimum_of_evidence_plus_prior() -> None:
     """Noisy scores of a function of input 0 only. With a log-normal prior on the
-    lengthscales around a long one, the fit must (a) end with an evidence + log prior no
-    lower than the evidence-only optimum has under the same objective, and so (b) end
-    closer to the prior's median in sum, at some cost in evidence."""
+    lengthscales, the fit must (a) be a stationary point of log Z + log p(ℓ), checked with
+    the separately tested evidence gradient plus the prior's (so a wrong prior gradient in
+    the optimiser shows), (b) end with an objective no lower than the evidence-only
+    optimum has under it, and so (c) closer to the prior's median in sum, at some cost in
+    evidence."""
     rng = np.random.default_rng(5)
     n = 25
     x = rng.uniform(size=(n, 3))
@@ -234,9 +236,16 @@ def test_lengthscale_prior_is_a_type_ii_map_that_keeps_short_lengthscales_off_no
     plain = reward.fit_hyperparameters(x, fb, start, rng=np.random.default_rng(0), restarts=2)
     with_prior = reward.fit_hyperparameters(x, fb, start, rng=np.random.default_rng(0),
                                             restarts=2, lengthscale_prior=prior)
+    evidence_gradient = reward.log_evidence_gradient(x, fb, with_prior.hyp)
+    log_ls = np.log(with_prior.hyp.lengthscales)
+    total = evidence_gradient.copy()
+    total[1:] -= (log_ls - np.log(prior[0])) / prior[1]**2
+    assert np.all(np.log(with_prior.hyp.lengthscales) < np.log(50.0) - 0.1)  # interior
+    assert np.max(np.abs(evidence_gradient[2:])) > 0.1  # the prior is what holds them
+    np.testing.assert_allclose(total, 0.0, atol=1e-2)
     assert objective(with_prior.hyp) >= objective(plain.hyp) - 1e-6
     assert plain.log_evidence >= with_prior.log_evidence - 1e-6  # the prior costs evidence
-    # (a) and the evidence's ordering imply log p(ℓ_prior) >= log p(ℓ_plain): closer in sum
+    # (b) and the evidence's ordering imply log p(ℓ_prior) >= log p(ℓ_plain): closer in sum
     def squared_log_distance(hyp: Hyperparameters) -> float:
         return float(np.sum((np.log(hyp.lengthscales) - np.log(prior[0]))**2))
     assert squared_log_distance(with_prior.hyp) <= squared_log_distance(plain.hyp) + 1e-6

@@ -8,7 +8,7 @@ import pytest
 from pydantic import ValidationError
 
 from app.learning import loop
-from app.services.protocol import parameter_space
+from app.services.protocol import parameter_space, protocol_config
 from app.services.refits import RefitInputs, compute_refit, policy_to_json
 from app.services.session_config import SessionConfig
 
@@ -38,8 +38,11 @@ def test_held_hyperparameters_are_the_sessions_and_fitted_ones_move() -> None:
                                   "reward_lengthscale": 5.0, "reward_signal_std": 1.0}))
     assert held.hyperparameters["lengthscales"] == [5.0] * 8
     assert held.hyperparameters["signal_std"] == 1.0
-    fitted = compute_refit(_inputs({"reward_lengthscale": 5.0,
-                                    "reward_signal_std": 1.0}))
+    evidence_config = {"reward_lengthscale": 5.0, "reward_signal_std": 1.0}
+    protocol = protocol_config(SessionConfig.model_validate(evidence_config))
+    assert protocol.learn_hyperparameters
+    assert (protocol.initial_lengthscale, protocol.initial_signal_std) == (5.0, 1.0)
+    fitted = compute_refit(_inputs(evidence_config))
     assert fitted.hyperparameters["lengthscales"] != [5.0] * 8
     # the evidence fit starts at the same values, so it can only gain evidence
     assert fitted.log_evidence >= held.log_evidence - 1e-9
@@ -49,6 +52,7 @@ def test_held_hyperparameters_are_the_sessions_and_fitted_ones_move() -> None:
 
 @pytest.mark.parametrize("field, value", [("reward_hyperparameters", "guess"),
                                           ("reward_lengthscale", 0.0),
+                                          ("reward_lengthscale", 60.0),
                                           ("reward_signal_std", -1.0)])
 def test_bad_reward_hyperparameters_are_refused_by_name(field: str, value: object) -> None:
     with pytest.raises(ValidationError, match=field):
