@@ -78,8 +78,14 @@ def test_concurrent_raters_then_sigkill_loses_no_acknowledged_answer(
     threads = [threading.Thread(target=rate, args=(k, r)) for k, r in enumerate(raters)]
     for t in threads:
         t.start()
+    def both_answered_enough() -> bool:
+        with lock:
+            return len(acknowledged) >= 4 and {k for k, _ in acknowledged} == {0, 1}
+
+    # kill once both raters are in: one rater alone can get 4 answers acknowledged while
+    # the other still sleeps on a "wait" from before the first trials finished
     deadline = time.monotonic() + 90
-    while time.monotonic() < deadline and len(acknowledged) < 4:
+    while time.monotonic() < deadline and not both_answered_enough():
         time.sleep(0.05)
     real_server.kill()  # mid-batch: the batch needs every trial answered first
     stop.set()
