@@ -101,9 +101,8 @@ def split_half_ceiling(utilities: np.ndarray, contexts_m_per_s: np.ndarray
 
 def _fit(study: loop.HandoverStudy, config: loop.ProtocolConfig) -> LaplaceFit:
     keep = study.success > 0.5 if config.drop_failed_trials else None
-    feedback, _ = loop.to_feedback(study.n_trials, study.scores, study.preferences, keep)
-    kept = np.ones(study.n_trials, dtype=bool) if keep is None else keep
-    x = study.space.gp_inputs(study.omega[kept], study.contexts[kept])
+    x, feedback = loop.reward_data(study.omega, study.contexts, study.scores,
+                                   study.preferences, study.space, keep=keep)
     return loop.fit_reward_model(x, feedback, None, config, np.random.default_rng(0)).fit
 
 

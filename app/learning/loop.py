@@ -518,11 +518,20 @@ def fit_reward(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike,
                hyp: Hyperparameters, space: ParameterSpace, *,
                keep: npt.ArrayLike | None = None) -> tuple[LaplaceFit, Feedback]:
     """The Laplace fit at fixed hyperparameters over the kept trials (no evidence fit)."""
+    x, fb = reward_data(omega, contexts_m_per_s, scores, preferences, space, keep=keep)
+    return fit_map(x, fb, hyp), fb
+
+
+def reward_data(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike,
+                scores: Sequence[Score], preferences: Sequence[Preference],
+                space: ParameterSpace, *, keep: npt.ArrayLike | None = None
+                ) -> tuple[FloatArray, Feedback]:
+    """The GP's inputs x (n_kept, d + 1) of the kept trials (keep (n,) bool; None: all) and
+    their feedback, renumbered over the kept trials (`to_feedback`)."""
     om = np.asarray(omega, dtype=np.float64).reshape(-1, space.n_params)
     fb, _ = to_feedback(len(om), scores, preferences, keep)
     kept = np.ones(len(om), dtype=bool) if keep is None else np.asarray(keep, dtype=bool)
-    x = space.gp_inputs(om[kept], np.asarray(contexts_m_per_s, dtype=np.float64)[kept])
-    return fit_map(x, fb, hyp), fb
+    return space.gp_inputs(om[kept], np.asarray(contexts_m_per_s, dtype=np.float64)[kept]), fb
 
 
 def fit_reward_model(x: FloatArray, feedback: Feedback, previous_hyp: Hyperparameters | None,
@@ -581,10 +590,9 @@ def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.Ar
     keep = ok if config.drop_failed_trials else np.ones(n, dtype=bool)
     if keep.sum() < 2:
         raise ValueError("need at least 2 trials to refit")
-    fb, _ = to_feedback(n, scores, preferences, keep)
+    x, fb = reward_data(om, s, scores, preferences, space, keep=keep)
     if fb.n_terms == 0:
         raise ValueError("no feedback to fit the reward model to")
-    x = space.gp_inputs(om[keep], s[keep])
     fitted = fit_reward_model(x, fb, previous_hyp, config, rng)
     fit = fitted.fit
     n_kept = int(keep.sum())
@@ -982,6 +990,7 @@ __all__ = [
     "plan_batch",
     "policy_callable",
     "refit",
+    "reward_data",
     "study_records_as_dicts",
     "to_feedback",
 ]
