@@ -71,11 +71,10 @@ def run_benchmark(n: int = 300, repeats: int = 3, restarts: int = 3,
     if sizes is not None and any(m < 3 for m in sizes):
         raise ValueError(f"every scaling size must be at least 3 trials, got {sizes}")
     rng = np.random.default_rng(0)
-    out: dict[str, Any] = {"trials": n, "restarts": restarts, "repeats": repeats,
-                           **_medians(n, repeats, restarts, rng)}
+    at_n = _medians(n, repeats, restarts, rng)
+    out: dict[str, Any] = {"trials": n, "restarts": restarts, "repeats": repeats, **at_n}
     if sizes is not None:  # the size n itself is the measurement above
-        main = {k: v for k, v in out.items() if k.startswith("median_")}
-        out["scaling"] = [{"trials": m, **(main if m == n else
+        out["scaling"] = [{"trials": m, **(at_n if m == n else
                                            _medians(m, repeats, restarts, rng))}
                           for m in sizes]
     return out
