@@ -19,6 +19,18 @@ app.services.holds) so that two raters do not get the same trial
 unless the session asks for overlap; a trial stops being offered once it has feedback from
 `raters_per_trial` raters. Asking again returns the rater's own unexpired hold, so a rater
 who comes back after a break continues where it was.
+
+Feedback from a rater on a trial t (what `raters_per_trial` counts, here and for batch
+completion in app.services.batches): a live score of t, or a live preference other than
+"can't tell" whose B trial is t: the answers to t's own items above. A preference does not
+count for its A trial: A is the yardstick the new trial B is judged against, and with the
+consecutive design every trial is the A of the next one, so counting A would give nearly
+every trial a second rater (whoever took the next trial) and, worse, make that rater one of
+A's raters, who would then be asked to score A too. So with overlap off and k raters per
+trial, each trial's items go to k raters: to a rater who has not answered any of them only
+while fewer than k raters have and nobody else holds the trial, and the rest of its items
+(its score) to a rater who has. A comparison's A trial still gets its information: the
+preference is in the reward model like every other.
 """
 
 from __future__ import annotations
@@ -71,7 +83,8 @@ class FeedbackCount:
 
 def _batch_feedback_statement() -> Select[int, int, int]:
     """Per trial of batch :batch of session :session_id: the number of distinct raters
-    with live informative feedback on it, and 1 if rater :rater_id is one of them.
+    with live feedback on it (a score, or an informative preference with the trial as B:
+    module docstring), and 1 if rater :rater_id is one of them.
 
     Built once (building a statement this size cost twice its execution): the parameters
     are bound at execution.
@@ -84,7 +97,6 @@ def _batch_feedback_statement() -> Select[int, int, int]:
     feedback = union_all(
         select(score.trial_id.label("trial_id"), score.rater_id.label("rater_id"))
         .where(score.trial_id.in_(in_batch), score.withdrawn_at.is_(None)),
-        select(pref.trial_a_id, pref.rater_id).where(pref.trial_a_id.in_(in_batch), *live),
         select(pref.trial_b_id, pref.rater_id).where(pref.trial_b_id.in_(in_batch), *live),
     ).subquery()
     from_rater = func.max(case((feedback.c.rater_id == bindparam("rater_id"), 1), else_=0))
@@ -97,11 +109,12 @@ _BATCH_FEEDBACK = _batch_feedback_statement()
 
 def batch_feedback_counts(db: Session, session_id: int, batch: int, rater_id: int | None = None
                     ) -> dict[int, FeedbackCount]:
-    """trial id -> the raters with a live score or a live informative preference on it,
-    for the trials of the session's batch `batch` that have any ("can't tell" answers and
-    skips do not count; a trial missing from the result has none).
+    """trial id -> the raters with a live score of it or a live informative preference
+    with it as B (module docstring), for the trials of the session's batch `batch` that
+    have any ("can't tell" answers, skips and being a preference's A do not count; a trial
+    missing from the result has none).
 
-    Counted by the database in one aggregate over scores and both sides of preferences:
+    Counted by the database in one aggregate over scores and preferences' B trials:
     loading every feedback row of a batch for each /next cost most of its time.
     """
     rows = db.execute(_BATCH_FEEDBACK, {"session_id": session_id, "batch": batch,

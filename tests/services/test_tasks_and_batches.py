@@ -123,7 +123,8 @@ def test_a_trial_held_by_another_rater_is_offered_once_the_hold_is_released_or_e
     assert _next(db, holds, session, c) == tasks.Item("rate", ids[0])
 
 
-def test_feedback_is_counted_once_per_rater_on_both_sides_of_a_pair(db: Session) -> None:
+def test_feedback_is_counted_once_per_rater_and_a_preference_only_for_its_b_trial(
+        db: Session) -> None:
     session = _session(db, raters_per_trial=3)
     a, b, c = (sessions.add_rater(db, session=session, name=n)[0] for n in "abc")
     ids = _finish(db, session)
@@ -137,13 +138,13 @@ def test_feedback_is_counted_once_per_rater_on_both_sides_of_a_pair(db: Session)
                                client_id="c1")
     feedback.record_skip(db, rater=b, trial_id=ids[2], other_trial_id=None, client_id="b2")
     for_a = tasks.batch_feedback_counts(db, session.id, 0, a.id)
-    assert for_a == {ids[0]: tasks.FeedbackCount(1, True),  # a's score and a's preference
-                     ids[1]: tasks.FeedbackCount(2, True),  # a (as B) and c (as A)
+    assert for_a == {ids[0]: tasks.FeedbackCount(1, True),  # a's score (a's A side is not)
+                     ids[1]: tasks.FeedbackCount(1, True),  # a, as B; c's pref has it as A
                      ids[2]: tasks.FeedbackCount(1, False)}  # c; b's skip does not count
     for_b = tasks.batch_feedback_counts(db, session.id, 0, b.id)  # "can't tell" is nothing
     assert {t: f.from_rater for t, f in for_b.items()} == {t: False for t in for_a}
     feedback.undo_last(db, rater=c, client_id="c2")
-    assert tasks.batch_feedback_counts(db, session.id, 0)[ids[1]].n_raters == 1
+    assert ids[2] not in tasks.batch_feedback_counts(db, session.id, 0)
 
 
 def test_a_batch_is_complete_only_when_every_done_trial_has_feedback(db: Session) -> None:
