@@ -7,7 +7,10 @@ who takes the bottle, y to the robot's left. Physics at 240 Hz.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
+import re
+import sys
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -65,9 +68,36 @@ class Client(BulletClient):
         return attribute
 
 
+# PyBullet's C code prints this line to file descriptor 1 for every client it connects.
+_CONNECT_BANNER = re.compile(rb"^argv\[\d+\]\s*=")
+
+
+@contextlib.contextmanager
+def _connect_banner_dropped() -> Iterator[None]:
+    """Catch file descriptor 1 in a temporary file for the block, then pass what was caught
+    to stderr without PyBullet's `argv[0]=` connect banner (a line per trial, otherwise).
+
+    Anything else printed in the block still reaches stderr, so no warning is hidden.
+    """
+    sys.stdout.flush()
+    with tempfile.TemporaryFile() as caught:
+        saved = os.dup(1)
+        try:
+            os.dup2(caught.fileno(), 1)
+            yield
+        finally:
+            ctypes.CDLL(None).fflush(None)  # C stdio's buffer, written while fd 1 is caught
+            os.dup2(saved, 1)
+            os.close(saved)
+            caught.seek(0)
+            rest = b"".join(line for line in caught if not _CONNECT_BANNER.match(line))
+            if rest:
+                os.write(2, rest)
+
+
 def connect() -> Client:
-    """A fresh DIRECT physics client with its banner kept off stdout."""
-    with stdout_to_stderr():
+    """A fresh DIRECT physics client; its connect banner is dropped, not printed."""
+    with _connect_banner_dropped():
         return Client(connection_mode=pybullet.DIRECT)
 
 

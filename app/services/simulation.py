@@ -4,6 +4,8 @@ This is the only place the server touches the simulator. It runs inside the tria
 pool (`app.services.workers`), never on the event loop: PyBullet holds the GIL. Everything
 the worker needs comes in a picklable `TrialJob`; everything it produces goes back as a
 `TrialOutput` of plain Python values, so no numpy array or ORM object crosses the boundary.
+What the worker prints goes to stderr (the server's terminal), not stdout; PyBullet's
+`argv[0]=` connect banner, once per trial, is dropped in `sim.world.connect`.
 
 Policy (Kupcsik, Hsu, Lee 2015, Sec. 3.2): the robot acts on its ESTIMATED context ŝ, so the
 trial gets a callable ŝ ↦ ω = clip(a + K ŝ + L z, box), with L the Cholesky factor of the
