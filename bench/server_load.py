@@ -47,8 +47,9 @@ def _percentiles(values_s: list[float]) -> dict[str, float]:
 
 async def _session(client: httpx.AsyncClient, url: str, config: dict[str, Any], raters: int
                    ) -> tuple[int, list[dict[str, str]]]:
+    # Scripted raters answer at once: the watch gate (app.services.watching) is off.
     r = await client.post(f"{url}/api/sessions", headers=ADMIN,
-                          json={"name": "bench", "config": config})
+                          json={"name": "bench", "config": {"watch_gate": False, **config}})
     r.raise_for_status()
     session = r.json()
     tokens = []

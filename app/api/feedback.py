@@ -15,7 +15,7 @@ from sqlalchemy.orm import Session
 from app.api import schemas, views
 from app.api.deps import AnswersDep, HoldsDep, OrchestratorDep, RaterDep
 from app.db import models
-from app.services import feedback
+from app.services import feedback, watching
 from app.services.feedback import FeedbackError, Stored
 from app.services.holds import HoldBook
 from app.services.writing import GroupWriter
@@ -61,11 +61,18 @@ def _own_session(db: Session, rater: models.Rater, session_id: int) -> None:
 async def post_score(trial_id: int, body: schemas.ScoreIn, answers: AnswersDep, holds: HoldsDep,
                      rater: RaterDep, orchestrator: OrchestratorDep, response: Response
                      ) -> schemas.FeedbackOut:
-    """Score a finished trial 1-10 (a new score replaces the rater's earlier one)."""
-    stored = await _record(answers, holds, rater, orchestrator, lambda db: feedback.record_score(
-        db, rater=rater, trial_id=trial_id, score=body.score, client_id=body.client_id,
-        commit=False))
-    return _out(stored, response)
+    """Score a finished trial 1-10 (a new score replaces the rater's earlier one).
+
+    409 when the session's watch gate is on and the score came sooner after the trial was
+    served to the rater than its replay takes to watch (app.services.watching)."""
+    served = holds.served_s_ago(rater.id, "rate", trial_id, None)
+
+    def write(db: Session) -> Stored:
+        return feedback.record_score(
+            db, rater=rater, trial_id=trial_id, score=body.score, client_id=body.client_id,
+            commit=False, timing=watching.answer_timing(db, rater, (trial_id,), served))
+
+    return _out(await _record(answers, holds, rater, orchestrator, write), response)
 
 
 @router.post("/sessions/{session_id}/preferences", status_code=201,
@@ -73,12 +80,17 @@ async def post_score(trial_id: int, body: schemas.ScoreIn, answers: AnswersDep, 
 async def post_preference(session_id: int, body: schemas.PreferenceIn, answers: AnswersDep,
                           holds: HoldsDep, rater: RaterDep, orchestrator: OrchestratorDep,
                           response: Response) -> schemas.FeedbackOut:
-    """A (trial_a) or B (trial_b), equal, or can't tell."""
+    """A (trial_a) or B (trial_b), equal, or can't tell (409 before the pair's replay
+    could have been watched, as for scores)."""
+    served = holds.served_s_ago(rater.id, "compare", body.trial_b, body.trial_a)
+
     def write(db: Session) -> Stored:
         _own_session(db, rater, session_id)
+        timing = watching.answer_timing(db, rater, (body.trial_a, body.trial_b), served)
         return feedback.record_preference(db, rater=rater, trial_a=body.trial_a,
                                           trial_b=body.trial_b, choice=body.choice,
-                                          client_id=body.client_id, commit=False)
+                                          client_id=body.client_id, commit=False,
+                                          timing=timing)
 
     return _out(await _record(answers, holds, rater, orchestrator, write), response)
 

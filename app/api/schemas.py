@@ -122,6 +122,10 @@ class NextRate(BaseModel):
     trial: TrialBrief
     progress: ProgressOut
     upcoming: UpcomingOut | None = None
+    watch_gate: bool = Field(description="answers wait until the replay was watched")
+    watch_s: float | None = Field(description=(
+        "seconds the replay takes to play at normal speed through release + 0.3 s; with "
+        "the watch gate on, an answer sooner than this after serving is refused (409)"))
 
 
 class NextCompare(BaseModel):
@@ -131,6 +135,9 @@ class NextCompare(BaseModel):
     replay_url: str
     progress: ProgressOut
     upcoming: UpcomingOut | None = None
+    watch_gate: bool = Field(description="answers wait until the replay was watched")
+    watch_s: float | None = Field(description=(
+        "seconds the pair's replay takes to play through both releases + 0.3 s"))
 
 
 class NextWait(BaseModel):

@@ -20,8 +20,9 @@ from app.api.deps import (
     get_session_or_404,
 )
 from app.db import models
-from app.services import reads, sessions, synthetic, tasks, tokens
+from app.services import reads, sessions, synthetic, tasks, tokens, watching
 from app.services.protocol import parameter_space, policy_from_row
+from app.services.session_config import SessionConfig
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
@@ -104,13 +105,17 @@ def next_item(session_id: int, request: Request, db: DbDep, holds: HoldsDep,
     trial = views.trial_brief_of(db, item.trial_id)
     secret: bytes = request.app.state.pair_secret
     upcoming = views.upcoming_out(item.upcoming, secret)
+    gate = SessionConfig.model_validate(session.config).watch_gate
     if item.kind == "rate":
-        return schemas.NextRate(trial=trial, progress=progress, upcoming=upcoming)
+        return schemas.NextRate(trial=trial, progress=progress, upcoming=upcoming,
+                                watch_gate=gate,
+                                watch_s=watching.watch_s_of(db, (item.trial_id,)))
     assert item.other_trial_id is not None
     earlier = views.trial_brief_of(db, item.other_trial_id)
     return schemas.NextCompare(
         trial_a=earlier, trial_b=trial, replay_url=views.pair_url(secret, earlier.id, trial.id),
-        progress=progress, upcoming=upcoming)
+        progress=progress, upcoming=upcoming, watch_gate=gate,
+        watch_s=watching.watch_s_of(db, (earlier.id, trial.id)))
 
 
 @router.get("/{session_id}/curve", response_model=list[schemas.CurvePoint])

@@ -197,6 +197,12 @@ class Submission(Base):
     client_id: Mapped[str] = mapped_column(String(100))
     kind: Mapped[str] = mapped_column(String(16))
     created_at: Mapped[dt.datetime] = created_at_column()
+    served_to_answer_s: Mapped[float | None] = mapped_column(Float)
+    """Seconds from the item's first serving to this rater (`/next`) to the answer's
+    arrival; null when the item was not served to the rater (e.g. a scripted answer)."""
+    watch_s: Mapped[float | None] = mapped_column(Float)
+    """Seconds the item's replay takes to play at normal speed through release + 0.3 s
+    (app.services.watching); null for skips, undos and answers from before it was kept."""
 
 
 class Score(Base):

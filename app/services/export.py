@@ -2,7 +2,10 @@
 and import a JSON export as a new session.
 
 The JSON export has format `handover-lab-session/1` and holds every row of the session —
-withdrawn feedback included, with rater ids, timestamps and client ids — the policy
+withdrawn feedback included, with rater ids, timestamps and client ids, and each
+answer's timing and flags (`app.services.watching`: how long after serving it came, how
+long its replay takes to watch, whether it could have been watched, and whether it came
+within a second of the rater's previous answer) — the policy
 versions, the reward fits with the ids of the feedback rows each used, and the latent
 rewards per fit. Tokens are never exported. Import creates a new session (new ids, a new
 join code, paused unless it was finished) and new raters without tokens, and maps every
@@ -24,7 +27,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.services import tokens
+from app.services import tokens, watching
 from app.services.session_config import SessionConfig
 
 FORMAT = "handover-lab-session/1"
@@ -63,9 +66,17 @@ def export_session(db: Session, session: models.LearningSession) -> dict[str, An
     subs = {s.id: s for s in db.scalars(select(models.Submission).where(
         models.Submission.rater_id.in_(rater_ids)))}
 
+    flags = watching.answer_flags(list(subs.values()))
+
     def sub(row: Any) -> dict[str, Any]:
         s = subs[row.submission_id]
-        return {"client_id": s.client_id, "submitted_at": _value(s.created_at)}
+        out = {"client_id": s.client_id, "submitted_at": _value(s.created_at)}
+        if s.id in flags:
+            f = flags[s.id]
+            out |= {"served_to_answer_s": s.served_to_answer_s, "watch_s": s.watch_s,
+                    "could_have_watched": f.could_have_watched,
+                    "after_previous_answer_s": f.after_previous_s, "rapid": f.rapid}
+        return out
 
     scores = db.scalars(select(models.Score).where(models.Score.trial_id.in_(trial_ids))
                         .order_by(models.Score.id)).all()
@@ -137,7 +148,9 @@ def export_csv_zip(data: dict[str, Any]) -> bytes:
     feedback.sort(key=lambda r: r["submitted_at"])
     feedback_columns = ["kind", "id", "rater_id", "client_id", "submitted_at", "trial_id",
                         "score", "trial_a_id", "trial_b_id", "choice", "other_trial_id",
-                        "target_kind", "target_id", "withdrawn_at", "replaced_by_id"]
+                        "target_kind", "target_id", "withdrawn_at", "replaced_by_id",
+                        "served_to_answer_s", "watch_s", "could_have_watched",
+                        "after_previous_answer_s", "rapid"]
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         zf.writestr("trials.csv", _csv(trials, trial_columns))
@@ -220,7 +233,9 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
 
     def submission(kind: str, row: dict[str, Any]) -> models.Submission:
         s = models.Submission(rater_id=raters[row["rater_id"]], client_id=row["client_id"],
-                              kind=kind, created_at=_time(row["submitted_at"]))
+                              kind=kind, created_at=_time(row["submitted_at"]),
+                              served_to_answer_s=row.get("served_to_answer_s"),
+                              watch_s=row.get("watch_s"))
         db.add(s)
         db.flush()
         return s

@@ -39,6 +39,9 @@ from app.db import models
 Choice = Literal["a", "b", "equal", "cant_tell"]
 CHOICES: tuple[str, ...] = ("a", "b", "equal", "cant_tell")
 MAX_CLIENT_ID_LENGTH = 100
+Timing = tuple[float | None, float | None]
+"""(served_to_answer_s, watch_s) of an answer (app.services.watching); (None, None) when
+not measured."""
 
 
 class FeedbackError(ValueError):
@@ -213,9 +216,11 @@ def _record(db: Session, rater: models.Rater, client_id: str, expected: Stored,
 
 
 def _insert_submission(c: Connection, rater: models.Rater, client_id: str, kind: str,
-                       now: dt.datetime) -> int:
+                       now: dt.datetime, timing: Timing = (None, None)) -> int:
+    served_to_answer_s, watch_s = timing
     result = c.execute(_INSERT_SUBMISSION, {
-        "rater_id": rater.id, "client_id": client_id, "kind": kind, "created_at": now})
+        "rater_id": rater.id, "client_id": client_id, "kind": kind, "created_at": now,
+        "served_to_answer_s": served_to_answer_s, "watch_s": watch_s})
     return _new_id(result)
 
 
@@ -228,12 +233,12 @@ def _new_id(result: CursorResult[Any]) -> int:
 
 def _supersede(c: Connection, rater: models.Rater, client_id: str, kind: str,
                table: type[models.Score] | type[models.Preference], live_id: int | None,
-               now: dt.datetime, values: dict[str, Any]) -> int:
+               now: dt.datetime, values: dict[str, Any], timing: Timing) -> int:
     """Add the submission and the new answer row (`values` + submission, rater, time); the
     rater's live answer to the same item (`live_id`, if any) is withdrawn first (the
     database allows one live answer) and then pointed at its replacement. Returns the new
     row's id. Not committed here."""
-    submission_id = _insert_submission(c, rater, client_id, kind, now)
+    submission_id = _insert_submission(c, rater, client_id, kind, now, timing)
     withdraw, link = _WITHDRAW[table], _LINK[table]
     if live_id is not None:
         c.execute(withdraw, {"live_id": live_id, "at": now})
@@ -246,8 +251,10 @@ def _supersede(c: Connection, rater: models.Rater, client_id: str, kind: str,
 
 
 def record_score(db: Session, *, rater: models.Rater, trial_id: int, score: int,
-                 client_id: str, commit: bool = True) -> Stored:
-    """Store a 1-10 score (an edit if the rater scored this trial before)."""
+                 client_id: str, commit: bool = True, timing: Timing = (None, None)
+                 ) -> Stored:
+    """Store a 1-10 score (an edit if the rater scored this trial before), with its
+    `timing` (served_to_answer_s, watch_s) on the submission row."""
     _check_client_id(client_id)
     if isinstance(score, bool) or not isinstance(score, int) or not 1 <= score <= 10:
         raise FeedbackError(422, f"score must be an integer from 1 to 10, got {score!r}")
@@ -263,7 +270,7 @@ def record_score(db: Session, *, rater: models.Rater, trial_id: int, score: int,
                      "trial")
         now = _now()
         row_id = _supersede(c, rater, client_id, "score", models.Score, live_id, now,
-                            {"trial_id": trial_id, "score": score})
+                            {"trial_id": trial_id, "score": score}, timing)
         return Stored("score", row_id, True, trial_id=trial_id, score=score,
                       submitted_at=now)
 
@@ -271,8 +278,10 @@ def record_score(db: Session, *, rater: models.Rater, trial_id: int, score: int,
 
 
 def record_preference(db: Session, *, rater: models.Rater, trial_a: int, trial_b: int,
-                      choice: str, client_id: str, commit: bool = True) -> Stored:
-    """Store A / B / equal / can't tell for the ordered pair (trial_a, trial_b)."""
+                      choice: str, client_id: str, commit: bool = True,
+                      timing: Timing = (None, None)) -> Stored:
+    """Store A / B / equal / can't tell for the ordered pair (trial_a, trial_b), with its
+    `timing` (served_to_answer_s, watch_s) on the submission row."""
     _check_client_id(client_id)
     if choice not in CHOICES:
         raise FeedbackError(422, f"choice must be one of {', '.join(CHOICES)}, got {choice!r}")
@@ -293,7 +302,7 @@ def record_preference(db: Session, *, rater: models.Rater, trial_a: int, trial_b
         now = _now()
         row_id = _supersede(c, rater, client_id, "preference", models.Preference, live_id,
                             now, {"session_id": rater.session_id, "trial_a_id": trial_a,
-                                  "trial_b_id": trial_b, "choice": choice})
+                                  "trial_b_id": trial_b, "choice": choice}, timing)
         return Stored("preference", row_id, True, trial_id=trial_a, other_trial_id=trial_b,
                       choice=choice, submitted_at=now)
 

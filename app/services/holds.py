@@ -26,7 +26,8 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class Hold:
     """Item (kind, trial_id, other_trial_id) held for a rater of a session until
-    `expires_at_s` (seconds on the book's clock)."""
+    `expires_at_s` (seconds on the book's clock); first served to it at `served_at_s`
+    (same clock; asking again for the same item keeps that time)."""
 
     session_id: int
     rater_id: int
@@ -34,6 +35,11 @@ class Hold:
     trial_id: int
     other_trial_id: int | None
     expires_at_s: float
+    served_at_s: float = 0.0
+
+    def is_item(self, kind: str, trial_id: int, other_trial_id: int | None) -> bool:
+        return (self.kind, self.trial_id, self.other_trial_id) == (kind, trial_id,
+                                                                    other_trial_id)
 
 
 class HoldBook:
@@ -68,11 +74,29 @@ class HoldBook:
         """Hold the item for the rater for `seconds` (replacing its earlier hold)."""
         if seconds <= 0:
             raise ValueError(f"seconds must be positive, got {seconds}")
-        held = Hold(session_id, rater_id, kind, trial_id, other_trial_id,
-                    self._clock() + seconds)
+        now = self._clock()
         with self._lock:
+            old = self._by_rater.get(rater_id)
+            served = (old.served_at_s if old is not None and old.expires_at_s >= now
+                      and old.session_id == session_id
+                      and old.is_item(kind, trial_id, other_trial_id) else now)
+            held = Hold(session_id, rater_id, kind, trial_id, other_trial_id, now + seconds,
+                        served)
             self._by_rater[rater_id] = held
         return held
+
+    def served_s_ago(self, rater_id: int, kind: str, trial_id: int,
+                     other_trial_id: int | None) -> float | None:
+        """Seconds since the item was first served to the rater (its unexpired hold), or
+        None when the rater holds another item or none (it was never served to it, or the
+        hold expired or was released)."""
+        with self._lock:
+            held = self._by_rater.get(rater_id)
+            now = self._clock()
+            if held is None or held.expires_at_s < now or not held.is_item(
+                    kind, trial_id, other_trial_id):
+                return None
+            return now - held.served_at_s
 
     def release(self, rater_id: int, *trial_ids: int | None) -> None:
         """Drop the rater's hold if it is on one of `trial_ids` (it answered or skipped)."""

@@ -69,6 +69,11 @@ class SessionConfig(BaseModel):
     ask_scores: bool = True
     raters_per_trial: int = Field(default=1, ge=1, le=50)
     overlap: bool = False
+    # answers wait for the replay: the station's answer keys stay disabled until the replay
+    # (both trials of a pair) has played through release + 0.3 s once, and the server
+    # refuses an answer that arrives sooner after the item was served than that replay
+    # takes to play (app.services.watching). Off for demonstrations.
+    watch_gate: bool = True
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
 
     @model_validator(mode="after")

@@ -17,7 +17,7 @@ from tests.databases import BACKENDS, database_url
 
 ADMIN_TOKEN = "test-admin-token"
 ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
-SMALL = {"n_initial_trials": 3, "batch_size": 2, "max_trials": 5}
+SMALL = {"n_initial_trials": 3, "batch_size": 2, "max_trials": 5, "watch_gate": False}
 
 
 @dataclass

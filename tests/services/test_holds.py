@@ -53,3 +53,22 @@ def test_a_hold_needs_positive_seconds() -> None:
     book, _ = _book()
     with pytest.raises(ValueError, match="seconds must be positive"):
         book.hold(1, 7, "rate", 11, None, 0.0)
+
+
+def test_served_time_survives_asking_again_and_is_reset_by_another_item() -> None:
+    book, clock = _book()
+    book.hold(1, 7, "compare", 12, 11, 30.0)
+    clock[0] += 2.0
+    book.hold(1, 7, "compare", 12, 11, 30.0)  # the rater asked again: same item
+    clock[0] += 1.5
+    assert book.served_s_ago(7, "compare", 12, 11) == pytest.approx(3.5)
+    assert book.served_s_ago(7, "compare", 11, 12) is None  # not the item served
+    assert book.served_s_ago(7, "rate", 12, None) is None
+    assert book.served_s_ago(8, "compare", 12, 11) is None
+    book.hold(1, 7, "rate", 12, None, 30.0)  # another item: served now
+    clock[0] += 0.5
+    assert book.served_s_ago(7, "rate", 12, None) == pytest.approx(0.5)
+    clock[0] += 30.0  # expired: not served any more
+    assert book.served_s_ago(7, "rate", 12, None) is None
+    book.hold(1, 7, "rate", 12, None, 30.0)  # an expired hold's time is not kept
+    assert book.served_s_ago(7, "rate", 12, None) == pytest.approx(0.0)

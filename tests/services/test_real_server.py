@@ -45,7 +45,8 @@ def test_concurrent_raters_then_sigkill_loses_no_acknowledged_answer(
     with httpx.Client(timeout=30) as c:
         session = c.post(f"{url}/api/sessions", headers=ADMIN, json={
             "name": "crash", "config": {"n_initial_trials": 4, "batch_size": 2,
-                                        "max_trials": 6, "overlap": True}}).json()
+                                        "max_trials": 6, "overlap": True,
+                                        "watch_gate": False}}).json()
         sid = session["id"]
         raters = []
         for name in ("ann", "bob"):

@@ -1,0 +1,154 @@
+"""Could the rater have watched the replay? Each answer's timing, and the watch gate.
+
+Raters are the study's only source of truth, so an answer is kept with two figures
+(`models.Submission`): `served_to_answer_s`, how long after the item was first served to
+the rater (`/next`, the hold's `served_at_s`) the answer arrived, and `watch_s`, how long
+the item's replay takes to play at normal speed through the release plus WATCH_MARGIN_S
+(for a pair: until both trials have). An answer with `served_to_answer_s < watch_s` came
+before the replay could have been watched.
+
+With the session's `watch_gate` on (the default), such an answer is refused (409): the
+rating station keeps its answer keys disabled until the replay has played that far, so
+only a script can hit this. An answer to an item not served to the rater (a scripted
+answer without `/next`, or after its hold expired) is kept with a null
+`served_to_answer_s`; the export and the dashboard show it for a researcher to filter.
+Skips and undos are not judgements and are never gated.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.db import models
+from app.services.feedback import FeedbackError, Timing
+from app.services.session_config import SessionConfig
+
+WATCH_MARGIN_S = 0.3
+"""Seconds of replay after the release a rater must have seen (issue 12: release + 0.3 s)."""
+
+
+@dataclass(frozen=True)
+class ReplayTimes:
+    """One trial's replay in trial time (s): where its clock starts, the release, the end."""
+
+    start_s: float
+    release_s: float | None
+    end_s: float
+
+
+def replay_times(meta: dict[str, Any]) -> ReplayTimes:
+    """A trial's replay window from its trajectory sidecar (`sim.trajectory`).
+
+    The replay starts `sim.replay.LEAD_IN_S` before the reach (or the first contact), as
+    `sim.replay` records it, and ends with the trial (its `duration_s` metric).
+    """
+    from sim.replay import LEAD_IN_S
+
+    events = meta.get("events", {})
+    reach = events.get("reach_start_s") or events.get("first_contact_s")
+    start = max(0.0, float(reach) - LEAD_IN_S) if reach is not None else 0.0
+    release = events.get("release_s")
+    end = float(meta.get("metrics", {}).get("duration_s") or start)
+    return ReplayTimes(start_s=start, release_s=None if release is None else float(release),
+                       end_s=max(end, start))
+
+
+def watch_s(trials: Sequence[ReplayTimes]) -> float:
+    """Recording seconds until every trial shown on one clock has played through its
+    release + WATCH_MARGIN_S (through its end when it never released), at most the
+    recording's length max_i(end_i − start_i).
+
+    watch = min(max_i(r_i − start_i), max_i(end_i − start_i)), r_i = release_i + margin
+    (or end_i).
+    """
+    if not trials:
+        raise ValueError("watch_s needs at least one trial")
+    length = max(t.end_s - t.start_s for t in trials)
+    until = max((t.end_s if t.release_s is None else t.release_s + WATCH_MARGIN_S)
+                - t.start_s for t in trials)
+    return min(until, length)
+
+
+@functools.lru_cache(maxsize=4096)
+def _times_of_sidecar(path: str) -> ReplayTimes:
+    return replay_times(json.loads(Path(path).read_text()))
+
+
+def watch_s_of(db: Session, trial_ids: Sequence[int]) -> float | None:
+    """`watch_s` of the replay showing `trial_ids` (one trial, or A then B on one clock);
+    None when a trial is unknown, has no trajectory yet, or its sidecar cannot be read."""
+    rows = db.execute(select(models.Trial.id, models.Trial.trajectory_path)
+                      .where(models.Trial.id.in_(trial_ids))).all()
+    paths = {row.id: row.trajectory_path for row in rows}
+    if any(paths.get(t) is None for t in trial_ids):
+        return None
+    try:
+        return watch_s([_times_of_sidecar(str(Path(paths[t]).with_suffix(".json")))
+                        for t in trial_ids])
+    except (OSError, ValueError):
+        return None
+
+
+def answer_timing(db: Session, rater: models.Rater, trial_ids: Sequence[int],
+                  served_s_ago: float | None) -> Timing:
+    """The timing (served_to_answer_s, watch_s) of an answer about `trial_ids` (one trial,
+    or A then B), checked against the session's watch gate (watch_s None: see
+    `watch_s_of`; the answer's own checks then refuse an unknown trial by name).
+
+    Raises FeedbackError(409) when the gate is on and the answer came sooner after the item
+    was served than its replay takes to watch.
+    """
+    needed = watch_s_of(db, trial_ids)
+    if needed is not None and served_s_ago is not None and served_s_ago < needed:
+        config = db.scalar(select(models.LearningSession.config)
+                           .where(models.LearningSession.id == rater.session_id))
+        if config is not None and SessionConfig.model_validate(config).watch_gate:
+            shown = " and ".join(f"trial {t}" for t in trial_ids)
+            raise FeedbackError(
+                409, f"answer came {served_s_ago:.1f} s after {shown} was served, but its "
+                     f"replay takes {needed:.1f} s to play through the release; watch it "
+                     "first (this session's watch_gate is on)")
+    return (served_s_ago, needed)
+
+
+RAPID_AFTER_PREVIOUS_S = 1.0
+"""An answer within this many seconds of the same rater's previous one is flagged rapid."""
+
+
+@dataclass(frozen=True)
+class AnswerFlags:
+    """What a researcher filters on, per submission (see `answer_flags`)."""
+
+    could_have_watched: bool | None
+    after_previous_s: float | None
+    rapid: bool
+
+
+def answer_flags(submissions: Sequence[models.Submission]) -> dict[int, AnswerFlags]:
+    """Flags of every answer (score, preference or skip) among `submissions`, by id.
+
+    could_have_watched: served_to_answer_s ≥ watch_s; None when either was not measured (the
+    item was not served to the rater, or the answer predates the measurement).
+    after_previous_s: seconds since the same rater's previous answer (None for its first);
+    rapid: that gap is below RAPID_AFTER_PREVIOUS_S. Undos are not answers: no flags.
+    """
+    flags: dict[int, AnswerFlags] = {}
+    previous: dict[int, models.Submission] = {}
+    for s in sorted((s for s in submissions if s.kind != "undo"),
+                    key=lambda s: (s.created_at, s.id)):
+        before = previous.get(s.rater_id)
+        gap = None if before is None else (s.created_at - before.created_at).total_seconds()
+        watched = (None if s.served_to_answer_s is None or s.watch_s is None
+                   else s.served_to_answer_s >= s.watch_s)
+        flags[s.id] = AnswerFlags(watched, gap,
+                                  gap is not None and gap < RAPID_AFTER_PREVIOUS_S)
+        previous[s.rater_id] = s
+    return flags

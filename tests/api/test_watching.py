@@ -1,0 +1,98 @@
+"""The watch gate and every answer's timing (app.services.watching), through the HTTP API."""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+import zipfile
+from typing import Any
+
+from tests.api.conftest import ADMIN, Server
+
+
+def _export(server: Server, session_id: int) -> dict[str, Any]:
+    r = server.client.get(f"/api/sessions/{session_id}/export", headers=ADMIN)
+    assert r.status_code == 200, r.text
+    return dict(r.json())
+
+
+def test_the_gate_refuses_answers_before_the_replay_could_be_watched(server: Server) -> None:
+    c = server.client
+    session = server.create_session(max_trials=3, watch_gate=True)
+    sid = session["id"]
+    rater = server.join(session)
+    task = server.next_task(sid, rater)
+    served_at = time.monotonic()
+    assert task["kind"] == "rate" and task["watch_gate"] is True
+    watch = task["watch_s"]
+    # the replay starts 2.5 s before the reach and the release follows the reach
+    assert 2.5 < watch < 8.0
+    trial = task["trial"]["id"]
+    r = c.post(f"/api/trials/{trial}/scores", json={"score": 6, "client_id": "early"},
+               headers=rater)
+    assert r.status_code == 409, r.text
+    assert f"trial {trial} was served" in r.json()["detail"]
+    assert "watch_gate" in r.json()["detail"]
+    assert _export(server, sid)["scores"] == []
+    # asking again for the same item keeps the time it was first served
+    again = server.next_task(sid, rater)
+    assert again["trial"]["id"] == trial
+    time.sleep(max(0.0, served_at + watch + 0.1 - time.monotonic()))
+    r = c.post(f"/api/trials/{trial}/scores", json={"score": 6, "client_id": "watched"},
+               headers=rater)
+    assert r.status_code == 201, r.text
+
+    pair = server.next_task(sid, rater)
+    assert pair["kind"] == "compare" and pair["watch_s"] >= 2.5
+    a, b = pair["trial_a"]["id"], pair["trial_b"]["id"]
+    r = c.post(f"/api/sessions/{sid}/preferences", headers=rater,
+               json={"trial_a": a, "trial_b": b, "choice": "a", "client_id": "early-pair"})
+    assert r.status_code == 409 and f"trial {a} and trial {b}" in r.json()["detail"], r.text
+    # an answer about an item that was not served to the rater is kept, flagged unserved
+    r = c.post(f"/api/trials/{b}/scores", json={"score": 4, "client_id": "scripted"},
+               headers=rater)
+    assert r.status_code == 201, r.text
+
+    scores = {s["client_id"]: s for s in _export(server, sid)["scores"]}
+    assert set(scores) == {"watched", "scripted"}
+    watched, scripted = scores["watched"], scores["scripted"]
+    assert watched["watch_s"] == watch
+    assert watched["served_to_answer_s"] >= watch
+    assert watched["could_have_watched"] is True and watched["after_previous_answer_s"] is None
+    assert scripted["served_to_answer_s"] is None
+    assert scripted["could_have_watched"] is None and scripted["watch_s"] is not None
+    assert scripted["after_previous_answer_s"] > 0.0
+    assert scripted["rapid"] is (scripted["after_previous_answer_s"] < 1.0)
+
+
+def test_without_the_gate_early_answers_are_kept_and_flagged(server: Server) -> None:
+    c = server.client
+    session = server.create_session(max_trials=3, watch_gate=False)
+    sid = session["id"]
+    rater = server.join(session)
+    task = server.next_task(sid, rater)
+    assert task["watch_gate"] is False
+    r = c.post(f"/api/trials/{task['trial']['id']}/scores",
+               json={"score": 8, "client_id": "quick"}, headers=rater)
+    assert r.status_code == 201, r.text
+    pair = server.next_task(sid, rater)
+    r = c.post(f"/api/sessions/{sid}/preferences", headers=rater,
+               json={"trial_a": pair["trial_a"]["id"], "trial_b": pair["trial_b"]["id"],
+                     "choice": "b", "client_id": "quick-pair"})
+    assert r.status_code == 201, r.text
+    data = _export(server, sid)
+    (score,), (preference,) = data["scores"], data["preferences"]
+    assert 0.0 <= score["served_to_answer_s"] < score["watch_s"]
+    assert score["could_have_watched"] is False
+    assert preference["could_have_watched"] is False
+    # A is the scored trial, and a pair's replay is watched when both trials are
+    assert preference["watch_s"] >= score["watch_s"]
+    assert preference["after_previous_answer_s"] is not None
+    r = c.get(f"/api/sessions/{sid}/export?format=csv", headers=ADMIN)
+    assert r.status_code == 200, r.text
+    with zipfile.ZipFile(io.BytesIO(r.content)) as zf:
+        rows = list(csv.DictReader(io.StringIO(zf.read("feedback.csv").decode())))
+    quick = next(row for row in rows if row["client_id"] == "quick")
+    assert quick["could_have_watched"] == "False"
+    assert float(quick["watch_s"]) == score["watch_s"]
