@@ -199,7 +199,8 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
     for module in (sessions, feedback, trials, exports, dashboard):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
-    app.add_middleware(ServerTiming)  # outermost: its duration includes the body limit
+    # outermost: its duration includes the body limit
+    app.add_middleware(ServerTiming, slow_s=settings.slow_request_s)
 
     @app.get("/api/health", tags=["health"])
     def health() -> dict[str, str]:

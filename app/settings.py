@@ -61,6 +61,12 @@ class Settings(BaseSettings):
     port: int = Field(
         default=8000, ge=0, le=65535, description="Port `handover serve` binds (0: any free port)."
     )
+    slow_request_s: float = Field(
+        default=1.0,
+        gt=0,
+        description="A request that takes longer than this (seconds) is logged once, at "
+        "WARNING (`app.api.timing`).",
+    )
 
 
 @functools.cache

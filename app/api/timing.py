@@ -16,7 +16,7 @@ from typing import Any
 
 log = logging.getLogger("handover.server.timing")
 
-SLOW_REQUEST_MS = 100.0
+SLOW_REQUEST_S = 1.0  # the default of Settings.slow_request_s
 
 
 def server_timing_ms(headers: Any) -> float | None:
@@ -39,9 +39,11 @@ def server_timing_ms(headers: Any) -> float | None:
 class ServerTiming:
     """Adds `Server-Timing: app;dur=...` to every HTTP response; logs slow requests."""
 
-    def __init__(self, app: Any, slow_ms: float = SLOW_REQUEST_MS) -> None:
+    def __init__(self, app: Any, slow_s: float = SLOW_REQUEST_S) -> None:
+        if not slow_s > 0:
+            raise ValueError(f"slow_s must be positive, got {slow_s}")
         self.app = app
-        self.slow_ms = slow_ms
+        self.slow_ms = slow_s * 1e3
 
     async def __call__(self, scope: dict[str, Any], receive: Callable[[], Awaitable[Any]],
                        send: Callable[[Any], Awaitable[None]]) -> None:
