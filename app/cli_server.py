@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import socket
+import sys
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import typer
 from sqlalchemy.orm import Session, sessionmaker
@@ -18,7 +20,13 @@ def serve(
     demo: Annotated[bool, typer.Option(help="create a demo session in an empty "
                                             "database")] = True,
 ) -> None:
-    """Run the rating server: migrations applied, trials simulated in a process pool."""
+    """Run the rating server: migrations applied, trials simulated in a process pool.
+
+    Once uvicorn has bound its socket the server prints its links (the rating station, and
+    the demo session's join link when it was just created) with the host and port actually
+    bound, or under HANDOVER_PUBLIC_URL when that is set (a proxy or a container's published
+    port).
+    """
     import uvicorn
 
     from app.main import create_app
@@ -26,8 +34,40 @@ def serve(
 
     settings = get_settings()
     app = create_app(settings, demo=demo)
-    uvicorn.run(app, host=host or settings.host, port=settings.port if port is None else port,
-                log_level="info", workers=1)
+    config = uvicorn.Config(app, host=host or settings.host,
+                            port=settings.port if port is None else port, log_level="info",
+                            workers=1)
+
+    class AnnouncingServer(uvicorn.Server):
+        async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+            await super().startup(sockets)
+            if self.started:
+                base = settings.public_url or bound_url(
+                    [s.getsockname() for server in self.servers for s in server.sockets])
+                for line in announcement(base, getattr(app.state, "demo_join_path", None)):
+                    print(line, file=sys.stderr, flush=True)
+
+    AnnouncingServer(config).run()
+
+
+def bound_url(addresses: list[Any]) -> str:
+    """The http URL of the first bound address (socket.getsockname() values, (host, port)
+    or (host, port, flow, scope)); a wildcard address is named by this machine's host name,
+    which other machines on the network can open."""
+    host, port = str(addresses[0][0]), int(addresses[0][1])
+    if host in ("0.0.0.0", "::", ""):
+        host = socket.gethostname()
+    if ":" in host:
+        host = f"[{host}]"
+    return f"http://{host}:{port}"
+
+
+def announcement(base_url: str, demo_join_path: str | None) -> list[str]:
+    """The lines `handover serve` prints once it listens: every link starts with base_url."""
+    lines = [f"handover: rating station at {base_url}/ui/"]
+    if demo_join_path is not None:
+        lines.append(f"handover: raters join the demo session at {base_url}{demo_join_path}")
+    return lines
 
 
 def _open_db() -> sessionmaker[Session]:

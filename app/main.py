@@ -130,8 +130,10 @@ class CachedStaticFiles(StaticFiles):
 VIEWER_MAX_AGE_S = 86_400
 
 
-def _bootstrap(settings: Settings, make_db: Any, *, demo: bool) -> None:
-    """Admin credential (print a generated token once) and the demo session."""
+def _bootstrap(settings: Settings, make_db: Any, *, demo: bool) -> str | None:
+    """Admin credential (print a generated token once) and the demo session; returns the
+    demo session's join path when it was created now (`handover serve` prints the link
+    once it knows the address it bound, app.cli_server)."""
     with writing(make_db) as db:
         token = tokens.ensure_admin_token(db, settings.admin_token)
         if token is not None:
@@ -139,9 +141,10 @@ def _bootstrap(settings: Settings, make_db: Any, *, demo: bool) -> None:
                   file=sys.stderr, flush=True)
         if demo and not db.scalar(select(func.count()).select_from(models.LearningSession)):
             session = create_session(db, name=DEMO_SESSION_NAME, config=SessionConfig())
-            print(f"handover: {DEMO_SESSION_NAME} (id {session.id}) — raters join at "
-                  f"http://{settings.host}:{settings.port}/ui/join.html?session={session.id}"
-                  f"&code={session.join_code}", file=sys.stderr, flush=True)
+            print(f"handover: {DEMO_SESSION_NAME} (id {session.id}) created",
+                  file=sys.stderr, flush=True)
+            return f"/ui/join.html?session={session.id}&code={session.join_code}"
+    return None
 
 
 def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: bool = False,
@@ -164,7 +167,7 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
             settings.database_url, sqlite_immediate=False, pool_size=READ_POOL_SIZE))
         make_db = make_sessionmaker(engine)
         settings.data_dir.mkdir(parents=True, exist_ok=True)
-        _bootstrap(settings, make_db, demo=demo)
+        app.state.demo_join_path = _bootstrap(settings, make_db, demo=demo)
         make_read_db = make_sessionmaker(read_engine)
         orchestrator = Orchestrator(make_db, data_dir=settings.data_dir.resolve(),
                                     workers=settings.worker_processes,

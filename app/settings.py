@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
+from urllib.parse import urlsplit
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -61,12 +62,31 @@ class Settings(BaseSettings):
     port: int = Field(
         default=8000, ge=0, le=65535, description="Port `handover serve` binds (0: any free port)."
     )
+    public_url: str | None = Field(
+        default=None,
+        description="The address raters open, e.g. `https://rating.example.org` behind a "
+        "proxy or `http://localhost:8080` for a container's published port: every link the "
+        "server prints starts with it. Unset: links name the host and port actually bound.",
+    )
     slow_request_s: float = Field(
         default=1.0,
         gt=0,
         description="A request that takes longer than this (seconds) is logged once, at "
         "WARNING (`app.api.timing`).",
     )
+
+    @field_validator("public_url")
+    @classmethod
+    def _public_url_is_http(cls, value: str | None) -> str | None:
+        """An http(s) URL with a host, kept without its trailing slash."""
+        if value is None:
+            return None
+        parts = urlsplit(value.strip())
+        if parts.scheme not in ("http", "https") or not parts.netloc:
+            raise ValueError(f"must be an http:// or https:// URL with a host, got {value!r}")
+        if parts.query or parts.fragment:
+            raise ValueError(f"must not carry a query or fragment, got {value!r}")
+        return value.strip().rstrip("/")
 
 
 @functools.cache

@@ -58,3 +58,11 @@ def test_the_threshold_comes_from_the_settings() -> None:
     with pytest.raises(ValueError, match="slow_s must be positive"):
         ServerTiming(_app(0.0), slow_s=0.0)
 
+
+def test_the_public_url_is_an_http_url_kept_without_its_trailing_slash() -> None:
+    assert Settings().public_url is None
+    assert Settings(public_url="https://lab.example.org/rate/").public_url == (
+        "https://lab.example.org/rate")
+    for bad in ("lab.example.org", "ftp://lab.example.org", "http://", "http://h/?a=1"):
+        with pytest.raises(ValidationError, match="public_url"):
+            Settings(public_url=bad)
