@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import datetime as dt
 
+import numpy as np
 from fastapi import APIRouter
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from sqlalchemy import select
 
 from app.api.deps import CallerDep, DbDep, RaterDep, check_session_access, get_session_or_404
 from app.db import models
-from app.services import reads
+from app.services import reads, watching
 
 router = APIRouter(prefix="/api", tags=["dashboard"])
 
@@ -42,6 +43,13 @@ class RaterActivity(BaseModel):
     n_preferences: int
     n_skips: int
     answered_at: list[dt.datetime]  # live scores and preferences, oldest first
+    n_before_watched: int = Field(description=(
+        "live scores and preferences that came sooner after serving than the replay takes "
+        "to watch (app.services.watching)"))
+    n_not_served: int = Field(description=(
+        "live scores and preferences about items not served to the rater (timing unknown)"))
+    n_rapid: int = Field(description="live answers within 1 s of the rater's previous answer")
+    median_served_to_answer_s: float | None
 
 
 class Me(BaseModel):
@@ -110,8 +118,22 @@ def session_raters(session_id: int, db: DbDep, caller: CallerDep) -> list[RaterA
             models.Preference.withdrawn_at.is_(None))).all()
         skips = db.scalars(select(models.Skip.id).where(
             models.Skip.rater_id == rater.id, models.Skip.withdrawn_at.is_(None))).all()
+        live = set(db.scalars(select(models.Score.submission_id).where(
+            models.Score.rater_id == rater.id, models.Score.withdrawn_at.is_(None))).all())
+        live |= set(db.scalars(select(models.Preference.submission_id).where(
+            models.Preference.rater_id == rater.id,
+            models.Preference.withdrawn_at.is_(None))).all())
+        submissions = db.scalars(select(models.Submission).where(
+            models.Submission.rater_id == rater.id)).all()
+        flags = watching.answer_flags(submissions)
+        judged = [s for s in submissions if s.id in live]
+        delays = [s.served_to_answer_s for s in judged if s.served_to_answer_s is not None]
         out.append(RaterActivity(
             id=rater.id, name=rater.name, is_synthetic=rater.is_synthetic,
             n_scores=len(score_times), n_preferences=len(pref_times), n_skips=len(skips),
-            answered_at=sorted([*score_times, *pref_times])))
+            answered_at=sorted([*score_times, *pref_times]),
+            n_before_watched=sum(flags[s.id].could_have_watched is False for s in judged),
+            n_not_served=sum(s.served_to_answer_s is None for s in judged),
+            n_rapid=sum(flags[s.id].rapid for s in judged),
+            median_served_to_answer_s=float(np.median(delays)) if delays else None))
     return out

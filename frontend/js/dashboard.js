@@ -120,7 +120,9 @@ async function refresh() {
       api(`/api/sessions/${sid}/raters`, { token }),
     ]);
     showError(errorBox, null);
+    $("content").hidden = false;
     showStatus(s);
+    renderRaters(raters);
     trials = rows;
     renderTable();
     const key = JSON.stringify([curve, policies.map((p) => p.version), raters.map((r) => r.answered_at.length)]);
@@ -131,6 +133,14 @@ async function refresh() {
   } catch (err) {
     showError(errorBox, err, "Could not load the session");
   }
+}
+
+function renderRaters(raters) {
+  $("rater-body").replaceChildren(...raters.map((r) => el("tr", { "data-rater": r.id },
+    el("td", { text: `${r.name}${r.is_synthetic ? " (synthetic)" : ""}` }),
+    ...[r.n_scores, r.n_preferences, r.n_skips, r.n_before_watched, r.n_not_served, r.n_rapid]
+      .map((v) => el("td", { class: "num", text: String(v) })),
+    el("td", { class: "num", text: fmt(r.median_served_to_answer_s, 1) }))));
 }
 
 function plot(curve, policies, raters) {

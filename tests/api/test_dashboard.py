@@ -32,12 +32,16 @@ def test_trial_table_and_rater_activity_follow_the_answers(server: Server) -> No
     assert [(r["name"], r["n_scores"], r["n_preferences"], r["n_skips"]) for r in raters] == [
         ("Ada", 1, 1, 0)]
     assert len(raters[0]["answered_at"]) == 2
+    # the watch gate is off in these sessions: both answers came before it could be watched
+    assert (raters[0]["n_before_watched"], raters[0]["n_not_served"]) == (2, 0)
+    assert 0.0 <= raters[0]["median_served_to_answer_s"] < 2.5
 
     # undo withdraws the preference: it leaves the counts
     assert c.post(f"/api/sessions/{sid}/undo", json={"client_id": "d3"},
                   headers=rater).status_code == 200
     raters = c.get(f"/api/sessions/{sid}/raters", headers=ADMIN).json()
     assert (raters[0]["n_scores"], raters[0]["n_preferences"]) == (1, 0)
+    assert raters[0]["n_before_watched"] == 1  # only live answers count
     rows = c.get(f"/api/sessions/{sid}/trials", headers=ADMIN).json()
     assert {r["id"]: r["n_preferences"] for r in rows}[b] == 0
 
