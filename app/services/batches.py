@@ -2,8 +2,9 @@
 
 A batch is complete when all of its trials exist and are finished (done or failed) and
 every done trial has feedback from at least `raters_per_trial` raters (a live score, or a
-live preference other than "can't tell" with the trial as its B; skips do not count:
-app.services.tasks). Then the session refits and
+live preference other than "can't tell" with the trial as its B, or as its A from a rater
+who declined the trial's own items; skips do not count: app.services.tasks). Then the
+session refits and
 queues the next batch (`app.services.orchestrator`).
 """
 

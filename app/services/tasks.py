@@ -31,6 +31,12 @@ trial, each trial's items go to k raters: to a rater who has not answered any of
 while fewer than k raters have and nobody else holds the trial, and the rest of its items
 (its score) to a rater who has. A comparison's A trial still gets its information: the
 preference is in the reward model like every other.
+
+One exception, so that a batch does not wait forever on a trial its only rater could not
+judge: a rater who declined A's own items (skipped one, or could not tell A's own
+comparison) and then gave an informative preference with A as the yardstick counts for A
+too. That rater has seen A and said what it could about it; the first trial of a session
+(whose only item is its score) is the common case.
 """
 
 from __future__ import annotations
@@ -38,8 +44,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from sqlalchemy import Select, bindparam, case, distinct, func, select, union_all
-from sqlalchemy.orm import Session
+from sqlalchemy import Select, bindparam, case, distinct, exists, func, or_, select, union_all
+from sqlalchemy.orm import Session, aliased
 
 from app.db import models
 from app.learning import loop
@@ -83,21 +89,32 @@ class FeedbackCount:
 
 def _batch_feedback_statement() -> Select[int, int, int]:
     """Per trial of batch :batch of session :session_id: the number of distinct raters
-    with live feedback on it (a score, or an informative preference with the trial as B:
-    module docstring), and 1 if rater :rater_id is one of them.
+    with live feedback on it (a score; an informative preference with the trial as B, or
+    as A from a rater who declined the trial's own items: module docstring), and 1 if
+    rater :rater_id is one of them.
 
     Built once (building a statement this size cost twice its execution): the parameters
     are bound at execution.
     """
-    score, pref, trial = models.Score, models.Preference, models.Trial
+    score, pref, trial, skip = models.Score, models.Preference, models.Trial, models.Skip
     in_batch = select(trial.id).where(trial.session_id == bindparam("session_id"),
                                       trial.batch_index == bindparam("batch")
                                       ).scalar_subquery()
     live = (pref.withdrawn_at.is_(None), pref.choice != "cant_tell")
+    # the preference's rater declined A's own items: skipped one, or could not tell A's
+    # comparison with its predecessor
+    own = aliased(models.Preference)
+    declined_a = or_(
+        exists().where(skip.trial_id == pref.trial_a_id, skip.rater_id == pref.rater_id,
+                       skip.withdrawn_at.is_(None)),
+        exists().where(own.trial_b_id == pref.trial_a_id, own.rater_id == pref.rater_id,
+                       own.withdrawn_at.is_(None), own.choice == "cant_tell"))
     feedback = union_all(
         select(score.trial_id.label("trial_id"), score.rater_id.label("rater_id"))
         .where(score.trial_id.in_(in_batch), score.withdrawn_at.is_(None)),
         select(pref.trial_b_id, pref.rater_id).where(pref.trial_b_id.in_(in_batch), *live),
+        select(pref.trial_a_id, pref.rater_id).where(pref.trial_a_id.in_(in_batch), *live,
+                                                     declined_a),
     ).subquery()
     from_rater = func.max(case((feedback.c.rater_id == bindparam("rater_id"), 1), else_=0))
     return (select(feedback.c.trial_id, func.count(distinct(feedback.c.rater_id)), from_rater)
@@ -109,12 +126,12 @@ _BATCH_FEEDBACK = _batch_feedback_statement()
 
 def batch_feedback_counts(db: Session, session_id: int, batch: int, rater_id: int | None = None
                     ) -> dict[int, FeedbackCount]:
-    """trial id -> the raters with a live score of it or a live informative preference
-    with it as B (module docstring), for the trials of the session's batch `batch` that
-    have any ("can't tell" answers, skips and being a preference's A do not count; a trial
-    missing from the result has none).
+    """trial id -> the raters with live feedback on it (module docstring: a score; an
+    informative preference with it as B, or as A from a rater who declined its own items),
+    for the trials of the session's batch `batch` that have any ("can't tell" answers and
+    skips do not count themselves; a trial missing from the result has none).
 
-    Counted by the database in one aggregate over scores and preferences' B trials:
+    Counted by the database in one aggregate over scores and both sides of preferences:
     loading every feedback row of a batch for each /next cost most of its time.
     """
     rows = db.execute(_BATCH_FEEDBACK, {"session_id": session_id, "batch": batch,

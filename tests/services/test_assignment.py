@@ -166,3 +166,35 @@ def test_interleaved_raters_give_every_trial_exactly_k_raters(
     per_trial = _raters_of_each_trial(db, ids)
     assert {t: len(r) for t, r in per_trial.items()} == {t: k for t in ids}
     assert batch_progress(db, session).complete
+
+
+def test_a_rater_who_declined_a_trial_counts_for_it_once_it_compares_the_next_against_it(
+        db: Session) -> None:
+    """The only rater skips the first trial's score (its only item): its comparison of the
+    second trial against the first then counts for the first too, so the batch can
+    complete; an informative comparison alone (nothing declined) does not count for A."""
+    holds = HoldBook()
+    session, ids = _session_done(db, raters_per_trial=1)
+    rater, _ = sessions.add_rater(db, session=session, name="only")
+    other, _ = sessions.add_rater(db, session=session, name="other")
+    feedback.record_skip(db, rater=rater, trial_id=ids[0], other_trial_id=None, client_id="1")
+    assert ids[0] not in tasks.batch_feedback_counts(db, session.id, 0)
+    feedback.record_preference(db, rater=other, trial_a=ids[1], trial_b=ids[2], choice="a",
+                               client_id="o1")  # nothing declined: counts for B only
+    feedback.record_preference(db, rater=rater, trial_a=ids[0], trial_b=ids[1], choice="b",
+                               client_id="2")
+    counts = tasks.batch_feedback_counts(db, session.id, 0, rater.id)
+    assert counts[ids[0]] == tasks.FeedbackCount(1, True)
+    assert counts[ids[1]] == tasks.FeedbackCount(1, True)  # rater, as B; not other, as A
+    feedback.record_preference(db, rater=rater, trial_a=ids[1], trial_b=ids[2],
+                               choice="cant_tell", client_id="3")  # declined 3's comparison
+    feedback.record_preference(db, rater=rater, trial_a=ids[2], trial_b=ids[3], choice="a",
+                               client_id="4")
+    assert tasks.batch_feedback_counts(db, session.id, 0)[ids[2]].n_raters == 2  # other, rater
+    feedback.undo_last(db, rater=rater, client_id="5")  # the A-side answer withdrawn
+    assert tasks.batch_feedback_counts(db, session.id, 0)[ids[2]].n_raters == 1
+    for n, item in enumerate(iter(lambda: _next(db, holds, session, rater), None)):
+        if isinstance(item, tasks.Wait):
+            break
+        _answer(db, holds, rater, item, f"rest{n}")
+    assert batch_progress(db, session).complete
