@@ -115,6 +115,36 @@ class UpcomingOut(BaseModel):
     trial_id: int
     other_trial_id: int | None
     replay_url: str
+    view_url: str
+
+
+class CameraOut(BaseModel):
+    """A camera for viser's client URL (world frame, m; vertical field of view)."""
+
+    position: list[float]
+    look_at: list[float]
+    up: list[float]
+    fov_rad: float
+    fov_deg: float
+
+
+class ReplayTrialOut(BaseModel):
+    start_s: float = Field(description="the trial time at the recording's time 0 (s)")
+    offset_world: list[float] = Field(description="the trial's shift in the scene (m)")
+    events_s: dict[str, float | None] = Field(
+        description="reach_start, first_contact, release, drop, gave_up in recording time")
+
+
+class ReplayViewOut(BaseModel):
+    """How the page shows a replay (sim.replay.replay_view): its length, each trial's
+    events on the recording's clock, how far it must play to count as watched, the camera
+    framing the handover at the page's aspect (width / height)."""
+
+    duration_s: float
+    aspect: float
+    trials: list[ReplayTrialOut]
+    watch_until_s: float
+    camera: CameraOut
 
 
 class NextRate(BaseModel):
@@ -122,6 +152,7 @@ class NextRate(BaseModel):
     trial: TrialBrief
     progress: ProgressOut
     upcoming: UpcomingOut | None = None
+    view_url: str
     watch_gate: bool = Field(description="answers wait until the replay was watched")
     watch_s: float | None = Field(description=(
         "seconds the replay takes to play at normal speed through release + 0.3 s; with "
@@ -135,6 +166,7 @@ class NextCompare(BaseModel):
     replay_url: str
     progress: ProgressOut
     upcoming: UpcomingOut | None = None
+    view_url: str
     watch_gate: bool = Field(description="answers wait until the replay was watched")
     watch_s: float | None = Field(description=(
         "seconds the pair's replay takes to play through both releases + 0.3 s"))

@@ -108,13 +108,14 @@ def next_item(session_id: int, request: Request, db: DbDep, holds: HoldsDep,
     gate = SessionConfig.model_validate(session.config).watch_gate
     if item.kind == "rate":
         return schemas.NextRate(trial=trial, progress=progress, upcoming=upcoming,
-                                watch_gate=gate,
+                                view_url=views.view_url(item.trial_id, None), watch_gate=gate,
                                 watch_s=watching.watch_s_of(db, (item.trial_id,)))
     assert item.other_trial_id is not None
     earlier = views.trial_brief_of(db, item.other_trial_id)
     return schemas.NextCompare(
         trial_a=earlier, trial_b=trial, replay_url=views.pair_url(secret, earlier.id, trial.id),
         progress=progress, upcoming=upcoming, watch_gate=gate,
+        view_url=views.view_url(item.trial_id, earlier.id),
         watch_s=watching.watch_s_of(db, (earlier.id, trial.id)))
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hmac
 from pathlib import Path
+from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse
@@ -106,3 +107,33 @@ async def pair_replay(trial_a: int, trial_b: int, request: Request, db: DbDep,
         except OSError as exc:
             raise HTTPException(503, f"could not build the pair replay: {exc}") from exc
     return FileResponse(path, media_type=VISER_MEDIA_TYPE, headers=REPLAY_HEADERS)
+
+
+def _view_out(view: dict[str, Any]) -> schemas.ReplayViewOut:
+    return schemas.ReplayViewOut.model_validate(view)
+
+
+@router.get("/trials/{trial_id}/view", response_model=schemas.ReplayViewOut)
+def trial_view(trial_id: int, db: DbDep, caller: CallerDep, settings: SettingsDep
+               ) -> schemas.ReplayViewOut:
+    """How to show the trial's replay: camera, events on its clock, the watch time."""
+    trial = _done_trial(db, trial_id)
+    check_session_access(caller, trial.session_id)
+    assert trial.trajectory_path is not None
+    return _view_out(replays.replay_view([trial.trajectory_path],
+                                         replays.view_path(settings.data_dir, trial_id)))
+
+
+@router.get("/pairs/{trial_a}/{trial_b}/view", response_model=schemas.ReplayViewOut)
+def pair_view(trial_a: int, trial_b: int, db: DbDep, caller: CallerDep,
+              settings: SettingsDep) -> schemas.ReplayViewOut:
+    """How to show the A|B replay of two trials of one session (A first)."""
+    if trial_a == trial_b:
+        raise HTTPException(422, "trial_a and trial_b must differ")
+    a, b = _done_trial(db, trial_a), _done_trial(db, trial_b)
+    if a.session_id != b.session_id:
+        raise HTTPException(422, "the two trials belong to different sessions")
+    check_session_access(caller, a.session_id)
+    assert a.trajectory_path is not None and b.trajectory_path is not None
+    return _view_out(replays.replay_view([a.trajectory_path, b.trajectory_path],
+                                         replays.view_path(settings.data_dir, trial_a, trial_b)))

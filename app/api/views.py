@@ -71,7 +71,16 @@ def upcoming_out(item: tasks.Item | None, secret: bytes) -> schemas.UpcomingOut 
         url = f"/api/trials/{item.trial_id}/replay.viser"
     kind: Literal["rate", "compare"] = "compare" if item.kind == "compare" else "rate"
     return schemas.UpcomingOut(kind=kind, trial_id=item.trial_id,
-                               other_trial_id=item.other_trial_id, replay_url=url)
+                               other_trial_id=item.other_trial_id, replay_url=url,
+                               view_url=view_url(item.trial_id, item.other_trial_id))
+
+
+def view_url(trial_id: int, other_trial_id: int | None) -> str:
+    """The URL of the view (camera, events, watch time) of a trial's replay, or of the A|B
+    replay with A = other_trial_id, B = trial_id."""
+    if other_trial_id is None:
+        return f"/api/trials/{trial_id}/view"
+    return f"/api/pairs/{other_trial_id}/{trial_id}/view"
 
 
 class _BriefColumns(Protocol):

@@ -1,9 +1,13 @@
-"""Replay files: a trial's own (written by its worker) and A|B pairs, built once and cached.
+"""Replay files: a trial's own (written by its worker) and A|B pairs, built once and cached;
+and each replay's view (camera, events and watch time for the page, `sim.replay.replay_view`).
 
 A pair replay is ONE recording with both trials side by side on one clock (A left, B
 right, `sim.replay.pair_replay`), written to <data_dir>/pairs/<a>_<b>.viser the first
 time it is asked for (in the trial process pool, never on the event loop) and served from
 the file afterwards. The force curve under the replay comes from the trajectory file.
+
+A view is pure numpy over the recorded arrays (about 80 ms): it is computed in the
+request's thread the first time it is asked for and kept in <data_dir>/views/ as JSON.
 """
 
 from __future__ import annotations
@@ -64,3 +68,28 @@ def force_curve(trajectory_npz: str) -> dict[str, Any]:
         "release_s": events.get("release_s"),
         "replay_start_s": max(0.0, float(reach) - LEAD_IN_S) if reach is not None else 0.0,
     }
+
+
+def view_path(data_dir: Path, *trial_ids: int) -> Path:
+    """Where the view of the replay of `trial_ids` (one trial, or A then B) is kept."""
+    return data_dir / "views" / f"{'_'.join(str(t) for t in trial_ids)}.json"
+
+
+def replay_view(trajectories_npz: list[str], out: Path) -> dict[str, Any]:
+    """The view of the replay of these trajectories (one, or A then B), from `out` if it was
+    computed before, else computed (`sim.replay.replay_view`) and written there atomically.
+    """
+    if out.is_file():
+        try:
+            cached: dict[str, Any] = json.loads(out.read_text())
+            return cached
+        except (OSError, ValueError):
+            pass  # a torn or unreadable file: compute it again
+    from sim import replay, trajectory
+
+    view = replay.replay_view([trajectory.load(Path(p)) for p in trajectories_npz])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_suffix(f".{np.random.default_rng().integers(1 << 30)}.part")
+    partial.write_text(json.dumps(view))
+    partial.replace(out)
+    return view

@@ -69,8 +69,8 @@ export function forcePlot(container, curves, height = 180) {
   }
   const plot = new uPlot({
     width: widthOf(container), height,
-    title: "Person's pull on the bottle",
-    legend: { show: curves.length > 1, live: false },
+    title: curves.length > 1 ? "Person's pull on the bottle: A orange, B blue" : "Person's pull on the bottle",
+    legend: { show: false },
     scales: { x: { time: false } },
     axes: [{ label: "replay time (s)" }, { label: "force (N)" }],
     series: [{ label: "t (s)" }, ...curves.map((c, i) => ({

@@ -18,7 +18,7 @@ async function loadSessions() {
         el("td", {}, mine
           ? el("a", { href: `rate.html?session=${s.id}`, text: `Continue as ${mine.name}` })
           : el("a", { href: `join.html?session=${s.id}`, text: "Join" })),
-        el("td", {}, el("a", { href: `dashboard.html?session=${s.id}`, text: "Dashboard" })));
+        el("td", { class: "admin-only" }, el("a", { href: `dashboard.html?session=${s.id}`, text: "Dashboard" })));
     }));
     if (!rows.length) body.replaceChildren(el("tr", {}, el("td", { colspan: 6, text: "No sessions yet." })));
     showError($("error"), null);
@@ -37,6 +37,8 @@ function showAdmin() {
   const token = store.adminToken();
   $("admin-state").textContent = token ? "An admin token is kept in this browser." : "No admin token yet.";
   $("admin-token").value = "";
+  document.body.classList.toggle("is-admin", Boolean(token));
+  if (token) $("researcher").open = true;
 }
 
 async function saveAdmin(event) {
@@ -73,6 +75,7 @@ async function create(event) {
     n_initial_trials: numberOf("c-initial"), batch_size: numberOf("c-batch"), max_trials: numberOf("c-max"),
     kl_bound: numberOf("c-kl"), query_strategy: $("c-query").value, ask_scores: $("c-scores").value === "true",
     score_model: $("c-model").value, raters_per_trial: numberOf("c-raters"), seed: numberOf("c-seed"),
+    watch_gate: $("c-watch").value === "true",
     contexts: { dynamic_fraction: numberOf("c-dyn") },
     ...($("c-reward").value === "smooth"
       ? { reward_hyperparameters: "fixed", reward_lengthscale: 5, reward_signal_std: 1 } : {}),

@@ -2,7 +2,7 @@
 // with the same client id until the server acknowledges it), and moves on.
 import { api, ApiError, newClientId, param, showError } from "./api.js";
 import { store } from "./store.js";
-import { ReplayFrame } from "./viewer.js";
+import { ReplayClock, ReplayStage, viewerUrl } from "./viewer.js";
 import { forcePlot } from "./charts.js";
 
 const $ = (id) => document.getElementById(id);
@@ -19,9 +19,19 @@ let waitTimer = null;
 let force = null;
 let forceToken = 0;
 let mine = 0;
-const prefetched = new Set();
+const forceCache = new Map();  // force URL -> promise of its curve (prefetched for the next item)
+const SLOW_MARGIN_S = 0.3;     // the contact phase is slowed from 0.3 s before contact ...
+const SLOW_AFTER_S = 0.3;      // ... to 0.3 s after release
+const FLASH_MS = 900;
+let answeredAt = null;         // performance.now() of the last answer: the wait to the next replay
+window.__handoverTimings = [];  // answer -> next replay playing (ms), read by `handover bench station`
 
-const frame = new ReplayFrame($("viewer"), { onKey, onState: onReplayState });
+const stage = new ReplayStage([$("viewer-0"), $("viewer-1")], onKey);
+const clock = new ReplayClock({ onTick });
+let timeline = { events: [], windows: [], watchUntil: null, gate: false };
+let lastTickTime = null;
+// For the browser tests and `handover bench station`: the clock and what is on screen.
+window.__handoverStation = { clock, stage, timeline: () => timeline, item: () => current };
 const sleep = (ms) => new Promise((resolve) => { setTimeout(resolve, ms); });
 
 // ------------------------------------------------------------------ progress
@@ -45,11 +55,19 @@ async function pollStatus() {
   try {
     const status = await api(`/api/sessions/${sid}`, { token: rater.token });
     config = status.config;
-    $("session-name").textContent = `${status.name} (${status.state})`;
+    $("session-name").textContent = status.name;
+    showState(status.state);
     showProgress(status.progress);
   } catch (err) {
     if (err instanceof ApiError && err.status === 401) forgetMe("the server no longer knows this rater");
   }
+}
+
+function showState(state) {
+  const badge = $("session-state");
+  badge.textContent = state;
+  badge.className = `badge ${state}`;
+  badge.hidden = false;
 }
 
 function setMine(n) {
@@ -74,7 +92,7 @@ function brief(id) {
 
 function trialName(trial) {
   return trial.index_in_session === null || trial.index_in_session === undefined
-    ? `trial ${trial.id}` : `trial ${trial.index_in_session + 1} (id ${trial.id})`;
+    ? `trial id ${trial.id}` : `trial ${trial.index_in_session + 1}`;
 }
 
 function describe(item) {
@@ -84,8 +102,11 @@ function describe(item) {
 
 function showWait(data) {
   current = null;
+  clock.stop();
   $("task").hidden = true;
+  $("viewing").hidden = true;
   $("wait").hidden = false;
+  if (data.reason === "paused" || data.reason === "finished") showState(data.reason);
   const titles = { simulating: "The robot is trying new handovers", refitting: "The robot is learning",
     paused: "The session is paused", finished: "The session is finished", others: "Other raters are on it",
     waiting: "You are through this batch" };
@@ -114,31 +135,74 @@ async function loadNext() {
   else showItem(data);
 }
 
+const viewCache = new Map();  // view URL -> promise of the replay's view (camera, events)
+
+function viewOf(url) {
+  if (!viewCache.has(url)) {
+    const promise = api(url, { token: rater.token });
+    promise.catch(() => viewCache.delete(url));
+    viewCache.set(url, promise);
+    if (viewCache.size > 40) viewCache.delete(viewCache.keys().next().value);
+  }
+  return viewCache.get(url);
+}
+
+/** The viewer URL of a replay framed by its view (the default camera if there is none). */
+async function framedUrl(replayUrl, viewUrl, kind) {
+  let view = null;
+  try { view = viewUrl ? await viewOf(viewUrl) : null; } catch { view = null; }
+  return { url: viewerUrl(replayUrl, view && view.camera, kind), view };
+}
+
 function showItem(item) {
   clearTimeout(waitTimer);
-  current = { ...item, clientId: newClientId(), answered: false };
+  current = { ...item, clientId: newClientId(), answered: false, shownAt: performance.now() };
   const compare = item.kind === "compare";
   $("wait").hidden = true;
   $("task").hidden = false;
+  $("viewing").hidden = false;
   $("task").dataset.kind = item.kind;
   $("task").dataset.item = compare ? `${item.trial_a.id}-${item.trial_b.id}` : String(item.trial.id);
   $("task-title").textContent = compare
     ? "Which handover was better: A (left) or B (right)?" : "How good was this handover?";
   $("task-help").textContent = compare
-    ? `Both play on one clock, ${describe(item)}. Press ← for A, → for B, ↓ if equal, ↑ if you can't tell.`
-    : `Score ${describe(item)} from 1 (very bad) to 10 (perfect): keys 1-9, and 0 for 10.`;
+    ? `Both play on one clock: A = ${trialName(item.trial_a)}, B = ${trialName(item.trial_b)}.`
+    : `${trialName(item.trial)}: score it from 1 (very bad) to 10 (perfect), keys 1-9 and 0 for 10.`;
   $("label-a").hidden = !compare;
   $("label-b").hidden = !compare;
   $("score-panel").hidden = compare;
   $("compare-panel").hidden = !compare;
-  for (const b of document.querySelectorAll(".answers button")) {
-    b.classList.remove("picked");
-    b.disabled = false;
-  }
-  frame.show(compare ? item.replay_url : item.trial.replay_url, compare ? "pair" : "single");
-  showForce(item);
+  for (const b of document.querySelectorAll(".answers button")) b.classList.remove("picked");
+  timeline = { events: [], windows: [], watchUntil: item.watch_s ?? null,
+    gate: Boolean(item.watch_gate), open: !item.watch_gate };
+  lastTickTime = null;
+  drawTimeline();
+  setGate();
   $("task-title").focus({ preventScroll: true });
+  showForce(item);
+  showReplay(item);
+}
+
+async function showReplay(item) {
+  const compare = item.kind === "compare";
+  const { url, view } = await framedUrl(compare ? item.replay_url : item.trial.replay_url,
+    item.view_url, compare ? "pair" : "single");
+  if (current === null || current.kind !== item.kind || $("task").dataset.item !== (compare
+    ? `${item.trial_a.id}-${item.trial_b.id}` : String(item.trial.id))) return;  // moved on
+  const shown = stage.show(url);
+  clock.start(shown, []);
+  if (view) setEvents(view, compare);
   prefetchAfter(item);
+}
+
+function forceOf(url) {
+  if (!forceCache.has(url)) {
+    const promise = api(url, { token: rater.token });
+    promise.catch(() => forceCache.delete(url));
+    forceCache.set(url, promise);
+    if (forceCache.size > 40) forceCache.delete(forceCache.keys().next().value);
+  }
+  return forceCache.get(url);
 }
 
 async function showForce(item) {
@@ -146,12 +210,13 @@ async function showForce(item) {
   const trials = item.kind === "compare"
     ? [["A", "#c2410c", item.trial_a], ["B", "#1d4ed8", item.trial_b]]
     : [["force (N)", "#1a5fd0", item.trial]];
+  delete $("force").dataset.ready;
   try {
     const curves = await Promise.all(trials.map(async ([label, color, t]) => ({
-      label, color, force: await api(t.force_url || `/api/trials/${t.id}/force`, { token: rater.token }),
+      label, color, force: await forceOf(t.force_url || `/api/trials/${t.id}/force`),
     })));
     if (token !== forceToken) return;
-    force = forcePlot($("force"), curves);
+    force = forcePlot($("force"), curves, 150);
     $("force").dataset.ready = "1";
   } catch (err) {
     if (token !== forceToken) return;
@@ -160,20 +225,148 @@ async function showForce(item) {
   }
 }
 
-// Warm the browser's cache (and the server's pair replay) for the item that comes next:
-// every /next answer carries an `upcoming` hint (not held for us), so the next replay
-// starts without a download.
-async function prefetchAfter(item) {
-  try {
-    const url = item.upcoming ? item.upcoming.replay_url : null;
-    if (url && !prefetched.has(url)) {
-      const response = await fetch(url);
-      if (response.ok) { await response.arrayBuffer(); prefetched.add(url); }
+/** Events, slow windows and the watch time on the recording's clock, from its view. */
+function setEvents(view, compare) {
+  const events = [];
+  const windows = [];
+  view.trials.forEach((trial, i) => {
+    const tag = compare ? ` ${i === 0 ? "A" : "B"}` : "";
+    const { first_contact: contact, release } = trial.events_s;
+    if (contact !== null) events.push({ t: contact, kind: "contact", text: `contact${tag}` });
+    if (release !== null) events.push({ t: release, kind: "release", text: `release${tag}` });
+    if (contact !== null) {
+      windows.push([Math.max(0, contact - SLOW_MARGIN_S), (release ?? contact + 0.7) + SLOW_AFTER_S]);
     }
-  } catch { /* only a head start */ }
+  });
+  timeline.events = events.sort((a, b) => a.t - b.t);
+  timeline.windows = windows;
+  // The server refuses an answer sooner after serving than its own watch time (watch_s):
+  // the page waits for the later of the two, within the recording.
+  timeline.watchUntil = Math.min(view.duration_s,
+    Math.max(view.watch_until_s, current && current.watch_s ? current.watch_s : 0));
+  clock.setWindows(windows);
+  drawTimeline();
+}
+
+// Load the replay of the item that comes next in the standby view, and its force curves:
+// every /next answer carries an `upcoming` hint (not held for us), so moving on is a swap.
+async function prefetchAfter(item) {
+  const up = item.upcoming;
+  if (!up) return;
+  const ids = up.kind === "compare" ? [up.other_trial_id, up.trial_id] : [up.trial_id];
+  for (const id of ids) forceOf(`/api/trials/${id}/force`).catch(() => {});
+  const { url } = await framedUrl(up.replay_url, up.view_url, up.kind === "compare" ? "pair" : "single");
+  stage.preload(url);
+}
+
+// ------------------------------------------------------------------ timeline and gate
+
+function pct(t, duration) { return `${Math.max(0, Math.min(100, (100 * t) / duration))}%`; }
+
+function drawTimeline() {
+  const track = $("track");
+  for (const m of track.querySelectorAll(".mark")) m.remove();
+  const duration = clock.duration;
+  const band = $("slow-band");
+  band.replaceChildren();
+  if (!duration) return;
+  for (const [a, b] of timeline.windows) {
+    const w = document.createElement("span");
+    w.style.left = pct(a, duration);
+    w.style.width = pct(Math.min(b, duration) - a, duration);
+    band.append(w);
+  }
+  for (const e of timeline.events) {
+    const m = document.createElement("span");
+    m.className = `mark ${e.kind}`;
+    m.style.left = pct(e.t, duration);
+    m.title = `${e.text} at ${e.t.toFixed(2)} s`;
+    m.dataset.t = String(e.t);
+    track.append(m);
+  }
+  if (timeline.watchUntil !== null) {
+    const m = document.createElement("span");
+    m.className = "mark watch-until";
+    m.style.left = pct(timeline.watchUntil, duration);
+    m.title = "answers open once the replay has played to here";
+    track.append(m);
+  }
+  track.setAttribute("aria-valuemax", duration.toFixed(2));
+}
+
+function watchTarget() {
+  return timeline.watchUntil ?? clock.duration;
+}
+
+function setGate() {
+  const gate = $("gate");
+  const open = !timeline.gate || timeline.open;
+  for (const b of document.querySelectorAll(".answers button")) {
+    b.disabled = !open || (current !== null && current.answered);
+  }
+  gate.hidden = !timeline.gate;
+  gate.dataset.open = open ? "1" : "0";
+  $("task").dataset.gate = open ? "open" : "closed";
+  if (!timeline.gate) return;
+  const target = watchTarget();
+  const done = target ? Math.min(1, clock.watchedTo / target) : 0;
+  $("gate-fill").style.width = `${Math.round(100 * done)}%`;
+  $("gate-text").textContent = open ? "Watched through the release: you can answer."
+    : `Watch the replay through the release first (${Math.round(100 * done)} %).`;
+}
+
+function flash(text, kind) {
+  const box = $("event-flash");
+  box.textContent = text;
+  box.className = `event-flash show ${kind}`;
+  clearTimeout(box._timer);
+  box._timer = setTimeout(() => { box.className = "event-flash"; }, FLASH_MS);
+}
+
+function onTick({ time, duration, playing, slow, watchedTo }) {
+  const state = $("replay-state");
+  $("replay-loading").hidden = time !== null;
+  if (time === null) {
+    state.textContent = "loading…";
+    state.dataset.loaded = "0";
+    return;
+  }
+  if (state.dataset.duration !== String(duration)) {
+    state.dataset.duration = String(duration);
+    drawTimeline();
+  }
+  if (lastTickTime !== null && playing && time >= lastTickTime) {
+    for (const e of timeline.events) if (lastTickTime < e.t && e.t <= time) flash(e.text, e.kind);
+  }
+  if (answeredAt !== null && playing && time > 0) {
+    window.__handoverTimings.push(performance.now() - answeredAt);
+    answeredAt = null;
+  }
+  lastTickTime = time;
+  state.textContent = `${time.toFixed(2)} / ${duration.toFixed(2)} s${slow ? " · slowed 4×" : ""}${playing ? "" : " · paused"}`;
+  state.dataset.loaded = "1";
+  state.dataset.time = String(time);
+  state.dataset.paused = playing ? "0" : "1";
+  $("head").style.left = pct(time, duration);
+  $("watched").style.width = pct(watchedTo, duration);
+  $("track").setAttribute("aria-valuenow", time.toFixed(2));
+  $("pause").innerHTML = playing ? "Pause <kbd>Space</kbd>" : "Play <kbd>Space</kbd>";
+  $("pause").setAttribute("aria-pressed", playing ? "false" : "true");
+  if (timeline.gate && !timeline.open && watchedTo >= watchTarget() - 1e-6) timeline.open = true;
+  setGate();
+  if (force) force.setTime(time);
 }
 
 // ------------------------------------------------------------------ answers
+
+function canAnswer() {
+  if (!current || current.answered || busy) return false;
+  if (timeline.gate && !timeline.open) {
+    setStatus("pending", "Watch the replay through the release first: the answers open then.");
+    return false;
+  }
+  return true;
+}
 
 function markPicked(selector) {
   for (const b of document.querySelectorAll(".answers button")) b.disabled = true;
@@ -182,7 +375,7 @@ function markPicked(selector) {
 }
 
 function score(value) {
-  if (!current || current.kind !== "rate" || current.answered || busy) return;
+  if (!current || current.kind !== "rate" || !canAnswer()) return;
   markPicked(`#score-buttons button[data-score="${value}"]`);
   submit({ path: `/api/trials/${current.trial.id}/scores`,
     body: { score: value, client_id: current.clientId },
@@ -190,7 +383,7 @@ function score(value) {
 }
 
 function prefer(choice) {
-  if (!current || current.kind !== "compare" || current.answered || busy) return;
+  if (!current || current.kind !== "compare" || !canAnswer()) return;
   markPicked(`#compare-panel button[data-choice="${choice}"]`);
   submit({ path: `/api/sessions/${sid}/preferences`,
     body: { trial_a: current.trial_a.id, trial_b: current.trial_b.id, choice, client_id: current.clientId },
@@ -229,6 +422,7 @@ async function postUntilAnswered(path, body, waiting) {
 /** Send until the server acknowledges (same client id every time), then move on. */
 async function submit(request) {
   if (current) current.answered = true;
+  answeredAt = performance.now();
   const item = current;
   busy = true;
   store.setOutbox(sid, request);
@@ -239,7 +433,7 @@ async function submit(request) {
     store.setOutbox(sid, null);
     busy = false;
     if (request.counts && stored.created) setMine(mine + 1);
-    setStatus("saved", `✓ Saved: ${request.summary}${stored.created ? "" : " (already stored before)"}.`);
+    setStatus("saved", `✓ Saved: ${request.summary}${stored.created ? "" : " (it had already been saved)"}.`);
     $("status").dataset.saved = String(Number($("status").dataset.saved || 0) + 1);
     if (current === item || !item) loadNext();
   } catch (err) {
@@ -252,15 +446,13 @@ async function submit(request) {
 }
 
 function itemFromAnswer(stored) {
-  if (stored.kind === "preference") {
-    return { kind: "compare", trial_a: brief(stored.trial_id), trial_b: brief(stored.other_trial_id),
-      replay_url: stored.replay_url };
-  }
+  const pair = (a, b) => ({ kind: "compare", trial_a: brief(a), trial_b: brief(b),
+    replay_url: stored.replay_url, view_url: `/api/pairs/${a}/${b}/view` });
+  if (stored.kind === "preference") return pair(stored.trial_id, stored.other_trial_id);
   if (stored.kind === "skip" && stored.other_trial_id !== null) {
-    return { kind: "compare", trial_a: brief(stored.other_trial_id), trial_b: brief(stored.trial_id),
-      replay_url: stored.replay_url };
+    return pair(stored.other_trial_id, stored.trial_id);
   }
-  return { kind: "rate", trial: brief(stored.trial_id) };
+  return { kind: "rate", trial: brief(stored.trial_id), view_url: `/api/trials/${stored.trial_id}/view` };
 }
 
 function answerText(stored) {
@@ -295,19 +487,17 @@ async function undo() {
 // ------------------------------------------------------------------ replay and keys
 
 function togglePause() {
-  if (!frame.togglePause()) setStatus("pending", "The replay is still loading.");
+  if (!current) return;
+  clock.toggle();
 }
 
-function onReplayState({ loaded, paused, time }) {
-  const state = $("replay-state");
-  state.textContent = !loaded ? "Loading the replay…"
-    : `${paused ? "Paused" : "Playing (loops)"} · ${time === null ? "–" : time.toFixed(1)} s`;
-  state.dataset.loaded = loaded ? "1" : "0";
-  state.dataset.time = time === null ? "" : String(time);
-  state.dataset.paused = paused ? "1" : "0";
-  $("pause").innerHTML = paused ? "Play <kbd>Space</kbd>" : "Pause <kbd>Space</kbd>";
-  $("pause").setAttribute("aria-pressed", paused ? "true" : "false");
-  if (force) force.setTime(time);
+function restart() {
+  if (current) clock.restart();
+}
+
+function toggleSlow() {
+  clock.slowMotion = $("slow-toggle").checked;
+  localStorage.setItem("handover.slowMotion", clock.slowMotion ? "1" : "0");
 }
 
 function onKey(event) {
@@ -318,6 +508,13 @@ function onKey(event) {
   if (event.code === "Space" || key === " ") { event.preventDefault(); if (!event.repeat) togglePause(); return; }
   if (event.repeat) return;
   if (key === "u" || key === "U") { event.preventDefault(); undo(); return; }
+  if (key === "r" || key === "R") { event.preventDefault(); restart(); return; }
+  if (key === "m" || key === "M") {
+    event.preventDefault();
+    $("slow-toggle").checked = !$("slow-toggle").checked;
+    toggleSlow();
+    return;
+  }
   if (!current) return;
   if (key === "s" || key === "S") { event.preventDefault(); skip(); return; }
   if (current.kind === "rate" && /^[0-9]$/.test(key)) {
@@ -334,7 +531,9 @@ function onKey(event) {
 function forgetMe(why) {
   store.forgetRater(sid);
   current = null;
+  clock.stop();
   $("task").hidden = true;
+  $("viewing").hidden = true;
   $("wait").hidden = true;
   $("join-needed").hidden = false;
   $("join-link").href = `join.html?session=${sid}`;
@@ -362,6 +561,14 @@ function buildButtons() {
   $("skip").addEventListener("click", skip);
   $("undo").addEventListener("click", undo);
   $("pause").addEventListener("click", togglePause);
+  $("restart").addEventListener("click", restart);
+  $("slow-toggle").checked = localStorage.getItem("handover.slowMotion") !== "0";
+  $("slow-toggle").addEventListener("change", toggleSlow);
+  toggleSlow();
+  $("track").addEventListener("click", (event) => {
+    const box = $("track").getBoundingClientRect();
+    if (clock.duration) clock.jump(((event.clientX - box.left) / box.width) * clock.duration);
+  });
   $("task-title").tabIndex = -1;
 }
 
@@ -372,7 +579,6 @@ async function start() {
     showError(errorBox, "No session given: open the rating station from the home page or from a join link.");
     return;
   }
-  $("dashboard-link").href = `dashboard.html?session=${sid}`;
   rater = store.rater(sid);
   if (!rater) {
     $("join-needed").hidden = false;

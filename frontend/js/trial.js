@@ -1,7 +1,7 @@
 // One trial: its replay and force curve, context, parameters with units, outcome, feedback.
 import { api, param, showError, el, fmt } from "./api.js";
 import { store } from "./store.js";
-import { ReplayFrame } from "./viewer.js";
+import { ReplayClock, ViserView, viewerUrl } from "./viewer.js";
 import { forcePlot } from "./charts.js";
 import { unitOf } from "./units.js";
 
@@ -10,14 +10,14 @@ const id = Number(param("id"));
 const errorBox = $("error");
 let force = null;
 
-const frame = new ReplayFrame($("viewer"), {
-  onKey: (e) => { if (e.code === "Space") e.preventDefault(); },
-  onState: ({ loaded, paused, time }) => {
-    $("replay-state").textContent = !loaded ? "Loading the replay…"
-      : `${paused ? "Paused" : "Playing (loops)"} · ${time === null ? "–" : time.toFixed(1)} s`;
-    $("replay-state").dataset.loaded = loaded ? "1" : "0";
+const view = new ViserView($("viewer"), (e) => { if (e.code === "Space") { e.preventDefault(); clock.toggle(); } });
+const clock = new ReplayClock({
+  onTick: ({ time, duration, playing, slow }) => {
+    $("replay-state").textContent = time === null ? "Loading the replay…"
+      : `${playing ? "Playing (loops)" : "Paused"} · ${time.toFixed(2)} / ${duration.toFixed(2)} s${slow ? " · slowed 4×" : ""}`;
+    $("replay-state").dataset.loaded = time === null ? "0" : "1";
     $("replay-state").dataset.time = time === null ? "" : String(time);
-    $("pause").innerHTML = paused ? "Play <kbd>Space</kbd>" : "Pause <kbd>Space</kbd>";
+    $("pause").innerHTML = playing ? "Pause <kbd>Space</kbd>" : "Play <kbd>Space</kbd>";
     if (force) force.setTime(time);
   },
 });
@@ -51,7 +51,7 @@ async function start() {
   }
   const token = store.readToken(trial.session_id) || candidates[0];
   document.title = `Trial ${trial.index_in_session + 1} · Handover Lab`;
-  $("title").textContent = `Trial ${trial.index_in_session + 1} (id ${trial.id}) of session ${trial.session_id}`;
+  $("title").textContent = `Trial ${trial.index_in_session + 1} of session ${trial.session_id}`;
   $("back").href = `dashboard.html?session=${trial.session_id}`;
   const m = trial.metrics || {};
   const context = [
@@ -68,16 +68,24 @@ async function start() {
   rows($("feedback").tBodies[0], trial.feedback.length ? trial.feedback.map((f) => [
     new Date(f.created_at).toLocaleString(), f.rater_name || `rater ${f.rater_id}`, answerOf(f), f.withdrawn_at ? "withdrawn" : "live"])
     : [["–", "", "no feedback yet", ""]]);
-  if (trial.replay_url) frame.show(trial.replay_url, "single");
-  else $("replay-state").textContent = `No replay: the trial is ${trial.state}.`;
-  $("pause").addEventListener("click", () => frame.togglePause());
+  if (trial.replay_url) {
+    view.load(viewerUrl(trial.replay_url, trial.camera, "single"));
+    clock.start(view, []);
+  } else $("replay-state").textContent = `No replay: the trial is ${trial.state}.`;
+  $("pause").addEventListener("click", () => clock.toggle());
   document.addEventListener("keydown", (e) => {
-    if (e.code === "Space" && !["INPUT", "SELECT", "BUTTON"].includes(e.target.tagName)) { e.preventDefault(); frame.togglePause(); }
+    if (e.code === "Space" && !["INPUT", "SELECT", "BUTTON"].includes(e.target.tagName)) { e.preventDefault(); clock.toggle(); }
   });
   if (trial.force_url) {
     try {
-      force = forcePlot($("force"), [{ label: "force (N)", color: "#1a5fd0", force: await api(trial.force_url, { token }) }]);
+      const curve = await api(trial.force_url, { token });
+      force = forcePlot($("force"), [{ label: "force (N)", color: "#1a5fd0", force: curve }]);
       $("force").dataset.ready = "1";
+      if (curve.first_contact_s !== null) {  // the contact phase slowed, as on the rating station
+        const contact = curve.first_contact_s - curve.replay_start_s;
+        const release = curve.release_s === null ? contact + 0.7 : curve.release_s - curve.replay_start_s;
+        clock.setWindows([[Math.max(0, contact - 0.3), release + 0.3]]);
+      }
     } catch (err) { $("force").textContent = `The force curve could not be loaded: ${err.message}`; }
   }
 }

@@ -1,97 +1,248 @@
-// viser's own client (served at /viewer/) playing a .viser recording in an iframe.
+// The 3D replay: viser's own client (served at /viewer/) playing a .viser recording in an
+// iframe, with the PAGE as its one clock.
 //
 // The client has no API for the page, but it is served from the same origin, so the page
-// can read its DOM: once the recording is loaded, a playback bar appears whose first input
-// shows the clock (seconds, one decimal). Space toggles pause inside the client (it listens
-// on its own window); the page sends it that key event.
+// reaches into its DOM (viser 1.1.1, pinned): once a recording is loaded its playback bar
+// holds a time field and a slider (role=slider, aria-valuemax = the recording's length).
+// The page hides that bar and viser's notifications (the "Software WebGL rendering"
+// notice would cover the replay on every machine without a GPU), and drives the replay
+// itself: every animation frame it sets the time field, which makes the client show that
+// moment (and keeps the client paused, so its own clock never runs). So the page's clock,
+// timeline, slow motion and force-plot playhead are the only ones, and always agree.
 
-// Camera framing the robot (base at the origin), the bottle (x ≈ 0.7 m, z ≈ 1 m) and the
-// person's approach from +x. A pair is shifted ±1.6 m along y (A at −y shows on the left).
-const CAMERAS = {
-  single: { position: [1.8, -1.7, 1.5], lookAt: [1.0, 0.15, 0.85] },
-  pair: { position: [3.3, 0.0, 2.0], lookAt: [0.9, 0.0, 0.8] },
+const DEFAULT_CAMERAS = {  // used when the server sends no camera for a replay
+  single: { position: [1.8, -1.7, 1.5], look_at: [1.0, 0.15, 0.85], up: [0, 0, 1] },
+  pair: { position: [3.3, 0.0, 2.0], look_at: [0.9, 0.0, 0.8], up: [0, 0, 1] },
 };
+const HIDE_CSS = `
+  [data-handover-hidden] { display: none !important; }
+  .mantine-Notifications-root { display: none !important; }
+`;
 
-export function viewerUrl(replayUrl, kind = "single") {
-  const cam = CAMERAS[kind] || CAMERAS.single;
+export function viewerUrl(replayUrl, camera, kind = "single") {
+  const cam = camera || DEFAULT_CAMERAS[kind] || DEFAULT_CAMERAS.single;
   const q = [
     `playbackPath=${encodeURIComponent(replayUrl)}`,
     `initialCameraPosition=${cam.position.join(",")}`,
-    `initialCameraLookAt=${cam.lookAt.join(",")}`,
-    "initialCameraUp=0,0,1",
+    `initialCameraLookAt=${cam.look_at.join(",")}`,
+    `initialCameraUp=${(cam.up || [0, 0, 1]).join(",")}`,
     "hideViserLogo",
   ];
+  if (cam.fov_rad) q.push(`initialCameraFov=${cam.fov_rad}`);  // viser reads radians
   return `/viewer/?${q.join("&")}`;
 }
 
-export class ReplayFrame {
-  /** iframe: the element; onKey(event): keys pressed while the 3D view has the focus. */
-  constructor(iframe, { onKey, onState } = {}) {
+/** One iframe of viser's client: load a URL, know when the recording is ready, seek. */
+export class ViserView {
+  constructor(iframe, onKey) {
     this.iframe = iframe;
     this.onKey = onKey;
-    this.onState = onState || (() => {});
     this.url = null;
-    this.loaded = false;
-    this.paused = false;
-    this._timer = null;
+    this.duration = null;  // the recording's length (s) once loaded
+    this.loadedAt = null;
+    this._input = null;
+    this._waiters = [];
+    this._poll = null;
     iframe.addEventListener("load", () => this._attach());
   }
 
-  show(replayUrl, kind) {
-    const url = viewerUrl(replayUrl, kind);
-    this.loaded = false;
-    this.paused = false;
-    this.onState({ loaded: false, paused: false, time: null });
-    if (this.url !== url) {
-      this.url = url;
-      this.iframe.src = url;
-    } else {
-      this._attach();
-    }
+  load(url) {
+    if (this.url === url) return;
+    this.url = url;
+    this.duration = null;
+    this._input = null;
+    this.iframe.src = url;
+  }
+
+  get ready() { return this.duration !== null; }
+
+  /** Resolves once the recording is loaded (immediately if it is). */
+  whenReady() {
+    if (this.ready) return Promise.resolve(this);
+    return new Promise((resolve) => { this._waiters.push(resolve); });
+  }
+
+  _doc() {
+    try { return this.iframe.contentDocument; } catch { return null; }
   }
 
   _attach() {
-    let win;
-    try { win = this.iframe.contentWindow; win.document; } catch { return; }
-    if (win && !win.__handoverKeys && this.onKey) {
-      win.__handoverKeys = true;
-      win.addEventListener("keydown", (event) => {
-        if (event.code === "Space") {  // the client pauses itself; keep the page in step
-          if (!event.isTrusted) return;  // our own togglePause()
-          this.paused = !this.paused;
-          this.onState({ loaded: this.loaded, paused: this.paused, time: this.time() });
-          return;
-        }
-        this.onKey(event);
-      });
-    }
-    clearInterval(this._timer);
-    this._timer = setInterval(() => this._poll(), 150);
-  }
-
-  _poll() {
-    const time = this.time();
-    if (time !== null && !this.loaded) this.loaded = true;
-    this.onState({ loaded: this.loaded, paused: this.paused, time });
-  }
-
-  /** The client's clock (s), or null while the recording is loading. */
-  time() {
-    let doc;
-    try { doc = this.iframe.contentDocument; } catch { return null; }
-    if (!doc) return null;
-    for (const input of doc.querySelectorAll("input")) {
-      if (/^\d+(\.\d+)?$/.test(input.value)) return parseFloat(input.value);
-    }
-    return null;
-  }
-
-  togglePause() {
+    const doc = this._doc();
     const win = this.iframe.contentWindow;
-    if (!win || !this.loaded) return false;
-    win.dispatchEvent(new win.KeyboardEvent("keydown", { code: "Space", key: " " }));
-    this.paused = !this.paused;
-    this.onState({ loaded: this.loaded, paused: this.paused, time: this.time() });
-    return true;
+    if (!doc || !win) return;
+    if (!doc.getElementById("handover-style")) {
+      const style = doc.createElement("style");
+      style.id = "handover-style";
+      style.textContent = HIDE_CSS;
+      (doc.head || doc.documentElement).append(style);
+    }
+    if (!win.__handoverKeys) {
+      win.__handoverKeys = true;
+      // Capture phase, before the client's own window listener: Space must not start the
+      // client's clock, and every key goes to the page.
+      win.addEventListener("keydown", (event) => {
+        if (event.code === "Space") event.stopImmediatePropagation();
+        if (this.onKey && event.isTrusted) this.onKey(event);
+      }, { capture: true });
+    }
+    clearInterval(this._poll);
+    this._poll = setInterval(() => this._find(), 50);
+  }
+
+  _find() {
+    const doc = this._doc();
+    if (!doc) return;
+    const slider = doc.querySelector("[role=slider][aria-valuemax]");
+    if (!slider) return;
+    const input = [...doc.querySelectorAll("input")].find((i) => /^\d+(\.\d+)?$/.test(i.value));
+    if (!input) return;
+    clearInterval(this._poll);
+    const bar = slider.closest(".mantine-Paper-root");
+    if (bar) bar.setAttribute("data-handover-hidden", "");
+    this._input = input;
+    this.duration = parseFloat(slider.getAttribute("aria-valuemax"));
+    this.loadedAt = performance.now();
+    this.seek(0);
+    for (const resolve of this._waiters.splice(0)) resolve(this);
+  }
+
+  /** Show the moment t (s) of the recording; the client stays paused. */
+  seek(t) {
+    const input = this._input;
+    if (!input) return;
+    const setter = Object.getOwnPropertyDescriptor(
+      this.iframe.contentWindow.HTMLInputElement.prototype, "value").set;
+    setter.call(input, String(Math.round(t * 1000) / 1000));
+    input.dispatchEvent(new this.iframe.contentWindow.Event("input", { bubbles: true }));
+  }
+
+  /** The client's own idea of the time (s): what the tests compare with the page's. */
+  clientTime() {
+    const doc = this._doc();
+    const slider = doc && doc.querySelector("[role=slider][aria-valuenow]");
+    return slider ? parseFloat(slider.getAttribute("aria-valuenow")) : null;
+  }
+}
+
+/**
+ * The page's clock over a recording: plays at 1x, at `slowRate` inside the slow windows
+ * (recording time, e.g. around contact) when slow motion is on, loops at the end.
+ *
+ * `watchedTo`: how far the recording has played without a jump since it was shown; a
+ * jump ahead (a click on the timeline) does not count as watching.
+ * onTick({ time, duration, playing, slow, watchedTo }) runs every animation frame.
+ */
+export class ReplayClock {
+  constructor({ onTick, slowRate = 0.25 } = {}) {
+    this.onTick = onTick || (() => {});
+    this.slowRate = slowRate;
+    this.view = null;
+    this.time = 0;
+    this.duration = null;
+    this.windows = [];
+    this.slowMotion = true;
+    this.playing = false;
+    this.watchedTo = 0;
+    this._last = null;
+    this._frame = null;
+  }
+
+  /** Start playing `view` from 0 (once it is ready), slowed in `windows` [[t0, t1], ...]. */
+  start(view, windows = []) {
+    this.view = view;
+    this.windows = windows;
+    this.time = 0;
+    this.watchedTo = 0;
+    this.duration = view.ready ? view.duration : null;
+    this.playing = true;
+    this._last = null;
+    cancelAnimationFrame(this._frame);
+    this._frame = requestAnimationFrame((now) => this._step(now));
+  }
+
+  setWindows(windows) { this.windows = windows; }
+
+  rateAt(t) {
+    if (!this.slowMotion) return 1;
+    return this.windows.some(([a, b]) => t >= a && t < b) ? this.slowRate : 1;
+  }
+
+  _step(now) {
+    this._frame = requestAnimationFrame((n) => this._step(n));
+    const view = this.view;
+    if (!view || !view.ready) { this._last = now; this._emit(); return; }
+    this.duration = view.duration;
+    if (this._last !== null && this.playing) {
+      const dt = Math.min(0.1, (now - this._last) / 1000);
+      let t = this.time + dt * this.rateAt(this.time);
+      if (t >= this.duration) {
+        this.watchedTo = this.duration;
+        t = 0;
+      }
+      if (this.time <= this.watchedTo + 0.05) this.watchedTo = Math.max(this.watchedTo, t);
+      this.time = t;
+    }
+    this._last = now;
+    view.seek(this.time);
+    this._emit();
+  }
+
+  _emit() {
+    this.onTick({ time: this.view && this.view.ready ? this.time : null, duration: this.duration,
+      playing: this.playing, slow: this.rateAt(this.time) < 1, watchedTo: this.watchedTo });
+  }
+
+  toggle() { this.playing = !this.playing; this._emit(); return this.playing; }
+
+  restart() { this.time = 0; this.playing = true; this._emit(); }
+
+  /** Jump to t (s); playing on from there. A jump ahead is not watching. */
+  jump(t) {
+    if (this.duration === null) return;
+    this.time = Math.max(0, Math.min(this.duration - 1e-3, t));
+    this._emit();
+  }
+
+  stop() { cancelAnimationFrame(this._frame); this._frame = null; this.view = null; }
+}
+
+/**
+ * Two stacked views: the one on screen and a standby that loads the next replay while the
+ * current one plays, so moving on is a swap, not a download and a client start.
+ */
+export class ReplayStage {
+  constructor(iframes, onKey) {
+    this.views = iframes.map((f) => new ViserView(f, onKey));
+    this.active = 0;
+    this._show(0);
+  }
+
+  get view() { return this.views[this.active]; }
+
+  get standby() { return this.views[1 - this.active]; }
+
+  _show(index) {
+    this.active = index;
+    this.views.forEach((v, i) => {
+      v.iframe.classList.toggle("standby", i !== index);
+      v.iframe.setAttribute("aria-hidden", i === index ? "false" : "true");
+    });
+  }
+
+  /** Put `url` on screen (swapping in the standby if it holds it); returns the view. */
+  show(url) {
+    if (this.view.url === url) return this.view;
+    if (this.standby.url === url) {
+      this._show(1 - this.active);
+      return this.view;
+    }
+    this.view.load(url);
+    return this.view;
+  }
+
+  /** Load `url` in the standby view (not shown), unless it is on screen already. */
+  preload(url) {
+    if (!url || this.view.url === url || this.standby.url === url) return;
+    this.standby.load(url);
   }
 }

@@ -96,3 +96,36 @@ def test_without_the_gate_early_answers_are_kept_and_flagged(server: Server) -> 
     quick = next(row for row in rows if row["client_id"] == "quick")
     assert quick["could_have_watched"] == "False"
     assert float(quick["watch_s"]) == score["watch_s"]
+
+
+def test_each_item_has_a_view_whose_watch_time_is_the_servers(server: Server) -> None:
+    c = server.client
+    session = server.create_session(max_trials=3)
+    sid = session["id"]
+    rater = server.join(session)
+    other = server.join(server.create_session("other", max_trials=3))
+    task = server.next_task(sid, rater)
+    view = c.get(task["view_url"], headers=rater)
+    assert view.status_code == 200, view.text
+    v = view.json()
+    # the page waits for the later of the two; they differ by less than a frame (1/30 s)
+    assert abs(v["watch_until_s"] - task["watch_s"]) < 1 / 30 + 1e-9
+    assert 0 < v["watch_until_s"] <= v["duration_s"]
+    (trial,) = v["trials"]
+    events = trial["events_s"]
+    assert events["first_contact"] is not None
+    assert 0 < events["first_contact"] < v["watch_until_s"] <= v["duration_s"]
+    assert len(v["camera"]["position"]) == 3 and 0 < v["camera"]["fov_rad"] < 3.1
+    assert c.get(task["view_url"], headers=other).status_code == 403
+    again = c.get(task["view_url"], headers=rater).json()  # from the file written the first time
+    assert again == v
+    c.post(f"/api/trials/{task['trial']['id']}/scores", json={"score": 5, "client_id": "v1"},
+           headers=rater)
+    pair = server.next_task(sid, rater)
+    v = c.get(pair["view_url"], headers=rater).json()
+    assert len(v["trials"]) == 2
+    assert abs(v["watch_until_s"] - pair["watch_s"]) < 1 / 30 + 1e-9
+    a, b = v["trials"]
+    assert a["offset_world"] != b["offset_world"]
+    r = c.get(f"/api/pairs/{pair['trial_a']['id']}/{pair['trial_a']['id']}/view", headers=rater)
+    assert r.status_code == 422

@@ -8,7 +8,6 @@ tests/browser/artifacts/ (not committed).
 
 from __future__ import annotations
 
-import re
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -120,13 +119,18 @@ def shot(page: Any, name: str) -> Path:
     return path
 
 
-def viewer_clock(page: Any) -> float | None:
-    """The viser client's own clock display inside the replay iframe (None while loading)."""
-    frame = next((f for f in page.frames if re.search(r"/viewer/", f.url)), None)
-    if frame is None:
-        return None
-    value = frame.evaluate("""() => {
-        for (const i of document.querySelectorAll('input'))
-            if (/^\\d+(\\.\\d+)?$/.test(i.value)) return i.value;
-        return null; }""")
-    return None if value is None else float(value)
+def client_clock(page: Any) -> float | None:
+    """The time viser's own client shows in the replay on screen (None while loading): its
+    playback slider's value, hidden from the rater (the page is the one clock)."""
+    return page.evaluate("""() => {
+        const frame = document.querySelector('.replay iframe:not(.standby)');
+        const doc = frame && frame.contentDocument;
+        const slider = doc && doc.querySelector('[role=slider][aria-valuenow]');
+        return slider ? parseFloat(slider.getAttribute('aria-valuenow')) : null; }""")
+
+
+def page_clock(page: Any) -> float | None:
+    """The station's own clock (s), None while the replay loads."""
+    value = page.get_attribute("#replay-state", "data-time")
+    loaded = page.get_attribute("#replay-state", "data-loaded") == "1"
+    return float(value) if loaded and value else None

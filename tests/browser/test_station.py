@@ -9,7 +9,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tests.browser.conftest import Live, shot, viewer_clock, wait_until
+import pytest
+
+from tests.browser.conftest import Live, client_clock, page_clock, shot, wait_until
 
 
 def _join(page: Any, live: Live, session: dict[str, Any], name: str) -> None:
@@ -39,6 +41,11 @@ def _text_has(page: Any, element_id: str, text: str) -> None:
     page.wait_for_function(TEXT_HAS, arg=[element_id, text])
 
 
+def _watched(page: Any, timeout_s: float = 60) -> None:
+    """Wait until the answers open (the replay played through the release)."""
+    page.wait_for_selector("#task[data-gate='open']", timeout=timeout_s * 1000)
+
+
 def _saves(page: Any) -> int:
     return int(page.get_attribute("#status", "data-saved") or 0)
 
@@ -54,12 +61,21 @@ def test_home_admin_creates_a_session_and_a_new_rater_joins_by_its_link(
     page.goto(live.url)  # / redirects to the home page
     page.wait_for_selector("#sessions tr")
     shot(page, "home")
+    # raters see no admin controls until they ask for them
+    assert not page.is_visible("#admin-token")
+    assert not page.is_visible("th.admin-only")  # the dashboard column
+    page.get_by_text("I run studies (researcher)").click()
     page.get_by_label("Admin token").fill("not-the-token")
     page.get_by_role("button", name="Use this token").click()
     _text_has(page, "admin-state", "Not accepted")
     page.get_by_label("Admin token").fill("live-server-admin")
     page.get_by_role("button", name="Use this token").click()
     _text_has(page, "admin-state", "Token accepted")
+    page.wait_for_selector("th.admin-only", state="visible")
+    # the session form fits the window: nothing scrolls sideways at 1280 px
+    assert page.evaluate("document.documentElement.scrollWidth") <= 1280
+    box = page.locator("#create-form").bounding_box()
+    assert box is not None and box["x"] + box["width"] <= 1280
 
     # bad input: the server's message, readable, next to the form
     page.get_by_label("Name", exact=True).fill("Browser study")
@@ -113,22 +129,30 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     _join(page, live, session, "Kai")
     assert _task(page, "rate") == "rate"
 
-    # the replay loads in viser's client (its clock appears) and its clock advances
+    # the replay plays on the page's clock, and viser's own (hidden) clock shows the same
     page.wait_for_selector("#replay-state[data-loaded='1']")
-    first = wait_until(lambda: viewer_clock(page) is not None, what="viser's clock")
-    assert first
-    t0 = viewer_clock(page)
-    seen = {t0}
-    wait_until(lambda: seen.add(viewer_clock(page)) or len(seen) >= 3, 15, "the clock to move")
-    # Space pauses the replay: the clock stops; Space again plays on
+    seen: set[float] = set()
+    wait_until(lambda: seen.add(page_clock(page) or -1.0) or len(seen) >= 4, 15,
+               "the clock to move")
+    # answers wait for the replay: a key before it played through the release stores nothing
+    assert page.get_attribute("#task", "data-gate") == "closed"
+    assert page.is_disabled("#score-buttons button[data-score='8']")
+    page.keyboard.press("8")
+    _text_has(page, "status", "Watch the replay through the release first")
+    assert _my_counts(live, session) == (0, 0)
+    # Space pauses: both clocks stop, at the same time; Space again plays on
     page.keyboard.press("Space")
     page.wait_for_selector("#replay-state[data-paused='1']")
-    time.sleep(0.4)
-    held = viewer_clock(page)
-    time.sleep(1.0)
-    assert viewer_clock(page) == held
+    time.sleep(0.3)
+    held = page_clock(page)
+    time.sleep(0.8)
+    assert held is not None and page_clock(page) == held
+    assert client_clock(page) == pytest.approx(held, abs=0.002)
+    assert page.get_attribute("#task", "data-gate") == "closed"  # paused: not watched yet
     page.keyboard.press("Space")
-    wait_until(lambda: viewer_clock(page) != held, 10, "the clock to move after play")
+    wait_until(lambda: page_clock(page) != held, 10, "the clock to move after play")
+    _watched(page)
+    assert page.is_enabled("#score-buttons button[data-score='8']")
     page.wait_for_selector("#force[data-ready='1'] canvas")
     progress_before = page.text_content("#progress")
     need_before = int(page.get_attribute("#progress", "data-need") or -1)
@@ -144,10 +168,11 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     # compare one pair: A left, B right, one replay
     _task(page, "compare")
     assert page.is_visible("#label-a") and page.is_visible("#label-b")
-    assert re.search(r"playbackPath=%2Fapi%2Fpairs%2F\d+%2F\d+%2Freplay\.viser",
-                     page.get_attribute("#viewer", "src") or "")
+    page.wait_for_function("""() => /playbackPath=%2Fapi%2Fpairs%2F\\d+%2F\\d+%2Freplay\\.viser/
+        .test(document.querySelector('.replay iframe:not(.standby)').src)""")
     pair = page.get_attribute("#task", "data-item")
     page.wait_for_selector("#replay-state[data-loaded='1']")
+    _watched(page)
     shot(page, "rate-compare")
     saves = _saves(page)
     page.keyboard.press("ArrowRight")
@@ -163,6 +188,7 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     _task(page, "compare")
     assert page.get_attribute("#task", "data-item") == pair
     assert _my_counts(live, session) == (1, 0)
+    _watched(page)
     shot(page, "rate-undone")
     saves = _saves(page)
     page.keyboard.press("ArrowLeft")
@@ -175,7 +201,7 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
         if page.is_visible("#task") and page.get_attribute("#task", "data-kind"):
             saves = _saves(page)
             kind = page.get_attribute("#task", "data-kind")
-            if page.is_enabled("#skip"):
+            if page.get_attribute("#task", "data-gate") == "open":
                 page.keyboard.press("6" if kind == "rate" else "ArrowRight")
                 with contextlib.suppress(Exception):  # the item may have changed meanwhile
                     page.wait_for_function(SAVES, arg=saves, timeout=5000)
@@ -242,6 +268,7 @@ def test_a_lost_submission_is_retried_with_the_same_client_id_at_tablet_width(
     _join(page, live, session, "Tab")
     _task(page, "rate")
     page.wait_for_selector("#replay-state[data-loaded='1']")
+    _watched(page)
     bodies: list[str] = []
     failures = {"left": 2}
 
