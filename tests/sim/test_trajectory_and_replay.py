@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import zstandard
 
-from sim import replay, trajectory
+from sim import figure, replay, trajectory
 from sim.params import INITIAL_MEAN
 from tests.sim.conftest import cached_trial
 
@@ -70,12 +70,162 @@ def test_single_and_pair_replays_are_viser_recordings(pair: tuple) -> None:
     for side in (b"/a/", b"/b/"):
         assert both.count(side + b"lbr_iiwa_link_4") >= 2  # added, then moved frame by frame
         assert side + b"force" in both
-        assert side + b"contact_marker" in both and side + b"release_marker" in both
-        assert side + b"label" in both
-    assert b"/a/label" not in one
+        assert side + b"contact_halo" in both and side + b"release_halo" in both
+        for part in (b"figure/torso", b"figure/head", b"figure/l_knee-l_ankle"):
+            assert both.count(side + part) >= 2  # the person is drawn, and walks
+    # No text in the scene: the page draws the A/B badges and the event timeline.
+    assert b"LabelMessage" not in one and b"LabelMessage" not in both
+    assert b"/a/label" not in both
+
+
+def test_a_replay_is_bit_reproducible(pair: tuple) -> None:
+    assert replay.single_replay(pair[0]) == replay.single_replay(pair[0])
+
+
+def test_recording_a_replay_prints_nothing(pair: tuple, capfd: pytest.CaptureFixture) -> None:
+    capfd.readouterr()
+    replay.single_replay(pair[1])
+    out, err = capfd.readouterr()
+    assert (out, err) == ("", "")
 
 
 def test_replay_starts_shortly_before_the_reach(pair: tuple) -> None:
     traj = pair[0]
     start = replay._replay_start(traj)
     assert start == pytest.approx(traj.meta["events"]["reach_start_s"] - replay.LEAD_IN_S)
+
+
+# -- the view ------------------------------------------------------------------------------
+
+VIEW_CASES = [(0.2, 0), (0.4, 2), (0.9, 3), (1.2, 4), (0.1, 3), (1.6, 5)]
+
+
+def _traj(context: float, seed: int) -> trajectory.Trajectory:
+    return cached_trial(context, tuple(INITIAL_MEAN), seed).trajectory
+
+
+def test_replay_view_times_are_on_the_recordings_clock(pair: tuple) -> None:
+    view = replay.replay_view(list(pair))
+    json.dumps(view)  # JSON-able as it is
+    fps = pair[0].meta["record_fps"]
+    lengths = [float(t.arrays["frame_time_s"][-1]) - replay._replay_start(t) for t in pair]
+    assert view["duration_s"] == pytest.approx(np.floor(max(lengths) * fps + 1e-9) / fps
+                                               + 1 / fps)
+    watch = []
+    for traj, trial, sign in zip(pair, view["trials"], (-1, 1), strict=True):
+        start = replay._replay_start(traj)
+        assert trial["start_s"] == start
+        np.testing.assert_allclose(trial["offset_world"],
+                                   sign * replay.PAIR_OFFSET_M * replay.VIEW_RIGHT_WORLD)
+        events = traj.meta["events"]
+        assert trial["events_s"]["reach_start"] == pytest.approx(
+            min(replay.LEAD_IN_S, events["reach_start_s"]))
+        assert trial["events_s"]["first_contact"] == pytest.approx(
+            events["first_contact_s"] - start)
+        assert trial["events_s"]["release"] == pytest.approx(events["release_s"] - start)
+        assert trial["events_s"]["drop"] is None and trial["events_s"]["gave_up"] is None
+        watch.append(events["release_s"] - start + 0.3)
+    assert view["watch_until_s"] == pytest.approx(max(watch))
+    assert view["watch_until_s"] <= view["duration_s"]
+
+
+def test_replay_view_fov_is_vertical_in_radians_for_the_url() -> None:
+    view = replay.replay_view([_traj(0.2, 0)])
+    camera = view["camera"]
+    assert 0.2 < camera["fov_rad"] < 1.2  # viser's initialCameraFov is in radians
+    assert camera["fov_deg"] == pytest.approx(np.degrees(camera["fov_rad"]))
+    assert camera["up"] == [0.0, 0.0, 1.0]
+
+
+def test_project_to_view_is_a_pinhole_camera() -> None:
+    # From +x looking back at the origin, z up: +y is to the right (three.js's lookAt).
+    camera = {"position": [3.0, 0.0, 1.0], "look_at": [0.0, 0.0, 1.0], "up": [0, 0, 1],
+              "fov_rad": np.radians(60.0)}
+    tan = np.tan(np.radians(30.0))
+    ndc = replay.project_to_view([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0 + 3 * tan],
+                                  [0.0, 3 * tan * 2.0, 1.0], [4.0, 0.0, 1.0]], camera, 2.0)
+    np.testing.assert_allclose(ndc[:3], [[0, 0], [0, 1], [1, 0]], atol=1e-12)
+    assert np.isnan(ndc[3]).all()  # behind the camera
+
+
+def _figure_at_contact(traj: trajectory.Trajectory, offset: np.ndarray) -> np.ndarray:
+    fig = figure.figure_frames(traj)
+    k = replay._frame_at_contact(traj)
+    head_top = fig.joint("head")[k] + [0.0, 0.0, fig.body.head_radius_m]
+    return np.vstack([fig.joint_pos_world[k], head_top]) + offset
+
+
+def _visible_height(ndc: np.ndarray) -> float:
+    y = np.clip(ndc[:, 1], -1.0, 1.0)
+    return float(y.max() - y.min()) / 2.0
+
+
+@pytest.mark.parametrize("context,seed", VIEW_CASES)
+def test_a_single_view_frames_the_handover_at_first_contact(context: float, seed: int) -> None:
+    traj = _traj(context, seed)
+    view = replay.replay_view([traj])
+    camera = view["camera"]
+    k = replay._frame_at_contact(traj)
+    fig = figure.figure_frames(traj)
+    names = traj.body_names
+    must_see = [traj.arrays["body_pos_world"][k, names.index(n)]
+                for n in ("bottle", "hand_palm")]
+    must_see += [fig.joint(j)[k] for j in ("head", "l_shoulder", "r_shoulder", "r_hand")]
+    ndc = replay.project_to_view(np.array(must_see), camera, view["aspect"])
+    assert (np.abs(ndc) < 1.0).all(), ndc
+    # The person's upper body and the arm fill most of the view ...
+    points = replay.handover_points_world(traj, fig, np.zeros(3))
+    spread = replay.project_to_view(points, camera, view["aspect"])
+    assert np.ptp(spread[:, 0]) > 1.4 or np.ptp(spread[:, 1]) > 1.4
+    # ... and the figure spans well over a third of the view's height.
+    assert _visible_height(replay.project_to_view(_figure_at_contact(traj, np.zeros(3)),
+                                                  camera, view["aspect"])) > 0.5
+    # Seen from the side: the robot's base left of the person (the view's right axis).
+    base = replay.project_to_view([traj.meta["robot_base_pos_world"]], camera, 2.0)[0]
+    assert base[0] > replay.project_to_view(must_see[2:3], camera, 2.0)[0, 0]
+
+
+@pytest.mark.parametrize("a,b", [((0.2, 0), (1.0, 1)), ((1.2, 4), (0.4, 2)),
+                                 ((0.9, 3), (1.6, 5))])
+def test_a_pair_view_shows_a_left_and_b_right_each_framed(a: tuple, b: tuple) -> None:
+    trajs = [_traj(*a), _traj(*b)]
+    view = replay.replay_view(trajs)
+    camera, aspect = view["camera"], view["aspect"]
+    for traj, trial, half in zip(trajs, view["trials"], (-1, 1), strict=True):
+        offset = np.array(trial["offset_world"])
+        fig_ndc = replay.project_to_view(_figure_at_contact(traj, offset), camera, aspect)
+        robot = traj.arrays["body_pos_world"][replay._frame_at_contact(traj)][
+            [i for i, n in enumerate(traj.body_names) if n.startswith("lbr_iiwa")]] + offset
+        robot_ndc = replay.project_to_view(robot, camera, aspect)
+        for ndc in (fig_ndc, robot_ndc):
+            assert (np.abs(ndc) <= 1.0).all()
+            assert (half * ndc[:, 0] > 0).all()  # A on the left half, B on the right
+        assert _visible_height(fig_ndc) >= 1 / 3
+
+
+def _scene_extent_along_offset(traj: trajectory.Trajectory) -> tuple[float, float]:
+    """The arm (all frames) and the figure's whole path during the replay, projected on
+    the pair's offset axis (m), before the offset: (lowest, highest)."""
+    fig = figure.figure_frames(traj)
+    shown = fig.time_s >= replay._replay_start(traj)
+    arm = traj.arrays["body_pos_world"][:, [i for i, n in enumerate(traj.body_names)
+                                            if n != "taker_hand"]].reshape(-1, 3)
+    person = fig.joint_pos_world[shown].reshape(-1, 3)
+    along = np.vstack([arm, person]) @ replay.VIEW_RIGHT_WORLD
+    margin = 0.2  # the limbs' and the torso's thickness, the pedestal
+    return float(along.min()) - margin, float(along.max()) + margin
+
+
+def test_the_two_scenes_of_a_pair_never_overlap() -> None:
+    """Over static and dynamic people, both headings' signs, 0.1 to 1.6 m/s: A's scene
+    (shifted −PAIR_OFFSET_M along the offset axis) ends before B's (+PAIR_OFFSET_M)
+    begins, whichever two trials are paired."""
+    cases = [(0.1, 3), (0.2, 0), (0.2, 1), (0.4, 2), (0.45, 5), (0.6, 4), (0.9, 3), (1.0, 1),
+             (1.2, 4), (1.6, 5)]
+    extents = [_scene_extent_along_offset(_traj(*c)) for c in cases]
+    headings = {np.sign(_traj(*c).meta["person"]["heading_rad"]) for c in cases
+                if _traj(*c).meta["person"]["dynamic"]}
+    assert headings == {-1.0, 1.0}  # dynamic people from both sides
+    highest_a = max(hi for _, hi in extents) - replay.PAIR_OFFSET_M
+    lowest_b = min(lo for lo, _ in extents) + replay.PAIR_OFFSET_M
+    assert highest_a < lowest_b
