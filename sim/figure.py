@@ -544,6 +544,7 @@ def _feet(times: Vec, pelvis_xy: Vec, facing: Vec, speed: Vec, body: Body,
                     feet[j] = end
                     swings[j] = None
                     planted[k, j] = True
+                    lift[k, j] = 0.0
             ground[k, j] = feet[j].ground_xy
             yaws[k, j] = feet[j].yaw_rad
     return ground, lift, yaws, planted

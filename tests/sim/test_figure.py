@@ -87,6 +87,12 @@ def test_the_hand_never_leaves_the_arms_reach_and_no_limb_stretches(case: tuple)
                          ("r_hip", "r_knee", body.thigh_m), ("r_knee", "r_ankle", body.shank_m)):
         seg = np.linalg.norm(fig.joint(a) - fig.joint(b), axis=1)
         np.testing.assert_allclose(seg, length, atol=1e-6, err_msg=f"{a}-{b}")
+    # The right elbow points down and outwards (to the person's right) off the arm's chord.
+    chord_mid = (fig.joint("r_shoulder") + fig.joint("r_wrist")) / 2.0
+    off = fig.joint("r_elbow") - chord_mid
+    right = np.column_stack([np.sin(fig.facing_rad), -np.cos(fig.facing_rad)])
+    assert (off[:, 2] < 0.0).all()
+    assert (np.sum(off[:, :2] * right, axis=1) > 0.0).all()
 
 
 def test_a_planted_foot_does_not_slide(case: tuple) -> None:
@@ -242,3 +248,19 @@ def test_the_figure_is_a_pure_function_of_the_trajectory() -> None:
     again = figure.figure_frames(traj)
     np.testing.assert_array_equal(again.joint_pos_world, fig.joint_pos_world)
     np.testing.assert_array_equal(again.foot_planted, fig.foot_planted)
+
+
+@pytest.mark.parametrize("context,seed", [(0.2, 0), (0.9, 3)])
+def test_a_trial_without_contact_still_gets_a_whole_figure(context: float, seed: int) -> None:
+    """Without a first contact the stop aims at the hand's closest approach to the bottle."""
+    traj, _ = _trial(context, seed)
+    events = {**traj.meta["events"], "first_contact_s": None, "release_s": None}
+    blind = Trajectory(arrays=traj.arrays, meta={**traj.meta, "events": events})
+    fig = figure.figure_frames(blind)
+    np.testing.assert_array_equal(fig.joint("r_hand"), _hand(traj))
+    reach = np.linalg.norm(fig.joint("r_shoulder") - fig.joint("r_hand"), axis=1)
+    assert reach.max() <= fig.body.arm_length_m
+    for j, side in enumerate(("l_", "r_")):
+        ankle = fig.joint(side + "ankle")
+        for first, last in _planted_runs(fig.foot_planted[:, j]):
+            assert np.abs(ankle[first:last + 1] - ankle[first]).max() == 0.0

@@ -1,6 +1,7 @@
 import json
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 import zstandard
@@ -229,3 +230,38 @@ def test_the_two_scenes_of_a_pair_never_overlap() -> None:
     highest_a = max(hi for _, hi in extents) - replay.PAIR_OFFSET_M
     lowest_b = min(lo for lo, _ in extents) + replay.PAIR_OFFSET_M
     assert highest_a < lowest_b
+
+
+def test_replay_view_of_a_trial_that_never_released_watches_it_to_the_end() -> None:
+    traj = _traj(0.2, 0)
+    events = {**traj.meta["events"], "release_s": None}
+    kept = trajectory.Trajectory(arrays=traj.arrays, meta={**traj.meta, "events": events})
+    view = replay.replay_view([kept])
+    end = float(traj.arrays["frame_time_s"][-1]) - replay._replay_start(traj)
+    assert view["trials"][0]["events_s"]["release"] is None
+    assert view["watch_until_s"] == pytest.approx(min(end, view["duration_s"]))
+
+
+def _recorded(recording: bytes) -> dict:
+    """The decoded msgpack part of a `.viser` file: durationSeconds, [(time, message)]..."""
+    inner = _messages(recording)
+    length = int.from_bytes(inner[:8], "little")
+    return dict(msgspec.msgpack.decode(inner[8:8 + length]))
+
+
+def test_halos_flash_at_contact_and_release_on_the_views_clock(pair: tuple) -> None:
+    traj = pair[0]
+    recorded = _recorded(replay.single_replay(traj))
+    view = replay.replay_view([traj])
+    assert recorded["durationSeconds"] == pytest.approx(view["duration_s"])
+    dt = 1.0 / traj.meta["record_fps"]
+    for name, event in (("contact_halo", "first_contact"), ("release_halo", "release")):
+        shown = [(t, m["visible"]) for t, m in recorded["messages"]
+                 if m.get("type") == "SetSceneNodeVisibilityMessage"
+                 and m["name"] == f"/trial/{name}"]
+        on = [t for t, visible in shown if visible]
+        off = [t for t, visible in shown if not visible and t > 0]
+        assert len(on) == 1 and len(off) == 1
+        when = view["trials"][0]["events_s"][event]
+        assert when <= on[0] < when + dt + 1e-9  # from the first frame at the event ...
+        assert off[0] - on[0] == pytest.approx(replay.EVENT_HALO_S, abs=dt + 1e-9)  # ~0.3 s
