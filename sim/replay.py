@@ -3,7 +3,9 @@
 A recording is built by a throw-away viser server bound to loopback (no browser needs to be
 connected and nothing waits for real time): the scene is added once, then every frame's
 poses are set and `insert_sleep(1/30)` advances the recording's clock. viser's own client
-plays the bytes with `?playbackPath=`. Recording prints nothing (viser's banner and its
+plays the bytes with `?playbackPath=`. Poses are rounded (robot and bottle to 0.1 mm and
+1e-4 of a quaternion, the figure to 1 mm and 1e-3), invisibly, so that a still node
+sends nothing and the file compresses well. Recording prints nothing (viser's banner and its
 "Server stopped" line are silenced, see :func:`_quiet_console`).
 
 What a viewer sees: the arm (pybullet's iiwa meshes) on its grey pedestal, the 3-finger
@@ -306,8 +308,8 @@ def _update(server: viser.ViserServer, placed: _Placed, t_s: float) -> None:
     pos = arrays["body_pos_world"][frame]
     quat = arrays["body_quat_xyzw"][frame]
     for i, node in enumerate(placed.nodes):
-        node.position = tuple(pos[i] + placed.offset)
-        node.wxyz = wxyz_from_xyzw(quat[i])
+        node.position = tuple(np.round(pos[i] + placed.offset, 4))
+        node.wxyz = tuple(np.round(wxyz_from_xyzw(quat[i]), 4))
     fig = placed.figure
     if fig.shown_frame != frame:  # only the nodes whose rounded pose changed
         n_turning = fig.wxyz.shape[1]
