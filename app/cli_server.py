@@ -149,9 +149,40 @@ def bench_server(
         json_out.write_text(figures_json(figures, sort_keys=True))
 
 
+def bench_station(
+    raters: Annotated[str, typer.Option(help="numbers of raters at once, comma-separated")
+                      ] = "1,8",
+    items: Annotated[int, typer.Option(min=2, help="answers each rater gives")] = 11,
+    workers: Annotated[int, typer.Option(help="trial processes of the server")] = 2,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """The rating station in Chromium: from an answer to the next replay playing."""
+    from bench.station import format_table, run_benchmark
+
+    try:
+        counts = tuple(int(v) for v in raters.split(","))
+    except ValueError as exc:
+        raise typer.BadParameter(f"not a comma-separated list of numbers: {raters!r}",
+                                 param_hint="--raters") from exc
+    if not counts or min(counts) < 1:
+        raise typer.BadParameter("each number of raters must be at least 1",
+                                 param_hint="--raters")
+    try:
+        figures = run_benchmark(counts, items=items, workers=workers)
+    except RuntimeError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    typer.echo(format_table(figures))
+    if json_out is not None:
+        from bench.jsonio import figures_json
+
+        json_out.write_text(figures_json(figures, sort_keys=True))
+
+
 def register_server_commands(app: typer.Typer, bench_app: typer.Typer) -> None:
-    """Add serve, export and import to `handover`, and `server` to `handover bench`."""
+    """Add serve, export and import to `handover`, and `server` and `station` to
+    `handover bench`."""
     app.command()(serve)
     app.command()(export)
     app.command("import")(import_)
     bench_app.command("server")(bench_server)
+    bench_app.command("station")(bench_station)

@@ -24,11 +24,13 @@ def _free_port() -> int:
 
 
 class LiveServer:
-    """`handover serve --no-demo` with its database and files under `root`."""
+    """`handover serve --no-demo` (or with its demo session: `demo=True`) with its database
+    and files under `root`; what it prints goes to `root/server.log`."""
 
-    def __init__(self, root: Path, workers: int = 1) -> None:
+    def __init__(self, root: Path, workers: int = 1, demo: bool = False) -> None:
         self.root = root
         self.workers = workers
+        self.demo = demo
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.process: subprocess.Popen[bytes] | None = None
@@ -40,7 +42,8 @@ class LiveServer:
                "HANDOVER_WORKER_PROCESSES": str(self.workers)}
         log = (self.root / "server.log").open("ab")
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--port", str(self.port), "--no-demo"],
+            [sys.executable, "-m", "app.cli", "serve", "--port", str(self.port),
+             "--demo" if self.demo else "--no-demo"],
             cwd=self.root, env=env, stdout=log, stderr=log, start_new_session=True)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:

@@ -34,7 +34,7 @@ import functools
 import math
 import socket
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -134,11 +134,30 @@ def _recording_server() -> Iterator[viser.ViserServer]:
             server.stop()
 
 
-def _replay_start(traj: Trajectory) -> float:
-    """The trial time shown at recording time 0: LEAD_IN_S before the reach (or contact)."""
-    events = traj.meta.get("events", {})
+def replay_start_s(events: Mapping[str, Any]) -> float:
+    """The trial time shown at recording time 0: LEAD_IN_S before the reach (or contact),
+    from a trajectory sidecar's `events`."""
     reach = events.get("reach_start_s") or events.get("first_contact_s")
     return max(0.0, float(reach) - LEAD_IN_S) if reach is not None else 0.0
+
+
+def watch_until_s(trials: Sequence[tuple[float, float | None, float]]) -> float:
+    """The recording time by which every trial shown on one clock has played through its
+    release + WATCH_AFTER_RELEASE_S (through its end when it never released).
+
+    trials: (start_s, release_s or None, end_s) per trial, in trial time. With r_i the
+    release + margin (or end_i): watch = min(max_i(r_i − start_i), max_i(end_i − start_i)).
+    """
+    if not trials:
+        raise ValueError("watch_until_s needs at least one trial")
+    length = max(end - start for start, _, end in trials)
+    until = max((end if release is None else release + WATCH_AFTER_RELEASE_S) - start
+                for start, release, end in trials)
+    return min(until, length)
+
+
+def _replay_start(traj: Trajectory) -> float:
+    return replay_start_s(traj.meta.get("events", {}))
 
 
 def _placements(trajectories: Sequence[Trajectory]) -> list[tuple[Trajectory, str, Vec]]:
@@ -516,7 +535,7 @@ def replay_view(trajectories: Sequence[Trajectory], *, aspect: float = VIEW_ASPE
     n_frames, dt = _frame_count(placements)
     duration = n_frames * dt
     trials, points = [], []
-    watch = 0.0
+    windows: list[tuple[float, float | None, float]] = []
     for traj, _, offset in placements:
         start = _replay_start(traj)
         events = traj.meta.get("events", {})
@@ -524,9 +543,9 @@ def replay_view(trajectories: Sequence[Trajectory], *, aspect: float = VIEW_ASPE
         for key in ("reach_start", "first_contact", "release", "drop", "gave_up"):
             when = events.get(f"{key}_s")
             events_s[key] = None if when is None else float(when) - start
-        end = float(traj.arrays["frame_time_s"][-1]) - start
-        release = events_s["release"]
-        watch = max(watch, end if release is None else release + WATCH_AFTER_RELEASE_S)
+        release = events.get("release_s")
+        windows.append((start, None if release is None else float(release),
+                        float(traj.arrays["frame_time_s"][-1])))
         trials.append({"start_s": start, "offset_world": [float(v) for v in offset],
                        "events_s": events_s})
         points.append(handover_points_world(traj, figure_frames(traj), offset,
@@ -536,7 +555,7 @@ def replay_view(trajectories: Sequence[Trajectory], *, aspect: float = VIEW_ASPE
         "duration_s": duration,
         "aspect": aspect,
         "trials": trials,
-        "watch_until_s": min(watch, duration),
+        "watch_until_s": min(watch_until_s(windows), duration),
         "camera": {"position": [float(v) for v in camera["position"]],
                    "look_at": [float(v) for v in camera["look_at"]],
                    "up": [float(v) for v in camera["up"]],

@@ -50,7 +50,7 @@ def force_curve(trajectory_npz: str) -> dict[str, Any]:
     replay_start_s: the trial time at which the replay's clock starts (sim.replay), so a
     page can draw the replay's playhead on the curve.
     """
-    from sim.replay import LEAD_IN_S
+    from sim.replay import replay_start_s
 
     path = Path(trajectory_npz)
     meta = json.loads(path.with_suffix(".json").read_text())
@@ -60,13 +60,12 @@ def force_curve(trajectory_npz: str) -> dict[str, Any]:
     magnitude = np.linalg.norm(force, axis=1) if force.ndim == 2 else np.abs(force)
     grid = np.arange(t[0], t[-1], 1.0 / FORCE_CURVE_HZ) if len(t) > 1 else t
     events = meta.get("events", {})
-    reach = events.get("reach_start_s") or events.get("first_contact_s")
     return {
         "time_s": [round(float(v), 4) for v in grid],
         "human_force_n": [round(float(v), 3) for v in np.interp(grid, t, magnitude)],
         "first_contact_s": events.get("first_contact_s"),
         "release_s": events.get("release_s"),
-        "replay_start_s": max(0.0, float(reach) - LEAD_IN_S) if reach is not None else 0.0,
+        "replay_start_s": replay_start_s(events),
     }
 
 

@@ -3,9 +3,9 @@
 Raters are the study's only source of truth, so an answer is kept with two figures
 (`models.Submission`): `served_to_answer_s`, how long after the item was first served to
 the rater (`/next`, the hold's `served_at_s`) the answer arrived, and `watch_s`, how long
-the item's replay takes to play at normal speed through the release plus WATCH_MARGIN_S
-(for a pair: until both trials have). An answer with `served_to_answer_s < watch_s` came
-before the replay could have been watched.
+the item's replay takes to play at normal speed through the release plus 0.3 s (for a
+pair: until both trials have; `sim.replay.watch_until_s`). An answer with
+`served_to_answer_s < watch_s` came before the replay could have been watched.
 
 With the session's `watch_gate` on (the default), such an answer is refused (409): the
 rating station keeps its answer keys disabled until the replay has played that far, so
@@ -31,9 +31,6 @@ from app.db import models
 from app.services.feedback import FeedbackError, Timing
 from app.services.session_config import SessionConfig
 
-WATCH_MARGIN_S = 0.3
-"""Seconds of replay after the release a rater must have seen (issue 12: release + 0.3 s)."""
-
 
 @dataclass(frozen=True)
 class ReplayTimes:
@@ -45,16 +42,12 @@ class ReplayTimes:
 
 
 def replay_times(meta: dict[str, Any]) -> ReplayTimes:
-    """A trial's replay window from its trajectory sidecar (`sim.trajectory`).
-
-    The replay starts `sim.replay.LEAD_IN_S` before the reach (or the first contact), as
-    `sim.replay` records it, and ends with the trial (its `duration_s` metric).
-    """
-    from sim.replay import LEAD_IN_S
+    """A trial's replay window from its trajectory sidecar (`sim.trajectory`): it starts
+    where `sim.replay` starts recording it and ends with the trial (its `duration_s`)."""
+    from sim.replay import replay_start_s
 
     events = meta.get("events", {})
-    reach = events.get("reach_start_s") or events.get("first_contact_s")
-    start = max(0.0, float(reach) - LEAD_IN_S) if reach is not None else 0.0
+    start = replay_start_s(events)
     release = events.get("release_s")
     end = float(meta.get("metrics", {}).get("duration_s") or start)
     return ReplayTimes(start_s=start, release_s=None if release is None else float(release),
@@ -62,19 +55,11 @@ def replay_times(meta: dict[str, Any]) -> ReplayTimes:
 
 
 def watch_s(trials: Sequence[ReplayTimes]) -> float:
-    """Recording seconds until every trial shown on one clock has played through its
-    release + WATCH_MARGIN_S (through its end when it never released), at most the
-    recording's length max_i(end_i − start_i).
+    """Seconds of recording until every trial shown on one clock has played through its
+    release + 0.3 s (`sim.replay.watch_until_s`, which the page's view uses too)."""
+    from sim.replay import watch_until_s
 
-    watch = min(max_i(r_i − start_i), max_i(end_i − start_i)), r_i = release_i + margin
-    (or end_i).
-    """
-    if not trials:
-        raise ValueError("watch_s needs at least one trial")
-    length = max(t.end_s - t.start_s for t in trials)
-    until = max((t.end_s if t.release_s is None else t.release_s + WATCH_MARGIN_S)
-                - t.start_s for t in trials)
-    return min(until, length)
+    return watch_until_s([(t.start_s, t.release_s, t.end_s) for t in trials])
 
 
 @functools.lru_cache(maxsize=4096)

@@ -102,6 +102,7 @@ function describe(item) {
 
 function showWait(data) {
   current = null;
+  answeredAt = null;  // a wait is not a wait between items: the timing starts again
   clock.stop();
   $("task").hidden = true;
   $("viewing").hidden = true;

@@ -10,9 +10,11 @@
 // moment (and keeps the client paused, so its own clock never runs). So the page's clock,
 // timeline, slow motion and force-plot playhead are the only ones, and always agree.
 
-const DEFAULT_CAMERAS = {  // used when the server sends no camera for a replay
-  single: { position: [1.8, -1.7, 1.5], look_at: [1.0, 0.15, 0.85], up: [0, 0, 1] },
-  pair: { position: [3.3, 0.0, 2.0], look_at: [0.9, 0.0, 0.8], up: [0, 0, 1] },
+// Used only when a replay's view (sim.replay.replay_view) cannot be had: typical views of
+// a static trial and of a pair, from the person's right, the robot on the right.
+const DEFAULT_CAMERAS = {
+  single: { position: [0.0, 1.5, 1.6], look_at: [0.6, 0.0, 1.2], up: [0, 0, 1], fov_rad: 0.5585 },
+  pair: { position: [-1.35, 4.8, 2.2], look_at: [0.6, 0.0, 0.9], up: [0, 0, 1], fov_rad: 0.5585 },
 };
 const HIDE_CSS = `
   [data-handover-hidden] { display: none !important; }
@@ -173,7 +175,9 @@ export class ReplayClock {
     if (!view || !view.ready) { this._last = now; this._emit(); return; }
     this.duration = view.duration;
     if (this._last !== null && this.playing) {
-      const dt = Math.min(0.1, (now - this._last) / 1000);
+      // at most half a second a frame (a hidden tab resumes without a jump); software
+      // rendering without a GPU (3-6 frames/s here) drops frames but keeps real time
+      const dt = Math.min(0.5, (now - this._last) / 1000);
       let t = this.time + dt * this.rateAt(this.time);
       if (t >= this.duration) {
         this.watchedTo = this.duration;

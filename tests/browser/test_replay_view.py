@@ -134,6 +134,10 @@ def test_at_800_px_the_station_stacks(live: Live, new_page: Any) -> None:
     task = page.locator("#task").bounding_box()
     assert replay is not None and task is not None
     assert task["y"] >= replay["y"] + replay["height"]  # the question below the replay
+    force = page.locator("#force").bounding_box()
+    assert force is not None and force["y"] >= task["y"] + task["height"]  # the plot last
+    ten = page.locator("#score-buttons button[data-score='10']").bounding_box()
+    assert ten is not None and ten["y"] + ten["height"] <= 1000  # the answers in view
     assert replay["width"] >= 700
     assert page.evaluate("document.documentElement.scrollWidth") <= 800
     shot(page, "rate-layout-800")

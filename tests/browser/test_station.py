@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from bench.live_server import LiveServer
 from tests.browser.conftest import Live, client_clock, page_clock, shot, wait_until
 
 
@@ -292,3 +293,25 @@ def test_a_lost_submission_is_retried_with_the_same_client_id_at_tablet_width(
     _task(page, "compare")
     shot(page, "rate-compare-tablet")
     live.pause(session)
+
+
+def test_the_printed_join_link_opens_the_demo_session(tmp_path: Path, browser: Any,
+                                                      new_page: Any) -> None:
+    server = LiveServer(tmp_path, demo=True)
+    server.start()
+    try:
+        log = server.root / "server.log"
+        line = wait_until(lambda: next((x for x in log.read_text().splitlines()
+                                        if "raters join the demo session at" in x), None),
+                          30, "the printed join link")
+        link = line.rsplit(" ", 1)[1]
+        assert link.startswith(f"{server.url}/ui/join.html?session=")
+        page = new_page()
+        page.goto(link)
+        page.get_by_label("Your name").fill("Dee")
+        page.get_by_role("button", name="Join and start rating").click()
+        page.wait_for_url(re.compile(r"/ui/rate\.html\?session="))
+        page.wait_for_selector("#session-name:has-text('Demo')")
+        shot(page, "join-demo-from-printed-link")
+    finally:
+        server.stop()

@@ -1,0 +1,165 @@
+"""`handover bench station`: the rating station in Chromium, from an answer to the next replay.
+
+For each number of raters (1, and 8 at once), a fresh `handover serve` on loopback holds a
+session of simulated trials with the watch gate on, overlap on and every rater wanted on
+every trial (so every rater always has an item). Each rater is a page of Debian's headless
+Chromium (Playwright) that joins by the join page and answers every item the moment its
+answers open, i.e. right after the replay played through the release once: the fastest a
+rater who watches each replay once can go.
+
+Figures, per number of raters:
+- answer to playing: from the key press of an answer to the next replay playing on the
+  page's clock (the station records it, `window.__handoverTimings`): median, p90, max (ms);
+- the answers per minute each rater sustained (median over raters);
+- refused: answers the server refused (none is expected: the page's gate is stricter than
+  the server's); stalls: key presses after which the item did not change within 20 s.
+
+All pages share the machine's 2 cores with the server and its trial processes, and
+Chromium renders WebGL in software here, so 8 raters measure a loaded machine.
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+from bench.live_server import ADMIN, LiveServer
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update",
+                  "--disable-sync", "--disable-dev-shm-usage",
+                  "--disable-renderer-backgrounding", "--disable-background-timer-throttling",
+                  "--disable-backgrounding-occluded-windows"]
+
+
+def _session(http: httpx.Client, raters: int, trials: int) -> dict[str, Any]:
+    r = http.post("/api/sessions", headers=ADMIN, json={"name": f"station-{raters}", "config": {
+        "n_initial_trials": trials, "max_trials": trials, "overlap": True,
+        "raters_per_trial": raters, "watch_gate": True}})
+    r.raise_for_status()
+    session: dict[str, Any] = r.json()
+    deadline = time.monotonic() + 60 + 10 * trials
+    while http.get(f"/api/sessions/{session['id']}", headers=ADMIN).json()[
+            "trial_counts"]["done"] < trials:
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the {trials} trials were not simulated in time")
+        time.sleep(0.5)
+    return session
+
+
+def _run(browser: Any, url: str, session: dict[str, Any], raters: int, items: int
+         ) -> dict[str, Any]:
+    pages = []
+    for k in range(raters):
+        context = browser.new_context(viewport={"width": 1280, "height": 800})
+        page = context.new_page()
+        page.set_default_timeout(60_000)
+        page.goto(f"{url}/ui/join.html?session={session['id']}&code={session['join_code']}")
+        page.get_by_label("Your name").fill(f"rater-{k}")
+        page.get_by_role("button", name="Join and start rating").click()
+        page.wait_for_url("**/ui/rate.html*")
+        page.wait_for_selector("#task:not([hidden])")
+        pages.append(page)
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    answered = [0] * raters
+    stalls = 0
+    answer_times: list[list[float]] = [[] for _ in range(raters)]
+    deadline = time.monotonic() + 30 + items * raters * 8
+    while min(answered) < items and time.monotonic() < deadline:
+        for k, page in enumerate(pages):
+            if answered[k] >= items:
+                continue
+            state = page.evaluate("""() => {
+                const t = document.getElementById('task');
+                return t.hidden ? null : [t.dataset.gate, t.dataset.kind, t.dataset.item]; }""")
+            if state is None or state[0] != "open":
+                continue
+            page.keyboard.press("7" if state[1] == "rate" else "ArrowRight")
+            try:  # polled, not per animation frame: a loaded page draws few frames
+                page.wait_for_function("item => document.getElementById('task').dataset.item "
+                                       "!== item || document.getElementById('task').hidden",
+                                       arg=state[2], polling=100, timeout=20_000)
+            except PlaywrightTimeout:
+                stalls += 1
+                continue
+            answered[k] += 1
+            answer_times[k].append(time.monotonic())
+        time.sleep(0.02)
+    waits_ms = [float(v) for page in pages
+                for v in page.evaluate("window.__handoverTimings")]
+    refused = sum(int("Not saved" in (page.text_content("#status") or "")) for page in pages)
+    for page in pages:
+        page.context.close()
+    rates = [60.0 * (len(t) - 1) / (t[-1] - t[0]) for t in answer_times if len(t) >= 2]
+    return {
+        "raters": raters, "answers": sum(answered),
+        "answer_to_playing": {
+            "n": len(waits_ms),
+            "median_ms": float(np.median(waits_ms)) if waits_ms else None,
+            "p90_ms": float(np.percentile(waits_ms, 90)) if waits_ms else None,
+            "max_ms": max(waits_ms) if waits_ms else None},
+        "answers_per_minute_median": statistics.median(rates) if rates else None,
+        "refused": refused,
+        "stalls": stalls,
+    }
+
+
+def run_benchmark(raters: tuple[int, ...] = (1, 8), items: int = 11, workers: int = 2
+                  ) -> dict[str, Any]:
+    """Each number of raters on a fresh server; `items` answers per rater."""
+    if not CHROMIUM.is_file():
+        raise RuntimeError("bench station needs Debian's Chromium (/usr/bin/chromium): "
+                           "apt-get install chromium, as .ci/run does")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError as exc:
+        raise RuntimeError("bench station needs the Python package playwright "
+                           "(pip install -e '.[test]')") from exc
+    trials = (items + 2) // 2  # a rater's items: one score, then a comparison and a score each
+    results = []
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=str(CHROMIUM), headless=True,
+                                             args=CHROMIUM_FLAGS)
+        try:
+            for n in raters:
+                with tempfile.TemporaryDirectory(prefix="handover-station-") as root:
+                    server = LiveServer(Path(root), workers=workers)
+                    server.start()
+                    try:
+                        with httpx.Client(base_url=server.url, timeout=30) as http:
+                            session = _session(http, n, trials)
+                        results.append(_run(browser, server.url, session, n, items))
+                        print(format_table({"items_per_rater": items, "runs": results[-1:]}),
+                              file=sys.stderr, flush=True)
+                    finally:
+                        server.stop()
+        finally:
+            browser.close()
+    return {"items_per_rater": items, "runs": results}
+
+
+def format_table(figures: dict[str, Any]) -> str:
+    def ms(value: float | None) -> str:
+        return "-" if value is None else f"{value:.0f}"
+
+    lines = [f"rating station in Chromium, {figures['items_per_rater']} answers a rater, "
+             "each as soon as the replay played through the release",
+             "raters  answers  answer->playing median / p90 / max (ms)  answers/min  refused"
+             "  stalls"]
+    for run in figures["runs"]:
+        w = run["answer_to_playing"]
+        rate = run["answers_per_minute_median"]
+        lines.append(f"{run['raters']:>6}  {run['answers']:>7}  "
+                     f"{ms(w['median_ms']):>14} / {ms(w['p90_ms'])} / {ms(w['max_ms'])}"
+                     f"{'':>12}{'-' if rate is None else f'{rate:.1f}':>8}  {run['refused']:>7}"
+                     f"  {run['stalls']:>6}")
+    return "\n".join(lines)
