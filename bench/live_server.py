@@ -27,10 +27,12 @@ class LiveServer:
     """`handover serve --no-demo` (or with its demo session: `demo=True`) with its database
     and files under `root`; what it prints goes to `root/server.log`."""
 
-    def __init__(self, root: Path, workers: int = 1, demo: bool = False) -> None:
+    def __init__(self, root: Path, workers: int = 1, demo: bool = False,
+                 settings: dict[str, str] | None = None) -> None:
         self.root = root
         self.workers = workers
         self.demo = demo
+        self.settings = settings or {}  # more HANDOVER_ settings, e.g. {"HOLD_SECONDS": "60"}
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.process: subprocess.Popen[bytes] | None = None
@@ -39,7 +41,8 @@ class LiveServer:
         env = {**os.environ, "HANDOVER_DATABASE_URL": f"sqlite:///{self.root / 'h.db'}",
                "HANDOVER_DATA_DIR": str(self.root / "data"),
                "HANDOVER_ADMIN_TOKEN": ADMIN_TOKEN,
-               "HANDOVER_WORKER_PROCESSES": str(self.workers)}
+               "HANDOVER_WORKER_PROCESSES": str(self.workers),
+               **{f"HANDOVER_{k}": v for k, v in self.settings.items()}}
         log = (self.root / "server.log").open("ab")
         self.process = subprocess.Popen(
             [sys.executable, "-m", "app.cli", "serve", "--port", str(self.port),

@@ -13,11 +13,11 @@ from fastapi import APIRouter, HTTPException, Request, Response
 from sqlalchemy.orm import Session
 
 from app.api import schemas, views
-from app.api.deps import AnswersDep, HoldsDep, OrchestratorDep, RaterDep
+from app.api.deps import AnswersDep, HoldsDep, OrchestratorDep, RaterDep, SettingsDep
 from app.db import models
 from app.services import feedback, watching
-from app.services.feedback import FeedbackError, Stored
-from app.services.holds import HoldBook
+from app.services.feedback import FeedbackError, Stored, Timing
+from app.services.holds import Hold, HoldBook
 from app.services.writing import GroupWriter
 
 router = APIRouter(prefix="/api", tags=["feedback"])
@@ -37,7 +37,7 @@ async def _record(answers: GroupWriter, holds: HoldBook, rater: models.Rater,
     """Run the write in the group writer; the error as an HTTP error. Once an answer is
     committed, the rater's hold on the answered item is released (others may now have the
     trial), and the batch may be complete: check it. An undo (`is_answer=False`) does
-    neither: the undone item goes back to its rater, whose hold stays."""
+    neither: the route holds the undone item for its rater again (`post_undo`)."""
     try:
         stored = await answers.run(write)
     except FeedbackError as exc:
@@ -46,6 +46,14 @@ async def _record(answers: GroupWriter, holds: HoldBook, rater: models.Rater,
         holds.release(rater.id, stored.trial_id, stored.other_trial_id)
         orchestrator.check_session(rater.session_id)
     return stored
+
+
+def _timing(served: tuple[float, Hold] | None, trial_ids: tuple[int, ...]) -> Timing:
+    """The answer's timing from the rater's hold; the watch gate's refusal as a 409."""
+    try:
+        return watching.answer_timing(served, trial_ids)
+    except FeedbackError as exc:
+        raise HTTPException(exc.status, exc.message) from exc
 
 
 def _own_session(db: Session, rater: models.Rater, session_id: int) -> None:
@@ -65,12 +73,12 @@ async def post_score(trial_id: int, body: schemas.ScoreIn, answers: AnswersDep, 
 
     409 when the session's watch gate is on and the score came sooner after the trial was
     served to the rater than its replay takes to watch (app.services.watching)."""
-    served = holds.served_s_ago(rater.id, "rate", trial_id, None)
+    timing = _timing(holds.served(rater.id, "rate", trial_id, None), (trial_id,))
 
     def write(db: Session) -> Stored:
         return feedback.record_score(
             db, rater=rater, trial_id=trial_id, score=body.score, client_id=body.client_id,
-            commit=False, timing=watching.answer_timing(db, rater, (trial_id,), served))
+            commit=False, timing=timing)
 
     return _out(await _record(answers, holds, rater, orchestrator, write), response)
 
@@ -82,11 +90,11 @@ async def post_preference(session_id: int, body: schemas.PreferenceIn, answers: 
                           response: Response) -> schemas.FeedbackOut:
     """A (trial_a) or B (trial_b), equal, or can't tell (409 before the pair's replay
     could have been watched, as for scores)."""
-    served = holds.served_s_ago(rater.id, "compare", body.trial_b, body.trial_a)
+    timing = _timing(holds.served(rater.id, "compare", body.trial_b, body.trial_a),
+                     (body.trial_a, body.trial_b))
 
     def write(db: Session) -> Stored:
         _own_session(db, rater, session_id)
-        timing = watching.answer_timing(db, rater, (body.trial_a, body.trial_b), served)
         return feedback.record_preference(db, rater=rater, trial_a=body.trial_a,
                                           trial_b=body.trial_b, choice=body.choice,
                                           client_id=body.client_id, commit=False,
@@ -106,16 +114,43 @@ async def post_skip(trial_id: int, body: schemas.SkipIn, answers: AnswersDep, ho
     return _out(stored, response)
 
 
+def _item_of(stored: Stored) -> tuple[str, int, int | None] | None:
+    """The item (kind, trial_id, other_trial_id) an undone answer was about, as /next
+    serves it (a comparison is held on its B trial), or None."""
+    if stored.trial_id is None:
+        return None
+    if stored.kind == "preference" and stored.other_trial_id is not None:
+        return ("compare", stored.other_trial_id, stored.trial_id)
+    if stored.kind == "skip" and stored.other_trial_id is not None:
+        return ("compare", stored.trial_id, stored.other_trial_id)
+    return ("rate", stored.trial_id, None)
+
+
 @router.post("/sessions/{session_id}/undo", response_model=schemas.FeedbackOut)
 async def post_undo(session_id: int, body: schemas.UndoIn, request: Request,
                     answers: AnswersDep, holds: HoldsDep, rater: RaterDep,
-                    orchestrator: OrchestratorDep, response: Response) -> schemas.FeedbackOut:
-    """Withdraw the rater's last live answer (it is kept, marked withdrawn). Returns it."""
+                    orchestrator: OrchestratorDep, settings: SettingsDep,
+                    response: Response) -> schemas.FeedbackOut:
+    """Withdraw the rater's last live answer (it is kept, marked withdrawn). Returns it,
+    and holds its item for the rater again, served now: answering it again waits for its
+    replay as on first serving (the watch gate)."""
+    watch: list[tuple[float | None, bool]] = []
+
     def write(db: Session) -> Stored:
         _own_session(db, rater, session_id)
-        return feedback.undo_last(db, rater=rater, client_id=body.client_id, commit=False)
+        stored = feedback.undo_last(db, rater=rater, client_id=body.client_id, commit=False)
+        item = _item_of(stored)
+        if item is not None:
+            shown = (item[1],) if item[2] is None else (item[2], item[1])
+            watch.append((watching.watch_s_of(db, shown), watching.gate_of(db, session_id)))
+        return stored
 
     stored = await _record(answers, holds, rater, orchestrator, write, is_answer=False)
+    item = _item_of(stored)
+    if item is not None:  # the undone item is back with its rater, served again now
+        holds.hold(rater.session_id, rater.id, *item, settings.hold_seconds)
+        if watch:
+            holds.set_watch(rater.id, *item, *watch[0])
     out = _out(stored, response)
     response.status_code = 200
     pair = ((stored.trial_id, stored.other_trial_id) if stored.kind == "preference" else

@@ -106,17 +106,21 @@ def next_item(session_id: int, request: Request, db: DbDep, holds: HoldsDep,
     secret: bytes = request.app.state.pair_secret
     upcoming = views.upcoming_out(item.upcoming, secret)
     gate = SessionConfig.model_validate(session.config).watch_gate
+    shown = (item.trial_id,) if item.other_trial_id is None else (item.other_trial_id,
+                                                                  item.trial_id)
+    watch = watching.watch_s_of(db, shown)
+    # the answer routes read the watch time and the gate from the hold (no database work)
+    holds.set_watch(caller.rater.id, item.kind, item.trial_id, item.other_trial_id, watch, gate)
     if item.kind == "rate":
         return schemas.NextRate(trial=trial, progress=progress, upcoming=upcoming,
                                 view_url=views.view_url(item.trial_id, None), watch_gate=gate,
-                                watch_s=watching.watch_s_of(db, (item.trial_id,)))
+                                watch_s=watch)
     assert item.other_trial_id is not None
     earlier = views.trial_brief_of(db, item.other_trial_id)
     return schemas.NextCompare(
         trial_a=earlier, trial_b=trial, replay_url=views.pair_url(secret, earlier.id, trial.id),
         progress=progress, upcoming=upcoming, watch_gate=gate,
-        view_url=views.view_url(item.trial_id, earlier.id),
-        watch_s=watching.watch_s_of(db, (earlier.id, trial.id)))
+        view_url=views.view_url(item.trial_id, earlier.id), watch_s=watch)
 
 
 @router.get("/{session_id}/curve", response_model=list[schemas.CurvePoint])

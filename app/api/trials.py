@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hmac
 from pathlib import Path
-from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse
@@ -109,8 +108,13 @@ async def pair_replay(trial_a: int, trial_b: int, request: Request, db: DbDep,
     return FileResponse(path, media_type=VISER_MEDIA_TYPE, headers=REPLAY_HEADERS)
 
 
-def _view_out(view: dict[str, Any]) -> schemas.ReplayViewOut:
-    return schemas.ReplayViewOut.model_validate(view)
+def _view_out(trajectories: list[str], out: Path) -> schemas.ReplayViewOut:
+    """The view, computed or read from `out`; a missing or unreadable trajectory is a 503
+    naming the file, not a 500."""
+    try:
+        return schemas.ReplayViewOut.model_validate(replays.replay_view(trajectories, out))
+    except (OSError, KeyError, ValueError) as exc:
+        raise HTTPException(503, f"could not compute the replay's view: {exc}") from exc
 
 
 @router.get("/trials/{trial_id}/view", response_model=schemas.ReplayViewOut)
@@ -120,8 +124,7 @@ def trial_view(trial_id: int, db: DbDep, caller: CallerDep, settings: SettingsDe
     trial = _done_trial(db, trial_id)
     check_session_access(caller, trial.session_id)
     assert trial.trajectory_path is not None
-    return _view_out(replays.replay_view([trial.trajectory_path],
-                                         replays.view_path(settings.data_dir, trial_id)))
+    return _view_out([trial.trajectory_path], replays.view_path(settings.data_dir, trial_id))
 
 
 @router.get("/pairs/{trial_a}/{trial_b}/view", response_model=schemas.ReplayViewOut)
@@ -135,5 +138,5 @@ def pair_view(trial_a: int, trial_b: int, db: DbDep, caller: CallerDep,
         raise HTTPException(422, "the two trials belong to different sessions")
     check_session_access(caller, a.session_id)
     assert a.trajectory_path is not None and b.trajectory_path is not None
-    return _view_out(replays.replay_view([a.trajectory_path, b.trajectory_path],
-                                         replays.view_path(settings.data_dir, trial_a, trial_b)))
+    return _view_out([a.trajectory_path, b.trajectory_path],
+                     replays.view_path(settings.data_dir, trial_a, trial_b))

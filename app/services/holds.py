@@ -20,7 +20,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 
 @dataclass(frozen=True)
@@ -36,6 +36,10 @@ class Hold:
     other_trial_id: int | None
     expires_at_s: float
     served_at_s: float = 0.0
+    watch_s: float | None = None
+    """Seconds its replay takes to watch (app.services.watching), once the server knows."""
+    watch_gate: bool = False
+    """Whether the session refuses an answer sooner than watch_s after serving."""
 
     def is_item(self, kind: str, trial_id: int, other_trial_id: int | None) -> bool:
         return (self.kind, self.trial_id, self.other_trial_id) == (kind, trial_id,
@@ -77,26 +81,43 @@ class HoldBook:
         now = self._clock()
         with self._lock:
             old = self._by_rater.get(rater_id)
-            served = (old.served_at_s if old is not None and old.expires_at_s >= now
-                      and old.session_id == session_id
-                      and old.is_item(kind, trial_id, other_trial_id) else now)
-            held = Hold(session_id, rater_id, kind, trial_id, other_trial_id, now + seconds,
-                        served)
+            keep = (old is not None and old.expires_at_s >= now and old.session_id == session_id
+                    and old.is_item(kind, trial_id, other_trial_id))
+            if keep and old is not None:
+                held = replace(old, expires_at_s=now + seconds)
+            else:
+                held = Hold(session_id, rater_id, kind, trial_id, other_trial_id, now + seconds,
+                            now)
             self._by_rater[rater_id] = held
         return held
 
-    def served_s_ago(self, rater_id: int, kind: str, trial_id: int,
-                     other_trial_id: int | None) -> float | None:
-        """Seconds since the item was first served to the rater (its unexpired hold), or
-        None when the rater holds another item or none (it was never served to it, or the
-        hold expired or was released)."""
+    def set_watch(self, rater_id: int, kind: str, trial_id: int, other_trial_id: int | None,
+                  watch_s: float | None, watch_gate: bool) -> None:
+        """Note, on the rater's hold of this item (if it still holds it), how long its replay
+        takes to watch and whether the session's watch gate is on."""
+        with self._lock:
+            held = self._by_rater.get(rater_id)
+            if held is not None and held.is_item(kind, trial_id, other_trial_id):
+                self._by_rater[rater_id] = replace(held, watch_s=watch_s, watch_gate=watch_gate)
+
+    def served(self, rater_id: int, kind: str, trial_id: int, other_trial_id: int | None
+               ) -> tuple[float, Hold] | None:
+        """(seconds since the item was first served to the rater, its hold), or None when
+        the rater holds another item or none (never served to it, or the hold expired or
+        was released)."""
         with self._lock:
             held = self._by_rater.get(rater_id)
             now = self._clock()
             if held is None or held.expires_at_s < now or not held.is_item(
                     kind, trial_id, other_trial_id):
                 return None
-            return now - held.served_at_s
+            return now - held.served_at_s, held
+
+    def served_s_ago(self, rater_id: int, kind: str, trial_id: int,
+                     other_trial_id: int | None) -> float | None:
+        """Seconds since the item was first served to the rater (see `served`), or None."""
+        found = self.served(rater_id, kind, trial_id, other_trial_id)
+        return None if found is None else found[0]
 
     def release(self, rater_id: int, *trial_ids: int | None) -> None:
         """Drop the rater's hold if it is on one of `trial_ids` (it answered or skipped)."""

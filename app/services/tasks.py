@@ -266,6 +266,9 @@ def _next_item(db: Session, holds: HoldBook, session: models.LearningSession,
     if mine is not None and mine.session_id == session.id:
         held = Item(mine.kind, mine.trial_id, mine.other_trial_id)
         if (held.kind, held.trial_id, held.other_trial_id) not in answered:
+            # still on it: the hold lasts another hold_seconds, served when it first was
+            holds.hold(session.id, rater.id, held.kind, held.trial_id, held.other_trial_id,
+                       hold_seconds)
             following = [i for i in items if i != held]
             return replace(held, upcoming=following[0] if following else None)
         holds.drop(rater.id)

@@ -29,6 +29,7 @@ from sqlalchemy.orm import Session
 
 from app.db import models
 from app.services.feedback import FeedbackError, Timing
+from app.services.holds import Hold
 from app.services.session_config import SessionConfig
 
 
@@ -43,13 +44,15 @@ class ReplayTimes:
 
 def replay_times(meta: dict[str, Any]) -> ReplayTimes:
     """A trial's replay window from its trajectory sidecar (`sim.trajectory`): it starts
-    where `sim.replay` starts recording it and ends with the trial (its `duration_s`)."""
+    where `sim.replay` starts recording it and ends with its last recorded frame, as the
+    recording does (frames at record_fps from 0)."""
     from sim.replay import replay_start_s
 
     events = meta.get("events", {})
     start = replay_start_s(events)
     release = events.get("release_s")
-    end = float(meta.get("metrics", {}).get("duration_s") or start)
+    n_frames = meta.get("array_shapes", {}).get("frame_time_s", [0])[0]
+    end = (n_frames - 1) / float(meta.get("record_fps", 30)) if n_frames else start
     return ReplayTimes(start_s=start, release_s=None if release is None else float(release),
                        end_s=max(end, start))
 
@@ -82,26 +85,33 @@ def watch_s_of(db: Session, trial_ids: Sequence[int]) -> float | None:
         return None
 
 
-def answer_timing(db: Session, rater: models.Rater, trial_ids: Sequence[int],
-                  served_s_ago: float | None) -> Timing:
-    """The timing (served_to_answer_s, watch_s) of an answer about `trial_ids` (one trial,
-    or A then B), checked against the session's watch gate (watch_s None: see
-    `watch_s_of`; the answer's own checks then refuse an unknown trial by name).
+def gate_of(db: Session, session_id: int) -> bool:
+    """Whether the session's watch gate is on (its config's `watch_gate`)."""
+    config = db.scalar(select(models.LearningSession.config)
+                       .where(models.LearningSession.id == session_id))
+    return bool(config is not None and SessionConfig.model_validate(config).watch_gate)
 
-    Raises FeedbackError(409) when the gate is on and the answer came sooner after the item
-    was served than its replay takes to watch.
+
+def answer_timing(served: tuple[float, Hold] | None, trial_ids: Sequence[int]) -> Timing:
+    """The timing (served_to_answer_s, watch_s) of an answer about `trial_ids` (one trial,
+    or A then B), from the rater's hold of the item (`HoldBook.served`: seconds since it
+    was served, and the hold with the watch time and gate noted when it was served); no
+    database work, so it runs before the answer's write. (None, None) when the item was
+    not served to the rater.
+
+    Raises FeedbackError(409) when the session's gate is on and the answer came sooner
+    after the item was served than its replay takes to watch.
     """
-    needed = watch_s_of(db, trial_ids)
-    if needed is not None and served_s_ago is not None and served_s_ago < needed:
-        config = db.scalar(select(models.LearningSession.config)
-                           .where(models.LearningSession.id == rater.session_id))
-        if config is not None and SessionConfig.model_validate(config).watch_gate:
-            shown = " and ".join(f"trial {t}" for t in trial_ids)
-            raise FeedbackError(
-                409, f"answer came {served_s_ago:.1f} s after {shown} was served, but its "
-                     f"replay takes {needed:.1f} s to play through the release; watch it "
-                     "first (this session's watch_gate is on)")
-    return (served_s_ago, needed)
+    if served is None:
+        return (None, None)
+    ago, hold = served
+    if hold.watch_gate and hold.watch_s is not None and ago < hold.watch_s:
+        shown = " and ".join(f"trial {t}" for t in trial_ids)
+        raise FeedbackError(
+            409, f"answer came {ago:.1f} s after {shown} was served, but its replay takes "
+                 f"{hold.watch_s:.1f} s to play through the release; watch it first (this "
+                 "session's watch_gate is on)")
+    return (ago, hold.watch_s)
 
 
 RAPID_AFTER_PREVIOUS_S = 1.0

@@ -23,6 +23,8 @@ const forceCache = new Map();  // force URL -> promise of its curve (prefetched 
 const SLOW_MARGIN_S = 0.3;     // the contact phase is slowed from 0.3 s before contact ...
 const SLOW_AFTER_S = 0.3;      // ... to 0.3 s after release
 const FLASH_MS = 900;
+const REPLAY_LOAD_TIMEOUT_MS = 30_000;
+let loadTimer = null;
 let answeredAt = null;         // performance.now() of the last answer: the wait to the next replay
 window.__handoverTimings = [];  // answer -> next replay playing (ms), read by `handover bench station`
 
@@ -174,9 +176,13 @@ function showItem(item) {
   $("score-panel").hidden = compare;
   $("compare-panel").hidden = !compare;
   for (const b of document.querySelectorAll(".answers button")) b.classList.remove("picked");
+  clock.stop();  // the previous replay's clock must not open this item's gate
+  clearTimeout(loadTimer);
   timeline = { events: [], windows: [], watchUntil: item.watch_s ?? null,
-    gate: Boolean(item.watch_gate), open: !item.watch_gate };
+    gate: Boolean(item.watch_gate), open: !item.watch_gate, started: false };
   lastTickTime = null;
+  $("replay-loading").hidden = false;
+  $("replay-loading").textContent = "Loading the replay…";
   drawTimeline();
   setGate();
   $("task-title").focus({ preventScroll: true });
@@ -192,7 +198,14 @@ async function showReplay(item) {
     ? `${item.trial_a.id}-${item.trial_b.id}` : String(item.trial.id))) return;  // moved on
   const shown = stage.show(url);
   clock.start(shown, []);
+  timeline.started = true;
   if (view) setEvents(view, compare);
+  loadTimer = setTimeout(() => {
+    if (clock.view === shown && !shown.ready) {
+      $("replay-loading").textContent = "The replay did not load. Skip it (S) or reload the page.";
+      setStatus("failed", "The replay did not load: skip this one with S.");
+    }
+  }, REPLAY_LOAD_TIMEOUT_MS);
   prefetchAfter(item);
 }
 
@@ -339,7 +352,7 @@ function onTick({ time, duration, playing, slow, watchedTo }) {
   if (lastTickTime !== null && playing && time >= lastTickTime) {
     for (const e of timeline.events) if (lastTickTime < e.t && e.t <= time) flash(e.text, e.kind);
   }
-  if (answeredAt !== null && playing && time > 0) {
+  if (answeredAt !== null && timeline.started && playing && time > 0) {
     window.__handoverTimings.push(performance.now() - answeredAt);
     answeredAt = null;
   }
@@ -353,7 +366,9 @@ function onTick({ time, duration, playing, slow, watchedTo }) {
   $("track").setAttribute("aria-valuenow", time.toFixed(2));
   $("pause").innerHTML = playing ? "Pause <kbd>Space</kbd>" : "Play <kbd>Space</kbd>";
   $("pause").setAttribute("aria-pressed", playing ? "false" : "true");
-  if (timeline.gate && !timeline.open && watchedTo >= watchTarget() - 1e-6) timeline.open = true;
+  if (timeline.gate && !timeline.open && timeline.started && watchedTo >= watchTarget() - 1e-6) {
+    timeline.open = true;
+  }
   setGate();
   if (force) force.setTime(time);
 }
@@ -446,14 +461,18 @@ async function submit(request) {
   }
 }
 
+// An undone answer's item, back on screen: the server holds it for the rater again, served
+// now, so its answers wait for the replay as on first serving (the view gives the time).
 function itemFromAnswer(stored) {
+  const gate = { watch_gate: !config || config.watch_gate !== false, watch_s: null };
   const pair = (a, b) => ({ kind: "compare", trial_a: brief(a), trial_b: brief(b),
-    replay_url: stored.replay_url, view_url: `/api/pairs/${a}/${b}/view` });
+    replay_url: stored.replay_url, view_url: `/api/pairs/${a}/${b}/view`, ...gate });
   if (stored.kind === "preference") return pair(stored.trial_id, stored.other_trial_id);
   if (stored.kind === "skip" && stored.other_trial_id !== null) {
     return pair(stored.other_trial_id, stored.trial_id);
   }
-  return { kind: "rate", trial: brief(stored.trial_id), view_url: `/api/trials/${stored.trial_id}/view` };
+  return { kind: "rate", trial: brief(stored.trial_id),
+    view_url: `/api/trials/${stored.trial_id}/view`, ...gate };
 }
 
 function answerText(stored) {
@@ -504,7 +523,8 @@ function toggleSlow() {
 function onKey(event) {
   if (event.ctrlKey || event.metaKey || event.altKey) return;
   const target = event.target;
-  if (target && ["INPUT", "SELECT", "TEXTAREA"].includes(target.tagName)) return;
+  if (target && ["INPUT", "SELECT", "TEXTAREA"].includes(target.tagName)
+      && target.type !== "checkbox") return;
   const key = event.key;
   if (event.code === "Space" || key === " ") { event.preventDefault(); if (!event.repeat) togglePause(); return; }
   if (event.repeat) return;
@@ -564,7 +584,7 @@ function buildButtons() {
   $("pause").addEventListener("click", togglePause);
   $("restart").addEventListener("click", restart);
   $("slow-toggle").checked = localStorage.getItem("handover.slowMotion") !== "0";
-  $("slow-toggle").addEventListener("change", toggleSlow);
+  $("slow-toggle").addEventListener("change", () => { toggleSlow(); $("slow-toggle").blur(); });
   toggleSlow();
   $("track").addEventListener("click", (event) => {
     const box = $("track").getBoundingClientRect();

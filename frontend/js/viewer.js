@@ -83,8 +83,11 @@ export class ViserView {
       // Capture phase, before the client's own window listener: Space must not start the
       // client's clock, and every key goes to the page.
       win.addEventListener("keydown", (event) => {
-        if (event.code === "Space") event.stopImmediatePropagation();
-        if (this.onKey && event.isTrusted) this.onKey(event);
+        if (!event.isTrusted) return;
+        if (this.onKey) this.onKey(event);
+        // a key the page used (an answer, pause, ...) must not also move viser's camera
+        // (its controls listen for arrows and letters), nor start the client's own clock
+        if (event.code === "Space" || event.defaultPrevented) event.stopImmediatePropagation();
       }, { capture: true });
     }
     clearInterval(this._poll);
@@ -175,15 +178,15 @@ export class ReplayClock {
     if (!view || !view.ready) { this._last = now; this._emit(); return; }
     this.duration = view.duration;
     if (this._last !== null && this.playing) {
-      // at most half a second a frame (a hidden tab resumes without a jump); software
-      // rendering without a GPU (3-6 frames/s here) drops frames but keeps real time
-      const dt = Math.min(0.5, (now - this._last) / 1000);
+      // at most a second a frame (a hidden tab resumes without a jump); software
+      // rendering without a GPU (3-10 frames/s here) drops frames but keeps real time
+      const dt = Math.min(1.0, (now - this._last) / 1000);
       let t = this.time + dt * this.rateAt(this.time);
+      const continuous = this.time <= this.watchedTo + 0.05;  // no jump ahead before this
       if (t >= this.duration) {
-        this.watchedTo = this.duration;
+        if (continuous) this.watchedTo = this.duration;
         t = 0;
-      }
-      if (this.time <= this.watchedTo + 0.05) this.watchedTo = Math.max(this.watchedTo, t);
+      } else if (continuous) this.watchedTo = Math.max(this.watchedTo, t);
       this.time = t;
     }
     this._last = now;

@@ -61,9 +61,15 @@ def test_the_gate_refuses_answers_before_the_replay_could_be_watched(server: Ser
     assert watched["served_to_answer_s"] >= watch
     assert watched["could_have_watched"] is True and watched["after_previous_answer_s"] is None
     assert scripted["served_to_answer_s"] is None
-    assert scripted["could_have_watched"] is None and scripted["watch_s"] is not None
+    assert scripted["could_have_watched"] is None and scripted["watch_s"] is None
     assert scripted["after_previous_answer_s"] > 0.0
-    assert scripted["rapid"] is (scripted["after_previous_answer_s"] < 1.0)
+
+    # undo puts the item back with its rater, served again: answering at once is refused
+    r = c.post(f"/api/sessions/{sid}/undo", json={"client_id": "undo-1"}, headers=rater)
+    assert r.status_code == 200 and r.json()["trial_id"] == b, r.text
+    r = c.post(f"/api/trials/{b}/scores", json={"score": 4, "client_id": "again"},
+               headers=rater)
+    assert r.status_code == 409 and "watch_gate" in r.json()["detail"], r.text
 
 
 def test_without_the_gate_early_answers_are_kept_and_flagged(server: Server) -> None:

@@ -80,7 +80,9 @@ def browser() -> Iterator[Any]:
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory, browser: Any) -> Iterator[Live]:
-    server = LiveServer(tmp_path_factory.mktemp("browser-server"))
+    # Holds of 60 s: a rater who leaves the page frees its item within the tests' waits.
+    server = LiveServer(tmp_path_factory.mktemp("browser-server"),
+                        settings={"HOLD_SECONDS": "60"})
     server.start()
     try:
         yield Live(server)

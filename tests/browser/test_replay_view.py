@@ -151,7 +151,9 @@ def test_two_raters_never_judge_the_same_trial(live: Live, new_page: Any) -> Non
     for page, name in zip(pages, ("Ana", "Ben"), strict=True):
         _join(page, live, session, name)
     sid = session["id"]
-    deadline = time.monotonic() + 150
+    wait_until(lambda: live.get(f"/api/sessions/{sid}")["trial_counts"]["done"] == 3, 120,
+               "the trials to be simulated")
+    deadline = time.monotonic() + 300  # software WebGL under a loaded CI machine is slow
     while live.get(f"/api/sessions/{sid}")["progress"]["batch_need_feedback"] > 0:
         assert time.monotonic() < deadline, "the batch did not get its feedback"
         for page in pages:
@@ -167,7 +169,9 @@ def test_two_raters_never_judge_the_same_trial(live: Live, new_page: Any) -> Non
         judged.setdefault(s["trial_id"], set()).add(s["rater_id"])
     for p in data["preferences"]:  # a comparison is feedback on its new (B) trial
         judged.setdefault(p["trial_b_id"], set()).add(p["rater_id"])
-    assert judged and all(len(raters) == 1 for raters in judged.values()), judged
+    assert len(judged) == 3 and all(len(raters) == 1 for raters in judged.values()), judged
+    assert len({r for raters in judged.values() for r in raters}) == 2  # both raters judged
+    assert not any("Not saved" in (page.text_content("#status") or "") for page in pages)
     # every answer was given after its replay could have been watched
     answers = data["scores"] + data["preferences"]
     assert answers and all(a["could_have_watched"] for a in answers), json.dumps(answers)

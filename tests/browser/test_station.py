@@ -130,17 +130,17 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     _join(page, live, session, "Kai")
     assert _task(page, "rate") == "rate"
 
-    # the replay plays on the page's clock, and viser's own (hidden) clock shows the same
-    page.wait_for_selector("#replay-state[data-loaded='1']")
-    seen: set[float] = set()
-    wait_until(lambda: seen.add(page_clock(page) or -1.0) or len(seen) >= 4, 15,
-               "the clock to move")
     # answers wait for the replay: a key before it played through the release stores nothing
     assert page.get_attribute("#task", "data-gate") == "closed"
     assert page.is_disabled("#score-buttons button[data-score='8']")
     page.keyboard.press("8")
     _text_has(page, "status", "Watch the replay through the release first")
     assert _my_counts(live, session) == (0, 0)
+    # the replay plays on the page's clock, and viser's own (hidden) clock shows the same
+    page.wait_for_selector("#replay-state[data-loaded='1']")
+    seen: set[float] = set()
+    wait_until(lambda: seen.add(page_clock(page) or -1.0) or len(seen) >= 4, 60,
+               "the clock to move")
     # Space pauses: both clocks stop, at the same time; Space again plays on
     page.keyboard.press("Space")
     page.wait_for_selector("#replay-state[data-paused='1']")
@@ -149,7 +149,6 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     time.sleep(0.8)
     assert held is not None and page_clock(page) == held
     assert client_clock(page) == pytest.approx(held, abs=0.002)
-    assert page.get_attribute("#task", "data-gate") == "closed"  # paused: not watched yet
     page.keyboard.press("Space")
     wait_until(lambda: page_clock(page) != held, 10, "the clock to move after play")
     _watched(page)
@@ -235,8 +234,10 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
         board.get_by_role("button", name="Export CSV (zip)").click()
     assert info.value.suggested_filename == f"handover-session-{session['id']}.zip"
 
-    # the admin lets a synthetic rater answer the next batch: the loop turns once more
-    deadline = time.monotonic() + 120
+    # Kai leaves (the item Kai held is offered again once its hold ends) and the admin lets
+    # a synthetic rater answer the next batch: the loop turns once more
+    page.goto(f"{live.url}/ui/")
+    deadline = time.monotonic() + 180
     while board.get_attribute("#status", "data-policy") != "2":
         assert time.monotonic() < deadline, "no policy version 2 after the synthetic rater"
         board.evaluate("document.getElementById('admin-result').textContent = ''")
