@@ -3,9 +3,9 @@
 For each number of raters (1, and 8 at once), a fresh `handover serve` on loopback holds a
 session of simulated trials with the watch gate on, overlap on and every rater wanted on
 every trial (so every rater always has an item). Each rater is a page of Debian's headless
-Chromium (Playwright) that joins by the join page and answers every item the moment its
-answers open, i.e. right after the replay played through the release once: the fastest a
-rater who watches each replay once can go.
+Chromium (Playwright) that joins by the join page and answers every item DECIDE_S after its
+answers open, i.e. after the replay played through the release once and a second to decide:
+a quick rater who watches each replay once.
 
 Figures, per number of raters:
 - answer to playing: from the key press of an answer to the next replay playing on the
@@ -33,6 +33,7 @@ import numpy as np
 from bench.live_server import ADMIN, LiveServer
 
 CHROMIUM = Path("/usr/bin/chromium")
+DECIDE_S = 1.0  # a rater's time to decide once the answers open (ours: a modelled rater)
 CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update",
                   "--disable-sync", "--disable-dev-shm-usage",
@@ -71,6 +72,7 @@ def _run(browser: Any, url: str, session: dict[str, Any], raters: int, items: in
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
     answered = [0] * raters
+    opened: list[float | None] = [None] * raters  # when each page's answers opened
     stalls = 0
     answer_times: list[list[float]] = [[] for _ in range(raters)]
     deadline = time.monotonic() + 30 + items * raters * 8
@@ -82,7 +84,13 @@ def _run(browser: Any, url: str, session: dict[str, Any], raters: int, items: in
                 const t = document.getElementById('task');
                 return t.hidden ? null : [t.dataset.gate, t.dataset.kind, t.dataset.item]; }""")
             if state is None or state[0] != "open":
+                opened[k] = None
                 continue
+            if opened[k] is None:
+                opened[k] = time.monotonic()
+            if time.monotonic() - opened[k] < DECIDE_S:
+                continue
+            opened[k] = None
             page.keyboard.press("7" if state[1] == "rate" else "ArrowRight")
             try:  # polled, not per animation frame: a loaded page draws few frames
                 page.wait_for_function("item => document.getElementById('task').dataset.item "
@@ -152,7 +160,7 @@ def format_table(figures: dict[str, Any]) -> str:
         return "-" if value is None else f"{value:.0f}"
 
     lines = [f"rating station in Chromium, {figures['items_per_rater']} answers a rater, "
-             "each as soon as the replay played through the release",
+             f"each {DECIDE_S:.0f} s after the replay played through the release",
              "raters  answers  answer->playing median / p90 / max (ms)  answers/min  refused"
              "  stalls"]
     for run in figures["runs"]:

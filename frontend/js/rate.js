@@ -25,6 +25,7 @@ const SLOW_AFTER_S = 0.3;      // ... to 0.3 s after release
 const FLASH_MS = 900;
 const REPLAY_LOAD_TIMEOUT_MS = 30_000;
 let loadTimer = null;
+let pendingPreload = null;  // { owner, url }: the next replay, loaded once `owner` is watched
 let answeredAt = null;         // performance.now() of the last answer: the wait to the next replay
 window.__handoverTimings = [];  // answer -> next replay playing (ms), read by `handover bench station`
 
@@ -264,13 +265,25 @@ function setEvents(view, compare) {
 
 // Load the replay of the item that comes next in the standby view, and its force curves:
 // every /next answer carries an `upcoming` hint (not held for us), so moving on is a swap.
+// The view and the force curves at once (small); the replay itself once this one has been
+// watched: starting a viser client takes the page's main thread for a while (the iframe is
+// same-origin), which without a GPU stalls the replay being watched by seconds.
 async function prefetchAfter(item) {
   const up = item.upcoming;
   if (!up) return;
+  const owner = current;
   const ids = up.kind === "compare" ? [up.other_trial_id, up.trial_id] : [up.trial_id];
   for (const id of ids) forceOf(`/api/trials/${id}/force`).catch(() => {});
   const { url } = await framedUrl(up.replay_url, up.view_url, up.kind === "compare" ? "pair" : "single");
-  stage.preload(url);
+  pendingPreload = { owner, url };
+  preloadWhenWatched();
+}
+
+function preloadWhenWatched() {
+  if (!pendingPreload || pendingPreload.owner !== current) return;
+  if (timeline.gate && !timeline.open) return;
+  stage.preload(pendingPreload.url);
+  pendingPreload = null;
 }
 
 // ------------------------------------------------------------------ timeline and gate
@@ -357,7 +370,7 @@ function onTick({ time, duration, playing, slow, watchedTo }) {
     answeredAt = null;
   }
   lastTickTime = time;
-  state.textContent = `${time.toFixed(2)} / ${duration.toFixed(2)} s${slow ? " · slowed 4×" : ""}${playing ? "" : " · paused"}`;
+  state.textContent = `${time.toFixed(2)} / ${duration.toFixed(2)} s${slow ? " · slowed 2×" : ""}${playing ? "" : " · paused"}`;
   state.dataset.loaded = "1";
   state.dataset.time = String(time);
   state.dataset.paused = playing ? "0" : "1";
@@ -368,6 +381,7 @@ function onTick({ time, duration, playing, slow, watchedTo }) {
   $("pause").setAttribute("aria-pressed", playing ? "false" : "true");
   if (timeline.gate && !timeline.open && timeline.started && watchedTo >= watchTarget() - 1e-6) {
     timeline.open = true;
+    preloadWhenWatched();
   }
   setGate();
   if (force) force.setTime(time);

@@ -14,7 +14,7 @@ const view = new ViserView($("viewer"), (e) => { if (e.code === "Space") { e.pre
 const clock = new ReplayClock({
   onTick: ({ time, duration, playing, slow }) => {
     $("replay-state").textContent = time === null ? "Loading the replay…"
-      : `${playing ? "Playing (loops)" : "Paused"} · ${time.toFixed(2)} / ${duration.toFixed(2)} s${slow ? " · slowed 4×" : ""}`;
+      : `${playing ? "Playing (loops)" : "Paused"} · ${time.toFixed(2)} / ${duration.toFixed(2)} s${slow ? " · slowed 2×" : ""}`;
     $("replay-state").dataset.loaded = time === null ? "0" : "1";
     $("replay-state").dataset.time = time === null ? "" : String(time);
     $("pause").innerHTML = playing ? "Pause <kbd>Space</kbd>" : "Play <kbd>Space</kbd>";

@@ -138,7 +138,10 @@ export class ViserView {
  * onTick({ time, duration, playing, slow, watchedTo }) runs every animation frame.
  */
 export class ReplayClock {
-  constructor({ onTick, slowRate = 0.25 } = {}) {
+  // Half speed around contact: slow enough to see the grasp and the release, and a rater
+  // who watches each replay once can still answer about 10 a minute (at a quarter, the
+  // contact alone took 3-4 s of every item).
+  constructor({ onTick, slowRate = 0.5 } = {}) {
     this.onTick = onTick || (() => {});
     this.slowRate = slowRate;
     this.view = null;
