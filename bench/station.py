@@ -86,9 +86,10 @@ def _run(browser: Any, url: str, session: dict[str, Any], raters: int, items: in
             if state is None or state[0] != "open":
                 opened[k] = None
                 continue
-            if opened[k] is None:
-                opened[k] = time.monotonic()
-            if time.monotonic() - opened[k] < DECIDE_S:
+            since = opened[k]
+            if since is None:
+                opened[k] = since = time.monotonic()
+            if time.monotonic() - since < DECIDE_S:
                 continue
             opened[k] = None
             page.keyboard.press("7" if state[1] == "rate" else "ArrowRight")
