@@ -25,6 +25,7 @@ const SLOW_AFTER_S = 0.3;      // ... to 0.3 s after release
 const FLASH_MS = 900;
 const REPLAY_LOAD_TIMEOUT_MS = 30_000;
 let loadTimer = null;
+const HOLD_KEEP_MS = 20_000;  // well inside the server's hold (HOLD_SECONDS, 180 s by default)
 let pendingPreload = null;  // { owner, url }: the next replay, loaded once `owner` is watched
 let answeredAt = null;         // performance.now() of the last answer: the wait to the next replay
 window.__handoverTimings = [];  // answer -> next replay playing (ms), read by `handover bench station`
@@ -71,6 +72,14 @@ function showState(state) {
   badge.textContent = state;
   badge.className = `badge ${state}`;
   badge.hidden = false;
+}
+
+// While the rater is on an item, ask for it again now and then: the server answers with the
+// same item and keeps it held for this rater (served when it first was), so a slow watch
+// or a long think never lets the hold lapse and the item go to someone else.
+async function keepHold() {
+  if (!rater || !current || current.answered || busy) return;
+  try { await api(`/api/sessions/${sid}/next`, { token: rater.token }); } catch { /* next time */ }
 }
 
 function setMine(n) {
@@ -648,6 +657,7 @@ async function start() {
     loadNext();
   }
   setInterval(() => { if (rater) pollStatus(); }, 5000);
+  setInterval(keepHold, HOLD_KEEP_MS);
 }
 
 start();

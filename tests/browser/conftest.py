@@ -105,7 +105,7 @@ def new_page(browser: Any) -> Iterator[Callable[..., Any]]:
         contexts.append(context)
         page = context.new_page()
         page.on("pageerror", lambda exc: errors.append(str(exc)))
-        page.set_default_timeout(30_000)
+        page.set_default_timeout(120_000)  # software WebGL on a loaded machine: slow pages
         return page
 
     yield make
@@ -117,7 +117,8 @@ def new_page(browser: Any) -> Iterator[Callable[..., Any]]:
 def shot(page: Any, name: str) -> Path:
     ARTIFACTS.mkdir(exist_ok=True)
     path = ARTIFACTS / f"{name}.png"
-    page.screenshot(path=str(path), full_page=True)
+    # software WebGL on a loaded machine can take many seconds to give the next frame
+    page.screenshot(path=str(path), full_page=True, timeout=120_000)
     return path
 
 

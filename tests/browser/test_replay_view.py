@@ -48,7 +48,7 @@ def _at(page: Any, t_s: float) -> bytes:
     wait_until(lambda: abs(float(page.get_attribute("#replay-state", "data-time") or -1)
                            - t_s) < 0.01, 10, "the replay at the asked time")
     time.sleep(0.6)  # software WebGL: a few frames to draw it
-    png: bytes = page.locator("#replay").screenshot()
+    png: bytes = page.locator("#replay").screenshot(timeout=120_000)
     return png
 
 
@@ -161,9 +161,9 @@ def test_two_raters_never_judge_the_same_trial(live: Live, new_page: Any) -> Non
                 kind = page.get_attribute("#task", "data-kind")
                 page.keyboard.press("5" if kind == "rate" else "ArrowLeft")
         time.sleep(0.3)
+    data = live.get(f"/api/sessions/{sid}/export")
     for page, name in zip(pages, ("two-raters-ana", "two-raters-ben"), strict=True):
         shot(page, name)
-    data = live.get(f"/api/sessions/{sid}/export")
     judged: dict[int, set[int]] = {}
     for s in data["scores"]:
         judged.setdefault(s["trial_id"], set()).add(s["rater_id"])
