@@ -149,16 +149,21 @@ async function loadNext() {
 }
 
 const viewCache = new Map();  // view URL -> promise of the replay's view (camera, events)
+const CACHED_GETS = 40;
 
-function viewOf(url) {
-  if (!viewCache.has(url)) {
+/** GET `url` once (kept in `cache`, the oldest dropped past CACHED_GETS; a failure is not kept). */
+function cachedGet(cache, url) {
+  if (!cache.has(url)) {
     const promise = api(url, { token: rater.token });
-    promise.catch(() => viewCache.delete(url));
-    viewCache.set(url, promise);
-    if (viewCache.size > 40) viewCache.delete(viewCache.keys().next().value);
+    promise.catch(() => cache.delete(url));
+    cache.set(url, promise);
+    if (cache.size > CACHED_GETS) cache.delete(cache.keys().next().value);
   }
-  return viewCache.get(url);
+  return cache.get(url);
 }
+
+const viewOf = (url) => cachedGet(viewCache, url);
+const forceOf = (url) => cachedGet(forceCache, url);
 
 /** The viewer URL of a replay framed by its view (the default camera if there is none). */
 async function framedUrl(replayUrl, viewUrl, kind) {
@@ -217,16 +222,6 @@ async function showReplay(item) {
     }
   }, REPLAY_LOAD_TIMEOUT_MS);
   prefetchAfter(item);
-}
-
-function forceOf(url) {
-  if (!forceCache.has(url)) {
-    const promise = api(url, { token: rater.token });
-    promise.catch(() => forceCache.delete(url));
-    forceCache.set(url, promise);
-    if (forceCache.size > 40) forceCache.delete(forceCache.keys().next().value);
-  }
-  return forceCache.get(url);
 }
 
 async function showForce(item) {
