@@ -59,6 +59,8 @@ G_BOTTLE_N = assets.BOTTLE.mass_kg * 9.81
 # Colours. FIGURE_RGB is the person's clothing and nothing else in the scene uses its hue
 # (a browser test finds the figure's pixels by it).
 FIGURE_RGB = (125, 60, 200)
+SKY_RGB = (255, 255, 255)  # the hemisphere fill (`_light`): white from above,
+GROUND_RGB = (120, 110, 100)  # warm grey from the floor
 SKIN_RGB = (224, 172, 132)
 ARM_RGB = (235, 120, 30)
 CONTACT_RGB = (40, 200, 70)
@@ -366,6 +368,22 @@ def _update(server: viser.ViserServer, placed: _Placed, t_s: float) -> None:
         placed.arrow_shown = visible
 
 
+def _light(server: viser.ViserServer) -> None:
+    """The recording's lighting: viser's two directional lights without shadows, a
+    hemisphere fill, and no environment map.
+
+    Chosen for machines without a GPU, where Chromium renders WebGL in software
+    (SwiftShader) and reads every frame back for its compositor: the environment map's
+    physically based shading and the cascaded shadow maps made each frame and each viser
+    client's start several times slower there (docs/station.md), and neither shows anything
+    a rater judges. The fill keeps the sides turned away from the lights readable.
+    """
+    server.scene.configure_environment_map(None)
+    server.scene.configure_default_lights(True, cast_shadow=False)
+    server.scene.add_light_hemisphere("/fill", sky_color=SKY_RGB, ground_color=GROUND_RGB,
+                                      intensity=1.0)
+
+
 def _frame_count(placements: Sequence[tuple[Trajectory, str, Vec]]) -> tuple[int, float]:
     """(number of recorded frames, frame period dt in s) of a recording of these trials."""
     dt = 1.0 / float(placements[0][0].meta.get("record_fps", 30))
@@ -378,6 +396,7 @@ def _record(trajectories: Sequence[Trajectory]) -> bytes:
     placements = _placements(trajectories)
     n_frames, dt = _frame_count(placements)
     with _recording_server() as server:
+        _light(server)
         server.scene.add_grid("/floor", width=10.0, height=10.0, position=(0.8, 0.0, 0.0))
         placed = [_place(server, t, prefix, off) for t, prefix, off in placements]
         serializer = server.get_scene_serializer()
