@@ -8,8 +8,9 @@ answers open, i.e. after the replay played through the release once and a second
 a quick rater who watches each replay once.
 
 Figures, per number of raters:
-- answer to playing: from the key press of an answer to the next replay playing on the
-  page's clock (the station records it, `window.__handoverTimings`): median, p90, max (ms);
+- answer to playing: from the key press of an answer (the key event's own time, so a busy
+  page's delay in handling it counts) to the next item's replay playing on the page's clock
+  (the station records it, `window.__handoverTimings`): median, p90, max (ms);
 - the answers per minute each rater sustained (median over raters);
 - refused: answers the server refused (none is expected: the page's gate is stricter than
   the server's); stalls: key presses after which the item did not change within 20 s.

@@ -28,6 +28,20 @@ let loadTimer = null;
 const HOLD_KEEP_MS = 20_000;  // well inside the server's hold (HOLD_SECONDS, 180 s by default)
 let pendingPreload = null;  // { owner, url }: the next replay, loaded once `owner` is watched
 let answeredAt = null;         // performance.now() of the last answer: the wait to the next replay
+let answeredItem = null;       // the item that answer was for (its own replay is not the next one)
+let inputAt = null;            // when the key or click being handled happened (its event's time)
+window.__handoverTrace = [];   // [ms, what, detail]: the steps from an answer to the next replay
+function trace(what, detail = "") {
+  window.__handoverTrace.push([Math.round(performance.now()), what, detail]);
+  if (window.__handoverTrace.length > 400) window.__handoverTrace.shift();
+}
+
+/** performance.now() of an input event: when it happened, not when a busy page handled it
+ * (a key pressed in the replay's frame carries that frame's clock). */
+function eventTime(event) {
+  const w = event.view || window;
+  return event.timeStamp + (w.performance.timeOrigin - performance.timeOrigin);
+}
 window.__handoverTimings = [];  // answer -> next replay playing (ms), read by `handover bench station`
 
 const stage = new ReplayStage([$("viewer-0"), $("viewer-1")], onKey);
@@ -143,8 +157,10 @@ async function loadNext() {
     waitTimer = setTimeout(loadNext, 3000);
     return;
   }
+  trace("next", data.kind);
   showProgress(data.progress);
   if (data.kind === "wait") showWait(data);
+  else if (current && current.provisional && itemKey(data) === itemKey(current)) confirm(data);
   else showItem(data);
 }
 
@@ -172,20 +188,39 @@ async function framedUrl(replayUrl, viewUrl, kind) {
   return { url: viewerUrl(replayUrl, view && view.camera, kind), view };
 }
 
-function showItem(item) {
-  clearTimeout(waitTimer);
-  current = { ...item, clientId: newClientId(), answered: false, shownAt: performance.now() };
+/** "12" for trial 12 to score, "7-12" for A = 7, B = 12 to compare. */
+function itemKey(item) {
+  return item.kind === "compare" ? `${item.trial_a.id}-${item.trial_b.id}` : String(item.trial.id);
+}
+
+function describeTask(item) {
   const compare = item.kind === "compare";
-  $("wait").hidden = true;
-  $("task").hidden = false;
-  $("viewing").hidden = false;
-  $("task").dataset.kind = item.kind;
-  $("task").dataset.item = compare ? `${item.trial_a.id}-${item.trial_b.id}` : String(item.trial.id);
   $("task-title").textContent = compare
     ? "Which handover was better: A (left) or B (right)?" : "How good was this handover?";
   $("task-help").textContent = compare
     ? `Both play on one clock: A = ${trialName(item.trial_a)}, B = ${trialName(item.trial_b)}.`
     : `${trialName(item.trial)}: score it from 1 (very bad) to 10 (perfect), keys 1-9 and 0 for 10.`;
+}
+
+/**
+ * Put `item` on screen. A `provisional` item is the previous one's `upcoming` hint, shown
+ * the moment that one was answered (its replay held, or still loading, in the standby): it
+ * plays as soon as it can, and its answers stay closed until the server serves it
+ * (`confirm`), so the rater does not wait for the answer's save and the next /next; the
+ * server's watch time still counts from its own serving (`servedLongEnough`).
+ */
+function showItem(item, { provisional = false } = {}) {
+  clearTimeout(waitTimer);
+  current = { ...item, clientId: newClientId(), answered: false, shownAt: performance.now(),
+    provisional, servedAt: provisional ? null : performance.now() };
+  const compare = item.kind === "compare";
+  $("wait").hidden = true;
+  $("task").hidden = false;
+  $("viewing").hidden = false;
+  $("task").dataset.kind = item.kind;
+  $("task").dataset.item = itemKey(item);
+  $("task").dataset.provisional = provisional ? "1" : "0";
+  describeTask(item);
   $("label-a").hidden = !compare;
   $("label-b").hidden = !compare;
   $("score-panel").hidden = compare;
@@ -193,7 +228,7 @@ function showItem(item) {
   for (const b of document.querySelectorAll(".answers button")) b.classList.remove("picked");
   clock.stop();  // the previous replay's clock must not open this item's gate
   clearTimeout(loadTimer);
-  timeline = { events: [], windows: [], watchUntil: item.watch_s ?? null,
+  timeline = { view: null, events: [], windows: [], watchUntil: item.watch_s ?? null,
     gate: Boolean(item.watch_gate), open: !item.watch_gate, started: false };
   lastTickTime = null;
   $("replay-loading").hidden = false;
@@ -205,13 +240,44 @@ function showItem(item) {
   showReplay(item);
 }
 
+/** The server served the provisional item on screen: take its fields, keep its replay going. */
+function confirm(data) {
+  trace("confirmed", itemKey(current));
+  Object.assign(current, data, { provisional: false, servedAt: performance.now() });
+  $("task").dataset.provisional = "0";
+  describeTask(current);
+  if (timeline.view) setEvents(timeline.view, current.kind === "compare");
+  setGate();
+  prefetchAfter(current);
+}
+
+/** The item an `upcoming` hint names, as far as the hint tells (names come on `confirm`). */
+function itemFromHint(up, previous) {
+  const gate = { watch_gate: previous.watch_gate, watch_s: null, view_url: up.view_url,
+    replay_url: up.replay_url };
+  return up.kind === "compare"
+    ? { kind: "compare", trial_a: brief(up.other_trial_id), trial_b: brief(up.trial_id), ...gate }
+    : { kind: "rate", trial: brief(up.trial_id), ...gate };
+}
+
+/** On an answer: show the upcoming item at once if the standby holds (or loads) its replay. */
+function advanceAhead(item) {
+  const ahead = preloaded;
+  if (!item || !ahead || ahead.owner !== item || stage.standby.url !== ahead.url) return;
+  showItem(itemFromHint(item.upcoming, item), { provisional: true });
+}
+
 async function showReplay(item) {
   const compare = item.kind === "compare";
   const { url, view } = await framedUrl(compare ? item.replay_url : item.trial.replay_url,
     item.view_url, compare ? "pair" : "single");
-  if (current === null || current.kind !== item.kind || $("task").dataset.item !== (compare
-    ? `${item.trial_a.id}-${item.trial_b.id}` : String(item.trial.id))) return;  // moved on
+  if (current === null || current.kind !== item.kind || $("task").dataset.item !== itemKey(item)) {
+    return;  // moved on
+  }
+  const swapped = stage.standby.url === url;
   const shown = stage.show(url);
+  trace("shown", `${itemKey(item)} from the ${swapped ? "standby" : "start"}, ${
+    shown.ready ? "ready" : "loading"}${current.provisional ? ", provisional" : ""}`);
   clock.start(shown, []);
   timeline.started = true;
   if (view) setEvents(view, compare);
@@ -257,6 +323,7 @@ function setEvents(view, compare) {
       windows.push([Math.max(0, contact - SLOW_MARGIN_S), (release ?? contact + 0.7) + SLOW_AFTER_S]);
     }
   });
+  timeline.view = view;
   timeline.events = events.sort((a, b) => a.t - b.t);
   timeline.windows = windows;
   // The server refuses an answer sooner after serving than its own watch time (watch_s):
@@ -278,15 +345,25 @@ async function prefetchAfter(item) {
   const owner = current;
   const ids = up.kind === "compare" ? [up.other_trial_id, up.trial_id] : [up.trial_id];
   for (const id of ids) forceOf(`/api/trials/${id}/force`).catch(() => {});
+  // The recording's bytes now, into the browser's cache (a pair is built on this first ask):
+  // a download does not hold the page, so the standby's client later finds them at hand.
+  if (up.replay_url) fetch(up.replay_url, { priority: "low" }).catch(() => {});
   const { url } = await framedUrl(up.replay_url, up.view_url, up.kind === "compare" ? "pair" : "single");
   pendingPreload = { owner, url };
   preloadWhenWatched();
 }
 
+let preloaded = null;  // { owner, url }: the standby holds the replay of owner's upcoming item
+
 function preloadWhenWatched() {
   if (!pendingPreload || pendingPreload.owner !== current) return;
   if (timeline.gate && !timeline.open) return;
   stage.preload(pendingPreload.url);
+  trace("preload");
+  const { standby } = stage;
+  const { url } = pendingPreload;
+  standby.whenReady().then(() => trace("standby ready", standby.url === url ? "" : "(replaced)"));
+  preloaded = pendingPreload;
   pendingPreload = null;
 }
 
@@ -325,6 +402,13 @@ function drawTimeline() {
   track.setAttribute("aria-valuemax", duration.toFixed(2));
 }
 
+/** The server refuses an answer sooner than watch_s after it served the item: an item shown
+ * ahead of its serving (provisional) opens only that long after the server served it. */
+function servedLongEnough() {
+  if (!current || current.provisional) return false;
+  return performance.now() >= current.servedAt + 1000 * (current.watch_s || 0);
+}
+
 function watchTarget() {
   return timeline.watchUntil ?? clock.duration;
 }
@@ -333,7 +417,7 @@ function setGate() {
   const gate = $("gate");
   const open = !timeline.gate || timeline.open;
   for (const b of document.querySelectorAll(".answers button")) {
-    b.disabled = !open || (current !== null && current.answered);
+    b.disabled = !open || (current !== null && (current.answered || current.provisional));
   }
   gate.hidden = !timeline.gate;
   gate.dataset.open = open ? "1" : "0";
@@ -369,8 +453,9 @@ function onTick({ time, duration, playing, slow, watchedTo }) {
   if (lastTickTime !== null && playing && time >= lastTickTime) {
     for (const e of timeline.events) if (lastTickTime < e.t && e.t <= time) flash(e.text, e.kind);
   }
-  if (answeredAt !== null && timeline.started && playing && time > 0) {
+  if (answeredAt !== null && current !== answeredItem && timeline.started && playing && time > 0) {
     window.__handoverTimings.push(performance.now() - answeredAt);
+    trace("playing");
     answeredAt = null;
   }
   lastTickTime = time;
@@ -383,8 +468,10 @@ function onTick({ time, duration, playing, slow, watchedTo }) {
   $("track").setAttribute("aria-valuenow", time.toFixed(2));
   $("pause").innerHTML = playing ? "Pause <kbd>Space</kbd>" : "Play <kbd>Space</kbd>";
   $("pause").setAttribute("aria-pressed", playing ? "false" : "true");
-  if (timeline.gate && !timeline.open && timeline.started && watchedTo >= watchTarget() - 1e-6) {
+  if (timeline.gate && !timeline.open && timeline.started && watchedTo >= watchTarget() - 1e-6
+      && servedLongEnough()) {
     timeline.open = true;
+    trace("open", itemKey(current));
     preloadWhenWatched();
   }
   setGate();
@@ -395,6 +482,10 @@ function onTick({ time, duration, playing, slow, watchedTo }) {
 
 function canAnswer() {
   if (!current || current.answered || busy) return false;
+  if (current.provisional) {
+    setStatus("pending", "Saving your last answer: this one opens once it is saved.");
+    return false;
+  }
   if (timeline.gate && !timeline.open) {
     setStatus("pending", "Watch the replay through the release first: the answers open then.");
     return false;
@@ -456,8 +547,11 @@ async function postUntilAnswered(path, body, waiting) {
 /** Send until the server acknowledges (same client id every time), then move on. */
 async function submit(request) {
   if (current) current.answered = true;
-  answeredAt = performance.now();
   const item = current;
+  answeredAt = inputAt ?? performance.now();
+  answeredItem = item;
+  trace("answer", `${item ? itemKey(item) : "-"}, ${Math.round(performance.now() - answeredAt)} ms after the input`);
+  advanceAhead(item);
   busy = true;
   store.setOutbox(sid, request);
   try {
@@ -469,7 +563,8 @@ async function submit(request) {
     if (request.counts && stored.created) setMine(mine + 1);
     setStatus("saved", `✓ Saved: ${request.summary}${stored.created ? "" : " (it had already been saved)"}.`);
     $("status").dataset.saved = String(Number($("status").dataset.saved || 0) + 1);
-    if (current === item || !item) loadNext();
+    trace("saved");
+    if (current === item || !item || (current && current.provisional)) loadNext();
   } catch (err) {
     store.setOutbox(sid, null);
     busy = false;
@@ -539,6 +634,7 @@ function toggleSlow() {
 }
 
 function onKey(event) {
+  inputAt = eventTime(event);
   if (event.ctrlKey || event.metaKey || event.altKey) return;
   const target = event.target;
   if (target && ["INPUT", "SELECT", "TEXTAREA"].includes(target.tagName)
@@ -614,6 +710,7 @@ function buildButtons() {
 async function start() {
   buildButtons();
   document.addEventListener("keydown", onKey);
+  document.addEventListener("click", (event) => { inputAt = eventTime(event); }, { capture: true });
   if (!sid) {
     showError(errorBox, "No session given: open the rating station from the home page or from a join link.");
     return;

@@ -263,6 +263,55 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     live.pause(session)
 
 
+def _trace(page: Any) -> list[tuple[float, str, str]]:
+    return [tuple(e) for e in page.evaluate("window.__handoverTrace")]
+
+
+def test_on_an_answer_the_next_item_plays_at_once_and_opens_once_the_server_served_it(
+        live: Live, new_page: Any) -> None:
+    session = live.create_session("Ahead study")
+    trials = session["config"]["n_initial_trials"]
+    wait_until(lambda: live.get(f"/api/sessions/{session['id']}")["trial_counts"]["done"]
+               == trials, 120, "the first batch simulated")  # so each item has an upcoming one
+    page = new_page()
+    _join(page, live, session, "Ada")
+    _task(page, "rate")
+    first = page.get_attribute("#task", "data-item")
+    page.wait_for_selector("#replay-state[data-loaded='1']")
+    _watched(page)
+    # once this replay was watched, the standby loads the replay of the upcoming item
+    page.wait_for_function("window.__handoverTrace.some(e => e[1] === 'preload')")
+    saves = _saves(page)
+    page.keyboard.press("7")
+    assert "score 7" in _saved(page, saves)
+    page.wait_for_function("window.__handoverTrace.some(e => e[1] === 'confirmed')")
+    events = _trace(page)
+    names = [e[1] for e in events]
+    answered = names.index("answer")
+    assert events[answered][2].startswith(f"{first},")
+    # the next item went on screen from the standby before the server had served it ...
+    shown = next(i for i in range(answered, len(events)) if events[i][1] == "shown")
+    nxt = names.index("next", answered)
+    assert shown < nxt and "standby" in events[shown][2] and "provisional" in events[shown][2]
+    ahead = events[shown][2].split(" ")[0]
+    assert ahead != first
+    # ... it is the item the server then served, and its answers opened only after that
+    confirmed = names.index("confirmed", answered)
+    assert events[confirmed][2] == ahead == page.get_attribute("#task", "data-item")
+    assert page.get_attribute("#task", "data-provisional") == "0"
+    assert not any(n == "open" and d == ahead for _, n, d in events[:confirmed])
+    _watched(page)
+    assert any(n == "open" and d == ahead for _, n, d in _trace(page)[confirmed:])
+    # and the server takes its answer (it was served long enough before)
+    kind = page.get_attribute("#task", "data-kind")
+    saves = _saves(page)
+    page.keyboard.press("7" if kind == "rate" else "ArrowRight")
+    assert "Saved" in _saved(page, saves)
+    n_scores, n_prefs = _my_counts(live, session)
+    assert n_scores + n_prefs == 2
+    live.pause(session)
+
+
 def test_a_lost_submission_is_retried_with_the_same_client_id_at_tablet_width(
         live: Live, new_page: Any) -> None:
     session = live.create_session("Tablet study")
