@@ -336,9 +336,11 @@ function setEvents(view, compare) {
 
 // Load the replay of the item that comes next in the standby view, and its force curves:
 // every /next answer carries an `upcoming` hint (not held for us), so moving on is a swap.
-// The view and the force curves at once (small); the replay itself once this one has been
-// watched: starting a viser client takes the page's main thread for a while (the iframe is
-// same-origin), which without a GPU stalls the replay being watched by seconds.
+// The view and the force curves at once (small); the replay's client once this one has
+// played through its (last) release: starting a viser client takes the page's main thread
+// for a while (the iframe is same-origin), which without a GPU stalls the replay on screen,
+// so not during the contact, but early enough to be ready when the rater has decided
+// (started at the gate, 0.3 s of slowed replay later, it was not: docs/station.md).
 async function prefetchAfter(item) {
   const up = item.upcoming;
   if (!up) return;
@@ -355,9 +357,15 @@ async function prefetchAfter(item) {
 
 let preloaded = null;  // { owner, url }: the standby holds the replay of owner's upcoming item
 
+/** The recording time of the last release (or the watch target if none is known). */
+function lastRelease() {
+  const releases = timeline.events.filter((e) => e.kind === "release").map((e) => e.t);
+  return releases.length ? Math.max(...releases) : watchTarget();
+}
+
 function preloadWhenWatched() {
   if (!pendingPreload || pendingPreload.owner !== current) return;
-  if (timeline.gate && !timeline.open) return;
+  if (timeline.gate && !timeline.open && clock.watchedTo < lastRelease()) return;
   stage.preload(pendingPreload.url);
   trace("preload");
   const { standby } = stage;
@@ -468,6 +476,7 @@ function onTick({ time, duration, playing, slow, watchedTo }) {
   $("track").setAttribute("aria-valuenow", time.toFixed(2));
   $("pause").innerHTML = playing ? "Pause <kbd>Space</kbd>" : "Play <kbd>Space</kbd>";
   $("pause").setAttribute("aria-pressed", playing ? "false" : "true");
+  if (pendingPreload && timeline.started && watchedTo >= lastRelease()) preloadWhenWatched();
   if (timeline.gate && !timeline.open && timeline.started && watchedTo >= watchTarget() - 1e-6
       && servedLongEnough()) {
     timeline.open = true;
