@@ -14,6 +14,9 @@ Figures, per number of raters:
 - the answers per minute each rater sustained (median over raters);
 - refused: answers the server refused (none is expected: the page's gate is stricter than
   the server's); stalls: key presses after which the item did not change within 20 s.
+- watch: the median time from an item on screen to its answers opening (loading included);
+  open->answer: from the answers opening to the key press (DECIDE_S plus this benchmark's
+  polling of a busy page), both from the station's trace (`window.__handoverTrace`).
 
 All pages share the machine's 2 cores with the server and its trial processes, and
 Chromium renders WebGL in software here, so 8 raters measure a loaded machine.
@@ -106,6 +109,12 @@ def _run(browser: Any, url: str, session: dict[str, Any], raters: int, items: in
         time.sleep(0.02)
     waits_ms = [float(v) for page in pages
                 for v in page.evaluate("window.__handoverTimings")]
+    watch_ms: list[float] = []
+    decide_ms: list[float] = []
+    for page in pages:
+        w, d = _phases(page.evaluate("window.__handoverTrace"))
+        watch_ms += w
+        decide_ms += d
     refused = sum(int("Not saved" in (page.text_content("#status") or "")) for page in pages)
     for page in pages:
         page.context.close()
@@ -120,7 +129,28 @@ def _run(browser: Any, url: str, session: dict[str, Any], raters: int, items: in
         "answers_per_minute_median": statistics.median(rates) if rates else None,
         "refused": refused,
         "stalls": stalls,
+        "watch_median_ms": float(np.median(watch_ms)) if watch_ms else None,
+        "open_to_answer_median_ms": float(np.median(decide_ms)) if decide_ms else None,
     }
+
+
+def _phases(trace: list[list[Any]]) -> tuple[list[float], list[float]]:
+    """From a station's trace ([ms, what, detail], `window.__handoverTrace`): each item's
+    watch (shown until its answers opened, loading included) and the time from the answers
+    opening to the answer (the modelled decision plus this benchmark's polling)."""
+    watch: list[float] = []
+    decide: list[float] = []
+    shown = opened = None
+    for t_ms, what, _ in trace:
+        if what == "shown":
+            shown, opened = float(t_ms), None
+        elif what == "open" and shown is not None:
+            opened = float(t_ms)
+            watch.append(opened - shown)
+        elif what == "answer" and opened is not None:
+            decide.append(float(t_ms) - opened)
+            opened = None
+    return watch, decide
 
 
 def run_benchmark(raters: tuple[int, ...] = (1, 8), items: int = 11, workers: int = 2
@@ -164,12 +194,13 @@ def format_table(figures: dict[str, Any]) -> str:
     lines = [f"rating station in Chromium, {figures['items_per_rater']} answers a rater, "
              f"each {DECIDE_S:.0f} s after the replay played through the release",
              "raters  answers  answer->playing median / p90 / max (ms)  answers/min  refused"
-             "  stalls"]
+             "  stalls  watch (ms)  open->answer (ms)"]
     for run in figures["runs"]:
         w = run["answer_to_playing"]
         rate = run["answers_per_minute_median"]
         lines.append(f"{run['raters']:>6}  {run['answers']:>7}  "
                      f"{ms(w['median_ms']):>14} / {ms(w['p90_ms'])} / {ms(w['max_ms'])}"
                      f"{'':>12}{'-' if rate is None else f'{rate:.1f}':>8}  {run['refused']:>7}"
-                     f"  {run['stalls']:>6}")
+                     f"  {run['stalls']:>6}  {ms(run['watch_median_ms']):>10}"
+                     f"  {ms(run['open_to_answer_median_ms']):>17}")
     return "\n".join(lines)
