@@ -245,6 +245,10 @@ function confirm(data) {
   trace("confirmed", itemKey(current));
   Object.assign(current, data, { provisional: false, servedAt: performance.now() });
   $("task").dataset.provisional = "0";
+  if (timeline.gate !== Boolean(current.watch_gate)) {  // the hint took the previous item's
+    timeline.gate = Boolean(current.watch_gate);
+    timeline.open = !timeline.gate;
+  }
   describeTask(current);
   if (timeline.view) setEvents(timeline.view, current.kind === "compare");
   setGate();
@@ -357,10 +361,12 @@ async function prefetchAfter(item) {
 
 let preloaded = null;  // { owner, url }: the standby holds the replay of owner's upcoming item
 
-/** The recording time of the last release (or the watch target if none is known). */
+/** The recording time of the last release; the watch target if none is known, or if a
+ * contact has no release (a pair's other trial may still be in its contact). */
 function lastRelease() {
   const releases = timeline.events.filter((e) => e.kind === "release").map((e) => e.t);
-  return releases.length ? Math.max(...releases) : watchTarget();
+  const contacts = timeline.events.filter((e) => e.kind === "contact").length;
+  return releases.length && releases.length >= contacts ? Math.max(...releases) : watchTarget();
 }
 
 function preloadWhenWatched() {
@@ -427,6 +433,7 @@ function setGate() {
   for (const b of document.querySelectorAll(".answers button")) {
     b.disabled = !open || (current !== null && (current.answered || current.provisional));
   }
+  $("skip").disabled = current !== null && current.provisional;  // not served yet
   gate.hidden = !timeline.gate;
   gate.dataset.open = open ? "1" : "0";
   $("task").dataset.gate = open ? "open" : "closed";
@@ -525,7 +532,7 @@ function prefer(choice) {
 }
 
 function skip() {
-  if (!current || current.answered || busy) return;
+  if (!current || current.answered || current.provisional || busy) return;
   markPicked("#none");
   const compare = current.kind === "compare";
   submit({ path: `/api/trials/${compare ? current.trial_b.id : current.trial.id}/skips`,
@@ -606,7 +613,10 @@ function answerText(stored) {
 }
 
 async function undo() {
-  if (busy) { setStatus("pending", "Wait until your answer is saved, then undo."); return; }
+  if (busy || (current && current.provisional)) {  // a /next in flight would replace the undone
+    setStatus("pending", "Wait until your answer is saved, then undo.");
+    return;
+  }
   busy = true;
   const clientId = newClientId();
   try {
