@@ -43,10 +43,12 @@ def height_fraction(mask: np.ndarray) -> float:
 
 def _at(page: Any, t_s: float) -> bytes:
     """Pause the replay at recording time t_s and return a screenshot of the replay box."""
+    # an item shown ahead of its serving is replaced if the server serves another one
+    page.wait_for_selector("#task[data-provisional='0']")
     page.evaluate("t => { const s = window.__handoverStation; s.clock.playing = false; "
                   "s.clock.jump(t); }", t_s)
     wait_until(lambda: abs(float(page.get_attribute("#replay-state", "data-time") or -1)
-                           - t_s) < 0.01, 10, "the replay at the asked time")
+                           - t_s) < 0.01, 30, "the replay at the asked time")
     time.sleep(0.6)  # software WebGL: a few frames to draw it
     png: bytes = page.locator("#replay").screenshot(timeout=120_000)
     return png
