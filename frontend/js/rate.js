@@ -483,12 +483,11 @@ function onTick({ time, duration, playing, slow, watchedTo }) {
   $("track").setAttribute("aria-valuenow", time.toFixed(2));
   $("pause").innerHTML = playing ? "Pause <kbd>Space</kbd>" : "Play <kbd>Space</kbd>";
   $("pause").setAttribute("aria-pressed", playing ? "false" : "true");
-  if (pendingPreload && timeline.started && watchedTo >= lastRelease()) preloadWhenWatched();
+  if (pendingPreload) preloadWhenWatched();  // it waits for the last release itself
   if (timeline.gate && !timeline.open && timeline.started && watchedTo >= watchTarget() - 1e-6
       && servedLongEnough()) {
     timeline.open = true;
     trace("open", itemKey(current));
-    preloadWhenWatched();
   }
   setGate();
   if (force) force.setTime(time);
