@@ -41,14 +41,23 @@ def height_fraction(mask: np.ndarray) -> float:
     return 0.0 if rows.size == 0 else float(rows[-1] - rows[0] + 1) / mask.shape[0]
 
 
+def _served(page: Any) -> None:
+    """Wait until the item on screen is the one the server served and its replay is loaded
+    (an item shown ahead of its serving is replaced if the server serves another one)."""
+    page.wait_for_selector("#task[data-provisional='0']", timeout=60_000)
+    page.wait_for_selector("#replay-state[data-loaded='1']", timeout=60_000)
+
+
+PAUSE_AT = """t => { const c = window.__handoverStation.clock; c.playing = false; c.jump(t);
+    return c.duration !== null && Math.abs(c.time - t) < 0.01; }"""
+
+
 def _at(page: Any, t_s: float) -> bytes:
     """Pause the replay at recording time t_s and return a screenshot of the replay box."""
-    # an item shown ahead of its serving is replaced if the server serves another one
-    page.wait_for_selector("#task[data-provisional='0']")
-    page.evaluate("t => { const s = window.__handoverStation; s.clock.playing = false; "
-                  "s.clock.jump(t); }", t_s)
+    # asked again on every poll: a clock on a view still loading ignores a jump
+    wait_until(lambda: page.evaluate(PAUSE_AT, t_s), 30, "the replay paused at the asked time")
     wait_until(lambda: abs(float(page.get_attribute("#replay-state", "data-time") or -1)
-                           - t_s) < 0.01, 30, "the replay at the asked time")
+                           - t_s) < 0.01, 30, "the page showing the asked time")
     time.sleep(0.6)  # software WebGL: a few frames to draw it
     png: bytes = page.locator("#replay").screenshot(timeout=120_000)
     return png
@@ -65,7 +74,7 @@ def test_a_person_is_in_every_replay_framed_close_at_contact(live: Live,
     page = new_page()
     _join(page, live, session, "Fay")
     _task(page, "rate")
-    page.wait_for_selector("#replay-state[data-loaded='1']")
+    _served(page)
     wait_until(lambda: "contact" in _events(page), 20, "the events on the timeline")
     assert page.locator("#track .mark.contact").count() == 1
     assert page.locator("#track .mark.release").count() <= 1
@@ -87,7 +96,7 @@ def test_a_person_is_in_every_replay_framed_close_at_contact(live: Live,
     _watched(page)
     page.keyboard.press("7")
     _task(page, "compare")
-    page.wait_for_selector("#replay-state[data-loaded='1']")
+    _served(page)
     wait_until(lambda: {"contact A", "contact B"} <= set(_events(page)), 20, "both contacts")
     events = _events(page)
     for label, half in (("A", 0), ("B", 1)):
