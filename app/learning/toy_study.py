@@ -2,9 +2,9 @@
 
 Kupcsik, Hsu, Lee (ISRR 2015) learn the cannon's launch-angle policy from simulated
 preferences and scores: a GP latent reward over x = [ω, s] is fitted to the feedback, the
-policy is improved by contextual REPS on artificial samples scored by the GP's posterior mean,
-new trials are run with the new policy and get feedback in turn. This module runs that loop
-exactly as the field notes describe it:
+policy is improved by contextual REPS on artificial samples scored by one sample of the GP's
+posterior, new trials are run with the new policy and get feedback in turn. This module runs
+that loop exactly as the field notes describe it:
 
 - *policy*: π(ω | s) = N(a + A s, σ²), a = π/4, A = 0, σ = 0.2 (`toy_cannon`); every sample
   clipped to the launch box [1°, 89°].
@@ -18,13 +18,22 @@ exactly as the field notes describe it:
   earlier trials ("random1", "random3") or against the most informative earlier trial
   ("info", ours); absolute feedback r + N(0, 0.1²) on every k-th trial (global trial index
   i with i mod k = 0). The initial trials get feedback by the same design as they come in.
-- *reward model*: GP over x normalised with the box ω ∈ [1°, 89°], s ∈ [0, 12]; σ_p = 0.1,
-  σ_a = 0.1 fixed, jitter 1e-4; σ_f and the lengthscales re-optimised on the Laplace
-  evidence at every update (3 restarts, warm start from the previous update's fit).
+- *reward model*: GP over x normalised with the box ω ∈ [1°, 89°], s ∈ [0, 12]; σ_a = 0.1
+  fixed, jitter 1e-4; σ_f, the lengthscales and σ_p re-optimised on the Laplace evidence at
+  every update (3 restarts, warm start from the previous update's fit for σ_f and ℓ; σ_p
+  starts every update from the authors' value, `authors_preference_noise_start`: the
+  scores' interquartile range / √2, or 2 without scores).
 - *policy update*: 500 artificial (s, ω), s ~ N(5, 1.5), ω from the current policy (clipped),
-  scored by the GP posterior mean ("oracle": by the true `expected_reward` instead), then
-  C-REPS with ε = 0.75 and a covariance floor of 0.01 rad; a failed update keeps the policy
+  scored by ONE joint sample of the GP posterior at the 500 points
+  (`joint_posterior_sample`; "oracle": by the true `expected_reward` instead), then C-REPS
+  with ε = 0.75 and a covariance floor of 0.01 rad; a failed update keeps the policy
   (our "+floor2" / "+floor2eps1.5" settings change the floor and ε, see below).
+
+Our reward model, the settings ending in "+ours" (e.g. "consecutive+abs5+ours"): σ_p fixed
+at the simulated comparison noise 0.1 (`StudyConfig.preference_noise_std`, the true value,
+which the authors did not give their model) and the artificial samples scored by the
+posterior mean instead of a sample. Everything else is as in the authors' rows, with the same
+random numbers (`Design.stream_key`).
 
 Where the notes are silent, our choices (each marked "ours" where it is made):
 - Order inside one update: fit the reward model on all trials so far, update the policy, run
@@ -36,12 +45,13 @@ Where the notes are silent, our choices (each marked "ours" where it is made):
 - Every random number comes from generators spawned from a `numpy.random.SeedSequence` keyed
   by (setting name, seed), one stream per purpose; the 30 evaluation contexts come from the
   seed alone, so every setting is evaluated on the same contexts for a given seed. A setting
-  with a policy-update suffix (below) is keyed by its base name: same initial trials, same
-  noise, so the suffix's effect is seen seed by seed.
+  with "+ours" or a policy-update suffix (below) is keyed by its base name: same initial
+  trials, same noise, so the suffix's effect is seen seed by seed. The joint posterior
+  sample has a stream of its own, so it changes no other number.
 
-Policy-update settings (ours; the paper's nine settings and the oracle are unchanged). On the
-15 seeds the spread of the GP-driven settings came from two failures of the update, not of
-the feedback designs:
+Policy-update settings (ours, measured with our reward model "+ours"). On the 15 seeds the
+spread of those GP-driven settings came from two failures of the update, not of the feedback
+designs:
 - exploration collapse: the policy std reaches the 0.01 rad floor (below the cannon's 1°
   angle noise) while the slope A is still wrong. Samples that close together differ in
   expected reward by less than the shot and comparison noise, so the GP cannot rank them
@@ -68,7 +78,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -87,7 +97,7 @@ from app.learning.reward import (
 FloatArray = npt.NDArray[np.float64]
 
 PREFERENCE_DESIGNS = ("consecutive", "random1", "random3", "info")
-SETTINGS: tuple[str, ...] = (
+PAPER_SETTINGS: tuple[str, ...] = (
     "consecutive+abs5",
     "random1+abs5",
     "random3+abs5",
@@ -97,18 +107,28 @@ SETTINGS: tuple[str, ...] = (
     "abs-only-1",
     "abs-only-3",
     "abs-only-5",
+)
+"""The nine rows of the paper's table; they run the authors' reward model (`Design`)."""
+OURS_SUFFIX = "+ours"
+SETTINGS: tuple[str, ...] = (
+    *PAPER_SETTINGS,
     "oracle",
     "info+abs5",
-    "random3+abs5+floor2",
-    "random3+abs5+floor2eps1.5",
-    "info+abs5+floor2eps1.5",
-    "random3+floor2eps1.5",
-    "info+abs5+floor2",
-    "random3+floor2",
+    *(name + OURS_SUFFIX for name in PAPER_SETTINGS),
+    "info+abs5+ours",
+    "random3+abs5+ours+floor2",
+    "random3+abs5+ours+floor2eps1.5",
+    "info+abs5+ours+floor2eps1.5",
+    "random3+ours+floor2eps1.5",
+    "info+abs5+ours+floor2",
+    "random3+ours+floor2",
 )
 """Every setting name `ToyStudy` and `run` accept (protocol: feedback designs, oracle).
 
-Suffixes of ours change only the policy update (module docstring, "ours"): "+floor2" raises
+A name is `<feedback design>[+ours][<policy-update suffix>]`. Without "+ours" the reward
+model is the authors' (σ_p learned, one joint posterior sample scores the artificial
+samples); "+ours" (module docstring) fixes σ_p at the true comparison noise and scores them
+with the posterior mean. Suffixes of ours change only the policy update: "+floor2" raises
 the C-REPS covariance floor from 0.01 rad to `EXPLORATION_FLOOR_RAD` (2°, twice the
 cannon's angle noise); "+floor2eps1.5" also sets the KL bound ε to `WIDE_EPSILON`."""
 
@@ -127,29 +147,41 @@ INPUT_LOW: FloatArray = np.array([tc.ANGLE_MIN_RAD, tc.X_MIN])
 INPUT_HIGH: FloatArray = np.array([tc.ANGLE_MAX_RAD, tc.X_MAX])
 # Scores are the (offset) raw reward, about −12 .. 0 before the offset: a wide stated range.
 SCORE_RANGE = (-20.0, 10.0)
-_STREAMS = ("trials", "feedback", "hyperparameters", "artificial", "evaluation")
+# one stream per purpose; a new one goes last (spawned children keep their index)
+_STREAMS = ("trials", "feedback", "hyperparameters", "artificial", "evaluation", "posterior")
 _EVAL_CONTEXT_TAG = 0x70C0  # keys the evaluation contexts' seed apart from other streams
 
 
 @dataclass(frozen=True)
 class Design:
-    """A setting decoded: preference design (or None), score period k (or None), oracle."""
+    """A setting decoded: preference design (or None), score period k (or None), oracle,
+    the reward model (the authors' unless `ours_model`) and our policy-update changes."""
 
     name: str
     preference: str | None
     score_every: int | None
     oracle: bool = False
+    ours_model: bool = False  # "+ours": σ_p fixed at the true noise, posterior mean
     min_std_rad: float | None = None  # None: the config's floor; else this one (ours)
     epsilon: float | None = None  # None: the config's KL bound; else this one (ours)
 
     @property
+    def learn_preference_noise(self) -> bool:
+        """σ_p learned on the evidence (the authors' model), not fixed (ours)."""
+        return not self.oracle and not self.ours_model
+
+    @property
+    def posterior_sample(self) -> bool:
+        """The artificial samples are scored by one joint posterior sample (the authors'
+        model), not by the posterior mean (ours)."""
+        return not self.oracle and not self.ours_model
+
+    @property
     def stream_key(self) -> str:
-        """The name that keys the run's random numbers: the setting without a suffix of
-        ours (`_POLICY_SUFFIXES`), so that suffixed and base settings share their streams."""
-        for suffix in _POLICY_SUFFIXES:
-            if self.name.endswith(suffix):
-                return self.name.removesuffix(suffix)
-        return self.name
+        """The name that keys the run's random numbers: the setting without "+ours" and
+        without a policy-update suffix (`_POLICY_SUFFIXES`), so that every variant of a
+        feedback design shares its streams (a paired comparison seed by seed)."""
+        return _split_suffixes(self.name)[0]
 
     @property
     def comparisons_per_trial(self) -> int:
@@ -158,22 +190,27 @@ class Design:
             self.preference or "", 0)
 
 
+def _split_suffixes(name: str) -> tuple[str, bool, str | None]:
+    """(feedback design, "+ours" present, policy-update suffix or None) of a name."""
+    policy = next((suffix for suffix in _POLICY_SUFFIXES if name.endswith(suffix)), None)
+    base = name.removesuffix(policy) if policy else name
+    ours = base.endswith(OURS_SUFFIX)
+    return base.removesuffix(OURS_SUFFIX), ours, policy
+
+
 def parse_setting(name: str) -> Design:
     """Decode a setting name (`SETTINGS`); ValueError naming the known ones otherwise."""
     if name not in SETTINGS:
         raise ValueError(f"unknown setting {name!r}; known settings: {', '.join(SETTINGS)}")
     if name == "oracle":
         return Design(name, None, None, oracle=True)
-    if name.startswith("abs-only-"):
-        return Design(name, None, int(name.removeprefix("abs-only-")))
-    base, floor, epsilon = name, None, None
-    for suffix, (suffix_floor, suffix_epsilon) in _POLICY_SUFFIXES.items():
-        if name.endswith(suffix):
-            base, floor, epsilon = name.removesuffix(suffix), suffix_floor, suffix_epsilon
-            break
+    base, ours, policy = _split_suffixes(name)
+    floor, epsilon = _POLICY_SUFFIXES[policy] if policy else (None, None)
+    if base.startswith("abs-only-"):
+        return Design(name, None, int(base.removeprefix("abs-only-")), ours_model=ours)
     pref, _, score = base.partition("+")
     return Design(name, pref, int(score.removeprefix("abs")) if score else None,
-                  min_std_rad=floor, epsilon=epsilon)
+                  ours_model=ours, min_std_rad=floor, epsilon=epsilon)
 
 
 @dataclass(frozen=True)
@@ -184,7 +221,8 @@ class StudyConfig:
     comparison_noise_std: float = 0.1  # simulated preference: r + N(0, 0.1²) per trial
     score_feedback_noise_std: float = 0.1  # simulated score: r + N(0, 0.1²)
     score_offset: float = tc.AUTHORS_REWARD_OFFSET  # ours: scores on the authors' r + 4
-    preference_noise_std: float = 0.1  # σ_p of the likelihood (its √2 covers both trials)
+    preference_noise_std: float = 0.1  # "+ours": σ_p fixed (its √2 covers both trials)
+    authors_preference_noise_start: float = 2.0  # the authors' σ_p start without scores
     score_noise_std: float = 0.1  # σ_a, fixed
     jitter: float = 1e-4
     initial_signal_std: float = 2.0
@@ -225,6 +263,48 @@ class StudyResult:
     n_failed_updates: int
     seconds: float
     phase_seconds: dict[str, float] = field(default_factory=dict)
+
+
+def authors_preference_noise_start(score_values: npt.ArrayLike,
+                                   without_scores: float = 2.0) -> float:
+    """The authors' starting σ_p for the evidence search (their toy-task code): the
+    interquartile range of the scores divided by √2, σ_p⁰ = (q₀.₇₅ − q₀.₂₅)/√2, or
+    `without_scores` when there are no scores (or they have no spread).
+
+    score_values (q,). Quartiles as MATLAB's `quantile` computes them (the "hazen" rule,
+    plotting positions (k − ½)/q).
+    """
+    values = np.asarray(score_values, dtype=np.float64).reshape(-1)
+    if len(values) == 0:
+        return without_scores
+    q25, q75 = np.quantile(values, [0.25, 0.75], method="hazen")
+    start = float(q75 - q25) / math.sqrt(2.0)
+    return start if start > 0.0 else without_scores
+
+
+def joint_posterior_sample(fit: LaplaceFit, x: FloatArray, rng: np.random.Generator,
+                           max_jitter_steps: int = 6) -> FloatArray:
+    """One draw f* ~ N(μ*, Σ*) of the latent rewards at x (m, D), jointly over the m points
+    (the authors' scores of the artificial samples).
+
+    μ*, Σ* (m,), (m, m): `LaplaceFit.predict_joint`. f* = μ* + L z with z ~ N(0, I_m) and
+    L the Cholesky factor of Σ* + δ I; δ starts at the GP's jitter and grows tenfold while
+    the factorisation fails (Σ* is PSD only up to rounding). After `max_jitter_steps`
+    failures the factor comes from the eigendecomposition with negative eigenvalues set
+    to 0. Exactly m standard normals are drawn from rng either way.
+    """
+    mean, cov = fit.predict_joint(x)
+    z = rng.standard_normal(len(mean))
+    jitter = fit.hyp.jitter
+    for _ in range(max_jitter_steps):
+        try:
+            chol = np.linalg.cholesky(cov + jitter * np.eye(len(mean)))
+        except np.linalg.LinAlgError:
+            jitter *= 10.0
+            continue
+        return np.asarray(mean + chol @ z)
+    eigenvalues, eigenvectors = np.linalg.eigh(cov)
+    return np.asarray(mean + eigenvectors @ (np.sqrt(np.maximum(eigenvalues, 0.0)) * z))
 
 
 def study_seed_sequence(setting: str, seed: int) -> np.random.SeedSequence:
@@ -392,15 +472,22 @@ class ToyStudy:
         """Refit the GP to all feedback (protocol: reward model).
 
         σ_f and the lengthscales maximise the Laplace evidence from the previous fit's values
-        (warm start) and `restarts` random starts; σ_p, σ_a, jitter stay fixed.
+        (warm start) and `restarts` random starts. The authors' model learns σ_p with them,
+        starting every update (in every start) from `authors_preference_noise_start` of the
+        scores so far; "+ours" keeps σ_p fixed. σ_a and the jitter stay fixed.
         """
         if self.design.oracle:
             raise RuntimeError("the oracle setting has no reward model")
         start = time.perf_counter()
+        initial = self.hyp
+        if self.design.learn_preference_noise:
+            initial = replace(initial, preference_noise_std=authors_preference_noise_start(
+                self._score_value, self.config.authors_preference_noise_start))
         result = fit_hyperparameters(self.gp_inputs(self._omega, self._contexts),
-                                     self.feedback(), self.hyp,
+                                     self.feedback(), initial,
                                      rng=self._rng["hyperparameters"],
-                                     restarts=self.config.restarts)
+                                     restarts=self.config.restarts,
+                                     learn_preference_noise=self.design.learn_preference_noise)
         self.hyp, self.fit = result.hyp, result.fit
         self._tick("hyperparameters", start)
         return result
@@ -418,9 +505,10 @@ class ToyStudy:
     def improve_policy(self) -> creps.UpdateResult:
         """One C-REPS step on artificial samples (protocol: policy update).
 
-        Rewards: the GP posterior mean at the samples (`fit_reward_model` must have run), or
-        for the oracle `expected_reward` (the cannon's angle noise averaged). A failed update
-        keeps the policy and is counted.
+        Rewards at the samples (`fit_reward_model` must have run): one joint posterior
+        sample (`joint_posterior_sample`, the authors' model) or the posterior mean
+        ("+ours"); for the oracle `expected_reward` (the cannon's angle noise averaged).
+        A failed update keeps the policy and is counted.
         """
         s, omega = self.artificial_samples()
         start = time.perf_counter()
@@ -429,7 +517,11 @@ class ToyStudy:
         else:
             if self.fit is None:
                 raise RuntimeError("fit the reward model before improving the policy")
-            rewards, _ = self.fit.predict(self.gp_inputs(omega, s))
+            x = self.gp_inputs(omega, s)
+            if self.design.posterior_sample:
+                rewards = joint_posterior_sample(self.fit, x, self._rng["posterior"])
+            else:
+                rewards, _ = self.fit.predict(x)
         self._tick("scoring", start)
         start = time.perf_counter()
         result = creps.update(self.policy, s, omega[:, None], rewards,

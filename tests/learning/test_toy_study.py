@@ -9,12 +9,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from typing import Any
 
 import numpy as np
 import pytest
 
+from app.learning import creps, kernels
 from app.learning import toy_cannon as tc
 from app.learning import toy_study as ts
+from app.learning.reward import LaplaceFit, fit_map
 from bench.toy_cannon import PAPER_RESULTS, format_table, run_benchmark
 
 INITIAL_DENSE = tc.evaluate_dense(tc.INITIAL_A_RAD, tc.INITIAL_A_SLOPE_RAD_PER_UNIT)
@@ -85,8 +88,9 @@ def test_consecutive_with_scores_learns() -> None:
         ("consecutive+abs5", 39, 8),
         ("random3+abs5", sum(min(3, i) for i in range(40)), 8),
         ("info+abs5", 39, 8),
-        ("random3+abs5+floor2eps1.5", sum(min(3, i) for i in range(40)), 8),
-        ("random3+floor2eps1.5", sum(min(3, i) for i in range(40)), 0),
+        ("random3+abs5+ours+floor2eps1.5", sum(min(3, i) for i in range(40)), 8),
+        ("random3+ours+floor2eps1.5", sum(min(3, i) for i in range(40)), 0),
+        ("consecutive+abs5+ours", 39, 8),
         ("abs-only-1", 0, 40),
         ("abs-only-3", 0, 14),  # trials 0, 3, ..., 39
         ("abs-only-5", 0, 8),
@@ -165,10 +169,10 @@ def test_every_known_setting_parses() -> None:
 @pytest.mark.parametrize(
     ("name", "base", "floor", "epsilon"),
     [
-        ("random3+abs5+floor2", "random3+abs5", 2.0, None),
-        ("random3+abs5+floor2eps1.5", "random3+abs5", 2.0, 1.5),
-        ("info+abs5+floor2eps1.5", "info+abs5", 2.0, 1.5),
-        ("random3+floor2eps1.5", "random3", 2.0, 1.5),
+        ("random3+abs5+ours+floor2", "random3+abs5+ours", 2.0, None),
+        ("random3+abs5+ours+floor2eps1.5", "random3+abs5+ours", 2.0, 1.5),
+        ("info+abs5+ours+floor2eps1.5", "info+abs5+ours", 2.0, 1.5),
+        ("random3+ours+floor2eps1.5", "random3+ours", 2.0, 1.5),
     ],
 )
 def test_policy_update_suffixes_change_only_the_update(
@@ -176,7 +180,8 @@ def test_policy_update_suffixes_change_only_the_update(
 ) -> None:
     design, plain = ts.parse_setting(name), ts.parse_setting(base)
     assert (design.preference, design.score_every) == (plain.preference, plain.score_every)
-    assert design.stream_key == base
+    assert design.ours_model and plain.ours_model
+    assert design.stream_key == plain.stream_key == base.removesuffix("+ours")
     # the floor is twice the cannon's 1° angle noise
     assert design.min_std_rad == pytest.approx(floor * tc.ANGLE_NOISE_STD_RAD)
     assert design.epsilon == epsilon
@@ -201,7 +206,7 @@ def test_the_paper_settings_keep_the_protocol_update() -> None:
 
 
 def test_wide_kl_update_meets_its_bound_and_the_floor() -> None:
-    study = ts.ToyStudy("random3+abs5+floor2eps1.5", 1)
+    study = ts.ToyStudy("random3+abs5+ours+floor2eps1.5", 1)
     study.initial_trials()
     for _ in range(4):
         study.fit_reward_model()
@@ -254,3 +259,147 @@ def test_first_reaching_the_target() -> None:
     assert first_reaching(evals, [-4.0, -0.5, -0.48, -0.3]) == 50  # "at least", inclusive
     assert first_reaching(evals, [-4.0, -0.3, -0.6, -0.3]) == 45  # the first time, not the last
     assert first_reaching(evals, [-4.0, -1.0, -0.6, -0.49]) is None
+
+
+# --- 7. the authors' reward model (σ_p learned, one joint posterior sample) and ours --------
+
+
+def _small_fit() -> tuple[ts.ToyStudy, LaplaceFit]:
+    """The MAP after the 40 initial trials of random3+abs5, at the starting hyperparameters."""
+    study = ts.ToyStudy("random3+abs5", 0)
+    study.initial_trials()
+    fit = fit_map(study.gp_inputs(study.omega, study.contexts), study.feedback(), study.hyp)
+    return study, fit
+
+
+def _reference_moments(fit: LaplaceFit, x_new: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and covariance of f* written out from the model, not from predict_joint:
+    f* | f ~ N(K*ᵀK⁻¹f, K** − K*ᵀK⁻¹K*) and f ~ N(f̂, Σ), Σ the Laplace covariance, so
+    E f* = K*ᵀK⁻¹f̂ and Cov f* = K** − K*ᵀK⁻¹K* + K*ᵀK⁻¹ Σ K⁻¹K*."""
+    hyp = fit.hyp
+    k_star = kernels.se_ard(fit.x, x_new, hyp.signal_std, hyp.lengthscales)
+    k_ss = kernels.se_ard(x_new, x_new, hyp.signal_std, hyp.lengthscales)
+    a = np.linalg.solve(fit.k, k_star)  # K⁻¹K*
+    return a.T @ fit.f_map, k_ss - k_star.T @ a + a.T @ fit.posterior_covariance() @ a
+
+
+# Normalised (ω, s): two copies of one point, a close neighbour, a point far from every trial
+# (ω near 1°, where the initial policy never shoots) and one among the trials.
+X_NEW = np.array([[0.5, 0.5], [0.5, 0.5], [0.52, 0.47], [0.03, 0.9], [0.5, 0.2]])
+
+
+def test_joint_predictive_moments_are_the_laplace_posterior_at_new_points() -> None:
+    _, fit = _small_fit()
+    mean, cov = fit.predict_joint(X_NEW)
+    ref_mean, ref_cov = _reference_moments(fit, X_NEW)
+    np.testing.assert_allclose(mean, ref_mean, atol=1e-6)
+    np.testing.assert_allclose(cov, ref_cov, atol=1e-6)
+    # the pointwise prediction is its diagonal
+    point_mean, point_var = fit.predict(X_NEW)
+    np.testing.assert_allclose(mean, point_mean, atol=1e-12)
+    np.testing.assert_allclose(np.diag(cov), point_var, atol=1e-10)
+    # the test points are informative: correlated neighbours, one point hardly constrained
+    assert cov[0, 2] > 0.5 * math.sqrt(cov[0, 0] * cov[2, 2])
+    assert cov[3, 3] > 10.0 * cov[0, 0]
+
+
+@pytest.mark.parametrize("jitter_steps", [6, 0])  # Cholesky with jitter; eigen fallback
+def test_joint_posterior_sample_has_the_predictive_mean_and_covariance(
+    jitter_steps: int
+) -> None:
+    _, fit = _small_fit()
+    ref_mean, ref_cov = _reference_moments(fit, X_NEW)
+    rng = np.random.default_rng(7)
+    n = 4000
+    draws = np.array([ts.joint_posterior_sample(fit, X_NEW, rng, max_jitter_steps=jitter_steps)
+                      for _ in range(n)])
+    sd = np.sqrt(np.diag(ref_cov) + fit.hyp.jitter)
+    assert np.all(np.abs(draws.mean(axis=0) - ref_mean) < 5.0 * sd / math.sqrt(n))
+    emp = np.cov(draws, rowvar=False)
+    # standard error of a sample covariance entry: √((σ_ii σ_jj + σ_ij²) / n)
+    se = np.sqrt((np.outer(sd**2, sd**2) + ref_cov**2) / n)
+    assert np.all(np.abs(emp - ref_cov) < 5.0 * se + 2.0 * fit.hyp.jitter)
+    # jointly drawn: the two copies of one point agree to the jitter, though each varies
+    assert np.max(np.abs(draws[:, 0] - draws[:, 1])) < 0.1
+    assert np.std(draws[:, 0]) > 0.05
+
+
+def test_joint_posterior_sample_is_seeded() -> None:
+    _, fit = _small_fit()
+    first = ts.joint_posterior_sample(fit, X_NEW, np.random.default_rng(3))
+    again = ts.joint_posterior_sample(fit, X_NEW, np.random.default_rng(3))
+    other = ts.joint_posterior_sample(fit, X_NEW, np.random.default_rng(4))
+    np.testing.assert_array_equal(first, again)
+    assert not np.allclose(first, other)
+
+
+def test_authors_preference_noise_start() -> None:
+    # quartiles by MATLAB's rule on 1..8: positions (k − ½)/8 -> q25 = 2.5, q75 = 6.5
+    assert ts.authors_preference_noise_start(np.arange(1.0, 9.0)) == pytest.approx(
+        4.0 / math.sqrt(2.0))
+    assert ts.authors_preference_noise_start([]) == 2.0  # no scores: the authors' 2
+    assert ts.authors_preference_noise_start([3.0, 3.0]) == 2.0  # no spread
+
+
+@pytest.mark.parametrize("truth", [0.3, 3.0])
+def test_preference_noise_is_learned_towards_the_simulated_noise(truth: float) -> None:
+    """σ_p starts at the authors' value (about 1.35 here) and the evidence moves it towards
+    the comparison noise the feedback was simulated with, below or above the start."""
+    config = ts.StudyConfig(comparison_noise_std=truth)
+    study = ts.ToyStudy("random3+abs5", 1, config)
+    study.initial_trials()
+    start = ts.authors_preference_noise_start(study.feedback().score_value)
+    assert 0.6 < start < 2.0  # between the two truths, so each must move its own way
+    study.fit_reward_model()
+    learned = study.hyp.preference_noise_std
+    assert abs(math.log(learned / truth)) < 0.5 * abs(math.log(start / truth))
+    assert (learned - start) * (truth - start) > 0
+
+
+def _captured_update_rewards(setting: str, monkeypatch: pytest.MonkeyPatch
+                             ) -> tuple[ts.ToyStudy, np.ndarray, np.ndarray, np.ndarray]:
+    """One fit and one policy update; the rewards C-REPS got and the posterior mean and
+    variance at the same artificial samples."""
+    seen: dict[str, np.ndarray] = {}
+    update = ts.creps.update
+
+    def spy(policy: creps.LinearGaussianPolicy, s: np.ndarray, omega: np.ndarray,
+            rewards: np.ndarray, **kwargs: Any) -> creps.UpdateResult:
+        seen.update(s=s, omega=omega[:, 0], rewards=rewards)
+        return update(policy, s, omega, rewards, **kwargs)
+
+    monkeypatch.setattr(ts.creps, "update", spy)
+    study = ts.ToyStudy(setting, 2)
+    study.initial_trials()
+    study.fit_reward_model()
+    study.improve_policy()
+    assert study.fit is not None
+    mean, var = study.fit.predict(study.gp_inputs(seen["omega"], seen["s"]))
+    return study, seen["rewards"], mean, var
+
+
+@pytest.mark.parametrize("name", ts.PAPER_SETTINGS)
+def test_paper_names_are_the_authors_model_and_ours_are_named(name: str) -> None:
+    paper, ours = ts.parse_setting(name), ts.parse_setting(name + "+ours")
+    assert paper.learn_preference_noise and paper.posterior_sample and not paper.ours_model
+    assert not ours.learn_preference_noise and not ours.posterior_sample and ours.ours_model
+    assert (ours.preference, ours.score_every) == (paper.preference, paper.score_every)
+    assert ours.stream_key == paper.stream_key == name
+    assert name in PAPER_RESULTS and name + "+ours" not in PAPER_RESULTS
+
+
+def test_the_paper_row_learns_sigma_p_and_scores_with_a_posterior_sample(
+    monkeypatch: pytest.MonkeyPatch
+) -> None:
+    study, rewards, mean, var = _captured_update_rewards("consecutive+abs5", monkeypatch)
+    assert study.hyp.preference_noise_std != study.config.preference_noise_std
+    assert not np.allclose(rewards, mean)
+    assert np.all(np.abs(rewards - mean) < 6.0 * np.sqrt(var + study.hyp.jitter))
+
+
+def test_the_ours_row_keeps_sigma_p_and_scores_with_the_posterior_mean(
+    monkeypatch: pytest.MonkeyPatch
+) -> None:
+    study, rewards, mean, _ = _captured_update_rewards("consecutive+abs5+ours", monkeypatch)
+    assert study.hyp.preference_noise_std == study.config.preference_noise_std == 0.1
+    np.testing.assert_array_equal(rewards, mean)
