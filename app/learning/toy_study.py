@@ -65,9 +65,10 @@ designs:
   "+floor2eps1.5" also widens the KL bound to `WIDE_EPSILON`, so the weights commit to one
   branch sooner; the floor keeps the faster-shrinking std from collapsing (the field notes'
   oracle with ε = 1.5 and the 0.01 floor stalled on some seeds). Measured on 15 seeds it
-  rescues the straddling info+abs5 seed but is not robust: with preferences alone one seed
+  rescues the straddling info+abs5+ours seed but is not robust: with preferences alone one seed
   stepped to a ≈ −1.2, where most samples are clipped to 1° and the GP extrapolates. The
-  floor alone ("+floor2") is the change that holds up (README, the toy task).
+  floor alone ("+floor2") is the change that holds up
+  (docs/results/2026-12-17-toy-cannon.md).
 
 The loop shape (`ToyStudy.initial_trials`, then `ToyStudy.update` repeatedly) is the one the
 real study will drive; its parts (`run_trials`, `fit_reward_model`, `improve_policy`,
