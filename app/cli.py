@@ -110,12 +110,34 @@ def bench_outcomes(
     _report(format_outcomes(figures), figures, json_out)
 
 
+@bench_app.command("fidelity")
+def bench_fidelity(
+    seeds: Annotated[int, typer.Option(help="simulated people per context")] = 8,
+    oracle: Annotated[Path | None, typer.Option(
+        help="an `handover experiment --oracle --json` file: print the adaptation it "
+             "learned")] = None,
+    workers: Annotated[int, typer.Option(help="simulation worker processes")] = 2,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """The simulated world beside the paper: contact times, the disliked static controller,
+    x stiffness and finger slope swept at a static and a dynamic context."""
+    from bench.fidelity import format_fidelity, run_fidelity
+
+    try:
+        with stdout_to_stderr():
+            figures = run_fidelity(seeds, workers=workers, oracle=oracle)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    _report(format_fidelity(figures), figures, json_out)
+
+
 @bench_app.command("sweep")
 def bench_sweep(
     param: Annotated[str, typer.Option(help="the parameter to vary (sim/params.py's name)")],
     values: Annotated[str, typer.Option(help="its values, comma-separated")],
     contexts: Annotated[str, typer.Option(
-        help="approach speeds in m/s, comma-separated")] = "0.2,0.6,0.9,1.2",
+        help="approach speeds in m/s, comma-separated (default: the authors' four "
+             "levels)")] = "0.11,0.27,0.42,0.58",
     seeds: Annotated[int, typer.Option(help="simulated people per (context, value)")] = 6,
     utility: Annotated[str | None, typer.Option(
         help="the rater's ground truth as path/file.py:function (default: raters.py's)")] = None,
@@ -276,8 +298,12 @@ def experiment(
         help="score the artificial samples by the rater's TRUE utility of a simulated "
              "handover each instead of the reward model (the protocol's ceiling; "
              "--artificial simulations per update)")] = False,
+    contexts: Annotated[str, typer.Option(
+        help="the people's approach speeds: authors (the paper's, 0.1-0.6 m/s) or runner "
+             "(ours, dynamic at 0.6-1.2 m/s); trials and evaluation")] = "authors",
 ) -> None:
     """The headless study: the paper's protocol on the simulator with a synthetic rater."""
+    from app.learning.contexts import preset
     from app.learning.loop import EvaluationConfig, ProtocolConfig
     from bench.experiment import format_table, run_benchmark, write_plot
 
@@ -290,10 +316,12 @@ def experiment(
             n_initial=initial_trials, batch_size=batch_size, score_model=score_model,
             query_strategy=query, comparisons_per_trial=comparisons, epsilon=kl_bound,
             n_artificial=artificial, learn_hyperparameters=not fixed_hyperparameters,
-            initial_lengthscale=lengthscale, initial_signal_std=signal_std).validate()
+            initial_lengthscale=lengthscale, initial_signal_std=signal_std,
+        ).with_contexts(preset(contexts)).validate()
         if eval_seeds < 1:
             raise ValueError(f"eval_seeds must be at least 1, got {eval_seeds}")
-        evaluation = EvaluationConfig(seeds=tuple(910_001 + i for i in range(eval_seeds)))
+        evaluation = EvaluationConfig.for_preset(
+            preset(contexts), seeds=tuple(910_001 + i for i in range(eval_seeds)))
         with stdout_to_stderr():
             result = run_benchmark(trials, seeds, utility=utility, workers=workers,
                                    config=config, evaluation=evaluation, oracle=oracle,

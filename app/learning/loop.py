@@ -38,6 +38,7 @@ a function argument. Pure numpy/scipy.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -49,6 +50,7 @@ import numpy.typing as npt
 from scipy.stats import spearmanr
 
 from app.learning import creps, kernels, queries, raters
+from app.learning.contexts import AUTHORS, ContextPreset
 from app.learning.reward import (
     Feedback,
     HyperparameterFit,
@@ -135,14 +137,11 @@ class ParameterSpace:
 class ProtocolConfig:
     """Every number of the protocol; the paper's where it gives one (FIELD-NOTES §1-2).
 
-    Context distribution (ours): with probability `dynamic_fraction` a dynamic approach
-    s ~ U(dynamic_context_m_per_s), else a static one s ~ U(static_context_m_per_s). Half
-    and half, so that C-REPS's weights see both regimes equally and the policy learns both
-    (a uniform draw over the simulator's 0.1-1.6 m/s would make 73 % of trials dynamic);
-    the spans 0.2-0.45 and 0.6-1.2 m/s cover the range the rater was calibrated on
-    (0.2-1.2 m/s) and leave out 0.45-0.6 m/s, where the person's behaviour switches at
-    0.5 m/s but the tracker's estimate (the policy's input) cannot yet tell the two apart.
-    The same distribution draws the 500 artificial contexts of the policy update.
+    Context distribution: with probability `dynamic_fraction` a dynamic approach
+    s ~ U(dynamic_context_m_per_s), else a static one s ~ U(static_context_m_per_s); the
+    default bands are the `authors` preset of app/learning/contexts.py (the paper's four
+    levels, half static and half dynamic, as the authors drew them). The same distribution
+    draws the 500 artificial contexts of the policy update. `with_contexts` takes a preset.
 
     Scores (ours): a score is asked for on every `score_every`-th trial (1: every trial,
     the rater decides whether to answer: the synthetic one mostly for very good or very bad
@@ -189,8 +188,8 @@ class ProtocolConfig:
     rater_offset_std: float | None = 5.0
     jitter: float = 1e-4
     dynamic_fraction: float = 0.5
-    static_context_m_per_s: tuple[float, float] = (0.2, 0.45)
-    dynamic_context_m_per_s: tuple[float, float] = (0.6, 1.2)
+    static_context_m_per_s: tuple[float, float] = AUTHORS.static_m_per_s
+    dynamic_context_m_per_s: tuple[float, float] = AUTHORS.dynamic_m_per_s
     drop_failed_trials: bool = False  # the authors dropped failed trials; ours keeps them
 
     def validate(self) -> ProtocolConfig:
@@ -249,6 +248,11 @@ class ProtocolConfig:
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
                 raise ValueError(f"{name} must be a range 0 < low <= high, got {(lo, hi)!r}")
         return self
+
+    def with_contexts(self, preset: ContextPreset) -> ProtocolConfig:
+        """This protocol drawing its contexts from `preset`'s static and dynamic bands."""
+        return dataclasses.replace(self, static_context_m_per_s=preset.static_m_per_s,
+                                   dynamic_context_m_per_s=preset.dynamic_m_per_s)
 
     def initial_hyperparameters(self, n_inputs: int) -> Hyperparameters:
         """The GP's starting hyperparameters over n_inputs = d + 1 normalised inputs."""
@@ -650,8 +654,9 @@ MapFn = Callable[..., Iterable[SimulatedTrial]]
 @dataclass(frozen=True)
 class EvaluationConfig:
     """Fixed evaluation set: each context × each seed (the same for every study seed, so
-    curves of different seeds are paired), contexts split at 0.5 m/s (the simulator's
-    static/dynamic switch), and the two contexts of the policy-mean report.
+    curves of different seeds are paired), static and dynamic contexts (the `authors`
+    preset's by default, `for_preset` for another), and the two contexts of the policy-mean
+    report.
 
     The policy MEAN is evaluated on every (context, seed). With `explore` the policy WITH
     its exploration noise is evaluated too, on the same (context, seed) pairs with one fixed
@@ -660,12 +665,20 @@ class EvaluationConfig:
     (FIELD-NOTES §2: "the mean latent reward of newly drawn trials").
     """
 
-    static_contexts_m_per_s: tuple[float, ...] = (0.2, 0.3, 0.4)
-    dynamic_contexts_m_per_s: tuple[float, ...] = (0.6, 0.9, 1.2)
+    static_contexts_m_per_s: tuple[float, ...] = AUTHORS.eval_static_m_per_s
+    dynamic_contexts_m_per_s: tuple[float, ...] = AUTHORS.eval_dynamic_m_per_s
     seeds: tuple[int, ...] = (910_001, 910_002, 910_003)
-    report_static_m_per_s: float = 0.2
-    report_dynamic_m_per_s: float = 1.2
+    report_static_m_per_s: float = AUTHORS.report_static_m_per_s
+    report_dynamic_m_per_s: float = AUTHORS.report_dynamic_m_per_s
     explore: bool = True
+
+    @classmethod
+    def for_preset(cls, preset: ContextPreset, **fields: Any) -> EvaluationConfig:
+        """The evaluation at `preset`'s contexts (other fields as given)."""
+        return cls(static_contexts_m_per_s=preset.eval_static_m_per_s,
+                   dynamic_contexts_m_per_s=preset.eval_dynamic_m_per_s,
+                   report_static_m_per_s=preset.report_static_m_per_s,
+                   report_dynamic_m_per_s=preset.report_dynamic_m_per_s, **fields)
 
     def exploration_z(self, n_params: int) -> FloatArray:
         """(n_jobs, d) fixed standard normals, one row per evaluation job."""

@@ -12,6 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from app.learning.contexts import AUTHORS, PRESETS
 from sim.taker import CONTEXT_MAX_M_PER_S as CONTEXT_HIGH_M_PER_S
 from sim.taker import CONTEXT_MIN_M_PER_S as CONTEXT_LOW_M_PER_S
 
@@ -19,21 +20,46 @@ Speed = Annotated[float, Field(ge=CONTEXT_LOW_M_PER_S, le=CONTEXT_HIGH_M_PER_S)]
 """An approach speed the simulator accepts (m/s)."""
 
 
+PresetName = Literal["authors", "runner"]
+
+
 class ContextDistribution(BaseModel):
     """True approach speeds of the simulated people (m/s): a static/dynamic mixture.
 
     With probability `dynamic_fraction` a dynamic approach s ~ U[dynamic_low, dynamic_high],
-    else a static one s ~ U[static_low, static_high] (`app.learning.loop.ProtocolConfig`
-    explains the defaults). Every bound lies in the simulator's range.
+    else a static one s ~ U[static_low, static_high]. `preset` names one of
+    app/learning/contexts.py's distributions (`authors`, the paper's speeds, when no bound is
+    given; `runner`, a runner passing a water station): its bands fill every bound not
+    given. Bounds given without a preset keep no preset's name (None). Every bound lies in
+    the simulator's range.
     """
 
     model_config = ConfigDict(extra="forbid")
 
+    preset: PresetName | None = None
     dynamic_fraction: float = Field(default=0.5, ge=0.0, le=1.0)
-    static_low_m_per_s: Speed = 0.2
-    static_high_m_per_s: Speed = 0.45
-    dynamic_low_m_per_s: Speed = 0.6
-    dynamic_high_m_per_s: Speed = 1.2
+    static_low_m_per_s: Speed = AUTHORS.static_m_per_s[0]
+    static_high_m_per_s: Speed = AUTHORS.static_m_per_s[1]
+    dynamic_low_m_per_s: Speed = AUTHORS.dynamic_m_per_s[0]
+    dynamic_high_m_per_s: Speed = AUTHORS.dynamic_m_per_s[1]
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_preset(cls, data: object) -> object:
+        """Bounds not given come from the named preset (a bare name is the preset alone)."""
+        if isinstance(data, str):
+            data = {"preset": data}
+        if isinstance(data, dict) and "preset" not in data and not any(
+                key.endswith("_m_per_s") for key in data):
+            data = {**data, "preset": AUTHORS.name}
+        if not isinstance(data, dict) or data.get("preset") not in PRESETS:
+            return data  # the field's own validation names a bad preset
+        chosen = PRESETS[data["preset"]]
+        bands = {"static_low_m_per_s": chosen.static_m_per_s[0],
+                 "static_high_m_per_s": chosen.static_m_per_s[1],
+                 "dynamic_low_m_per_s": chosen.dynamic_m_per_s[0],
+                 "dynamic_high_m_per_s": chosen.dynamic_m_per_s[1]}
+        return {**bands, **data}
 
     @model_validator(mode="after")
     def _ordered(self) -> ContextDistribution:

@@ -76,12 +76,12 @@ async function create(event) {
     kl_bound: numberOf("c-kl"), query_strategy: $("c-query").value, ask_scores: $("c-scores").value === "true",
     score_model: $("c-model").value, raters_per_trial: numberOf("c-raters"), seed: numberOf("c-seed"),
     watch_gate: $("c-watch").value === "true",
-    contexts: { dynamic_fraction: numberOf("c-dyn") },
+    contexts: { preset: $("c-speeds").value, dynamic_fraction: numberOf("c-dyn") },
     ...($("c-reward").value === "smooth"
       ? { reward_hyperparameters: "fixed", reward_lengthscale: 5, reward_signal_std: 1 } : {}),
   };
   for (const key of Object.keys(config)) if (config[key] === undefined) delete config[key];
-  if (config.contexts.dynamic_fraction === undefined) delete config.contexts;
+  if (config.contexts.dynamic_fraction === undefined) delete config.contexts.dynamic_fraction;
   $("create-submit").disabled = true;
   try {
     const s = await api("/api/sessions", { method: "POST", body: { name, config }, token });

@@ -92,12 +92,14 @@ def test_policy_callable_clips_to_the_box() -> None:
 
 def test_contexts_follow_the_configured_mixture() -> None:
     s = SMALL.draw_contexts(4000, np.random.default_rng(0))
-    static = (s >= 0.2) & (s <= 0.45)
-    dynamic = (s >= 0.6) & (s <= 1.2)
+    (s_lo, s_hi), (d_lo, d_hi) = SMALL.static_context_m_per_s, SMALL.dynamic_context_m_per_s
+    assert s_hi <= d_lo
+    static = (s >= s_lo) & (s < s_hi)
+    dynamic = (s >= d_lo) & (s <= d_hi)
     assert np.all(static | dynamic)
     assert abs(dynamic.mean() - 0.5) < 0.03
     only_static = dataclasses.replace(SMALL, dynamic_fraction=0.0)
-    assert np.all(only_static.draw_contexts(100, np.random.default_rng(1)) <= 0.45)
+    assert np.all(only_static.draw_contexts(100, np.random.default_rng(1)) <= s_hi)
 
 
 # --- feedback and queries ------------------------------------------------------------------
