@@ -17,7 +17,7 @@ How the figure is placed, frame by frame (30 fps, `frame_time_s`):
      motion; so on a straight walk the pelvis moves exactly at the hand's speed, the
      context speed s, and a dynamic taker turns round (at most TURN_RATE_MAX_RAD_PER_S) and
      walks on after the grasp;
-   - a static taker (s < 0.5 m/s) decelerates (minimum jerk, over STOP_S) so as to stand
+   - a static taker (s < 0.35 m/s, sim.taker) decelerates (minimum jerk, over STOP_S) so as to stand
      still when the hand is reach_distance_m from its contact point, i.e. when the taker's
      reach starts, and stands while the arm reaches, facing the hand and so the bottle;
      from then on the tie is a rope: the body stays put while the hand is between

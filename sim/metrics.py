@@ -9,7 +9,12 @@ Definitions (all times in seconds from the start of the trial):
 - peak_human_force_n: peak of ‖F_human‖ as the wrist F/T sensor measures it (real: 24-74 N):
   the pull it took to get the bottle (once the grip gives way the force falls);
 - peak_bottle_jerk_m_per_s3: peak ‖d³x/dt³‖ of the bottle's centre, low-passed at 15 Hz;
-- robot_displacement_m: the palm's largest distance from where it started.
+- robot_displacement_m: the palm's largest distance from where it started;
+- grasp_offset_m: how far from the point it aimed at the person's hand closed on the bottle
+  (it grows with the relative speed times the person's reaction delay; sim/taker.py);
+- bottle_slip_in_grip_m: the farthest the bottle slid in the person's closed grip (a hand
+  that could not hold what the robot let go of: the bottle slips, and past
+  sim.taker.GRIP_SLIP_OFF_M it falls).
 
 Failure kinds, first match wins: tracking_lost (the robot lost the hand and stopped taking
 part), collision (the person's hand struck the robot), dropped (the bottle fell),
@@ -62,6 +67,8 @@ class Metrics:
     robot_peak_speed_m_per_s: float
     bottle_max_tilt_rad: float
     taker_speed_kept_ratio: float | None
+    grasp_offset_m: float | None
+    bottle_slip_in_grip_m: float
     duration_s: float
 
     def as_dict(self) -> dict[str, Any]:
@@ -108,8 +115,10 @@ def _speeds(time_s: npt.NDArray[np.float64], pos: npt.NDArray[np.float64]
 
 def compute_metrics(arrays: dict[str, npt.NDArray[Any]], events: Events, *,
                     context_true: float, context_estimated: float | None,
-                    dynamic: bool) -> Metrics:
-    """Metrics from a trajectory's arrays (see sim/trajectory.py) and its events."""
+                    dynamic: bool, grasp_offset_m: float | None = None,
+                    bottle_slip_in_grip_m: float = 0.0) -> Metrics:
+    """Metrics from a trajectory's arrays (see sim/trajectory.py) and its events; the grasp's
+    offset and slip come from the person's grip (sim/taker.py)."""
     t = arrays["step_time_s"]
     end = float(t[-1]) if len(t) else 0.0
     kind = failure_kind(events)
@@ -155,5 +164,7 @@ def compute_metrics(arrays: dict[str, npt.NDArray[Any]], events: Events, *,
         robot_peak_speed_m_per_s=float(palm_speed.max()) if len(palm_speed) else 0.0,
         bottle_max_tilt_rad=tilt,
         taker_speed_kept_ratio=kept,
+        grasp_offset_m=grasp_offset_m,
+        bottle_slip_in_grip_m=float(bottle_slip_in_grip_m),
         duration_s=end,
     )

@@ -17,14 +17,15 @@ sideways part, as a person does who takes a bottle in passing and walks on round
 
 Per-seed variation of the person, all uniform in the ranges below:
 
-| quantity                               | static (s < 0.5 m/s) | dynamic (s ≥ 0.5 m/s) |
+| quantity                               | static (s < 0.35 m/s)| dynamic (s ≥ 0.35 m/s)|
 |----------------------------------------|----------------------|-----------------------|
 | start distance from the bottle (m)     | 1.6 .. 2.0           | 1.6 .. 2.0            |
 | approach heading from +x (deg)         | −20 .. 20            | ±(15 .. 35)           |
 | hand height relative to the grip (m)   | −0.03 .. 0.03        | −0.03 .. 0.03         |
 | reach: stop walking at distance (m)    | 0.30 .. 0.40         | (keeps walking)       |
 | reach peak speed (m/s)                 | 0.6 .. 0.9           | s                     |
-| reaction delay before closing (s)      | 0.05 .. 0.15         | 0.02 .. 0.06          |
+| reaction delay before closing (s)      | 0.05 .. 0.15         | 0.10 .. 0.20          |
+| hand speed kept while grasping (of s)  | (stops)              | 0.60 .. 0.90          |
 | grip strength (N)                      | 70 .. 120            | 70 .. 120             |
 | grip closing time to full strength (s) | 0.15 .. 0.30         | 0.15 .. 0.30          |
 | pull: initial force (N)                | 25 .. 40             | 25 .. 40              |
@@ -47,16 +48,39 @@ from pybullet_utils.bullet_client import BulletClient
 
 Vec = npt.NDArray[np.float64]
 
-DYNAMIC_SPEED_M_PER_S = 0.5
-# The contexts a trial accepts: from a slow stroll up to a brisk walk past the robot.
+# The authors drew one of four levels of approach, 1-2 "static" and 3-4 "dynamic", and
+# logged hand speeds of about 0.11-0.58 m/s (FIELD-NOTES §2): four even levels are about
+# 0.11, 0.27, 0.42 and 0.58 m/s, so a person faster than the midpoint of levels 2 and 3
+# walks through the handover instead of stopping for it.
+DYNAMIC_SPEED_M_PER_S = 0.35
+# The contexts a trial accepts: from a slow stroll up to a runner passing a water station.
 CONTEXT_MIN_M_PER_S = 0.1
 CONTEXT_MAX_M_PER_S = 1.6
 GRASP_RADIUS_M = 0.04
 GRIP_TOUCH_FRACTION = 0.1  # of the grip strength, at first touch
 GRIP_SLIP_OFF_M = 0.05  # the bottle slips out of the person's hand beyond this offset
-GRASP_SLOWDOWN = 0.3  # a dynamic taker's hand slows to this fraction of s while grasping
+# A grasp closed off the point the person aimed at holds less: the hand closes on the bottle
+# with its fingertips instead of its palm. Tip pinch is about a fifth of a full grip
+# (Mathiowetz et al. 1985, "Grip and pinch strength: normative data for adults": tip pinch
+# about 5-8 kg against 30-50 kg of grip), and a hand about 8.5 cm broad (adult hand breadth,
+# ANSUR) closes on its fingertips alone once it misses by half its breadth.
+PINCH_FRACTION = 0.2
+HALF_HAND_BREADTH_M = 0.042
+# A slip the fingers feel makes a person grip harder about 70 ms later (Johansson & Westling
+# 1984, the slip-triggered grip response of precision grip): a weak grasp that slips is
+# taken in the whole hand, unless the bottle is gone first.
+SLIP_FELT_M = 0.005
+SLIP_REFLEX_S = 0.07
 # The hand's centre when its palm touches the bottle: bottle radius + half the hand's depth.
 HAND_STANDOFF_M = 0.045 + 0.045
+# The delay from the hand's arrival to the grip closing: a static taker has stopped and
+# closes at leisure; a dynamic one closes after the visual and reaction latency of about
+# 0.1-0.2 s (issue 13's figure for a hand guided by sight).
+STATIC_REACTION_S = (0.05, 0.15)
+DYNAMIC_REACTION_S = (0.10, 0.20)
+# A dynamic taker turns from the approach to the leaving direction over about one step
+# (a slow walk's cadence is about 100-110 steps a minute, Grieve & Gear 1966).
+TURN_S = 0.3
 APPROACH_FORCE_N = 40.0
 CARRY_FORCE_N = 80.0
 MAX_TARGET_LEAD_M = 0.12
@@ -88,6 +112,8 @@ class Person:
     reach_distance_m: float
     reach_speed_m_per_s: float
     reaction_delay_s: float
+    keep_speed_fraction: float
+    aim_miss_m: float
     grip_strength_n: float
     grip_close_s: float
     pull_start_n: float
@@ -98,7 +124,14 @@ class Person:
 
 
 def sample_person(speed_m_per_s: float, rng: np.random.Generator) -> Person:
-    """Draw a person for the context speed s (m/s) from the ranges in the module docstring."""
+    """Draw a person for the context speed s (m/s) from the ranges in the module docstring.
+
+    The aim miss is the latency rule: a hand still moving at v = keep_speed_fraction · s when
+    it closes lands (τ − τ̄) · v to the side of where it aimed, τ the person's reaction delay
+    and τ̄ the middle of its range (a person times the closing for the latency they expect;
+    the rest of it is the miss); a static taker's hand has stopped (v = 0) and closes where
+    it aimed.
+    """
     if not (math.isfinite(speed_m_per_s)
             and CONTEXT_MIN_M_PER_S <= speed_m_per_s <= CONTEXT_MAX_M_PER_S):
         raise ValueError(f"context speed {speed_m_per_s} m/s is outside "
@@ -109,6 +142,9 @@ def sample_person(speed_m_per_s: float, rng: np.random.Generator) -> Person:
         heading = math.radians(u(15.0, 35.0)) * (1.0 if u() < 0.5 else -1.0)
     else:
         heading = math.radians(u(-20.0, 20.0))
+    keep = u(0.60, 0.90) if dynamic else 0.0
+    delay_range = DYNAMIC_REACTION_S if dynamic else STATIC_REACTION_S
+    delay = u(*delay_range)
     return Person(
         speed_m_per_s=speed_m_per_s,
         dynamic=dynamic,
@@ -117,7 +153,9 @@ def sample_person(speed_m_per_s: float, rng: np.random.Generator) -> Person:
         height_offset_m=u(-0.03, 0.03),
         reach_distance_m=u(0.30, 0.40),
         reach_speed_m_per_s=max(speed_m_per_s, u(0.6, 0.9)) if not dynamic else speed_m_per_s,
-        reaction_delay_s=u(0.02, 0.06) if dynamic else u(0.05, 0.15),
+        reaction_delay_s=delay,
+        keep_speed_fraction=keep,
+        aim_miss_m=(delay - 0.5 * sum(delay_range)) * keep * speed_m_per_s,
         grip_strength_n=u(70.0, 120.0),
         grip_close_s=u(0.15, 0.30),
         pull_start_n=u(25.0, 40.0),
@@ -151,6 +189,8 @@ class Taker:
         # Unit vector from the person's side towards the bottle along the approach.
         self.approach_dir = -np.array([math.cos(person.heading_rad),
                                        math.sin(person.heading_rad), 0.0])
+        # Horizontal, at right angles to the approach: the side an aim miss lands on.
+        self.side_dir = np.array([-self.approach_dir[1], self.approach_dir[0], 0.0])
         start = (grip_point_world - self.approach_dir * person.start_distance_m
                  + np.array([0.0, 0.0, person.height_offset_m]))
         self.hand_orn = client.getQuaternionFromEuler([0.0, 0.0, person.heading_rad])
@@ -167,6 +207,11 @@ class Taker:
         self.grip: int | None = None
         self.grip_rel_pos: tuple[float, float, float] | None = None
         self.grasp_time_s: float | None = None
+        self.arrival_time_s: float | None = None  # when the hand reached the bottle
+        self.grasp_offset_m: float | None = None  # how far off its aim the grip closed
+        self.grip_capacity = 1.0  # of the grip strength, set by the grasp offset
+        self.max_slip_m = 0.0  # the farthest the bottle slid in the person's grip
+        self.regrip_at_s: float | None = None  # grip time at which a felt slip is answered
         self.walk_dir = self.approach_dir.copy()
 
     # -- what the world knows about the hand -------------------------------------------
@@ -183,7 +228,8 @@ class Taker:
         `hand` is the hand's position now (world, m).
         """
         p = self.person
-        grip_point_world = grip_point_world - self.approach_dir * HAND_STANDOFF_M
+        grip_point_world = (grip_point_world - self.approach_dir * HAND_STANDOFF_M
+                            + self.side_dir * p.aim_miss_m)
         self.phase_time_s += dt_s
         max_force = APPROACH_FORCE_N
         if self.phase is Phase.APPROACH:
@@ -202,20 +248,21 @@ class Taker:
                 self.walk_dir = _unit(to_grip)
             self.target = self._advance(hand, self.walk_dir * speed, dt_s)
             if dist < GRASP_RADIUS_M:
+                self.arrival_time_s = t_s
                 self._set_phase(Phase.WAIT_TO_CLOSE)
         elif self.phase is Phase.WAIT_TO_CLOSE:
-            speed = GRASP_SLOWDOWN * p.speed_m_per_s if p.dynamic else 0.0
             if not p.dynamic:
                 self.target = grip_point_world.copy()
-            else:
+            else:  # walking on and turning away: it closes one reaction delay later
+                speed = p.keep_speed_fraction * p.speed_m_per_s
+                self.walk_dir = self._turned(smooth_step(self._since_arrival(t_s) / TURN_S))
                 self.target = self._advance(hand, self.walk_dir * speed, dt_s)
+                max_force = p.pull_start_n
             if self.phase_time_s >= p.reaction_delay_s:
-                self._close(t_s)
+                self._close(t_s, float(np.dot(hand - grip_point_world, self.side_dir))
+                            + p.aim_miss_m)
                 self._set_phase(Phase.PULL)
-                if p.dynamic:
-                    self.walk_dir = _unit(np.array([math.cos(p.heading_rad),
-                                                    -math.sin(p.heading_rad), 0.0]))
-                else:
+                if not p.dynamic:
                     back = -self.approach_dir
                     self.walk_dir = _unit(back + np.array([0.0, 0.0, 0.35]))
         elif self.phase is Phase.PULL:
@@ -223,8 +270,10 @@ class Taker:
             closed = self._tighten(held)
             max_force = min(p.pull_max_n, p.pull_start_n + p.pull_rate_n_per_s * held)
             speed = p.pull_speed_m_per_s
-            if p.dynamic:  # the hand slows to grasp, then walks on at full speed
-                speed *= GRASP_SLOWDOWN + (1.0 - GRASP_SLOWDOWN) * closed
+            if p.dynamic:  # the hand slows a little to grasp, then walks on at full speed,
+                # turning from the approach to the leaving direction at that speed
+                speed *= p.keep_speed_fraction + (1.0 - p.keep_speed_fraction) * closed
+                self.walk_dir = self._turned(smooth_step(self._since_arrival(t_s) / TURN_S))
             else:  # the pull back starts smoothly (a minimum-jerk velocity profile)
                 speed *= smooth_step(held / PULL_RAMP_S)
             self.target = self._advance(hand, self.walk_dir * speed, dt_s)
@@ -245,6 +294,17 @@ class Taker:
         self.client.changeConstraint(self.drive, self.target.tolist(), self.hand_orn,
                                      maxForce=max_force)
 
+    def _since_arrival(self, t_s: float) -> float:
+        return t_s - (self.arrival_time_s if self.arrival_time_s is not None else t_s)
+
+    def _turned(self, fraction: float) -> Vec:
+        """The walking direction `fraction` (0 .. 1) of the way through the turn from the
+        approach direction to the leaving one (cos θ, −sin θ, 0), by the shorter way round."""
+        start = math.atan2(self.approach_dir[1], self.approach_dir[0])
+        turn = (-self.person.heading_rad - start + math.pi) % (2.0 * math.pi) - math.pi
+        angle = start + fraction * turn
+        return np.array([math.cos(angle), math.sin(angle), 0.0])
+
     def _advance(self, hand: Vec, vel: Vec, dt_s: float) -> Vec:
         """Move the target by vel·dt, but never more than MAX_TARGET_LEAD_M ahead of the hand."""
         target = self.target + vel * dt_s
@@ -258,7 +318,12 @@ class Taker:
         self.phase = phase
         self.phase_time_s = 0.0
 
-    def _close(self, t_s: float) -> None:
+    def _close(self, t_s: float, miss_m: float) -> None:
+        """Close the grip where the hand is; `miss_m` is how far to the side of the bottle's
+        axis the hand is (the grasp offset, signed), which sets how much the grip holds."""
+        self.grasp_offset_m = abs(miss_m)
+        self.grip_capacity = 1.0 - (1.0 - PINCH_FRACTION) * min(
+            1.0, self.grasp_offset_m / HALF_HAND_BREADTH_M)
         c = self.client
         hand_pos, hand_orn = c.getBasePositionAndOrientation(self.hand)
         bottle_pos, bottle_orn = c.getBasePositionAndOrientation(self.bottle)
@@ -269,8 +334,8 @@ class Taker:
         self.grip = c.createConstraint(
             self.hand, -1, self.bottle, -1, pybullet.JOINT_FIXED, [0, 0, 0],
             rel_pos, [0, 0, 0], parentFrameOrientation=rel_orn)
-        c.changeConstraint(self.grip,
-                           maxForce=GRIP_TOUCH_FRACTION * self.person.grip_strength_n)
+        c.changeConstraint(self.grip, maxForce=self.grip_capacity * GRIP_TOUCH_FRACTION
+                           * self.person.grip_strength_n)
         self.grip_rel_pos = rel_pos
         self.grasp_time_s = t_s
 
@@ -284,11 +349,17 @@ class Taker:
         closed = min(1.0, held_s / self.person.grip_close_s)
         if self.grip is None:
             return closed
-        if self.grip_offset_m() > GRIP_SLIP_OFF_M:
+        slip = self.grip_offset_m()
+        self.max_slip_m = max(self.max_slip_m, slip)
+        if slip > GRIP_SLIP_OFF_M:
             self._open()
             return closed
-        cap = self.person.grip_strength_n * (GRIP_TOUCH_FRACTION
-                                             + (1.0 - GRIP_TOUCH_FRACTION) * closed)
+        if slip > SLIP_FELT_M and self.regrip_at_s is None:
+            self.regrip_at_s = held_s + SLIP_REFLEX_S
+        if self.regrip_at_s is not None and held_s >= self.regrip_at_s:
+            self.grip_capacity = 1.0  # the slip made the person take it in the whole hand
+        cap = self.grip_capacity * self.person.grip_strength_n * (
+            GRIP_TOUCH_FRACTION + (1.0 - GRIP_TOUCH_FRACTION) * closed)
         self.client.changeConstraint(self.grip, maxForce=cap)
         return closed
 

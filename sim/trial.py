@@ -358,9 +358,11 @@ def _simulate(w: world.World, cfg: TrialConfig, context: float, params: ParamsOr
 
     events = outcome.Events(**ev)
     arrays = recorder.arrays(tracker.samples)
-    result_metrics = outcome.compute_metrics(arrays, events, context_true=context,
-                                             context_estimated=estimated,
-                                             dynamic=person.dynamic)
+    result_metrics = outcome.compute_metrics(
+        arrays, events, context_true=context, context_estimated=estimated,
+        dynamic=person.dynamic,
+        grasp_offset_m=the_taker.grasp_offset_m if the_taker else None,
+        bottle_slip_in_grip_m=the_taker.max_slip_m if the_taker else 0.0)
     body_names = ["bottle", "taker_hand"] + [
         client.getJointInfo(w.robot, j)[12].decode() for j in robot_links]
     meta = {

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from sim import figure
+from sim import figure, taker
 from sim.params import INITIAL_MEAN
 from sim.trajectory import Trajectory
 from tests.sim.conftest import cached_trial
@@ -38,12 +38,16 @@ def _hand(traj: Trajectory) -> np.ndarray:
 def _approach(traj: Trajectory) -> np.ndarray:
     """Frames (bool, n_frames) of the walk up: from 0.5 s (the hand starts from rest) until,
     static, the hand is within its reach distance plus the body's stopping distance of its
-    contact point, or, dynamic, 0.2 s before contact."""
+    contact point, or, dynamic, 0.2 s before contact and 0.1 s before the hand arrives at
+    the bottle (one reaction delay before contact: from its arrival the person turns to
+    walk on)."""
     times = traj.arrays["frame_time_s"]
     person, events = traj.meta["person"], traj.meta["events"]
     contact = events["first_contact_s"]
     assert contact is not None
     window = (times > 0.5) & (times < contact - 0.2)
+    if person["dynamic"]:
+        window &= times < contact - person["reaction_delay_s"] - 0.1
     if not person["dynamic"]:
         hand = _hand(traj)
         at_contact = hand[np.searchsorted(times, contact - 1e-9)]
@@ -124,7 +128,12 @@ def test_the_pelvis_moves_at_the_context_speed_during_the_approach(case: tuple) 
     assert approach.sum() >= 5
     pelvis_speed = fig.pelvis_speed_m_per_s[approach]
     assert np.median(pelvis_speed) == pytest.approx(speed, rel=0.02)
-    np.testing.assert_allclose(pelvis_speed, speed, rtol=0.05)
+    # frame by frame until the robot starts to move the bottle to meet the hand (the tracked
+    # hand within its window), from when a walking person's path bends towards it
+    bottle = traj.arrays["body_pos_world"][:, traj.body_names.index("bottle")]
+    reach = traj.meta["params"]["track_max_distance_m"] + 0.1
+    straight = approach & (np.linalg.norm(_hand(traj) - bottle, axis=1) > reach)
+    np.testing.assert_allclose(fig.pelvis_speed_m_per_s[straight], speed, rtol=0.05)
 
 
 def test_the_torso_faces_the_walking_direction_while_walking(case: tuple) -> None:
@@ -143,7 +152,8 @@ def test_the_torso_faces_the_walking_direction_while_walking(case: tuple) -> Non
             assert np.degrees(off[settled]).max() < 20.0
 
 
-@pytest.mark.parametrize("context,seed", [c for c in CASES if c[0] < 0.5])
+@pytest.mark.parametrize("context,seed",
+                         [c for c in CASES if c[0] < taker.DYNAMIC_SPEED_M_PER_S])
 def test_a_static_taker_stands_still_while_reaching(context: float, seed: int) -> None:
     traj, fig = _trial(context, seed)
     times = fig.time_s

@@ -14,7 +14,7 @@ from tests.sim.conftest import cached_trial
 @pytest.fixture(scope="module")
 def pair() -> tuple[trajectory.Trajectory, trajectory.Trajectory]:
     return (cached_trial(0.2, tuple(INITIAL_MEAN), 0).trajectory,
-            cached_trial(1.0, tuple(INITIAL_MEAN), 1).trajectory)
+            cached_trial(0.5, tuple(INITIAL_MEAN), 1).trajectory)
 
 
 def test_save_load_round_trip_with_sidecar(tmp_path: Path, pair: tuple) -> None:
