@@ -10,6 +10,8 @@ Ground-truth utility u(outcome) on the 1-10 scale, encoding the paper's findings
   - TIME_POINTS_PER_100MS for every 100 ms the handover took beyond TIME_FREE_S (good ones
     took 0.4-0.6 s; −0.68), doubled in dynamic handovers (a strong preference for speed),
   - JERK_POINTS_PER_100 for every 100 m/s³ of peak bottle jerk beyond JERK_FREE (−0.42),
+  - TILT_POINTS_PER_10DEG for every 10° the bottle tilted beyond TILT_FREE_DEG (a bottle
+    that slips and tips in the person's hand; ours, no real data measured it),
   - in dynamic handovers, SLOWDOWN_POINTS times the fraction of walking speed the person lost;
 - clipped to [1, 10].
 
@@ -37,19 +39,23 @@ Utility = Callable[[Outcome], float]
 
 FAILURE_UTILITY = {"dropped": 1.0, "collision": 1.5, "not_released": 2.0,
                    "tracking_lost": 3.0}
-# A perfect handover's utility before the penalties; calibrated (with the weights below) on
-# 160 simulated trials of the paper's initial policy (seeds 5000-5039 and 7000-7119, contexts
-# U[0.2, 1.2] m/s), so that it averages 6.8 (the paper's figure) and its rank correlations
-# with peak force, handover time and jerk over the successful ones (−0.55, −0.56, −0.32)
-# come near people's on the real robot (−0.60, −0.68, −0.42). A test checks both on 80
-# other trials; it also ranks the real robot's 20 scored handovers as people did.
-BASE_UTILITY = 11.15
+# A perfect handover's utility before the penalties; calibrated (with the force, time and
+# jerk weights below) on 160 simulated trials of the paper's initial policy (seeds 5000-5039
+# and 7000-7119, contexts from the `authors` preset, app/learning/contexts.py), so that it
+# averages 6.8 (the paper's figure) and its rank correlations with peak force, handover time
+# and jerk over the successful ones (−0.56, −0.64, −0.45) come near people's on the real
+# robot (−0.60, −0.68, −0.42); the tilt and slowdown weights were held at their stated values
+# (docs/world.md#the-synthetic-rater). A test checks both on 80 other trials; it also ranks
+# the real robot's 20 scored handovers as people did.
+BASE_UTILITY = 10.4
 FORCE_FREE_N = 20.0
-FORCE_POINTS_PER_10N = 1.5
+FORCE_POINTS_PER_10N = 1.9
 TIME_FREE_S = 0.5
-TIME_POINTS_PER_100MS = 1.2
+TIME_POINTS_PER_100MS = 0.2
 JERK_FREE = 300.0
-JERK_POINTS_PER_100 = 0.4
+JERK_POINTS_PER_100 = 0.2
+TILT_FREE_DEG = 10.0
+TILT_POINTS_PER_10DEG = 0.5
 SLOWDOWN_POINTS = 1.5
 
 
@@ -66,6 +72,8 @@ def handover_utility(outcome: Outcome) -> float:
     u -= FORCE_POINTS_PER_10N * max(0.0, force - FORCE_FREE_N) / 10.0
     u -= (2.0 if dynamic else 1.0) * TIME_POINTS_PER_100MS * max(0.0, total - TIME_FREE_S) / 0.1
     u -= JERK_POINTS_PER_100 * max(0.0, jerk - JERK_FREE) / 100.0
+    tilt_deg = math.degrees(float(outcome.get("bottle_max_tilt_rad", 0.0)))
+    u -= TILT_POINTS_PER_10DEG * max(0.0, tilt_deg - TILT_FREE_DEG) / 10.0
     kept = outcome.get("taker_speed_kept_ratio")
     if dynamic and kept is not None:
         u -= SLOWDOWN_POINTS * (1.0 - min(1.0, max(0.0, float(kept))))

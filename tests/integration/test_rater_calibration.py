@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
+from app.learning.loop import ProtocolConfig
 from app.learning.raters import handover_utility
 from sim.params import INITIAL_MEAN, INITIAL_STD, clip_to_box
 from sim.trial import run_trial
@@ -21,7 +22,7 @@ N_TRIALS = 80
 def _initial_policy_trial(i: int) -> dict[str, Any]:
     # Other seeds than the calibration used (5000-5039 and 7000-7119).
     rng = np.random.default_rng(6000 + i)
-    context = float(rng.uniform(0.2, 1.2))
+    context = float(ProtocolConfig().draw_contexts(1, rng)[0])  # the authors' speeds
     omega = clip_to_box(rng.normal(INITIAL_MEAN, INITIAL_STD))
     omega[6] = max(omega[6], omega[5])
     return run_trial(context, omega, 6000 + i).metrics.as_dict()
