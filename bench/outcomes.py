@@ -1,6 +1,6 @@
 """The initial policy's handovers against the real robot's (FIELD-NOTES section 2).
 
-Runs the initial policy mean for a set of seeds at a static and a dynamic context and
+Runs the initial policy mean for a set of seeds at a static, a dynamic and a runner's context and
 prints min / median / max of each outcome beside the ranges measured on the real robot
 (trials 151-196 of the authors' log: peak force 24-74 N, contact 0.16-0.46 s, done in
 0.4-1.0 s, and a jerk of 116-412 in a unit the log does not give).
@@ -22,7 +22,8 @@ REAL_ROBOT = {
     # Their log's jerk column has no unit; its range beside ours in m/s³, marked unitless.
     "peak_bottle_jerk_m_per_s3": "116-412 (?)",
 }
-CONTEXTS = {"static": 0.2, "dynamic": 1.6}
+# The authors' report contexts (app/learning/contexts.py) and a runner's (ours).
+CONTEXTS = {"static": 0.2, "dynamic": 0.5, "runner": 1.2}
 
 
 def _metrics(job: tuple[float, int]) -> dict[str, Any]:
