@@ -131,6 +131,20 @@ def bench_fidelity(
     _report(format_fidelity(figures), figures, json_out)
 
 
+@bench_app.command("rater-fit")
+def bench_rater_fit(
+    workers: Annotated[int, typer.Option(help="simulation worker processes")] = 2,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """Refit the synthetic rater's base and force, time and jerk weights to the paper's 6.8
+    and real people's rank correlations; print the fit and a check on other trials."""
+    from bench.rater_fit import format_rater_fit, run_rater_fit
+
+    with stdout_to_stderr():
+        figures = run_rater_fit(workers=workers)
+    _report(format_rater_fit(figures), figures, json_out)
+
+
 @bench_app.command("sweep")
 def bench_sweep(
     param: Annotated[str, typer.Option(help="the parameter to vary (sim/params.py's name)")],

@@ -3,9 +3,10 @@
 Four parts, all on the `authors` contexts (app/learning/contexts.py), seeds 0..n-1 of the
 simulated person, every parameter not named at the initial policy mean:
 
-1. contact times and outcomes of the initial mean, static and dynamic, beside the paper's
-   (dynamic contact 0.3-0.6 s) and the real robot's (trials 151-196: contact 0.16-0.46 s,
-   peak force 24-74 N; FIELD-NOTES §1-2);
+1. contact times and outcomes of the initial mean, static and dynamic (and at a runner's
+   1.2 m/s, ours), beside the paper's (dynamic contact 0.3-0.6 s) and the real robot's
+   (trials 151-196, not split by speed: contact 0.16-0.46 s, peak force 24-74 N;
+   FIELD-NOTES §1-2); contact runs from the person's grip closing to the release;
 2. the controller the paper's people disliked in static handovers: low translational
    stiffness (every axis at its lower bound) with a stiff finger (slope 0.5): it released
    late, taking 1-2 s, which counted as a failure;
@@ -41,7 +42,9 @@ SHORT = {"contact_to_release_s": "contact s", "handover_duration_s": "time s",
          "bottle_max_tilt_rad": "tilt deg", "grasp_offset_m": "miss cm"}
 SCALE = {"bottle_slip_in_grip_m": 100.0, "bottle_max_tilt_rad": 180.0 / np.pi,
          "grasp_offset_m": 100.0}
-PAPER_CONTACT_S = {"static": "0.16-0.46 (real robot)", "dynamic": "0.3-0.6 (paper)"}
+PAPER_CONTACT_S = {"static": "0.16-0.46 s (the real robot's trials 151-196, not split by speed)",
+                   "dynamic": "0.3-0.6 s (the paper)"}
+RUNNER_M_PER_S = 1.2  # the `runner` preset's fastest evaluation context (ours)
 DISLIKED = {"trans_stiffness_x_n_per_m": float(LOW[1]), "trans_stiffness_y_n_per_m": float(LOW[2]),
             "trans_stiffness_z_n_per_m": float(LOW[3]), "finger_slope_counts_per_n": 0.5}
 SWEEPS = {"trans_stiffness_x_n_per_m": (50.0, 500.0), "finger_slope_counts_per_n": (0.5, 5.0)}
@@ -85,6 +88,7 @@ def run_fidelity(seeds: int, *, workers: int = 2, oracle: Path | None = None) ->
         "initial static": (list(AUTHORS.eval_static_m_per_s), omega_with()),
         "initial dynamic": (list(AUTHORS.eval_dynamic_m_per_s), omega_with()),
         "disliked static": ([static], omega_with(**DISLIKED)),
+        "initial runner 1.2 m/s": ([RUNNER_M_PER_S], omega_with()),
     }
     for name, (low, high) in SWEEPS.items():
         for label, context in (("static", static), ("dynamic", dynamic)):
@@ -131,11 +135,11 @@ def _cell(key: str, value: float | None) -> str:
 
 def format_fidelity(figures: dict[str, Any]) -> str:
     g = figures["groups"]
-    head = f"{'':<34}{'success':>8}{'utility':>8}" + "".join(f"{SHORT[k]:>9}" for k in OUTCOMES)
+    head = f"{'':<40}{'success':>8}{'utility':>9}" + "".join(f"{SHORT[k]:>9}" for k in OUTCOMES)
 
     def row(name: str) -> str:
         r = g[name]
-        return (f"{name:<34}{100 * r['success_rate']:>7.0f}%{r['true_utility']:>8.2f}"
+        return (f"{name:<40}{100 * r['success_rate']:>7.0f}%{r['true_utility']:>9.2f}"
                 + "".join(_cell(k, r[k]) for k in OUTCOMES)
                 + (f"  failures: {', '.join(r['failures'])}" if r["failures"] else ""))
 
@@ -143,7 +147,7 @@ def format_fidelity(figures: dict[str, Any]) -> str:
              "utility: the synthetic rater's mean (app/learning/raters.py)", "",
              "1. The initial policy mean (contact time: static "
              f"{PAPER_CONTACT_S['static']}, dynamic {PAPER_CONTACT_S['dynamic']})", head,
-             row("initial static"), row("initial dynamic"), "",
+             row("initial static"), row("initial dynamic"), row("initial runner 1.2 m/s"), "",
              "2. Low translational stiffness with a stiff finger, static (the paper: released "
              "late, 1-2 s, a failure)", head, row("disliked static"), "",
              "3. One parameter at a time"]
@@ -153,8 +157,8 @@ def format_fidelity(figures: dict[str, Any]) -> str:
         for label in ("static", "dynamic"):
             a, b = g[f"{name}={low:g} {label}"], g[f"{name}={high:g} {label}"]
             lines += [row(f"{name}={low:g} {label}"), row(f"{name}={high:g} {label}")]
-            lines.append(f"{'  change ' + label:<34}{'':>8}"
-                         f"{b['true_utility'] - a['true_utility']:>+8.2f}" + "".join(
+            lines.append(f"{'  change ' + label:<40}{'':>8}"
+                         f"{b['true_utility'] - a['true_utility']:>+9.2f}" + "".join(
                              f"{'-':>9}" if a[k] is None or b[k] is None
                              else f"{(b[k] - a[k]) * SCALE.get(k, 1.0):>+9.2f}"
                              for k in OUTCOMES))
@@ -163,5 +167,5 @@ def format_fidelity(figures: dict[str, Any]) -> str:
         lines += ["", f"4. Learned adaptation ({o['file']}, {o['seeds']} seeds, {o['trials']} "
                   f"trials, {'oracle' if o['oracle'] else 'reward model'}): policy mean "
                   "at the dynamic report context minus the static one"]
-        lines += [f"{n:<34}{m:>+10.2f}" for n, m in zip(PARAM_NAMES, o["mean"], strict=True)]
+        lines += [f"{n:<40}{m:>+10.2f}" for n, m in zip(PARAM_NAMES, o["mean"], strict=True)]
     return "\n".join(lines)

@@ -10,8 +10,9 @@ Definitions (all times in seconds from the start of the trial):
   the pull it took to get the bottle (once the grip gives way the force falls);
 - peak_bottle_jerk_m_per_s3: peak ‖d³x/dt³‖ of the bottle's centre, low-passed at 15 Hz;
 - robot_displacement_m: the palm's largest distance from where it started;
-- grasp_offset_m: how far from the point it aimed at the person's hand closed on the bottle
-  (it grows with the relative speed times the person's reaction delay; sim/taker.py);
+- grasp_offset_m: how far to the side of the bottle's axis (across the approach) the
+  person's hand was when its grip closed (it grows with the speed times the person's
+  reaction delay; sim/taker.py);
 - bottle_slip_in_grip_m: the farthest the bottle slid in the person's closed grip (a hand
   that could not hold what the robot let go of: the bottle slips, and past
   sim.taker.GRIP_SLIP_OFF_M it falls).

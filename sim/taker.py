@@ -11,9 +11,10 @@ GIVE UP (let go) when the robot does not release in time. The grip closes over
 grip_close_s (its force cap ramps up from 10 % of the grip strength), and a bottle dragged
 more than GRIP_SLIP_OFF_M out of the person's grip slips out of it: a robot that lets go
 before the person holds firmly drops the bottle. A dynamic taker comes in diagonally from
-the front and, once the grip closes, walks on past the robot: the path bends from the
-approach direction −(cos θ, sin θ) to the leaving direction (cos θ, −sin θ), keeping its
-sideways part, as a person does who takes a bottle in passing and walks on round the robot.
+the front and walks through: from the moment the hand reaches the bottle its path bends,
+over TURN_S, from the approach direction −(cos θ, sin θ) to the leaving direction
+(cos θ, −sin θ), keeping its sideways part, as a person does who takes a bottle in passing
+and walks on round the robot; the grip closes a reaction delay after that arrival.
 
 Per-seed variation of the person, all uniform in the ranges below:
 
@@ -49,9 +50,9 @@ from pybullet_utils.bullet_client import BulletClient
 Vec = npt.NDArray[np.float64]
 
 # The authors drew one of four levels of approach, 1-2 "static" and 3-4 "dynamic", and
-# logged hand speeds of about 0.11-0.58 m/s (FIELD-NOTES §2): four even levels are about
-# 0.11, 0.27, 0.42 and 0.58 m/s, so a person faster than the midpoint of levels 2 and 3
-# walks through the handover instead of stopping for it.
+# logged hand speeds of about 0.11-0.58 m/s (FIELD-NOTES §2). Ours: taking the levels as
+# even (about 0.11, 0.27, 0.42 and 0.58 m/s), a person faster than the midpoint of levels 2
+# and 3 walks through the handover instead of stopping for it.
 DYNAMIC_SPEED_M_PER_S = 0.35
 # The contexts a trial accepts: from a slow stroll up to a runner passing a water station.
 CONTEXT_MIN_M_PER_S = 0.1
@@ -59,27 +60,30 @@ CONTEXT_MAX_M_PER_S = 1.6
 GRASP_RADIUS_M = 0.04
 GRIP_TOUCH_FRACTION = 0.1  # of the grip strength, at first touch
 GRIP_SLIP_OFF_M = 0.05  # the bottle slips out of the person's hand beyond this offset
-# A grasp closed off the point the person aimed at holds less: the hand closes on the bottle
-# with its fingertips instead of its palm. Tip pinch is about a fifth of a full grip
-# (Mathiowetz et al. 1985, "Grip and pinch strength: normative data for adults": tip pinch
-# about 5-8 kg against 30-50 kg of grip), and a hand about 8.5 cm broad (adult hand breadth,
-# ANSUR) closes on its fingertips alone once it misses by half its breadth.
+# A grasp closed off the bottle's axis holds less: the hand closes on the bottle with its
+# fingertips instead of its palm. Tip pinch is a sixth to a fifth of a full grip (Mathiowetz
+# et al. 1985, "Grip and pinch strength: normative data for adults"), rounded here to a
+# fifth; a hand about 8.5 cm broad (adult hand breadth). Ours: that a hand closes on its
+# fingertips alone once it is half its breadth off the axis, the hold falling linearly
+# until then.
 PINCH_FRACTION = 0.2
 HALF_HAND_BREADTH_M = 0.042
 # A slip the fingers feel makes a person grip harder about 70 ms later (Johansson & Westling
-# 1984, the slip-triggered grip response of precision grip): a weak grasp that slips is
-# taken in the whole hand, unless the bottle is gone first.
+# 1984, the slip-triggered grip response of precision grip). Ours: the slip felt (5 mm) and
+# that the answer takes the bottle in the whole hand where it now sits, unless the bottle
+# has slid GRIP_SLIP_OFF_M and is gone first.
 SLIP_FELT_M = 0.005
 SLIP_REFLEX_S = 0.07
 # The hand's centre when its palm touches the bottle: bottle radius + half the hand's depth.
 HAND_STANDOFF_M = 0.045 + 0.045
 # The delay from the hand's arrival to the grip closing: a static taker has stopped and
-# closes at leisure; a dynamic one closes after the visual and reaction latency of about
-# 0.1-0.2 s (issue 13's figure for a hand guided by sight).
+# closes at leisure (ours); a dynamic one closes after a visuomotor latency, from the about
+# 0.1 s a visually guided grasp takes to correct its course (Paulignan et al. 1991) to a
+# simple visual reaction time of about 0.2 s.
 STATIC_REACTION_S = (0.05, 0.15)
 DYNAMIC_REACTION_S = (0.10, 0.20)
-# A dynamic taker turns from the approach to the leaving direction over about one step
-# (a slow walk's cadence is about 100-110 steps a minute, Grieve & Gear 1966).
+# Ours: a dynamic taker's hand turns from the approach to the leaving direction over this
+# time from its arrival (checked against the paper's dynamic contact times, 0.3-0.6 s).
 TURN_S = 0.3
 APPROACH_FORCE_N = 40.0
 CARRY_FORCE_N = 80.0
@@ -142,27 +146,36 @@ def sample_person(speed_m_per_s: float, rng: np.random.Generator) -> Person:
         heading = math.radians(u(15.0, 35.0)) * (1.0 if u() < 0.5 else -1.0)
     else:
         heading = math.radians(u(-20.0, 20.0))
-    keep = u(0.60, 0.90) if dynamic else 0.0
     delay_range = DYNAMIC_REACTION_S if dynamic else STATIC_REACTION_S
+    start_distance, height = u(1.6, 2.0), u(-0.03, 0.03)
+    reach_distance = u(0.30, 0.40)
+    reach_speed = max(speed_m_per_s, u(0.6, 0.9)) if not dynamic else speed_m_per_s
     delay = u(*delay_range)
+    grip_strength, grip_close = u(70.0, 120.0), u(0.15, 0.30)
+    pull_start = u(25.0, 40.0)
+    pull_rate = u(60.0, 120.0) if dynamic else u(60.0, 100.0)
+    pull_max = u(70.0, 100.0) if dynamic else u(60.0, 90.0)
+    pull_speed = speed_m_per_s if dynamic else u(0.45, 0.70)
+    give_up = u(0.8, 1.4) if dynamic else u(1.5, 2.5)
+    keep = u(0.60, 0.90) if dynamic else 0.0  # drawn last: the draws above are unchanged
     return Person(
         speed_m_per_s=speed_m_per_s,
         dynamic=dynamic,
-        start_distance_m=u(1.6, 2.0),
+        start_distance_m=start_distance,
         heading_rad=heading,
-        height_offset_m=u(-0.03, 0.03),
-        reach_distance_m=u(0.30, 0.40),
-        reach_speed_m_per_s=max(speed_m_per_s, u(0.6, 0.9)) if not dynamic else speed_m_per_s,
+        height_offset_m=height,
+        reach_distance_m=reach_distance,
+        reach_speed_m_per_s=reach_speed,
         reaction_delay_s=delay,
         keep_speed_fraction=keep,
         aim_miss_m=(delay - 0.5 * sum(delay_range)) * keep * speed_m_per_s,
-        grip_strength_n=u(70.0, 120.0),
-        grip_close_s=u(0.15, 0.30),
-        pull_start_n=u(25.0, 40.0),
-        pull_rate_n_per_s=u(60.0, 120.0) if dynamic else u(60.0, 100.0),
-        pull_max_n=u(70.0, 100.0) if dynamic else u(60.0, 90.0),
-        pull_speed_m_per_s=speed_m_per_s if dynamic else u(0.45, 0.70),
-        give_up_after_s=u(0.8, 1.4) if dynamic else u(1.5, 2.5),
+        grip_strength_n=grip_strength,
+        grip_close_s=grip_close,
+        pull_start_n=pull_start,
+        pull_rate_n_per_s=pull_rate,
+        pull_max_n=pull_max,
+        pull_speed_m_per_s=pull_speed,
+        give_up_after_s=give_up,
     )
 
 
@@ -189,8 +202,10 @@ class Taker:
         # Unit vector from the person's side towards the bottle along the approach.
         self.approach_dir = -np.array([math.cos(person.heading_rad),
                                        math.sin(person.heading_rad), 0.0])
-        # Horizontal, at right angles to the approach: the side an aim miss lands on.
-        self.side_dir = np.array([-self.approach_dir[1], self.approach_dir[0], 0.0])
+        # Horizontal, at right angles to the approach, towards the side the person leaves
+        # by (so a late closing lands further along the way, for either heading's sign).
+        self.side_dir = math.copysign(1.0, person.heading_rad) * np.array(
+            [-self.approach_dir[1], self.approach_dir[0], 0.0])
         start = (grip_point_world - self.approach_dir * person.start_distance_m
                  + np.array([0.0, 0.0, person.height_offset_m]))
         self.hand_orn = client.getQuaternionFromEuler([0.0, 0.0, person.heading_rad])
@@ -208,10 +223,11 @@ class Taker:
         self.grip_rel_pos: tuple[float, float, float] | None = None
         self.grasp_time_s: float | None = None
         self.arrival_time_s: float | None = None  # when the hand reached the bottle
-        self.grasp_offset_m: float | None = None  # how far off its aim the grip closed
+        self.grasp_offset_m: float | None = None  # hand to the bottle's axis, as it closed
         self.grip_capacity = 1.0  # of the grip strength, set by the grasp offset
         self.max_slip_m = 0.0  # the farthest the bottle slid in the person's grip
         self.regrip_at_s: float | None = None  # grip time at which a felt slip is answered
+        self.slid_before_m = 0.0  # the slide before the grip was re-seated
         self.walk_dir = self.approach_dir.copy()
 
     # -- what the world knows about the hand -------------------------------------------
@@ -290,6 +306,8 @@ class Taker:
             max_force = CARRY_FORCE_N
             if self.grasp_time_s is not None:
                 self._tighten(t_s - self.grasp_time_s)
+            if p.dynamic and self.arrival_time_s is not None and self.phase is Phase.WALK_ON:
+                self.walk_dir = self._turned(smooth_step(self._since_arrival(t_s) / TURN_S))
             self.target = self._advance(hand, self.walk_dir * p.pull_speed_m_per_s, dt_s)
         self.client.changeConstraint(self.drive, self.target.tolist(), self.hand_orn,
                                      maxForce=max_force)
@@ -324,40 +342,49 @@ class Taker:
         self.grasp_offset_m = abs(miss_m)
         self.grip_capacity = 1.0 - (1.0 - PINCH_FRACTION) * min(
             1.0, self.grasp_offset_m / HALF_HAND_BREADTH_M)
+        # From now on the grip holds the bottle; their contact would fight the constraint.
+        self.client.setCollisionFilterPair(self.hand, self.bottle, -1, -1, enableCollision=0)
+        self._seat_grip(self.grip_capacity * GRIP_TOUCH_FRACTION * self.person.grip_strength_n)
+        self.grasp_time_s = t_s
+
+    def _seat_grip(self, max_force_n: float) -> None:
+        """(Re)make the grip constraint where the bottle now sits in the hand."""
         c = self.client
+        self._open()
         hand_pos, hand_orn = c.getBasePositionAndOrientation(self.hand)
         bottle_pos, bottle_orn = c.getBasePositionAndOrientation(self.bottle)
         inv_pos, inv_orn = c.invertTransform(hand_pos, hand_orn)
         rel_pos, rel_orn = c.multiplyTransforms(inv_pos, inv_orn, bottle_pos, bottle_orn)
-        # From now on the grip holds the bottle; their contact would fight the constraint.
-        c.setCollisionFilterPair(self.hand, self.bottle, -1, -1, enableCollision=0)
         self.grip = c.createConstraint(
             self.hand, -1, self.bottle, -1, pybullet.JOINT_FIXED, [0, 0, 0],
             rel_pos, [0, 0, 0], parentFrameOrientation=rel_orn)
-        c.changeConstraint(self.grip, maxForce=self.grip_capacity * GRIP_TOUCH_FRACTION
-                           * self.person.grip_strength_n)
+        c.changeConstraint(self.grip, maxForce=max_force_n)
         self.grip_rel_pos = rel_pos
-        self.grasp_time_s = t_s
 
     def _tighten(self, held_s: float) -> float:
         """Close the grip over grip_close_s; return how closed it is (0 .. 1).
 
         The grip's force cap rises from GRIP_TOUCH_FRACTION of the grip strength at first
         touch to all of it. A bottle dragged more than GRIP_SLIP_OFF_M out of the grip's pose
-        has slipped out of the person's hand: the grip opens.
+        has slipped out of the person's hand: the grip opens. A slip of SLIP_FELT_M is
+        answered SLIP_REFLEX_S later: the whole hand takes the bottle where it then sits
+        (the grip is re-seated there, so nothing pulls it back; the slide so far is kept).
         """
         closed = min(1.0, held_s / self.person.grip_close_s)
         if self.grip is None:
             return closed
         slip = self.grip_offset_m()
-        self.max_slip_m = max(self.max_slip_m, slip)
+        self.max_slip_m = max(self.max_slip_m, self.slid_before_m + slip)
         if slip > GRIP_SLIP_OFF_M:
             self._open()
             return closed
         if slip > SLIP_FELT_M and self.regrip_at_s is None:
             self.regrip_at_s = held_s + SLIP_REFLEX_S
-        if self.regrip_at_s is not None and held_s >= self.regrip_at_s:
+        if (self.regrip_at_s is not None and held_s >= self.regrip_at_s
+                and self.grip_capacity < 1.0):
             self.grip_capacity = 1.0  # the slip made the person take it in the whole hand
+            self.slid_before_m += slip
+            self._seat_grip(0.0)
         cap = self.grip_capacity * self.person.grip_strength_n * (
             GRIP_TOUCH_FRACTION + (1.0 - GRIP_TOUCH_FRACTION) * closed)
         self.client.changeConstraint(self.grip, maxForce=cap)

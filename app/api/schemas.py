@@ -264,6 +264,8 @@ class PolicyOut(BaseModel):
     covariance: list[list[float]]
     update_report: dict[str, Any] | None
     param_names: list[str]
+    static_m_per_s: float  # the approach speeds the two means are at
+    dynamic_m_per_s: float
     mean_at_static: list[float]
     mean_at_dynamic: list[float]
 

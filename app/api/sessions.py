@@ -26,10 +26,6 @@ from app.services.session_config import SessionConfig
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
-STATIC_REPORT_M_PER_S = 0.2
-DYNAMIC_REPORT_M_PER_S = 1.2
-
-
 @router.post("", status_code=201, response_model=schemas.SessionOut)
 def create_session(body: schemas.SessionCreate, writer: WriterDep, _: AdminDep,
                    orchestrator: OrchestratorDep) -> schemas.SessionOut:
@@ -159,22 +155,24 @@ def learning_curve(session_id: int, db: DbDep, caller: CallerDep) -> list[schema
 
 @router.get("/{session_id}/policies", response_model=list[schemas.PolicyOut])
 def policies(session_id: int, db: DbDep, caller: CallerDep) -> list[schemas.PolicyOut]:
-    """Every policy version with its mean at a static and a dynamic approach speed."""
+    """Every policy version with its mean at a static and a dynamic approach speed (the
+    session's preset's report speeds, or the middle of each of its own bands)."""
     check_session_access(caller, session_id)
-    get_session_or_404(db, session_id)
+    session = get_session_or_404(db, session_id)
+    report = SessionConfig.model_validate(session.config).contexts.report_contexts_m_per_s()
     space = parameter_space()
     out = []
     for row in db.scalars(select(models.PolicyVersion)
                           .where(models.PolicyVersion.session_id == session_id)
                           .order_by(models.PolicyVersion.version)):
         policy = policy_from_row(row)
-        means = space.clip(policy.mean(np.array([STATIC_REPORT_M_PER_S,
-                                                 DYNAMIC_REPORT_M_PER_S])))
+        means = space.clip(policy.mean(np.array(report)))
         out.append(schemas.PolicyOut(
             version=row.version, created_at=row.created_at, reward_fit_id=row.reward_fit_id,
             mean_offset=list(row.mean_offset), gains=[list(r) for r in row.gains],
             covariance=[list(r) for r in row.covariance], update_report=row.update_report,
-            param_names=list(space.names), mean_at_static=means[0].tolist(),
+            param_names=list(space.names), static_m_per_s=report[0],
+            dynamic_m_per_s=report[1], mean_at_static=means[0].tolist(),
             mean_at_dynamic=means[1].tolist()))
     return out
 

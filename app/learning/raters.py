@@ -4,15 +4,16 @@ Ground-truth utility u(outcome) on the 1-10 scale, encoding the paper's findings
 (Kupcsik, Hsu, Lee 2015, section "Experiments"; FIELD-NOTES section 1):
 
 - failures are rated lowest: dropped 1.0, collision 1.5, not released 2.0, hand lost 3.0;
-- a successful handover starts from BASE_UTILITY and loses
-  - FORCE_POINTS_PER_10N for every 10 N of peak pull beyond FORCE_FREE_N (people disliked
+- a successful handover starts from UtilityWeights.base and loses (weights per unit in
+  UtilityWeights)
+  - force points for every 10 N of peak pull beyond FORCE_FREE_N (people disliked
     having to pull; their scores fall with peak force, Spearman −0.60 on the real robot),
-  - TIME_POINTS_PER_100MS for every 100 ms the handover took beyond TIME_FREE_S (good ones
+  - time points for every 100 ms the handover took beyond TIME_FREE_S (good ones
     took 0.4-0.6 s; −0.68), doubled in dynamic handovers (a strong preference for speed),
-  - JERK_POINTS_PER_100 for every 100 m/s³ of peak bottle jerk beyond JERK_FREE (−0.42),
-  - TILT_POINTS_PER_10DEG for every 10° the bottle tilted beyond TILT_FREE_DEG (a bottle
+  - jerk points for every 100 m/s³ of peak bottle jerk beyond JERK_FREE (−0.42),
+  - tilt points for every 10° the bottle tilted beyond TILT_FREE_DEG (a bottle
     that slips and tips in the person's hand; ours, no real data measured it),
-  - in dynamic handovers, SLOWDOWN_POINTS times the fraction of walking speed the person lost;
+  - in dynamic handovers, slowdown points times the fraction of walking speed the person lost;
 - clipped to [1, 10].
 
 The rater answers with noise: a score is the utility plus N(0, score_noise²), rounded to
@@ -39,44 +40,55 @@ Utility = Callable[[Outcome], float]
 
 FAILURE_UTILITY = {"dropped": 1.0, "collision": 1.5, "not_released": 2.0,
                    "tracking_lost": 3.0}
-# A perfect handover's utility before the penalties; calibrated (with the force, time and
-# jerk weights below) on 160 simulated trials of the paper's initial policy (seeds 5000-5039
-# and 7000-7119, contexts from the `authors` preset, app/learning/contexts.py), so that it
-# averages 6.8 (the paper's figure) and its rank correlations with peak force, handover time
-# and jerk over the successful ones (−0.56, −0.64, −0.45) come near people's on the real
-# robot (−0.60, −0.68, −0.42); the tilt and slowdown weights were held at their stated values
-# (docs/world.md#the-synthetic-rater). A test checks both on 80 other trials; it also ranks
-# the real robot's 20 scored handovers as people did.
-BASE_UTILITY = 10.4
+# A perfect handover's utility before the penalties; fitted (with the force, time and jerk
+# weights below) by `handover bench rater-fit` (bench/rater_fit.py) on 160 simulated trials
+# of the paper's initial policy (seeds 5000-5039 and 7000-7119, contexts from the `authors`
+# preset, app/learning/contexts.py), so that it averages 6.8 (the paper's figure) and its
+# rank correlations with peak force, handover time and jerk over the successful ones come
+# near people's on the real robot (−0.60, −0.68, −0.42); the tilt and slowdown weights are
+# ours and held (docs/world.md#the-synthetic-rater has the last fit's figures: mean 6.78 and
+# −0.51, −0.65, −0.44 with these weights). A test checks both on 80 other trials;
+# it also ranks the real robot's 20 scored handovers as people did.
 FORCE_FREE_N = 20.0
-FORCE_POINTS_PER_10N = 1.9
 TIME_FREE_S = 0.5
-TIME_POINTS_PER_100MS = 0.2
 JERK_FREE = 300.0
-JERK_POINTS_PER_100 = 0.2
 TILT_FREE_DEG = 10.0
-TILT_POINTS_PER_10DEG = 0.5
-SLOWDOWN_POINTS = 1.5
 
 
-def handover_utility(outcome: Outcome) -> float:
+@dataclass(frozen=True)
+class UtilityWeights:
+    """The default utility's base and points per unit of each outcome (module docstring)."""
+
+    base: float = 10.4
+    force_points_per_10n: float = 1.9
+    time_points_per_100ms: float = 0.2
+    jerk_points_per_100: float = 0.2
+    tilt_points_per_10deg: float = 0.5
+    slowdown_points: float = 1.5
+
+
+WEIGHTS = UtilityWeights()
+
+
+def handover_utility(outcome: Outcome, weights: UtilityWeights = WEIGHTS) -> float:
     """The default ground truth: see the module docstring for every term."""
     kind = outcome.get("failure_kind")
     if not outcome.get("success", False):
         return FAILURE_UTILITY.get(str(kind), 1.0)
+    w = weights
     dynamic = bool(outcome.get("dynamic", False))
     force = float(outcome["peak_human_force_n"])
     total = float(outcome["handover_duration_s"])
     jerk = float(outcome["peak_bottle_jerk_m_per_s3"])
-    u = BASE_UTILITY
-    u -= FORCE_POINTS_PER_10N * max(0.0, force - FORCE_FREE_N) / 10.0
-    u -= (2.0 if dynamic else 1.0) * TIME_POINTS_PER_100MS * max(0.0, total - TIME_FREE_S) / 0.1
-    u -= JERK_POINTS_PER_100 * max(0.0, jerk - JERK_FREE) / 100.0
+    u = w.base
+    u -= w.force_points_per_10n * max(0.0, force - FORCE_FREE_N) / 10.0
+    u -= (2.0 if dynamic else 1.0) * w.time_points_per_100ms * max(0.0, total - TIME_FREE_S) / 0.1
+    u -= w.jerk_points_per_100 * max(0.0, jerk - JERK_FREE) / 100.0
     tilt_deg = math.degrees(float(outcome.get("bottle_max_tilt_rad", 0.0)))
-    u -= TILT_POINTS_PER_10DEG * max(0.0, tilt_deg - TILT_FREE_DEG) / 10.0
+    u -= w.tilt_points_per_10deg * max(0.0, tilt_deg - TILT_FREE_DEG) / 10.0
     kept = outcome.get("taker_speed_kept_ratio")
     if dynamic and kept is not None:
-        u -= SLOWDOWN_POINTS * (1.0 - min(1.0, max(0.0, float(kept))))
+        u -= w.slowdown_points * (1.0 - min(1.0, max(0.0, float(kept))))
     return float(min(10.0, max(1.0, u)))
 
 

@@ -30,8 +30,8 @@ class ContextDistribution(BaseModel):
     else a static one s ~ U[static_low, static_high]. `preset` names one of
     app/learning/contexts.py's distributions (`authors`, the paper's speeds, when no bound is
     given; `runner`, a runner passing a water station): its bands fill every bound not
-    given. Bounds given without a preset keep no preset's name (None). Every bound lies in
-    the simulator's range.
+    given. Bounds of the session's own (given without a preset, or differing from the
+    named one's) keep no preset's name (None). Every bound lies in the simulator's range.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -50,7 +50,7 @@ class ContextDistribution(BaseModel):
         if isinstance(data, str):
             data = {"preset": data}
         if isinstance(data, dict) and "preset" not in data and not any(
-                key.endswith("_m_per_s") for key in data):
+                str(key).endswith("_m_per_s") for key in data):
             data = {**data, "preset": AUTHORS.name}
         if not isinstance(data, dict) or data.get("preset") not in PRESETS:
             return data  # the field's own validation names a bad preset
@@ -59,7 +59,19 @@ class ContextDistribution(BaseModel):
                  "static_high_m_per_s": chosen.static_m_per_s[1],
                  "dynamic_low_m_per_s": chosen.dynamic_m_per_s[0],
                  "dynamic_high_m_per_s": chosen.dynamic_m_per_s[1]}
-        return {**bands, **data}
+        merged = {**bands, **data}
+        if any(merged[key] != value for key, value in bands.items()):
+            merged["preset"] = None  # the session's own bands: no preset's name
+        return merged
+
+    def report_contexts_m_per_s(self) -> tuple[float, float]:
+        """The static and dynamic speeds a policy is reported at (m/s): the preset's, or the
+        middle of each band when the bands are the session's own."""
+        if self.preset is not None:
+            named = PRESETS[self.preset]
+            return named.report_static_m_per_s, named.report_dynamic_m_per_s
+        return (0.5 * (self.static_low_m_per_s + self.static_high_m_per_s),
+                0.5 * (self.dynamic_low_m_per_s + self.dynamic_high_m_per_s))
 
     @model_validator(mode="after")
     def _ordered(self) -> ContextDistribution:

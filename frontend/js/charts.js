@@ -149,7 +149,7 @@ export function ratersPlot(container, raters, height = 240) {
 }
 
 /** One parameter of the policy mean per version, at a static and a dynamic approach. */
-export function paramPlot(container, title, unit, versions, staticValues, dynamicValues, height = 170) {
+export function paramPlot(container, title, unit, versions, staticValues, dynamicValues, speeds, height = 170) {
   container.replaceChildren();
   const plot = new uPlot({
     width: widthOf(container), height, title,
@@ -158,8 +158,8 @@ export function paramPlot(container, title, unit, versions, staticValues, dynami
     axes: [{ label: "policy version", incrs: [1, 2, 5, 10] }, { label: unit }],
     series: [
       { label: "version" },
-      { label: "static 0.2 m/s", stroke: "#1a5fd0", width: 2, points: { size: 6 } },
-      { label: "dynamic 1.2 m/s", stroke: "#c2410c", width: 2, points: { size: 6 } },
+      { label: `static ${speeds[0]} m/s`, stroke: "#1a5fd0", width: 2, points: { size: 6 } },
+      { label: `dynamic ${speeds[1]} m/s`, stroke: "#c2410c", width: 2, points: { size: 6 } },
     ],
   }, [versions, staticValues, dynamicValues], container);
   return resizing(plot, container, height);

@@ -156,7 +156,8 @@ function plot(curve, policies, raters) {
     const box = el("div", { class: "chart", "data-param": name });
     grid.append(box);
     paramPlot(box, pretty(name), unitOf(name), versions,
-      policies.map((p) => p.mean_at_static[i]), policies.map((p) => p.mean_at_dynamic[i]));
+      policies.map((p) => p.mean_at_static[i]), policies.map((p) => p.mean_at_dynamic[i]),
+      [policies[0].static_m_per_s, policies[0].dynamic_m_per_s]);
   });
 }
 

@@ -51,6 +51,9 @@ def test_a_session_names_a_preset_or_gives_its_own_bounds() -> None:
     mixed = ContextDistribution.model_validate({"preset": "runner",
                                                 "dynamic_high_m_per_s": 1.0})
     assert (mixed.dynamic_low_m_per_s, mixed.dynamic_high_m_per_s) == (0.6, 1.0)
+    assert mixed.preset is None  # bands of its own are no longer the preset's
+    assert mixed.report_contexts_m_per_s() == pytest.approx((0.225, 0.8))
+    assert runner.preset == "runner" and runner.report_contexts_m_per_s() == (0.2, 1.2)
     # a stored config from before presets keeps its numbers and no preset's name
     old = ContextDistribution.model_validate({
         "dynamic_fraction": 0.5, "static_low_m_per_s": 0.2, "static_high_m_per_s": 0.45,

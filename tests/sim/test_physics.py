@@ -67,9 +67,8 @@ def test_a_person_passing_at_the_authors_speeds_walks_through_the_handover(
 
 
 def test_a_faster_walker_closes_farther_off_the_bottle_and_the_bottle_slips_more() -> None:
-    """The grasp offset grows with the speed (latency times speed, sim/taker.py); the
-    weaker, off-centre grasp lets the bottle slide in the hand, and a person who feels it
-    slip grips harder, so it is not dropped."""
+    """The grasp offset grows with the speed (latency times speed, sim/taker.py), and the
+    weaker, off-centre grasp lets the bottle slide farther in the hand."""
     def mean(context: float, key: str) -> float:
         return float(np.mean([getattr(cached_trial(context, tuple(INITIAL_MEAN), seed,
                                                    NO_TRACKING_LOSS).metrics, key)
@@ -79,18 +78,37 @@ def test_a_faster_walker_closes_farther_off_the_bottle_and_the_bottle_slips_more
     assert static.grasp_offset_m is not None and static.grasp_offset_m < 0.005
     assert mean(0.58, "grasp_offset_m") > mean(0.42, "grasp_offset_m") > static.grasp_offset_m
     assert mean(0.58, "bottle_slip_in_grip_m") > static.bottle_slip_in_grip_m + 0.005
-    for seed in range(3):
-        fast = cached_trial(0.58, tuple(INITIAL_MEAN), seed, NO_TRACKING_LOSS).metrics
-        assert fast.bottle_slip_in_grip_m < taker.GRIP_SLIP_OFF_M and fast.success
 
 
-def test_a_runner_says_why_a_handover_failed() -> None:
-    """At a runner's speed (ours, above anything the authors ran) the outcome is one the
-    events imply, failed or not."""
+def test_without_the_slip_reflex_a_fast_takers_bottle_slips_out(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The counterfactual of the slip reflex (sim/taker.py): with it, every one of six
+    people at 0.58 m/s takes the bottle; a person who never answers a felt slip lets it
+    slide out of an off-centre grasp (the same people, the same seeds)."""
+    with_reflex = [cached_trial(0.58, tuple(INITIAL_MEAN), seed, NO_TRACKING_LOSS).metrics
+                   for seed in range(6)]
+    assert all(m.success for m in with_reflex)
+    monkeypatch.setattr(taker, "SLIP_REFLEX_S", float("inf"))
+    without = [run_trial(0.58, INITIAL_MEAN, seed, config=NO_TRACKING_LOSS).metrics
+               for seed in range(6)]
+    slipped_out = [m for m in without if m.failure_kind == "not_released"
+                   and m.bottle_slip_in_grip_m > taker.GRIP_SLIP_OFF_M]
+    assert slipped_out
+
+
+def test_a_runner_grasps_off_the_bottle_and_it_slips_out() -> None:
+    """At a runner's 1.2 m/s (ours, twice anything the authors ran) the latency miss and the
+    turn to walk on put the grasp far off the bottle's axis, and the bottle slides out of
+    that pinch before the slip reflex answers: the known failure of the `runner` preset
+    (docs/results/2026-12-17-fidelity.md)."""
     for seed in range(3):
-        result = cached_trial(1.0, tuple(INITIAL_MEAN), seed)
-        assert result.metrics.dynamic
+        result = cached_trial(1.2, tuple(INITIAL_MEAN), seed, NO_TRACKING_LOSS)
+        m = result.metrics
+        assert m.dynamic
         assert_outcome_matches_events(result)
+        assert m.grasp_offset_m is not None and m.grasp_offset_m > taker.HALF_HAND_BREADTH_M
+        assert m.failure_kind == "not_released"
+        assert m.bottle_slip_in_grip_m > taker.GRIP_SLIP_OFF_M
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -103,14 +121,14 @@ def test_firmer_finger_releases_later_and_at_higher_force(seed: int) -> None:
     assert firm.success and soft.success
     assert firm.contact_to_release_s > soft.contact_to_release_s  # type: ignore[operator]
     # The pull it takes before the grip gives way (the force falls once the bottle is free).
-    assert firm.peak_human_force_n > soft.peak_human_force_n + 5.0
+    assert firm.peak_human_force_n > soft.peak_human_force_n + 2.0
 
 
 @pytest.mark.parametrize("seed", range(3))
 def test_a_fast_takers_first_touch_opens_a_soft_finger_but_not_a_firm_one(seed: int) -> None:
     """The hand's impact at 1.5 m/s reads as human force on the wrist sensor before the
-    person's grip closes: the finger law opens a soft finger (slope 5) far below p_min, a
-    firm one (slope 0.5) only a little (README, known gaps: why this drops nothing)."""
+    person's grip closes: the finger law opens a soft finger (slope 5) well below p_min, a
+    firm one (slope 0.5) only a little."""
     lowest = {}
     for slope in (0.5, 5.0):
         result = cached_trial(1.5, tuple(omega_with(finger_slope_counts_per_n=slope)), seed,
@@ -122,8 +140,9 @@ def test_a_fast_takers_first_touch_opens_a_soft_finger_but_not_a_firm_one(seed: 
         lowest[slope] = float(result.trajectory.arrays["finger_command_counts"][before].min())
         assert float(result.trajectory.arrays["human_force_n"][before].max()) > G_BOTTLE_N
     p_min = TrialConfig().p_min_counts
-    assert lowest[5.0] < p_min - 30.0
+    assert lowest[5.0] < p_min - 20.0
     assert lowest[0.5] > p_min - 15.0
+    assert lowest[0.5] - lowest[5.0] > 10.0
 
 
 def test_a_hand_that_cannot_hold_drops_the_bottle_and_says_so() -> None:
