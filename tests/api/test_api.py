@@ -21,6 +21,8 @@ from app.db import models
 from app.db.engine import make_engine
 from app.services import orchestrator as orchestration
 from app.services.writing import WRITE_GATE
+from sim.params import HIGH as PARAM_HIGH
+from sim.params import LOW as PARAM_LOW
 from tests.api.conftest import ADMIN, Server
 
 
@@ -230,6 +232,14 @@ def test_a_complete_batch_refits_and_queues_the_next(server: Server) -> None:
     assert status["n_fits"] == 1
     policies = c.get(f"/api/sessions/{sid}/policies", headers=rater).json()
     assert [p["version"] for p in policies] == [0, 1]
+    # the means are reported at the session's preset's speeds (the authors', by default)
+    learned = policies[1]
+    assert (learned["static_m_per_s"], learned["dynamic_m_per_s"]) == (0.2, 0.5)
+    for speed, means in ((0.2, learned["mean_at_static"]), (0.5, learned["mean_at_dynamic"])):
+        offset, gains = learned["mean_offset"], learned["gains"]
+        raw = [a + sum(k * speed for k in row) for a, row in zip(offset, gains, strict=True)]
+        assert means == pytest.approx([min(max(v, lo), hi) for v, lo, hi in zip(
+            raw, PARAM_LOW, PARAM_HIGH, strict=True)])
     report = policies[1]["update_report"]
     assert report["kl"] is None or report["kl"] <= 0.5 * 1.01
     curve = c.get(f"/api/sessions/{sid}/curve", headers=rater).json()
