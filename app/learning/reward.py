@@ -544,6 +544,14 @@ class LaplaceFit:
         B = I + Lᵀ W L: (I + W K)⁻¹ W = L⁻ᵀ (I − B⁻¹) L⁻¹, so with v = L⁻¹ k*
         var = k** − ‖v‖² + ‖L_B⁻¹ v‖² (Rasmussen & Williams, Algorithm 3.2, for this W).
         """
+        k_star, v, v_b = self._cross(x_new)
+        mean = k_star.T @ self.alpha
+        var = self.hyp.signal_std**2 - np.sum(v * v, axis=0) + np.sum(v_b * v_b, axis=0)
+        return mean, np.maximum(var, 0.0)
+
+    def _cross(self, x_new: Array) -> tuple[Array, Array, Array]:
+        """K* (n + offsets, m) between the fit's inputs and x_new (m, D), checked, with
+        V = L⁻¹ K* and V_B = L_B⁻¹ V: what :meth:`predict` and :meth:`predict_joint` share."""
         x_new = np.atleast_2d(np.asarray(x_new, dtype=np.float64))
         if x_new.shape[1] != self.x.shape[1]:
             raise ValueError(f"x_new must have {self.x.shape[1]} columns, got {x_new.shape[1]}")
@@ -552,12 +560,10 @@ class LaplaceFit:
         k_star = np.zeros((len(self.k), len(x_new)))  # offsets are independent of f*
         k_star[:len(self.x)] = kernels.se_ard(self.x, x_new, self.hyp.signal_std,
                                               self.hyp.lengthscales)
-        mean = k_star.T @ self.alpha
         chol_k, chol_b = self.factors()
         v = solve_triangular(chol_k, k_star, lower=True, check_finite=False)
         v_b = solve_triangular(chol_b, v, lower=True, check_finite=False)
-        var = self.hyp.signal_std**2 - np.sum(v * v, axis=0) + np.sum(v_b * v_b, axis=0)
-        return mean, np.maximum(var, 0.0)
+        return k_star, v, v_b
 
     def predict_joint(self, x_new: Array) -> tuple[Array, Array]:
         """Joint predictive mean (m,) and covariance (m, m) of the latent rewards at x_new
@@ -568,16 +574,7 @@ class LaplaceFit:
         is this covariance's diagonal). K** carries no jitter; the result is symmetrised.
         """
         x_new = np.atleast_2d(np.asarray(x_new, dtype=np.float64))
-        if x_new.shape[1] != self.x.shape[1]:
-            raise ValueError(f"x_new must have {self.x.shape[1]} columns, got {x_new.shape[1]}")
-        if not np.all(np.isfinite(x_new)):
-            raise ValueError("x_new must be finite")
-        k_star = np.zeros((len(self.k), len(x_new)))  # offsets are independent of f*
-        k_star[:len(self.x)] = kernels.se_ard(self.x, x_new, self.hyp.signal_std,
-                                              self.hyp.lengthscales)
-        chol_k, chol_b = self.factors()
-        v = solve_triangular(chol_k, k_star, lower=True, check_finite=False)
-        v_b = solve_triangular(chol_b, v, lower=True, check_finite=False)
+        k_star, v, v_b = self._cross(x_new)
         k_ss = kernels.se_ard(x_new, x_new, self.hyp.signal_std, self.hyp.lengthscales)
         cov = k_ss - v.T @ v + v_b.T @ v_b
         return np.asarray(k_star.T @ self.alpha), np.asarray(0.5 * (cov + cov.T))
