@@ -57,6 +57,15 @@ def _approach(traj: Trajectory) -> np.ndarray:
     return np.asarray(window)
 
 
+def _before_tracking(traj: Trajectory) -> np.ndarray:
+    """Frames (bool, n_frames) before the robot starts to move the bottle to meet the hand
+    (the hand farther than the tracking window, plus 0.1 m): from then a walking person's
+    path bends towards the bottle."""
+    bottle = traj.arrays["body_pos_world"][:, traj.body_names.index("bottle")]
+    reach = traj.meta["params"]["track_max_distance_m"] + 0.1
+    return np.asarray(np.linalg.norm(_hand(traj) - bottle, axis=1) > reach)
+
+
 def _planted_runs(planted: np.ndarray) -> list[tuple[int, int]]:
     """(first, last) frame of each run of True."""
     runs, start = [], None
@@ -131,11 +140,8 @@ def test_the_pelvis_moves_at_the_context_speed_during_the_approach(case: tuple) 
     assert approach.sum() >= 5
     pelvis_speed = fig.pelvis_speed_m_per_s[approach]
     assert np.median(pelvis_speed) == pytest.approx(speed, rel=0.02)
-    # frame by frame until the robot starts to move the bottle to meet the hand (the tracked
-    # hand within its window), from when a walking person's path bends towards it
-    bottle = traj.arrays["body_pos_world"][:, traj.body_names.index("bottle")]
-    reach = traj.meta["params"]["track_max_distance_m"] + 0.1
-    straight = approach & (np.linalg.norm(_hand(traj) - bottle, axis=1) > reach)
+    # frame by frame until the robot starts to move the bottle to meet the hand
+    straight = approach & _before_tracking(traj)
     np.testing.assert_allclose(fig.pelvis_speed_m_per_s[straight], speed, rtol=0.05)
 
 
@@ -146,10 +152,7 @@ def test_the_torso_faces_the_walking_direction_while_walking(case: tuple) -> Non
     walking_dir = np.arctan2(velocity[:, 1], velocity[:, 0])
     off = np.abs((walking_dir - fig.facing_rad + math.pi) % (2 * math.pi) - math.pi)
     approach = _approach(traj)
-    # until the robot starts to move the bottle to meet the hand (then the path bends)
-    bottle = traj.arrays["body_pos_world"][:, traj.body_names.index("bottle")]
-    reach = traj.meta["params"]["track_max_distance_m"] + 0.1
-    straight = approach & (np.linalg.norm(_hand(traj) - bottle, axis=1) > reach)
+    straight = approach & _before_tracking(traj)
     assert np.degrees(off[straight]).max() < 5.0
     assert np.degrees(off[approach]).max() < 10.0
     if traj.meta["person"]["dynamic"]:  # walking on, once the turn is over
