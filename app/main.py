@@ -13,13 +13,13 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI, HTTPException, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, RedirectResponse
+from fastapi import FastAPI, HTTPException
+from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import func, select
 
 from app.api import dashboard, exports, feedback, sessions, trials
+from app.api.errors import install_error_handlers
 from app.api.timing import ServerTiming
 from app.db import models
 from app.db.engine import make_engine, make_sessionmaker, upgrade_to_head
@@ -54,21 +54,6 @@ def viser_client_dir() -> Path:
     import viser
 
     return Path(viser.__file__).resolve().parent / "client" / "build"
-
-
-def _field_of(error: dict[str, Any]) -> str:
-    loc = [str(p) for p in error.get("loc", ()) if p not in ("body", "query", "path")]
-    return ".".join(loc) or "body"
-
-
-async def _validation_error(_: Request, exc: Exception) -> JSONResponse:
-    """422 whose detail is one readable sentence naming each bad field."""
-    assert isinstance(exc, RequestValidationError)
-    errors = list(exc.errors())
-    message = "; ".join(f"{_field_of(e)}: {e.get('msg', 'invalid')}" for e in errors)
-    return JSONResponse(status_code=422, content={
-        "detail": message or "invalid request",
-        "errors": [{"field": _field_of(e), "message": e.get("msg")} for e in errors]})
 
 
 class BodyLimit:
@@ -198,7 +183,7 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
     app = FastAPI(title="Handover Lab", version="0.1.0", lifespan=lifespan,
                   description="Rate simulated robot-to-human handovers; the ratings teach "
                               "the robot (Kupcsik, Hsu, Lee).")
-    app.add_exception_handler(RequestValidationError, _validation_error)
+    install_error_handlers(app)
     for module in (sessions, feedback, trials, exports, dashboard):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)

@@ -11,6 +11,7 @@ from pydantic import BaseModel, Field
 from sqlalchemy import select
 
 from app.api.deps import CallerDep, DbDep, RaterDep, check_session_access, get_session_or_404
+from app.api.schemas import IdPath
 from app.db import models
 from app.services import reads, watching
 
@@ -65,7 +66,7 @@ def me(rater: RaterDep) -> Me:
 
 
 @router.get("/sessions/{session_id}/trials", response_model=list[TrialRow])
-def session_trials(session_id: int, db: DbDep, caller: CallerDep) -> list[TrialRow]:
+def session_trials(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[TrialRow]:
     """Every trial of the session with its outcome, live feedback counts and the newest
     fit's latent reward, in the order they were made."""
     check_session_access(caller, session_id)
@@ -104,7 +105,7 @@ def session_trials(session_id: int, db: DbDep, caller: CallerDep) -> list[TrialR
 
 
 @router.get("/sessions/{session_id}/raters", response_model=list[RaterActivity])
-def session_raters(session_id: int, db: DbDep, caller: CallerDep) -> list[RaterActivity]:
+def session_raters(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[RaterActivity]:
     """Each rater of the session with its live answers (counts and times)."""
     check_session_access(caller, session_id)
     get_session_or_404(db, session_id)

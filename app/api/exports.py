@@ -14,17 +14,19 @@ from app.api.deps import (
     AdminDep,
     CallerDep,
     DbDep,
+    OrchestratorDep,
     WriterDep,
     check_session_access,
     get_session_or_404,
 )
+from app.api.schemas import IdPath
 from app.services import export
 
 router = APIRouter(prefix="/api/sessions", tags=["export"])
 
 
 @router.get("/{session_id}/export")
-def export_session(session_id: int, db: DbDep, caller: CallerDep,
+def export_session(session_id: IdPath, db: DbDep, caller: CallerDep,
                    format: Literal["json", "csv"] = "json") -> Response:
     """JSON: everything to reanalyse or re-import the session; CSV: a zip of 4 tables."""
     check_session_access(caller, session_id)
@@ -39,9 +41,11 @@ def export_session(session_id: int, db: DbDep, caller: CallerDep,
 
 
 @router.post("/import", status_code=201, response_model=schemas.ImportOut)
-async def import_session(request: Request, writer: WriterDep, _: AdminDep
-                         ) -> schemas.ImportOut:
-    """Admin: a JSON export becomes a new session (new ids; raters without tokens)."""
+async def import_session(request: Request, writer: WriterDep, orchestrator: OrchestratorDep,
+                         _: AdminDep) -> schemas.ImportOut:
+    """Admin: a JSON export becomes a new session (new ids; raters without tokens). Its done
+    trials' files are re-simulated from their seeds in the background; file paths in the
+    export are ignored."""
     try:
         data = json.loads(await request.body())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -55,4 +59,5 @@ async def import_session(request: Request, writer: WriterDep, _: AdminDep
         session_id, n_trials, n_feedback = await run_in_threadpool(store)
     except export.ExportFormatError as exc:
         raise HTTPException(422, str(exc)) from exc
+    orchestrator.wake()
     return schemas.ImportOut(session_id=session_id, n_trials=n_trials, n_feedback=n_feedback)

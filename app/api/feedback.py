@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 from app.api import schemas, views
 from app.api.deps import AnswersDep, HoldsDep, OrchestratorDep, RaterDep, SettingsDep
 from app.api.errors import http_error
+from app.api.schemas import IdPath
 from app.db import models
 from app.services import feedback, watching
 from app.services.errors import DomainError, ForbiddenError, NotFoundError
@@ -68,7 +69,7 @@ def _own_session(db: Session, rater: models.Rater, session_id: int) -> None:
 
 @router.post("/trials/{trial_id}/scores", status_code=201, response_model=schemas.FeedbackOut,
              responses={200: {"description": "a retry: the stored answer"}})
-async def post_score(trial_id: int, body: schemas.ScoreIn, answers: AnswersDep, holds: HoldsDep,
+async def post_score(trial_id: IdPath, body: schemas.ScoreIn, answers: AnswersDep, holds: HoldsDep,
                      rater: RaterDep, orchestrator: OrchestratorDep, response: Response
                      ) -> schemas.FeedbackOut:
     """Score a finished trial 1-10 (a new score replaces the rater's earlier one).
@@ -87,7 +88,7 @@ async def post_score(trial_id: int, body: schemas.ScoreIn, answers: AnswersDep, 
 
 @router.post("/sessions/{session_id}/preferences", status_code=201,
              response_model=schemas.FeedbackOut)
-async def post_preference(session_id: int, body: schemas.PreferenceIn, answers: AnswersDep,
+async def post_preference(session_id: IdPath, body: schemas.PreferenceIn, answers: AnswersDep,
                           holds: HoldsDep, rater: RaterDep, orchestrator: OrchestratorDep,
                           response: Response) -> schemas.FeedbackOut:
     """A (trial_a) or B (trial_b), equal, or can't tell (409 before the pair's replay
@@ -106,7 +107,7 @@ async def post_preference(session_id: int, body: schemas.PreferenceIn, answers: 
 
 
 @router.post("/trials/{trial_id}/skips", status_code=201, response_model=schemas.FeedbackOut)
-async def post_skip(trial_id: int, body: schemas.SkipIn, answers: AnswersDep, holds: HoldsDep,
+async def post_skip(trial_id: IdPath, body: schemas.SkipIn, answers: AnswersDep, holds: HoldsDep,
                     rater: RaterDep, orchestrator: OrchestratorDep, response: Response
                     ) -> schemas.FeedbackOut:
     """Skip a trial (or, with other_trial_id, the comparison of the two)."""
@@ -129,7 +130,7 @@ def _item_of(stored: Stored) -> tuple[str, int, int | None] | None:
 
 
 @router.post("/sessions/{session_id}/undo", response_model=schemas.FeedbackOut)
-async def post_undo(session_id: int, body: schemas.UndoIn, request: Request,
+async def post_undo(session_id: IdPath, body: schemas.UndoIn, request: Request,
                     answers: AnswersDep, holds: HoldsDep, rater: RaterDep,
                     orchestrator: OrchestratorDep, settings: SettingsDep,
                     response: Response) -> schemas.FeedbackOut:
@@ -144,7 +145,8 @@ async def post_undo(session_id: int, body: schemas.UndoIn, request: Request,
         item = _item_of(stored)
         if item is not None:
             shown = (item[1],) if item[2] is None else (item[2], item[1])
-            watch.append((watching.watch_s_of(db, shown), watching.gate_of(db, session_id)))
+            watch.append((watching.watch_s_of(db, settings.data_dir, shown),
+                          watching.gate_of(db, session_id)))
         return stored
 
     stored = await _record(answers, holds, rater, orchestrator, write, is_answer=False)

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
+from fastapi import Path
 from pydantic import BaseModel, ConfigDict, Field, StrictInt
 
 from app.services.feedback import Choice
@@ -13,6 +14,13 @@ from app.services.session_config import SessionConfig
 
 class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+
+# Row ids fit a signed 64-bit integer (SQLite's INTEGER, PostgreSQL's BIGINT): a larger id
+# is a 422 naming the field, not a database overflow.
+ID_MAX = 2**63 - 1
+RowId = Annotated[StrictInt, Field(ge=1, le=ID_MAX, description="a row id")]
+IdPath = Annotated[int, Path(ge=1, le=ID_MAX, description="a row id")]
 
 
 # --------------------------------------------------------------------------- requests
@@ -35,15 +43,15 @@ class ScoreIn(Strict):
 
 
 class PreferenceIn(Strict):
-    trial_a: StrictInt
-    trial_b: StrictInt
+    trial_a: RowId
+    trial_b: RowId
     choice: Choice
     client_id: str = Field(min_length=1, max_length=100)
 
 
 class SkipIn(Strict):
     client_id: str = Field(min_length=1, max_length=100)
-    other_trial_id: StrictInt | None = Field(
+    other_trial_id: RowId | None = Field(
         default=None, description="skipping a comparison: the other trial of the pair")
 
 
@@ -279,7 +287,7 @@ class RefitOut(BaseModel):
 class SyntheticRaterIn(Strict):
     max_answers: int = Field(default=500, ge=1, le=10_000,
                              description="stop after this many answers")
-    seed: int = Field(default=0, ge=0)
+    seed: StrictInt = Field(default=0, ge=0, le=2**31 - 1)
 
 
 class SyntheticRaterOut(BaseModel):

@@ -19,6 +19,7 @@ from app.api.deps import (
     check_session_access,
     get_session_or_404,
 )
+from app.api.schemas import IdPath
 from app.db import models
 from app.services import reads, sessions, synthetic, tasks, tokens, watching
 from app.services.protocol import parameter_space, policy_from_row
@@ -45,7 +46,7 @@ def list_sessions(db: DbDep, caller: OptionalCallerDep) -> list[schemas.SessionO
 
 
 @router.get("/{session_id}", response_model=schemas.SessionStatusOut)
-def session_status(session_id: int, db: DbDep, caller: CallerDep,
+def session_status(session_id: IdPath, db: DbDep, caller: CallerDep,
                    orchestrator: OrchestratorDep) -> schemas.SessionStatusOut:
     """Status: current policy version, batch progress, counts, refit state."""
     check_session_access(caller, session_id)
@@ -63,7 +64,7 @@ def session_status(session_id: int, db: DbDep, caller: CallerDep,
 
 
 @router.post("/{session_id}/raters", status_code=201, response_model=schemas.RaterOut)
-def join_session(session_id: int, body: schemas.RaterCreate, db: DbDep, writer: WriterDep,
+def join_session(session_id: IdPath, body: schemas.RaterCreate, db: DbDep, writer: WriterDep,
                  caller: OptionalCallerDep) -> schemas.RaterOut:
     """A new rater (admin, or anyone with the session's join code). The token is shown once."""
     session = get_session_or_404(db, session_id)
@@ -80,7 +81,7 @@ def join_session(session_id: int, body: schemas.RaterCreate, db: DbDep, writer: 
 
 @router.get("/{session_id}/next",
             response_model=schemas.NextRate | schemas.NextCompare | schemas.NextWait)
-def next_item(session_id: int, request: Request, db: DbDep, holds: HoldsDep,
+def next_item(session_id: IdPath, request: Request, db: DbDep, holds: HoldsDep,
               caller: CallerDep, settings: SettingsDep, orchestrator: OrchestratorDep,
               response: Response) -> schemas.NextRate | schemas.NextCompare | schemas.NextWait:
     """What the calling rater should judge next (held for it for `hold_seconds`).
@@ -104,7 +105,7 @@ def next_item(session_id: int, request: Request, db: DbDep, holds: HoldsDep,
     gate = SessionConfig.model_validate(session.config).watch_gate
     shown = (item.trial_id,) if item.other_trial_id is None else (item.other_trial_id,
                                                                   item.trial_id)
-    watch = watching.watch_s_of(db, shown)
+    watch = watching.watch_s_of(db, settings.data_dir, shown)
     # the answer routes read the watch time and the gate from the hold (no database work)
     holds.set_watch(caller.rater.id, item.kind, item.trial_id, item.other_trial_id, watch, gate)
     if item.kind == "rate":
@@ -120,7 +121,7 @@ def next_item(session_id: int, request: Request, db: DbDep, holds: HoldsDep,
 
 
 @router.get("/{session_id}/curve", response_model=list[schemas.CurvePoint])
-def learning_curve(session_id: int, db: DbDep, caller: CallerDep) -> list[schemas.CurvePoint]:
+def learning_curve(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[schemas.CurvePoint]:
     """Per policy version: its batch's latent reward (newest fit) with spread, success,
     feedback counts."""
     check_session_access(caller, session_id)
@@ -154,7 +155,7 @@ def learning_curve(session_id: int, db: DbDep, caller: CallerDep) -> list[schema
 
 
 @router.get("/{session_id}/policies", response_model=list[schemas.PolicyOut])
-def policies(session_id: int, db: DbDep, caller: CallerDep) -> list[schemas.PolicyOut]:
+def policies(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[schemas.PolicyOut]:
     """Every policy version with its mean at a static and a dynamic approach speed (the
     session's preset's report speeds, or the middle of each of its own bands)."""
     check_session_access(caller, session_id)
@@ -178,7 +179,7 @@ def policies(session_id: int, db: DbDep, caller: CallerDep) -> list[schemas.Poli
 
 
 @router.post("/{session_id}/refit", status_code=202, response_model=schemas.RefitOut)
-async def force_refit(session_id: int, db: DbDep, _: AdminDep,
+async def force_refit(session_id: IdPath, db: DbDep, _: AdminDep,
                       orchestrator: OrchestratorDep) -> schemas.RefitOut:
     """Admin: refit the reward model and the policy now, on the feedback so far."""
     get_session_or_404(db, session_id)
@@ -187,7 +188,7 @@ async def force_refit(session_id: int, db: DbDep, _: AdminDep,
 
 
 @router.post("/{session_id}/synthetic-rater", response_model=schemas.SyntheticRaterOut)
-def synthetic_rater(session_id: int, db: DbDep, writer: WriterDep, holds: HoldsDep,
+def synthetic_rater(session_id: IdPath, db: DbDep, writer: WriterDep, holds: HoldsDep,
                     _: AdminDep, settings: SettingsDep, orchestrator: OrchestratorDep,
                     body: schemas.SyntheticRaterIn | None = None) -> schemas.SyntheticRaterOut:
     """Admin: let the session's synthetic rater answer every open item (to watch the loop
@@ -205,7 +206,7 @@ def synthetic_rater(session_id: int, db: DbDep, writer: WriterDep, holds: HoldsD
 
 
 @router.post("/{session_id}/state", response_model=schemas.SessionOut)
-def set_state(session_id: int, body: schemas.StateIn, db: DbDep, writer: WriterDep,
+def set_state(session_id: IdPath, body: schemas.StateIn, db: DbDep, writer: WriterDep,
               _: AdminDep, orchestrator: OrchestratorDep) -> schemas.SessionOut:
     """Admin: pause, resume or finish the session."""
     get_session_or_404(db, session_id)

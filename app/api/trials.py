@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hmac
 from pathlib import Path
+from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse
@@ -18,9 +19,11 @@ from app.api.deps import (
     check_session_access,
     get_trial_or_404,
 )
+from app.api.schemas import IdPath
 from app.db import models
-from app.services import replays
+from app.services import files, replays
 from app.services.protocol import named_params
+from app.settings import Settings
 
 router = APIRouter(prefix="/api", tags=["trials"])
 
@@ -30,7 +33,7 @@ VISER_MEDIA_TYPE = "application/octet-stream"
 
 
 @router.get("/trials/{trial_id}", response_model=schemas.TrialOut)
-def trial_detail(trial_id: int, db: DbDep, caller: CallerDep) -> schemas.TrialOut:
+def trial_detail(trial_id: IdPath, db: DbDep, caller: CallerDep) -> schemas.TrialOut:
     """Parameters with units, contexts, outcome metrics, latent reward, feedback received."""
     trial = get_trial_or_404(db, trial_id)
     check_session_access(caller, trial.session_id)
@@ -59,32 +62,51 @@ def trial_detail(trial_id: int, db: DbDep, caller: CallerDep) -> schemas.TrialOu
 
 def _done_trial(db: DbDep, trial_id: int) -> models.Trial:
     trial = get_trial_or_404(db, trial_id)
-    if trial.state != "done" or trial.trajectory_path is None:
+    if trial.state != "done":
         raise HTTPException(409, f"trial {trial_id} is {trial.state}: it has no replay yet")
     return trial
 
 
+def _file(settings: Settings, trial: models.Trial,
+          kind: Literal["trajectory", "replay"]) -> str:
+    """The trial's own trajectory or replay file, resolved under the data root
+    (`app.services.files`): a stored path outside it is answered as a missing file."""
+    stored = trial.trajectory_path if kind == "trajectory" else trial.replay_path
+    path = files.resolve(settings.data_dir, stored)
+    if path is not None:
+        return str(path)
+    if stored is None and trial.error:
+        raise HTTPException(409, f"trial {trial.id} has no replay: {trial.error}")
+    if stored is None:
+        raise HTTPException(503, f"trial {trial.id} has no replay yet: the server is "
+                                 "re-simulating it from its seed (an imported trial)",
+                            headers={"Retry-After": "5"})
+    raise HTTPException(404, f"the {kind} file of trial {trial.id} is missing")
+
+
 @router.get("/trials/{trial_id}/force", response_model=schemas.ForceOut)
-def trial_force(trial_id: int, db: DbDep, caller: CallerDep) -> schemas.ForceOut:
+def trial_force(trial_id: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
+                ) -> schemas.ForceOut:
     """The person's pull on the bottle over time (30 Hz) with contact and release marked."""
     trial = _done_trial(db, trial_id)
     check_session_access(caller, trial.session_id)
-    assert trial.trajectory_path is not None
-    return schemas.ForceOut(**replays.force_curve(trial.trajectory_path))
+    try:
+        return schemas.ForceOut(**replays.force_curve(_file(settings, trial, "trajectory")))
+    except (OSError, KeyError, ValueError) as exc:
+        raise HTTPException(503, f"could not read the force of trial {trial_id}: {exc}"
+                            ) from exc
 
 
 @router.get("/trials/{trial_id}/replay.viser", response_class=FileResponse)
-def trial_replay(trial_id: int, db: DbDep) -> FileResponse:
+def trial_replay(trial_id: IdPath, db: DbDep, settings: SettingsDep) -> FileResponse:
     """The trial's 3D replay for viser's client (no token: the client fetches it itself)."""
     trial = _done_trial(db, trial_id)
-    if trial.replay_path is None or not Path(trial.replay_path).is_file():
-        raise HTTPException(404, f"the replay file of trial {trial_id} is missing")
-    return FileResponse(trial.replay_path, media_type=VISER_MEDIA_TYPE,
+    return FileResponse(_file(settings, trial, "replay"), media_type=VISER_MEDIA_TYPE,
                         headers=REPLAY_HEADERS)
 
 
 @router.get("/pairs/{trial_a}/{trial_b}/replay.viser", response_class=FileResponse)
-async def pair_replay(trial_a: int, trial_b: int, request: Request, db: DbDep,
+async def pair_replay(trial_a: IdPath, trial_b: IdPath, request: Request, db: DbDep,
                       settings: SettingsDep, orchestrator: OrchestratorDep,
                       sig: str = "") -> FileResponse:
     """A (left) and B (right) side by side on one clock; built once, then cached. The URL
@@ -92,17 +114,17 @@ async def pair_replay(trial_a: int, trial_b: int, request: Request, db: DbDep,
     if trial_a == trial_b:
         raise HTTPException(422, "trial_a and trial_b must differ")
     expected = views.pair_signature(request.app.state.pair_secret, trial_a, trial_b)
-    if not hmac.compare_digest(sig, expected):
+    if not hmac.compare_digest(sig.encode(), expected.encode()):  # bytes: any characters
         raise HTTPException(403, "sig: this pair's replay URL must come from the server "
                                  "(GET /api/sessions/{id}/next)")
     a, b = _done_trial(db, trial_a), _done_trial(db, trial_b)
     if a.session_id != b.session_id:
         raise HTTPException(422, "the two trials belong to different sessions")
-    assert a.trajectory_path is not None and b.trajectory_path is not None
     path = replays.pair_path(settings.data_dir, trial_a, trial_b)
     if not path.is_file():
         try:
-            await orchestrator.build_pair(a.trajectory_path, b.trajectory_path, str(path))
+            await orchestrator.build_pair(_file(settings, a, "trajectory"),
+                                          _file(settings, b, "trajectory"), str(path))
         except OSError as exc:
             raise HTTPException(503, f"could not build the pair replay: {exc}") from exc
     return FileResponse(path, media_type=VISER_MEDIA_TYPE, headers=REPLAY_HEADERS)
@@ -118,17 +140,17 @@ def _view_out(trajectories: list[str], out: Path) -> schemas.ReplayViewOut:
 
 
 @router.get("/trials/{trial_id}/view", response_model=schemas.ReplayViewOut)
-def trial_view(trial_id: int, db: DbDep, caller: CallerDep, settings: SettingsDep
+def trial_view(trial_id: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
                ) -> schemas.ReplayViewOut:
     """How to show the trial's replay: camera, events on its clock, the watch time."""
     trial = _done_trial(db, trial_id)
     check_session_access(caller, trial.session_id)
-    assert trial.trajectory_path is not None
-    return _view_out([trial.trajectory_path], replays.view_path(settings.data_dir, trial_id))
+    return _view_out([_file(settings, trial, "trajectory")],
+                     replays.view_path(settings.data_dir, trial_id))
 
 
 @router.get("/pairs/{trial_a}/{trial_b}/view", response_model=schemas.ReplayViewOut)
-def pair_view(trial_a: int, trial_b: int, db: DbDep, caller: CallerDep,
+def pair_view(trial_a: IdPath, trial_b: IdPath, db: DbDep, caller: CallerDep,
               settings: SettingsDep) -> schemas.ReplayViewOut:
     """How to show the A|B replay of two trials of one session (A first)."""
     if trial_a == trial_b:
@@ -137,6 +159,5 @@ def pair_view(trial_a: int, trial_b: int, db: DbDep, caller: CallerDep,
     if a.session_id != b.session_id:
         raise HTTPException(422, "the two trials belong to different sessions")
     check_session_access(caller, a.session_id)
-    assert a.trajectory_path is not None and b.trajectory_path is not None
-    return _view_out([a.trajectory_path, b.trajectory_path],
+    return _view_out([_file(settings, a, "trajectory"), _file(settings, b, "trajectory")],
                      replays.view_path(settings.data_dir, trial_a, trial_b))

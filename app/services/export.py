@@ -7,10 +7,12 @@ answer's timing and flags (`app.services.watching`: how long after serving it ca
 long its replay takes to watch, whether it could have been watched, and whether it came
 within a second of the rater's previous answer) — the policy
 versions, the reward fits with the ids of the feedback rows each used, and the latent
-rewards per fit. Tokens are never exported. Import creates a new session (new ids, a new
-join code, paused unless it was finished) and new raters without tokens, and maps every
-reference to the new ids; the trial files (trajectories, replays) stay where the paths
-point.
+rewards per fit. Tokens and file paths are never exported. Import creates a new session
+(new ids, a new join code, paused unless it was finished) and new raters without tokens,
+and maps every reference to the new ids. It takes no file paths, even from an older export
+that has them: the server re-simulates each done trial's trajectory and replay from its
+seed and keeps them only if they reproduce the stored outcome (`app.services.restoring`),
+so an import can never point a file route at a file the server did not write.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ FORMAT = "handover-lab-session/1"
 
 _TRIAL_FIELDS = ("id", "index_in_session", "batch_index", "policy_version_id", "state", "seed",
                  "context_true_m_per_s", "context_estimated_m_per_s", "policy_noise", "params",
-                 "metrics", "trajectory_path", "replay_path", "error", "attempts", "created_at",
+                 "metrics", "error", "attempts", "created_at",
                  "started_at", "finished_at")
 _POLICY_FIELDS = ("id", "version", "mean_offset", "gains", "covariance", "reward_fit_id",
                   "update_report", "created_at")

@@ -11,8 +11,11 @@
   `refits.compute_refit`) runs in a separate one-process pool, its results are stored
   (`refits.store_refit`) and the next batch is queued at once. One refit per session at a
   time; an admin may force one.
-- Start-up: rows left "running" by a crash are requeued (`queue.requeue_running`), and any
+- Start-up: rows left "running" by a crash are requeued (`queue.requeue_running`), stored
+  absolute paths become relative to the data root (`files.relativize_paths`), and any
   batch that completed while the server was down is refitted.
+- Restores: when no trial is queued, a done trial without files (an imported one) is
+  re-simulated from its seed by the same worker job (`restoring`), keeping its state.
 
 One server process per database: the next-item lock and the refit guard are in-process.
 """
@@ -33,7 +36,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import models
 from app.learning.blas import single_threaded_blas
-from app.services import queue, refits, replays
+from app.services import files, queue, refits, replays, restoring
 from app.services.batches import batch_progress, next_batch_exists
 from app.services.simulation import InfrastructureError, TrialJob, TrialOutput, run_job
 from app.services.writing import writing
@@ -81,6 +84,8 @@ class Orchestrator:
         self._dispatcher: asyncio.Task[None] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._pair_builds: dict[str, asyncio.Future[str]] = {}
+        self._restoring: set[int] = set()  # done trials whose files are being re-simulated
+        self._not_restored: set[int] = set()  # their restore met a pool or disk error
         self.last_refit_error: dict[int, str] = {}
 
     # ------------------------------------------------------------------ life cycle
@@ -92,6 +97,10 @@ class Orchestrator:
         requeued = await asyncio.to_thread(self._with_db, queue.requeue_running)
         if requeued:
             log.warning("requeued %d trial(s) left running by an earlier crash", requeued)
+        moved = await asyncio.to_thread(self._with_db, lambda db: files.relativize_paths(
+            db, self._data_dir))
+        if moved:
+            log.info("stored %d trial(s)' file paths relative to the data root", moved)
         self._dispatcher = asyncio.create_task(self._dispatch_forever())
         for session_id in await asyncio.to_thread(self._with_db, _active_session_ids):
             self.check_session(session_id)
@@ -153,9 +162,9 @@ class Orchestrator:
                     claimed = await asyncio.to_thread(self._with_db, self._claim)
                     if claimed is None:
                         break
-                    trial_id, session_id, job = claimed
+                    trial_id, session_id, job, restore = claimed
                     self._running.add(trial_id)
-                    self._spawn(self._run_trial(trial_id, session_id, job))
+                    self._spawn(self._run_trial(trial_id, session_id, job, restore=restore))
             except Exception:  # e.g. the database locked by another process: try again soon
                 log.exception("dispatching trials failed; retrying in %.0f s", RETRY_DELAY_S)
                 await asyncio.sleep(RETRY_DELAY_S)
@@ -172,19 +181,32 @@ class Orchestrator:
         finally:
             waiter.cancel()
 
-    def _claim(self, db: Session) -> tuple[int, int, TrialJob] | None:
+    def _claim(self, db: Session) -> tuple[int, int, TrialJob, bool] | None:
+        """A queued trial to run, else a done one whose files to restore, else None; with
+        its job and whether it is a restore."""
         trial = queue.claim_next(db)
+        restore = trial is None
         if trial is None:
-            return None
+            trial = restoring.next_to_restore(db, self._restoring | self._not_restored)
+            if trial is None:
+                return None
+            self._restoring.add(trial.id)
         try:
-            return trial.id, trial.session_id, queue.job_for(db, trial, self._data_dir)
+            return (trial.id, trial.session_id, queue.job_for(db, trial, self._data_dir),
+                    restore)
         except Exception as exc:  # the row cannot make a job (a bad policy row): fail it
-            queue.mark_error(db, trial.id, f"cannot build the job: {type(exc).__name__}: {exc}",
-                             retry=False, max_attempts=self._max_attempts)
+            error = f"cannot build the job: {type(exc).__name__}: {exc}"
+            if restore:
+                self._restoring.discard(trial.id)
+                restoring.mark_unrestorable(db, trial.id, error)
+            else:
+                queue.mark_error(db, trial.id, error, retry=False,
+                                 max_attempts=self._max_attempts)
             log.exception("trial %d failed before it ran", trial.id)
             return None
 
-    async def _run_trial(self, trial_id: int, session_id: int, job: TrialJob) -> None:
+    async def _run_trial(self, trial_id: int, session_id: int, job: TrialJob, *,
+                         restore: bool = False) -> None:
         pool = self._trial_pool
         assert pool is not None
         loop = asyncio.get_running_loop()
@@ -195,16 +217,33 @@ class Orchestrator:
                 if isinstance(exc, BrokenProcessPool):
                     self._trial_pool = self._replace_pool(pool, self._trial_pool,
                                                           self._workers)
-                await self._record_error(trial_id, f"{type(exc).__name__}: {exc}", retry=True)
+                if restore:  # not again in this process; the next start tries it again
+                    self._not_restored.add(trial_id)
+                    log.warning("trial %d: its files were not restored: %s", trial_id, exc)
+                else:
+                    await self._record_error(trial_id, f"{type(exc).__name__}: {exc}",
+                                             retry=True)
             except Exception as exc:  # the simulation raised: the trial fails, the session goes on
-                await self._record_error(trial_id, f"{type(exc).__name__}: {exc}",
-                                         retry=False)
+                error = f"{type(exc).__name__}: {exc}"
+                if restore:
+                    await self._store(lambda db: restoring.mark_unrestorable(db, trial_id,
+                                                                             error))
+                else:
+                    await self._record_error(trial_id, error, retry=False)
             else:
-                await self._store(lambda db: queue.mark_done(db, output))
+                if restore:
+                    if not await self._store(lambda db: restoring.mark_restored(
+                            db, output, self._data_dir)):
+                        log.warning("trial %d: its re-simulation did not reproduce it",
+                                    trial_id)
+                else:
+                    await self._store(lambda db: queue.mark_done(db, output, self._data_dir))
         finally:
             self._running.discard(trial_id)
+            self._restoring.discard(trial_id)
             self.wake()
-        self.check_session(session_id)
+        if not restore:
+            self.check_session(session_id)
 
     async def _store(self, fn: Callable[[Session], T]) -> T:
         """Run a write in a thread, retrying a few times (the database may be locked by

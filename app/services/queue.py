@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session
 
 from app.db import models
 from app.learning.jobs import policy_callable
+from app.services import files
 from app.services.protocol import parameter_space, policy_from_row
 from app.services.simulation import TrialJob, TrialOutput
 
@@ -86,13 +87,16 @@ def job_for(db: Session, trial: models.Trial, data_dir: Path) -> TrialJob:
     )
 
 
-def mark_done(db: Session, output: TrialOutput) -> None:
-    """Store a finished simulation on its row (running → done)."""
+def mark_done(db: Session, output: TrialOutput, data_dir: Path) -> None:
+    """Store a finished simulation on its row (running → done), its file paths relative to
+    the data root (`app.services.files`)."""
     db.execute(update(models.Trial).where(models.Trial.id == output.trial_id)
                .values(state="done", params=output.params,
                        context_estimated_m_per_s=output.context_estimated_m_per_s,
-                       metrics=output.metrics, trajectory_path=output.trajectory_path,
-                       replay_path=output.replay_path, error=None, finished_at=utc_now()))
+                       metrics=output.metrics,
+                       trajectory_path=files.stored_path(data_dir, output.trajectory_path),
+                       replay_path=files.stored_path(data_dir, output.replay_path),
+                       error=None, finished_at=utc_now()))
     db.commit()
 
 

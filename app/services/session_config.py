@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, model_validator
 
 from app.learning.contexts import AUTHORS, PRESETS
 from sim.taker import CONTEXT_MAX_M_PER_S as CONTEXT_HIGH_M_PER_S
@@ -92,9 +92,9 @@ class SessionConfig(BaseModel):
     robot: Literal["kuka-lbr-iiwa-3finger"] = "kuka-lbr-iiwa-3finger"
     object: Literal["bottle-1.5l"] = "bottle-1.5l"
     contexts: ContextDistribution = Field(default_factory=lambda: ContextDistribution())
-    n_initial_trials: int = Field(default=40, ge=2, le=1000)
-    batch_size: int = Field(default=10, ge=1, le=200)
-    max_trials: int = Field(default=150, ge=2, le=5000)
+    n_initial_trials: StrictInt = Field(default=40, ge=2, le=1000)
+    batch_size: StrictInt = Field(default=10, ge=1, le=200)
+    max_trials: StrictInt = Field(default=150, ge=2, le=5000)
     kl_bound: float = Field(default=0.5, gt=0.0, le=5.0)
     score_model: Literal["gaussian", "ordinal"] = "gaussian"
     # the reward GP's signal std and lengthscale (over the normalised [ω, s]): fitted on the
@@ -105,14 +105,14 @@ class SessionConfig(BaseModel):
     reward_signal_std: float = Field(default=2.0, gt=0.0, le=20.0)  # the evidence fit's bound
     query_strategy: Literal["consecutive", "random", "info"] = "consecutive"
     ask_scores: bool = True
-    raters_per_trial: int = Field(default=1, ge=1, le=50)
+    raters_per_trial: StrictInt = Field(default=1, ge=1, le=50)
     overlap: bool = False
     # answers wait for the replay: the station's answer keys stay disabled until the replay
     # (both trials of a pair) has played through release + 0.3 s once, and the server
     # refuses an answer that arrives sooner after the item was served than that replay
     # takes to play (app.services.watching). Off for demonstrations.
     watch_gate: bool = True
-    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    seed: StrictInt = Field(default=0, ge=0, le=2**31 - 1)
 
     @model_validator(mode="after")
     def _fits(self) -> SessionConfig:

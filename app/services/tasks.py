@@ -296,9 +296,12 @@ def _open_items(db: Session, held_by_others: set[int], session: models.LearningS
     """The rater's open items of the batch in order (module docstring), whether some were
     left out because other raters hold them, and how many of the batch's trials are still
     queued or running."""
-    trials = [_TrialRef(*row) for row in db.execute(
+    trials = [_TrialRef(row.id, row.index_in_session, row.batch_index,
+                        _shown_state(row.state, row.has_files, row.error))
+              for row in db.execute(
         select(models.Trial.id, models.Trial.index_in_session, models.Trial.batch_index,
-               models.Trial.state)
+               models.Trial.state, models.Trial.trajectory_path.is_not(None).label("has_files"),
+               models.Trial.error)
         .where(models.Trial.session_id == session.id)
         .order_by(models.Trial.index_in_session))]
     in_batch = [t for t in trials if t.batch_index == batch]
@@ -329,5 +332,14 @@ def _open_items(db: Session, held_by_others: set[int], session: models.LearningS
             if enough and item.kind == "compare":
                 continue
             items.append(item)
-    pending = sum(1 for t in in_batch if t.state in ("queued", "running"))
+    pending = sum(1 for t in in_batch if t.state in ("queued", "running", "restoring"))
     return items, waiting_on_others, pending
+
+
+def _shown_state(state: str, has_files: bool, error: str | None) -> str:
+    """A trial's state as far as showing it goes: a done trial without files is
+    "restoring" while the server re-simulates them (`app.services.restoring`), or
+    "unavailable" when that failed; neither can be shown."""
+    if state != "done" or has_files:
+        return state
+    return "restoring" if error is None else "unavailable"

@@ -28,6 +28,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import models
+from app.services import files
 from app.services.errors import ConflictError
 from app.services.feedback import Timing
 from app.services.holds import Hold
@@ -71,17 +72,19 @@ def _times_of_sidecar(path: str) -> ReplayTimes:
     return replay_times(json.loads(Path(path).read_text()))
 
 
-def watch_s_of(db: Session, trial_ids: Sequence[int]) -> float | None:
+def watch_s_of(db: Session, data_dir: Path, trial_ids: Sequence[int]) -> float | None:
     """`watch_s` of the replay showing `trial_ids` (one trial, or A then B on one clock);
-    None when a trial is unknown, has no trajectory yet, or its sidecar cannot be read."""
+    None when a trial is unknown, has no trajectory (inside the data root, `files.resolve`)
+    yet, or its sidecar cannot be read."""
     rows = db.execute(select(models.Trial.id, models.Trial.trajectory_path)
                       .where(models.Trial.id.in_(trial_ids))).all()
-    paths = {row.id: row.trajectory_path for row in rows}
-    if any(paths.get(t) is None for t in trial_ids):
+    paths = {row.id: files.resolve(data_dir, row.trajectory_path) for row in rows}
+    found = [paths.get(t) for t in trial_ids]
+    if any(p is None for p in found):
         return None
     try:
-        return watch_s([_times_of_sidecar(str(Path(paths[t]).with_suffix(".json")))
-                        for t in trial_ids])
+        return watch_s([_times_of_sidecar(str(p.with_suffix(".json")))
+                        for p in found if p is not None])
     except (OSError, ValueError):
         return None
 

@@ -46,7 +46,9 @@ async function saveAdmin(event) {
   const token = $("admin-token").value.trim();
   if (!token) { $("admin-state").textContent = "Type the token first."; return; }
   try {
-    await api("/api/sessions/0", { token });  // 404 for an admin, 401 for a wrong token
+    // the largest id the API takes, a session that does not exist: 404 for an admin,
+    // 401 for a wrong token
+    await api("/api/sessions/9223372036854775807", { token });
   } catch (err) {
     if (err.status === 401) { $("admin-state").textContent = `Not accepted: ${err.message}`; return; }
     if (err.status === 403) { $("admin-state").textContent = "Not accepted: that is a rater's token, not the admin token."; return; }

@@ -3,7 +3,6 @@ first start (printed once, stored hashed)."""
 
 from __future__ import annotations
 
-import datetime as dt
 import json
 import os
 import subprocess
@@ -13,7 +12,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import select, update
+from sqlalchemy import select
 
 from app.db import models
 from app.db.engine import make_engine, make_sessionmaker, upgrade_to_head
@@ -21,6 +20,7 @@ from app.main import create_app
 from app.services import feedback, sessions
 from app.services.session_config import SessionConfig
 from app.settings import Settings
+from tests.factories import mark_done
 
 HANDOVER = [sys.executable, "-m", "app.cli"]
 
@@ -37,12 +37,9 @@ def _session_with_answers(url: str) -> int:
     with make_sessionmaker(engine)() as db:
         session = sessions.create_session(db, name="cli", config=SessionConfig(
             n_initial_trials=2, max_trials=2))
-        db.execute(update(models.Trial).where(models.Trial.session_id == session.id).values(
-            state="done", params=[1.0] * 7, metrics={"success": True},
-            finished_at=dt.datetime.now(dt.UTC)))
-        db.commit()
-        rater, _ = sessions.add_rater(db, session=session, name="ann")
         a, b = db.scalars(select(models.Trial.id).order_by(models.Trial.id)).all()
+        mark_done(db, [a, b])
+        rater, _ = sessions.add_rater(db, session=session, name="ann")
         feedback.record_score(db, rater=rater, trial_id=a, score=9, client_id="1")
         feedback.record_preference(db, rater=rater, trial_a=a, trial_b=b, choice="equal",
                                    client_id="2")

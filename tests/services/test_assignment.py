@@ -8,12 +8,11 @@ released as the server releases them after an answer's commit.
 
 from __future__ import annotations
 
-import datetime as dt
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from sqlalchemy import Engine, select, update
+from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session
 
 from app.db import models
@@ -22,6 +21,7 @@ from app.services import feedback, sessions, tasks
 from app.services.batches import batch_progress
 from app.services.holds import HoldBook
 from app.services.session_config import SessionConfig
+from tests.factories import mark_done
 
 
 @pytest.fixture
@@ -37,10 +37,7 @@ def _session_done(db: Session, **config: object) -> tuple[models.LearningSession
     session = sessions.create_session(db, name="assign", config=cfg)
     ids = list(db.scalars(select(models.Trial.id).where(models.Trial.session_id == session.id)
                           .order_by(models.Trial.index_in_session)))[:6]
-    db.execute(update(models.Trial).where(models.Trial.id.in_(ids)).values(
-        state="done", params=[1.0] * 7, metrics={"success": True},
-        finished_at=dt.datetime.now(dt.UTC)))
-    db.commit()
+    mark_done(db, ids)
     return session, ids
 
 

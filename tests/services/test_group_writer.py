@@ -8,14 +8,13 @@ until the answers under test are queued behind it: it then takes them as one gro
 from __future__ import annotations
 
 import asyncio
-import datetime as dt
 import threading
 from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from sqlalchemy import Engine, func, select, text, update
+from sqlalchemy import Engine, func, select, text
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -27,6 +26,7 @@ from app.services.feedback import Stored
 from app.services.orchestrator import Orchestrator
 from app.services.session_config import SessionConfig
 from app.services.writing import GroupWriter, _Job
+from tests.factories import mark_done
 
 
 @pytest.fixture
@@ -41,11 +41,8 @@ def study(make_db: sessionmaker[Session]) -> tuple[list[models.Rater], list[int]
         session = sessions.create_session(db, name="g", config=SessionConfig.model_validate(
             {"n_initial_trials": 4, "max_trials": 4}))
         raters = [sessions.add_rater(db, session=session, name=n)[0] for n in ("a", "b")]
-        db.execute(update(models.Trial).where(models.Trial.session_id == session.id).values(
-            state="done", params=[1.0] * 7, metrics={"success": True},
-            finished_at=dt.datetime.now(dt.UTC)))
-        db.commit()
         ids = list(db.scalars(select(models.Trial.id).order_by(models.Trial.id)))
+        mark_done(db, ids)
         for rater in raters:
             db.expunge(rater)
     return raters, ids

@@ -6,7 +6,6 @@ gets and when a batch counts as complete, not the simulator.
 
 from __future__ import annotations
 
-import datetime as dt
 from collections.abc import Iterator
 
 import pytest
@@ -19,6 +18,7 @@ from app.services import feedback, sessions, tasks
 from app.services.batches import batch_progress
 from app.services.holds import HoldBook
 from app.services.session_config import SessionConfig
+from tests.factories import mark_done
 
 
 @pytest.fixture
@@ -37,11 +37,7 @@ def _finish(db: Session, session: models.LearningSession, n: int | None = None) 
     """Mark the first n queued trials of the session done; return all trial ids in order."""
     ids = list(db.scalars(select(models.Trial.id).where(models.Trial.session_id == session.id)
                           .order_by(models.Trial.index_in_session)))
-    for trial_id in ids[:n]:
-        db.execute(update(models.Trial).where(models.Trial.id == trial_id).values(
-            state="done", params=[1.0] * 7, metrics={"success": True},
-            finished_at=dt.datetime.now(dt.UTC)))
-    db.commit()
+    mark_done(db, ids[:n])
     return ids
 
 
