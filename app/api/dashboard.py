@@ -10,7 +10,14 @@ from fastapi import APIRouter
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 
-from app.api.deps import CallerDep, DbDep, RaterDep, check_session_access, get_session_or_404
+from app.api.deps import (
+    AdminDep,
+    CallerDep,
+    DbDep,
+    RaterDep,
+    check_session_access,
+    get_session_or_404,
+)
 from app.api.schemas import IdPath
 from app.db import models
 from app.services import reads, watching
@@ -66,10 +73,9 @@ def me(rater: RaterDep) -> Me:
 
 
 @router.get("/sessions/{session_id}/trials", response_model=list[TrialRow])
-def session_trials(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[TrialRow]:
-    """Every trial of the session with its outcome, live feedback counts and the newest
-    fit's latent reward, in the order they were made."""
-    check_session_access(caller, session_id)
+def session_trials(session_id: IdPath, db: DbDep, _: AdminDep) -> list[TrialRow]:
+    """Admin: every trial of the session with its outcome, live feedback counts and the
+    newest fit's latent reward, in the order they were made."""
     get_session_or_404(db, session_id)
     versions = dict(db.execute(select(models.PolicyVersion.id, models.PolicyVersion.version)
                                .where(models.PolicyVersion.session_id == session_id)).all())
@@ -106,12 +112,15 @@ def session_trials(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[Tri
 
 @router.get("/sessions/{session_id}/raters", response_model=list[RaterActivity])
 def session_raters(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[RaterActivity]:
-    """Each rater of the session with its live answers (counts and times)."""
+    """Each rater of the session with its live answers (counts and times); a rater sees
+    only itself."""
     check_session_access(caller, session_id)
     get_session_or_404(db, session_id)
     out = []
-    for rater in db.scalars(select(models.Rater).where(models.Rater.session_id == session_id)
-                            .order_by(models.Rater.id)):
+    query = select(models.Rater).where(models.Rater.session_id == session_id)
+    if caller.rater is not None:
+        query = query.where(models.Rater.id == caller.rater.id)
+    for rater in db.scalars(query.order_by(models.Rater.id)):
         score_times = db.scalars(select(models.Score.created_at).where(
             models.Score.rater_id == rater.id, models.Score.withdrawn_at.is_(None))).all()
         pref_times = db.scalars(select(models.Preference.created_at).where(

@@ -12,11 +12,9 @@ from starlette.concurrency import run_in_threadpool
 from app.api import schemas
 from app.api.deps import (
     AdminDep,
-    CallerDep,
     DbDep,
     OrchestratorDep,
     WriterDep,
-    check_session_access,
     get_session_or_404,
 )
 from app.api.schemas import IdPath
@@ -26,10 +24,10 @@ router = APIRouter(prefix="/api/sessions", tags=["export"])
 
 
 @router.get("/{session_id}/export")
-def export_session(session_id: IdPath, db: DbDep, caller: CallerDep,
+def export_session(session_id: IdPath, db: DbDep, _: AdminDep,
                    format: Literal["json", "csv"] = "json") -> Response:
-    """JSON: everything to reanalyse or re-import the session; CSV: a zip of 4 tables."""
-    check_session_access(caller, session_id)
+    """Admin: JSON, everything to reanalyse or re-import the session; CSV, a zip of its
+    tables (app.services.export)."""
     session = get_session_or_404(db, session_id)
     data = export.export_session(db, session)
     stem = f"handover-session-{session_id}"

@@ -6,7 +6,7 @@ import datetime as dt
 from typing import Annotated, Any, Literal
 
 from fastapi import Path
-from pydantic import BaseModel, ConfigDict, Field, StrictInt
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictInt
 
 from app.services.feedback import Choice
 from app.services.session_config import SessionConfig
@@ -23,22 +23,34 @@ RowId = Annotated[StrictInt, Field(ge=1, le=ID_MAX, description="a row id")]
 IdPath = Annotated[int, Path(ge=1, le=ID_MAX, description="a row id")]
 
 
+def _no_control_characters(value: str) -> str:
+    bad = next((c for c in value if ord(c) < 0x20 or 0x7F <= ord(c) < 0xA0), None)
+    if bad is not None:
+        raise ValueError(f"control characters are not allowed (found U+{ord(bad):04X})")
+    return value
+
+
+# Text a person typed or a client made: no control characters (NUL, line breaks, escapes),
+# which would reach the exports and the logs as they are.
+Text = Annotated[str, AfterValidator(_no_control_characters)]
+
+
 # --------------------------------------------------------------------------- requests
 
 
 class SessionCreate(Strict):
-    name: str = Field(min_length=1, max_length=200)
+    name: Text = Field(min_length=1, max_length=200)
     config: SessionConfig = Field(default_factory=lambda: SessionConfig())
 
 
 class RaterCreate(Strict):
-    name: str = Field(min_length=1, max_length=100)
-    join_code: str | None = Field(default=None, max_length=100)
+    name: Text = Field(min_length=1, max_length=100)
+    join_code: Text | None = Field(default=None, max_length=100)
 
 
 class ScoreIn(Strict):
     score: StrictInt = Field(ge=1, le=10, description="1 (worst) to 10 (best), an integer")
-    client_id: str = Field(min_length=1, max_length=100,
+    client_id: Text = Field(min_length=1, max_length=100,
                            description="made by the client; a retry with it stores nothing")
 
 
@@ -46,17 +58,17 @@ class PreferenceIn(Strict):
     trial_a: RowId
     trial_b: RowId
     choice: Choice
-    client_id: str = Field(min_length=1, max_length=100)
+    client_id: Text = Field(min_length=1, max_length=100)
 
 
 class SkipIn(Strict):
-    client_id: str = Field(min_length=1, max_length=100)
+    client_id: Text = Field(min_length=1, max_length=100)
     other_trial_id: RowId | None = Field(
         default=None, description="skipping a comparison: the other trial of the pair")
 
 
 class UndoIn(Strict):
-    client_id: str = Field(min_length=1, max_length=100)
+    client_id: Text = Field(min_length=1, max_length=100)
 
 
 class StateIn(Strict):

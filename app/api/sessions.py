@@ -121,10 +121,9 @@ def next_item(session_id: IdPath, request: Request, db: DbDep, holds: HoldsDep,
 
 
 @router.get("/{session_id}/curve", response_model=list[schemas.CurvePoint])
-def learning_curve(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[schemas.CurvePoint]:
+def learning_curve(session_id: IdPath, db: DbDep, _: AdminDep) -> list[schemas.CurvePoint]:
     """Per policy version: its batch's latent reward (newest fit) with spread, success,
     feedback counts."""
-    check_session_access(caller, session_id)
     get_session_or_404(db, session_id)
     latent = reads.latest_latent_means(db, session_id)
     points = []
@@ -155,10 +154,9 @@ def learning_curve(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[sch
 
 
 @router.get("/{session_id}/policies", response_model=list[schemas.PolicyOut])
-def policies(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[schemas.PolicyOut]:
+def policies(session_id: IdPath, db: DbDep, _: AdminDep) -> list[schemas.PolicyOut]:
     """Every policy version with its mean at a static and a dynamic approach speed (the
     session's preset's report speeds, or the middle of each of its own bands)."""
-    check_session_access(caller, session_id)
     session = get_session_or_404(db, session_id)
     report = SessionConfig.model_validate(session.config).contexts.report_contexts_m_per_s()
     space = parameter_space()

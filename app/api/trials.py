@@ -34,11 +34,15 @@ VISER_MEDIA_TYPE = "application/octet-stream"
 
 @router.get("/trials/{trial_id}", response_model=schemas.TrialOut)
 def trial_detail(trial_id: IdPath, db: DbDep, caller: CallerDep) -> schemas.TrialOut:
-    """Parameters with units, contexts, outcome metrics, latent reward, feedback received."""
+    """Parameters with units, contexts, outcome metrics, latent reward, feedback received.
+
+    A rater sees only its own feedback and no latent reward (made from everyone's
+    answers): raters judge blind to each other."""
     trial = get_trial_or_404(db, trial_id)
     check_session_access(caller, trial.session_id)
     policy = db.get_one(models.PolicyVersion, trial.policy_version_id)
-    latest = db.scalar(select(models.LatentReward)
+    blind = caller.rater is not None
+    latest = None if blind else db.scalar(select(models.LatentReward)
                        .join(models.RewardFit,
                              models.RewardFit.id == models.LatentReward.reward_fit_id)
                        .where(models.LatentReward.trial_id == trial.id)
@@ -57,7 +61,9 @@ def trial_detail(trial_id: IdPath, db: DbDep, caller: CallerDep) -> schemas.Tria
         finished_at=trial.finished_at, replay_url=brief.replay_url, force_url=brief.force_url,
         latent_reward_mean=None if latest is None else latest.mean,
         latent_reward_std=None if latest is None else latest.std,
-        feedback=views.feedback_rows(db, trial.id))
+        feedback=views.feedback_rows(db, trial.id,
+                                     only_rater=None if caller.rater is None
+                                     else caller.rater.id))
 
 
 def _done_trial(db: DbDep, trial_id: int) -> models.Trial:

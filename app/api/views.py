@@ -108,21 +108,27 @@ def trial_brief(trial: _BriefColumns) -> schemas.TrialBrief:
         force_url=f"/api/trials/{trial.id}/force" if done else None)
 
 
-def feedback_rows(db: Session, trial_id: int) -> list[schemas.FeedbackRow]:
-    """Every score and preference about a trial, live or withdrawn, oldest first."""
+def feedback_rows(db: Session, trial_id: int, *, only_rater: int | None = None
+                  ) -> list[schemas.FeedbackRow]:
+    """Every score and preference about a trial, live or withdrawn, oldest first; only the
+    rater `only_rater`'s when given."""
     rows: list[schemas.FeedbackRow] = []
     trial = db.get_one(models.Trial, trial_id)
     names: dict[int, str] = {rater_id: name for rater_id, name in db.execute(
         select(models.Rater.id, models.Rater.name)
         .where(models.Rater.session_id == trial.session_id))}
-    for s in db.scalars(select(models.Score).where(models.Score.trial_id == trial_id)):
+    scores = select(models.Score).where(models.Score.trial_id == trial_id)
+    prefs = select(models.Preference).where((models.Preference.trial_a_id == trial_id)
+                                            | (models.Preference.trial_b_id == trial_id))
+    if only_rater is not None:
+        scores = scores.where(models.Score.rater_id == only_rater)
+        prefs = prefs.where(models.Preference.rater_id == only_rater)
+    for s in db.scalars(scores):
         rows.append(schemas.FeedbackRow(kind="score", id=s.id, rater_id=s.rater_id,
                                         rater_name=names.get(s.rater_id, "?"), score=s.score,
                                         created_at=s.created_at,
                                         withdrawn_at=s.withdrawn_at))
-    for p in db.scalars(select(models.Preference).where(
-            (models.Preference.trial_a_id == trial_id)
-            | (models.Preference.trial_b_id == trial_id))):
+    for p in db.scalars(prefs):
         rows.append(schemas.FeedbackRow(kind="preference", id=p.id, rater_id=p.rater_id,
                                         rater_name=names.get(p.rater_id, "?"), choice=p.choice,
                                         trial_a=p.trial_a_id,

@@ -1,4 +1,4 @@
-"""Export a session (JSON: everything to reanalyse or re-import it; CSV: a zip of 4 tables)
+"""Export a session (JSON: everything to reanalyse or re-import it; CSV: a zip of 5 tables)
 and import a JSON export as a new session.
 
 The JSON export has format `handover-lab-session/1` and holds every row of the session —
@@ -31,6 +31,7 @@ from sqlalchemy.orm import Session
 from app.db import models
 from app.services import tokens, watching
 from app.services.session_config import SessionConfig
+from sim.params import PARAM_NAMES
 
 FORMAT = "handover-lab-session/1"
 
@@ -124,25 +125,57 @@ def export_session(db: Session, session: models.LearningSession) -> dict[str, An
     }
 
 
+# A cell a spreadsheet would run as a formula starts with one of these (OWASP, "CSV
+# Injection"); such a text cell is written with a leading apostrophe.
+_FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def _cell(value: Any) -> Any:
+    if isinstance(value, list | dict):
+        value = json.dumps(value)
+    if isinstance(value, str) and value.startswith(_FORMULA_STARTS):
+        return "'" + value
+    return value
+
+
 def _csv(rows: list[dict[str, Any]], columns: list[str]) -> str:
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore")
     writer.writeheader()
     for row in rows:
-        writer.writerow({k: json.dumps(v) if isinstance(v, list | dict) else v
-                         for k, v in row.items()})
+        writer.writerow({k: _cell(v) for k, v in row.items()})
     return buffer.getvalue()
 
 
-def export_csv_zip(data: dict[str, Any]) -> bytes:
-    """trials.csv, feedback.csv, policies.csv, fits.csv in one zip, from `export_session`."""
-    trials = []
+def _trial_rows(data: dict[str, Any]) -> tuple[list[dict[str, Any]], list[str]]:
+    """trials.csv: one column per controller parameter (its name carries its unit), per
+    policy noise component and per metric (`metric_<name>`), and the latent reward of each
+    trial from the session's newest fit."""
+    fits = [f["id"] for f in data["reward_fits"]]
+    newest = {r["trial_id"]: r for r in data["latent_rewards"]
+              if fits and r["reward_fit_id"] == max(fits)}
+    rows = []
     for t in data["trials"]:
-        row = {k: v for k, v in t.items() if k != "metrics"}
+        row = {k: v for k, v in t.items() if k not in ("params", "policy_noise", "metrics")}
+        for name, values in (("", t["params"]), ("policy_noise_", t["policy_noise"])):
+            for p, value in zip(PARAM_NAMES, values or [None] * len(PARAM_NAMES),
+                                strict=True):
+                row[f"{name}{p}"] = value
+        latent = newest.get(t["id"])
+        row["latent_reward_mean"] = None if latent is None else latent["mean"]
+        row["latent_reward_std"] = None if latent is None else latent["std"]
         for k, v in (t["metrics"] or {}).items():
             row[f"metric_{k}"] = v
-        trials.append(row)
-    trial_columns = list(dict.fromkeys(k for row in trials for k in row)) or list(_TRIAL_FIELDS)
+        rows.append(row)
+    columns = list(dict.fromkeys(k for row in rows for k in row)) or list(_TRIAL_FIELDS)
+    return rows, columns
+
+
+def export_csv_zip(data: dict[str, Any]) -> bytes:
+    """trials.csv, feedback.csv, raters.csv, policies.csv and fits.csv in one zip, from
+    `export_session`. Raters appear by id everywhere but raters.csv, which alone holds their
+    names (share the others without it)."""
+    trials, trial_columns = _trial_rows(data)
     feedback = ([{"kind": "score", **s} for s in data["scores"]]
                 + [{"kind": "preference", **p} for p in data["preferences"]]
                 + [{"kind": "skip", **k} for k in data["skips"]]
@@ -157,6 +190,8 @@ def export_csv_zip(data: dict[str, Any]) -> bytes:
     with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         zf.writestr("trials.csv", _csv(trials, trial_columns))
         zf.writestr("feedback.csv", _csv(feedback, feedback_columns))
+        zf.writestr("raters.csv", _csv(data["raters"],
+                                       ["id", "name", "is_synthetic", "created_at"]))
         zf.writestr("policies.csv", _csv(data["policy_versions"], list(_POLICY_FIELDS)))
         zf.writestr("fits.csv", _csv(data["reward_fits"], list(_FIT_FIELDS)))
     return buffer.getvalue()

@@ -7,8 +7,10 @@ import { UNITS, unitOf } from "./units.js";
 const $ = (id) => document.getElementById(id);
 const sid = Number(param("session"));
 const errorBox = $("error");
-const token = store.readToken(sid);
-const isAdmin = Boolean(store.adminToken());
+// The researcher's page: raters judge blind to each other's answers, so only the admin
+// token reads what it shows (docs/server.md).
+const token = store.adminToken();
+const isAdmin = Boolean(token);
 
 function pretty(name) {
   let base = name;
@@ -184,10 +186,10 @@ async function exportAs(format) {
 function start() {
   if (!sid) { showError(errorBox, "No session given: open the dashboard from the home page."); return; }
   if (!token) {
-    showError(errorBox, "This browser has neither the admin token nor a rater of this session: type the admin token on the home page.");
+    showError(errorBox, "The dashboard is the researcher's: it shows every rater's answers, which raters do not see. Type the admin token on the home page.");
     return;
   }
-  $("who").textContent = isAdmin ? "Admin" : "Rater view (read only)";
+  $("who").textContent = "Admin";
   $("admin").hidden = !isAdmin;
   $("rate-link").href = `rate.html?session=${sid}`;
   $("copy-link").addEventListener("click", async () => {

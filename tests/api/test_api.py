@@ -230,7 +230,7 @@ def test_a_complete_batch_refits_and_queues_the_next(server: Server) -> None:
     status = server.wait_until(lambda: (s := server.status(sid))["progress"]["batch_index"] == 1
                                and s)
     assert status["n_fits"] == 1
-    policies = c.get(f"/api/sessions/{sid}/policies", headers=rater).json()
+    policies = c.get(f"/api/sessions/{sid}/policies", headers=ADMIN).json()
     assert [p["version"] for p in policies] == [0, 1]
     # the means are reported at the session's preset's speeds (the authors', by default)
     learned = policies[1]
@@ -242,16 +242,17 @@ def test_a_complete_batch_refits_and_queues_the_next(server: Server) -> None:
             raw, PARAM_LOW, PARAM_HIGH, strict=True)])
     report = policies[1]["update_report"]
     assert report["kl"] is None or report["kl"] <= 0.5 * 1.01
-    curve = c.get(f"/api/sessions/{sid}/curve", headers=rater).json()
+    curve = c.get(f"/api/sessions/{sid}/curve", headers=ADMIN).json()
     assert curve[0]["latent_reward_mean"] is not None and curve[0]["n_scores"] >= 1
 
     # export: JSON with every answer just given, CSV zip with the four tables; re-import
-    exported = c.get(f"/api/sessions/{sid}/export?format=json", headers=rater).json()
+    exported = c.get(f"/api/sessions/{sid}/export?format=json", headers=ADMIN).json()
     assert len(exported["scores"]) + len(exported["preferences"]) == answered
     assert exported["reward_fits"][0]["feedback_rows"]["scores"]
     zipped = c.get(f"/api/sessions/{sid}/export?format=csv", headers=ADMIN)
     names = zipfile.ZipFile(io.BytesIO(zipped.content)).namelist()
-    assert sorted(names) == ["feedback.csv", "fits.csv", "policies.csv", "trials.csv"]
+    assert sorted(names) == ["feedback.csv", "fits.csv", "policies.csv", "raters.csv",
+                            "trials.csv"]
     r = c.post("/api/sessions/import", content=json.dumps(exported).encode(), headers=ADMIN)
     assert r.status_code == 201, r.text
     assert r.json()["n_feedback"] == answered

@@ -20,7 +20,7 @@ def test_trial_table_and_rater_activity_follow_the_answers(server: Server) -> No
                   json={"trial_a": a, "trial_b": b, "choice": "b", "client_id": "d2"},
                   headers=rater).status_code == 201
 
-    rows = c.get(f"/api/sessions/{sid}/trials", headers=rater).json()
+    rows = c.get(f"/api/sessions/{sid}/trials", headers=ADMIN).json()
     assert [r["index_in_session"] for r in rows] == [0, 1, 2]
     by_id = {r["id"]: r for r in rows}
     assert (by_id[first]["n_scores"], by_id[first]["mean_score"]) == (1, 7.0)
@@ -45,6 +45,10 @@ def test_trial_table_and_rater_activity_follow_the_answers(server: Server) -> No
     rows = c.get(f"/api/sessions/{sid}/trials", headers=ADMIN).json()
     assert {r["id"]: r["n_preferences"] for r in rows}[b] == 0
 
+    for research in ("trials", "curve", "policies", "export"):  # raters judge blind
+        r = c.get(f"/api/sessions/{sid}/{research}", headers=rater)
+        assert r.status_code == 403, (research, r.text)
+
     me = c.get("/api/me", headers=rater).json()
     assert (me["name"], me["session_id"]) == ("Ada", sid)
     c.post(f"/api/sessions/{sid}/state", json={"state": "paused"}, headers=ADMIN)
@@ -59,10 +63,33 @@ def test_dashboard_routes_check_who_asks(server: Server) -> None:
         assert c.get(f"/api/sessions/{session['id']}/{path}").status_code == 401
         r = c.get(f"/api/sessions/{other['id']}/{path}", headers=rater)
         assert r.status_code == 403
-        assert r.json()["detail"] == "this rater belongs to another session"
+        assert r.json()["detail"] == ("this rater belongs to another session"
+                                      if path == "raters" else "only the admin may do this")
         r = c.get(f"/api/sessions/999999/{path}", headers=ADMIN)
         assert r.status_code == 404 and r.json()["detail"] == "session 999999 does not exist"
     assert c.get("/api/me", headers={"Authorization": "Bearer nope"}).status_code == 401
     assert c.get("/api/me", headers=ADMIN).status_code == 403
     for s in (session, other):
         c.post(f"/api/sessions/{s['id']}/state", json={"state": "paused"}, headers=ADMIN)
+
+
+def test_a_rater_sees_only_its_own_answers(server: Server) -> None:
+    c = server.client
+    session = server.create_session(max_trials=3, raters_per_trial=2)
+    sid = session["id"]
+    ada, bob = server.join(session, name="Ada"), server.join(session, name="Bob")
+    for who, score in ((ada, 3), (bob, 9)):
+        item = server.next_task(sid, who)
+        assert item["kind"] == "rate"
+        trial = item["trial"]["id"]
+        assert c.post(f"/api/trials/{trial}/scores", json={"score": score, "client_id": "o"},
+                      headers=who).status_code == 201
+    seen = c.get(f"/api/trials/{trial}", headers=ada).json()
+    assert [(f["rater_name"], f["score"]) for f in seen["feedback"]] == [("Ada", 3)]
+    assert seen["latent_reward_mean"] is None
+    assert [r["name"] for r in c.get(f"/api/sessions/{sid}/raters", headers=bob).json()] == [
+        "Bob"]
+    everyone = c.get(f"/api/trials/{trial}", headers=ADMIN).json()["feedback"]
+    assert sorted((f["rater_name"], f["score"]) for f in everyone) == [("Ada", 3), ("Bob", 9)]
+    assert len(c.get(f"/api/sessions/{sid}/raters", headers=ADMIN).json()) == 2
+    c.post(f"/api/sessions/{sid}/state", json={"state": "paused"}, headers=ADMIN)
