@@ -26,28 +26,46 @@ def serve(
     the demo session's join link when it was just created) with the host and port actually
     bound, or under HANDOVER_PUBLIC_URL when that is set (a proxy or a container's published
     port).
-    """
-    import uvicorn
 
-    from app.main import create_app
+    One server per database: before anything else it takes the database's server lock
+    (app.services.server_lock); when another server holds it, it prints one line naming
+    that server and exits with status 1, having changed nothing.
+    """
+    from app.services import server_lock
     from app.settings import get_settings
 
     settings = get_settings()
-    app = create_app(settings, demo=demo)
-    config = uvicorn.Config(app, host=host or settings.host,
-                            port=settings.port if port is None else port, log_level="info",
-                            workers=1)
+    bind_host, bind_port = host or settings.host, settings.port if port is None else port
+    try:  # before the app's imports, which take seconds: a refusal comes at once
+        lock = server_lock.acquire(settings.database_url, server_lock.holder_description(
+            "handover serve", bound_url([(bind_host, bind_port)])))
+    except server_lock.ServerAlreadyRunningError as exc:
+        print(f"handover: {exc.message}; not starting", file=sys.stderr, flush=True)
+        raise typer.Exit(1) from None
+    try:
+        import uvicorn
 
-    class AnnouncingServer(uvicorn.Server):
-        async def startup(self, sockets: list[socket.socket] | None = None) -> None:
-            await super().startup(sockets)
-            if self.started:
-                base = settings.public_url or bound_url(
-                    [s.getsockname() for server in self.servers for s in server.sockets])
-                for line in announcement(base, getattr(app.state, "demo_join_path", None)):
-                    print(line, file=sys.stderr, flush=True)
+        from app.main import create_app
 
-    AnnouncingServer(config).run()
+        app = create_app(settings, demo=demo, lock=lock)
+        config = uvicorn.Config(app, host=bind_host, port=bind_port, log_level="info",
+                                workers=1)
+
+        class AnnouncingServer(uvicorn.Server):
+            async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+                await super().startup(sockets)
+                if self.started:
+                    bound = bound_url([s.getsockname() for server in self.servers
+                                       for s in server.sockets])
+                    # the address bound: with port 0, the one chosen now
+                    lock.describe(server_lock.holder_description("handover serve", bound))
+                    for line in announcement(settings.public_url or bound,
+                                             getattr(app.state, "demo_join_path", None)):
+                        print(line, file=sys.stderr, flush=True)
+
+        AnnouncingServer(config).run()
+    finally:
+        lock.release()
 
 
 def bound_url(addresses: list[Any]) -> str:

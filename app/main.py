@@ -20,13 +20,15 @@ from sqlalchemy import func, select
 
 from app.api import dashboard, exports, feedback, sessions, trials
 from app.api.errors import install_error_handlers
+from app.api.security import SecurityHeaders
 from app.api.timing import ServerTiming
 from app.db import models
 from app.db.engine import make_engine, make_sessionmaker, upgrade_to_head
-from app.services import tokens
+from app.services import server_lock, tokens
 from app.services.errors import DomainError
 from app.services.holds import HoldBook
 from app.services.orchestrator import Orchestrator
+from app.services.server_lock import ServerAlreadyRunningError, ServerLock
 from app.services.session_config import SessionConfig
 from app.services.sessions import create_session
 from app.services.writing import GroupWriter, writing
@@ -133,13 +135,38 @@ def _bootstrap(settings: Settings, make_db: Any, *, demo: bool) -> str | None:
 
 
 def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: bool = False,
-               run_orchestrator: bool = True) -> FastAPI:
+               run_orchestrator: bool = True, lock: ServerLock | None = None) -> FastAPI:
     """The application. `migrate` applies Alembic migrations at start-up; `demo` creates
-    the demo session in an empty database; `run_orchestrator` runs trials and refits."""
+    the demo session in an empty database; `run_orchestrator` runs trials and refits.
+
+    A server that runs the orchestrator takes the database's server lock before anything
+    else at start-up (one server per database: app.services.server_lock), and is refused
+    when another server has it. `lock` is one the caller already holds (`handover serve`
+    takes it before uvicorn starts, so that a refusal is one line, not a traceback); the
+    caller keeps it and releases it. Apps without the orchestrator (tests, on shared
+    databases) take no lock."""
     settings = settings or get_settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        held: ServerLock | None = None
+        if run_orchestrator and lock is None:
+            base = settings.public_url or f"http://{settings.host}:{settings.port}"
+            description = server_lock.holder_description("handover server", base)
+            try:
+                held = server_lock.acquire(settings.database_url, description)
+            except ServerAlreadyRunningError as exc:
+                log.error("%s; this server changed nothing and does not start", exc.message)
+                raise
+        try:
+            async with running(app):
+                yield
+        finally:
+            if held is not None:
+                held.release()
+
+    @asynccontextmanager
+    async def running(app: FastAPI) -> AsyncIterator[None]:
         if migrate:
             upgrade_to_head(settings.database_url)
         # Writes, under the write gate. Raters' answers have an engine of their own whose
@@ -187,8 +214,9 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
     for module in (sessions, feedback, trials, exports, dashboard):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
-    # outermost: its duration includes the body limit
+    # its duration includes the body limit
     app.add_middleware(ServerTiming, slow_s=settings.slow_request_s)
+    app.add_middleware(SecurityHeaders)  # outermost: on every response, errors included
 
     @app.get("/api/health", tags=["health"])
     def health() -> dict[str, str]:

@@ -183,7 +183,8 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
 
     # undo: the comparison is withdrawn and back on screen; answer it again
     page.keyboard.press("u")
-    page.wait_for_function("Number(document.getElementById('status').dataset.undone || 0) >= 1")
+    page.wait_for_function(
+        "() => Number(document.getElementById('status').dataset.undone || 0) >= 1")
     assert "Undone" in page.text_content("#status")
     _task(page, "compare")
     assert page.get_attribute("#task", "data-item") == pair
@@ -214,7 +215,8 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     board.goto(f"{live.url}/ui/dashboard.html?session={session['id']}")
     board.wait_for_selector("#status[data-policy='1']")
     board.wait_for_selector("#curve canvas")
-    board.wait_for_function("Number(document.getElementById('curve').dataset.points) >= 2")
+    board.wait_for_function(
+        "() => Number(document.getElementById('curve').dataset.points) >= 2")
     board.wait_for_selector("#raters canvas")
     assert board.locator("#params .chart canvas").count() >= 7
     assert board.locator("#trial-body tr").count() >= 3
@@ -280,11 +282,11 @@ def test_on_an_answer_the_next_item_plays_at_once_and_opens_once_the_server_serv
     page.wait_for_selector("#replay-state[data-loaded='1']")
     _watched(page)
     # once this replay was watched, the standby loads the replay of the upcoming item
-    page.wait_for_function("window.__handoverTrace.some(e => e[1] === 'preload')")
+    page.wait_for_function("() => window.__handoverTrace.some(e => e[1] === 'preload')")
     saves = _saves(page)
     page.keyboard.press("7")
     assert "score 7" in _saved(page, saves)
-    page.wait_for_function("window.__handoverTrace.some(e => e[1] === 'confirmed')")
+    page.wait_for_function("() => window.__handoverTrace.some(e => e[1] === 'confirmed')")
     events = _trace(page)
     names = [e[1] for e in events]
     answered = names.index("answer")
