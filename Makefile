@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run demo test lint typecheck pytest bench clean
+.PHONY: run demo test lint typecheck pytest bench openapi clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -37,5 +37,11 @@ bench: $(STAMP)
 	$(BIN)/handover bench outcomes --seeds 8
 	$(BIN)/handover bench refit
 
+# docs/openapi.json: the API's schema as /openapi.json answers it, rewritten after a change
+# to a route or a model (tests/api/test_openapi.py fails while it is stale).
+openapi: $(STAMP)
+	$(BIN)/handover openapi --out docs/openapi.json
+
 clean:
-	rm -rf $(VENV) demo handover-data handover.db handover.db-wal handover.db-shm .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) demo handover-data handover.db handover.db-wal handover.db-shm .pytest_cache .mypy_cache .ruff_cache \
+		.hypothesis

@@ -1,4 +1,5 @@
-"""`handover serve | export | import`: the rating server and its session files."""
+"""`handover serve | export | import | openapi`: the rating server, its session files and
+its OpenAPI schema."""
 
 from __future__ import annotations
 
@@ -141,6 +142,25 @@ def import_(
                            "feedback": n_feedback}))
 
 
+def openapi(
+    out: Annotated[Path | None, typer.Option(
+        help="file to write (docs/openapi.json in the repository); default: stdout")] = None,
+) -> None:
+    """Write the server's OpenAPI schema (what /openapi.json answers), keys sorted."""
+    from app.api.openapi import schema_json
+    from app.main import create_app
+    from app.settings import Settings
+
+    # The schema depends on the routes alone: the app is built, never started, so no
+    # database is opened.
+    text = schema_json(create_app(Settings(database_url="sqlite://"), migrate=False,
+                                  run_orchestrator=False))
+    if out is None:
+        typer.echo(text, nl=False)
+        return
+    out.write_text(text, encoding="utf-8")
+
+
 def bench_server(
     capacity_s: Annotated[float, typer.Option(help="seconds of the capacity test")] = 10.0,
     study_s: Annotated[float, typer.Option(help="seconds of the 32-rater study load")] = 60.0,
@@ -197,10 +217,11 @@ def bench_station(
 
 
 def register_server_commands(app: typer.Typer, bench_app: typer.Typer) -> None:
-    """Add serve, export and import to `handover`, and `server` and `station` to
+    """Add serve, export, import and openapi to `handover`, and `server` and `station` to
     `handover bench`."""
     app.command()(serve)
     app.command()(export)
     app.command("import")(import_)
+    app.command()(openapi)
     bench_app.command("server")(bench_server)
     bench_app.command("station")(bench_station)

@@ -18,8 +18,9 @@ from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import func, select
 
-from app.api import dashboard, exports, feedback, sessions, trials
+from app.api import access_log, dashboard, exports, feedback, sessions, trials
 from app.api.errors import install_error_handlers
+from app.api.join_limits import JoinLimiter
 from app.api.security import SecurityHeaders
 from app.api.timing import ServerTiming
 from app.db import models
@@ -211,6 +212,10 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
                   description="Rate simulated robot-to-human handovers; the ratings teach "
                               "the robot (Kupcsik, Hsu, Lee).")
     install_error_handlers(app)
+    access_log.install()  # no join code in the access log
+    app.state.join_limiter = JoinLimiter(  # wrong join codes, per address and per session
+        per_address=settings.join_failures_per_minute_per_address,
+        per_session=settings.join_failures_per_minute_per_session)
     for module in (sessions, feedback, trials, exports, dashboard):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)

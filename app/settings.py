@@ -69,6 +69,27 @@ class Settings(BaseSettings):
         "proxy or `http://localhost:8080` for a container's published port: every link the "
         "server prints starts with it. Unset: links name the host and port actually bound.",
     )
+    join_failures_per_minute_per_address: int = Field(
+        default=10, ge=1,
+        description="Wrong or missing join codes one client address may send in a minute "
+        "before its joins are refused with 429 (behind a proxy, every rater shares the "
+        "proxy's address).",
+    )
+    join_failures_per_minute_per_session: int = Field(
+        default=30, ge=1,
+        description="Wrong or missing join codes one session may receive in a minute, from "
+        "all addresses, before its joins are refused with 429.",
+    )
+    max_open_sessions: int = Field(
+        default=100, ge=1,
+        description="Sessions that are active or paused at once; creating or importing one "
+        "more is refused (409) until one is finished.",
+    )
+    max_queued_trials: int = Field(
+        default=10_000, ge=1,
+        description="Trials queued across all sessions; a new session whose first batch "
+        "would pass this is refused (409).",
+    )
     slow_request_s: float = Field(
         default=1.0,
         gt=0,

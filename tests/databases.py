@@ -17,7 +17,8 @@ import sqlalchemy as sa
 from sqlalchemy.engine import make_url
 
 POSTGRESQL_URL_ENV = "HANDOVER_TEST_POSTGRESQL_URL"
-BACKENDS = ("sqlite", "postgresql")
+# fixture params: `-m "not postgresql"` leaves the PostgreSQL half out
+BACKENDS = ("sqlite", pytest.param("postgresql", marks=pytest.mark.postgresql))
 
 
 def postgresql_base_url() -> str | None:

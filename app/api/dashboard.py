@@ -18,6 +18,7 @@ from app.api.deps import (
     check_session_access,
     get_session_or_404,
 )
+from app.api.responses import BY_ID, ROLE, errors
 from app.api.schemas import IdPath
 from app.db import models
 from app.services import reads, watching
@@ -30,7 +31,7 @@ class TrialRow(BaseModel):
     index_in_session: int
     batch_index: int
     policy_version: int
-    state: str
+    state: models.TrialState
     context_true_m_per_s: float
     dynamic: bool | None
     success: bool | None
@@ -66,13 +67,14 @@ class Me(BaseModel):
     session_id: int
 
 
-@router.get("/me", response_model=Me)
+@router.get("/me", response_model=Me, responses=errors(*ROLE))
 def me(rater: RaterDep) -> Me:
     """The rater whose token came with the request (401 for an unknown token)."""
     return Me(id=rater.id, name=rater.name, session_id=rater.session_id)
 
 
-@router.get("/sessions/{session_id}/trials", response_model=list[TrialRow])
+@router.get("/sessions/{session_id}/trials", response_model=list[TrialRow],
+            responses=errors(*ROLE, *BY_ID))
 def session_trials(session_id: IdPath, db: DbDep, _: AdminDep) -> list[TrialRow]:
     """Admin: every trial of the session with its outcome, live feedback counts and the
     newest fit's latent reward, in the order they were made."""
@@ -110,7 +112,8 @@ def session_trials(session_id: IdPath, db: DbDep, _: AdminDep) -> list[TrialRow]
     return rows
 
 
-@router.get("/sessions/{session_id}/raters", response_model=list[RaterActivity])
+@router.get("/sessions/{session_id}/raters", response_model=list[RaterActivity],
+            responses=errors(*ROLE, *BY_ID))
 def session_raters(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[RaterActivity]:
     """Each rater of the session with its live answers (counts and times); a rater sees
     only itself."""

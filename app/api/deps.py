@@ -7,7 +7,9 @@ thread pool; a known rater costs no hop and no query.
 
 `Authorization: Bearer <token>`: the admin token (the setting, or the one generated at first
 start) or a rater's token. No token: 401. Admin-only routes answer 403 to raters; a rater
-reaches only its own session (403 otherwise).
+reaches only its own session (403 otherwise). FastAPI's `HTTPBearer` reads the header, so
+the OpenAPI schema declares the scheme (Swagger's "Authorize" sends the token); it never
+answers itself (`auto_error=False`): the refusals and their messages are the ones below.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
 from fastapi.concurrency import run_in_threadpool
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import models
@@ -94,22 +97,21 @@ class Caller:
         return self.rater is None
 
 
-def _bearer(request: Request) -> str | None:
-    header = request.headers.get("authorization", "")
-    scheme, _, token = header.partition(" ")
-    if scheme.lower() != "bearer" or not token.strip():
-        return None
-    return token.strip()
+bearer = HTTPBearer(auto_error=False, scheme_name="BearerToken", description=(
+    "The admin token (HANDOVER_ADMIN_TOKEN, or the one `handover serve` prints at first "
+    "start) or a rater's token (POST /api/sessions/{id}/raters answers it once)."))
+# The token of `Authorization: Bearer <token>` (stripped), None without one.
+BearerDep = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
 
 
-async def optional_caller(request: Request) -> Caller | None:
+async def optional_caller(request: Request, credentials: BearerDep) -> Caller | None:
     """The caller if a valid token came with the request, None without any token.
 
     Async: a known rater (the common caller) is found in the cache without a thread hop;
     only an unknown token is looked up in the database, in the thread pool. The
     `require_*` dependencies call it directly (one dependency per route, not a chain)."""
     settings: Settings = request.app.state.settings
-    token = _bearer(request)
+    token = None if credentials is None else credentials.credentials
     if token is None:
         if request.headers.get("authorization"):
             raise HTTPException(401, "the Authorization header must be 'Bearer <token>'")
@@ -157,23 +159,23 @@ def _remember_rater(request: Request, db: Session, token: str, digest: str
     return rater
 
 
-async def require_caller(request: Request) -> Caller:
-    caller = await optional_caller(request)
+async def require_caller(request: Request, credentials: BearerDep) -> Caller:
+    caller = await optional_caller(request, credentials)
     if caller is None:
         raise HTTPException(401, "this route needs 'Authorization: Bearer <token>'",
                             headers={"WWW-Authenticate": "Bearer"})
     return caller
 
 
-async def require_admin(request: Request) -> Caller:
-    caller = await require_caller(request)
+async def require_admin(request: Request, credentials: BearerDep) -> Caller:
+    caller = await require_caller(request, credentials)
     if not caller.is_admin:
         raise HTTPException(403, "only the admin may do this")
     return caller
 
 
-async def require_rater(request: Request) -> models.Rater:
-    caller = await require_caller(request)
+async def require_rater(request: Request, credentials: BearerDep) -> models.Rater:
+    caller = await require_caller(request, credentials)
     if caller.rater is None:
         raise HTTPException(403, "this route answers as a rater: use a rater's token "
                                  "(POST /api/sessions/{id}/raters makes one)")

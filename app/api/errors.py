@@ -3,11 +3,15 @@
 
 Every 422 has the body `{"detail": "<field>: <message>; ...", "errors": [{"field",
 "message"}]}` (`ValidationErrorOut` in app/api/schemas.py), whether pydantic refused a
-field or the body could not be parsed at all (not JSON, not UTF-8, nested too deeply).
+field, the body could not be parsed at all (not JSON, not UTF-8, nested too deeply), or a
+route or a service refused a value (its message, which names the field as
+"<field>: ..." where it can); every other error is FastAPI's `{"detail": "..."}`.
 """
 
 from __future__ import annotations
 
+import re
+from collections.abc import Mapping
 from typing import Any
 
 from fastapi import FastAPI, HTTPException, Request
@@ -53,6 +57,20 @@ async def _validation_error(_: Request, exc: Exception) -> Response:
                            for e in exc.errors()])
 
 
+# "trial_b: trial 7 does not exist": the field a refusal's message names, and the rest.
+_NAMED_FIELD = re.compile(r"([A-Za-z_][\w.]*): (.+)", re.DOTALL)
+
+
+def _refused(detail: str, headers: Mapping[str, str] | None) -> JSONResponse:
+    """A 422 raised as an HTTPException (a route's or a service's refusal), with the same
+    body as pydantic's: its message as it is, and the field it names (`request` when it
+    names none, e.g. "trial_a and trial_b must differ")."""
+    named = _NAMED_FIELD.fullmatch(detail)
+    field, message = (named.group(1), named.group(2)) if named else ("request", detail)
+    return JSONResponse(status_code=422, headers=headers, content={
+        "detail": detail, "errors": [{"field": field, "message": message}]})
+
+
 FASTAPI_PARSE_FAILURE = "There was an error parsing the body"
 
 
@@ -69,7 +87,8 @@ def _parse_failure(exc: BaseException | None) -> str | None:
 
 async def _http_error(request: Request, exc: Exception) -> Response:
     """FastAPI's "400 There was an error parsing the body" becomes a 422 naming the body
-    and the cause; every other HTTPException is answered as FastAPI would."""
+    and the cause, a 422 raised by hand gets its `errors`; every other HTTPException is
+    answered as FastAPI would."""
     from fastapi.exception_handlers import http_exception_handler
 
     assert isinstance(exc, StarletteHTTPException)
@@ -77,6 +96,8 @@ async def _http_error(request: Request, exc: Exception) -> Response:
               and exc.detail == FASTAPI_PARSE_FAILURE else None)
     if reason is not None:
         return _unprocessable([{"field": "body", "message": reason}])
+    if exc.status_code == 422 and isinstance(exc.detail, str):
+        return _refused(exc.detail, exc.headers)
     return await http_exception_handler(request, exc)
 
 

@@ -14,16 +14,35 @@ from app.api.deps import (
     AdminDep,
     DbDep,
     OrchestratorDep,
+    SettingsDep,
     WriterDep,
     get_session_or_404,
 )
+from app.api.errors import http_error
+from app.api.responses import BINARY, BODY, BY_ID, ROLE, errors
 from app.api.schemas import IdPath
-from app.services import export
+from app.services import export, sessions
+from app.services.errors import DomainError
 
 router = APIRouter(prefix="/api/sessions", tags=["export"])
 
+_TABLES = ("raters", "policy_versions", "trials", "scores", "preferences", "skips", "undos",
+           "reward_fits", "latent_rewards")
+# A session's JSON export (app/services/export.py), what the import takes back: its rows
+# are described there, not here (the schema says only what an import checks first).
+SESSION_EXPORT_SCHEMA = {
+    "title": "SessionExport", "type": "object", "required": ["format", "session", *_TABLES],
+    "properties": {"format": {"const": export.FORMAT}, "exported_at": {"type": "string"},
+                   "session": {"type": "object"},
+                   **{table: {"type": "array", "items": {"type": "object"}}
+                      for table in _TABLES}}}
 
-@router.get("/{session_id}/export")
+
+@router.get("/{session_id}/export", responses={
+    200: {"description": "format=json: the export; format=csv: a zip of its tables",
+          "content": {"application/json": {"schema": SESSION_EXPORT_SCHEMA},
+                      "application/zip": {"schema": BINARY}}},
+    **errors(*ROLE, *BY_ID)})
 def export_session(session_id: IdPath, db: DbDep, _: AdminDep,
                    format: Literal["json", "csv"] = "json") -> Response:
     """Admin: JSON, everything to reanalyse or re-import the session; CSV, a zip of its
@@ -38,9 +57,15 @@ def export_session(session_id: IdPath, db: DbDep, _: AdminDep,
         "Content-Disposition": f'attachment; filename="{stem}.zip"'})
 
 
-@router.post("/import", status_code=201, response_model=schemas.ImportOut)
+@router.post("/import", status_code=201, response_model=schemas.ImportOut,
+             responses=errors(*ROLE, *BODY, 409, why={
+                 409: "the server's bounds on open sessions or queued trials are reached",
+                 413: "an export larger than 256 MiB",
+                 422: "not JSON, not a session export, or an incomplete one"}),
+             openapi_extra={"requestBody": {"required": True, "content": {
+                 "application/json": {"schema": SESSION_EXPORT_SCHEMA}}}})
 async def import_session(request: Request, writer: WriterDep, orchestrator: OrchestratorDep,
-                         _: AdminDep) -> schemas.ImportOut:
+                         settings: SettingsDep, _: AdminDep) -> schemas.ImportOut:
     """Admin: a JSON export becomes a new session (new ids; raters without tokens). Its done
     trials' files are re-simulated from their seeds in the background; file paths in the
     export are ignored."""
@@ -50,6 +75,9 @@ async def import_session(request: Request, writer: WriterDep, orchestrator: Orch
         raise HTTPException(422, f"body: not valid JSON ({exc})") from exc
     def store() -> tuple[int, int, int]:
         with writer() as db:
+            sessions.check_room(db, new_trials=export.queued_trials(data),
+                                max_open_sessions=settings.max_open_sessions,
+                                max_queued_trials=settings.max_queued_trials)
             session, n_trials, n_feedback = export.import_session(db, data)
             return session.id, n_trials, n_feedback
 
@@ -57,5 +85,7 @@ async def import_session(request: Request, writer: WriterDep, orchestrator: Orch
         session_id, n_trials, n_feedback = await run_in_threadpool(store)
     except export.ExportFormatError as exc:
         raise HTTPException(422, str(exc)) from exc
+    except DomainError as exc:
+        raise http_error(exc) from exc
     orchestrator.wake()
     return schemas.ImportOut(session_id=session_id, n_trials=n_trials, n_feedback=n_feedback)

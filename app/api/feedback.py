@@ -8,6 +8,7 @@ one transaction, each in its own savepoint, and only then hands each route its r
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import cast
 
 from fastapi import APIRouter, Request, Response
 from sqlalchemy.orm import Session
@@ -15,22 +16,35 @@ from sqlalchemy.orm import Session
 from app.api import schemas, views
 from app.api.deps import AnswersDep, HoldsDep, OrchestratorDep, RaterDep, SettingsDep
 from app.api.errors import http_error
+from app.api.responses import BODY, BY_ID, ROLE, Responses, errors
 from app.api.schemas import IdPath
 from app.db import models
 from app.services import feedback, watching
 from app.services.errors import DomainError, ForbiddenError, NotFoundError
-from app.services.feedback import Stored, Timing
+from app.services.feedback import Choice, Stored, Timing
 from app.services.holds import Hold, HoldBook
 from app.services.writing import GroupWriter
 
-router = APIRouter(prefix="/api", tags=["feedback"])
+# Every route: a rater's answer about its own session's trials, in a JSON body.
+router = APIRouter(prefix="/api", tags=["feedback"], responses=errors(
+    *ROLE, *BY_ID, *BODY, 409, why={409: (
+        "the trial is not done; the client_id was used for a different answer; with the "
+        "watch gate on, the answer came sooner than the replay takes to watch; an undo "
+        "with no live answer to withdraw")}))
+
+
+# A retry with the client id of a stored answer: 200 and that answer, nothing stored.
+_RETRY: Responses = {
+    200: {"model": schemas.FeedbackOut, "description": "a retry: the stored answer"}}
 
 
 def _out(stored: Stored, response: Response) -> schemas.FeedbackOut:
+    """The answer as stored (an undo returns the answer it withdrew: never kind "undo")."""
     response.status_code = 201 if stored.created else 200
-    return schemas.FeedbackOut(kind=stored.kind, id=stored.id, created=stored.created,
-                               trial_id=stored.trial_id, other_trial_id=stored.other_trial_id,
-                               score=stored.score, choice=stored.choice,
+    return schemas.FeedbackOut(kind=cast(models.AnswerKind, stored.kind), id=stored.id,
+                               created=stored.created, trial_id=stored.trial_id,
+                               other_trial_id=stored.other_trial_id, score=stored.score,
+                               choice=cast(Choice | None, stored.choice),
                                submitted_at=stored.submitted_at)
 
 
@@ -68,7 +82,7 @@ def _own_session(db: Session, rater: models.Rater, session_id: int) -> None:
 
 
 @router.post("/trials/{trial_id}/scores", status_code=201, response_model=schemas.FeedbackOut,
-             responses={200: {"description": "a retry: the stored answer"}})
+             responses=_RETRY)
 async def post_score(trial_id: IdPath, body: schemas.ScoreIn, answers: AnswersDep, holds: HoldsDep,
                      rater: RaterDep, orchestrator: OrchestratorDep, response: Response
                      ) -> schemas.FeedbackOut:
@@ -87,7 +101,7 @@ async def post_score(trial_id: IdPath, body: schemas.ScoreIn, answers: AnswersDe
 
 
 @router.post("/sessions/{session_id}/preferences", status_code=201,
-             response_model=schemas.FeedbackOut)
+             response_model=schemas.FeedbackOut, responses=_RETRY)
 async def post_preference(session_id: IdPath, body: schemas.PreferenceIn, answers: AnswersDep,
                           holds: HoldsDep, rater: RaterDep, orchestrator: OrchestratorDep,
                           response: Response) -> schemas.FeedbackOut:
@@ -106,7 +120,8 @@ async def post_preference(session_id: IdPath, body: schemas.PreferenceIn, answer
     return _out(await _record(answers, holds, rater, orchestrator, write), response)
 
 
-@router.post("/trials/{trial_id}/skips", status_code=201, response_model=schemas.FeedbackOut)
+@router.post("/trials/{trial_id}/skips", status_code=201, response_model=schemas.FeedbackOut,
+             responses=_RETRY)
 async def post_skip(trial_id: IdPath, body: schemas.SkipIn, answers: AnswersDep, holds: HoldsDep,
                     rater: RaterDep, orchestrator: OrchestratorDep, response: Response
                     ) -> schemas.FeedbackOut:

@@ -8,8 +8,10 @@ from typing import Annotated, Any, Literal
 from fastapi import Path
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictInt
 
+from app.db.models import AnswerKind, SessionState, TrialState
 from app.services.feedback import Choice
 from app.services.session_config import SessionConfig
+from app.services.tasks import WaitReason
 
 
 class Strict(BaseModel):
@@ -72,7 +74,32 @@ class UndoIn(Strict):
 
 
 class StateIn(Strict):
-    state: Literal["active", "paused", "finished"]
+    state: SessionState
+
+
+# --------------------------------------------------------------------------- errors
+
+
+class ErrorOut(BaseModel):
+    """Every error answer but a 422 (FastAPI's own format, kept for clients that read it):
+    one sentence saying what was refused and why."""
+
+    detail: str
+
+
+class FieldError(BaseModel):
+    field: str = Field(description=(
+        "the refused field's dotted path (`config.seed`); `body` for the body as a whole, "
+        "`request` for a refusal that names no single field"))
+    message: str
+
+
+class ValidationErrorOut(BaseModel):
+    """Every 422 (app/api/errors.py): a client can show `detail` as it is, or mark each
+    field of a form from `errors`."""
+
+    detail: str = Field(description="`<field>: <message>; ...`, one sentence")
+    errors: list[FieldError]
 
 
 # --------------------------------------------------------------------------- responses
@@ -81,7 +108,7 @@ class StateIn(Strict):
 class SessionOut(BaseModel):
     id: int
     name: str
-    state: str
+    state: SessionState
     join_code: str | None = Field(description="only shown to the admin")
     created_at: dt.datetime
     config: SessionConfig
@@ -124,7 +151,7 @@ class TrialBrief(BaseModel):
     id: int
     index_in_session: int
     batch_index: int
-    state: str
+    state: TrialState
     replay_url: str | None
     force_url: str | None
 
@@ -195,20 +222,25 @@ class NextCompare(BaseModel):
 
 class NextWait(BaseModel):
     kind: Literal["wait"] = "wait"
-    reason: str
+    reason: WaitReason
     message: str
     retry_after_s: float
     progress: ProgressOut | None
 
 
+# What /next answers: the client tells the three apart by `kind` (a discriminator in the
+# schema, so generated clients get a tagged union).
+NextOut = Annotated[NextRate | NextCompare | NextWait, Field(discriminator="kind")]
+
+
 class FeedbackOut(BaseModel):
-    kind: str
+    kind: AnswerKind
     id: int
     created: bool = Field(description="False when a retry returned the stored answer")
     trial_id: int | None = None
     other_trial_id: int | None = None
     score: int | None = None
-    choice: str | None = None
+    choice: Choice | None = None
     submitted_at: dt.datetime | None = None
     replay_url: str | None = Field(default=None,
                                    description="a comparison's signed pair replay (undo)")
@@ -221,12 +253,12 @@ class ParamOut(BaseModel):
 
 
 class FeedbackRow(BaseModel):
-    kind: str
+    kind: Literal["score", "preference"]
     id: int
     rater_id: int
     rater_name: str
     score: int | None = None
-    choice: str | None = None
+    choice: Choice | None = None
     trial_a: int | None = None
     trial_b: int | None = None
     created_at: dt.datetime
@@ -239,7 +271,7 @@ class TrialOut(BaseModel):
     index_in_session: int
     batch_index: int
     policy_version: int
-    state: str
+    state: TrialState
     seed: int
     context_true_m_per_s: float
     context_estimated_m_per_s: float | None

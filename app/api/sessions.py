@@ -19,25 +19,39 @@ from app.api.deps import (
     check_session_access,
     get_session_or_404,
 )
+from app.api.errors import http_error
+from app.api.join_limits import JoinLimiter
+from app.api.responses import BODY, BY_ID, OPTIONAL_TOKEN, ROLE, TOKEN, errors
 from app.api.schemas import IdPath
 from app.db import models
 from app.services import reads, sessions, synthetic, tasks, tokens, watching
+from app.services.errors import DomainError
 from app.services.protocol import parameter_space, policy_from_row
 from app.services.session_config import SessionConfig
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
-@router.post("", status_code=201, response_model=schemas.SessionOut)
+@router.post("", status_code=201, response_model=schemas.SessionOut,
+             responses=errors(*ROLE, *BODY, 409, why={
+                 409: "the server's bounds on open sessions or queued trials are reached"}))
 def create_session(body: schemas.SessionCreate, writer: WriterDep, _: AdminDep,
-                   orchestrator: OrchestratorDep) -> schemas.SessionOut:
-    """Create a learning session (admin). `{"name": ...}` alone gives the paper's protocol."""
-    with writer() as db:
-        session = sessions.create_session(db, name=body.name, config=body.config)
+                   orchestrator: OrchestratorDep, settings: SettingsDep) -> schemas.SessionOut:
+    """Create a learning session (admin). `{"name": ...}` alone gives the paper's protocol.
+    409 past the server's bounds on open sessions and queued trials."""
+    try:
+        with writer() as db:
+            sessions.check_room(db, new_trials=body.config.n_initial_trials,
+                                max_open_sessions=settings.max_open_sessions,
+                                max_queued_trials=settings.max_queued_trials)
+            session = sessions.create_session(db, name=body.name, config=body.config)
+    except DomainError as exc:
+        raise http_error(exc) from exc
     orchestrator.wake()
     return views.session_out(session, admin=True)
 
 
-@router.get("", response_model=list[schemas.SessionOut])
+@router.get("", response_model=list[schemas.SessionOut], responses=errors(*TOKEN),
+            openapi_extra=OPTIONAL_TOKEN)
 def list_sessions(db: DbDep, caller: OptionalCallerDep) -> list[schemas.SessionOut]:
     """All sessions (names and states are public; join codes only for the admin)."""
     rows = db.scalars(select(models.LearningSession).order_by(models.LearningSession.id))
@@ -45,7 +59,16 @@ def list_sessions(db: DbDep, caller: OptionalCallerDep) -> list[schemas.SessionO
     return [views.session_out(s, admin=admin) for s in rows]
 
 
-@router.get("/{session_id}", response_model=schemas.SessionStatusOut)
+@router.api_route("/import", methods=["GET", "HEAD", "PUT", "PATCH", "DELETE", "OPTIONS"],
+                  include_in_schema=False)
+def import_other_methods() -> None:
+    """405 for `/api/sessions/import` but POST (app/api/exports.py): without this route,
+    the status route below takes "import" for a session id and answers a 422."""
+    raise HTTPException(405, "Method Not Allowed", headers={"Allow": "POST"})
+
+
+@router.get("/{session_id}", response_model=schemas.SessionStatusOut,
+            responses=errors(*ROLE, *BY_ID))
 def session_status(session_id: IdPath, db: DbDep, caller: CallerDep,
                    orchestrator: OrchestratorDep) -> schemas.SessionStatusOut:
     """Status: current policy version, batch progress, counts, refit state."""
@@ -63,24 +86,49 @@ def session_status(session_id: IdPath, db: DbDep, caller: CallerDep,
         last_refit_error=orchestrator.last_refit_error.get(session_id))
 
 
-@router.post("/{session_id}/raters", status_code=201, response_model=schemas.RaterOut)
-def join_session(session_id: IdPath, body: schemas.RaterCreate, db: DbDep, writer: WriterDep,
-                 caller: OptionalCallerDep) -> schemas.RaterOut:
-    """A new rater (admin, or anyone with the session's join code). The token is shown once."""
+@router.post("/{session_id}/raters", status_code=201, response_model=schemas.RaterOut,
+             responses=errors(*ROLE, *BY_ID, *BODY, 409, 429, why={
+                 401: "no join_code and no admin token, or an unknown token",
+                 403: "join_code does not match this session",
+                 409: "the session has its max_raters raters (joining by code)",
+                 429: "too many wrong join codes from this address or to this session"}),
+             openapi_extra=OPTIONAL_TOKEN)
+def join_session(session_id: IdPath, body: schemas.RaterCreate, request: Request, db: DbDep,
+                 writer: WriterDep, caller: OptionalCallerDep) -> schemas.RaterOut:
+    """A new rater (admin, or anyone with the session's join code). The token is shown once.
+
+    Wrong or missing codes are rate-limited per address and per session (429 with
+    Retry-After, app/api/join_limits.py); a join code makes at most the session's
+    `max_raters` raters (the admin may add more)."""
     session = get_session_or_404(db, session_id)
     admin = caller is not None and caller.is_admin
     if not admin:
-        if body.join_code is None:
-            raise HTTPException(401, "joining needs the session's join_code or the admin token")
-        if not tokens.same_token(body.join_code, tokens.hash_token(session.join_code)):
+        address = request.client.host if request.client is not None else "unknown"
+        limiter: JoinLimiter = request.app.state.join_limiter
+        wait = limiter.retry_after_s(address, session_id)
+        if wait is not None:
+            whose = "from this address" if wait[1] == "address" else "to this session"
+            raise HTTPException(429, f"too many wrong join codes {whose}: try again in "
+                                     f"{wait[0]} s", headers={"Retry-After": str(wait[0])})
+        if body.join_code is None or not tokens.same_token(
+                body.join_code, tokens.hash_token(session.join_code)):
+            limiter.failed(address, session_id)
+            if body.join_code is None:
+                raise HTTPException(401, "joining needs the session's join_code or the "
+                                         "admin token")
             raise HTTPException(403, "join_code does not match this session")
-    with writer() as wdb:
-        rater, token = sessions.add_rater(wdb, session=session, name=body.name)
+    cap = None if admin else SessionConfig.model_validate(session.config).max_raters
+    try:
+        with writer() as wdb:
+            rater, token = sessions.add_rater(wdb, session=session, name=body.name,
+                                              max_raters=cap)
+    except DomainError as exc:
+        raise http_error(exc) from exc
     return schemas.RaterOut(id=rater.id, name=rater.name, session_id=session.id, token=token)
 
 
-@router.get("/{session_id}/next",
-            response_model=schemas.NextRate | schemas.NextCompare | schemas.NextWait)
+@router.get("/{session_id}/next", response_model=schemas.NextOut,
+            responses=errors(*ROLE, *BY_ID))
 def next_item(session_id: IdPath, request: Request, db: DbDep, holds: HoldsDep,
               caller: CallerDep, settings: SettingsDep, orchestrator: OrchestratorDep,
               response: Response) -> schemas.NextRate | schemas.NextCompare | schemas.NextWait:
@@ -120,7 +168,8 @@ def next_item(session_id: IdPath, request: Request, db: DbDep, holds: HoldsDep,
         view_url=views.view_url(item.trial_id, earlier.id), watch_s=watch)
 
 
-@router.get("/{session_id}/curve", response_model=list[schemas.CurvePoint])
+@router.get("/{session_id}/curve", response_model=list[schemas.CurvePoint],
+            responses=errors(*ROLE, *BY_ID))
 def learning_curve(session_id: IdPath, db: DbDep, _: AdminDep) -> list[schemas.CurvePoint]:
     """Per policy version: its batch's latent reward (newest fit) with spread, success,
     feedback counts."""
@@ -153,7 +202,8 @@ def learning_curve(session_id: IdPath, db: DbDep, _: AdminDep) -> list[schemas.C
     return points
 
 
-@router.get("/{session_id}/policies", response_model=list[schemas.PolicyOut])
+@router.get("/{session_id}/policies", response_model=list[schemas.PolicyOut],
+            responses=errors(*ROLE, *BY_ID))
 def policies(session_id: IdPath, db: DbDep, _: AdminDep) -> list[schemas.PolicyOut]:
     """Every policy version with its mean at a static and a dynamic approach speed (the
     session's preset's report speeds, or the middle of each of its own bands)."""
@@ -176,7 +226,8 @@ def policies(session_id: IdPath, db: DbDep, _: AdminDep) -> list[schemas.PolicyO
     return out
 
 
-@router.post("/{session_id}/refit", status_code=202, response_model=schemas.RefitOut)
+@router.post("/{session_id}/refit", status_code=202, response_model=schemas.RefitOut,
+             responses=errors(*ROLE, *BY_ID))
 async def force_refit(session_id: IdPath, db: DbDep, _: AdminDep,
                       orchestrator: OrchestratorDep) -> schemas.RefitOut:
     """Admin: refit the reward model and the policy now, on the feedback so far."""
@@ -185,7 +236,8 @@ async def force_refit(session_id: IdPath, db: DbDep, _: AdminDep,
     return schemas.RefitOut(started=started, message=message)
 
 
-@router.post("/{session_id}/synthetic-rater", response_model=schemas.SyntheticRaterOut)
+@router.post("/{session_id}/synthetic-rater", response_model=schemas.SyntheticRaterOut,
+             responses=errors(*ROLE, *BY_ID, *BODY))
 def synthetic_rater(session_id: IdPath, db: DbDep, writer: WriterDep, holds: HoldsDep,
                     _: AdminDep, settings: SettingsDep, orchestrator: OrchestratorDep,
                     body: schemas.SyntheticRaterIn | None = None) -> schemas.SyntheticRaterOut:
@@ -203,7 +255,8 @@ def synthetic_rater(session_id: IdPath, db: DbDep, writer: WriterDep, holds: Hol
                                      skips=run.skips, reason=run.reason)
 
 
-@router.post("/{session_id}/state", response_model=schemas.SessionOut)
+@router.post("/{session_id}/state", response_model=schemas.SessionOut,
+             responses=errors(*ROLE, *BY_ID, *BODY))
 def set_state(session_id: IdPath, body: schemas.StateIn, db: DbDep, writer: WriterDep,
               _: AdminDep, orchestrator: OrchestratorDep) -> schemas.SessionOut:
     """Admin: pause, resume or finish the session."""

@@ -19,6 +19,7 @@ from app.api.deps import (
     check_session_access,
     get_trial_or_404,
 )
+from app.api.responses import BY_ID, ROLE, binary, errors
 from app.api.schemas import IdPath
 from app.db import models
 from app.services import files, replays
@@ -30,9 +31,17 @@ router = APIRouter(prefix="/api", tags=["trials"])
 # Replay files never change once written: cache them for a year, revalidate by ETag.
 REPLAY_HEADERS = {"Cache-Control": "public, max-age=31536000, immutable"}
 VISER_MEDIA_TYPE = "application/octet-stream"
+# What every route about a trial's files may answer besides its own refusals: the trial is
+# not done or failed (409), its file is missing (404), unreadable or being re-simulated (503).
+_FILES = (*BY_ID, 409, 503)
+_FILES_WHY = {409: "the trial is not done, or failed: it has no replay",
+              404: "no such trial, or its file is missing"}
+_PAIR_WHY = {**_FILES_WHY, 422: "not ids in range, the same trial twice, or trials of "
+                                "two sessions"}
 
 
-@router.get("/trials/{trial_id}", response_model=schemas.TrialOut)
+@router.get("/trials/{trial_id}", response_model=schemas.TrialOut,
+            responses=errors(*ROLE, *BY_ID))
 def trial_detail(trial_id: IdPath, db: DbDep, caller: CallerDep) -> schemas.TrialOut:
     """Parameters with units, contexts, outcome metrics, latent reward, feedback received.
 
@@ -90,7 +99,8 @@ def _file(settings: Settings, trial: models.Trial,
     raise HTTPException(404, f"the {kind} file of trial {trial.id} is missing")
 
 
-@router.get("/trials/{trial_id}/force", response_model=schemas.ForceOut)
+@router.get("/trials/{trial_id}/force", response_model=schemas.ForceOut,
+            responses=errors(*ROLE, *_FILES, why=_FILES_WHY))
 def trial_force(trial_id: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
                 ) -> schemas.ForceOut:
     """The person's pull on the bottle over time (30 Hz) with contact and release marked."""
@@ -103,7 +113,9 @@ def trial_force(trial_id: IdPath, db: DbDep, caller: CallerDep, settings: Settin
                             ) from exc
 
 
-@router.get("/trials/{trial_id}/replay.viser", response_class=FileResponse)
+@router.get("/trials/{trial_id}/replay.viser", response_class=FileResponse, responses={
+    **binary(VISER_MEDIA_TYPE, "the replay, for viser's client"),
+    **errors(*_FILES, why=_FILES_WHY)})
 def trial_replay(trial_id: IdPath, db: DbDep, settings: SettingsDep) -> FileResponse:
     """The trial's 3D replay for viser's client (no token: the client fetches it itself)."""
     trial = _done_trial(db, trial_id)
@@ -111,7 +123,9 @@ def trial_replay(trial_id: IdPath, db: DbDep, settings: SettingsDep) -> FileResp
                         headers=REPLAY_HEADERS)
 
 
-@router.get("/pairs/{trial_a}/{trial_b}/replay.viser", response_class=FileResponse)
+@router.get("/pairs/{trial_a}/{trial_b}/replay.viser", response_class=FileResponse, responses={
+    **binary(VISER_MEDIA_TYPE, "the A|B replay, for viser's client"),
+    **errors(403, *_FILES, why={**_PAIR_WHY, 403: "sig is not the server's for this pair"})})
 async def pair_replay(trial_a: IdPath, trial_b: IdPath, request: Request, db: DbDep,
                       settings: SettingsDep, orchestrator: OrchestratorDep,
                       sig: str = "") -> FileResponse:
@@ -145,7 +159,8 @@ def _view_out(trajectories: list[str], out: Path) -> schemas.ReplayViewOut:
         raise HTTPException(503, f"could not compute the replay's view: {exc}") from exc
 
 
-@router.get("/trials/{trial_id}/view", response_model=schemas.ReplayViewOut)
+@router.get("/trials/{trial_id}/view", response_model=schemas.ReplayViewOut,
+            responses=errors(*ROLE, *_FILES, why=_FILES_WHY))
 def trial_view(trial_id: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
                ) -> schemas.ReplayViewOut:
     """How to show the trial's replay: camera, events on its clock, the watch time."""
@@ -155,7 +170,8 @@ def trial_view(trial_id: IdPath, db: DbDep, caller: CallerDep, settings: Setting
                      replays.view_path(settings.data_dir, trial_id))
 
 
-@router.get("/pairs/{trial_a}/{trial_b}/view", response_model=schemas.ReplayViewOut)
+@router.get("/pairs/{trial_a}/{trial_b}/view", response_model=schemas.ReplayViewOut,
+            responses=errors(*ROLE, *_FILES, why=_PAIR_WHY))
 def pair_view(trial_a: IdPath, trial_b: IdPath, db: DbDep, caller: CallerDep,
               settings: SettingsDep) -> schemas.ReplayViewOut:
     """How to show the A|B replay of two trials of one session (A first)."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-from typing import Literal, Protocol
+from typing import Literal, Protocol, cast
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -19,7 +19,8 @@ from app.services.session_config import SessionConfig
 
 def session_out(session: models.LearningSession, *, admin: bool) -> schemas.SessionOut:
     return schemas.SessionOut(
-        id=session.id, name=session.name, state=session.state,
+        id=session.id, name=session.name,
+        state=cast(models.SessionState, session.state),  # the column's check constraint
         join_code=session.join_code if admin else None, created_at=session.created_at,
         config=SessionConfig.model_validate(session.config))
 
@@ -87,7 +88,7 @@ class _BriefColumns(Protocol):
     id: int
     index_in_session: int
     batch_index: int
-    state: str
+    state: models.TrialState
 
 
 def trial_brief_of(db: Session, trial_id: int) -> schemas.TrialBrief:

@@ -15,7 +15,7 @@ dimension.
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal, get_args
 
 from sqlalchemy import (
     JSON,
@@ -34,13 +34,18 @@ from sqlalchemy import (
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 from app.db.types import UTCDateTime, utc_now
-from app.learning.choices import PREFERENCE_CHOICES
+from app.learning.choices import PREFERENCE_CHOICES, PreferenceChoice
 
-SESSION_STATES = ("active", "paused", "finished")
-TRIAL_STATES = ("queued", "running", "done", "failed")
+# Each set of values once: the check constraints below take the tuples, the API's response
+# models the Literals (app/api/schemas.py).
+SessionState = Literal["active", "paused", "finished"]
+TrialState = Literal["queued", "running", "done", "failed"]
+AnswerKind = Literal["score", "preference", "skip"]
+SESSION_STATES: tuple[str, ...] = get_args(SessionState)
+TRIAL_STATES: tuple[str, ...] = get_args(TrialState)
 FIT_TRIGGERS = ("batch", "admin")
-SUBMISSION_KINDS = ("score", "preference", "skip", "undo")
-UNDO_TARGET_KINDS = ("score", "preference", "skip")
+SUBMISSION_KINDS = (*get_args(AnswerKind), "undo")
+UNDO_TARGET_KINDS: tuple[str, ...] = get_args(AnswerKind)
 SCORE_MIN, SCORE_MAX = 1, 10
 
 # Named constraints, so that Alembic's batch mode on SQLite can find them again.
@@ -146,7 +151,8 @@ class Trial(Base):
     policy_version_id: Mapped[int] = mapped_column(ForeignKey("policy_versions.id"), index=True)
     batch_index: Mapped[int]
     index_in_session: Mapped[int]
-    state: Mapped[str] = mapped_column(String(16), default="queued", server_default="queued")
+    state: Mapped[TrialState] = mapped_column(String(16), default="queued",
+                                             server_default="queued")
     seed: Mapped[int]
     context_true_m_per_s: Mapped[float] = mapped_column(Float)
     context_estimated_m_per_s: Mapped[float | None] = mapped_column(Float)
@@ -256,7 +262,7 @@ class Preference(Base):
     session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"), index=True)
     trial_a_id: Mapped[int] = mapped_column(ForeignKey("trials.id"), index=True)
     trial_b_id: Mapped[int] = mapped_column(ForeignKey("trials.id"), index=True)
-    choice: Mapped[str] = mapped_column(String(16))
+    choice: Mapped[PreferenceChoice] = mapped_column(String(16))
     created_at: Mapped[dt.datetime] = created_at_column()
     withdrawn_at: Mapped[dt.datetime | None]
     replaced_by_id: Mapped[int | None] = mapped_column(ForeignKey("preferences.id"))

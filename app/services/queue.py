@@ -107,7 +107,8 @@ def mark_error(db: Session, trial_id: int, error: str, *, retry: bool,
     Returns the new state.
     """
     trial = db.get_one(models.Trial, trial_id)
-    state = "queued" if retry and trial.attempts < max_attempts else "failed"
+    state: models.TrialState = ("queued" if retry and trial.attempts < max_attempts
+                                 else "failed")
     trial.state = state
     trial.error = error
     trial.started_at = None if state == "queued" else trial.started_at

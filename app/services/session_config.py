@@ -52,8 +52,9 @@ class ContextDistribution(BaseModel):
         if isinstance(data, dict) and "preset" not in data and not any(
                 str(key).endswith("_m_per_s") for key in data):
             data = {**data, "preset": AUTHORS.name}
-        if not isinstance(data, dict) or data.get("preset") not in PRESETS:
-            return data  # the field's own validation names a bad preset
+        if not isinstance(data, dict) or not isinstance(data.get("preset"), str) or (
+                data["preset"] not in PRESETS):
+            return data  # the field's own validation names a bad preset (or a list, ...)
         chosen = PRESETS[data["preset"]]
         bands = {"static_low_m_per_s": chosen.static_m_per_s[0],
                  "static_high_m_per_s": chosen.static_m_per_s[1],
@@ -106,6 +107,8 @@ class SessionConfig(BaseModel):
     query_strategy: Literal["consecutive", "random", "info"] = "consecutive"
     ask_scores: bool = True
     raters_per_trial: StrictInt = Field(default=1, ge=1, le=50)
+    # how many raters the join code makes (None: no cap); the admin may add more
+    max_raters: StrictInt | None = Field(default=None, ge=1, le=10_000)
     overlap: bool = False
     # answers wait for the replay: the station's answer keys stay disabled until the replay
     # (both trials of a pair) has played through release + 0.3 s once, and the server

@@ -11,10 +11,32 @@ from sqlalchemy.orm import Session
 from app.db import models
 from app.services import queue, tokens
 from app.services.batches import BatchProgress, batch_progress
+from app.services.errors import ConflictError
 from app.services.protocol import parameter_space
 from app.services.reads import latest_policy
 from app.services.refits import policy_to_json, queue_batch
 from app.services.session_config import SessionConfig
+
+
+def check_room(db: Session, *, new_trials: int, max_open_sessions: int,
+               max_queued_trials: int) -> None:
+    """Refuse (ConflictError) one more open session, or `new_trials` more queued trials,
+    past the server's bounds (`Settings.max_open_sessions`, `Settings.max_queued_trials`):
+    an admin's script in a loop must not fill the queue for days."""
+    n_open = db.scalar(select(func.count()).select_from(models.LearningSession)
+                       .where(models.LearningSession.state.in_(("active", "paused")))) or 0
+    if n_open >= max_open_sessions:
+        raise ConflictError(f"the server has {n_open} open sessions (max_open_sessions "
+                            f"{max_open_sessions}): finish one first")
+    n_queued = db.scalar(  # a finished session's queued trials never run: not counted
+        select(func.count()).select_from(models.Trial)
+        .join(models.LearningSession, models.LearningSession.id == models.Trial.session_id)
+        .where(models.Trial.state == "queued",
+               models.LearningSession.state.in_(("active", "paused")))) or 0
+    if n_queued + new_trials > max_queued_trials:
+        raise ConflictError(f"{new_trials} more trials would pass the server's "
+                            f"{max_queued_trials} queued trials (max_queued_trials; "
+                            f"{n_queued} are queued now)")
 
 
 def create_session(db: Session, *, name: str, config: SessionConfig) -> models.LearningSession:
@@ -36,8 +58,18 @@ def create_session(db: Session, *, name: str, config: SessionConfig) -> models.L
 
 
 def add_rater(db: Session, *, session: models.LearningSession, name: str,
-              synthetic: bool = False) -> tuple[models.Rater, str]:
-    """A new rater of the session and its bearer token (shown once, stored hashed)."""
+              synthetic: bool = False, max_raters: int | None = None
+              ) -> tuple[models.Rater, str]:
+    """A new rater of the session and its bearer token (shown once, stored hashed).
+
+    With `max_raters`, refuses (ConflictError) when the session has that many raters
+    already; `db` is a writer's session, so concurrent joins are counted one at a time."""
+    if max_raters is not None:
+        n = db.scalar(select(func.count()).select_from(models.Rater)
+                      .where(models.Rater.session_id == session.id)) or 0
+        if n >= max_raters:
+            raise ConflictError(f"session {session.id} has its {max_raters} raters "
+                                "(max_raters): ask the researcher")
     token = tokens.new_token()
     rater = models.Rater(session_id=session.id, name=name, token_hash=tokens.hash_token(token),
                          is_synthetic=synthetic)

@@ -42,6 +42,7 @@ too. That rater has seen A and said what it could about it; the first trial of a
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 from sqlalchemy import Select, bindparam, case, distinct, exists, func, or_, select, union_all
@@ -69,11 +70,14 @@ class Item:
     upcoming: Item | None = field(default=None, compare=False)
 
 
+WaitReason = Literal["paused", "finished", "simulating", "refitting", "others", "waiting"]
+
+
 @dataclass(frozen=True)
 class Wait:
     """Nothing to judge now: why, and when to ask again."""
 
-    reason: str
+    reason: WaitReason
     message: str
     retry_after_s: float
 

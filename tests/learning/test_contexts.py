@@ -62,5 +62,7 @@ def test_a_session_names_a_preset_or_gives_its_own_bounds() -> None:
     assert set(get_args(PresetName)) == set(contexts.PRESETS)
     with pytest.raises(ValidationError, match="preset"):
         SessionConfig.model_validate({"contexts": "walker"})
+    with pytest.raises(ValidationError, match="preset"):  # not a name at all: no crash
+        SessionConfig.model_validate({"contexts": {"preset": {}}})
     with pytest.raises(ValueError, match="unknown context preset 'walker'"):
         contexts.preset("walker")
