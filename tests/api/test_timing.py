@@ -13,6 +13,7 @@ from pydantic import ValidationError
 from app.api.timing import ServerTiming, server_timing_ms
 from app.main import create_app
 from app.settings import Settings
+from tests.asyncs import run as run_async
 
 
 def _app(delay_s: float) -> Any:
@@ -32,7 +33,7 @@ def _call(middleware: ServerTiming, path: str) -> list[dict[str, Any]]:
     async def send(message: dict[str, Any]) -> None:
         sent.append(message)
 
-    asyncio.run(middleware({"type": "http", "method": "GET", "path": path}, receive, send))
+    run_async(middleware({"type": "http", "method": "GET", "path": path}, receive, send))
     return sent
 
 

@@ -26,6 +26,7 @@ from app.services.feedback import Stored
 from app.services.orchestrator import Orchestrator
 from app.services.session_config import SessionConfig
 from app.services.writing import GroupWriter, _Job
+from tests.asyncs import run as run_async
 from tests.factories import mark_done
 
 
@@ -75,7 +76,7 @@ def _in_one_group(writer: GroupWriter, jobs: list[Callable[[Session], Any]]
         return list(await asyncio.gather(*tasks, return_exceptions=True))
 
     groups_before = writer.groups
-    results = asyncio.run(main())
+    results = run_async(main())
     assert writer.groups - groups_before >= 2
     return results
 
@@ -159,7 +160,7 @@ def test_an_answer_is_committed_when_its_result_arrives(
         writer: GroupWriter, engine: Engine,
         study: tuple[list[models.Rater], list[int]]) -> None:
     (a, _), trials = study
-    stored = asyncio.run(writer.run(_score(a, trials[3], 10, "c")))
+    stored = run_async(writer.run(_score(a, trials[3], 10, "c")))
     with engine.connect() as other:  # another connection sees it: it is committed
         assert other.execute(select(models.Score.score)
                              .where(models.Score.id == stored.id)).scalar() == 10
@@ -170,7 +171,7 @@ def test_a_stopped_writer_refuses_new_answers(make_db: sessionmaker[Session]) ->
     writer.start()
     writer.stop()
     with pytest.raises(RuntimeError, match="not running"):
-        asyncio.run(writer.run(lambda db: None))
+        run_async(writer.run(lambda db: None))
 
 
 def test_an_answer_queued_as_the_writer_stops_gets_an_error_not_silence(
@@ -193,7 +194,7 @@ def test_an_answer_queued_as_the_writer_stops_gets_an_error_not_silence(
         with pytest.raises(RuntimeError, match="stopped"):
             await asyncio.wait_for(future, 5.0)
 
-    asyncio.run(race())
+    run_async(race())
 
 
 def test_answers_arriving_together_share_one_batch_check(
@@ -220,5 +221,5 @@ def test_answers_arriving_together_share_one_batch_check(
         orch.check_session(1)  # a later answer gets a check of its own
         await settled(2)
 
-    asyncio.run(main())
+    run_async(main())
     assert reads == [1, 1]
