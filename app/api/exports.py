@@ -73,6 +73,8 @@ async def import_session(request: Request, writer: WriterDep, orchestrator: Orch
         data = json.loads(await request.body())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise HTTPException(422, f"body: not valid JSON ({exc})") from exc
+    except RecursionError as exc:
+        raise HTTPException(422, "body: nested too deeply to parse") from exc
     def store() -> tuple[int, int, int]:
         with writer() as db:
             sessions.check_room(db, new_trials=export.queued_trials(data),

@@ -3,10 +3,13 @@ and per session over a moving minute (the `limits` package), turn further joins 
 with Retry-After until the window has room again.
 
 Only failed attempts count, so a class of raters joining at once from one address is never
-refused for joining; a guesser is, and so is everyone on that address or session for the
-rest of the minute (the price of stopping a guess spread over addresses). The counts live
-in the server's memory, as the holds do: one server per database (app/services/
-server_lock.py), and a restart forgets them.
+refused for joining; a guesser is, with everyone on its address, for the rest of the
+minute. The session's limit (a guess spread over many addresses) holds back only addresses
+that sent a wrong code themselves this minute, so no one can lock raters out of a session
+by guessing at it. A check and its count are two steps, so a burst of concurrent guesses
+can pass the limit by at most the server's request threads; with 60-bit codes that is
+harmless. The counts live in the server's memory, as the holds do: one server per database
+(app/services/server_lock.py), and a restart forgets them.
 """
 
 from __future__ import annotations
@@ -36,7 +39,12 @@ class JoinLimiter:
         """(seconds until a join from `address` to `session_id` may be tried again, "address"
         or "session": whose limit is reached), or None when it may be tried now."""
         keys = self._keys(address, session_id)
+        (_, per_address), _ = self._limits
+        clean = self._window.get_window_stats(per_address, NAMESPACE, "address",
+                                              keys["address"]).remaining == per_address.amount
         for kind, item in self._limits:
+            if kind == "session" and clean:
+                continue  # an address with no wrong code this minute is not held back
             if not self._window.test(item, NAMESPACE, kind, keys[kind]):
                 reset_s = self._window.get_window_stats(item, NAMESPACE, kind,
                                                         keys[kind]).reset_time

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Request, Response
-from sqlalchemy import select
+from sqlalchemy import func, select
 
 from app.api import schemas, views
 from app.api.deps import (
@@ -256,14 +256,26 @@ def synthetic_rater(session_id: IdPath, db: DbDep, writer: WriterDep, holds: Hol
 
 
 @router.post("/{session_id}/state", response_model=schemas.SessionOut,
-             responses=errors(*ROLE, *BY_ID, *BODY))
+             responses=errors(*ROLE, *BY_ID, *BODY, 409, why={
+                 409: "reopening a finished session passes the server's bounds"}))
 def set_state(session_id: IdPath, body: schemas.StateIn, db: DbDep, writer: WriterDep,
-              _: AdminDep, orchestrator: OrchestratorDep) -> schemas.SessionOut:
-    """Admin: pause, resume or finish the session."""
+              _: AdminDep, orchestrator: OrchestratorDep, settings: SettingsDep
+              ) -> schemas.SessionOut:
+    """Admin: pause, resume or finish the session. Reopening a finished one is bounded as
+    creating one is (409 past the open sessions or queued trials allowed)."""
     get_session_or_404(db, session_id)
-    with writer() as wdb:
-        session = wdb.get_one(models.LearningSession, session_id)
-        sessions.set_state(wdb, session, body.state)
+    try:
+        with writer() as wdb:
+            session = wdb.get_one(models.LearningSession, session_id)
+            if session.state == "finished" and body.state != "finished":
+                queued = wdb.scalar(select(func.count()).select_from(models.Trial).where(
+                    models.Trial.session_id == session_id, models.Trial.state == "queued"))
+                sessions.check_room(wdb, new_trials=int(queued or 0),
+                                    max_open_sessions=settings.max_open_sessions,
+                                    max_queued_trials=settings.max_queued_trials)
+            sessions.set_state(wdb, session, body.state)
+    except DomainError as exc:
+        raise http_error(exc) from exc
     orchestrator.wake()
     orchestrator.check_session(session_id)
     return views.session_out(session, admin=True)

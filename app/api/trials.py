@@ -12,6 +12,7 @@ from sqlalchemy import select
 
 from app.api import schemas, views
 from app.api.deps import (
+    Caller,
     CallerDep,
     DbDep,
     OrchestratorDep,
@@ -75,8 +76,12 @@ def trial_detail(trial_id: IdPath, db: DbDep, caller: CallerDep) -> schemas.Tria
                                      else caller.rater.id))
 
 
-def _done_trial(db: DbDep, trial_id: int) -> models.Trial:
+def _done_trial(db: DbDep, trial_id: int, caller: Caller | None = None) -> models.Trial:
+    """The trial, done; with a caller, one of the caller's sessions (checked first, so a
+    rater learns nothing of other sessions' trials)."""
     trial = get_trial_or_404(db, trial_id)
+    if caller is not None:
+        check_session_access(caller, trial.session_id)
     if trial.state != "done":
         raise HTTPException(409, f"trial {trial_id} is {trial.state}: it has no replay yet")
     return trial
@@ -104,8 +109,7 @@ def _file(settings: Settings, trial: models.Trial,
 def trial_force(trial_id: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
                 ) -> schemas.ForceOut:
     """The person's pull on the bottle over time (30 Hz) with contact and release marked."""
-    trial = _done_trial(db, trial_id)
-    check_session_access(caller, trial.session_id)
+    trial = _done_trial(db, trial_id, caller)
     try:
         return schemas.ForceOut(**replays.force_curve(_file(settings, trial, "trajectory")))
     except (OSError, KeyError, ValueError) as exc:
@@ -164,8 +168,7 @@ def _view_out(trajectories: list[str], out: Path) -> schemas.ReplayViewOut:
 def trial_view(trial_id: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
                ) -> schemas.ReplayViewOut:
     """How to show the trial's replay: camera, events on its clock, the watch time."""
-    trial = _done_trial(db, trial_id)
-    check_session_access(caller, trial.session_id)
+    trial = _done_trial(db, trial_id, caller)
     return _view_out([_file(settings, trial, "trajectory")],
                      replays.view_path(settings.data_dir, trial_id))
 
@@ -177,9 +180,8 @@ def pair_view(trial_a: IdPath, trial_b: IdPath, db: DbDep, caller: CallerDep,
     """How to show the A|B replay of two trials of one session (A first)."""
     if trial_a == trial_b:
         raise HTTPException(422, "trial_a and trial_b must differ")
-    a, b = _done_trial(db, trial_a), _done_trial(db, trial_b)
+    a, b = _done_trial(db, trial_a, caller), _done_trial(db, trial_b, caller)
     if a.session_id != b.session_id:
         raise HTTPException(422, "the two trials belong to different sessions")
-    check_session_access(caller, a.session_id)
     return _view_out([_file(settings, a, "trajectory"), _file(settings, b, "trajectory")],
                      replays.view_path(settings.data_dir, trial_a, trial_b))

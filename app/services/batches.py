@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 
 from app.db import models
 from app.services.reads import current_batch
+from app.services.restoring import shown_state
 from app.services.session_config import SessionConfig
 from app.services.tasks import NO_FEEDBACK, batch_feedback_counts
 
@@ -42,11 +43,17 @@ def batch_progress(db: Session, session: models.LearningSession) -> BatchProgres
         return BatchProgress(None, config.n_initial_trials, 0, 0, 0, 0, False)
     # Ids and states only: whole rows (with their JSON columns) cost most of this call,
     # which runs for every /next and every batch check.
-    trials = db.execute(select(models.Trial.id, models.Trial.state).where(
-        models.Trial.session_id == session.id, models.Trial.batch_index == batch)).all()
+    # A done trial without files is being re-simulated from its seed (an imported one,
+    # app.services.restoring): not finished yet; once that failed (its error says why) it
+    # can never be shown, so it counts as failed, or its batch would never complete.
+    trials = [(row.id, shown_state(row.state, row.has_files, row.error))
+              for row in db.execute(select(
+                  models.Trial.id, models.Trial.state, models.Trial.error,
+                  models.Trial.trajectory_path.is_not(None).label("has_files")).where(
+                  models.Trial.session_id == session.id, models.Trial.batch_index == batch))]
     expected = len(config.batch_range(batch))
     done = [trial_id for trial_id, state in trials if state == "done"]
-    failed = [trial_id for trial_id, state in trials if state == "failed"]
+    failed = [trial_id for trial_id, state in trials if state in ("failed", "unavailable")]
     counts = batch_feedback_counts(db, session.id, batch)
     short = sum(1 for trial_id in done
                 if counts.get(trial_id, NO_FEEDBACK).n_raters < config.raters_per_trial)

@@ -25,7 +25,7 @@ import zipfile
 from typing import Any
 
 from sqlalchemy import select
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
 from app.db import models
@@ -125,15 +125,18 @@ def export_session(db: Session, session: models.LearningSession) -> dict[str, An
     }
 
 
-# A cell a spreadsheet would run as a formula starts with one of these (OWASP, "CSV
-# Injection"); such a text cell is written with a leading apostrophe.
-_FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+# A cell a spreadsheet would run as a formula starts with one of these, after any spaces
+# (OWASP, "CSV Injection"; the full-width forms too); such a TEXT cell is written with a
+# leading apostrophe (numbers are written as numbers). A text value such as a client id
+# "-12" therefore reads back as "'-12".
+_FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r", "\uff1d", "\uff0b", "\uff0d", "\uff20")
 
 
 def _cell(value: Any) -> Any:
     if isinstance(value, list | dict):
         value = json.dumps(value)
-    if isinstance(value, str) and value.startswith(_FORMULA_STARTS):
+    if isinstance(value, str) and (value.startswith(_FORMULA_STARTS)
+                                   or value.lstrip(" ").startswith(_FORMULA_STARTS)):
         return "'" + value
     return value
 
@@ -217,7 +220,8 @@ def import_session(db: Session, data: Any) -> tuple[models.LearningSession, int,
         raise ExportFormatError(f"not a session export: 'format' must be {FORMAT!r}")
     try:
         return _import(db, data)
-    except (KeyError, TypeError, ValueError, AttributeError, IntegrityError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError,
+            DBAPIError) as exc:  # DBAPIError: a value the database refuses (range, unique)
         db.rollback()
         raise ExportFormatError(f"the export is incomplete or malformed: {exc!r}") from exc
 

@@ -8,7 +8,9 @@ Imports carry no paths at all (`app.services.export`): an imported trial's files
 re-simulated from its seed (`app.services.restoring`).
 
 Rows written before paths were stored relative hold absolute paths; `relativize_paths`
-rewrites those inside the root at start-up and clears the others.
+rewrites those inside the root at start-up. It leaves the others as they are (the file
+routes answer them as missing): a server started once with the wrong `DATA_DIR` must not
+throw its trials' paths away.
 """
 
 from __future__ import annotations
@@ -46,19 +48,23 @@ def resolve(data_dir: Path, stored: str | None) -> Path | None:
     return full
 
 
-def relativize_paths(db: Session, data_dir: Path) -> int:
-    """Rewrite the trials' absolute stored paths as relative ones; an absolute path outside
-    the root is cleared (it was never the server's file). Returns the rows changed."""
+def relativize_paths(db: Session, data_dir: Path) -> tuple[int, int]:
+    """Rewrite the trials' absolute stored paths inside the root as relative ones; leave
+    those outside it (never served). Returns (paths rewritten, paths left outside)."""
     root = data_dir.resolve()
     rows = db.scalars(select(models.Trial).where(or_(
         models.Trial.trajectory_path.like("/%"), models.Trial.replay_path.like("/%")))).all()
+    rewritten = outside = 0
     for trial in rows:
         for name in ("trajectory_path", "replay_path"):
             value = getattr(trial, name)
             if value is None or not Path(value).is_absolute():
                 continue
             full = Path(value).resolve()
-            setattr(trial, name, full.relative_to(root).as_posix()
-                    if full.is_relative_to(root) else None)
+            if full.is_relative_to(root):
+                setattr(trial, name, full.relative_to(root).as_posix())
+                rewritten += 1
+            else:
+                outside += 1
     db.commit()
-    return len(rows)
+    return rewritten, outside

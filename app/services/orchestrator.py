@@ -97,10 +97,14 @@ class Orchestrator:
         requeued = await asyncio.to_thread(self._with_db, queue.requeue_running)
         if requeued:
             log.warning("requeued %d trial(s) left running by an earlier crash", requeued)
-        moved = await asyncio.to_thread(self._with_db, lambda db: files.relativize_paths(
-            db, self._data_dir))
+        moved, outside = await asyncio.to_thread(
+            self._with_db, lambda db: files.relativize_paths(db, self._data_dir))
         if moved:
-            log.info("stored %d trial(s)' file paths relative to the data root", moved)
+            log.info("stored %d trial file path(s) relative to the data root", moved)
+        if outside:
+            log.warning("%d trial file path(s) lie outside the data root %s and are not "
+                        "served (is HANDOVER_DATA_DIR the one they were written under?)",
+                        outside, self._data_dir)
         self._dispatcher = asyncio.create_task(self._dispatch_forever())
         for session_id in await asyncio.to_thread(self._with_db, _active_session_ids):
             self.check_session(session_id)
@@ -226,16 +230,14 @@ class Orchestrator:
             except Exception as exc:  # the simulation raised: the trial fails, the session goes on
                 error = f"{type(exc).__name__}: {exc}"
                 if restore:
+                    self._not_restored.add(trial_id)  # even if noting why fails below
                     await self._store(lambda db: restoring.mark_unrestorable(db, trial_id,
                                                                              error))
                 else:
                     await self._record_error(trial_id, error, retry=False)
             else:
                 if restore:
-                    if not await self._store(lambda db: restoring.mark_restored(
-                            db, output, self._data_dir)):
-                        log.warning("trial %d: its re-simulation did not reproduce it",
-                                    trial_id)
+                    await self._store_restored(trial_id, output)
                 else:
                     await self._store(lambda db: queue.mark_done(db, output, self._data_dir))
         finally:
@@ -258,6 +260,17 @@ class Orchestrator:
                 log.exception("storing failed (attempt %d); retrying", attempt + 1)
                 await asyncio.sleep(RETRY_DELAY_S)
         raise AssertionError("unreachable")
+
+    async def _store_restored(self, trial_id: int, output: TrialOutput) -> None:
+        """Store a restore's files, or note why not; a restore whose outcome cannot be
+        stored at all is not tried again in this process (no endless re-simulation)."""
+        try:
+            if not await self._store(lambda db: restoring.mark_restored(
+                    db, output, self._data_dir)):
+                log.warning("trial %d: its re-simulation did not reproduce it", trial_id)
+        except Exception:
+            self._not_restored.add(trial_id)
+            log.exception("trial %d: its restored files could not be stored", trial_id)
 
     def _replace_pool(self, broken: Executor, current: Executor | None, workers: int
                       ) -> Executor:

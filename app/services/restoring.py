@@ -29,6 +29,16 @@ from app.services.simulation import TrialOutput
 OUTCOME_RTOL = 1e-9
 
 
+def shown_state(state: str, has_files: bool, error: str | None) -> str:
+    """A trial's state as far as showing it goes: a done trial without files is
+    "restoring" while the server re-simulates them, or "unavailable" when that failed;
+    neither can be shown, and an unavailable one never will be (its batch counts it as
+    failed, `app.services.batches`)."""
+    if state != "done" or has_files:
+        return state
+    return "restoring" if error is None else "unavailable"
+
+
 def next_to_restore(db: Session, skip: Collection[int]) -> models.Trial | None:
     """The oldest done trial without files or an error, not in `skip`."""
     query = (select(models.Trial)
@@ -48,9 +58,12 @@ def _same(a: Any, b: Any) -> bool:
     if isinstance(a, bool) or isinstance(b, bool) or a is None or b is None:
         return a == b
     if isinstance(a, int | float) and isinstance(b, int | float):
-        if math.isnan(a) or math.isnan(b):
-            return math.isnan(a) and math.isnan(b)
-        return math.isclose(a, b, rel_tol=OUTCOME_RTOL, abs_tol=1e-12)
+        try:
+            if math.isnan(a) or math.isnan(b):
+                return math.isnan(a) and math.isnan(b)
+            return math.isclose(a, b, rel_tol=OUTCOME_RTOL, abs_tol=1e-12)
+        except OverflowError:  # an integer no float holds (a crafted export): it differs
+            return a == b
     return bool(a == b)
 
 

@@ -56,6 +56,7 @@ from app.services import refits
 from app.services.holds import HoldBook
 from app.services.protocol import parameter_space, protocol_config
 from app.services.reads import current_batch
+from app.services.restoring import shown_state
 from app.services.session_config import SessionConfig
 
 
@@ -301,7 +302,7 @@ def _open_items(db: Session, held_by_others: set[int], session: models.LearningS
     left out because other raters hold them, and how many of the batch's trials are still
     queued or running."""
     trials = [_TrialRef(row.id, row.index_in_session, row.batch_index,
-                        _shown_state(row.state, row.has_files, row.error))
+                        shown_state(row.state, row.has_files, row.error))
               for row in db.execute(
         select(models.Trial.id, models.Trial.index_in_session, models.Trial.batch_index,
                models.Trial.state, models.Trial.trajectory_path.is_not(None).label("has_files"),
@@ -339,11 +340,3 @@ def _open_items(db: Session, held_by_others: set[int], session: models.LearningS
     pending = sum(1 for t in in_batch if t.state in ("queued", "running", "restoring"))
     return items, waiting_on_others, pending
 
-
-def _shown_state(state: str, has_files: bool, error: str | None) -> str:
-    """A trial's state as far as showing it goes: a done trial without files is
-    "restoring" while the server re-simulates them (`app.services.restoring`), or
-    "unavailable" when that failed; neither can be shown."""
-    if state != "done" or has_files:
-        return state
-    return "restoring" if error is None else "unavailable"

@@ -70,12 +70,15 @@ def test_a_session_guessed_at_from_many_addresses_is_limited(tmp_path: Path) -> 
                       admin_token=ADMIN_TOKEN, join_failures_per_minute_per_address=100,
                       join_failures_per_minute_per_session=3)
     app = create_app(config, run_orchestrator=False)
-    with TestClient(app) as first, TestClient(app, client=("10.0.0.2", 5000)) as second:
+    with (TestClient(app) as first, TestClient(app, client=("10.0.0.2", 5000)) as second,
+          TestClient(app, client=("10.0.0.3", 5000)) as third):
         session = _session(first)
         for c in (first, second, first):
             assert _join(c, session, "wrong").status_code == 403
         refused = _join(second, session, session["join_code"])
         assert refused.status_code == 429 and "to this session" in refused.json()["detail"]
+        # an address that guessed nothing is not locked out by the others' guesses
+        assert _join(third, session, session["join_code"]).status_code == 201
         other = _session(first)
         assert _join(second, other, other["join_code"]).status_code == 201
 

@@ -39,7 +39,7 @@ def test_a_stored_path_is_relative_and_a_path_outside_is_refused(root: Path) -> 
         files.stored_path(root, root.parent / "secret.txt")
 
 
-def test_older_absolute_rows_become_relative_and_foreign_ones_are_cleared(
+def test_older_absolute_rows_become_relative_and_foreign_ones_stay_unserved(
         engine: Engine, root: Path) -> None:
     with make_sessionmaker(engine)() as db:
         session = sessions.create_session(db, name="f", config=SessionConfig.model_validate(
@@ -53,8 +53,9 @@ def test_older_absolute_rows_become_relative_and_foreign_ones_are_cleared(
             state="done", trajectory_path=str(root.parent / "secret.txt"),
             replay_path="sessions/replay.viser"))
         db.commit()
-        assert files.relativize_paths(db, root) == 2
+        assert files.relativize_paths(db, root) == (2, 1)
         rows = {t.id: (t.trajectory_path, t.replay_path) for t in db.scalars(
             select(models.Trial).where(models.Trial.id.in_([a, b])))}
     assert rows[a] == ("sessions/t.npz", "sessions/replay.viser")
-    assert rows[b] == (None, "sessions/replay.viser")
+    assert rows[b] == (str(root.parent / "secret.txt"), "sessions/replay.viser")
+    assert files.resolve(root, rows[b][0]) is None  # kept, and never served
