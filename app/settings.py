@@ -78,17 +78,18 @@ class Settings(BaseSettings):
     join_failures_per_minute_per_session: int = Field(
         default=30, ge=1,
         description="Wrong or missing join codes one session may receive in a minute, from "
-        "all addresses, before its joins are refused with 429.",
+        "all addresses, before joins to it from addresses that sent a wrong code "
+        "themselves are refused with 429.",
     )
     max_open_sessions: int = Field(
         default=100, ge=1,
-        description="Sessions that are active or paused at once; creating or importing one "
-        "more is refused (409) until one is finished.",
+        description="Sessions that are active or paused at once; creating, importing or "
+        "reopening one more is refused (409) until one is finished.",
     )
     max_queued_trials: int = Field(
         default=10_000, ge=1,
-        description="Trials queued across all sessions; a new session whose first batch "
-        "would pass this is refused (409).",
+        description="Trials queued across the open sessions; a session created, imported "
+        "or reopened whose queued trials would pass this is refused (409).",
     )
     slow_request_s: float = Field(
         default=1.0,

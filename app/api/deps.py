@@ -29,6 +29,7 @@ from app.db import models
 from app.services import tokens
 from app.services.holds import HoldBook
 from app.services.orchestrator import Orchestrator
+from app.services.sessions import Bounds
 from app.services.writing import GroupWriter, writing
 from app.settings import Settings
 
@@ -192,6 +193,11 @@ def check_session_access(caller: Caller, session_id: int) -> None:
     """403 if a rater asks about a session that is not its own."""
     if caller.rater is not None and caller.rater.session_id != session_id:
         raise HTTPException(403, "this rater belongs to another session")
+
+
+def session_bounds(settings: Settings) -> Bounds:
+    """The server's bounds on open sessions and queued trials, from its settings."""
+    return Bounds(settings.max_open_sessions, settings.max_queued_trials)
 
 
 def get_session_or_404(db: Session, session_id: int) -> models.LearningSession:

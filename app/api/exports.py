@@ -17,6 +17,7 @@ from app.api.deps import (
     SettingsDep,
     WriterDep,
     get_session_or_404,
+    session_bounds,
 )
 from app.api.errors import http_error
 from app.api.responses import BINARY, BODY, BY_ID, ROLE, errors
@@ -77,9 +78,8 @@ async def import_session(request: Request, writer: WriterDep, orchestrator: Orch
         raise HTTPException(422, "body: nested too deeply to parse") from exc
     def store() -> tuple[int, int, int]:
         with writer() as db:
-            sessions.check_room(db, new_trials=export.queued_trials(data),
-                                max_open_sessions=settings.max_open_sessions,
-                                max_queued_trials=settings.max_queued_trials)
+            sessions.check_room(db, session_bounds(settings),
+                                new_trials=export.queued_trials(data))
             session, n_trials, n_feedback = export.import_session(db, data)
             return session.id, n_trials, n_feedback
 

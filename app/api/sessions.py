@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Request, Response
-from sqlalchemy import func, select
+from sqlalchemy import select
 
 from app.api import schemas, views
 from app.api.deps import (
@@ -18,6 +18,7 @@ from app.api.deps import (
     WriterDep,
     check_session_access,
     get_session_or_404,
+    session_bounds,
 )
 from app.api.errors import http_error
 from app.api.join_limits import JoinLimiter
@@ -40,9 +41,8 @@ def create_session(body: schemas.SessionCreate, writer: WriterDep, _: AdminDep,
     409 past the server's bounds on open sessions and queued trials."""
     try:
         with writer() as db:
-            sessions.check_room(db, new_trials=body.config.n_initial_trials,
-                                max_open_sessions=settings.max_open_sessions,
-                                max_queued_trials=settings.max_queued_trials)
+            sessions.check_room(db, session_bounds(settings),
+                                new_trials=body.config.n_initial_trials)
             session = sessions.create_session(db, name=body.name, config=body.config)
     except DomainError as exc:
         raise http_error(exc) from exc
@@ -267,13 +267,7 @@ def set_state(session_id: IdPath, body: schemas.StateIn, db: DbDep, writer: Writ
     try:
         with writer() as wdb:
             session = wdb.get_one(models.LearningSession, session_id)
-            if session.state == "finished" and body.state != "finished":
-                queued = wdb.scalar(select(func.count()).select_from(models.Trial).where(
-                    models.Trial.session_id == session_id, models.Trial.state == "queued"))
-                sessions.check_room(wdb, new_trials=int(queued or 0),
-                                    max_open_sessions=settings.max_open_sessions,
-                                    max_queued_trials=settings.max_queued_trials)
-            sessions.set_state(wdb, session, body.state)
+            sessions.set_state(wdb, session, body.state, session_bounds(settings))
     except DomainError as exc:
         raise http_error(exc) from exc
     orchestrator.wake()

@@ -18,11 +18,20 @@ from app.services.refits import policy_to_json, queue_batch
 from app.services.session_config import SessionConfig
 
 
-def check_room(db: Session, *, new_trials: int, max_open_sessions: int,
-               max_queued_trials: int) -> None:
+@dataclass(frozen=True)
+class Bounds:
+    """The server's bounds on open (active or paused) sessions and on their queued trials
+    (`Settings.max_open_sessions`, `Settings.max_queued_trials`)."""
+
+    max_open_sessions: int
+    max_queued_trials: int
+
+
+def check_room(db: Session, bounds: Bounds, *, new_trials: int) -> None:
     """Refuse (ConflictError) one more open session, or `new_trials` more queued trials,
-    past the server's bounds (`Settings.max_open_sessions`, `Settings.max_queued_trials`):
-    an admin's script in a loop must not fill the queue for days."""
+    past the server's bounds: an admin's script in a loop must not fill the queue for
+    days."""
+    max_open_sessions, max_queued_trials = bounds.max_open_sessions, bounds.max_queued_trials
     n_open = db.scalar(select(func.count()).select_from(models.LearningSession)
                        .where(models.LearningSession.state.in_(("active", "paused")))) or 0
     if n_open >= max_open_sessions:
@@ -78,10 +87,16 @@ def add_rater(db: Session, *, session: models.LearningSession, name: str,
     return rater, token
 
 
-def set_state(db: Session, session: models.LearningSession, state: str) -> None:
-    """Pause, resume or finish a session."""
+def set_state(db: Session, session: models.LearningSession, state: str,
+              bounds: Bounds | None = None) -> None:
+    """Pause, resume or finish a session. With `bounds`, reopening a finished session is
+    bounded as creating one is (`check_room`, its queued trials the new ones)."""
     if state not in ("active", "paused", "finished"):
         raise ValueError(f"state must be active, paused or finished, got {state!r}")
+    if bounds is not None and session.state == "finished" and state != "finished":
+        queued = db.scalar(select(func.count()).select_from(models.Trial).where(
+            models.Trial.session_id == session.id, models.Trial.state == "queued")) or 0
+        check_room(db, bounds, new_trials=queued)
     session.state = state
     db.commit()
 

@@ -93,6 +93,10 @@ def test_a_join_code_makes_at_most_max_raters(client: TestClient) -> None:
                        headers=ADMIN).status_code == 201
 
 
+def server_state(client: TestClient, session_id: int) -> str:
+    return str(client.get(f"/api/sessions/{session_id}", headers=ADMIN).json()["state"])
+
+
 def test_the_server_bounds_open_sessions_and_queued_trials(client: TestClient) -> None:
     two = {**SMALL, "n_initial_trials": 2, "max_trials": 2}
     first = _session(client)
@@ -106,6 +110,10 @@ def test_the_server_bounds_open_sessions_and_queued_trials(client: TestClient) -
                 headers=ADMIN)  # its queued trials never run
     r = client.post("/api/sessions", json={"name": "x", "config": two}, headers=ADMIN)
     assert r.status_code == 201, r.text
+    r = client.post(f"/api/sessions/{first['id']}/state", json={"state": "active"},
+                    headers=ADMIN)  # reopening is bounded as creating is
+    assert r.status_code == 409 and "max_open_sessions" in r.json()["detail"], r.text
+    assert server_state(client, first["id"]) == "finished"
 
 
 def test_the_join_code_never_reaches_the_access_log(client: TestClient) -> None:
