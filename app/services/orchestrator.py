@@ -84,7 +84,6 @@ class Orchestrator:
         self._dispatcher: asyncio.Task[None] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._pair_builds: dict[str, asyncio.Future[str]] = {}
-        self._restoring: set[int] = set()  # done trials whose files are being re-simulated
         self._not_restored: set[int] = set()  # their restore met a pool or disk error
         self.last_refit_error: dict[int, str] = {}
 
@@ -163,7 +162,10 @@ class Orchestrator:
         while True:
             try:
                 while len(self._running) < self._workers:
-                    claimed = await asyncio.to_thread(self._with_db, self._claim)
+                    # read on the loop, where the sets change: the claim runs in a thread
+                    skip = frozenset(self._running | self._not_restored)
+                    claimed = await asyncio.to_thread(
+                        self._with_db, lambda db, skip=skip: self._claim(db, skip))
                     if claimed is None:
                         break
                     trial_id, session_id, job, restore = claimed
@@ -185,23 +187,23 @@ class Orchestrator:
         finally:
             waiter.cancel()
 
-    def _claim(self, db: Session) -> tuple[int, int, TrialJob, bool] | None:
-        """A queued trial to run, else a done one whose files to restore, else None; with
-        its job and whether it is a restore."""
+    def _claim(self, db: Session, skip: frozenset[int]
+               ) -> tuple[int, int, TrialJob, bool] | None:
+        """A queued trial to run, else a done one whose files to restore (not in `skip`:
+        running, or not to be restored again in this process), else None; with its job and
+        whether it is a restore."""
         trial = queue.claim_next(db)
         restore = trial is None
         if trial is None:
-            trial = restoring.next_to_restore(db, self._restoring | self._not_restored)
+            trial = restoring.next_to_restore(db, skip)
             if trial is None:
                 return None
-            self._restoring.add(trial.id)
         try:
             return (trial.id, trial.session_id, queue.job_for(db, trial, self._data_dir),
                     restore)
         except Exception as exc:  # the row cannot make a job (a bad policy row): fail it
             error = f"cannot build the job: {type(exc).__name__}: {exc}"
             if restore:
-                self._restoring.discard(trial.id)
                 restoring.mark_unrestorable(db, trial.id, error)
             else:
                 queue.mark_error(db, trial.id, error, retry=False,
@@ -242,7 +244,6 @@ class Orchestrator:
                     await self._store(lambda db: queue.mark_done(db, output, self._data_dir))
         finally:
             self._running.discard(trial_id)
-            self._restoring.discard(trial_id)
             self.wake()
         if not restore:
             self.check_session(session_id)
