@@ -22,7 +22,8 @@ demo: $(STAMP)
 	$(BIN)/handover simulate --speed 1.0 --seed 0 --out demo/dynamic
 
 lint: $(STAMP)
-	$(BIN)/ruff check sim app bench tests
+	$(BIN)/ruff check sim app bench tests migrations
+	$(BIN)/ruff format --check sim app bench tests migrations
 
 typecheck: $(STAMP)
 	$(BIN)/mypy

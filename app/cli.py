@@ -16,8 +16,11 @@ import typer
 from app.cli_server import register_server_commands
 from sim.world import stdout_to_stderr
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="Handover Lab: learn dynamic robot-to-human handover from feedback.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Handover Lab: learn dynamic robot-to-human handover from feedback.",
+)
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print measured figures.")
 app.add_typer(bench_app, name="bench")
 
@@ -54,10 +57,12 @@ def _report(table: str, figures: dict[str, Any], json_out: Path | None) -> None:
 def simulate(
     speed: Annotated[float, typer.Option(help="true approach speed of the person's hand, m/s")],
     seed: Annotated[int, typer.Option(help="seed of the person and the tracker")] = 0,
-    params: Annotated[str, typer.Option(
-        help="ω as JSON (a list of 7 or an object by name) or 'default'")] = "default",
+    params: Annotated[
+        str, typer.Option(help="ω as JSON (a list of 7 or an object by name) or 'default'")
+    ] = "default",
     out: Annotated[Path, typer.Option(help="directory for trajectory, sidecar, replay")] = Path(
-        "trial"),
+        "trial"
+    ),
 ) -> None:
     """Run one handover; write trajectory.npz/.json and replay.viser; print the metrics."""
     omega = _parse_params(params)
@@ -111,17 +116,24 @@ def bench_outcomes(
 
 
 # Both world benchmarks can run with the optional fingers (sim/trial.py TrialConfig).
-FingerGearOption = Annotated[bool, typer.Option(
-    "--finger-gear", help="fingers a pull cannot push open (TrialConfig.finger_gear; "
-                          "docs/world.md)")]
+FingerGearOption = Annotated[
+    bool,
+    typer.Option(
+        "--finger-gear",
+        help="fingers a pull cannot push open (TrialConfig.finger_gear; docs/world.md)",
+    ),
+]
 
 
 @bench_app.command("fidelity")
 def bench_fidelity(
     seeds: Annotated[int, typer.Option(help="simulated people per context")] = 8,
-    oracle: Annotated[Path | None, typer.Option(
-        help="an `handover experiment --oracle --json` file: print the adaptation it "
-             "learned")] = None,
+    oracle: Annotated[
+        Path | None,
+        typer.Option(
+            help="an `handover experiment --oracle --json` file: print the adaptation it learned"
+        ),
+    ] = None,
     workers: Annotated[int, typer.Option(help="simulation worker processes")] = 2,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
     finger_gear: FingerGearOption = False,
@@ -132,8 +144,7 @@ def bench_fidelity(
 
     try:
         with stdout_to_stderr():
-            figures = run_fidelity(seeds, workers=workers, oracle=oracle,
-                                   finger_gear=finger_gear)
+            figures = run_fidelity(seeds, workers=workers, oracle=oracle, finger_gear=finger_gear)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     _report(format_fidelity(figures), figures, json_out)
@@ -158,12 +169,19 @@ def bench_rater_fit(
 def bench_sweep(
     param: Annotated[str, typer.Option(help="the parameter to vary (sim/params.py's name)")],
     values: Annotated[str, typer.Option(help="its values, comma-separated")],
-    contexts: Annotated[str, typer.Option(
-        help="approach speeds in m/s, comma-separated (default: the authors' four "
-             "levels)")] = "0.11,0.27,0.42,0.58",
+    contexts: Annotated[
+        str,
+        typer.Option(
+            help="approach speeds in m/s, comma-separated (default: the authors' four levels)"
+        ),
+    ] = "0.11,0.27,0.42,0.58",
     seeds: Annotated[int, typer.Option(help="simulated people per (context, value)")] = 6,
-    utility: Annotated[str | None, typer.Option(
-        help="the rater's ground truth as path/file.py:function (default: raters.py's)")] = None,
+    utility: Annotated[
+        str | None,
+        typer.Option(
+            help="the rater's ground truth as path/file.py:function (default: raters.py's)"
+        ),
+    ] = None,
     workers: Annotated[int, typer.Option(help="simulation worker processes")] = 2,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
 ) -> None:
@@ -174,12 +192,10 @@ def bench_sweep(
         numbers = [float(v) for v in values.split(",")]
         speeds = [float(c) for c in contexts.split(",")]
     except ValueError as exc:
-        raise typer.BadParameter(f"values and contexts are comma-separated numbers: {exc}"
-                                 ) from exc
+        raise typer.BadParameter(f"values and contexts are comma-separated numbers: {exc}") from exc
     try:
         with stdout_to_stderr():
-            figures = run_sweep(param, numbers, speeds, seeds, utility=utility,
-                                workers=workers)
+            figures = run_sweep(param, numbers, speeds, seeds, utility=utility, workers=workers)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     _report(format_sweep(figures), figures, json_out)
@@ -191,9 +207,13 @@ def bench_refit(
     restarts: Annotated[int, typer.Option(help="random restarts beside the warm start")] = 0,
     repeats: Annotated[int, typer.Option(help="timed refits (median)")] = 3,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
-    plot: Annotated[Path | None, typer.Option(
-        help="also time a quarter, half and three quarters of --trials and draw the time "
-             "against the session's size to this PNG")] = None,
+    plot: Annotated[
+        Path | None,
+        typer.Option(
+            help="also time a quarter, half and three quarters of --trials and draw the time "
+            "against the session's size to this PNG"
+        ),
+    ] = None,
 ) -> None:
     """Time one refit: evidence fit of the reward GP, MAP and a C-REPS update."""
     from bench.refit import format_table, run_benchmark
@@ -226,8 +246,9 @@ def bench_reward_models(
     names = None if variants == "all" else [v.strip() for v in variants.split(",")]
     try:
         with stdout_to_stderr():
-            figures = run_benchmark(seeds, held_out=held_out, people=people, variants=names,
-                                    workers=workers)
+            figures = run_benchmark(
+                seeds, held_out=held_out, people=people, variants=names, workers=workers
+            )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     _report(format_table(figures), figures, json_out)
@@ -286,44 +307,72 @@ def bench_toy_cannon(
 @app.command()
 def experiment(
     trials: Annotated[int, typer.Option(help="trials per seed (40 initial, then batches)")] = 150,
-    seeds: Annotated[int, typer.Option(
-        help="independent studies (seeds first-seed .. first-seed + n - 1)")] = 5,
-    first_seed: Annotated[int, typer.Option(
-        help="the first study seed (runs split over seeds can be pooled)")] = 0,
-    utility: Annotated[str | None, typer.Option(
-        help="the rater's ground truth as path/file.py:function (default: raters.py's)")] = None,
+    seeds: Annotated[
+        int, typer.Option(help="independent studies (seeds first-seed .. first-seed + n - 1)")
+    ] = 5,
+    first_seed: Annotated[
+        int, typer.Option(help="the first study seed (runs split over seeds can be pooled)")
+    ] = 0,
+    utility: Annotated[
+        str | None,
+        typer.Option(
+            help="the rater's ground truth as path/file.py:function (default: raters.py's)"
+        ),
+    ] = None,
     workers: Annotated[int, typer.Option(help="simulation worker processes")] = 2,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
     plot: Annotated[Path | None, typer.Option(help="also write a PNG plot here")] = None,
     initial_trials: Annotated[int, typer.Option(help="initial trials (the paper: 40)")] = 40,
     batch_size: Annotated[int, typer.Option(help="trials per update (the paper: 10)")] = 10,
     eval_seeds: Annotated[int, typer.Option(help="evaluation seeds per context")] = 3,
-    score_model: Annotated[str, typer.Option(
-        help="score likelihood: gaussian (the paper's) or ordinal")] = "gaussian",
-    query: Annotated[str, typer.Option(
-        help="which pair to ask: consecutive (the paper's), random, nearest (the earlier "
-             "trials of the closest contexts), information (BALD) or eubo")
+    score_model: Annotated[
+        str, typer.Option(help="score likelihood: gaussian (the paper's) or ordinal")
+    ] = "gaussian",
+    query: Annotated[
+        str,
+        typer.Option(
+            help="which pair to ask: consecutive (the paper's), random, nearest (the earlier "
+            "trials of the closest contexts), information (BALD) or eubo"
+        ),
     ] = "consecutive",
-    comparisons: Annotated[int, typer.Option(
-        help="earlier trials each new trial is compared with (random and nearest)")] = 1,
-    fixed_hyperparameters: Annotated[bool, typer.Option(
-        help="hold the GP's signal std and lengthscales at --signal-std and --lengthscale "
-             "instead of fitting them on the evidence")] = False,
-    lengthscale: Annotated[float, typer.Option(
-        help="the GP's (initial) lengthscale over the normalised inputs")] = 0.5,
-    signal_std: Annotated[float, typer.Option(
-        help="the GP's (initial) signal std on the score scale")] = 2.0,
-    kl_bound: Annotated[float, typer.Option(
-        help="C-REPS KL bound per update (the paper: 0.5)")] = 0.5,
-    artificial: Annotated[int, typer.Option(
-        help="artificial samples per policy update (the paper: 500)")] = 500,
-    oracle: Annotated[bool, typer.Option(
-        help="score the artificial samples by the rater's TRUE utility of a simulated "
-             "handover each instead of the reward model (the protocol's ceiling; "
-             "--artificial simulations per update)")] = False,
-    contexts: Annotated[str, typer.Option(
-        help="the people's approach speeds: authors (the paper's, 0.1-0.6 m/s) or runner "
-             "(ours, dynamic at 0.6-1.2 m/s); trials and evaluation")] = "authors",
+    comparisons: Annotated[
+        int,
+        typer.Option(help="earlier trials each new trial is compared with (random and nearest)"),
+    ] = 1,
+    fixed_hyperparameters: Annotated[
+        bool,
+        typer.Option(
+            help="hold the GP's signal std and lengthscales at --signal-std and --lengthscale "
+            "instead of fitting them on the evidence"
+        ),
+    ] = False,
+    lengthscale: Annotated[
+        float, typer.Option(help="the GP's (initial) lengthscale over the normalised inputs")
+    ] = 0.5,
+    signal_std: Annotated[
+        float, typer.Option(help="the GP's (initial) signal std on the score scale")
+    ] = 2.0,
+    kl_bound: Annotated[
+        float, typer.Option(help="C-REPS KL bound per update (the paper: 0.5)")
+    ] = 0.5,
+    artificial: Annotated[
+        int, typer.Option(help="artificial samples per policy update (the paper: 500)")
+    ] = 500,
+    oracle: Annotated[
+        bool,
+        typer.Option(
+            help="score the artificial samples by the rater's TRUE utility of a simulated "
+            "handover each instead of the reward model (the protocol's ceiling; "
+            "--artificial simulations per update)"
+        ),
+    ] = False,
+    contexts: Annotated[
+        str,
+        typer.Option(
+            help="the people's approach speeds: authors (the paper's, 0.1-0.6 m/s) or runner "
+            "(ours, dynamic at 0.6-1.2 m/s); trials and evaluation"
+        ),
+    ] = "authors",
 ) -> None:
     """The headless study: the paper's protocol on the simulator with a synthetic rater."""
     from app.learning.contexts import preset
@@ -332,24 +381,45 @@ def experiment(
     from bench.experiment import format_table, run_benchmark, write_plot
 
     try:
-        for option, value in (("--kl-bound", kl_bound), ("--lengthscale", lengthscale),
-                              ("--signal-std", signal_std)):
+        for option, value in (
+            ("--kl-bound", kl_bound),
+            ("--lengthscale", lengthscale),
+            ("--signal-std", signal_std),
+        ):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{option} must be positive and finite, got {value}")
-        config = ProtocolConfig(
-            n_initial=initial_trials, batch_size=batch_size, score_model=score_model,
-            query_strategy=query, comparisons_per_trial=comparisons, epsilon=kl_bound,
-            n_artificial=artificial, learn_hyperparameters=not fixed_hyperparameters,
-            initial_lengthscale=lengthscale, initial_signal_std=signal_std,
-        ).with_contexts(preset(contexts)).validate()
+        config = (
+            ProtocolConfig(
+                n_initial=initial_trials,
+                batch_size=batch_size,
+                score_model=score_model,
+                query_strategy=query,
+                comparisons_per_trial=comparisons,
+                epsilon=kl_bound,
+                n_artificial=artificial,
+                learn_hyperparameters=not fixed_hyperparameters,
+                initial_lengthscale=lengthscale,
+                initial_signal_std=signal_std,
+            )
+            .with_contexts(preset(contexts))
+            .validate()
+        )
         if eval_seeds < 1:
             raise ValueError(f"eval_seeds must be at least 1, got {eval_seeds}")
         evaluation = EvaluationConfig.for_preset(
-            preset(contexts), seeds=tuple(910_001 + i for i in range(eval_seeds)))
+            preset(contexts), seeds=tuple(910_001 + i for i in range(eval_seeds))
+        )
         with stdout_to_stderr():
-            result = run_benchmark(trials, seeds, utility=utility, workers=workers,
-                                   config=config, evaluation=evaluation, oracle=oracle,
-                                   first_seed=first_seed)
+            result = run_benchmark(
+                trials,
+                seeds,
+                utility=utility,
+                workers=workers,
+                config=config,
+                evaluation=evaluation,
+                oracle=oracle,
+                first_seed=first_seed,
+            )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     _report(format_table(result), result, json_out)
@@ -359,8 +429,12 @@ def experiment(
 
 @app.command("experiment-pool")
 def experiment_pool(
-    files: Annotated[list[Path], typer.Argument(
-        help="`handover experiment --json` files of the same settings on disjoint seeds")],
+    files: Annotated[
+        list[Path],
+        typer.Argument(
+            help="`handover experiment --json` files of the same settings on disjoint seeds"
+        ),
+    ],
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
 ) -> None:
     """One table over the seeds of several headless-study runs (split runs pooled)."""

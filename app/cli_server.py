@@ -15,11 +15,11 @@ from sqlalchemy.orm import Session, sessionmaker
 
 
 def serve(
-    host: Annotated[str | None, typer.Option(help="address to bind (default: the setting, "
-                                                  "127.0.0.1)")] = None,
+    host: Annotated[
+        str | None, typer.Option(help="address to bind (default: the setting, 127.0.0.1)")
+    ] = None,
     port: Annotated[int | None, typer.Option(help="port (default: the setting, 8000)")] = None,
-    demo: Annotated[bool, typer.Option(help="create a demo session in an empty "
-                                            "database")] = True,
+    demo: Annotated[bool, typer.Option(help="create a demo session in an empty database")] = True,
 ) -> None:
     """Run the rating server: migrations applied, trials simulated in a process pool.
 
@@ -38,8 +38,10 @@ def serve(
     settings = get_settings()
     bind_host, bind_port = host or settings.host, settings.port if port is None else port
     try:  # before the app's imports, which take seconds: a refusal comes at once
-        lock = server_lock.acquire(settings.database_url, server_lock.holder_description(
-            "handover serve", bound_url([(bind_host, bind_port)])))
+        lock = server_lock.acquire(
+            settings.database_url,
+            server_lock.holder_description("handover serve", bound_url([(bind_host, bind_port)])),
+        )
     except server_lock.ServerAlreadyRunningError as exc:
         print(f"handover: {exc.message}; not starting", file=sys.stderr, flush=True)
         raise typer.Exit(1) from None
@@ -49,19 +51,20 @@ def serve(
         from app.main import create_app
 
         app = create_app(settings, demo=demo, lock=lock)
-        config = uvicorn.Config(app, host=bind_host, port=bind_port, log_level="info",
-                                workers=1)
+        config = uvicorn.Config(app, host=bind_host, port=bind_port, log_level="info", workers=1)
 
         class AnnouncingServer(uvicorn.Server):
             async def startup(self, sockets: list[socket.socket] | None = None) -> None:
                 await super().startup(sockets)
                 if self.started:
-                    bound = bound_url([s.getsockname() for server in self.servers
-                                       for s in server.sockets])
+                    bound = bound_url(
+                        [s.getsockname() for server in self.servers for s in server.sockets]
+                    )
                     # the address bound: with port 0, the one chosen now
                     lock.describe(server_lock.holder_description("handover serve", bound))
-                    for line in announcement(settings.public_url or bound,
-                                             getattr(app.state, "demo_join_path", None)):
+                    for line in announcement(
+                        settings.public_url or bound, getattr(app.state, "demo_join_path", None)
+                    ):
                         print(line, file=sys.stderr, flush=True)
 
         AnnouncingServer(config).run()
@@ -102,8 +105,7 @@ def _open_db() -> sessionmaker[Session]:
 def export(
     session: Annotated[int, typer.Argument(help="the session's id")],
     out: Annotated[Path, typer.Option(help="file to write")],
-    format: Annotated[Literal["json", "csv"], typer.Option(help="json, or csv (a zip)")]
-    = "json",
+    format: Annotated[Literal["json", "csv"], typer.Option(help="json, or csv (a zip)")] = "json",
 ) -> None:
     """Write a session's export (the same formats as GET /api/sessions/{id}/export)."""
     from app.db import models
@@ -114,13 +116,15 @@ def export(
         if row is None:
             raise typer.BadParameter(f"session {session} does not exist", param_hint="SESSION")
         data = exporting.export_session(db, row)
-    payload = (json.dumps(data, indent=1).encode() if format == "json"
-               else exporting.export_csv_zip(data))
+    payload = (
+        json.dumps(data, indent=1).encode() if format == "json" else exporting.export_csv_zip(data)
+    )
     partial = out.with_name(out.name + f".{os.getpid()}.part")
     partial.write_bytes(payload)
     partial.replace(out)
-    typer.echo(json.dumps({"session": session, "format": format, "out": str(out),
-                           "bytes": len(payload)}))
+    typer.echo(
+        json.dumps({"session": session, "format": format, "out": str(out), "bytes": len(payload)})
+    )
 
 
 def import_(
@@ -138,13 +142,14 @@ def import_(
             session, n_trials, n_feedback = exporting.import_session(db, data)
         except exporting.ExportFormatError as exc:
             raise typer.BadParameter(str(exc), param_hint="FILE") from exc
-    typer.echo(json.dumps({"session": session.id, "trials": n_trials,
-                           "feedback": n_feedback}))
+    typer.echo(json.dumps({"session": session.id, "trials": n_trials, "feedback": n_feedback}))
 
 
 def openapi(
-    out: Annotated[Path | None, typer.Option(
-        help="file to write (docs/openapi.json in the repository); default: stdout")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(help="file to write (docs/openapi.json in the repository); default: stdout"),
+    ] = None,
 ) -> None:
     """Write the server's OpenAPI schema (what /openapi.json answers), keys sorted."""
     from app.api.openapi import schema_json
@@ -153,8 +158,9 @@ def openapi(
 
     # The schema depends on the routes alone: the app is built, never started, so no
     # database is opened.
-    text = schema_json(create_app(Settings(database_url="sqlite://"), migrate=False,
-                                  run_orchestrator=False))
+    text = schema_json(
+        create_app(Settings(database_url="sqlite://"), migrate=False, run_orchestrator=False)
+    )
     if out is None:
         typer.echo(text, nl=False)
         return
@@ -167,19 +173,28 @@ def bench_server(
     workers: Annotated[int, typer.Option(help="trial processes of the server")] = 2,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
     capacity_only: Annotated[bool, typer.Option(help="only the capacity test")] = False,
-    repeats: Annotated[int, typer.Option(min=1, help="capacity runs, each on a fresh "
-                                                     "server (median and range)")] = 1,
-    client: Annotated[str, typer.Option(
-        help="the capacity clients' HTTP library: aiohttp or httpx")] = "aiohttp",
-    study_repeats: Annotated[int, typer.Option(min=1, help="study-load runs, each on a "
-                                                           "fresh server (median)")] = 1,
+    repeats: Annotated[
+        int, typer.Option(min=1, help="capacity runs, each on a fresh server (median and range)")
+    ] = 1,
+    client: Annotated[
+        str, typer.Option(help="the capacity clients' HTTP library: aiohttp or httpx")
+    ] = "aiohttp",
+    study_repeats: Annotated[
+        int, typer.Option(min=1, help="study-load runs, each on a fresh server (median)")
+    ] = 1,
 ) -> None:
     """The rating server under load: capacity, a 32-rater study, batch turnaround."""
     from bench.server_load import format_table, run_benchmark
 
-    figures = run_benchmark(capacity_s=capacity_s, study_s=study_s, workers=workers,
-                            capacity_only=capacity_only, repeats=repeats,
-                            study_repeats=study_repeats, client_library=client)
+    figures = run_benchmark(
+        capacity_s=capacity_s,
+        study_s=study_s,
+        workers=workers,
+        capacity_only=capacity_only,
+        repeats=repeats,
+        study_repeats=study_repeats,
+        client_library=client,
+    )
     typer.echo(format_table(figures))
     if json_out is not None:
         from bench.jsonio import figures_json
@@ -188,8 +203,7 @@ def bench_server(
 
 
 def bench_station(
-    raters: Annotated[str, typer.Option(help="numbers of raters at once, comma-separated")
-                      ] = "1,8",
+    raters: Annotated[str, typer.Option(help="numbers of raters at once, comma-separated")] = "1,8",
     items: Annotated[int, typer.Option(min=2, help="answers each rater gives")] = 11,
     workers: Annotated[int, typer.Option(help="trial processes of the server")] = 2,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
@@ -200,11 +214,11 @@ def bench_station(
     try:
         counts = tuple(int(v) for v in raters.split(","))
     except ValueError as exc:
-        raise typer.BadParameter(f"not a comma-separated list of numbers: {raters!r}",
-                                 param_hint="--raters") from exc
+        raise typer.BadParameter(
+            f"not a comma-separated list of numbers: {raters!r}", param_hint="--raters"
+        ) from exc
     if not counts or min(counts) < 1:
-        raise typer.BadParameter("each number of raters must be at least 1",
-                                 param_hint="--raters")
+        raise typer.BadParameter("each number of raters must be at least 1", param_hint="--raters")
     try:
         figures = run_benchmark(counts, items=items, workers=workers)
     except RuntimeError as exc:

@@ -66,13 +66,18 @@ class BodyLimit:
         self.app = app
         self.max_bytes = max_bytes
 
-    async def __call__(self, scope: dict[str, Any], receive: Callable[[], Awaitable[Any]],
-                       send: Callable[[Any], Awaitable[None]]) -> None:
+    async def __call__(
+        self,
+        scope: dict[str, Any],
+        receive: Callable[[], Awaitable[Any]],
+        send: Callable[[Any], Awaitable[None]],
+    ) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        limit = (IMPORT_MAX_BODY_BYTES if scope.get("path") == "/api/sessions/import"
-                 else self.max_bytes)
+        limit = (
+            IMPORT_MAX_BODY_BYTES if scope.get("path") == "/api/sessions/import" else self.max_bytes
+        )
         declared = dict(scope.get("headers") or []).get(b"content-length")
         if declared is not None and declared.isdigit() and int(declared) > limit:
             await _too_large(send, limit)
@@ -85,19 +90,24 @@ class BodyLimit:
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > limit:  # FastAPI passes an HTTPException through as it is
-                    raise HTTPException(413, f"body: the request body is larger than "
-                                             f"{limit} bytes")
+                    raise HTTPException(413, f"body: the request body is larger than {limit} bytes")
             return message
 
         await self.app(scope, limited_receive, send)
 
 
 async def _too_large(send: Callable[[Any], Awaitable[None]], limit: int) -> None:
-    body = json.dumps({"detail": f"body: the request body is larger than {limit} bytes"}
-                      ).encode()
-    await send({"type": "http.response.start", "status": 413,
-                "headers": [(b"content-type", b"application/json"),
-                            (b"content-length", str(len(body)).encode())]})
+    body = json.dumps({"detail": f"body: the request body is larger than {limit} bytes"}).encode()
+    await send(
+        {
+            "type": "http.response.start",
+            "status": 413,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(body)).encode()),
+            ],
+        }
+    )
     await send({"type": "http.response.body", "body": body})
 
 
@@ -125,18 +135,30 @@ def _bootstrap(settings: Settings, make_db: Any, *, demo: bool) -> str | None:
     with writing(make_db) as db:
         token = tokens.ensure_admin_token(db, settings.admin_token)
         if token is not None:
-            print(f"handover: admin token (shown once, stored hashed): {token}",
-                  file=sys.stderr, flush=True)
+            print(
+                f"handover: admin token (shown once, stored hashed): {token}",
+                file=sys.stderr,
+                flush=True,
+            )
         if demo and not db.scalar(select(func.count()).select_from(models.LearningSession)):
             session = create_session(db, name=DEMO_SESSION_NAME, config=SessionConfig())
-            print(f"handover: {DEMO_SESSION_NAME} (id {session.id}) created",
-                  file=sys.stderr, flush=True)
+            print(
+                f"handover: {DEMO_SESSION_NAME} (id {session.id}) created",
+                file=sys.stderr,
+                flush=True,
+            )
             return f"/ui/join.html?session={session.id}&code={session.join_code}"
     return None
 
 
-def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: bool = False,
-               run_orchestrator: bool = True, lock: ServerLock | None = None) -> FastAPI:
+def create_app(
+    settings: Settings | None = None,
+    *,
+    migrate: bool = True,
+    demo: bool = False,
+    run_orchestrator: bool = True,
+    lock: ServerLock | None = None,
+) -> FastAPI:
     """The application. `migrate` applies Alembic migrations at start-up; `demo` creates
     the demo session in an empty database; `run_orchestrator` runs trials and refits.
 
@@ -174,18 +196,29 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
         # commits are fsynced (an acknowledged rating survives a power cut); the server's
         # other writes (trial states, fits) need only survive a crash of this process.
         engine = make_engine(settings.database_url, sqlite_synchronous="NORMAL")
-        answer_engine = (engine if _in_memory(settings.database_url)
-                         else make_engine(settings.database_url, pool_size=1))
-        read_engine = (engine if _in_memory(settings.database_url) else make_engine(
-            settings.database_url, sqlite_immediate=False, pool_size=READ_POOL_SIZE))
+        answer_engine = (
+            engine
+            if _in_memory(settings.database_url)
+            else make_engine(settings.database_url, pool_size=1)
+        )
+        read_engine = (
+            engine
+            if _in_memory(settings.database_url)
+            else make_engine(
+                settings.database_url, sqlite_immediate=False, pool_size=READ_POOL_SIZE
+            )
+        )
         make_db = make_sessionmaker(engine)
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         app.state.demo_join_path = _bootstrap(settings, make_db, demo=demo)
         make_read_db = make_sessionmaker(read_engine)
-        orchestrator = Orchestrator(make_db, data_dir=settings.data_dir.resolve(),
-                                    workers=settings.worker_processes,
-                                    max_attempts=settings.max_trial_attempts,
-                                    make_read_db=make_read_db)
+        orchestrator = Orchestrator(
+            make_db,
+            data_dir=settings.data_dir.resolve(),
+            workers=settings.worker_processes,
+            max_attempts=settings.max_trial_attempts,
+            make_read_db=make_read_db,
+        )
         app.state.make_db = make_db
         app.state.make_read_db = make_read_db
         app.state.rater_cache = {}  # token hash -> rater (app.api.deps)
@@ -208,14 +241,19 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
                 if other is not engine:
                     other.dispose()
 
-    app = FastAPI(title="Handover Lab", version="0.1.0", lifespan=lifespan,
-                  description="Rate simulated robot-to-human handovers; the ratings teach "
-                              "the robot (Kupcsik, Hsu, Lee).")
+    app = FastAPI(
+        title="Handover Lab",
+        version="0.1.0",
+        lifespan=lifespan,
+        description="Rate simulated robot-to-human handovers; the ratings teach "
+        "the robot (Kupcsik, Hsu, Lee).",
+    )
     install_error_handlers(app)
     access_log.install()  # no join code in the access log
     app.state.join_limiter = JoinLimiter(  # wrong join codes, per address and per session
         per_address=settings.join_failures_per_minute_per_address,
-        per_session=settings.join_failures_per_minute_per_session)
+        per_session=settings.join_failures_per_minute_per_session,
+    )
     for module in (sessions, feedback, trials, exports, dashboard):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
@@ -229,12 +267,16 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True, demo: 
 
     client = viser_client_dir()
     if client.is_dir():
-        app.mount("/viewer", CachedStaticFiles(directory=client, html=True,
-                                               max_age_s=VIEWER_MAX_AGE_S), name="viewer")
+        app.mount(
+            "/viewer",
+            CachedStaticFiles(directory=client, html=True, max_age_s=VIEWER_MAX_AGE_S),
+            name="viewer",
+        )
     if FRONTEND_DIR.is_dir():
         app.mount("/ui", StaticFiles(directory=FRONTEND_DIR, html=True), name="frontend")
 
         @app.get("/", include_in_schema=False)
         def home() -> RedirectResponse:
             return RedirectResponse("/ui/")
+
     return app

@@ -70,24 +70,28 @@ class Settings(BaseSettings):
         "server prints starts with it. Unset: links name the host and port actually bound.",
     )
     join_failures_per_minute_per_address: int = Field(
-        default=10, ge=1,
+        default=10,
+        ge=1,
         description="Wrong or missing join codes one client address may send in a minute "
         "before its joins are refused with 429 (behind a proxy, every rater shares the "
         "proxy's address).",
     )
     join_failures_per_minute_per_session: int = Field(
-        default=30, ge=1,
+        default=30,
+        ge=1,
         description="Wrong or missing join codes one session may receive in a minute, from "
         "all addresses, before joins to it from addresses that sent a wrong code "
         "themselves are refused with 429.",
     )
     max_open_sessions: int = Field(
-        default=100, ge=1,
+        default=100,
+        ge=1,
         description="Sessions that are active or paused at once; creating, importing or "
         "reopening one more is refused (409) until one is finished.",
     )
     max_queued_trials: int = Field(
-        default=10_000, ge=1,
+        default=10_000,
+        ge=1,
         description="Trials queued across the open sessions; a session created, imported "
         "or reopened whose queued trials would pass this is refused (409).",
     )

@@ -30,15 +30,31 @@ from sim.trial import run_trial
 from sim.world import stdout_to_stderr
 
 PAPER_CURVE: dict[int, tuple[float, float]] = {
-    40: (6.81, 0.23), 50: (7.28, 0.45), 60: (7.60, 0.36), 70: (7.93, 0.26),
-    80: (8.02, 0.21), 90: (8.04, 0.23),
+    40: (6.81, 0.23),
+    50: (7.28, 0.45),
+    60: (7.60, 0.36),
+    70: (7.93, 0.26),
+    80: (8.02, 0.21),
+    90: (8.04, 0.23),
 }
 GOAL_UTILITY, GOAL_TRIALS, GOAL_SUCCESS = 8.0, 70, 0.95
-SERIES = ("true_utility", "true_utility_static", "true_utility_dynamic",
-          "true_utility_exploring", "true_utility_exploring_static",
-          "true_utility_exploring_dynamic", "latent_reward", "latent_reward_static",
-          "latent_reward_dynamic", "eval_success_rate", "eval_success_rate_exploring",
-          "batch_success_rate", "model_rank_correlation", "kl", "ess")
+SERIES = (
+    "true_utility",
+    "true_utility_static",
+    "true_utility_dynamic",
+    "true_utility_exploring",
+    "true_utility_exploring_static",
+    "true_utility_exploring_dynamic",
+    "latent_reward",
+    "latent_reward_static",
+    "latent_reward_dynamic",
+    "eval_success_rate",
+    "eval_success_rate_exploring",
+    "batch_success_rate",
+    "model_rank_correlation",
+    "kl",
+    "ess",
+)
 
 
 def parameter_space() -> ParameterSpace:
@@ -46,21 +62,29 @@ def parameter_space() -> ParameterSpace:
     from sim.taker import CONTEXT_MAX_M_PER_S, CONTEXT_MIN_M_PER_S
 
     return ParameterSpace(
-        names=sim_params.PARAM_NAMES, low=sim_params.LOW, high=sim_params.HIGH,
-        initial_mean=sim_params.INITIAL_MEAN, initial_std=sim_params.INITIAL_STD,
-        context_low_m_per_s=CONTEXT_MIN_M_PER_S, context_high_m_per_s=CONTEXT_MAX_M_PER_S)
+        names=sim_params.PARAM_NAMES,
+        low=sim_params.LOW,
+        high=sim_params.HIGH,
+        initial_mean=sim_params.INITIAL_MEAN,
+        initial_std=sim_params.INITIAL_STD,
+        context_low_m_per_s=CONTEXT_MIN_M_PER_S,
+        context_high_m_per_s=CONTEXT_MAX_M_PER_S,
+    )
 
 
-def simulate_trial(context_m_per_s: float, policy: Callable[[float], np.ndarray],
-                   seed: int) -> SimulatedTrial:
+def simulate_trial(
+    context_m_per_s: float, policy: Callable[[float], np.ndarray], seed: int
+) -> SimulatedTrial:
     """One handover (sim.trial.run_trial with the policy evaluated at the robot's estimated
     context); PyBullet's banner goes to stderr. Top-level, so worker processes can run it."""
     with stdout_to_stderr():
         result = run_trial(context_m_per_s, policy, seed)
     omega = None if result.params is None else result.params.as_array()
-    return SimulatedTrial(omega=omega,
-                          context_estimated_m_per_s=result.context_estimated_m_per_s,
-                          metrics=result.metrics.as_dict())
+    return SimulatedTrial(
+        omega=omega,
+        context_estimated_m_per_s=result.context_estimated_m_per_s,
+        metrics=result.metrics.as_dict(),
+    )
 
 
 @contextmanager
@@ -98,10 +122,12 @@ def summarise(per_seed: list[list[dict[str, Any]]], names: tuple[str, ...]) -> d
         out[key] = [int(sum(r[k][key] for r in per_seed)) for k in range(n_records)]
     for which in ("policy_mean_static", "policy_mean_dynamic"):
         arr = np.array([[r[k][which] for k in range(n_records)] for r in per_seed])
-        out[which] = {name: [float(v) for v in arr[:, :, i].mean(axis=0)]
-                      for i, name in enumerate(names)}
-    out["failed_updates"] = int(sum(1 for r in per_seed for rec in r
-                                    if rec["update_success"] is False))
+        out[which] = {
+            name: [float(v) for v in arr[:, :, i].mean(axis=0)] for i, name in enumerate(names)
+        }
+    out["failed_updates"] = int(
+        sum(1 for r in per_seed for rec in r if rec["update_success"] is False)
+    )
     return out
 
 
@@ -117,11 +143,15 @@ def goals(summary: dict[str, Any], names: tuple[str, ...]) -> dict[str, Any]:
 
     def at(key: str, n: int) -> float:
         return float(summary[key][trials.index(n)]) if n in trials else math.nan
-    learned = [v for n, v in zip(trials, summary["batch_success_rate_mean"], strict=True)
-               if n > trials[0]]
+
+    learned = [
+        v for n, v in zip(trials, summary["batch_success_rate_mean"], strict=True) if n > trials[0]
+    ]
     static, dynamic = summary["policy_mean_static"], summary["policy_mean_dynamic"]
-    final = {name: {"static": static[name][-1], "dynamic": dynamic[name][-1],
-                    "initial": static[name][0]} for name in names}
+    final = {
+        name: {"static": static[name][-1], "dynamic": dynamic[name][-1], "initial": static[name][0]}
+        for name in names
+    }
     return {
         "utility_at_70_mean_policy": at("true_utility_mean", GOAL_TRIALS),
         "utility_at_70_exploring": at("true_utility_exploring_mean", GOAL_TRIALS),
@@ -131,18 +161,27 @@ def goals(summary: dict[str, Any], names: tuple[str, ...]) -> dict[str, Any]:
         "final_policy_means": final,
         "x_stiffness_lower_when_dynamic": bool(
             final["trans_stiffness_x_n_per_m"]["dynamic"]
-            < final["trans_stiffness_x_n_per_m"]["static"]),
+            < final["trans_stiffness_x_n_per_m"]["static"]
+        ),
         "finger_firmer_when_dynamic": bool(
             final["finger_slope_counts_per_n"]["dynamic"]
-            < final["finger_slope_counts_per_n"]["static"]),
+            < final["finger_slope_counts_per_n"]["static"]
+        ),
     }
 
 
-def run_benchmark(trials: int = 150, seeds: int = 5, *, utility: str | None = None,
-                  workers: int = 2, config: ProtocolConfig | None = None,
-                  evaluation: EvaluationConfig | None = None,
-                  progress: bool = True, oracle: bool = False,
-                  first_seed: int = 0) -> dict[str, Any]:
+def run_benchmark(
+    trials: int = 150,
+    seeds: int = 5,
+    *,
+    utility: str | None = None,
+    workers: int = 2,
+    config: ProtocolConfig | None = None,
+    evaluation: EvaluationConfig | None = None,
+    progress: bool = True,
+    oracle: bool = False,
+    first_seed: int = 0,
+) -> dict[str, Any]:
     """Run the study for seeds first_seed .. first_seed + seeds − 1 up to `trials` trials
     each; JSON-able figures.
 
@@ -164,33 +203,60 @@ def run_benchmark(trials: int = 150, seeds: int = 5, *, utility: str | None = No
         raise ValueError(f"need at least 1 worker, got {workers}")
     if first_seed < 0:
         raise ValueError(f"first_seed must be >= 0, got {first_seed}")
-    rater = raters.SyntheticRater() if utility is None else raters.SyntheticRater(
-        utility=raters.load_utility(utility))
+    rater = (
+        raters.SyntheticRater()
+        if utility is None
+        else raters.SyntheticRater(utility=raters.load_utility(utility))
+    )
     ev = evaluation or EvaluationConfig()
     space = parameter_space()
     n_records = 1 + math.ceil((trials - cfg.n_initial) / cfg.batch_size)
     single_threaded_blas()
     study_seeds = list(range(first_seed, first_seed + seeds))
     per_seed: list[list[dict[str, Any]]] = []
-    with worker_map(workers) as map_fn, tqdm(total=seeds * n_records, unit="batch",
-                                          disable=not progress, desc="experiment") as bar:
+    with (
+        worker_map(workers) as map_fn,
+        tqdm(total=seeds * n_records, unit="batch", disable=not progress, desc="experiment") as bar,
+    ):
         for seed in study_seeds:
-            study = HandoverStudy(space, simulate_trial, seed=seed, rater=rater,
-                                  config=cfg, evaluation=ev, map_fn=map_fn, oracle=oracle)
+            study = HandoverStudy(
+                space,
+                simulate_trial,
+                seed=seed,
+                rater=rater,
+                config=cfg,
+                evaluation=ev,
+                map_fn=map_fn,
+                oracle=oracle,
+            )
             for _ in study.run(trials):
                 bar.update(1)
             per_seed.append(study_records_as_dicts(study.records))
     summary = summarise(per_seed, space.names)
-    return {**summary, "goals": goals(summary, space.names), "per_seed": per_seed,
-            "parameter_names": list(space.names), "seeds": seeds,
-            "study_seeds": study_seeds, "workers": workers,
-            "utility": utility or "default", "oracle": oracle, "config": _jsonable(vars(cfg)),
-            "report_static": ev.report_static_m_per_s,
-            "report_dynamic": ev.report_dynamic_m_per_s}
+    return {
+        **summary,
+        "goals": goals(summary, space.names),
+        "per_seed": per_seed,
+        "parameter_names": list(space.names),
+        "seeds": seeds,
+        "study_seeds": study_seeds,
+        "workers": workers,
+        "utility": utility or "default",
+        "oracle": oracle,
+        "config": _jsonable(vars(cfg)),
+        "report_static": ev.report_static_m_per_s,
+        "report_dynamic": ev.report_dynamic_m_per_s,
+    }
 
 
-_POOL_MUST_AGREE = ("utility", "oracle", "config", "parameter_names", "report_static",
-                    "report_dynamic")
+_POOL_MUST_AGREE = (
+    "utility",
+    "oracle",
+    "config",
+    "parameter_names",
+    "report_static",
+    "report_dynamic",
+)
 
 
 def pool(results: list[dict[str, Any]]) -> dict[str, Any]:
@@ -212,18 +278,23 @@ def pool(results: list[dict[str, Any]]) -> dict[str, Any]:
         if key == "config" and "config" in result:
             return {**defaults, **result["config"]}
         return result.get(key, False if key == "oracle" else None)
+
     for k, other in enumerate(results[1:], start=2):
         for key in _POOL_MUST_AGREE:
             if setting(other, key) != setting(first, key):
-                raise ValueError(f"result {k} differs from result 1 in {key!r}: "
-                                 f"{setting(other, key)!r} against {setting(first, key)!r}")
+                raise ValueError(
+                    f"result {k} differs from result 1 in {key!r}: "
+                    f"{setting(other, key)!r} against {setting(first, key)!r}"
+                )
     seeds: list[int] = []
     for k, result in enumerate(results, start=1):
         # files written before study_seeds was recorded ran seeds 0 .. seeds - 1
         ran = result.get("study_seeds") or list(range(int(result["seeds"])))
         if len(ran) != len(result["per_seed"]):
-            raise ValueError(f"result {k} lists {len(ran)} study seeds but holds "
-                             f"{len(result['per_seed'])} studies")
+            raise ValueError(
+                f"result {k} lists {len(ran)} study seeds but holds "
+                f"{len(result['per_seed'])} studies"
+            )
         repeated = set(seeds) & set(ran)
         if repeated:
             raise ValueError(f"result {k} repeats study seed {min(repeated)}")
@@ -232,8 +303,14 @@ def pool(results: list[dict[str, Any]]) -> dict[str, Any]:
     names = tuple(first["parameter_names"])
     summary = summarise(per_seed, names)
     keep = {key: setting(first, key) for key in _POOL_MUST_AGREE}
-    return {**summary, "goals": goals(summary, names), "per_seed": per_seed,
-            "seeds": len(seeds), "study_seeds": seeds, **keep}
+    return {
+        **summary,
+        "goals": goals(summary, names),
+        "per_seed": per_seed,
+        "seeds": len(seeds),
+        "study_seeds": seeds,
+        **keep,
+    }
 
 
 def _jsonable(values: dict[str, Any]) -> dict[str, Any]:
@@ -260,56 +337,94 @@ def _kl_ess(result: dict[str, Any], k: int) -> str:
 def format_table(result: dict[str, Any]) -> str:
     """Curve table (true utility of the policy mean and of the exploring policy, static /
     dynamic, the model's estimate, success, feedback), then the policy's adaptation."""
-    header = ("trials", "mean policy", "static", "dynamic", "exploring", "expl. static",
-              "expl. dynamic", "latent (mean)", "KL / ESS", "batch succ.", "pref/tie/score",
-              "paper")
+    header = (
+        "trials",
+        "mean policy",
+        "static",
+        "dynamic",
+        "exploring",
+        "expl. static",
+        "expl. dynamic",
+        "latent (mean)",
+        "KL / ESS",
+        "batch succ.",
+        "pref/tie/score",
+        "paper",
+    )
     rows: list[tuple[str, ...]] = [header]
     for k, n in enumerate(result["trials"]):
+
         def cell(key: str, k: int = k) -> str:
             return _pm(result[f"{key}_mean"][k], result[f"{key}_std"][k])
+
         paper = PAPER_CURVE.get(n)
-        rows.append((
-            str(n), cell("true_utility"), cell("true_utility_static"),
-            cell("true_utility_dynamic"), cell("true_utility_exploring"),
-            cell("true_utility_exploring_static"), cell("true_utility_exploring_dynamic"),
-            cell("latent_reward"), _kl_ess(result, k),
-            f"{result['batch_success_rate_mean'][k]:.0%}",
-            f"{result['n_preferences'][k]}/{result['n_ties'][k]}/{result['n_scores'][k]}",
-            "-" if paper is None else f"{paper[0]:.2f} ± {paper[1]:.2f}"))
+        rows.append(
+            (
+                str(n),
+                cell("true_utility"),
+                cell("true_utility_static"),
+                cell("true_utility_dynamic"),
+                cell("true_utility_exploring"),
+                cell("true_utility_exploring_static"),
+                cell("true_utility_exploring_dynamic"),
+                cell("latent_reward"),
+                _kl_ess(result, k),
+                f"{result['batch_success_rate_mean'][k]:.0%}",
+                f"{result['n_preferences'][k]}/{result['n_ties'][k]}/{result['n_scores'][k]}",
+                "-" if paper is None else f"{paper[0]:.2f} ± {paper[1]:.2f}",
+            )
+        )
     widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip()
-             for r in rows]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
-    lines.append(f"true utility 1-10 (the rater's ground truth), mean ± std over "
-                 f"{result['seeds']} seed(s); KL: the update's achieved KL (bound "
-                 f"{result.get('config', {}).get('epsilon', '?')}), ESS: its effective "
-                 f"sample size of {result.get('config', {}).get('n_artificial', '?')}; "
-                 f"feedback counts summed over seeds; "
-                 f"failed updates {result['failed_updates']}; utility {result['utility']}"
-                 + ("; ORACLE: updates weigh the true utility, not the model"
-                    if result.get("oracle") else ""))
+    lines.append(
+        f"true utility 1-10 (the rater's ground truth), mean ± std over "
+        f"{result['seeds']} seed(s); KL: the update's achieved KL (bound "
+        f"{result.get('config', {}).get('epsilon', '?')}), ESS: its effective "
+        f"sample size of {result.get('config', {}).get('n_artificial', '?')}; "
+        f"feedback counts summed over seeds; "
+        f"failed updates {result['failed_updates']}; utility {result['utility']}"
+        + (
+            "; ORACLE: updates weigh the true utility, not the model"
+            if result.get("oracle")
+            else ""
+        )
+    )
     if result.get("oracle"):
-        rho = [f"{n}: {_pm(m, sd)}" for n, m, sd in zip(
-            result["trials"], result["model_rank_correlation_mean"],
-            result["model_rank_correlation_std"], strict=True) if math.isfinite(m)]
-        lines.append("Spearman ρ of the GP's posterior mean against the true utility on "
-                     "the artificial samples of the update that made each row's policy: "
-                     + ", ".join(rho))
+        rho = [
+            f"{n}: {_pm(m, sd)}"
+            for n, m, sd in zip(
+                result["trials"],
+                result["model_rank_correlation_mean"],
+                result["model_rank_correlation_std"],
+                strict=True,
+            )
+            if math.isfinite(m)
+        ]
+        lines.append(
+            "Spearman ρ of the GP's posterior mean against the true utility on "
+            "the artificial samples of the update that made each row's policy: " + ", ".join(rho)
+        )
     lines.append("")
     names = result["parameter_names"]
     first, last = result["trials"][0], result["trials"][-1]
     width = max(len(n) for n in names)
-    lines.append(f"{'policy mean':<{width}}  {'initial':>9}  {'static@' + str(last):>11}  "
-                 f"{'dynamic@' + str(last):>12}  dynamic − static")
+    lines.append(
+        f"{'policy mean':<{width}}  {'initial':>9}  {'static@' + str(last):>11}  "
+        f"{'dynamic@' + str(last):>12}  dynamic − static"
+    )
     for name in names:
         s = result["policy_mean_static"][name]
         d = result["policy_mean_dynamic"][name]
-        lines.append(f"{name:<{width}}  {s[0]:>9.3g}  {s[-1]:>11.3g}  {d[-1]:>12.3g}  "
-                     f"{d[-1] - s[-1]:+.3g}")
+        lines.append(
+            f"{name:<{width}}  {s[0]:>9.3g}  {s[-1]:>11.3g}  {d[-1]:>12.3g}  {d[-1] - s[-1]:+.3g}"
+        )
     g = result["goals"]
-    lines.append(f"(static {result.get('report_static', 0.2)} m/s, dynamic "
-                 f"{result.get('report_dynamic', 1.2)} m/s; means over seeds; initial at "
-                 f"{first} trials)")
+    lines.append(
+        f"(static {result.get('report_static', 0.2)} m/s, dynamic "
+        f"{result.get('report_dynamic', 1.2)} m/s; means over seeds; initial at "
+        f"{first} trials)"
+    )
     lines.append("")
     lines.append(
         f"goals: utility at 70 trials {g['utility_at_70_mean_policy']:.2f} (mean policy), "
@@ -317,7 +432,8 @@ def format_table(result: dict[str, Any]) -> str:
         f"{g['first_trials_at_8_mean_policy']} / {g['first_trials_at_8_exploring']} trials; "
         f"batch success after learning {g['batch_success_after_learning']:.0%} vs 95%; "
         f"x stiffness lower when dynamic: {g['x_stiffness_lower_when_dynamic']}; "
-        f"finger firmer when dynamic: {g['finger_firmer_when_dynamic']}")
+        f"finger firmer when dynamic: {g['finger_firmer_when_dynamic']}"
+    )
     return "\n".join(lines)
 
 
@@ -331,18 +447,26 @@ def write_plot(result: dict[str, Any], path: Path) -> None:
 
     trials = np.asarray(result["trials"])
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
-    for key, label in (("true_utility", "mean policy"),
-                       ("true_utility_static", "mean policy, static"),
-                       ("true_utility_dynamic", "mean policy, dynamic"),
-                       ("true_utility_exploring", "exploring policy"),
-                       ("latent_reward", "model's estimate (mean policy)")):
+    for key, label in (
+        ("true_utility", "mean policy"),
+        ("true_utility_static", "mean policy, static"),
+        ("true_utility_dynamic", "mean policy, dynamic"),
+        ("true_utility_exploring", "exploring policy"),
+        ("latent_reward", "model's estimate (mean policy)"),
+    ):
         m = np.asarray(result[f"{key}_mean"], dtype=np.float64)
         s = np.asarray(result[f"{key}_std"], dtype=np.float64)
         ax.plot(trials, m, marker="o", label=label)
         ax.fill_between(trials, m - s, m + s, alpha=0.15)
     paper = sorted(PAPER_CURVE.items())
-    ax.errorbar([n for n, _ in paper], [v[0] for _, v in paper],
-                yerr=[v[1] for _, v in paper], color="k", ls="--", label="paper")
+    ax.errorbar(
+        [n for n, _ in paper],
+        [v[0] for _, v in paper],
+        yerr=[v[1] for _, v in paper],
+        color="k",
+        ls="--",
+        label="paper",
+    )
     ax.axhline(GOAL_UTILITY, color="grey", lw=0.8)
     ax.set_xlabel("trials")
     ax.set_ylabel("true utility (1-10)")

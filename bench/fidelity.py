@@ -33,24 +33,47 @@ from app.learning.raters import handover_utility
 from sim.params import INITIAL_MEAN, LOW, PARAM_NAMES
 from sim.trial import TrialConfig, run_trial
 
-OUTCOMES = ("contact_to_release_s", "handover_duration_s", "peak_human_force_n",
-            "peak_bottle_jerk_m_per_s3", "taker_speed_kept_ratio", "bottle_slip_in_grip_m",
-            "bottle_max_tilt_rad", "grasp_offset_m")
-SHORT = {"contact_to_release_s": "contact s", "handover_duration_s": "time s",
-         "peak_human_force_n": "force N", "peak_bottle_jerk_m_per_s3": "jerk",
-         "taker_speed_kept_ratio": "kept", "bottle_slip_in_grip_m": "slip cm",
-         "bottle_max_tilt_rad": "tilt deg", "grasp_offset_m": "miss cm"}
-SCALE = {"bottle_slip_in_grip_m": 100.0, "bottle_max_tilt_rad": 180.0 / np.pi,
-         "grasp_offset_m": 100.0}
-PAPER_CONTACT_S = {"static": "0.16-0.46 s (the real robot's trials 151-196, not split by speed)",
-                   "dynamic": "0.3-0.6 s (the paper)"}
+OUTCOMES = (
+    "contact_to_release_s",
+    "handover_duration_s",
+    "peak_human_force_n",
+    "peak_bottle_jerk_m_per_s3",
+    "taker_speed_kept_ratio",
+    "bottle_slip_in_grip_m",
+    "bottle_max_tilt_rad",
+    "grasp_offset_m",
+)
+SHORT = {
+    "contact_to_release_s": "contact s",
+    "handover_duration_s": "time s",
+    "peak_human_force_n": "force N",
+    "peak_bottle_jerk_m_per_s3": "jerk",
+    "taker_speed_kept_ratio": "kept",
+    "bottle_slip_in_grip_m": "slip cm",
+    "bottle_max_tilt_rad": "tilt deg",
+    "grasp_offset_m": "miss cm",
+}
+SCALE = {
+    "bottle_slip_in_grip_m": 100.0,
+    "bottle_max_tilt_rad": 180.0 / np.pi,
+    "grasp_offset_m": 100.0,
+}
+PAPER_CONTACT_S = {
+    "static": "0.16-0.46 s (the real robot's trials 151-196, not split by speed)",
+    "dynamic": "0.3-0.6 s (the paper)",
+}
 RUNNER_M_PER_S = 1.2  # the `runner` preset's fastest evaluation context (ours)
-DISLIKED = {"trans_stiffness_x_n_per_m": float(LOW[1]), "trans_stiffness_y_n_per_m": float(LOW[2]),
-            "trans_stiffness_z_n_per_m": float(LOW[3]), "finger_slope_counts_per_n": 0.5}
+DISLIKED = {
+    "trans_stiffness_x_n_per_m": float(LOW[1]),
+    "trans_stiffness_y_n_per_m": float(LOW[2]),
+    "trans_stiffness_z_n_per_m": float(LOW[3]),
+    "finger_slope_counts_per_n": 0.5,
+}
 SWEEPS = {"trans_stiffness_x_n_per_m": (50.0, 500.0), "finger_slope_counts_per_n": (0.5, 5.0)}
 PAPER_DIRECTION = {  # sign of d(utility)/d(value) the paper's people showed when dynamic
-    "trans_stiffness_x_n_per_m": "lower preferred", "finger_slope_counts_per_n":
-    "smaller (firmer) preferred"}
+    "trans_stiffness_x_n_per_m": "lower preferred",
+    "finger_slope_counts_per_n": "smaller (firmer) preferred",
+}
 
 
 def omega_with(**values: float) -> list[float]:
@@ -63,25 +86,29 @@ def omega_with(**values: float) -> list[float]:
 
 def _run(job: tuple[float, tuple[float, ...], int, bool]) -> dict[str, Any]:
     context, omega, seed, finger_gear = job
-    return run_trial(context, np.array(omega), seed,
-                     config=TrialConfig(finger_gear=finger_gear)).metrics.as_dict()
+    return run_trial(
+        context, np.array(omega), seed, config=TrialConfig(finger_gear=finger_gear)
+    ).metrics.as_dict()
 
 
 def _summary(trials: list[dict[str, Any]]) -> dict[str, Any]:
     """Success, failure kinds, the true utility's mean, and each outcome's median (successes)."""
     done = [t for t in trials if t["success"]]
     out: dict[str, Any] = {
-        "n": len(trials), "success_rate": len(done) / len(trials),
+        "n": len(trials),
+        "success_rate": len(done) / len(trials),
         "failures": sorted(str(t["failure_kind"]) for t in trials if not t["success"]),
-        "true_utility": statistics.fmean(handover_utility(t) for t in trials)}
+        "true_utility": statistics.fmean(handover_utility(t) for t in trials),
+    }
     for key in OUTCOMES:
         values = [t[key] for t in done if t.get(key) is not None]
         out[key] = statistics.median(values) if values else None
     return out
 
 
-def run_fidelity(seeds: int, *, workers: int = 2, oracle: Path | None = None,
-                 finger_gear: bool = False) -> dict[str, Any]:
+def run_fidelity(
+    seeds: int, *, workers: int = 2, oracle: Path | None = None, finger_gear: bool = False
+) -> dict[str, Any]:
     """The figures of the module docstring; ValueError names a bad argument.
 
     `finger_gear` runs every trial with fingers a pull cannot push open (TrialConfig)."""
@@ -98,16 +125,23 @@ def run_fidelity(seeds: int, *, workers: int = 2, oracle: Path | None = None,
         for label, context in (("static", static), ("dynamic", dynamic)):
             for value in (low, high):
                 groups[f"{name}={value:g} {label}"] = ([context], omega_with(**{name: value}))
-    jobs = [(c, tuple(omega), seed, finger_gear) for contexts, omega in groups.values()
-            for c in contexts for seed in range(seeds)]
+    jobs = [
+        (c, tuple(omega), seed, finger_gear)
+        for contexts, omega in groups.values()
+        for c in contexts
+        for seed in range(seeds)
+    ]
     with ProcessPoolExecutor(max_workers=workers) as pool:
         results = list(pool.map(_run, jobs))
     figures: dict[str, Any] = {"seeds": seeds, "finger_gear": finger_gear, "groups": {}}
     k = 0
     for name, (contexts, omega) in groups.items():
         n = len(contexts) * seeds
-        figures["groups"][name] = {"contexts_m_per_s": contexts, "omega": omega,
-                                   **_summary(results[k:k + n])}
+        figures["groups"][name] = {
+            "contexts_m_per_s": contexts,
+            "omega": omega,
+            **_summary(results[k : k + n]),
+        }
         k += n
     if oracle is not None:
         figures["oracle"] = oracle_adaptation(oracle)
@@ -120,15 +154,18 @@ def oracle_adaptation(path: Path) -> dict[str, Any]:
     try:
         study = json.loads(path.read_text())
         finals = [records[-1] for records in study["per_seed"]]
-        deltas = [np.subtract(r["policy_mean_dynamic"], r["policy_mean_static"])
-                  for r in finals]
+        deltas = [np.subtract(r["policy_mean_dynamic"], r["policy_mean_static"]) for r in finals]
         trials = finals[0]["trials"]
     except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
         raise ValueError(f"{path} is not an `handover experiment --json` file: {exc}") from exc
-    return {"file": str(path), "oracle": bool(study.get("oracle", False)),
-            "seeds": len(deltas), "trials": trials,
-            "dynamic_minus_static": [d.tolist() for d in deltas],
-            "mean": np.mean(deltas, axis=0).tolist()}
+    return {
+        "file": str(path),
+        "oracle": bool(study.get("oracle", False)),
+        "seeds": len(deltas),
+        "trials": trials,
+        "dynamic_minus_static": [d.tolist() for d in deltas],
+        "mean": np.mean(deltas, axis=0).tolist(),
+    }
 
 
 def _cell(key: str, value: float | None) -> str:
@@ -143,35 +180,57 @@ def format_fidelity(figures: dict[str, Any]) -> str:
 
     def row(name: str) -> str:
         r = g[name]
-        return (f"{name:<40}{100 * r['success_rate']:>7.0f}%{r['true_utility']:>9.2f}"
-                + "".join(_cell(k, r[k]) for k in OUTCOMES)
-                + (f"  failures: {', '.join(r['failures'])}" if r["failures"] else ""))
+        return (
+            f"{name:<40}{100 * r['success_rate']:>7.0f}%{r['true_utility']:>9.2f}"
+            + "".join(_cell(k, r[k]) for k in OUTCOMES)
+            + (f"  failures: {', '.join(r['failures'])}" if r["failures"] else "")
+        )
 
-    lines = [f"Seeds 0-{figures['seeds'] - 1} per context; medians over successful trials; "
-             "utility: the synthetic rater's mean (app/learning/raters.py)"
-             + ("; fingers a pull cannot open (--finger-gear)"
-                if figures.get("finger_gear") else ""), "",
-             "1. The initial policy mean (contact time: static "
-             f"{PAPER_CONTACT_S['static']}, dynamic {PAPER_CONTACT_S['dynamic']})", head,
-             row("initial static"), row("initial dynamic"), row("initial runner 1.2 m/s"), "",
-             "2. Low translational stiffness with a stiff finger, static (the paper: released "
-             "late, 1-2 s, a failure)", head, row("disliked static"), "",
-             "3. One parameter at a time"]
+    lines = [
+        f"Seeds 0-{figures['seeds'] - 1} per context; medians over successful trials; "
+        "utility: the synthetic rater's mean (app/learning/raters.py)"
+        + ("; fingers a pull cannot open (--finger-gear)" if figures.get("finger_gear") else ""),
+        "",
+        "1. The initial policy mean (contact time: static "
+        f"{PAPER_CONTACT_S['static']}, dynamic {PAPER_CONTACT_S['dynamic']})",
+        head,
+        row("initial static"),
+        row("initial dynamic"),
+        row("initial runner 1.2 m/s"),
+        "",
+        "2. Low translational stiffness with a stiff finger, static (the paper: released "
+        "late, 1-2 s, a failure)",
+        head,
+        row("disliked static"),
+        "",
+        "3. One parameter at a time",
+    ]
     for name, (low, high) in SWEEPS.items():
-        lines += ["", f"{name}: {low:g} -> {high:g} (paper, dynamic: "
-                  f"{PAPER_DIRECTION[name]})", head]
+        lines += [
+            "",
+            f"{name}: {low:g} -> {high:g} (paper, dynamic: {PAPER_DIRECTION[name]})",
+            head,
+        ]
         for label in ("static", "dynamic"):
             a, b = g[f"{name}={low:g} {label}"], g[f"{name}={high:g} {label}"]
             lines += [row(f"{name}={low:g} {label}"), row(f"{name}={high:g} {label}")]
-            lines.append(f"{'  change ' + label:<40}{'':>8}"
-                         f"{b['true_utility'] - a['true_utility']:>+9.2f}" + "".join(
-                             f"{'-':>9}" if a[k] is None or b[k] is None
-                             else f"{(b[k] - a[k]) * SCALE.get(k, 1.0):>+9.2f}"
-                             for k in OUTCOMES))
+            lines.append(
+                f"{'  change ' + label:<40}{'':>8}"
+                f"{b['true_utility'] - a['true_utility']:>+9.2f}"
+                + "".join(
+                    f"{'-':>9}"
+                    if a[k] is None or b[k] is None
+                    else f"{(b[k] - a[k]) * SCALE.get(k, 1.0):>+9.2f}"
+                    for k in OUTCOMES
+                )
+            )
     if "oracle" in figures:
         o = figures["oracle"]
-        lines += ["", f"4. Learned adaptation ({o['file']}, {o['seeds']} seeds, {o['trials']} "
-                  f"trials, {'oracle' if o['oracle'] else 'reward model'}): policy mean "
-                  "at the dynamic report context minus the static one"]
+        lines += [
+            "",
+            f"4. Learned adaptation ({o['file']}, {o['seeds']} seeds, {o['trials']} "
+            f"trials, {'oracle' if o['oracle'] else 'reward model'}): policy mean "
+            "at the dynamic report context minus the static one",
+        ]
         lines += [f"{n:<40}{m:>+10.2f}" for n, m in zip(PARAM_NAMES, o["mean"], strict=True)]
     return "\n".join(lines)

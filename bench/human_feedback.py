@@ -58,11 +58,13 @@ def load_subject(path: Path) -> Subject:
     ratings = data["ratings"]
     direct = [p for p in data["preferences"] if p["direct"]]
     return Subject(
-        name=str(data.get("subject", path.stem)), x=np.clip(x, 0.0, 1.0),
+        name=str(data.get("subject", path.stem)),
+        x=np.clip(x, 0.0, 1.0),
         rated=np.array([r["trial"] for r in ratings], dtype=np.int64),
         scores=np.array([r["score"] for r in ratings], dtype=np.float64),
         preferred=np.array([p["preferred"] for p in direct], dtype=np.int64),
-        other=np.array([p["other"] for p in direct], dtype=np.int64))
+        other=np.array([p["other"] for p in direct], dtype=np.int64),
+    )
 
 
 SCORE_MEAN_STD = 5.0
@@ -70,10 +72,14 @@ NEIGHBOURS = 5
 
 
 def _initial(score_model: str, dim: int) -> reward.Hyperparameters:
-    return reward.Hyperparameters(signal_std=3.0, lengthscales=np.full(dim, 0.5),
-                                  preference_noise_std=1.0, score_noise_std=1.0,
-                                  score_model="gaussian" if score_model == "gaussian"
-                                  else "ordinal", rater_offset_std=SCORE_MEAN_STD)
+    return reward.Hyperparameters(
+        signal_std=3.0,
+        lengthscales=np.full(dim, 0.5),
+        preference_noise_std=1.0,
+        score_noise_std=1.0,
+        score_model="gaussian" if score_model == "gaussian" else "ordinal",
+        rater_offset_std=SCORE_MEAN_STD,
+    )
 
 
 def nearest_neighbour_prediction(subject: Subject, held: int, keep: np.ndarray) -> float:
@@ -84,8 +90,9 @@ def nearest_neighbour_prediction(subject: Subject, held: int, keep: np.ndarray) 
     return float(subject.scores[keep][nearest].mean())
 
 
-def leave_one_out(subject: Subject, score_model: str, *, fold_every: int = 1,
-                  restarts: int = 0, seed: int = 0) -> dict[str, Any]:
+def leave_one_out(
+    subject: Subject, score_model: str, *, fold_every: int = 1, restarts: int = 0, seed: int = 0
+) -> dict[str, Any]:
     """Rank correlation and held-out direct-pair accuracy for one subject and score model.
 
     fold_every > 1 holds out only every k-th rated trial (a quicker estimate).
@@ -94,50 +101,66 @@ def leave_one_out(subject: Subject, score_model: str, *, fold_every: int = 1,
         raise ValueError(f"score_model must be one of {SCORE_MODELS}, got {score_model!r}")
     single_threaded_blas()
     rng = np.random.default_rng(seed)
-    scores = (subject.scores if score_model == "gaussian"
-              else reward.score_levels(subject.scores).astype(np.float64))
+    scores = (
+        subject.scores
+        if score_model == "gaussian"
+        else reward.score_levels(subject.scores).astype(np.float64)
+    )
     predictions, baseline, truths, correct, asked = [], [], [], 0, 0
     for k in range(0, len(subject.rated), fold_every):
         held = int(subject.rated[k])
         keep = subject.rated != held
         pair_keep = (subject.preferred != held) & (subject.other != held)
         fb = reward.Feedback(
-            n_points=len(subject.x), preferred=subject.preferred[pair_keep],
-            other=subject.other[pair_keep], score_index=subject.rated[keep],
-            score_value=scores[keep])
-        fitted = reward.fit_hyperparameters(subject.x, fb, _initial(score_model,
-                                                                     subject.x.shape[1]),
-                                            rng=rng, restarts=restarts,
-                                            learn_cutpoints=score_model == "ordinal-learned",
-                                            cutpoint_gap_prior_std=CUTPOINT_GAP_PRIOR_STD
-                                            if score_model == "ordinal-learned" else None)
+            n_points=len(subject.x),
+            preferred=subject.preferred[pair_keep],
+            other=subject.other[pair_keep],
+            score_index=subject.rated[keep],
+            score_value=scores[keep],
+        )
+        fitted = reward.fit_hyperparameters(
+            subject.x,
+            fb,
+            _initial(score_model, subject.x.shape[1]),
+            rng=rng,
+            restarts=restarts,
+            learn_cutpoints=score_model == "ordinal-learned",
+            cutpoint_gap_prior_std=CUTPOINT_GAP_PRIOR_STD
+            if score_model == "ordinal-learned"
+            else None,
+        )
         mean, _ = fitted.fit.predict(subject.x)
         predictions.append(float(mean[held]))
         baseline.append(nearest_neighbour_prediction(subject, held, keep))
         truths.append(float(subject.scores[k]))
-        for i, j in zip(subject.preferred[~pair_keep], subject.other[~pair_keep],
-                        strict=True):
+        for i, j in zip(subject.preferred[~pair_keep], subject.other[~pair_keep], strict=True):
             asked += 1
             correct += int(mean[i] > mean[j])
+
     def rank(pred: list[float]) -> float:
         return float(spearmanr(pred, truths)[0]) if len(set(truths)) > 1 else float("nan")
 
-    return {"subject": subject.name, "score_model": score_model, "folds": len(predictions),
-            "rank_correlation": rank(predictions),
-            "neighbour_rank_correlation": rank(baseline), "direct_pairs_held_out": asked,
-            "direct_pair_accuracy": correct / asked if asked else None,
-            "last_fold_cutpoints": [float(c) for c in fitted.hyp.cutpoints],
-            "last_fold_signal_std": fitted.hyp.signal_std}
+    return {
+        "subject": subject.name,
+        "score_model": score_model,
+        "folds": len(predictions),
+        "rank_correlation": rank(predictions),
+        "neighbour_rank_correlation": rank(baseline),
+        "direct_pairs_held_out": asked,
+        "direct_pair_accuracy": correct / asked if asked else None,
+        "last_fold_cutpoints": [float(c) for c in fitted.hyp.cutpoints],
+        "last_fold_signal_std": fitted.hyp.signal_std,
+    }
 
 
 def _job(args: tuple[str, str, int, int]) -> dict[str, Any]:
     path, model, fold_every, restarts = args
-    return leave_one_out(load_subject(Path(path)), model, fold_every=fold_every,
-                         restarts=restarts)
+    return leave_one_out(load_subject(Path(path)), model, fold_every=fold_every, restarts=restarts)
 
 
-def run_benchmark(data_dir: Path, *, fold_every: int = 1, restarts: int = 0,
-                  workers: int = 2) -> dict[str, Any]:
+def run_benchmark(
+    data_dir: Path, *, fold_every: int = 1, restarts: int = 0, workers: int = 2
+) -> dict[str, Any]:
     files = sorted(data_dir.glob("*.json"))
     if not files:
         raise ValueError(f"no subject files (*.json) in {data_dir}")
@@ -151,22 +174,30 @@ def run_benchmark(data_dir: Path, *, fold_every: int = 1, restarts: int = 0,
         summary[model] = {
             "mean_rank_correlation": float(np.nanmean([r["rank_correlation"] for r in mine])),
             "mean_neighbour_rank_correlation": float(
-                np.nanmean([r["neighbour_rank_correlation"] for r in mine])),
-            "mean_direct_pair_accuracy": float(np.mean(accs)) if accs else None}
+                np.nanmean([r["neighbour_rank_correlation"] for r in mine])
+            ),
+            "mean_direct_pair_accuracy": float(np.mean(accs)) if accs else None,
+        }
     return {"rows": rows, "summary": summary, "fold_every": fold_every}
 
 
 def format_table(result: dict[str, Any]) -> str:
-    lines = [f"{'subject':<10}{'model':<16}{'folds':>6}{'rank corr':>11}{'5-NN':>7}"
-             f"{'pairs':>7}{'pair acc':>10}"]
+    lines = [
+        f"{'subject':<10}{'model':<16}{'folds':>6}{'rank corr':>11}{'5-NN':>7}"
+        f"{'pairs':>7}{'pair acc':>10}"
+    ]
     for r in result["rows"]:
         acc = r["direct_pair_accuracy"]
-        lines.append(f"{r['subject']:<10}{r['score_model']:<16}{r['folds']:>6}"
-                     f"{r['rank_correlation']:>11.2f}{r['neighbour_rank_correlation']:>7.2f}"
-                     f"{r['direct_pairs_held_out']:>7}{'-' if acc is None else f'{acc:.2f}':>10}")
+        lines.append(
+            f"{r['subject']:<10}{r['score_model']:<16}{r['folds']:>6}"
+            f"{r['rank_correlation']:>11.2f}{r['neighbour_rank_correlation']:>7.2f}"
+            f"{r['direct_pairs_held_out']:>7}{'-' if acc is None else f'{acc:.2f}':>10}"
+        )
     for model, s in result["summary"].items():
         acc = s["mean_direct_pair_accuracy"]
-        lines.append(f"mean {model:<16} rank correlation {s['mean_rank_correlation']:.2f} "
-                     f"(5-NN {s['mean_neighbour_rank_correlation']:.2f}), direct-pair accuracy "
-                     f"{'-' if acc is None else f'{acc:.2f}'} (chance 0.5)")
+        lines.append(
+            f"mean {model:<16} rank correlation {s['mean_rank_correlation']:.2f} "
+            f"(5-NN {s['mean_neighbour_rank_correlation']:.2f}), direct-pair accuracy "
+            f"{'-' if acc is None else f'{acc:.2f}'} (chance 0.5)"
+        )
     return "\n".join(lines)

@@ -21,5 +21,4 @@ def without_nan(value: Any) -> Any:
 
 def figures_json(figures: dict[str, Any], *, sort_keys: bool = False) -> str:
     """Indented standard JSON of a benchmark's figures, ending in a newline."""
-    return json.dumps(without_nan(figures), indent=2, sort_keys=sort_keys,
-                      allow_nan=False) + "\n"
+    return json.dumps(without_nan(figures), indent=2, sort_keys=sort_keys, allow_nan=False) + "\n"

@@ -27,8 +27,13 @@ class LiveServer:
     """`handover serve --no-demo` (or with its demo session: `demo=True`) with its database
     and files under `root`; what it prints goes to `root/server.log`."""
 
-    def __init__(self, root: Path, workers: int = 1, demo: bool = False,
-                 settings: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        root: Path,
+        workers: int = 1,
+        demo: bool = False,
+        settings: dict[str, str] | None = None,
+    ) -> None:
         self.root = root
         self.workers = workers
         self.demo = demo
@@ -38,16 +43,31 @@ class LiveServer:
         self.process: subprocess.Popen[bytes] | None = None
 
     def start(self) -> None:
-        env = {**os.environ, "HANDOVER_DATABASE_URL": f"sqlite:///{self.root / 'h.db'}",
-               "HANDOVER_DATA_DIR": str(self.root / "data"),
-               "HANDOVER_ADMIN_TOKEN": ADMIN_TOKEN,
-               "HANDOVER_WORKER_PROCESSES": str(self.workers),
-               **{f"HANDOVER_{k}": v for k, v in self.settings.items()}}
+        env = {
+            **os.environ,
+            "HANDOVER_DATABASE_URL": f"sqlite:///{self.root / 'h.db'}",
+            "HANDOVER_DATA_DIR": str(self.root / "data"),
+            "HANDOVER_ADMIN_TOKEN": ADMIN_TOKEN,
+            "HANDOVER_WORKER_PROCESSES": str(self.workers),
+            **{f"HANDOVER_{k}": v for k, v in self.settings.items()},
+        }
         log = (self.root / "server.log").open("ab")
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--port", str(self.port),
-             "--demo" if self.demo else "--no-demo"],
-            cwd=self.root, env=env, stdout=log, stderr=log, start_new_session=True)
+            [
+                sys.executable,
+                "-m",
+                "app.cli",
+                "serve",
+                "--port",
+                str(self.port),
+                "--demo" if self.demo else "--no-demo",
+            ],
+            cwd=self.root,
+            env=env,
+            stdout=log,
+            stderr=log,
+            start_new_session=True,
+        )
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             try:

@@ -37,7 +37,7 @@ def run_outcomes(seeds: int, workers: int = 2) -> dict[str, Any]:
         results = list(pool.map(_metrics, jobs))
     out: dict[str, Any] = {"seeds": seeds}
     for i, (name, context) in enumerate(CONTEXTS.items()):
-        rows = results[i * seeds:(i + 1) * seeds]
+        rows = results[i * seeds : (i + 1) * seeds]
         summary: dict[str, Any] = {
             "context_m_per_s": context,
             "success_rate": sum(r["success"] for r in rows) / seeds,
@@ -45,22 +45,28 @@ def run_outcomes(seeds: int, workers: int = 2) -> dict[str, Any]:
         }
         for key in REAL_ROBOT:
             values = [r[key] for r in rows if r[key] is not None]
-            summary[key] = ({"min": min(values), "median": statistics.median(values),
-                             "max": max(values)} if values else None)
+            summary[key] = (
+                {"min": min(values), "median": statistics.median(values), "max": max(values)}
+                if values
+                else None
+            )
         out[name] = summary
     return out
 
 
 def format_outcomes(figures: dict[str, Any]) -> str:
-    lines = [f"initial policy mean, seeds 0-{figures['seeds'] - 1}: min / median / max",
-             f"{'outcome':<24}{'real robot':>12}" + "".join(
-                 f"{name + ' s=' + str(CONTEXTS[name]):>26}" for name in CONTEXTS)]
+    lines = [
+        f"initial policy mean, seeds 0-{figures['seeds'] - 1}: min / median / max",
+        f"{'outcome':<24}{'real robot':>12}"
+        + "".join(f"{name + ' s=' + str(CONTEXTS[name]):>26}" for name in CONTEXTS),
+    ]
     for key, real in REAL_ROBOT.items():
         cells = []
         for name in CONTEXTS:
             s = figures[name][key]
-            cells.append("-" if s is None else
-                         f"{s['min']:.2f} / {s['median']:.2f} / {s['max']:.2f}")
+            cells.append(
+                "-" if s is None else f"{s['min']:.2f} / {s['median']:.2f} / {s['max']:.2f}"
+            )
         lines.append(f"{key:<24}{real:>12}" + "".join(f"{c:>26}" for c in cells))
     rates = "".join(f"{figures[n]['success_rate']:>26.0%}" for n in CONTEXTS)
     lines.append(f"{'success rate':<24}{'>95%':>12}" + rates)

@@ -35,10 +35,12 @@ from sim.trial import TrialConfig, run_trial
 FIT_SEEDS = (*range(5000, 5040), *range(7000, 7120))
 CHECK_SEEDS = tuple(range(6000, 6080))
 TARGET_MEAN = 6.8
-PEOPLE = {"peak_human_force_n": -0.60, "handover_duration_s": -0.68,
-          "peak_bottle_jerk_m_per_s3": -0.42}
-STARTS = ((11.0, 1.5, 1.2, 0.4), (9.0, 3.0, 0.5, 0.5), (10.0, 5.0, 0.3, 1.0),
-          (8.0, 2.0, 0.2, 0.2))
+PEOPLE = {
+    "peak_human_force_n": -0.60,
+    "handover_duration_s": -0.68,
+    "peak_bottle_jerk_m_per_s3": -0.42,
+}
+STARTS = ((11.0, 1.5, 1.2, 0.4), (9.0, 3.0, 0.5, 0.5), (10.0, 5.0, 0.3, 1.0), (8.0, 2.0, 0.2, 0.2))
 
 
 def initial_policy_trial(seed: int, finger_gear: bool = False) -> dict[str, Any]:
@@ -48,8 +50,9 @@ def initial_policy_trial(seed: int, finger_gear: bool = False) -> dict[str, Any]
     context = float(ProtocolConfig().draw_contexts(1, rng)[0])
     omega = clip_to_box(rng.normal(INITIAL_MEAN, INITIAL_STD))
     omega[6] = max(omega[6], omega[5])
-    return run_trial(context, omega, seed,
-                     config=TrialConfig(finger_gear=finger_gear)).metrics.as_dict()
+    return run_trial(
+        context, omega, seed, config=TrialConfig(finger_gear=finger_gear)
+    ).metrics.as_dict()
 
 
 def agreement(outcomes: list[dict[str, Any]], weights: UtilityWeights) -> dict[str, float]:
@@ -64,20 +67,36 @@ def agreement(outcomes: list[dict[str, Any]], weights: UtilityWeights) -> dict[s
 
 def fit(outcomes: list[dict[str, Any]]) -> UtilityWeights:
     """The weights minimising the module docstring's loss (tilt and slowdown held)."""
+
     def weights(x: np.ndarray) -> UtilityWeights:
-        return dataclasses.replace(WEIGHTS, base=x[0], force_points_per_10n=x[1],
-                                   time_points_per_100ms=x[2], jerk_points_per_100=x[3])
+        return dataclasses.replace(
+            WEIGHTS,
+            base=x[0],
+            force_points_per_10n=x[1],
+            time_points_per_100ms=x[2],
+            jerk_points_per_100=x[3],
+        )
 
     def loss(x: np.ndarray) -> float:
         if np.min(x[1:]) < 0:
             return 1e9
         a = agreement(outcomes, weights(x))
         return 4.0 * (a["mean"] - TARGET_MEAN) ** 2 + sum(
-            (a[k] - people) ** 2 for k, people in PEOPLE.items())
+            (a[k] - people) ** 2 for k, people in PEOPLE.items()
+        )
 
-    best = min((minimize(loss, np.array(x0), method="Nelder-Mead",
-                         options={"maxiter": 4000, "xatol": 1e-4, "fatol": 1e-8})
-                for x0 in STARTS), key=lambda r: float(r.fun))
+    best = min(
+        (
+            minimize(
+                loss,
+                np.array(x0),
+                method="Nelder-Mead",
+                options={"maxiter": 4000, "xatol": 1e-4, "fatol": 1e-8},
+            )
+            for x0 in STARTS
+        ),
+        key=lambda r: float(r.fun),
+    )
     return weights(best.x)
 
 
@@ -87,14 +106,18 @@ def run_rater_fit(workers: int = 2, *, finger_gear: bool = False) -> dict[str, A
         fit_outcomes = list(pool.map(trial, FIT_SEEDS))
         check_outcomes = list(pool.map(trial, CHECK_SEEDS))
     fitted = fit(fit_outcomes)
-    return {"finger_gear": finger_gear,
-            "fitted": dataclasses.asdict(fitted), "current": dataclasses.asdict(WEIGHTS),
-            "fit_with_fitted": agreement(fit_outcomes, fitted),
-            "fit_with_current": agreement(fit_outcomes, WEIGHTS),
-            "check_with_fitted": agreement(check_outcomes, fitted),
-            "check_with_current": agreement(check_outcomes, WEIGHTS),
-            "check_success_rate": float(np.mean([o["success"] for o in check_outcomes])),
-            "people": PEOPLE, "target_mean": TARGET_MEAN}
+    return {
+        "finger_gear": finger_gear,
+        "fitted": dataclasses.asdict(fitted),
+        "current": dataclasses.asdict(WEIGHTS),
+        "fit_with_fitted": agreement(fit_outcomes, fitted),
+        "fit_with_current": agreement(fit_outcomes, WEIGHTS),
+        "check_with_fitted": agreement(check_outcomes, fitted),
+        "check_with_current": agreement(check_outcomes, WEIGHTS),
+        "check_success_rate": float(np.mean([o["success"] for o in check_outcomes])),
+        "people": PEOPLE,
+        "target_mean": TARGET_MEAN,
+    }
 
 
 def format_rater_fit(figures: dict[str, Any]) -> str:
@@ -103,13 +126,19 @@ def format_rater_fit(figures: dict[str, Any]) -> str:
 
     fitted = ", ".join(f"{k} {v:.3g}" for k, v in figures["fitted"].items())
     current = ", ".join(f"{k} {v:.3g}" for k, v in figures["current"].items())
-    return "\n".join([
-        f"fitted:  {fitted}", f"current: {current}", "",
-        f"{'':<34}{'mean':>6}{'force':>8}{'time':>8}{'jerk':>8}",
-        row("target / real people", {"mean": figures["target_mean"], **figures["people"]}),
-        row("fit trials, fitted weights", figures["fit_with_fitted"]),
-        row("fit trials, current weights", figures["fit_with_current"]),
-        row("check trials, fitted weights", figures["check_with_fitted"]),
-        row("check trials, current weights", figures["check_with_current"]), "",
-        f"check trials successful: {100 * figures['check_success_rate']:.0f} %"
-        + ("; fingers a pull cannot open (--finger-gear)" if figures["finger_gear"] else "")])
+    return "\n".join(
+        [
+            f"fitted:  {fitted}",
+            f"current: {current}",
+            "",
+            f"{'':<34}{'mean':>6}{'force':>8}{'time':>8}{'jerk':>8}",
+            row("target / real people", {"mean": figures["target_mean"], **figures["people"]}),
+            row("fit trials, fitted weights", figures["fit_with_fitted"]),
+            row("fit trials, current weights", figures["fit_with_current"]),
+            row("check trials, fitted weights", figures["check_with_fitted"]),
+            row("check trials, current weights", figures["check_with_current"]),
+            "",
+            f"check trials successful: {100 * figures['check_success_rate']:.0f} %"
+            + ("; fingers a pull cannot open (--finger-gear)" if figures["finger_gear"] else ""),
+        ]
+    )

@@ -31,9 +31,12 @@ def _session(n: int, rng: np.random.Generator) -> tuple[np.ndarray, reward.Feedb
     better = noisy[first] > noisy[second]
     scored = rng.choice(n, size=n // 3, replace=False)
     fb = reward.Feedback(
-        n_points=n, preferred=np.where(better, first, second),
-        other=np.where(better, second, first), score_index=scored,
-        score_value=np.clip(np.rint(noisy[scored]), 1, 10))
+        n_points=n,
+        preferred=np.where(better, first, second),
+        other=np.where(better, second, first),
+        score_index=scored,
+        score_value=np.clip(np.rint(noisy[scored]), 1, 10),
+    )
     return x, fb
 
 
@@ -48,47 +51,51 @@ def time_refit(n: int, rng: np.random.Generator, restarts: int) -> dict[str, flo
     samples = policy.sample(contexts, rng, low=np.zeros(N_PARAMS), high=np.ones(N_PARAMS))
     x_art = kernels.normalise(np.hstack([samples, contexts[:, None]]), LOW, HIGH)
     scores, _ = fitted.fit.predict(x_art)
-    creps.update(policy, contexts, samples, scores, epsilon=0.5,
-                 min_std=np.full(N_PARAMS, 0.01))
+    creps.update(policy, contexts, samples, scores, epsilon=0.5, min_std=np.full(N_PARAMS, 0.01))
     t2 = time.perf_counter()
-    return {"hyperparameters_and_map_s": t1 - t0, "policy_update_s": t2 - t1,
-            "total_s": t2 - t0}
+    return {"hyperparameters_and_map_s": t1 - t0, "policy_update_s": t2 - t1, "total_s": t2 - t0}
 
 
-def _medians(n: int, repeats: int, restarts: int, rng: np.random.Generator
-             ) -> dict[str, float]:
+def _medians(n: int, repeats: int, restarts: int, rng: np.random.Generator) -> dict[str, float]:
     runs = [time_refit(n, rng, restarts) for _ in range(repeats)]
     return {f"median_{k}": statistics.median(r[k] for r in runs) for k in runs[0]}
 
 
-def run_benchmark(n: int = 300, repeats: int = 3, restarts: int = 3,
-                  sizes: list[int] | None = None) -> dict[str, Any]:
+def run_benchmark(
+    n: int = 300, repeats: int = 3, restarts: int = 3, sizes: list[int] | None = None
+) -> dict[str, Any]:
     """Median times of `repeats` refits at n trials; with `sizes`, also at each of those
     session sizes ("scaling": one dict of medians per size, in the order given)."""
     if n < 3 or repeats < 1 or restarts < 0:
-        raise ValueError(f"need trials >= 3, repeats >= 1 and restarts >= 0, got {n}, "
-                         f"{repeats}, {restarts}")
+        raise ValueError(
+            f"need trials >= 3, repeats >= 1 and restarts >= 0, got {n}, {repeats}, {restarts}"
+        )
     if sizes is not None and any(m < 3 for m in sizes):
         raise ValueError(f"every scaling size must be at least 3 trials, got {sizes}")
     rng = np.random.default_rng(0)
     at_n = _medians(n, repeats, restarts, rng)
     out: dict[str, Any] = {"trials": n, "restarts": restarts, "repeats": repeats, **at_n}
     if sizes is not None:  # the size n itself is the measurement above
-        out["scaling"] = [{"trials": m, **(at_n if m == n else
-                                           _medians(m, repeats, restarts, rng))}
-                          for m in sizes]
+        out["scaling"] = [
+            {"trials": m, **(at_n if m == n else _medians(m, repeats, restarts, rng))}
+            for m in sizes
+        ]
     return out
 
 
 def format_table(figures: dict[str, Any]) -> str:
-    return "\n".join([
-        f"refit at {figures['trials']} trials, {figures['trials'] - 1} preferences, "
-        f"{figures['trials'] // 3} scores ({figures['restarts']} restarts, median of "
-        f"{figures['repeats']})",
-        f"hyperparameters + MAP   {figures['median_hyperparameters_and_map_s']:.2f} s",
-        f"policy update (C-REPS)  {figures['median_policy_update_s']:.2f} s",
-        f"total                   {figures['median_total_s']:.2f} s   (target: at most 1 s)",
-        *[f"  at {row['trials']:>4} trials: total {row['median_total_s']:.2f} s "
-          f"(hyperparameters + MAP {row['median_hyperparameters_and_map_s']:.2f} s)"
-          for row in figures.get("scaling", [])],
-    ])
+    return "\n".join(
+        [
+            f"refit at {figures['trials']} trials, {figures['trials'] - 1} preferences, "
+            f"{figures['trials'] // 3} scores ({figures['restarts']} restarts, median of "
+            f"{figures['repeats']})",
+            f"hyperparameters + MAP   {figures['median_hyperparameters_and_map_s']:.2f} s",
+            f"policy update (C-REPS)  {figures['median_policy_update_s']:.2f} s",
+            f"total                   {figures['median_total_s']:.2f} s   (target: at most 1 s)",
+            *[
+                f"  at {row['trials']:>4} trials: total {row['median_total_s']:.2f} s "
+                f"(hyperparameters + MAP {row['median_hyperparameters_and_map_s']:.2f} s)"
+                for row in figures.get("scaling", [])
+            ],
+        ]
+    )

@@ -46,20 +46,37 @@ from app.learning.study import EvaluationConfig, HandoverStudy
 # normalised inputs. Their context was a level 1-4 (width 3), taken to span our context
 # range: 18.8 levels is 18.8 / 3 of it.
 AUTHORS_SIGNAL_STD = 4.87
-AUTHORS_LENGTHSCALES = (0.88 / 4.5, 328.0 / 450.0, 5866.0 / 700.0, 235.0 / 450.0, 5.74 / 4.5,
-                        0.191 / 0.2, 0.293 / 0.5, 18.8 / 3.0)
+AUTHORS_LENGTHSCALES = (
+    0.88 / 4.5,
+    328.0 / 450.0,
+    5866.0 / 700.0,
+    235.0 / 450.0,
+    5.74 / 4.5,
+    0.191 / 0.2,
+    0.293 / 0.5,
+    18.8 / 3.0,
+)
 
 # name -> ProtocolConfig fields changed from the paper's protocol
 VARIANTS: dict[str, dict[str, Any]] = {
     "evidence": {},
     "evidence+prior": {"lengthscale_prior": (4.0, 0.5)},
     "fixed-0.5": {"learn_hyperparameters": False},
-    "fixed-2": {"learn_hyperparameters": False, "initial_lengthscale": 2.0,
-                "initial_signal_std": 1.0},
-    "smooth": {"learn_hyperparameters": False, "initial_lengthscale": 5.0,
-               "initial_signal_std": 1.0},
-    "authors": {"learn_hyperparameters": False, "initial_lengthscales": AUTHORS_LENGTHSCALES,
-                "initial_signal_std": AUTHORS_SIGNAL_STD},
+    "fixed-2": {
+        "learn_hyperparameters": False,
+        "initial_lengthscale": 2.0,
+        "initial_signal_std": 1.0,
+    },
+    "smooth": {
+        "learn_hyperparameters": False,
+        "initial_lengthscale": 5.0,
+        "initial_signal_std": 1.0,
+    },
+    "authors": {
+        "learn_hyperparameters": False,
+        "initial_lengthscales": AUTHORS_LENGTHSCALES,
+        "initial_signal_std": AUTHORS_SIGNAL_STD,
+    },
 }
 DESCRIPTIONS = {
     "evidence": "the paper's: σ_f, ℓ fitted on the evidence (ARD)",
@@ -79,17 +96,20 @@ def within_context(values: np.ndarray, contexts_m_per_s: np.ndarray) -> np.ndarr
     return np.asarray(values - psi @ coef)
 
 
-def rank_correlations(predicted: np.ndarray, target: np.ndarray,
-                      contexts_m_per_s: np.ndarray) -> tuple[float, float]:
+def rank_correlations(
+    predicted: np.ndarray, target: np.ndarray, contexts_m_per_s: np.ndarray
+) -> tuple[float, float]:
     """(ρ, ρ within context) of predicted (n,) against target (n,) at contexts (n,)."""
     overall = float(spearmanr(predicted, target)[0])
-    within = float(spearmanr(within_context(predicted, contexts_m_per_s),
-                             within_context(target, contexts_m_per_s))[0])
+    within = float(
+        spearmanr(
+            within_context(predicted, contexts_m_per_s), within_context(target, contexts_m_per_s)
+        )[0]
+    )
     return overall, within
 
 
-def split_half_ceiling(utilities: np.ndarray, contexts_m_per_s: np.ndarray
-                       ) -> tuple[float, float]:
+def split_half_ceiling(utilities: np.ndarray, contexts_m_per_s: np.ndarray) -> tuple[float, float]:
     """(overall, within context) √(2r / (1 + r)) for utilities (people, n): r is the rank
     correlation of the mean of the first ⌊people / 2⌋ people with the mean of the rest."""
     half = len(utilities) // 2
@@ -100,24 +120,32 @@ def split_half_ceiling(utilities: np.ndarray, contexts_m_per_s: np.ndarray
 
     def spearman_brown_root(r: float) -> float:
         return math.sqrt(max(0.0, 2.0 * r / (1.0 + r)))
+
     return spearman_brown_root(overall), spearman_brown_root(within)
 
 
 def _fit(study: HandoverStudy, config: ProtocolConfig) -> LaplaceFit:
     keep = study.success > 0.5 if config.drop_failed_trials else None
-    x, feedback = reward_data(study.omega, study.contexts, study.scores,
-                              study.preferences, study.space, keep=keep)
+    x, feedback = reward_data(
+        study.omega, study.contexts, study.scores, study.preferences, study.space, keep=keep
+    )
     return fit_reward_model(x, feedback, None, config, np.random.default_rng(0)).fit
 
 
-def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
-                  variants: list[str] | None = None, workers: int = 2,
-                  simulate: Simulate | None = None,
-                  space: ParameterSpace | None = None,
-                  rater: raters.SyntheticRater | None = None,
-                  config: ProtocolConfig | None = None,
-                  map_fn: Callable[..., Any] | None = None,
-                  progress: bool = True) -> dict[str, Any]:
+def run_benchmark(
+    seeds: int = 5,
+    *,
+    held_out: int = 150,
+    people: int = 4,
+    variants: list[str] | None = None,
+    workers: int = 2,
+    simulate: Simulate | None = None,
+    space: ParameterSpace | None = None,
+    rater: raters.SyntheticRater | None = None,
+    config: ProtocolConfig | None = None,
+    map_fn: Callable[..., Any] | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
     """The bake-off (module docstring); JSON-able figures.
 
     Keys: "variants" [{"name", "description", "rho", "rho_within" (per seed), "rho_mean",
@@ -136,8 +164,9 @@ def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
     if unknown:
         raise ValueError(f"unknown variant(s) {unknown}; known: {list(VARIANTS)}")
     if seeds < 1 or held_out < 3 or people < 2:
-        raise ValueError(f"need seeds >= 1, held_out >= 3 and people >= 2, got {seeds}, "
-                         f"{held_out}, {people}")
+        raise ValueError(
+            f"need seeds >= 1, held_out >= 3 and people >= 2, got {seeds}, {held_out}, {people}"
+        )
     base = (config or ProtocolConfig()).validate()
     space = space or parameter_space()
     rater = rater or raters.SyntheticRater()
@@ -146,15 +175,17 @@ def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
     single_threaded_blas()
 
     def study(seed: int, mapper: Callable[..., Any]) -> HandoverStudy:
-        return HandoverStudy(space, sim, seed=seed, rater=rater, config=base,
-                             evaluation=evaluation, map_fn=mapper)
+        return HandoverStudy(
+            space, sim, seed=seed, rater=rater, config=base, evaluation=evaluation, map_fn=mapper
+        )
 
     configs = {n: dataclasses.replace(base, **VARIANTS[n]).validate() for n in names}
     scores: dict[str, list[tuple[float, float]]] = {n: [] for n in names}
     lengthscales: dict[str, list[list[float]]] = {n: [] for n in names}
-    with (worker_map(workers) if map_fn is None else nullcontext(map_fn)) as mapper, \
-            tqdm(total=seeds + people, unit="step", disable=not progress,
-                 desc="reward models") as bar:
+    with (
+        worker_map(workers) if map_fn is None else nullcontext(map_fn) as mapper,
+        tqdm(total=seeds + people, unit="step", disable=not progress, desc="reward models") as bar,
+    ):
         rng = np.random.default_rng(HELD_OUT_SEED)
         contexts = base.draw_contexts(held_out, rng)
         omega = space.initial_policy().sample(contexts, rng, space.low, space.high)
@@ -179,36 +210,57 @@ def run_benchmark(seeds: int = 5, *, held_out: int = 150, people: int = 4,
     for n in names:
         rho = [r for r, _ in scores[n]]
         within = [w for _, w in scores[n]]
-        rows.append({"name": n, "description": DESCRIPTIONS[n], "rho": rho,
-                     "rho_within": within, "rho_mean": float(np.mean(rho)),
-                     "rho_within_mean": float(np.mean(within)),
-                     "lengthscales": lengthscales[n]})
-    return {"variants": rows, "ceiling": {"rho": ceiling[0], "rho_within": ceiling[1]},
-            "held_out_contexts_m_per_s": [float(v) for v in contexts],
-            "held_out_utilities": [[float(v) for v in u] for u in utilities],
-            "seeds": seeds, "held_out": held_out, "people": people,
-            "n_initial": base.n_initial, "inputs": [*space.names, "context_m_per_s"]}
+        rows.append(
+            {
+                "name": n,
+                "description": DESCRIPTIONS[n],
+                "rho": rho,
+                "rho_within": within,
+                "rho_mean": float(np.mean(rho)),
+                "rho_within_mean": float(np.mean(within)),
+                "lengthscales": lengthscales[n],
+            }
+        )
+    return {
+        "variants": rows,
+        "ceiling": {"rho": ceiling[0], "rho_within": ceiling[1]},
+        "held_out_contexts_m_per_s": [float(v) for v in contexts],
+        "held_out_utilities": [[float(v) for v in u] for u in utilities],
+        "seeds": seeds,
+        "held_out": held_out,
+        "people": people,
+        "n_initial": base.n_initial,
+        "inputs": [*space.names, "context_m_per_s"],
+    }
 
 
 def format_table(result: dict[str, Any]) -> str:
     """One row per variant: mean ρ and ρ within context, and the per-seed values."""
     width = max(len(r["name"]) for r in result["variants"])
-    lines = [f"{'model':<{width}}  {'rho':>5}  {'within':>6}  per seed (rho / within)  "
-             f"description"]
+    lines = [f"{'model':<{width}}  {'rho':>5}  {'within':>6}  per seed (rho / within)  description"]
     for r in result["variants"]:
-        per_seed = " ".join(f"{a:.2f}/{b:.2f}" for a, b in zip(r["rho"], r["rho_within"],
-                                                                 strict=True))
-        lines.append(f"{r['name']:<{width}}  {r['rho_mean']:>5.2f}  "
-                     f"{r['rho_within_mean']:>6.2f}  {per_seed}  {r['description']}")
+        per_seed = " ".join(
+            f"{a:.2f}/{b:.2f}" for a, b in zip(r["rho"], r["rho_within"], strict=True)
+        )
+        lines.append(
+            f"{r['name']:<{width}}  {r['rho_mean']:>5.2f}  "
+            f"{r['rho_within_mean']:>6.2f}  {per_seed}  {r['description']}"
+        )
     for r in result["variants"]:
         if r["name"].startswith("evidence"):
             short = "; ".join(
-                f"seed {k}: " + (", ".join(f"{name} {v:.2f}" for name, v in
-                                           zip(result["inputs"], ls, strict=True) if v < 1.0)
-                                 or "none")
-                for k, ls in enumerate(r["lengthscales"]))
-            lines.append(f"{r['name']}: fitted lengthscales below 1 (normalised inputs): "
-                         f"{short}")
+                f"seed {k}: "
+                + (
+                    ", ".join(
+                        f"{name} {v:.2f}"
+                        for name, v in zip(result["inputs"], ls, strict=True)
+                        if v < 1.0
+                    )
+                    or "none"
+                )
+                for k, ls in enumerate(r["lengthscales"])
+            )
+            lines.append(f"{r['name']}: fitted lengthscales below 1 (normalised inputs): {short}")
     ceiling = result["ceiling"]
     lines.append(
         f"Spearman ρ of each model's posterior mean (fitted to a seed's "
@@ -217,5 +269,6 @@ def format_table(result: dict[str, Any]) -> str:
         f"simulated people, of {result['held_out']} held-out samples of the initial "
         f"policy; {result['seeds']} seed(s). A perfect model would reach about ρ "
         f"{ceiling['rho']:.2f}, within context {ceiling['rho_within']:.2f} (split-half "
-        f"reliability of the target, Spearman-Brown).")
+        f"reliability of the target, Spearman-Brown)."
+    )
     return "\n".join(lines)

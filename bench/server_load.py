@@ -41,27 +41,38 @@ def _percentiles(values_s: list[float]) -> dict[str, float]:
     if not values_s:
         return {"n": 0}
     ms = np.asarray(values_s) * 1e3
-    return {"n": len(values_s), "p50_ms": float(np.percentile(ms, 50)),
-            "p95_ms": float(np.percentile(ms, 95)), "p99_ms": float(np.percentile(ms, 99))}
+    return {
+        "n": len(values_s),
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p95_ms": float(np.percentile(ms, 95)),
+        "p99_ms": float(np.percentile(ms, 99)),
+    }
 
 
-async def _session(client: httpx.AsyncClient, url: str, config: dict[str, Any], raters: int
-                   ) -> tuple[int, list[dict[str, str]]]:
+async def _session(
+    client: httpx.AsyncClient, url: str, config: dict[str, Any], raters: int
+) -> tuple[int, list[dict[str, str]]]:
     # Scripted raters answer at once: the watch gate (app.services.watching) is off.
-    r = await client.post(f"{url}/api/sessions", headers=ADMIN,
-                          json={"name": "bench", "config": {"watch_gate": False, **config}})
+    r = await client.post(
+        f"{url}/api/sessions",
+        headers=ADMIN,
+        json={"name": "bench", "config": {"watch_gate": False, **config}},
+    )
     r.raise_for_status()
     session = r.json()
     tokens = []
     for k in range(raters):
-        j = await client.post(f"{url}/api/sessions/{session['id']}/raters",
-                              json={"name": f"r{k}", "join_code": session["join_code"]})
+        j = await client.post(
+            f"{url}/api/sessions/{session['id']}/raters",
+            json={"name": f"r{k}", "join_code": session["join_code"]},
+        )
         tokens.append({"Authorization": f"Bearer {j.json()['token']}"})
     return int(session["id"]), tokens
 
 
-async def _done_trials(client: httpx.AsyncClient, url: str, sid: int, n: int,
-                       timeout_s: float = 300) -> list[int]:
+async def _done_trials(
+    client: httpx.AsyncClient, url: str, sid: int, n: int, timeout_s: float = 300
+) -> list[int]:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         data = (await client.get(f"{url}/api/sessions/{sid}/export", headers=ADMIN)).json()
@@ -84,18 +95,25 @@ def _cpu_s(pid: int | None) -> float | None:
 CLIENTS = ("aiohttp", "httpx")
 
 
-async def capacity(url: str, seconds: float, clients: int = 8, server_pid: int | None = None,
-                   client_library: str = "aiohttp") -> dict[str, Any]:
+async def capacity(
+    url: str,
+    seconds: float,
+    clients: int = 8,
+    server_pid: int | None = None,
+    client_library: str = "aiohttp",
+) -> dict[str, Any]:
     """Closed-loop score edits; with `server_pid`, also the server's and this load
     generator's CPU time per answer (figures that depend less on what else the machine
     runs than the rate does). `client_library` ("aiohttp" or "httpx") posts the scores."""
     if client_library not in CLIENTS:
         raise ValueError(f"client_library must be one of {CLIENTS}, got {client_library!r}")
-    async with httpx.AsyncClient(timeout=30) as client, aiohttp.ClientSession(
-            connector=aiohttp.TCPConnector(limit=clients),
-            timeout=aiohttp.ClientTimeout(total=30)) as light:
-        sid, raters = await _session(client, url, {"n_initial_trials": 4, "max_trials": 4},
-                                     clients)
+    async with (
+        httpx.AsyncClient(timeout=30) as client,
+        aiohttp.ClientSession(
+            connector=aiohttp.TCPConnector(limit=clients), timeout=aiohttp.ClientTimeout(total=30)
+        ) as light,
+    ):
+        sid, raters = await _session(client, url, {"n_initial_trials": 4, "max_trials": 4}, clients)
         trials = await _done_trials(client, url, sid, 4)
         latencies: list[float] = []
         errors = 0
@@ -114,8 +132,11 @@ async def capacity(url: str, seconds: float, clients: int = 8, server_pid: int |
             while time.monotonic() < stop_at:
                 trial = trials[n % len(trials)]
                 t0 = time.perf_counter()
-                status = await post(f"/api/trials/{trial}/scores", raters[k],
-                                    {"score": 1 + n % 10, "client_id": f"c{k}-{n}"})
+                status = await post(
+                    f"/api/trials/{trial}/scores",
+                    raters[k],
+                    {"score": 1 + n % 10, "client_id": f"c{k}-{n}"},
+                )
                 latencies.append(time.perf_counter() - t0)
                 errors += status not in (200, 201)
                 n += 1
@@ -129,20 +150,36 @@ async def capacity(url: str, seconds: float, clients: int = 8, server_pid: int |
     cpu: dict[str, float] = {"client_cpu_ms_per_answer": 1e3 * (client_cpu_end - client_cpu) / n}
     if server_cpu is not None and server_cpu_end is not None:
         cpu["server_cpu_ms_per_answer"] = 1e3 * (server_cpu_end - server_cpu) / n
-    return {"clients": clients, "client_library": client_library, "seconds": elapsed,
-            "submissions": len(latencies),
-            "submissions_per_s": len(latencies) / elapsed, "errors": errors,
-            **_percentiles(latencies), **cpu}
+    return {
+        "clients": clients,
+        "client_library": client_library,
+        "seconds": elapsed,
+        "submissions": len(latencies),
+        "submissions_per_s": len(latencies) / elapsed,
+        "errors": errors,
+        **_percentiles(latencies),
+        **cpu,
+    }
 
 
-async def study_load(url: str, seconds: float, raters_n: int = 32, period_s: float = 2.0
-                     ) -> dict[str, Any]:
-    async with httpx.AsyncClient(timeout=30,
-                                 limits=httpx.Limits(max_connections=raters_n + 4)) as client:
+async def study_load(
+    url: str, seconds: float, raters_n: int = 32, period_s: float = 2.0
+) -> dict[str, Any]:
+    async with httpx.AsyncClient(
+        timeout=30, limits=httpx.Limits(max_connections=raters_n + 4)
+    ) as client:
         # 40 trials (80 items a rater) with overlap: every rater has work for the whole run.
-        sid, raters = await _session(client, url, {"n_initial_trials": 40, "max_trials": 40,
-                                                   "overlap": True,
-                                                   "raters_per_trial": raters_n}, raters_n)
+        sid, raters = await _session(
+            client,
+            url,
+            {
+                "n_initial_trials": 40,
+                "max_trials": 40,
+                "overlap": True,
+                "raters_per_trial": raters_n,
+            },
+            raters_n,
+        )
         await _done_trials(client, url, sid, 40)
         # Per kind of request: the latency the rater saw, and the server's own share of it
         # (its Server-Timing header).
@@ -162,46 +199,58 @@ async def study_load(url: str, seconds: float, raters_n: int = 32, period_s: flo
             while time.monotonic() < stop_at:
                 tick = time.monotonic()
                 t0 = time.perf_counter()
-                response = await client.get(f"{url}/api/sessions/{sid}/next",
-                                            headers=raters[k])
+                response = await client.get(f"{url}/api/sessions/{sid}/next", headers=raters[k])
                 record("next", t0, response)
                 task = response.json()
                 if task["kind"] == "rate":
                     t0 = time.perf_counter()
                     response = await client.post(
-                        f"{url}/api/trials/{task['trial']['id']}/scores", headers=raters[k],
-                        json={"score": 5, "client_id": f"s{k}-{n}"})
+                        f"{url}/api/trials/{task['trial']['id']}/scores",
+                        headers=raters[k],
+                        json={"score": 5, "client_id": f"s{k}-{n}"},
+                    )
                     record("answer", t0, response)
                 elif task["kind"] == "compare":
                     t0 = time.perf_counter()
                     response = await client.post(
-                        f"{url}/api/sessions/{sid}/preferences", headers=raters[k],
-                        json={"trial_a": task["trial_a"]["id"],
-                              "trial_b": task["trial_b"]["id"], "choice": "a",
-                              "client_id": f"s{k}-{n}"})
+                        f"{url}/api/sessions/{sid}/preferences",
+                        headers=raters[k],
+                        json={
+                            "trial_a": task["trial_a"]["id"],
+                            "trial_b": task["trial_b"]["id"],
+                            "choice": "a",
+                            "client_id": f"s{k}-{n}",
+                        },
+                    )
                     record("answer", t0, response)
                 n += 1
                 await asyncio.sleep(max(0.0, period_s - (time.monotonic() - tick)))
 
         await asyncio.gather(*(rater(k) for k in range(raters_n)))
-    return {"raters": raters_n, "period_s": period_s, "seconds": seconds,
-            **{kind: _percentiles(seen_s[kind]) for kind in seen_s},
-            **{f"{kind}_server": _percentiles(server_s[kind]) for kind in server_s}}
+    return {
+        "raters": raters_n,
+        "period_s": period_s,
+        "seconds": seconds,
+        **{kind: _percentiles(seen_s[kind]) for kind in seen_s},
+        **{f"{kind}_server": _percentiles(server_s[kind]) for kind in server_s},
+    }
 
 
 async def turnaround(url: str, repeats: int = 2) -> dict[str, Any]:
     """Seconds from a batch's last answer to the first trial of the next batch being done."""
     async with httpx.AsyncClient(timeout=30) as client:
-        sid, (rater,) = await _session(client, url, {"n_initial_trials": 3, "batch_size": 2,
-                                                     "max_trials": 3 + 2 * repeats}, 1)
+        sid, (rater,) = await _session(
+            client, url, {"n_initial_trials": 3, "batch_size": 2, "max_trials": 3 + 2 * repeats}, 1
+        )
         waits: list[float] = []
         last_answer = None
         version = 0
         while len(waits) < repeats:
             status = (await client.get(f"{url}/api/sessions/{sid}", headers=ADMIN)).json()
             if status["progress"]["policy_version"] > version and last_answer is not None:
-                first_done = await _first_done_of_batch(client, url, sid,
-                                                        status["progress"]["batch_index"])
+                first_done = await _first_done_of_batch(
+                    client, url, sid, status["progress"]["batch_index"]
+                )
                 waits.append(first_done - last_answer)
                 version = status["progress"]["policy_version"]
                 last_answer = None
@@ -211,20 +260,27 @@ async def turnaround(url: str, repeats: int = 2) -> dict[str, Any]:
                 await asyncio.sleep(0.05)
                 continue
             if task["kind"] == "rate":
-                await client.post(f"{url}/api/trials/{task['trial']['id']}/scores",
-                                  headers=rater, json={"score": 6,
-                                                       "client_id": f"t{time.time_ns()}"})
+                await client.post(
+                    f"{url}/api/trials/{task['trial']['id']}/scores",
+                    headers=rater,
+                    json={"score": 6, "client_id": f"t{time.time_ns()}"},
+                )
             else:
-                await client.post(f"{url}/api/sessions/{sid}/preferences", headers=rater,
-                                  json={"trial_a": task["trial_a"]["id"],
-                                        "trial_b": task["trial_b"]["id"], "choice": "b",
-                                        "client_id": f"t{time.time_ns()}"})
+                await client.post(
+                    f"{url}/api/sessions/{sid}/preferences",
+                    headers=rater,
+                    json={
+                        "trial_a": task["trial_a"]["id"],
+                        "trial_b": task["trial_b"]["id"],
+                        "choice": "b",
+                        "client_id": f"t{time.time_ns()}",
+                    },
+                )
             last_answer = time.monotonic()
     return {"repeats": repeats, "seconds": waits, "median_s": statistics.median(waits)}
 
 
-async def _first_done_of_batch(client: httpx.AsyncClient, url: str, sid: int, batch: int
-                               ) -> float:
+async def _first_done_of_batch(client: httpx.AsyncClient, url: str, sid: int, batch: int) -> float:
     while True:
         data = (await client.get(f"{url}/api/sessions/{sid}/export", headers=ADMIN)).json()
         if any(t["batch_index"] == batch and t["state"] == "done" for t in data["trials"]):
@@ -232,15 +288,21 @@ async def _first_done_of_batch(client: httpx.AsyncClient, url: str, sid: int, ba
         await asyncio.sleep(0.05)
 
 
-def _middle(runs: list[dict[str, Any]], key: Callable[[dict[str, Any]], float]
-            ) -> dict[str, Any]:
+def _middle(runs: list[dict[str, Any]], key: Callable[[dict[str, Any]], float]) -> dict[str, Any]:
     """The run in the middle when sorted by `key` (the lower middle of an even number)."""
     return sorted(runs, key=key)[(len(runs) - 1) // 2]
 
 
-def run_benchmark(capacity_s: float = 10.0, study_s: float = 60.0, workers: int = 2, *,
-                  capacity_only: bool = False, repeats: int = 1, study_repeats: int = 1,
-                  client_library: str = "aiohttp") -> dict[str, Any]:
+def run_benchmark(
+    capacity_s: float = 10.0,
+    study_s: float = 60.0,
+    workers: int = 2,
+    *,
+    capacity_only: bool = False,
+    repeats: int = 1,
+    study_repeats: int = 1,
+    client_library: str = "aiohttp",
+) -> dict[str, Any]:
     """Capacity `repeats` times (a fresh server each: the figures of the median run, and
     every run's rate), then unless `capacity_only` the study load `study_repeats` times
     (a fresh server each: the run whose "next" p99 is the median, and every run's p99s)
@@ -253,13 +315,21 @@ def run_benchmark(capacity_s: float = 10.0, study_s: float = 60.0, workers: int 
             server.start()
             try:
                 pid = server.process.pid if server.process is not None else None
-                runs.append(asyncio.run(capacity(server.url, capacity_s, server_pid=pid,
-                                                 client_library=client_library)))
+                runs.append(
+                    asyncio.run(
+                        capacity(
+                            server.url, capacity_s, server_pid=pid, client_library=client_library
+                        )
+                    )
+                )
             finally:
                 server.stop()
-        figures: dict[str, Any] = {"capacity": {
-            **_middle(runs, lambda run: run["submissions_per_s"]),
-            "runs_submissions_per_s": sorted(run["submissions_per_s"] for run in runs)}}
+        figures: dict[str, Any] = {
+            "capacity": {
+                **_middle(runs, lambda run: run["submissions_per_s"]),
+                "runs_submissions_per_s": sorted(run["submissions_per_s"] for run in runs),
+            }
+        }
         if capacity_only:
             return figures
         studies = []
@@ -276,49 +346,66 @@ def run_benchmark(capacity_s: float = 10.0, study_s: float = 60.0, workers: int 
         figures["study_load"] = {
             **_middle(studies, lambda run: run["next"].get("p99_ms", 0.0)),
             "runs_next_p99_ms": [run["next"].get("p99_ms") for run in studies],
-            "runs_answer_p99_ms": [run["answer"].get("p99_ms") for run in studies]}
+            "runs_answer_p99_ms": [run["answer"].get("p99_ms") for run in studies],
+        }
         return figures
 
 
 def format_table(figures: dict[str, Any]) -> str:
     cap = figures["capacity"]
     rates = cap.get("runs_submissions_per_s", [cap["submissions_per_s"]])
-    runs = (f"; the middle of {len(rates)} runs, whose median is "
-            f"{statistics.median(rates):.0f}/s, range {min(rates):.0f}-{max(rates):.0f}"
-            if len(rates) > 1 else "")
+    runs = (
+        f"; the middle of {len(rates)} runs, whose median is "
+        f"{statistics.median(rates):.0f}/s, range {min(rates):.0f}-{max(rates):.0f}"
+        if len(rates) > 1
+        else ""
+    )
     lines = [
         "rating server, uvicorn + SQLite on loopback, load generator on the same machine",
         f"capacity  ({cap['clients']} closed-loop raters, {cap['client_library']}, "
         f"{cap['seconds']:.0f} s): "
         f"{cap['submissions_per_s']:.0f} submissions/s (target >= 500), "
-        f"p50 {cap['p50_ms']:.1f} ms, p99 {cap['p99_ms']:.1f} ms, errors {cap['errors']}"
-        + runs,
+        f"p50 {cap['p50_ms']:.1f} ms, p99 {cap['p99_ms']:.1f} ms, errors {cap['errors']}" + runs,
     ]
     if "server_cpu_ms_per_answer" in cap:
-        lines.append(f"  CPU per answer: server {cap['server_cpu_ms_per_answer']:.2f} ms, "
-                     f"load generator {cap['client_cpu_ms_per_answer']:.2f} ms")
+        lines.append(
+            f"  CPU per answer: server {cap['server_cpu_ms_per_answer']:.2f} ms, "
+            f"load generator {cap['client_cpu_ms_per_answer']:.2f} ms"
+        )
     if "study_load" not in figures:
         return "\n".join(lines)
     study, turn = figures["study_load"], figures["turnaround"]
     runs_next = study.get("runs_next_p99_ms", [])
-    lines.append(f"study load ({study['raters']} raters, one answer every "
-                 f"{study['period_s']:.0f} s, {study['seconds']:.0f} s"
-                 + (f"; the run of median 'next' p99 of {len(runs_next)}" if len(runs_next) > 1
-                    else "") + "):")
+    lines.append(
+        f"study load ({study['raters']} raters, one answer every "
+        f"{study['period_s']:.0f} s, {study['seconds']:.0f} s"
+        + (f"; the run of median 'next' p99 of {len(runs_next)}" if len(runs_next) > 1 else "")
+        + "):"
+    )
     for name in ("next", "answer"):
         p, own = study[name], study.get(f"{name}_server", {"n": 0})
         if p["n"]:
-            lines.append(f"  {name:<7} n={p['n']:<5} p50 {p['p50_ms']:.1f} ms  "
-                         f"p95 {p['p95_ms']:.1f} ms  p99 {p['p99_ms']:.1f} ms (target < 25)")
+            lines.append(
+                f"  {name:<7} n={p['n']:<5} p50 {p['p50_ms']:.1f} ms  "
+                f"p95 {p['p95_ms']:.1f} ms  p99 {p['p99_ms']:.1f} ms (target < 25)"
+            )
         if own["n"]:
-            lines.append(f"    in the server (Server-Timing): p50 {own['p50_ms']:.1f} ms  "
-                         f"p95 {own['p95_ms']:.1f} ms  p99 {own['p99_ms']:.1f} ms")
+            lines.append(
+                f"    in the server (Server-Timing): p50 {own['p50_ms']:.1f} ms  "
+                f"p95 {own['p95_ms']:.1f} ms  p99 {own['p99_ms']:.1f} ms"
+            )
     if len(runs_next) > 1:
+
         def listed(values: list[float | None]) -> str:
             return ", ".join("-" if v is None else f"{v:.1f}" for v in values)
-        lines.append(f"  every run's p99: next {listed(runs_next)} ms; answer "
-                     f"{listed(study['runs_answer_p99_ms'])} ms")
-    lines.append(f"batch turnaround (last answer -> next batch's first trial done): "
-                 f"median {turn['median_s']:.2f} s over {turn['repeats']} batches "
-                 f"({', '.join(f'{s:.2f}' for s in turn['seconds'])})")
+
+        lines.append(
+            f"  every run's p99: next {listed(runs_next)} ms; answer "
+            f"{listed(study['runs_answer_p99_ms'])} ms"
+        )
+    lines.append(
+        f"batch turnaround (last answer -> next batch's first trial done): "
+        f"median {turn['median_s']:.2f} s over {turn['repeats']} batches "
+        f"({', '.join(f'{s:.2f}' for s in turn['seconds'])})"
+    )
     return "\n".join(lines)

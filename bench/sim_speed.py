@@ -64,8 +64,10 @@ def format_table(figures: dict[str, Any]) -> str:
         ("trials per measurement", f"{figures['trials']}"),
         ("wall s per simulated s (1 core, median)", f"{figures['median_wall_s_per_sim_s']:.3f}"),
         ("real-time factor (median)", f"{figures['median_realtime_factor']:.1f}x"),
-        ("trial: wall s / simulated s (median)",
-         f"{figures['median_trial_wall_s']:.2f} / {figures['median_trial_sim_s']:.2f}"),
+        (
+            "trial: wall s / simulated s (median)",
+            f"{figures['median_trial_wall_s']:.2f} / {figures['median_trial_sim_s']:.2f}",
+        ),
         ("trials/s, 1 process", f"{figures['trials_per_s_1_process']:.2f}"),
         ("trials/s, 2 processes", f"{figures['trials_per_s_2_processes']:.2f}"),
         ("speed-up 2 vs 1 process", f"{figures['speedup_2_over_1']:.2f}x"),

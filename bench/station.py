@@ -38,30 +38,52 @@ from bench.live_server import ADMIN, LiveServer
 
 CHROMIUM = Path("/usr/bin/chromium")
 DECIDE_S = 1.0  # a rater's time to decide once the answers open (ours: a modelled rater)
-CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update",
-                  "--disable-sync", "--disable-dev-shm-usage",
-                  "--disable-renderer-backgrounding", "--disable-background-timer-throttling",
-                  "--disable-backgrounding-occluded-windows"]
+CHROMIUM_FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-dev-shm-usage",
+    "--disable-renderer-backgrounding",
+    "--disable-background-timer-throttling",
+    "--disable-backgrounding-occluded-windows",
+]
 
 
 def _session(http: httpx.Client, raters: int, trials: int) -> dict[str, Any]:
-    r = http.post("/api/sessions", headers=ADMIN, json={"name": f"station-{raters}", "config": {
-        "n_initial_trials": trials, "max_trials": trials, "overlap": True,
-        "raters_per_trial": raters, "watch_gate": True}})
+    r = http.post(
+        "/api/sessions",
+        headers=ADMIN,
+        json={
+            "name": f"station-{raters}",
+            "config": {
+                "n_initial_trials": trials,
+                "max_trials": trials,
+                "overlap": True,
+                "raters_per_trial": raters,
+                "watch_gate": True,
+            },
+        },
+    )
     r.raise_for_status()
     session: dict[str, Any] = r.json()
     deadline = time.monotonic() + 60 + 10 * trials
-    while http.get(f"/api/sessions/{session['id']}", headers=ADMIN).json()[
-            "trial_counts"]["done"] < trials:
+    while (
+        http.get(f"/api/sessions/{session['id']}", headers=ADMIN).json()["trial_counts"]["done"]
+        < trials
+    ):
         if time.monotonic() > deadline:
             raise RuntimeError(f"the {trials} trials were not simulated in time")
         time.sleep(0.5)
     return session
 
 
-def _run(browser: Any, url: str, session: dict[str, Any], raters: int, items: int
-         ) -> dict[str, Any]:
+def _run(
+    browser: Any, url: str, session: dict[str, Any], raters: int, items: int
+) -> dict[str, Any]:
     pages = []
     for k in range(raters):
         context = browser.new_context(viewport={"width": 1280, "height": 800})
@@ -98,17 +120,20 @@ def _run(browser: Any, url: str, session: dict[str, Any], raters: int, items: in
             opened[k] = None
             page.keyboard.press("7" if state[1] == "rate" else "ArrowRight")
             try:  # polled, not per animation frame: a loaded page draws few frames
-                page.wait_for_function("item => document.getElementById('task').dataset.item "
-                                       "!== item || document.getElementById('task').hidden",
-                                       arg=state[2], polling=100, timeout=20_000)
+                page.wait_for_function(
+                    "item => document.getElementById('task').dataset.item "
+                    "!== item || document.getElementById('task').hidden",
+                    arg=state[2],
+                    polling=100,
+                    timeout=20_000,
+                )
             except PlaywrightTimeout:
                 stalls += 1
                 continue
             answered[k] += 1
             answer_times[k].append(time.monotonic())
         time.sleep(0.02)
-    waits_ms = [float(v) for page in pages
-                for v in page.evaluate("window.__handoverTimings")]
+    waits_ms = [float(v) for page in pages for v in page.evaluate("window.__handoverTimings")]
     watch_ms: list[float] = []
     decide_ms: list[float] = []
     for page in pages:
@@ -120,12 +145,14 @@ def _run(browser: Any, url: str, session: dict[str, Any], raters: int, items: in
         page.context.close()
     rates = [60.0 * (len(t) - 1) / (t[-1] - t[0]) for t in answer_times if len(t) >= 2]
     return {
-        "raters": raters, "answers": sum(answered),
+        "raters": raters,
+        "answers": sum(answered),
         "answer_to_playing": {
             "n": len(waits_ms),
             "median_ms": float(np.median(waits_ms)) if waits_ms else None,
             "p90_ms": float(np.percentile(waits_ms, 90)) if waits_ms else None,
-            "max_ms": max(waits_ms) if waits_ms else None},
+            "max_ms": max(waits_ms) if waits_ms else None,
+        },
         "answers_per_minute_median": statistics.median(rates) if rates else None,
         "refused": refused,
         "stalls": stalls,
@@ -153,22 +180,27 @@ def _phases(trace: list[list[Any]]) -> tuple[list[float], list[float]]:
     return watch, decide
 
 
-def run_benchmark(raters: tuple[int, ...] = (1, 8), items: int = 11, workers: int = 2
-                  ) -> dict[str, Any]:
+def run_benchmark(
+    raters: tuple[int, ...] = (1, 8), items: int = 11, workers: int = 2
+) -> dict[str, Any]:
     """Each number of raters on a fresh server; `items` answers per rater."""
     if not CHROMIUM.is_file():
-        raise RuntimeError("bench station needs Debian's Chromium (/usr/bin/chromium): "
-                           "apt-get install chromium, as .ci/run does")
+        raise RuntimeError(
+            "bench station needs Debian's Chromium (/usr/bin/chromium): "
+            "apt-get install chromium, as .ci/run does"
+        )
     try:
         from playwright.sync_api import sync_playwright
     except ImportError as exc:
-        raise RuntimeError("bench station needs the Python package playwright "
-                           "(pip install -e '.[test]')") from exc
+        raise RuntimeError(
+            "bench station needs the Python package playwright (pip install -e '.[test]')"
+        ) from exc
     trials = (items + 2) // 2  # a rater's items: one score, then a comparison and a score each
     results = []
     with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path=str(CHROMIUM), headless=True,
-                                             args=CHROMIUM_FLAGS)
+        browser = playwright.chromium.launch(
+            executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_FLAGS
+        )
         try:
             for n in raters:
                 with tempfile.TemporaryDirectory(prefix="handover-station-") as root:
@@ -178,8 +210,11 @@ def run_benchmark(raters: tuple[int, ...] = (1, 8), items: int = 11, workers: in
                         with httpx.Client(base_url=server.url, timeout=30) as http:
                             session = _session(http, n, trials)
                         results.append(_run(browser, server.url, session, n, items))
-                        print(format_table({"items_per_rater": items, "runs": results[-1:]}),
-                              file=sys.stderr, flush=True)
+                        print(
+                            format_table({"items_per_rater": items, "runs": results[-1:]}),
+                            file=sys.stderr,
+                            flush=True,
+                        )
                     finally:
                         server.stop()
         finally:
@@ -191,16 +226,20 @@ def format_table(figures: dict[str, Any]) -> str:
     def ms(value: float | None) -> str:
         return "-" if value is None else f"{value:.0f}"
 
-    lines = [f"rating station in Chromium, {figures['items_per_rater']} answers a rater, "
-             f"each {DECIDE_S:.0f} s after the replay played through the release",
-             "raters  answers  answer->playing median / p90 / max (ms)  answers/min  refused"
-             "  stalls  watch (ms)  open->answer (ms)"]
+    lines = [
+        f"rating station in Chromium, {figures['items_per_rater']} answers a rater, "
+        f"each {DECIDE_S:.0f} s after the replay played through the release",
+        "raters  answers  answer->playing median / p90 / max (ms)  answers/min  refused"
+        "  stalls  watch (ms)  open->answer (ms)",
+    ]
     for run in figures["runs"]:
         w = run["answer_to_playing"]
         rate = run["answers_per_minute_median"]
-        lines.append(f"{run['raters']:>6}  {run['answers']:>7}  "
-                     f"{ms(w['median_ms']):>14} / {ms(w['p90_ms'])} / {ms(w['max_ms'])}"
-                     f"{'':>12}{'-' if rate is None else f'{rate:.1f}':>8}  {run['refused']:>7}"
-                     f"  {run['stalls']:>6}  {ms(run['watch_median_ms']):>10}"
-                     f"  {ms(run['open_to_answer_median_ms']):>17}")
+        lines.append(
+            f"{run['raters']:>6}  {run['answers']:>7}  "
+            f"{ms(w['median_ms']):>14} / {ms(w['p90_ms'])} / {ms(w['max_ms'])}"
+            f"{'':>12}{'-' if rate is None else f'{rate:.1f}':>8}  {run['refused']:>7}"
+            f"  {run['stalls']:>6}  {ms(run['watch_median_ms']):>10}"
+            f"  {ms(run['open_to_answer_median_ms']):>17}"
+        )
     return "\n".join(lines)

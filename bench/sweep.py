@@ -29,8 +29,15 @@ def _metrics(job: tuple[int, float, float, int]) -> dict[str, Any]:
     return run_trial(context, omega, seed).metrics.as_dict()
 
 
-def run_sweep(param: str, values: list[float], contexts_m_per_s: list[float], seeds: int,
-              *, utility: str | None = None, workers: int = 2) -> dict[str, Any]:
+def run_sweep(
+    param: str,
+    values: list[float],
+    contexts_m_per_s: list[float],
+    seeds: int,
+    *,
+    utility: str | None = None,
+    workers: int = 2,
+) -> dict[str, Any]:
     """The sweep's figures (module docstring); ValueError names a bad argument."""
     if param not in PARAM_NAMES:
         raise ValueError(f"param must be one of {', '.join(PARAM_NAMES)}, got {param!r}")
@@ -47,32 +54,49 @@ def run_sweep(param: str, values: list[float], contexts_m_per_s: list[float], se
         if not math.isfinite(context) or context <= 0:
             raise ValueError(f"contexts must be positive speeds in m/s, got {context}")
     score: Utility = handover_utility if utility is None else load_utility(utility)
-    jobs = [(index, value, context, seed) for context in contexts_m_per_s
-            for value in values for seed in range(seeds)]
+    jobs = [
+        (index, value, context, seed)
+        for context in contexts_m_per_s
+        for value in values
+        for seed in range(seeds)
+    ]
     with ProcessPoolExecutor(max_workers=workers) as pool:
         results = list(pool.map(_metrics, jobs))
     rows = []
     for k in range(0, len(jobs), seeds):
         _, value, context, _ = jobs[k]
-        trials = results[k:k + seeds]
+        trials = results[k : k + seeds]
         done = [t for t in trials if t["success"]]
-        rows.append({
-            "context_m_per_s": context, "value": value,
-            "true_utility": statistics.fmean(score(t) for t in trials),
-            "success_rate": len(done) / len(trials),
-            **{key: (statistics.fmean(t[key] for t in done) if done else None)
-               for key in OUTCOMES}})
-    return {"param": param, "unit": PARAMS[index].unit, "seeds": seeds,
-            "initial_mean": float(INITIAL_MEAN[index]), "utility": utility or "default",
-            "rows": rows}
+        rows.append(
+            {
+                "context_m_per_s": context,
+                "value": value,
+                "true_utility": statistics.fmean(score(t) for t in trials),
+                "success_rate": len(done) / len(trials),
+                **{
+                    key: (statistics.fmean(t[key] for t in done) if done else None)
+                    for key in OUTCOMES
+                },
+            }
+        )
+    return {
+        "param": param,
+        "unit": PARAMS[index].unit,
+        "seeds": seeds,
+        "initial_mean": float(INITIAL_MEAN[index]),
+        "utility": utility or "default",
+        "rows": rows,
+    }
 
 
 def format_sweep(figures: dict[str, Any]) -> str:
-    lines = [f"{figures['param']} ({figures['unit']}; initial mean "
-             f"{figures['initial_mean']:g}), others at the initial mean, seeds "
-             f"0-{figures['seeds'] - 1}, utility {figures['utility']}",
-             f"{'context':>8}  {'value':>8}  {'utility':>7}  {'success':>7}  {'force N':>7}  "
-             f"{'time s':>6}  {'jerk':>5}"]
+    lines = [
+        f"{figures['param']} ({figures['unit']}; initial mean "
+        f"{figures['initial_mean']:g}), others at the initial mean, seeds "
+        f"0-{figures['seeds'] - 1}, utility {figures['utility']}",
+        f"{'context':>8}  {'value':>8}  {'utility':>7}  {'success':>7}  {'force N':>7}  "
+        f"{'time s':>6}  {'jerk':>5}",
+    ]
 
     def cell(value: float | None, width: int, digits: int) -> str:
         return f"{'-':>{width}}" if value is None else f"{value:>{width}.{digits}f}"
@@ -82,5 +106,6 @@ def format_sweep(figures: dict[str, Any]) -> str:
             f"{row['context_m_per_s']:>8.2f}  {row['value']:>8g}  "
             f"{row['true_utility']:>7.2f}  {100 * row['success_rate']:>6.0f}%  "
             f"{cell(row['peak_human_force_n'], 7, 1)}  {cell(row['handover_duration_s'], 6, 2)}"
-            f"  {cell(row['peak_bottle_jerk_m_per_s3'], 5, 0)}")
+            f"  {cell(row['peak_bottle_jerk_m_per_s3'], 5, 0)}"
+        )
     return "\n".join(lines)

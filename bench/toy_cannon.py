@@ -35,8 +35,19 @@ PAPER_RESULTS: dict[str, tuple[float, float]] = {
 # The paper's learning curve for consecutive+abs5 at 40, 55, ..., 190 evaluations.
 PAPER_CURVE_EVALUATIONS: tuple[int, ...] = tuple(range(40, 191, 15))
 PAPER_CURVE: dict[str, tuple[float, ...]] = {
-    "consecutive+abs5": (-4.67, -2.79, -2.07, -1.30, -1.00, -0.81, -0.71, -0.63, -0.56, -0.52,
-                         -0.48),
+    "consecutive+abs5": (
+        -4.67,
+        -2.79,
+        -2.07,
+        -1.30,
+        -1.00,
+        -0.81,
+        -0.71,
+        -0.63,
+        -0.56,
+        -0.52,
+        -0.48,
+    ),
 }
 
 
@@ -44,8 +55,9 @@ PAPER_CURVE: dict[str, tuple[float, ...]] = {
 TARGET_REWARD = PAPER_RESULTS["consecutive+abs5"][0]
 
 
-def first_reaching(evaluations: list[int], curve: list[float],
-                   target: float = TARGET_REWARD) -> int | None:
+def first_reaching(
+    evaluations: list[int], curve: list[float], target: float = TARGET_REWARD
+) -> int | None:
     """The first evaluation count whose mean reward is at least `target` (None: never)."""
     for n, value in zip(evaluations, curve, strict=True):
         if value >= target:
@@ -58,11 +70,18 @@ def _job(job: tuple[str, int, int | None]) -> dict[str, Any]:
     setting, seed, max_updates = job
     r = toy_study.run(setting, seed, max_updates)
     return {
-        "setting": r.setting, "seed": r.seed, "evaluations": r.evaluations,
-        "authors_curve": r.authors_reward, "dense_curve": r.dense_reward,
-        "a": r.final_a, "A": r.final_A, "authors": r.authors_reward[-1],
-        "dense": r.dense_reward[-1], "failed_updates": r.n_failed_updates,
-        "seconds": r.seconds, "phase_seconds": r.phase_seconds,
+        "setting": r.setting,
+        "seed": r.seed,
+        "evaluations": r.evaluations,
+        "authors_curve": r.authors_reward,
+        "dense_curve": r.dense_reward,
+        "a": r.final_a,
+        "A": r.final_A,
+        "authors": r.authors_reward[-1],
+        "dense": r.dense_reward[-1],
+        "failed_updates": r.n_failed_updates,
+        "seconds": r.seconds,
+        "phase_seconds": r.phase_seconds,
     }
 
 
@@ -85,24 +104,35 @@ def _summary(name: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
         "dense_mean": float(np.mean(dense)),
         "dense_std": _std(dense),
         "curve_mean": [float(v) for v in curves.mean(axis=0)],
-        "first_reaching_target": first_reaching(list(runs[0]["evaluations"]),
-                                                [float(v) for v in curves.mean(axis=0)]),
+        "first_reaching_target": first_reaching(
+            list(runs[0]["evaluations"]), [float(v) for v in curves.mean(axis=0)]
+        ),
         "dense_curve_mean": [float(v) for v in dense_curves.mean(axis=0)],
         "per_seed": [
-            {"seed": r["seed"], "a": r["a"], "A": r["A"], "authors": r["authors"],
-             "dense": r["dense"], "failed_updates": r["failed_updates"],
-             "seconds": r["seconds"], "phase_seconds": r["phase_seconds"]}
+            {
+                "seed": r["seed"],
+                "a": r["a"],
+                "A": r["A"],
+                "authors": r["authors"],
+                "dense": r["dense"],
+                "failed_updates": r["failed_updates"],
+                "seconds": r["seconds"],
+                "phase_seconds": r["phase_seconds"],
+            }
             for r in runs
         ],
         "paper": None if paper is None else {"mean": paper[0], "std": paper[1]},
-        "paper_curve": (None if name not in PAPER_CURVE else
-                        {"evaluations": list(PAPER_CURVE_EVALUATIONS),
-                         "mean": list(PAPER_CURVE[name])}),
+        "paper_curve": (
+            None
+            if name not in PAPER_CURVE
+            else {"evaluations": list(PAPER_CURVE_EVALUATIONS), "mean": list(PAPER_CURVE[name])}
+        ),
     }
 
 
-def run_benchmark(settings: list[str], seeds: int, workers: int = 2,
-                  max_updates: int | None = None) -> dict[str, Any]:
+def run_benchmark(
+    settings: list[str], seeds: int, workers: int = 2, max_updates: int | None = None
+) -> dict[str, Any]:
     """Run every (setting, seed) for seeds 0..seeds−1 with `workers` processes.
 
     Returns a JSON-able dict {"settings": [{"name", "evaluations", "mean", "std",
@@ -124,12 +154,15 @@ def run_benchmark(settings: list[str], seeds: int, workers: int = 2,
     if workers == 1:
         runs = [_job(job) for job in jobs]
     else:
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
-                                 initializer=single_threaded_blas) as pool:
+        with ProcessPoolExecutor(
+            max_workers=min(workers, len(jobs)), initializer=single_threaded_blas
+        ) as pool:
             runs = list(pool.map(_job, jobs))
     wall = time.perf_counter() - start
-    by_name = {name: sorted((r for r in runs if r["setting"] == name), key=lambda r: r["seed"])
-               for name in settings}
+    by_name = {
+        name: sorted((r for r in runs if r["setting"] == name), key=lambda r: r["seed"])
+        for name in settings
+    }
     return {
         "settings": [_summary(name, by_name[name]) for name in dict.fromkeys(settings)],
         "seeds": seeds,
@@ -141,8 +174,9 @@ def run_benchmark(settings: list[str], seeds: int, workers: int = 2,
 
 def _reach_cell(summary: dict[str, Any]) -> str:
     """The table cell for `first_reaching_target` (recomputed for older result dicts)."""
-    reach = summary.get("first_reaching_target",
-                        first_reaching(summary["evaluations"], summary["curve_mean"]))
+    reach = summary.get(
+        "first_reaching_target", first_reaching(summary["evaluations"], summary["curve_mean"])
+    )
     return "never" if reach is None else str(reach)
 
 
@@ -153,35 +187,52 @@ def format_table(result: dict[str, Any]) -> str:
     first evaluation count at which the mean curve (authors' evaluation) reaches the
     paper's best figure, −0.48.
     """
-    header = ("setting", "evals", "ours (authors' eval)", "ours (dense)", "paper @190",
-              f"mean ≥ {TARGET_REWARD:.2f} at", "failed upd.")
+    header = (
+        "setting",
+        "evals",
+        "ours (authors' eval)",
+        "ours (dense)",
+        "paper @190",
+        f"mean ≥ {TARGET_REWARD:.2f} at",
+        "failed upd.",
+    )
     rows: list[tuple[str, ...]] = [header]
     for s in result["settings"]:
         paper = s["paper"]
         failed = sum(p["failed_updates"] for p in s["per_seed"])
-        rows.append((
-            s["name"], str(s["evaluations"][-1]),
-            f"{s['mean']:.2f} ± {s['std']:.2f}",
-            f"{s['dense_mean']:.2f} ± {s['dense_std']:.2f}",
-            "—" if paper is None else f"{paper['mean']:.2f} ± {paper['std']:.2f}",
-            _reach_cell(s),
-            str(failed),
-        ))
+        rows.append(
+            (
+                s["name"],
+                str(s["evaluations"][-1]),
+                f"{s['mean']:.2f} ± {s['std']:.2f}",
+                f"{s['dense_mean']:.2f} ± {s['dense_std']:.2f}",
+                "—" if paper is None else f"{paper['mean']:.2f} ± {paper['std']:.2f}",
+                _reach_cell(s),
+                str(failed),
+            )
+        )
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
-    lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip()
-             for row in rows]
+    lines = [
+        "  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip()
+        for row in rows
+    ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     seeds = result.get("seeds")
-    lines.append(f"mean ± std over {seeds} seed(s); raw reward (0 is a hit); "
-                 f"wall {result.get('wall_seconds', float('nan')):.0f} s")
+    lines.append(
+        f"mean ± std over {seeds} seed(s); raw reward (0 is a hit); "
+        f"wall {result.get('wall_seconds', float('nan')):.0f} s"
+    )
     for s in result["settings"]:
         curve = s.get("paper_curve")
         if curve is None:
             continue
         ours = dict(zip(s["evaluations"], s["curve_mean"], strict=True))
-        shown = [(n, m) for n, m in zip(curve["evaluations"], curve["mean"], strict=True)
-                 if n in ours]
+        shown = [
+            (n, m) for n, m in zip(curve["evaluations"], curve["mean"], strict=True) if n in ours
+        ]
         if shown:
-            lines.append(f"{s['name']} curve (evals: ours / paper): " + ", ".join(
-                f"{n}: {ours[n]:.2f} / {m:.2f}" for n, m in shown))
+            lines.append(
+                f"{s['name']} curve (evals: ours / paper): "
+                + ", ".join(f"{n}: {ours[n]:.2f} / {m:.2f}" for n, m in shown)
+            )
     return "\n".join(lines)

@@ -105,8 +105,13 @@ def _box_inertia(mass: float, sx: float, sy: float, sz: float) -> tuple[float, f
     )
 
 
-def _box_link(name: str, mass: float, size: tuple[float, float, float],
-              center: tuple[float, float, float], rgba: str) -> str:
+def _box_link(
+    name: str,
+    mass: float,
+    size: tuple[float, float, float],
+    center: tuple[float, float, float],
+    rgba: str,
+) -> str:
     ixx, iyy, izz = _box_inertia(mass, *size)
     xyz = " ".join(f"{c:.6f}" for c in center)
     dims = " ".join(f"{s:.6f}" for s in size)
@@ -130,8 +135,13 @@ def finger_joint_names() -> list[str]:
 def hand_urdf_fragment(parent_link: str) -> str:
     """URDF links and joints of the 3-finger hand, fixed to `parent_link` at the flange."""
     parts = [
-        _box_link(PALM_LINK_NAME, PALM_MASS_KG, PALM_SIZE_M,
-                  (0.0, 0.0, PALM_SIZE_M[2] / 2), "0.25 0.25 0.28 1"),
+        _box_link(
+            PALM_LINK_NAME,
+            PALM_MASS_KG,
+            PALM_SIZE_M,
+            (0.0, 0.0, PALM_SIZE_M[2] / 2),
+            "0.25 0.25 0.28 1",
+        ),
         f"""
   <joint name="{FT_JOINT_NAME}" type="fixed">
     <parent link="{parent_link}"/><child link="{PALM_LINK_NAME}"/>
@@ -143,10 +153,15 @@ def hand_urdf_fragment(parent_link: str) -> str:
         origin = (finger.base_x_m, finger.base_y_m, PALM_SIZE_M[2])
         for i, phalanx in enumerate(PHALANGES):
             link = f"finger_{finger.name}_link_{i + 1}"
-            parts.append(_box_link(
-                link, phalanx.mass_kg,
-                (PHALANX_WIDTH_M, PHALANX_THICKNESS_M, phalanx.length_m),
-                (0.0, 0.0, phalanx.length_m / 2), "0.15 0.15 0.15 1"))
+            parts.append(
+                _box_link(
+                    link,
+                    phalanx.mass_kg,
+                    (PHALANX_WIDTH_M, PHALANX_THICKNESS_M, phalanx.length_m),
+                    (0.0, 0.0, phalanx.length_m / 2),
+                    "0.15 0.15 0.15 1",
+                )
+            )
             xyz = " ".join(f"{c:.6f}" for c in origin)
             parts.append(f"""
   <joint name="finger_{finger.name}_joint_{i + 1}" type="revolute">

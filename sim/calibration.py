@@ -31,11 +31,19 @@ def hold_still(w: world.World, p_counts: float, steps: int) -> npt.NDArray[np.fl
         q = np.array([s[0] for s in client.getJointStates(w.robot, w.finger_joints)])
         target, caps = fingers.command(p_counts, q)
         client.setJointMotorControlArray(
-            w.robot, w.finger_joints, pybullet.POSITION_CONTROL,
-            targetPositions=target.tolist(), forces=caps.tolist())
+            w.robot,
+            w.finger_joints,
+            pybullet.POSITION_CONTROL,
+            targetPositions=target.tolist(),
+            forces=caps.tolist(),
+        )
         client.setJointMotorControlArray(
-            w.robot, w.arm_joints, pybullet.POSITION_CONTROL,
-            targetPositions=w.home_q_rad.tolist(), forces=[300.0] * len(w.arm_joints))
+            w.robot,
+            w.arm_joints,
+            pybullet.POSITION_CONTROL,
+            targetPositions=w.home_q_rad.tolist(),
+            forces=[300.0] * len(w.arm_joints),
+        )
         client.stepSimulation()
     return q
 

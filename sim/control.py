@@ -34,8 +34,9 @@ FINGER_CLOSED_RAD = np.array([p.closed_rad for p in assets.PHALANGES] * len(asse
 FINGER_OPEN_RAD = np.array([p.open_rad for p in assets.PHALANGES] * len(assets.FINGERS))
 
 
-def finger_command_counts(f_human_n: float, slope_counts_per_n: float, p_min_counts: float,
-                          g_bottle_n: float) -> float:
+def finger_command_counts(
+    f_human_n: float, slope_counts_per_n: float, p_min_counts: float, g_bottle_n: float
+) -> float:
     """The paper's finger law p = (G_bottle − F_human)·m + p_min, clipped to [0, 255].
 
     Counts run from 0 (open) to 255 (closed); F_human is the magnitude of the measured
@@ -55,9 +56,14 @@ def finger_motor_targets(p_counts: float, q_fingers_rad: Vec) -> tuple[Vec, Vec]
     (An explicit spring torque on the 15-gram phalanges diverges at 240 Hz.)
     """
     q_target = FINGER_OPEN_RAD + (FINGER_CLOSED_RAD - FINGER_OPEN_RAD) * (
-        p_counts / FINGER_COUNTS_MAX)
-    caps = np.minimum(np.maximum(FINGER_SPRING_NM_PER_RAD * np.abs(q_target - q_fingers_rad),
-                                 FINGER_HOLDING_TORQUE_NM), FINGER_TORQUE_LIMIT_NM)
+        p_counts / FINGER_COUNTS_MAX
+    )
+    caps = np.minimum(
+        np.maximum(
+            FINGER_SPRING_NM_PER_RAD * np.abs(q_target - q_fingers_rad), FINGER_HOLDING_TORQUE_NM
+        ),
+        FINGER_TORQUE_LIMIT_NM,
+    )
     return q_target, caps
 
 
@@ -94,8 +100,9 @@ class FingerDrive:
         self.holding = np.zeros(len(FINGER_OPEN_RAD), dtype=bool)
         self.hold_rad = np.zeros(len(FINGER_OPEN_RAD))
 
-    def command(self, p_counts: float, q_fingers_rad: Vec,
-                qd_fingers_rad_per_s: Vec | None = None) -> tuple[Vec, Vec]:
+    def command(
+        self, p_counts: float, q_fingers_rad: Vec, qd_fingers_rad_per_s: Vec | None = None
+    ) -> tuple[Vec, Vec]:
         """Joint targets (9,) and force caps (9,) for finger command p (counts).
 
         Without `qd_fingers_rad_per_s` (9,) the gear never holds (a hand held still).
@@ -111,8 +118,10 @@ class FingerDrive:
         pushed = (~self.holding) & (qd_fingers_rad_per_s < -BRAKE_RAD_PER_S) & (target > q)
         self.hold_rad = np.where(pushed, q, np.minimum(self.hold_rad, target))
         self.holding = (self.holding | pushed) & (q <= self.hold_rad + GEAR_SLACK_RAD)
-        return (np.where(self.holding, self.hold_rad, target),
-                np.where(self.holding, GEAR_TORQUE_NM, caps))
+        return (
+            np.where(self.holding, self.hold_rad, target),
+            np.where(self.holding, GEAR_TORQUE_NM, caps),
+        )
 
     def position_gains(self) -> list[float]:
         """PyBullet position gains (9,) for the last command: stiff where the gear holds."""
@@ -140,16 +149,16 @@ class TrajectoryGenerator:
         self.vel_world = np.zeros(3)
         self.following = False
 
-    def update(self, hand_tracked_world: Vec | None, bottle_world: Vec, returning: bool,
-               dt_s: float) -> Vec:
+    def update(
+        self, hand_tracked_world: Vec | None, bottle_world: Vec, returning: bool, dt_s: float
+    ) -> Vec:
         """Advance by dt_s and return x_ref (3,). `hand_tracked_world` is None when lost."""
         goal: Vec | None = None
         self.following = False
         if returning:
             goal = self.home_world
         elif hand_tracked_world is not None:
-            distance = math.hypot(*(hand_tracked_world - bottle_world
-                                    - self.grip_offset_world))
+            distance = math.hypot(*(hand_tracked_world - bottle_world - self.grip_offset_world))
             if self.d_min_m < distance < self.d_max_m:
                 goal = self._clamp(hand_tracked_world - self.grip_offset_world)
                 self.following = True
@@ -177,11 +186,16 @@ class TrajectoryGenerator:
 
 def stiffness_matrix(params: ControllerParams) -> Vec:
     """P (6, 6) = diag(P_x, P_y, P_z, P_rot, P_rot, P_rot) in the world frame."""
-    return np.diag([
-        params.trans_stiffness_x_n_per_m, params.trans_stiffness_y_n_per_m,
-        params.trans_stiffness_z_n_per_m, params.rot_stiffness_nm_per_rad,
-        params.rot_stiffness_nm_per_rad, params.rot_stiffness_nm_per_rad,
-    ])
+    return np.diag(
+        [
+            params.trans_stiffness_x_n_per_m,
+            params.trans_stiffness_y_n_per_m,
+            params.trans_stiffness_z_n_per_m,
+            params.rot_stiffness_nm_per_rad,
+            params.rot_stiffness_nm_per_rad,
+            params.rot_stiffness_nm_per_rad,
+        ]
+    )
 
 
 def _sym_sqrt(a: Vec) -> tuple[Vec, Vec]:
@@ -206,8 +220,7 @@ def _critical_damping_from_roots(lam_half: Vec, lam_inv_half: Vec, stiffness: Ve
     return 2.0 * lam_half @ omega @ lam_half
 
 
-def orientation_error(q_ref_xyzw: Sequence[float] | Vec,
-                      q_now_xyzw: Sequence[float] | Vec) -> Vec:
+def orientation_error(q_ref_xyzw: Sequence[float] | Vec, q_now_xyzw: Sequence[float] | Vec) -> Vec:
     """Rotation vector (3,) of q_ref ⊗ q_now⁻¹ (world frame, rad), shortest way round.
 
     Quaternions in PyBullet's (x, y, z, w) order. The error quaternion's vector part v and
@@ -216,11 +229,13 @@ def orientation_error(q_ref_xyzw: Sequence[float] | Vec,
     x1, y1, z1, w1 = q_ref_xyzw
     x2, y2, z2, w2 = -q_now_xyzw[0], -q_now_xyzw[1], -q_now_xyzw[2], q_now_xyzw[3]
     w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
-    v = np.array([
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ])
+    v = np.array(
+        [
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
     if w < 0.0:
         v, w = -v, -w
     norm = math.sqrt(float(v @ v))
@@ -259,15 +274,25 @@ def task_model(jacobian: Vec, mass_matrix: Vec, stiffness: Vec) -> TaskModel:
     lam_inv_half = (v * np.sqrt(w)) @ v.T
     j_bar = m_inv_jt @ task_inertia
     return TaskModel(
-        jacobian=jacobian, task_inertia=task_inertia,
+        jacobian=jacobian,
+        task_inertia=task_inertia,
         damping=_critical_damping_from_roots(lam_half, lam_inv_half, stiffness),
         nullspace=np.eye(mass_matrix.shape[0]) - jacobian.T @ j_bar.T,
-        null_damping=2.0 * np.sqrt(NULLSPACE_STIFFNESS_NM_PER_RAD * np.diag(mass_matrix)))
+        null_damping=2.0 * np.sqrt(NULLSPACE_STIFFNESS_NM_PER_RAD * np.diag(mass_matrix)),
+    )
 
 
-def impedance_torques(model: TaskModel, *, qd_rad_per_s: Vec, q_rad: Vec, q_home_rad: Vec,
-                      pos_error_m: Vec, rot_error_rad: Vec, vel_ref_m_per_s: Vec,
-                      stiffness: Vec) -> tuple[Vec, Vec]:
+def impedance_torques(
+    model: TaskModel,
+    *,
+    qd_rad_per_s: Vec,
+    q_rad: Vec,
+    q_home_rad: Vec,
+    pos_error_m: Vec,
+    rot_error_rad: Vec,
+    vel_ref_m_per_s: Vec,
+    stiffness: Vec,
+) -> tuple[Vec, Vec]:
     """Arm torques (7,) of the operational-space impedance, and the task wrench (6,).
 
     F = P e + D (ẋ_ref − ẋ) with ẋ = J q̇;  τ = Jᵀ F + N (k_n (q_home − q) − d_n q̇): the null
@@ -278,6 +303,7 @@ def impedance_torques(model: TaskModel, *, qd_rad_per_s: Vec, q_rad: Vec, q_home
     error = np.concatenate([pos_error_m, rot_error_rad])
     xd_ref = np.concatenate([vel_ref_m_per_s, np.zeros(3)])
     wrench = stiffness @ error + model.damping @ (xd_ref - jac @ qd_rad_per_s)
-    posture = (NULLSPACE_STIFFNESS_NM_PER_RAD * (q_home_rad - q_rad)
-               - model.null_damping * qd_rad_per_s)
+    posture = (
+        NULLSPACE_STIFFNESS_NM_PER_RAD * (q_home_rad - q_rad) - model.null_damping * qd_rad_per_s
+    )
     return jac.T @ wrench + model.nullspace @ posture, wrench

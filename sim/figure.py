@@ -119,11 +119,26 @@ TOE_FRACTION = 0.75  # of the foot's length: toe joint ahead of the ankle
 TOE_HEIGHT_M = 0.02
 
 JOINT_NAMES: tuple[str, ...] = (
-    "head", "neck", "chest", "pelvis",
-    "l_shoulder", "l_elbow", "l_wrist", "l_hand",
-    "r_shoulder", "r_elbow", "r_wrist", "r_hand",
-    "l_hip", "l_knee", "l_ankle", "l_toe",
-    "r_hip", "r_knee", "r_ankle", "r_toe",
+    "head",
+    "neck",
+    "chest",
+    "pelvis",
+    "l_shoulder",
+    "l_elbow",
+    "l_wrist",
+    "l_hand",
+    "r_shoulder",
+    "r_elbow",
+    "r_wrist",
+    "r_hand",
+    "l_hip",
+    "l_knee",
+    "l_ankle",
+    "l_toe",
+    "r_hip",
+    "r_knee",
+    "r_ankle",
+    "r_toe",
 )
 _J = {name: i for i, name in enumerate(JOINT_NAMES)}
 
@@ -202,13 +217,23 @@ class Body:
         The torso is drawn as a box (torso_box_m) between pelvis and chest instead.
         """
         k = self.height_m / 1.75
-        return tuple((a, b, r * k) for a, b, r in (
-            ("chest", "neck", 0.05), ("l_shoulder", "r_shoulder", 0.06),
-            ("l_shoulder", "l_elbow", 0.045), ("l_elbow", "l_wrist", 0.037),
-            ("r_shoulder", "r_elbow", 0.045), ("r_elbow", "r_wrist", 0.037),
-            ("l_hip", "l_knee", 0.07), ("l_knee", "l_ankle", 0.05), ("l_ankle", "l_toe", 0.04),
-            ("r_hip", "r_knee", 0.07), ("r_knee", "r_ankle", 0.05), ("r_ankle", "r_toe", 0.04),
-        ))
+        return tuple(
+            (a, b, r * k)
+            for a, b, r in (
+                ("chest", "neck", 0.05),
+                ("l_shoulder", "r_shoulder", 0.06),
+                ("l_shoulder", "l_elbow", 0.045),
+                ("l_elbow", "l_wrist", 0.037),
+                ("r_shoulder", "r_elbow", 0.045),
+                ("r_elbow", "r_wrist", 0.037),
+                ("l_hip", "l_knee", 0.07),
+                ("l_knee", "l_ankle", 0.05),
+                ("l_ankle", "l_toe", 0.04),
+                ("r_hip", "r_knee", 0.07),
+                ("r_knee", "r_ankle", 0.05),
+                ("r_ankle", "r_toe", 0.04),
+            )
+        )
 
     def torso_box_m(self) -> tuple[float, float, float]:
         """(width, depth, height) of the torso box, from below the hips to the shoulders."""
@@ -218,9 +243,19 @@ class Body:
     def joint_spheres(self) -> tuple[tuple[str, float], ...]:
         """Joints drawn as spheres: (joint, radius_m). Head and hands are skin (ours)."""
         k = self.height_m / 1.75
-        others = tuple((j, r * k) for j, r in (
-            ("l_hand", 0.045), ("r_wrist", 0.037), ("l_shoulder", 0.06), ("r_shoulder", 0.06),
-            ("l_elbow", 0.042), ("r_elbow", 0.042), ("l_knee", 0.055), ("r_knee", 0.055)))
+        others = tuple(
+            (j, r * k)
+            for j, r in (
+                ("l_hand", 0.045),
+                ("r_wrist", 0.037),
+                ("l_shoulder", 0.06),
+                ("r_shoulder", 0.06),
+                ("l_elbow", 0.042),
+                ("r_elbow", 0.042),
+                ("l_knee", 0.055),
+                ("r_knee", 0.055),
+            )
+        )
         return (("head", self.head_radius_m), *others)
 
 
@@ -273,8 +308,8 @@ def two_link_ik(root: Vec, target: Vec, len_a_m: float, len_b_m: float, pole: Ve
     d = np.linalg.norm(axis, axis=1)
     n = axis / np.maximum(d, 1e-9)[:, None]
     d = np.clip(d, abs(len_a_m - len_b_m) + 1e-6, len_a_m + len_b_m - 1e-9)
-    x = (len_a_m ** 2 - len_b_m ** 2 + d ** 2) / (2.0 * d)
-    h = np.sqrt(np.maximum(len_a_m ** 2 - x ** 2, 0.0))
+    x = (len_a_m**2 - len_b_m**2 + d**2) / (2.0 * d)
+    h = np.sqrt(np.maximum(len_a_m**2 - x**2, 0.0))
     side = pole - np.sum(pole * n, axis=1)[:, None] * n
     side /= np.maximum(np.linalg.norm(side, axis=1), 1e-9)[:, None]
     return np.asarray(root + x[:, None] * n + h[:, None] * side, dtype=np.float64)
@@ -317,7 +352,7 @@ def _rope(anchor: Vec, hand: Vec, nearest_m: float, farthest_m: float) -> Vec:
 def _decel_distance(x: float) -> float:
     """∫₀ˣ (1 − smooth_step(y)) dy for x in [0, 1]: distance of a minimum-jerk stop (× v·T)."""
     x = min(1.0, max(0.0, x))
-    return x - (2.5 * x ** 4 - 3.0 * x ** 5 + x ** 6)
+    return x - (2.5 * x**4 - 3.0 * x**5 + x**6)
 
 
 def _hand_heading(times: Vec, hand_xy: Vec, min_speed_m_per_s: float = 0.05) -> Vec:
@@ -360,7 +395,7 @@ def _body_path(traj: Trajectory, hand_xy: Vec) -> tuple[Vec, Vec]:
         # reach_distance_m from its contact point), STOP_S·s/2 short of where walking on
         # would have put the body.
         trigger_m = float(person["reach_distance_m"]) + speed * STOP_S
-        to_contact = np.linalg.norm(hand_xy[:k_contact + 1] - hand_xy[k_contact], axis=1)
+        to_contact = np.linalg.norm(hand_xy[: k_contact + 1] - hand_xy[k_contact], axis=1)
         close = np.flatnonzero(to_contact <= trigger_m)
         if close.size:
             stop_from = max(1, int(close[0]))
@@ -376,8 +411,7 @@ def _body_path(traj: Trajectory, hand_xy: Vec) -> tuple[Vec, Vec]:
             if dynamic and k > k_contact:
                 x = (times[k] - times[k_contact]) / STOP_S
                 ahead += (WALK_ON_REACH_M - HAND_AHEAD_DYNAMIC_M) * _smooth_step(x)
-            anchor[k] = hand_xy[k] - ahead * np.array([math.cos(facing[k]),
-                                                       math.sin(facing[k])])
+            anchor[k] = hand_xy[k] - ahead * np.array([math.cos(facing[k]), math.sin(facing[k])])
             continue
         if k == stop_from:
             lead = hand_xy[k_contact] - anchor[k - 1]
@@ -413,12 +447,13 @@ def _keep_in_reach(pelvis_xy: Vec, facing: Vec, hand: Vec, body: Body) -> Vec:
     top = body.stand_pelvis_z_m + body.torso_m * math.cos(LEAN_MAX_RAD)
     dz = np.maximum(np.abs(hand[:, 2] - top), np.abs(hand[:, 2] - (top - MAX_PELVIS_DIP_M)))
     reach = ARM_REACH_MARGIN * body.arm_length_m
-    horizontal = np.sqrt(np.maximum(reach ** 2 - dz ** 2, 0.0))
+    horizontal = np.sqrt(np.maximum(reach**2 - dz**2, 0.0))
     lead = hand[:, :2] - shoulder_xy
     dist = np.linalg.norm(lead, axis=1)
     excess = np.maximum(dist - horizontal, 0.0)
-    return np.asarray(pelvis_xy + lead / np.maximum(dist, 1e-9)[:, None] * excess[:, None],
-                      dtype=np.float64)
+    return np.asarray(
+        pelvis_xy + lead / np.maximum(dist, 1e-9)[:, None] * excess[:, None], dtype=np.float64
+    )
 
 
 def _lean(pelvis: Vec, facing: Vec, hand: Vec, body: Body) -> Vec:
@@ -430,8 +465,11 @@ def _lean(pelvis: Vec, facing: Vec, hand: Vec, body: Body) -> Vec:
     grid = np.radians(np.arange(0.0, math.degrees(LEAN_MAX_RAD) + 1e-9, 0.5))
     forward = _rot(facing, (1.0, 0.0))
     right = _rot(facing, (0.0, -body.half_shoulder_m))
-    sx = (pelvis[:, None, :2] + right[:, None]
-          + body.torso_m * np.sin(grid)[None, :, None] * forward[:, None])
+    sx = (
+        pelvis[:, None, :2]
+        + right[:, None]
+        + body.torso_m * np.sin(grid)[None, :, None] * forward[:, None]
+    )
     sz = pelvis[:, None, 2] + body.torso_m * np.cos(grid)[None, :]
     dist = np.sqrt(np.sum((sx - hand[:, None, :2]) ** 2, axis=2) + (sz - hand[:, None, 2]) ** 2)
     ok = dist <= ARM_COMFORT * body.arm_length_m
@@ -457,8 +495,9 @@ class _Foot:
     yaw_rad: float
 
 
-def _feet(times: Vec, pelvis_xy: Vec, facing: Vec, speed: Vec, body: Body,
-          start_velocity_xy: Vec) -> tuple[Vec, Vec, Vec, npt.NDArray[np.bool_]]:
+def _feet(
+    times: Vec, pelvis_xy: Vec, facing: Vec, speed: Vec, body: Body, start_velocity_xy: Vec
+) -> tuple[Vec, Vec, Vec, npt.NDArray[np.bool_]]:
     """Foot ground points (n, 2, 2), ankle lift (n, 2), yaw (n, 2) and planted (n, 2).
 
     Gait phase φ advances at the stride rate (half the step rate √(v/WR), at least
@@ -523,7 +562,7 @@ def _feet(times: Vec, pelvis_xy: Vec, facing: Vec, speed: Vec, body: Body,
                     else:
                         needed = off_m >= STEP_MIN_M or turn >= STEP_MIN_YAW_RAD
                     if needed and stands:  # the last step of a stop ends as the body stops
-                        ahead = np.flatnonzero(speed[k:k_land + 1] < STANDING_M_PER_S)
+                        ahead = np.flatnonzero(speed[k : k_land + 1] < STANDING_M_PER_S)
                         stop_s = float(times[k + int(ahead[0])] - times[k - 1])
                         duration = max(MIN_SWING_S, min(duration, stop_s))
                     if needed:
@@ -554,8 +593,9 @@ def _feet(times: Vec, pelvis_xy: Vec, facing: Vec, speed: Vec, body: Body,
 def figure_frames(traj: Trajectory, body: Body = Body()) -> FigureFrames:
     """The whole figure at every recorded frame of traj (see the module docstring)."""
     times = np.asarray(traj.arrays["frame_time_s"], dtype=np.float64)
-    hand = np.asarray(traj.arrays["body_pos_world"][:, traj.body_names.index("taker_hand")],
-                      dtype=np.float64)
+    hand = np.asarray(
+        traj.arrays["body_pos_world"][:, traj.body_names.index("taker_hand")], dtype=np.float64
+    )
     n = len(times)
     person = traj.meta["person"]
     heading = float(person["heading_rad"])
@@ -566,18 +606,24 @@ def figure_frames(traj: Trajectory, body: Body = Body()) -> FigureFrames:
     pelvis_xy = _keep_in_reach(pelvis_xy, facing, hand, body)
     speed = _smoothed_speed(times, pelvis_xy)
     ground, lift, foot_yaw, planted = _feet(
-        times, pelvis_xy, facing, speed, body,
-        approach * float(person["speed_m_per_s"]))
+        times, pelvis_xy, facing, speed, body, approach * float(person["speed_m_per_s"])
+    )
 
     # Pelvis height: as high as both legs reach (never above standing height).
     ankle = np.concatenate([ground, (body.ankle_height_m + lift)[:, :, None]], axis=2)
-    hip_xy = np.stack([pelvis_xy + _rot(facing, (0.0, body.half_hip_m)),
-                       pelvis_xy + _rot(facing, (0.0, -body.half_hip_m))], axis=1)
+    hip_xy = np.stack(
+        [
+            pelvis_xy + _rot(facing, (0.0, body.half_hip_m)),
+            pelvis_xy + _rot(facing, (0.0, -body.half_hip_m)),
+        ],
+        axis=1,
+    )
     horizontal = np.linalg.norm(hip_xy - ground, axis=2)
     leg = KNEE_STRAIGHT * body.leg_m
-    reachable = ankle[:, :, 2] + np.sqrt(np.maximum(leg ** 2 - horizontal ** 2, 0.0))
-    pelvis_z = np.clip(reachable.min(axis=1), body.stand_pelvis_z_m - MAX_PELVIS_DIP_M,
-                       body.stand_pelvis_z_m)
+    reachable = ankle[:, :, 2] + np.sqrt(np.maximum(leg**2 - horizontal**2, 0.0))
+    pelvis_z = np.clip(
+        reachable.min(axis=1), body.stand_pelvis_z_m - MAX_PELVIS_DIP_M, body.stand_pelvis_z_m
+    )
     pelvis = np.column_stack([pelvis_xy, pelvis_z])
 
     joints = np.zeros((n, len(JOINT_NAMES), 3))
@@ -603,8 +649,7 @@ def figure_frames(traj: Trajectory, body: Body = Body()) -> FigureFrames:
     # Right arm: shoulder -> elbow -> wrist -> the recorded hand.
     r_shoulder = chest - left * body.half_shoulder_m
     to_shoulder = r_shoulder - hand
-    wrist = hand + to_shoulder / np.linalg.norm(to_shoulder, axis=1)[:, None] \
-        * body.wrist_to_palm_m
+    wrist = hand + to_shoulder / np.linalg.norm(to_shoulder, axis=1)[:, None] * body.wrist_to_palm_m
     pole = -up + 0.7 * (-left) - 0.2 * forward
     put("r_shoulder", r_shoulder)
     put("r_elbow", two_link_ik(r_shoulder, wrist, body.upper_arm_m, body.forearm_m, pole))
@@ -617,13 +662,13 @@ def figure_frames(traj: Trajectory, body: Body = Body()) -> FigureFrames:
     ahead = np.sum((ground[:, 1] - ground[:, 0]) * forward[:, :2], axis=1)
     amplitude = np.minimum(ARM_SWING_RAD_PER_M_PER_S * speed, ARM_SWING_MAX_RAD)
     swing = amplitude * np.clip(ahead / stride, -1.0, 1.0)
-    upper_dir = (np.sin(swing)[:, None] * forward - np.cos(swing)[:, None] * up
-                 + 0.08 * left)
+    upper_dir = np.sin(swing)[:, None] * forward - np.cos(swing)[:, None] * up + 0.08 * left
     upper_dir /= np.linalg.norm(upper_dir, axis=1)[:, None]
     bend = np.radians(15.0) + 0.5 * np.maximum(swing, 0.0)
     fore_angle = swing + bend
-    fore_dir = (np.sin(fore_angle)[:, None] * forward - np.cos(fore_angle)[:, None] * up
-                + 0.05 * left)
+    fore_dir = (
+        np.sin(fore_angle)[:, None] * forward - np.cos(fore_angle)[:, None] * up + 0.05 * left
+    )
     fore_dir /= np.linalg.norm(fore_dir, axis=1)[:, None]
     l_elbow = l_shoulder + upper_dir * body.upper_arm_m
     l_wrist = l_elbow + fore_dir * body.forearm_m
@@ -640,14 +685,14 @@ def figure_frames(traj: Trajectory, body: Body = Body()) -> FigureFrames:
         to_ankle = ankle[:, j] - hip
         length = np.linalg.norm(to_ankle, axis=1)
         longest = body.thigh_m + body.shank_m - 1e-6
-        ankle_j = np.where((length > longest)[:, None],
-                           hip + to_ankle * (longest / np.maximum(length, 1e-9))[:, None],
-                           ankle[:, j])
-        foot_fwd = lift_xy(np.column_stack([np.cos(foot_yaw[:, j]),
-                                            np.sin(foot_yaw[:, j])]), 0.0)
+        ankle_j = np.where(
+            (length > longest)[:, None],
+            hip + to_ankle * (longest / np.maximum(length, 1e-9))[:, None],
+            ankle[:, j],
+        )
+        foot_fwd = lift_xy(np.column_stack([np.cos(foot_yaw[:, j]), np.sin(foot_yaw[:, j])]), 0.0)
         sign = 1.0 if j == 0 else -1.0
-        knee = two_link_ik(hip, ankle_j, body.thigh_m, body.shank_m,
-                           foot_fwd + 0.1 * sign * left)
+        knee = two_link_ik(hip, ankle_j, body.thigh_m, body.shank_m, foot_fwd + 0.1 * sign * left)
         toe = ankle_j + foot_fwd * body.toe_m
         toe[:, 2] = TOE_HEIGHT_M + lift[:, j]
         put(prefix + "hip", hip)
@@ -655,7 +700,15 @@ def figure_frames(traj: Trajectory, body: Body = Body()) -> FigureFrames:
         put(prefix + "ankle", ankle_j)
         put(prefix + "toe", toe)
 
-    return FigureFrames(time_s=times, joint_names=JOINT_NAMES, joint_pos_world=joints,
-                        pelvis_pos_world=pelvis, facing_rad=facing,
-                        torso_pitch_rad=pitch, foot_planted=planted,
-                        pelvis_speed_m_per_s=speed, limbs=body.limbs(), body=body)
+    return FigureFrames(
+        time_s=times,
+        joint_names=JOINT_NAMES,
+        joint_pos_world=joints,
+        pelvis_pos_world=pelvis,
+        facing_rad=facing,
+        torso_pitch_rad=pitch,
+        foot_planted=planted,
+        pelvis_speed_m_per_s=speed,
+        limbs=body.limbs(),
+        body=body,
+    )

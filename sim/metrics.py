@@ -88,8 +88,9 @@ def failure_kind(events: Events) -> str | None:
     return None
 
 
-def peak_jerk(time_s: npt.NDArray[np.float64], pos_world: npt.NDArray[np.float64],
-              window: tuple[float, float]) -> float:
+def peak_jerk(
+    time_s: npt.NDArray[np.float64], pos_world: npt.NDArray[np.float64], window: tuple[float, float]
+) -> float:
     """Peak ‖jerk‖ (m/s³) of pos (n, 3) sampled at uniform times (n,) inside window.
 
     The position is low-passed (2nd-order Butterworth at JERK_CUTOFF_HZ, zero phase), then
@@ -107,17 +108,24 @@ def peak_jerk(time_s: npt.NDArray[np.float64], pos_world: npt.NDArray[np.float64
     return float(np.max(np.linalg.norm(jerk[mask], axis=1)))
 
 
-def _speeds(time_s: npt.NDArray[np.float64], pos: npt.NDArray[np.float64]
-            ) -> npt.NDArray[np.float64]:
+def _speeds(
+    time_s: npt.NDArray[np.float64], pos: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     if len(time_s) < 2:
         return np.zeros(len(time_s))
     return np.asarray(np.linalg.norm(np.gradient(pos, time_s, axis=0), axis=1))
 
 
-def compute_metrics(arrays: dict[str, npt.NDArray[Any]], events: Events, *,
-                    context_true: float, context_estimated: float | None,
-                    dynamic: bool, grasp_offset_m: float | None = None,
-                    bottle_slip_in_grip_m: float = 0.0) -> Metrics:
+def compute_metrics(
+    arrays: dict[str, npt.NDArray[Any]],
+    events: Events,
+    *,
+    context_true: float,
+    context_estimated: float | None,
+    dynamic: bool,
+    grasp_offset_m: float | None = None,
+    bottle_slip_in_grip_m: float = 0.0,
+) -> Metrics:
     """Metrics from a trajectory's arrays (see sim/trajectory.py) and its events; the grasp's
     offset and slip come from the person's grip (sim/taker.py)."""
     t = arrays["step_time_s"]

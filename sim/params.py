@@ -46,20 +46,69 @@ class ParamSpec:
 
 
 PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("rot_stiffness_nm_per_rad", "N·m/rad", 0.5, 5.0, 2.75, 1.12,
-              "rotational stiffness, all three axes"),
-    ParamSpec("trans_stiffness_x_n_per_m", "N/m", 50.0, 500.0, 275.0, 112.0,
-              "translational stiffness along world x (towards the person)"),
-    ParamSpec("trans_stiffness_y_n_per_m", "N/m", 100.0, 800.0, 450.0, 125.0,
-              "translational stiffness along world y (sideways)"),
-    ParamSpec("trans_stiffness_z_n_per_m", "N/m", 50.0, 500.0, 275.0, 112.0,
-              "translational stiffness along world z (up)"),
-    ParamSpec("finger_slope_counts_per_n", "counts/N", 0.5, 5.0, 2.75, 1.12,
-              "finger law slope m: counts opened per newton; smaller is firmer"),
-    ParamSpec("track_min_distance_m", "m", 0.10, 0.30, 0.20, 0.05,
-              "the arm follows the hand only while it is farther than this"),
-    ParamSpec("track_max_distance_m", "m", 0.30, 0.80, 0.55, 0.125,
-              "the arm follows the hand only while it is nearer than this"),
+    ParamSpec(
+        "rot_stiffness_nm_per_rad",
+        "N·m/rad",
+        0.5,
+        5.0,
+        2.75,
+        1.12,
+        "rotational stiffness, all three axes",
+    ),
+    ParamSpec(
+        "trans_stiffness_x_n_per_m",
+        "N/m",
+        50.0,
+        500.0,
+        275.0,
+        112.0,
+        "translational stiffness along world x (towards the person)",
+    ),
+    ParamSpec(
+        "trans_stiffness_y_n_per_m",
+        "N/m",
+        100.0,
+        800.0,
+        450.0,
+        125.0,
+        "translational stiffness along world y (sideways)",
+    ),
+    ParamSpec(
+        "trans_stiffness_z_n_per_m",
+        "N/m",
+        50.0,
+        500.0,
+        275.0,
+        112.0,
+        "translational stiffness along world z (up)",
+    ),
+    ParamSpec(
+        "finger_slope_counts_per_n",
+        "counts/N",
+        0.5,
+        5.0,
+        2.75,
+        1.12,
+        "finger law slope m: counts opened per newton; smaller is firmer",
+    ),
+    ParamSpec(
+        "track_min_distance_m",
+        "m",
+        0.10,
+        0.30,
+        0.20,
+        0.05,
+        "the arm follows the hand only while it is farther than this",
+    ),
+    ParamSpec(
+        "track_max_distance_m",
+        "m",
+        0.30,
+        0.80,
+        0.55,
+        0.125,
+        "the arm follows the hand only while it is nearer than this",
+    ),
 )
 
 PARAM_NAMES: tuple[str, ...] = tuple(p.name for p in PARAMS)
@@ -98,7 +147,8 @@ class ControllerParams:
         unknown = sorted(set(values) - set(PARAM_NAMES))
         if unknown:
             raise ValueError(
-                f"unknown controller parameter(s) {unknown}; known: {list(PARAM_NAMES)}")
+                f"unknown controller parameter(s) {unknown}; known: {list(PARAM_NAMES)}"
+            )
         missing = [n for n in PARAM_NAMES if n not in values]
         if missing:
             raise ValueError(f"missing controller parameter(s) {missing}")

@@ -153,8 +153,10 @@ def watch_until_s(trials: Sequence[tuple[float, float | None, float]]) -> float:
     if not trials:
         raise ValueError("watch_until_s needs at least one trial")
     length = max(end - start for start, _, end in trials)
-    until = max((end if release is None else release + WATCH_AFTER_RELEASE_S) - start
-                for start, release, end in trials)
+    until = max(
+        (end if release is None else release + WATCH_AFTER_RELEASE_S) - start
+        for start, release, end in trials
+    )
     return min(until, length)
 
 
@@ -167,8 +169,10 @@ def _placements(trajectories: Sequence[Trajectory]) -> list[tuple[Trajectory, st
     if len(trajectories) == 1:
         return [(trajectories[0], "/trial", np.zeros(3))]
     if len(trajectories) == 2:
-        return [(trajectories[0], "/a", -PAIR_OFFSET_M * VIEW_RIGHT_WORLD),
-                (trajectories[1], "/b", PAIR_OFFSET_M * VIEW_RIGHT_WORLD)]
+        return [
+            (trajectories[0], "/a", -PAIR_OFFSET_M * VIEW_RIGHT_WORLD),
+            (trajectories[1], "/b", PAIR_OFFSET_M * VIEW_RIGHT_WORLD),
+        ]
     raise ValueError(f"a replay shows one trial or a pair, got {len(trajectories)}")
 
 
@@ -176,8 +180,7 @@ def _placements(trajectories: Sequence[Trajectory]) -> list[tuple[Trajectory, st
 def _mesh(name: str) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32]]:
     """(vertices (n, 3), faces (m, 3)) of one of pybullet's iiwa visual meshes."""
     mesh = cast(trimesh.Trimesh, trimesh.load(MESH_DIR / f"{name}.obj", force="mesh"))
-    return (np.asarray(mesh.vertices, dtype=np.float32),
-            np.asarray(mesh.faces, dtype=np.uint32))
+    return (np.asarray(mesh.vertices, dtype=np.float32), np.asarray(mesh.faces, dtype=np.uint32))
 
 
 def _add_link_geometry(server: viser.ViserServer, node: str, link: str) -> None:
@@ -186,14 +189,21 @@ def _add_link_geometry(server: viser.ViserServer, node: str, link: str) -> None:
         vertices, faces = _mesh(link.removeprefix("lbr_iiwa_"))
         scene.add_mesh_simple(f"{node}/mesh", vertices=vertices, faces=faces, color=ARM_RGB)
     elif link == assets.PALM_LINK_NAME:
-        scene.add_box(f"{node}/box", dimensions=assets.PALM_SIZE_M, color=(60, 60, 70),
-                      position=(0.0, 0.0, assets.PALM_SIZE_M[2] / 2))
+        scene.add_box(
+            f"{node}/box",
+            dimensions=assets.PALM_SIZE_M,
+            color=(60, 60, 70),
+            position=(0.0, 0.0, assets.PALM_SIZE_M[2] / 2),
+        )
     elif link.startswith("finger_"):
         index = int(link.rsplit("_", 1)[1]) - 1
         length = assets.PHALANGES[index].length_m
-        scene.add_box(f"{node}/box", color=(35, 35, 40),
-                      dimensions=(assets.PHALANX_WIDTH_M, assets.PHALANX_THICKNESS_M, length),
-                      position=(0.0, 0.0, length / 2))
+        scene.add_box(
+            f"{node}/box",
+            color=(35, 35, 40),
+            dimensions=(assets.PHALANX_WIDTH_M, assets.PHALANX_THICKNESS_M, length),
+            position=(0.0, 0.0, length / 2),
+        )
 
 
 def wxyz_z_onto(direction: Vec) -> Vec:
@@ -225,8 +235,9 @@ def _wxyz_yaw_pitch(yaw_rad: Vec, pitch_rad: Vec) -> Vec:
     return np.column_stack([c1 * c2, -s1 * s2, c1 * s2, s1 * c2])
 
 
-def _add_figure(server: viser.ViserServer, prefix: str, fig: FigureFrames,
-                offset: Vec) -> _FigureTrack:
+def _add_figure(
+    server: viser.ViserServer, prefix: str, fig: FigureFrames, offset: Vec
+) -> _FigureTrack:
     """The torso box, cylinders between joints and spheres on them (clothing FIGURE_RGB,
     skin head and left hand; the right hand is the simulated hand's own node)."""
     scene = server.scene
@@ -235,26 +246,41 @@ def _add_figure(server: viser.ViserServer, prefix: str, fig: FigureFrames,
     width, depth, height = fig.body.torso_box_m()
     pelvis, chest = fig.joint("pelvis") + offset, fig.joint("chest") + offset
     spine = (chest - pelvis) / np.linalg.norm(chest - pelvis, axis=1)[:, None]
-    nodes.append(scene.add_box(f"{prefix}/figure/torso", dimensions=(depth, width, height),
-                               color=FIGURE_RGB))
+    nodes.append(
+        scene.add_box(f"{prefix}/figure/torso", dimensions=(depth, width, height), color=FIGURE_RGB)
+    )
     positions.append(chest - spine * (height / 2.0))
     quats.append(_wxyz_yaw_pitch(fig.facing_rad, fig.torso_pitch_rad))
     for a, b, radius in fig.limbs:
         pa, pb = fig.joint(a) + offset, fig.joint(b) + offset
         length = float(np.median(np.linalg.norm(pb - pa, axis=1)))
-        nodes.append(scene.add_cylinder(f"{prefix}/figure/{a}-{b}", radius=radius,
-                                        height=length, color=FIGURE_RGB, radial_segments=12))
+        nodes.append(
+            scene.add_cylinder(
+                f"{prefix}/figure/{a}-{b}",
+                radius=radius,
+                height=length,
+                color=FIGURE_RGB,
+                radial_segments=12,
+            )
+        )
         positions.append((pa + pb) / 2.0)
         quats.append(wxyz_z_onto(pb - pa))
     for joint, radius in fig.body.joint_spheres():
         skin = joint in ("head", "l_hand")
-        nodes.append(scene.add_icosphere(f"{prefix}/figure/{joint}", radius=radius,
-                                         color=SKIN_RGB if skin else FIGURE_RGB,
-                                         subdivisions=2))
+        nodes.append(
+            scene.add_icosphere(
+                f"{prefix}/figure/{joint}",
+                radius=radius,
+                color=SKIN_RGB if skin else FIGURE_RGB,
+                subdivisions=2,
+            )
+        )
         positions.append(fig.joint(joint) + offset)
-    return _FigureTrack(nodes=nodes,
-                        position=np.round(np.stack(positions, axis=1), 3).astype(np.float64),
-                        wxyz=np.round(np.stack(quats, axis=1), 3).astype(np.float64))
+    return _FigureTrack(
+        nodes=nodes,
+        position=np.round(np.stack(positions, axis=1), 3).astype(np.float64),
+        wxyz=np.round(np.stack(quats, axis=1), 3).astype(np.float64),
+    )
 
 
 @dataclass
@@ -278,17 +304,24 @@ def _place(server: viser.ViserServer, traj: Trajectory, prefix: str, offset: Vec
     scene.add_frame(f"{prefix}/base", show_axes=False, position=tuple(base))
     vertices, faces = _mesh("link_0")
     scene.add_mesh_simple(f"{prefix}/base/mesh", vertices=vertices, faces=faces, color=ARM_RGB)
-    scene.add_box(f"{prefix}/pedestal", dimensions=(0.3, 0.3, float(base[2])),
-                  color=(120, 120, 120), position=(float(base[0]), float(base[1]),
-                                                   float(base[2]) / 2))
+    scene.add_box(
+        f"{prefix}/pedestal",
+        dimensions=(0.3, 0.3, float(base[2])),
+        color=(120, 120, 120),
+        position=(float(base[0]), float(base[1]), float(base[2]) / 2),
+    )
     nodes: list[viser.SceneNodeHandle] = []
     for name in traj.body_names:
         node = f"{prefix}/{name}"
         nodes.append(scene.add_frame(node, show_axes=False))
         if name == "bottle":
-            scene.add_cylinder(f"{node}/shape", radius=assets.BOTTLE.radius_m,
-                               height=assets.BOTTLE.height_m, color=(120, 190, 255),
-                               opacity=0.85)
+            scene.add_cylinder(
+                f"{node}/shape",
+                radius=assets.BOTTLE.radius_m,
+                height=assets.BOTTLE.height_m,
+                color=(120, 190, 255),
+                opacity=0.85,
+            )
         elif name == "taker_hand":  # the figure's right hand: the simulated hand itself
             scene.add_box(f"{node}/shape", dimensions=assets.TAKER_HAND.size_m, color=SKIN_RGB)
         else:
@@ -296,17 +329,34 @@ def _place(server: viser.ViserServer, traj: Trajectory, prefix: str, offset: Vec
     figure = _add_figure(server, prefix, figure_frames(traj), offset)
     events = traj.meta.get("events", {})
     halos: list[tuple[float, viser.SceneNodeHandle]] = []
-    for key, color, name in (("first_contact_s", CONTACT_RGB, "contact_halo"),
-                             ("release_s", RELEASE_RGB, "release_halo")):
+    for key, color, name in (
+        ("first_contact_s", CONTACT_RGB, "contact_halo"),
+        ("release_s", RELEASE_RGB, "release_halo"),
+    ):
         when = events.get(key)
         if when is not None:
-            halo = scene.add_icosphere(f"{prefix}/{name}", radius=0.2, color=color,
-                                       opacity=0.3, subdivisions=2, visible=False,
-                                       cast_shadow=False, receive_shadow=False)
+            halo = scene.add_icosphere(
+                f"{prefix}/{name}",
+                radius=0.2,
+                color=color,
+                opacity=0.3,
+                subdivisions=2,
+                visible=False,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
             halos.append((float(when), halo))
-    return _Placed(traj=traj, prefix=prefix, offset=offset, nodes=nodes, figure=figure,
-                   arrow_name=f"{prefix}/force", arrow_shown=False,
-                   start_s=_replay_start(traj), halos=halos)
+    return _Placed(
+        traj=traj,
+        prefix=prefix,
+        offset=offset,
+        nodes=nodes,
+        figure=figure,
+        arrow_name=f"{prefix}/force",
+        arrow_shown=False,
+        start_s=_replay_start(traj),
+        halos=halos,
+    )
 
 
 def human_force_on_bottle_world(traj: Trajectory) -> Vec:
@@ -355,16 +405,21 @@ def _update(server: viser.ViserServer, placed: _Placed, t_s: float) -> None:
     events = placed.traj.meta.get("events", {})
     contact, release = events.get("first_contact_s"), events.get("release_s")
     step = _index_at(arrays["step_time_s"], t_s)
-    showing = contact is not None and t_s >= contact and (
-        release is None or t_s <= release + 0.3)
+    showing = contact is not None and t_s >= contact and (release is None or t_s <= release + 0.3)
     force = human_force_on_bottle_world(placed.traj)[step] if showing else np.zeros(3)
     visible = bool(showing and np.linalg.norm(force) > 1)
     if visible or placed.arrow_shown:
         grip = bottle + np.array([0.0, 0.0, assets.BOTTLE.taker_grip_above_centre_m])
         tip = grip + force * FORCE_ARROW_M_PER_N
-        server.scene.add_arrows(placed.arrow_name, points=np.array([[grip, tip]], np.float32),
-                                colors=(220, 30, 30), shaft_radius=0.008, head_radius=0.018,
-                                head_length=0.03, visible=visible)
+        server.scene.add_arrows(
+            placed.arrow_name,
+            points=np.array([[grip, tip]], np.float32),
+            colors=(220, 30, 30),
+            shaft_radius=0.008,
+            head_radius=0.018,
+            head_length=0.03,
+            visible=visible,
+        )
         placed.arrow_shown = visible
 
 
@@ -380,15 +435,15 @@ def _light(server: viser.ViserServer) -> None:
     """
     server.scene.configure_environment_map(None)
     server.scene.configure_default_lights(True, cast_shadow=False)
-    server.scene.add_light_hemisphere("/fill", sky_color=SKY_RGB, ground_color=GROUND_RGB,
-                                      intensity=1.0)
+    server.scene.add_light_hemisphere(
+        "/fill", sky_color=SKY_RGB, ground_color=GROUND_RGB, intensity=1.0
+    )
 
 
 def _frame_count(placements: Sequence[tuple[Trajectory, str, Vec]]) -> tuple[int, float]:
     """(number of recorded frames, frame period dt in s) of a recording of these trials."""
     dt = 1.0 / float(placements[0][0].meta.get("record_fps", 30))
-    length = max(float(t.arrays["frame_time_s"][-1]) - _replay_start(t)
-                 for t, _, _ in placements)
+    length = max(float(t.arrays["frame_time_s"][-1]) - _replay_start(t) for t, _, _ in placements)
     return int(np.floor(length / dt + 1e-9)) + 1, dt
 
 
@@ -431,8 +486,10 @@ def write_replay(data: bytes, path: Path) -> Path:
 
 # -- the view ---------------------------------------------------------------------------------
 
-def project_to_view(points_world: npt.ArrayLike, camera: dict[str, Any],
-                    aspect: float = VIEW_ASPECT) -> Vec:
+
+def project_to_view(
+    points_world: npt.ArrayLike, camera: dict[str, Any], aspect: float = VIEW_ASPECT
+) -> Vec:
     """Normalised view coordinates (n, 2) of points_world (n, 3); the view is [−1, 1]².
 
     A pinhole camera as three.js's PerspectiveCamera after `lookAt(look_at)` with the given
@@ -462,17 +519,27 @@ def _frame_at_contact(traj: Trajectory) -> int:
         return _index_at(times, float(contact))
     pos = traj.arrays["body_pos_world"]
     names = traj.body_names
-    gap = np.linalg.norm(pos[:, names.index("taker_hand")] - pos[:, names.index("bottle")],
-                         axis=1)
+    gap = np.linalg.norm(pos[:, names.index("taker_hand")] - pos[:, names.index("bottle")], axis=1)
     return int(np.argmin(gap))
 
 
-UPPER_BODY_JOINTS = ("head", "neck", "chest", "pelvis", "l_shoulder", "r_shoulder",
-                     "l_elbow", "r_elbow", "l_hand", "r_hand")
+UPPER_BODY_JOINTS = (
+    "head",
+    "neck",
+    "chest",
+    "pelvis",
+    "l_shoulder",
+    "r_shoulder",
+    "l_elbow",
+    "r_elbow",
+    "l_hand",
+    "r_hand",
+)
 
 
-def handover_points_world(traj: Trajectory, fig: FigureFrames, offset: Vec,
-                          whole_figure: bool = False) -> Vec:
+def handover_points_world(
+    traj: Trajectory, fig: FigureFrames, offset: Vec, whole_figure: bool = False
+) -> Vec:
     """The points a view must show at first contact (n, 3), world frame, offset applied.
 
     The bottle (top and bottom), the palm and the fingers, the arm from its second link up,
@@ -483,9 +550,11 @@ def handover_points_world(traj: Trajectory, fig: FigureFrames, offset: Vec,
     pos = traj.arrays["body_pos_world"][k]
     bottle = pos[names.index("bottle")]
     half = np.array([0.0, 0.0, assets.BOTTLE.height_m / 2])
-    arm = [pos[i] for i, n in enumerate(names)
-           if n.startswith(("lbr_iiwa_link_", "hand_palm", "finger_"))
-           and n != "lbr_iiwa_link_1"]
+    arm = [
+        pos[i]
+        for i, n in enumerate(names)
+        if n.startswith(("lbr_iiwa_link_", "hand_palm", "finger_")) and n != "lbr_iiwa_link_1"
+    ]
     head_top = fig.joint("head")[k] + np.array([0.0, 0.0, fig.body.head_radius_m])
     body = [fig.joint(j)[k] for j in (fig.joint_names if whole_figure else UPPER_BODY_JOINTS)]
     return np.vstack([bottle + half, bottle - half, *arm, head_top, *body]) + offset
@@ -497,15 +566,23 @@ def _fit_camera(points: Vec, aspect: float) -> dict[str, Any]:
     Aims at the points' centre, then alternately re-centres their projection and searches
     (bisection) the distance at which the farthest of them sits at VIEW_MARGIN.
     """
-    direction = np.array([math.cos(VIEW_ELEVATION_RAD) * math.cos(VIEW_AZIMUTH_RAD),
-                          math.cos(VIEW_ELEVATION_RAD) * math.sin(VIEW_AZIMUTH_RAD),
-                          math.sin(VIEW_ELEVATION_RAD)])
+    direction = np.array(
+        [
+            math.cos(VIEW_ELEVATION_RAD) * math.cos(VIEW_AZIMUTH_RAD),
+            math.cos(VIEW_ELEVATION_RAD) * math.sin(VIEW_AZIMUTH_RAD),
+            math.sin(VIEW_ELEVATION_RAD),
+        ]
+    )
     up = np.array([0.0, 0.0, 1.0])
     look_at = (points.min(axis=0) + points.max(axis=0)) / 2.0
 
     def camera_at(distance_m: float, target: Vec) -> dict[str, Any]:
-        return {"position": target + direction * distance_m, "look_at": target, "up": up,
-                "fov_rad": VIEW_FOV_RAD}
+        return {
+            "position": target + direction * distance_m,
+            "look_at": target,
+            "up": up,
+            "fov_rad": VIEW_FOV_RAD,
+        }
 
     def spread(distance_m: float, target: Vec) -> float:
         ndc = project_to_view(points, camera_at(distance_m, target), aspect)
@@ -533,8 +610,9 @@ def _fit_camera(points: Vec, aspect: float) -> dict[str, Any]:
     return camera_at(hi, look_at)
 
 
-def replay_view(trajectories: Sequence[Trajectory], *, aspect: float = VIEW_ASPECT
-                ) -> dict[str, Any]:
+def replay_view(
+    trajectories: Sequence[Trajectory], *, aspect: float = VIEW_ASPECT
+) -> dict[str, Any]:
     """How the page should show the replay of one trial or an A|B pair (JSON-able).
 
     Placement and clock as :func:`single_replay` / :func:`pair_replay` record them:
@@ -563,21 +641,32 @@ def replay_view(trajectories: Sequence[Trajectory], *, aspect: float = VIEW_ASPE
             when = events.get(f"{key}_s")
             events_s[key] = None if when is None else float(when) - start
         release = events.get("release_s")
-        windows.append((start, None if release is None else float(release),
-                        float(traj.arrays["frame_time_s"][-1])))
-        trials.append({"start_s": start, "offset_world": [float(v) for v in offset],
-                       "events_s": events_s})
-        points.append(handover_points_world(traj, figure_frames(traj), offset,
-                                            whole_figure=len(placements) > 1))
+        windows.append(
+            (
+                start,
+                None if release is None else float(release),
+                float(traj.arrays["frame_time_s"][-1]),
+            )
+        )
+        trials.append(
+            {"start_s": start, "offset_world": [float(v) for v in offset], "events_s": events_s}
+        )
+        points.append(
+            handover_points_world(
+                traj, figure_frames(traj), offset, whole_figure=len(placements) > 1
+            )
+        )
     camera = _fit_camera(np.vstack(points), aspect)
     return {
         "duration_s": duration,
         "aspect": aspect,
         "trials": trials,
         "watch_until_s": min(watch_until_s(windows), duration),
-        "camera": {"position": [float(v) for v in camera["position"]],
-                   "look_at": [float(v) for v in camera["look_at"]],
-                   "up": [float(v) for v in camera["up"]],
-                   "fov_rad": float(camera["fov_rad"]),
-                   "fov_deg": math.degrees(float(camera["fov_rad"]))},
+        "camera": {
+            "position": [float(v) for v in camera["position"]],
+            "look_at": [float(v) for v in camera["look_at"]],
+            "up": [float(v) for v in camera["up"]],
+            "fov_rad": float(camera["fov_rad"]),
+            "fov_deg": math.degrees(float(camera["fov_rad"])),
+        },
     }

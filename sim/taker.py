@@ -136,10 +136,13 @@ def sample_person(speed_m_per_s: float, rng: np.random.Generator) -> Person:
     the rest of it is the miss); a static taker's hand has stopped (v = 0) and closes where
     it aimed.
     """
-    if not (math.isfinite(speed_m_per_s)
-            and CONTEXT_MIN_M_PER_S <= speed_m_per_s <= CONTEXT_MAX_M_PER_S):
-        raise ValueError(f"context speed {speed_m_per_s} m/s is outside "
-                         f"[{CONTEXT_MIN_M_PER_S}, {CONTEXT_MAX_M_PER_S}] m/s")
+    if not (
+        math.isfinite(speed_m_per_s) and CONTEXT_MIN_M_PER_S <= speed_m_per_s <= CONTEXT_MAX_M_PER_S
+    ):
+        raise ValueError(
+            f"context speed {speed_m_per_s} m/s is outside "
+            f"[{CONTEXT_MIN_M_PER_S}, {CONTEXT_MAX_M_PER_S}] m/s"
+        )
     dynamic = speed_m_per_s >= DYNAMIC_SPEED_M_PER_S
     u = rng.uniform
     if dynamic:
@@ -193,30 +196,50 @@ def _unit(v: Vec) -> Vec:
 class Taker:
     """Drives the person's hand body through one handover. Call :meth:`step` every tick."""
 
-    def __init__(self, client: BulletClient, hand_body: int, bottle_body: int,
-                 person: Person, grip_point_world: Vec) -> None:
+    def __init__(
+        self,
+        client: BulletClient,
+        hand_body: int,
+        bottle_body: int,
+        person: Person,
+        grip_point_world: Vec,
+    ) -> None:
         self.client = client
         self.hand = hand_body
         self.bottle = bottle_body
         self.person = person
         # Unit vector from the person's side towards the bottle along the approach.
-        self.approach_dir = -np.array([math.cos(person.heading_rad),
-                                       math.sin(person.heading_rad), 0.0])
+        self.approach_dir = -np.array(
+            [math.cos(person.heading_rad), math.sin(person.heading_rad), 0.0]
+        )
         # Horizontal, at right angles to the approach, towards the side the person leaves
         # by (so a late closing lands further along the way, for either heading's sign).
         self.side_dir = math.copysign(1.0, person.heading_rad) * np.array(
-            [-self.approach_dir[1], self.approach_dir[0], 0.0])
-        start = (grip_point_world - self.approach_dir * person.start_distance_m
-                 + np.array([0.0, 0.0, person.height_offset_m]))
+            [-self.approach_dir[1], self.approach_dir[0], 0.0]
+        )
+        start = (
+            grip_point_world
+            - self.approach_dir * person.start_distance_m
+            + np.array([0.0, 0.0, person.height_offset_m])
+        )
         self.hand_orn = client.getQuaternionFromEuler([0.0, 0.0, person.heading_rad])
         client.resetBasePositionAndOrientation(hand_body, start.tolist(), self.hand_orn)
         client.resetBaseVelocity(hand_body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
         self.target = start.copy()
         self.drive = client.createConstraint(
-            hand_body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
-            start.tolist(), childFrameOrientation=self.hand_orn)
-        client.changeConstraint(self.drive, start.tolist(), self.hand_orn,
-                                maxForce=APPROACH_FORCE_N)
+            hand_body,
+            -1,
+            -1,
+            -1,
+            pybullet.JOINT_FIXED,
+            [0, 0, 0],
+            [0, 0, 0],
+            start.tolist(),
+            childFrameOrientation=self.hand_orn,
+        )
+        client.changeConstraint(
+            self.drive, start.tolist(), self.hand_orn, maxForce=APPROACH_FORCE_N
+        )
         self.phase = Phase.APPROACH
         self.phase_time_s = 0.0
         self.grip: int | None = None
@@ -235,8 +258,9 @@ class Taker:
         return np.array(self.client.getBasePositionAndOrientation(self.hand)[0])
 
     # -- behaviour ----------------------------------------------------------------------
-    def step(self, t_s: float, dt_s: float, grip_point_world: Vec, robot_released: bool,
-             hand: Vec) -> None:
+    def step(
+        self, t_s: float, dt_s: float, grip_point_world: Vec, robot_released: bool, hand: Vec
+    ) -> None:
         """Advance the person's intent by dt_s and move the drive target.
 
         `grip_point_world` is the point on the bottle's axis where the person means to hold
@@ -244,8 +268,9 @@ class Taker:
         `hand` is the hand's position now (world, m).
         """
         p = self.person
-        grip_point_world = (grip_point_world - self.approach_dir * HAND_STANDOFF_M
-                            + self.side_dir * p.aim_miss_m)
+        grip_point_world = (
+            grip_point_world - self.approach_dir * HAND_STANDOFF_M + self.side_dir * p.aim_miss_m
+        )
         self.phase_time_s += dt_s
         max_force = APPROACH_FORCE_N
         if self.phase is Phase.APPROACH:
@@ -275,8 +300,9 @@ class Taker:
                 self.target = self._advance(hand, self.walk_dir * speed, dt_s)
                 max_force = p.pull_start_n
             if self.phase_time_s >= p.reaction_delay_s:
-                self._close(t_s, float(np.dot(hand - grip_point_world, self.side_dir))
-                            + p.aim_miss_m)
+                self._close(
+                    t_s, float(np.dot(hand - grip_point_world, self.side_dir)) + p.aim_miss_m
+                )
                 self._set_phase(Phase.PULL)
                 if not p.dynamic:
                     back = -self.approach_dir
@@ -309,8 +335,9 @@ class Taker:
             if p.dynamic and self.arrival_time_s is not None and self.phase is Phase.WALK_ON:
                 self.walk_dir = self._turned(smooth_step(self._since_arrival(t_s) / TURN_S))
             self.target = self._advance(hand, self.walk_dir * p.pull_speed_m_per_s, dt_s)
-        self.client.changeConstraint(self.drive, self.target.tolist(), self.hand_orn,
-                                     maxForce=max_force)
+        self.client.changeConstraint(
+            self.drive, self.target.tolist(), self.hand_orn, maxForce=max_force
+        )
 
     def _since_arrival(self, t_s: float) -> float:
         return t_s - (self.arrival_time_s if self.arrival_time_s is not None else t_s)
@@ -341,7 +368,8 @@ class Taker:
         axis the hand is (the grasp offset, signed), which sets how much the grip holds."""
         self.grasp_offset_m = abs(miss_m)
         self.grip_capacity = 1.0 - (1.0 - PINCH_FRACTION) * min(
-            1.0, self.grasp_offset_m / HALF_HAND_BREADTH_M)
+            1.0, self.grasp_offset_m / HALF_HAND_BREADTH_M
+        )
         # From now on the grip holds the bottle; their contact would fight the constraint.
         self.client.setCollisionFilterPair(self.hand, self.bottle, -1, -1, enableCollision=0)
         self._seat_grip(self.grip_capacity * GRIP_TOUCH_FRACTION * self.person.grip_strength_n)
@@ -356,8 +384,16 @@ class Taker:
         inv_pos, inv_orn = c.invertTransform(hand_pos, hand_orn)
         rel_pos, rel_orn = c.multiplyTransforms(inv_pos, inv_orn, bottle_pos, bottle_orn)
         self.grip = c.createConstraint(
-            self.hand, -1, self.bottle, -1, pybullet.JOINT_FIXED, [0, 0, 0],
-            rel_pos, [0, 0, 0], parentFrameOrientation=rel_orn)
+            self.hand,
+            -1,
+            self.bottle,
+            -1,
+            pybullet.JOINT_FIXED,
+            [0, 0, 0],
+            rel_pos,
+            [0, 0, 0],
+            parentFrameOrientation=rel_orn,
+        )
         c.changeConstraint(self.grip, maxForce=max_force_n)
         self.grip_rel_pos = rel_pos
 
@@ -380,13 +416,15 @@ class Taker:
             return closed
         if slip > SLIP_FELT_M and self.regrip_at_s is None:
             self.regrip_at_s = held_s + SLIP_REFLEX_S
-        if (self.regrip_at_s is not None and held_s >= self.regrip_at_s
-                and self.grip_capacity < 1.0):
+        if self.regrip_at_s is not None and held_s >= self.regrip_at_s and self.grip_capacity < 1.0:
             self.grip_capacity = 1.0  # the slip made the person take it in the whole hand
             self.slid_before_m += slip
             self._seat_grip(0.0)
-        cap = self.grip_capacity * self.person.grip_strength_n * (
-            GRIP_TOUCH_FRACTION + (1.0 - GRIP_TOUCH_FRACTION) * closed)
+        cap = (
+            self.grip_capacity
+            * self.person.grip_strength_n
+            * (GRIP_TOUCH_FRACTION + (1.0 - GRIP_TOUCH_FRACTION) * closed)
+        )
         self.client.changeConstraint(self.grip, maxForce=cap)
         return closed
 
@@ -445,8 +483,12 @@ class Tracker:
             self.next_sample_s += self.period_s
             noise = self.rng.normal(0.0, self.config.noise_std_m, size=3)
             dropped = self.rng.uniform() < self.config.frame_drop_probability
-            if (self.will_lose and self.context_time_s is not None and self.lost_at_s is None
-                    and t_s >= self.context_time_s + self.loss_delay_s):
+            if (
+                self.will_lose
+                and self.context_time_s is not None
+                and self.lost_at_s is None
+                and t_s >= self.context_time_s + self.loss_delay_s
+            ):
                 self.lost_at_s = t_s
             if not dropped and self.lost_at_s is None:
                 self.pending.append((t_s + self.config.latency_s, true_hand_world + noise))
@@ -470,7 +512,8 @@ def estimate_speed(samples: list[tuple[float, Vec]]) -> float:
     """
     if len(samples) < 3:
         raise ValueError(
-            f"need at least 3 tracked samples to estimate the speed, got {len(samples)}")
+            f"need at least 3 tracked samples to estimate the speed, got {len(samples)}"
+        )
     t = np.array([s[0] for s in samples])
     pos = np.stack([s[1] for s in samples])
     design = np.stack([np.ones_like(t), t - t.mean()], axis=1)

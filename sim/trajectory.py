@@ -38,10 +38,22 @@ import numpy as np
 import numpy.typing as npt
 
 ARRAY_NAMES: tuple[str, ...] = (
-    "frame_time_s", "body_pos_world", "body_quat_xyzw", "step_time_s", "ft_force_world_n",
-    "ft_torque_sensor_nm", "human_force_n", "pull_force_world_n", "finger_command_counts",
-    "finger_q_rad", "reference_pos_world", "bottle_pos_world", "palm_pos_world",
-    "taker_hand_pos_world", "tracked_time_s", "tracked_hand_world",
+    "frame_time_s",
+    "body_pos_world",
+    "body_quat_xyzw",
+    "step_time_s",
+    "ft_force_world_n",
+    "ft_torque_sensor_nm",
+    "human_force_n",
+    "pull_force_world_n",
+    "finger_command_counts",
+    "finger_q_rad",
+    "reference_pos_world",
+    "bottle_pos_world",
+    "palm_pos_world",
+    "taker_hand_pos_world",
+    "tracked_time_s",
+    "tracked_hand_world",
 )
 FORMAT_VERSION = 1
 _FIXED_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
@@ -67,8 +79,12 @@ class Trajectory:
         """The JSON sidecar: the metadata plus the shape and dtype of every array."""
         shapes = {n: list(self.arrays[n].shape) for n in ARRAY_NAMES}
         dtypes = {n: str(self.arrays[n].dtype) for n in ARRAY_NAMES}
-        return {"format_version": FORMAT_VERSION, **self.meta,
-                "array_shapes": shapes, "array_dtypes": dtypes}
+        return {
+            "format_version": FORMAT_VERSION,
+            **self.meta,
+            "array_shapes": shapes,
+            "array_dtypes": dtypes,
+        }
 
     def npz_bytes(self) -> bytes:
         """The arrays as an `.npz` whose bytes depend only on the arrays.
@@ -83,8 +99,9 @@ class Trajectory:
                 info.compress_type = zipfile.ZIP_DEFLATED
                 info.external_attr = 0o644 << 16
                 with zf.open(info, "w") as fh:
-                    np.lib.format.write_array(fh, np.ascontiguousarray(self.arrays[name]),
-                                              allow_pickle=False)
+                    np.lib.format.write_array(
+                        fh, np.ascontiguousarray(self.arrays[name]), allow_pickle=False
+                    )
         return buffer.getvalue()
 
     def sidecar_bytes(self) -> bytes:
@@ -106,6 +123,7 @@ def load(npz_path: Path) -> Trajectory:
     meta = json.loads(side.read_text())
     with np.load(npz_path, allow_pickle=False) as data:
         arrays = {n: data[n] for n in ARRAY_NAMES}
-    meta = {k: v for k, v in meta.items()
-            if k not in ("format_version", "array_shapes", "array_dtypes")}
+    meta = {
+        k: v for k, v in meta.items() if k not in ("format_version", "array_shapes", "array_dtypes")
+    }
     return Trajectory(arrays=arrays, meta=meta)

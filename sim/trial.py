@@ -90,8 +90,10 @@ def _resolve(params: ParamsOrPolicy, estimated: float) -> ControllerParams:
         try:
             return validate(chosen)
         except ValueError as exc:
-            raise ValueError(f"the policy returned an invalid ω for the estimated context "
-                             f"{estimated:.3f} m/s: {exc}") from exc
+            raise ValueError(
+                f"the policy returned an invalid ω for the estimated context "
+                f"{estimated:.3f} m/s: {exc}"
+            ) from exc
     return validate(params)
 
 
@@ -110,11 +112,22 @@ class _Recorder:
     """Collects the arrays of sim/trajectory.py while the trial runs."""
 
     def __init__(self, body_count: int) -> None:
-        self.steps: dict[str, list[Any]] = {k: [] for k in (
-            "step_time_s", "ft_force_world_n", "ft_torque_sensor_nm", "human_force_n",
-            "pull_force_world_n", "finger_command_counts", "finger_q_rad",
-            "reference_pos_world", "bottle_pos_world", "palm_pos_world",
-            "taker_hand_pos_world")}
+        self.steps: dict[str, list[Any]] = {
+            k: []
+            for k in (
+                "step_time_s",
+                "ft_force_world_n",
+                "ft_torque_sensor_nm",
+                "human_force_n",
+                "pull_force_world_n",
+                "finger_command_counts",
+                "finger_q_rad",
+                "reference_pos_world",
+                "bottle_pos_world",
+                "palm_pos_world",
+                "taker_hand_pos_world",
+            )
+        }
         self.frame_time: list[float] = []
         self.frame_pos: list[Vec] = []
         self.frame_quat: list[Vec] = []
@@ -122,19 +135,22 @@ class _Recorder:
 
     def arrays(self, tracked: list[tuple[float, Vec]]) -> dict[str, npt.NDArray[Any]]:
         out: dict[str, npt.NDArray[Any]] = {
-            k: np.asarray(v, dtype=np.float64) for k, v in self.steps.items()}
+            k: np.asarray(v, dtype=np.float64) for k, v in self.steps.items()
+        }
         n = self.body_count
         out["frame_time_s"] = np.asarray(self.frame_time, dtype=np.float64)
         out["body_pos_world"] = np.asarray(self.frame_pos, dtype=np.float64).reshape(-1, n, 3)
         out["body_quat_xyzw"] = np.asarray(self.frame_quat, dtype=np.float64).reshape(-1, n, 4)
         out["tracked_time_s"] = np.array([s[0] for s in tracked], dtype=np.float64)
-        out["tracked_hand_world"] = np.array([s[1] for s in tracked],
-                                             dtype=np.float64).reshape(-1, 3)
+        out["tracked_hand_world"] = np.array([s[1] for s in tracked], dtype=np.float64).reshape(
+            -1, 3
+        )
         return out
 
 
-def run_trial(context: float, params: ParamsOrPolicy, seed: int, *,
-              config: TrialConfig | None = None) -> TrialResult:
+def run_trial(
+    context: float, params: ParamsOrPolicy, seed: int, *, config: TrialConfig | None = None
+) -> TrialResult:
     """Simulate one handover at true approach speed `context` (m/s).
 
     Raises ValueError for a context outside [0.1, 1.6] m/s, a negative or non-integer seed,
@@ -155,9 +171,16 @@ def run_trial(context: float, params: ParamsOrPolicy, seed: int, *,
         return _simulate(w, cfg, float(context), params, fixed, seed, person, tracker)
 
 
-def _simulate(w: world.World, cfg: TrialConfig, context: float, params: ParamsOrPolicy,
-              fixed: ControllerParams | None, seed: int, person: taker.Person,
-              tracker: taker.Tracker) -> TrialResult:
+def _simulate(
+    w: world.World,
+    cfg: TrialConfig,
+    context: float,
+    params: ParamsOrPolicy,
+    fixed: ControllerParams | None,
+    seed: int,
+    person: taker.Person,
+    tracker: taker.Tracker,
+) -> TrialResult:
     client = w.client
     for j, q_rad in zip(w.finger_joints, world.FINGER_GRASP_Q_RAD, strict=True):
         client.resetJointState(w.robot, j, float(q_rad))
@@ -182,8 +205,11 @@ def _simulate(w: world.World, cfg: TrialConfig, context: float, params: ParamsOr
     active: ControllerParams = fixed or ControllerParams.initial_mean()
     stiffness = control.stiffness_matrix(active)
     generator = control.TrajectoryGenerator(
-        home_world=bottle_home.copy(), grip_offset_world=grip_offset_bottle,
-        d_min_m=math.inf, d_max_m=-math.inf)  # inactive until ω is known
+        home_world=bottle_home.copy(),
+        grip_offset_world=grip_offset_bottle,
+        d_min_m=math.inf,
+        d_max_m=-math.inf,
+    )  # inactive until ω is known
     slope = cfg.pre_context_slope_counts_per_n
     estimated: float | None = None
     chosen: ControllerParams | None = fixed
@@ -237,22 +263,30 @@ def _simulate(w: world.World, cfg: TrialConfig, context: float, params: ParamsOr
             # The configured payload: the bottle's weight while the fingers hold it, fading
             # out once the finger law opens below p_min (the robot knows it let go).
             holding = p_cmd >= cfg.p_min_counts
-            payload_up_n += (dt / PAYLOAD_FADE_S) * ((G_BOTTLE_N if holding else 0.0)
-                                                    - payload_up_n)
+            payload_up_n += (dt / PAYLOAD_FADE_S) * (
+                (G_BOTTLE_N if holding else 0.0) - payload_up_n
+            )
 
         if settled and the_taker is None:
-            the_taker = taker.Taker(client, w.taker_hand, w.bottle, person,
-                                    bottle_pos + grip_offset_bottle)
+            the_taker = taker.Taker(
+                client, w.taker_hand, w.bottle, person, bottle_pos + grip_offset_bottle
+            )
         hand_true = the_taker.hand_pos() if the_taker else None
         tracked = None
         if the_taker is not None and hand_true is not None:
             tracker.observe(t, hand_true)
             tracked = tracker.hand(t)
-            if (tracker.lost_at_s is not None and ev["track_lost_s"] is None
-                    and ev["release_s"] is None):  # a loss after the handover harms nothing
+            if (
+                tracker.lost_at_s is not None
+                and ev["track_lost_s"] is None
+                and ev["release_s"] is None
+            ):  # a loss after the handover harms nothing
                 ev["track_lost_s"] = tracker.lost_at_s
-            if estimated is None and tracker.samples and (
-                    len(far_samples) == 0 or tracker.samples[-1] is not far_samples[-1]):
+            if (
+                estimated is None
+                and tracker.samples
+                and (len(far_samples) == 0 or tracker.samples[-1] is not far_samples[-1])
+            ):
                 latest = tracker.samples[-1]
                 if math.hypot(*(latest[1] - grip_home)) > taker.CONTEXT_WINDOW_M:
                     far_samples.append(latest)
@@ -260,7 +294,8 @@ def _simulate(w: world.World, cfg: TrialConfig, context: float, params: ParamsOr
                     # Normally from the samples beyond 1 m; if the tracker delivered too
                     # few of those, from everything it delivered so far.
                     estimated = taker.estimate_speed(
-                        far_samples if len(far_samples) >= 3 else tracker.samples)
+                        far_samples if len(far_samples) >= 3 else tracker.samples
+                    )
                     ev["context_time_s"] = t
                     tracker.context_time_s = t
                     chosen = _resolve(params, estimated)
@@ -272,45 +307,58 @@ def _simulate(w: world.World, cfg: TrialConfig, context: float, params: ParamsOr
 
         # Finger law; once the hand is lost, the safe hold: the grip of an untouched bottle.
         f_for_fingers = f_human if ev["track_lost_s"] is None else 0.0
-        p_cmd = control.finger_command_counts(f_for_fingers, slope, cfg.p_min_counts,
-                                              G_BOTTLE_N)
+        p_cmd = control.finger_command_counts(f_for_fingers, slope, cfg.p_min_counts, G_BOTTLE_N)
         q_fingers = q[finger_cols]
         q_target, caps = fingers.command(
-            p_cmd, q_fingers, qd[finger_cols] if cfg.finger_gear else None)
-        client.setJointMotorControlArray(w.robot, w.finger_joints, pybullet.POSITION_CONTROL,
-                                         targetPositions=q_target.tolist(),
-                                         forces=caps.tolist(),
-                                         positionGains=fingers.position_gains())
+            p_cmd, q_fingers, qd[finger_cols] if cfg.finger_gear else None
+        )
+        client.setJointMotorControlArray(
+            w.robot,
+            w.finger_joints,
+            pybullet.POSITION_CONTROL,
+            targetPositions=q_target.tolist(),
+            forces=caps.tolist(),
+            positionGains=fingers.position_gains(),
+        )
 
         # Arm: trajectory generator + operational-space impedance + gravity + payload.
         released = ev["release_s"] is not None
-        x_ref = generator.update(tracked if ev["track_lost_s"] is None else None,
-                                 tool, returning=released, dt_s=dt)
+        x_ref = generator.update(
+            tracked if ev["track_lost_s"] is None else None, tool, returning=released, dt_s=dt
+        )
         q_list = q.tolist()
         if model is None or k % MODEL_EVERY_STEPS == 0 or stiffness is not model_stiffness:
-            jac_t, jac_r = client.calculateJacobian(w.robot, w.palm_link, bottle_in_hand.tolist(),
-                                                    q_list, zeros, zeros)
+            jac_t, jac_r = client.calculateJacobian(
+                w.robot, w.palm_link, bottle_in_hand.tolist(), q_list, zeros, zeros
+            )
             jac = np.vstack([np.array(jac_t)[:, arm_cols], np.array(jac_r)[:, arm_cols]])
-            mass = np.array(client.calculateMassMatrix(w.robot, q_list))[
-                np.ix_(arm_cols, arm_cols)]
+            mass = np.array(client.calculateMassMatrix(w.robot, q_list))[np.ix_(arm_cols, arm_cols)]
             model = control.task_model(jac, mass, stiffness)
             model_stiffness = stiffness
         jac = model.jacobian
         bias = np.array(client.calculateInverseDynamics(w.robot, q_list, qd.tolist(), zeros))
         tau, _ = control.impedance_torques(
-            model, qd_rad_per_s=qd[arm_cols], q_rad=q[arm_cols],
-            q_home_rad=w.home_q_rad, pos_error_m=x_ref - tool,
+            model,
+            qd_rad_per_s=qd[arm_cols],
+            q_rad=q[arm_cols],
+            q_home_rad=w.home_q_rad,
+            pos_error_m=x_ref - tool,
             rot_error_rad=control.orientation_error(q_ref, palm_state[5]),
-            vel_ref_m_per_s=generator.vel_world, stiffness=stiffness)
+            vel_ref_m_per_s=generator.vel_world,
+            stiffness=stiffness,
+        )
         tau += bias[arm_cols] + jac[2] * payload_up_n  # Jᵀ (0, 0, payload): the z row
-        client.setJointMotorControlArray(w.robot, w.arm_joints, pybullet.TORQUE_CONTROL,
-                                         forces=tau.tolist())
+        client.setJointMotorControlArray(
+            w.robot, w.arm_joints, pybullet.TORQUE_CONTROL, forces=tau.tolist()
+        )
 
         # The person.
         if the_taker is not None and hand_true is not None:
             grip_point = bottle_pos + grip_offset_bottle
-            if ev["reach_start_s"] is None and \
-                    math.hypot(*(hand_true - grip_point)) < outcome.REACH_ZONE_M:
+            if (
+                ev["reach_start_s"] is None
+                and math.hypot(*(hand_true - grip_point)) < outcome.REACH_ZONE_M
+            ):
                 ev["reach_start_s"] = t
             the_taker.step(t, dt, grip_point, robot_released=released, hand=hand_true)
             if the_taker.grasp_time_s is not None and ev["first_contact_s"] is None:
@@ -335,8 +383,7 @@ def _simulate(w: world.World, cfg: TrialConfig, context: float, params: ParamsOr
             rec["reference_pos_world"].append(x_ref.copy())
             rec["bottle_pos_world"].append(bottle_pos)
             rec["palm_pos_world"].append(pos_palm)
-            rec["taker_hand_pos_world"].append(hand_true if hand_true is not None
-                                               else np.zeros(3))
+            rec["taker_hand_pos_world"].append(hand_true if hand_true is not None else np.zeros(3))
             if (k - settle_steps) % frame_every == 0:
                 _record_frame(client, w, robot_links, recorder, t)
 
@@ -365,12 +412,17 @@ def _simulate(w: world.World, cfg: TrialConfig, context: float, params: ParamsOr
     events = outcome.Events(**ev)
     arrays = recorder.arrays(tracker.samples)
     result_metrics = outcome.compute_metrics(
-        arrays, events, context_true=context, context_estimated=estimated,
+        arrays,
+        events,
+        context_true=context,
+        context_estimated=estimated,
         dynamic=person.dynamic,
         grasp_offset_m=the_taker.grasp_offset_m if the_taker else None,
-        bottle_slip_in_grip_m=the_taker.max_slip_m if the_taker else 0.0)
+        bottle_slip_in_grip_m=the_taker.max_slip_m if the_taker else 0.0,
+    )
     body_names = ["bottle", "taker_hand"] + [
-        client.getJointInfo(w.robot, j)[12].decode() for j in robot_links]
+        client.getJointInfo(w.robot, j)[12].decode() for j in robot_links
+    ]
     meta = {
         "context_m_per_s": context,
         "context_estimated_m_per_s": estimated,
@@ -385,18 +437,27 @@ def _simulate(w: world.World, cfg: TrialConfig, context: float, params: ParamsOr
         "person": person.__dict__,
         "events": events.__dict__,
         "metrics": result_metrics.as_dict(),
-        "config": {"max_after_arrival_s": cfg.max_after_arrival_s,
-                   "p_min_counts": cfg.p_min_counts,
-                   "finger_gear": cfg.finger_gear,
-                   "tracker": cfg.tracker.__dict__},
+        "config": {
+            "max_after_arrival_s": cfg.max_after_arrival_s,
+            "p_min_counts": cfg.p_min_counts,
+            "finger_gear": cfg.finger_gear,
+            "tracker": cfg.tracker.__dict__,
+        },
     }
-    return TrialResult(context_m_per_s=context, context_estimated_m_per_s=estimated,
-                       params=chosen, seed=seed, metrics=result_metrics, events=events,
-                       trajectory=Trajectory(arrays=arrays, meta=meta))
+    return TrialResult(
+        context_m_per_s=context,
+        context_estimated_m_per_s=estimated,
+        params=chosen,
+        seed=seed,
+        metrics=result_metrics,
+        events=events,
+        trajectory=Trajectory(arrays=arrays, meta=meta),
+    )
 
 
-def _record_frame(client: Any, w: world.World, robot_links: list[int], recorder: _Recorder,
-                  t: float) -> None:
+def _record_frame(
+    client: Any, w: world.World, robot_links: list[int], recorder: _Recorder, t: float
+) -> None:
     bottle = client.getBasePositionAndOrientation(w.bottle)
     hand = client.getBasePositionAndOrientation(w.taker_hand)
     links = client.getLinkStates(w.robot, robot_links, computeForwardKinematics=1)

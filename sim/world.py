@@ -34,11 +34,13 @@ ROBOT_BASE_POS_WORLD = (0.0, 0.0, 0.5)
 BOTTLE_HOME_POS_WORLD = np.array([0.70, 0.0, 1.05])
 # Hand frame H in the world: z_H = +x (towards the person), x_H = +z (up), y_H = -y.
 R_WORLD_HAND = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
-BOTTLE_POS_HAND = np.array([
-    assets.BOTTLE.grasp_below_centre_m,
-    0.0,
-    assets.PALM_SIZE_M[2] + assets.BOTTLE.radius_m + 0.003,
-])
+BOTTLE_POS_HAND = np.array(
+    [
+        assets.BOTTLE.grasp_below_centre_m,
+        0.0,
+        assets.PALM_SIZE_M[2] + assets.BOTTLE.radius_m + 0.003,
+    ]
+)
 SOLVER_ITERATIONS = 20
 
 
@@ -142,22 +144,35 @@ def _load_robot(client: BulletClient) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "lbr_iiwa_3finger.urdf"
         path.write_text(assets.arm_with_hand_urdf())
-        return int(client.loadURDF(
-            str(path), basePosition=ROBOT_BASE_POS_WORLD, useFixedBase=True,
-            flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
-        ))
+        return int(
+            client.loadURDF(
+                str(path),
+                basePosition=ROBOT_BASE_POS_WORLD,
+                useFixedBase=True,
+                flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
+            )
+        )
 
 
 def _create_bottle(client: BulletClient, pos_world: npt.NDArray[np.float64]) -> int:
     spec = assets.BOTTLE
     collision = client.createCollisionShape(
-        pybullet.GEOM_CYLINDER, radius=spec.radius_m, height=spec.height_m)
+        pybullet.GEOM_CYLINDER, radius=spec.radius_m, height=spec.height_m
+    )
     visual = client.createVisualShape(
-        pybullet.GEOM_CYLINDER, radius=spec.radius_m, length=spec.height_m,
-        rgbaColor=[0.55, 0.8, 1.0, 0.8])
-    body = int(client.createMultiBody(
-        baseMass=spec.mass_kg, baseCollisionShapeIndex=collision,
-        baseVisualShapeIndex=visual, basePosition=pos_world.tolist()))
+        pybullet.GEOM_CYLINDER,
+        radius=spec.radius_m,
+        length=spec.height_m,
+        rgbaColor=[0.55, 0.8, 1.0, 0.8],
+    )
+    body = int(
+        client.createMultiBody(
+            baseMass=spec.mass_kg,
+            baseCollisionShapeIndex=collision,
+            baseVisualShapeIndex=visual,
+            basePosition=pos_world.tolist(),
+        )
+    )
     client.changeDynamics(body, -1, lateralFriction=spec.lateral_friction)
     return body
 
@@ -167,30 +182,45 @@ def _create_taker_hand(client: BulletClient, pos_world: npt.NDArray[np.float64])
     half = [s / 2 for s in spec.size_m]
     collision = client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
     visual = client.createVisualShape(
-        pybullet.GEOM_BOX, halfExtents=half, rgbaColor=[0.9, 0.7, 0.55, 1.0])
-    return int(client.createMultiBody(
-        baseMass=spec.mass_kg, baseCollisionShapeIndex=collision,
-        baseVisualShapeIndex=visual, basePosition=pos_world.tolist()))
+        pybullet.GEOM_BOX, halfExtents=half, rgbaColor=[0.9, 0.7, 0.55, 1.0]
+    )
+    return int(
+        client.createMultiBody(
+            baseMass=spec.mass_kg,
+            baseCollisionShapeIndex=collision,
+            baseVisualShapeIndex=visual,
+            basePosition=pos_world.tolist(),
+        )
+    )
 
 
 # The arm's home configuration (rad): home_configuration_by_ik() computed it; a test keeps
 # the two in agreement. Stored so that a trial need not solve the IK (a third of building
 # a world) and every machine starts from the very same angles.
-HOME_Q_RAD = np.array([
-    0.9893181372525832, 1.263872685023632, -1.7227896702966554, -1.9566391241239307,
-    -0.3540946575895416, -0.9945012097537779, -1.5462597449563822])
+HOME_Q_RAD = np.array(
+    [
+        0.9893181372525832,
+        1.263872685023632,
+        -1.7227896702966554,
+        -1.9566391241239307,
+        -0.3540946575895416,
+        -0.9945012097537779,
+        -1.5462597449563822,
+    ]
+)
 
 
 # Phalanx angles (9,) of the settled grasp on the bottle at the holding command
 # (p_min + G·2.75 counts): a trial starts the fingers here, so the grasp settles in 0.1 s
 # instead of closing from open. A test keeps it in agreement with a grasp closed from open.
-FINGER_GRASP_Q_RAD = np.array([
-    0.0157, 0.5613, 0.5958, 0.0968, 0.5482, 0.4041, 0.1112, 0.5396, 0.3974])
+FINGER_GRASP_Q_RAD = np.array(
+    [0.0157, 0.5613, 0.5958, 0.0968, 0.5482, 0.4041, 0.1112, 0.5396, 0.3974]
+)
 
 
-def home_configuration_by_ik(client: BulletClient, robot: int, palm_link: int,
-                             arm_joints: list[int], movable: list[int]
-                             ) -> npt.NDArray[np.float64]:
+def home_configuration_by_ik(
+    client: BulletClient, robot: int, palm_link: int, arm_joints: list[int], movable: list[int]
+) -> npt.NDArray[np.float64]:
     """Arm joint angles (7,) that put the palm where the bottle sits at its home position.
 
     Null-space IK from an elbow-up rest posture, iterated until it settles.
@@ -209,9 +239,17 @@ def home_configuration_by_ik(client: BulletClient, robot: int, palm_link: int,
     q_arm = np.array(rest[:7])
     for _ in range(20):
         q_all = client.calculateInverseKinematics(
-            robot, palm_link, pos_world_palm.tolist(), quat,
-            lowerLimits=lower, upperLimits=upper, jointRanges=ranges, restPoses=rest,
-            maxNumIterations=200, residualThreshold=1e-6)
+            robot,
+            palm_link,
+            pos_world_palm.tolist(),
+            quat,
+            lowerLimits=lower,
+            upperLimits=upper,
+            jointRanges=ranges,
+            restPoses=rest,
+            maxNumIterations=200,
+            residualThreshold=1e-6,
+        )
         q_arm = np.array(q_all[:7])
         for j, q in zip(arm_joints, q_arm, strict=True):
             client.resetJointState(robot, j, float(q))
@@ -222,16 +260,18 @@ def home_configuration_by_ik(client: BulletClient, robot: int, palm_link: int,
     return q_arm
 
 
-def palm_pose(client: BulletClient, robot: int, palm_link: int
-              ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+def palm_pose(
+    client: BulletClient, robot: int, palm_link: int
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(pos_world_palm (3,), R_world_palm (3, 3)) of the palm link frame H."""
     state = client.getLinkState(robot, palm_link, computeForwardKinematics=1)
     rot = np.array(client.getMatrixFromQuaternion(state[5])).reshape(3, 3)
     return np.array(state[4]), rot
 
 
-def bottle_pos_in_grasp(client: BulletClient, robot: int, palm_link: int
-                        ) -> npt.NDArray[np.float64]:
+def bottle_pos_in_grasp(
+    client: BulletClient, robot: int, palm_link: int
+) -> npt.NDArray[np.float64]:
     """World position of the bottle's centre where the hand's grasp holds it."""
     pos, rot = palm_pose(client, robot, palm_link)
     return pos + rot @ BOTTLE_POS_HAND
@@ -244,8 +284,10 @@ def build_world(client: BulletClient) -> World:
     """
     client.resetSimulation()
     client.setPhysicsEngineParameter(
-        fixedTimeStep=TIME_STEP_S, numSolverIterations=SOLVER_ITERATIONS,
-        deterministicOverlappingPairs=1)
+        fixedTimeStep=TIME_STEP_S,
+        numSolverIterations=SOLVER_ITERATIONS,
+        deterministicOverlappingPairs=1,
+    )
     client.setGravity(0.0, 0.0, -GRAVITY_M_PER_S2)
     client.setAdditionalSearchPath(pybullet_data.getDataPath())
     floor = int(client.loadURDF("plane.urdf"))
@@ -266,15 +308,17 @@ def build_world(client: BulletClient) -> World:
         if name == assets.FT_JOINT_NAME:
             ft_joint = j
     for fname in finger_names:
-        fingers.append(next(j for j in movable
-                            if client.getJointInfo(robot, j)[1].decode() == fname))
+        fingers.append(
+            next(j for j in movable if client.getJointInfo(robot, j)[1].decode() == fname)
+        )
     palm_link = names[assets.PALM_LINK_NAME]
     if len(arm) != assets.ARM_JOINT_COUNT or ft_joint < 0:
         raise RuntimeError("generated robot model lacks the arm joints or the F/T joint")
 
     # Torque control everywhere: switch off the default velocity motors.
     client.setJointMotorControlArray(
-        robot, movable, pybullet.VELOCITY_CONTROL, forces=[0.0] * len(movable))
+        robot, movable, pybullet.VELOCITY_CONTROL, forces=[0.0] * len(movable)
+    )
     for j in fingers:
         client.changeDynamics(robot, j, lateralFriction=assets.FINGER_FRICTION)
     client.changeDynamics(robot, palm_link, lateralFriction=assets.FINGER_FRICTION)
@@ -291,6 +335,17 @@ def build_world(client: BulletClient) -> World:
     for link in [-1, *range(assets.ARM_JOINT_COUNT)]:
         client.setCollisionFilterPair(robot, bottle, link, -1, enableCollision=0)
         client.setCollisionFilterPair(robot, floor, link, -1, enableCollision=0)
-    return World(client=client, robot=robot, bottle=bottle, taker_hand=taker, floor=floor,
-                 arm_joints=arm, finger_joints=fingers, movable_joints=movable,
-                 ft_joint=ft_joint, palm_link=palm_link, home_q_rad=home, robot_links=names)
+    return World(
+        client=client,
+        robot=robot,
+        bottle=bottle,
+        taker_hand=taker,
+        floor=floor,
+        arm_joints=arm,
+        finger_joints=fingers,
+        movable_joints=movable,
+        ft_joint=ft_joint,
+        palm_link=palm_link,
+        home_q_rad=home,
+        robot_links=names,
+    )

@@ -16,8 +16,16 @@ def mark_done(db: Session, trial_ids: Sequence[int]) -> None:
     relative to the data root), without simulating: for tests of what happens after."""
     for trial_id in trial_ids:
         folder = f"trials/{trial_id:05d}"
-        db.execute(update(models.Trial).where(models.Trial.id == trial_id).values(
-            state="done", params=[1.0] * 7, metrics={"success": True},
-            trajectory_path=f"{folder}/trajectory.npz", replay_path=f"{folder}/replay.viser",
-            finished_at=dt.datetime.now(dt.UTC)))
+        db.execute(
+            update(models.Trial)
+            .where(models.Trial.id == trial_id)
+            .values(
+                state="done",
+                params=[1.0] * 7,
+                metrics={"success": True},
+                trajectory_path=f"{folder}/trajectory.npz",
+                replay_path=f"{folder}/replay.viser",
+                finished_at=dt.datetime.now(dt.UTC),
+            )
+        )
     db.commit()

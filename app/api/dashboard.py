@@ -52,11 +52,17 @@ class RaterActivity(BaseModel):
     n_preferences: int
     n_skips: int
     answered_at: list[dt.datetime]  # live scores and preferences, oldest first
-    n_before_watched: int = Field(description=(
-        "live scores and preferences that came sooner after serving than the replay takes "
-        "to watch (app.services.watching)"))
-    n_not_served: int = Field(description=(
-        "live scores and preferences about items not served to the rater (timing unknown)"))
+    n_before_watched: int = Field(
+        description=(
+            "live scores and preferences that came sooner after serving than the replay takes "
+            "to watch (app.services.watching)"
+        )
+    )
+    n_not_served: int = Field(
+        description=(
+            "live scores and preferences about items not served to the rater (timing unknown)"
+        )
+    )
     n_rapid: int = Field(description="live answers within 1 s of the rater's previous answer")
     median_served_to_answer_s: float | None
 
@@ -73,25 +79,39 @@ def me(rater: RaterDep) -> Me:
     return Me(id=rater.id, name=rater.name, session_id=rater.session_id)
 
 
-@router.get("/sessions/{session_id}/trials", response_model=list[TrialRow],
-            responses=errors(*ROLE, *BY_ID))
+@router.get(
+    "/sessions/{session_id}/trials", response_model=list[TrialRow], responses=errors(*ROLE, *BY_ID)
+)
 def session_trials(session_id: IdPath, db: DbDep, _: AdminDep) -> list[TrialRow]:
     """Admin: every trial of the session with its outcome, live feedback counts and the
     newest fit's latent reward, in the order they were made."""
     get_session_or_404(db, session_id)
-    versions = dict(db.execute(select(models.PolicyVersion.id, models.PolicyVersion.version)
-                               .where(models.PolicyVersion.session_id == session_id)).all())
-    trials = db.scalars(select(models.Trial).where(models.Trial.session_id == session_id)
-                        .order_by(models.Trial.index_in_session)).all()
+    versions = dict(
+        db.execute(
+            select(models.PolicyVersion.id, models.PolicyVersion.version).where(
+                models.PolicyVersion.session_id == session_id
+            )
+        ).all()
+    )
+    trials = db.scalars(
+        select(models.Trial)
+        .where(models.Trial.session_id == session_id)
+        .order_by(models.Trial.index_in_session)
+    ).all()
     ids = [t.id for t in trials]
     scores: dict[int, list[int]] = {t: [] for t in ids}
-    for trial_id, score in db.execute(select(models.Score.trial_id, models.Score.score).where(
-            models.Score.trial_id.in_(ids), models.Score.withdrawn_at.is_(None))):
+    for trial_id, score in db.execute(
+        select(models.Score.trial_id, models.Score.score).where(
+            models.Score.trial_id.in_(ids), models.Score.withdrawn_at.is_(None)
+        )
+    ):
         scores[trial_id].append(score)
     prefs: dict[int, int] = dict.fromkeys(ids, 0)
-    for a, b in db.execute(select(models.Preference.trial_a_id, models.Preference.trial_b_id)
-                           .where(models.Preference.session_id == session_id,
-                                  models.Preference.withdrawn_at.is_(None))):
+    for a, b in db.execute(
+        select(models.Preference.trial_a_id, models.Preference.trial_b_id).where(
+            models.Preference.session_id == session_id, models.Preference.withdrawn_at.is_(None)
+        )
+    ):
         prefs[a] = prefs.get(a, 0) + 1
         prefs[b] = prefs.get(b, 0) + 1
     latent = reads.latest_latent_means(db, session_id)
@@ -99,21 +119,33 @@ def session_trials(session_id: IdPath, db: DbDep, _: AdminDep) -> list[TrialRow]
     for t in trials:
         m = t.metrics or {}
         given = scores[t.id]
-        rows.append(TrialRow(
-            id=t.id, index_in_session=t.index_in_session, batch_index=t.batch_index,
-            policy_version=versions.get(t.policy_version_id, -1), state=t.state,
-            context_true_m_per_s=t.context_true_m_per_s,
-            dynamic=m.get("dynamic"), success=m.get("success"),
-            failure_kind=m.get("failure_kind"),
-            peak_human_force_n=m.get("peak_human_force_n"),
-            handover_duration_s=m.get("handover_duration_s"),
-            n_scores=len(given), mean_score=sum(given) / len(given) if given else None,
-            n_preferences=prefs.get(t.id, 0), latent_reward_mean=latent.get(t.id)))
+        rows.append(
+            TrialRow(
+                id=t.id,
+                index_in_session=t.index_in_session,
+                batch_index=t.batch_index,
+                policy_version=versions.get(t.policy_version_id, -1),
+                state=t.state,
+                context_true_m_per_s=t.context_true_m_per_s,
+                dynamic=m.get("dynamic"),
+                success=m.get("success"),
+                failure_kind=m.get("failure_kind"),
+                peak_human_force_n=m.get("peak_human_force_n"),
+                handover_duration_s=m.get("handover_duration_s"),
+                n_scores=len(given),
+                mean_score=sum(given) / len(given) if given else None,
+                n_preferences=prefs.get(t.id, 0),
+                latent_reward_mean=latent.get(t.id),
+            )
+        )
     return rows
 
 
-@router.get("/sessions/{session_id}/raters", response_model=list[RaterActivity],
-            responses=errors(*ROLE, *BY_ID))
+@router.get(
+    "/sessions/{session_id}/raters",
+    response_model=list[RaterActivity],
+    responses=errors(*ROLE, *BY_ID),
+)
 def session_raters(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[RaterActivity]:
     """Each rater of the session with its live answers (counts and times); a rater sees
     only itself."""
@@ -124,29 +156,54 @@ def session_raters(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[Rat
     if caller.rater is not None:
         query = query.where(models.Rater.id == caller.rater.id)
     for rater in db.scalars(query.order_by(models.Rater.id)):
-        score_times = db.scalars(select(models.Score.created_at).where(
-            models.Score.rater_id == rater.id, models.Score.withdrawn_at.is_(None))).all()
-        pref_times = db.scalars(select(models.Preference.created_at).where(
-            models.Preference.rater_id == rater.id,
-            models.Preference.withdrawn_at.is_(None))).all()
-        skips = db.scalars(select(models.Skip.id).where(
-            models.Skip.rater_id == rater.id, models.Skip.withdrawn_at.is_(None))).all()
-        live = set(db.scalars(select(models.Score.submission_id).where(
-            models.Score.rater_id == rater.id, models.Score.withdrawn_at.is_(None))).all())
-        live |= set(db.scalars(select(models.Preference.submission_id).where(
-            models.Preference.rater_id == rater.id,
-            models.Preference.withdrawn_at.is_(None))).all())
-        submissions = db.scalars(select(models.Submission).where(
-            models.Submission.rater_id == rater.id)).all()
+        score_times = db.scalars(
+            select(models.Score.created_at).where(
+                models.Score.rater_id == rater.id, models.Score.withdrawn_at.is_(None)
+            )
+        ).all()
+        pref_times = db.scalars(
+            select(models.Preference.created_at).where(
+                models.Preference.rater_id == rater.id, models.Preference.withdrawn_at.is_(None)
+            )
+        ).all()
+        skips = db.scalars(
+            select(models.Skip.id).where(
+                models.Skip.rater_id == rater.id, models.Skip.withdrawn_at.is_(None)
+            )
+        ).all()
+        live = set(
+            db.scalars(
+                select(models.Score.submission_id).where(
+                    models.Score.rater_id == rater.id, models.Score.withdrawn_at.is_(None)
+                )
+            ).all()
+        )
+        live |= set(
+            db.scalars(
+                select(models.Preference.submission_id).where(
+                    models.Preference.rater_id == rater.id, models.Preference.withdrawn_at.is_(None)
+                )
+            ).all()
+        )
+        submissions = db.scalars(
+            select(models.Submission).where(models.Submission.rater_id == rater.id)
+        ).all()
         flags = watching.answer_flags(submissions)
         judged = [s for s in submissions if s.id in live]
         delays = [s.served_to_answer_s for s in judged if s.served_to_answer_s is not None]
-        out.append(RaterActivity(
-            id=rater.id, name=rater.name, is_synthetic=rater.is_synthetic,
-            n_scores=len(score_times), n_preferences=len(pref_times), n_skips=len(skips),
-            answered_at=sorted([*score_times, *pref_times]),
-            n_before_watched=sum(flags[s.id].could_have_watched is False for s in judged),
-            n_not_served=sum(s.served_to_answer_s is None for s in judged),
-            n_rapid=sum(flags[s.id].rapid for s in judged),
-            median_served_to_answer_s=float(np.median(delays)) if delays else None))
+        out.append(
+            RaterActivity(
+                id=rater.id,
+                name=rater.name,
+                is_synthetic=rater.is_synthetic,
+                n_scores=len(score_times),
+                n_preferences=len(pref_times),
+                n_skips=len(skips),
+                answered_at=sorted([*score_times, *pref_times]),
+                n_before_watched=sum(flags[s.id].could_have_watched is False for s in judged),
+                n_not_served=sum(s.served_to_answer_s is None for s in judged),
+                n_rapid=sum(flags[s.id].rapid for s in judged),
+                median_served_to_answer_s=float(np.median(delays)) if delays else None,
+            )
+        )
     return out

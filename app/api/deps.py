@@ -98,9 +98,14 @@ class Caller:
         return self.rater is None
 
 
-bearer = HTTPBearer(auto_error=False, scheme_name="BearerToken", description=(
-    "The admin token (HANDOVER_ADMIN_TOKEN, or the one `handover serve` prints at first "
-    "start) or a rater's token (POST /api/sessions/{id}/raters answers it once)."))
+bearer = HTTPBearer(
+    auto_error=False,
+    scheme_name="BearerToken",
+    description=(
+        "The admin token (HANDOVER_ADMIN_TOKEN, or the one `handover serve` prints at first "
+        "start) or a rater's token (POST /api/sessions/{id}/raters answers it once)."
+    ),
+)
 # The token of `Authorization: Bearer <token>` (stripped), None without one.
 BearerDep = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
 
@@ -146,8 +151,7 @@ def _caller_from_db(request: Request, token: str, digest: str) -> Caller:
 RATER_CACHE_SIZE = 10_000
 
 
-def _remember_rater(request: Request, db: Session, token: str, digest: str
-                    ) -> models.Rater | None:
+def _remember_rater(request: Request, db: Session, token: str, digest: str) -> models.Rater | None:
     """The token's rater from the database; a found one is cached under `digest` (a rater
     row never changes or goes away), so its later requests cost no query."""
     rater = tokens.rater_for_token(db, token)
@@ -163,8 +167,11 @@ def _remember_rater(request: Request, db: Session, token: str, digest: str
 async def require_caller(request: Request, credentials: BearerDep) -> Caller:
     caller = await optional_caller(request, credentials)
     if caller is None:
-        raise HTTPException(401, "this route needs 'Authorization: Bearer <token>'",
-                            headers={"WWW-Authenticate": "Bearer"})
+        raise HTTPException(
+            401,
+            "this route needs 'Authorization: Bearer <token>'",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
     return caller
 
 
@@ -178,8 +185,11 @@ async def require_admin(request: Request, credentials: BearerDep) -> Caller:
 async def require_rater(request: Request, credentials: BearerDep) -> models.Rater:
     caller = await require_caller(request, credentials)
     if caller.rater is None:
-        raise HTTPException(403, "this route answers as a rater: use a rater's token "
-                                 "(POST /api/sessions/{id}/raters makes one)")
+        raise HTTPException(
+            403,
+            "this route answers as a rater: use a rater's token "
+            "(POST /api/sessions/{id}/raters makes one)",
+        )
     return caller.rater
 
 

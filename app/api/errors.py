@@ -29,7 +29,11 @@ from app.services.errors import (
 )
 
 STATUS: dict[type[DomainError], int] = {
-    NotFoundError: 404, InvalidError: 422, ConflictError: 409, ForbiddenError: 403}
+    NotFoundError: 404,
+    InvalidError: 422,
+    ConflictError: 409,
+    ForbiddenError: 403,
+}
 
 
 def http_error(exc: DomainError) -> HTTPException:
@@ -47,14 +51,16 @@ def _field_of(error: dict[str, Any]) -> str:
 def _unprocessable(errors: list[dict[str, Any]]) -> JSONResponse:
     """422 whose detail is one readable sentence naming each bad field."""
     message = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
-    return JSONResponse(status_code=422, content={"detail": message or "invalid request",
-                                                  "errors": errors})
+    return JSONResponse(
+        status_code=422, content={"detail": message or "invalid request", "errors": errors}
+    )
 
 
 async def _validation_error(_: Request, exc: Exception) -> Response:
     assert isinstance(exc, RequestValidationError)
-    return _unprocessable([{"field": _field_of(e), "message": str(e.get("msg", "invalid"))}
-                           for e in exc.errors()])
+    return _unprocessable(
+        [{"field": _field_of(e), "message": str(e.get("msg", "invalid"))} for e in exc.errors()]
+    )
 
 
 # "trial_b: trial 7 does not exist": the field a refusal's message names, and the rest.
@@ -67,8 +73,11 @@ def _refused(detail: str, headers: Mapping[str, str] | None) -> JSONResponse:
     names none, e.g. "trial_a and trial_b must differ")."""
     named = _NAMED_FIELD.fullmatch(detail)
     field, message = (named.group(1), named.group(2)) if named else ("request", detail)
-    return JSONResponse(status_code=422, headers=headers, content={
-        "detail": detail, "errors": [{"field": field, "message": message}]})
+    return JSONResponse(
+        status_code=422,
+        headers=headers,
+        content={"detail": detail, "errors": [{"field": field, "message": message}]},
+    )
 
 
 FASTAPI_PARSE_FAILURE = "There was an error parsing the body"
@@ -92,8 +101,11 @@ async def _http_error(request: Request, exc: Exception) -> Response:
     from fastapi.exception_handlers import http_exception_handler
 
     assert isinstance(exc, StarletteHTTPException)
-    reason = (_parse_failure(exc.__cause__) if exc.status_code == 400
-              and exc.detail == FASTAPI_PARSE_FAILURE else None)
+    reason = (
+        _parse_failure(exc.__cause__)
+        if exc.status_code == 400 and exc.detail == FASTAPI_PARSE_FAILURE
+        else None
+    )
     if reason is not None:
         return _unprocessable([{"field": "body", "message": reason}])
     if exc.status_code == 422 and isinstance(exc.detail, str):

@@ -27,46 +27,92 @@ from app.services.errors import DomainError
 
 router = APIRouter(prefix="/api/sessions", tags=["export"])
 
-_TABLES = ("raters", "policy_versions", "trials", "scores", "preferences", "skips", "undos",
-           "reward_fits", "latent_rewards")
+_TABLES = (
+    "raters",
+    "policy_versions",
+    "trials",
+    "scores",
+    "preferences",
+    "skips",
+    "undos",
+    "reward_fits",
+    "latent_rewards",
+)
 # A session's JSON export (app/services/export.py), what the import takes back: its rows
 # are described there, not here (the schema says only what an import checks first).
 SESSION_EXPORT_SCHEMA = {
-    "title": "SessionExport", "type": "object", "required": ["format", "session", *_TABLES],
-    "properties": {"format": {"const": export.FORMAT}, "exported_at": {"type": "string"},
-                   "session": {"type": "object"},
-                   **{table: {"type": "array", "items": {"type": "object"}}
-                      for table in _TABLES}}}
+    "title": "SessionExport",
+    "type": "object",
+    "required": ["format", "session", *_TABLES],
+    "properties": {
+        "format": {"const": export.FORMAT},
+        "exported_at": {"type": "string"},
+        "session": {"type": "object"},
+        **{table: {"type": "array", "items": {"type": "object"}} for table in _TABLES},
+    },
+}
 
 
-@router.get("/{session_id}/export", responses={
-    200: {"description": "format=json: the export; format=csv: a zip of its tables",
-          "content": {"application/json": {"schema": SESSION_EXPORT_SCHEMA},
-                      "application/zip": {"schema": BINARY}}},
-    **errors(*ROLE, *BY_ID)})
-def export_session(session_id: IdPath, db: DbDep, _: AdminDep,
-                   format: Literal["json", "csv"] = "json") -> Response:
+@router.get(
+    "/{session_id}/export",
+    responses={
+        200: {
+            "description": "format=json: the export; format=csv: a zip of its tables",
+            "content": {
+                "application/json": {"schema": SESSION_EXPORT_SCHEMA},
+                "application/zip": {"schema": BINARY},
+            },
+        },
+        **errors(*ROLE, *BY_ID),
+    },
+)
+def export_session(
+    session_id: IdPath, db: DbDep, _: AdminDep, format: Literal["json", "csv"] = "json"
+) -> Response:
     """Admin: JSON, everything to reanalyse or re-import the session; CSV, a zip of its
     tables (app.services.export)."""
     session = get_session_or_404(db, session_id)
     data = export.export_session(db, session)
     stem = f"handover-session-{session_id}"
     if format == "json":
-        return JSONResponse(data, headers={
-            "Content-Disposition": f'attachment; filename="{stem}.json"'})
-    return Response(export.export_csv_zip(data), media_type="application/zip", headers={
-        "Content-Disposition": f'attachment; filename="{stem}.zip"'})
+        return JSONResponse(
+            data, headers={"Content-Disposition": f'attachment; filename="{stem}.json"'}
+        )
+    return Response(
+        export.export_csv_zip(data),
+        media_type="application/zip",
+        headers={"Content-Disposition": f'attachment; filename="{stem}.zip"'},
+    )
 
 
-@router.post("/import", status_code=201, response_model=schemas.ImportOut,
-             responses=errors(*ROLE, *BODY, 409, why={
-                 409: "the server's bounds on open sessions or queued trials are reached",
-                 413: "an export larger than 256 MiB",
-                 422: "not JSON, not a session export, or an incomplete one"}),
-             openapi_extra={"requestBody": {"required": True, "content": {
-                 "application/json": {"schema": SESSION_EXPORT_SCHEMA}}}})
-async def import_session(request: Request, writer: WriterDep, orchestrator: OrchestratorDep,
-                         settings: SettingsDep, _: AdminDep) -> schemas.ImportOut:
+@router.post(
+    "/import",
+    status_code=201,
+    response_model=schemas.ImportOut,
+    responses=errors(
+        *ROLE,
+        *BODY,
+        409,
+        why={
+            409: "the server's bounds on open sessions or queued trials are reached",
+            413: "an export larger than 256 MiB",
+            422: "not JSON, not a session export, or an incomplete one",
+        },
+    ),
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"application/json": {"schema": SESSION_EXPORT_SCHEMA}},
+        }
+    },
+)
+async def import_session(
+    request: Request,
+    writer: WriterDep,
+    orchestrator: OrchestratorDep,
+    settings: SettingsDep,
+    _: AdminDep,
+) -> schemas.ImportOut:
     """Admin: a JSON export becomes a new session (new ids; raters without tokens). Its done
     trials' files are re-simulated from their seeds in the background; file paths in the
     export are ignored."""
@@ -76,10 +122,10 @@ async def import_session(request: Request, writer: WriterDep, orchestrator: Orch
         raise HTTPException(422, f"body: not valid JSON ({exc})") from exc
     except RecursionError as exc:
         raise HTTPException(422, "body: nested too deeply to parse") from exc
+
     def store() -> tuple[int, int, int]:
         with writer() as db:
-            sessions.check_room(db, session_bounds(settings),
-                                new_trials=export.queued_trials(data))
+            sessions.check_room(db, session_bounds(settings), new_trials=export.queued_trials(data))
             session, n_trials, n_feedback = export.import_session(db, data)
             return session.id, n_trials, n_feedback
 

@@ -26,31 +26,55 @@ from app.services.holds import Hold, HoldBook
 from app.services.writing import GroupWriter
 
 # Every route: a rater's answer about its own session's trials, in a JSON body.
-router = APIRouter(prefix="/api", tags=["feedback"], responses=errors(
-    *ROLE, *BY_ID, *BODY, 409, why={409: (
-        "the trial is not done; the client_id was used for a different answer; with the "
-        "watch gate on, the answer came sooner than the replay takes to watch; an undo "
-        "with no live answer to withdraw")}))
+router = APIRouter(
+    prefix="/api",
+    tags=["feedback"],
+    responses=errors(
+        *ROLE,
+        *BY_ID,
+        *BODY,
+        409,
+        why={
+            409: (
+                "the trial is not done; the client_id was used for a different answer; with the "
+                "watch gate on, the answer came sooner than the replay takes to watch; an undo "
+                "with no live answer to withdraw"
+            )
+        },
+    ),
+)
 
 
 # A retry with the client id of a stored answer: 200 and that answer, nothing stored.
 _RETRY: Responses = {
-    200: {"model": schemas.FeedbackOut, "description": "a retry: the stored answer"}}
+    200: {"model": schemas.FeedbackOut, "description": "a retry: the stored answer"}
+}
 
 
 def _out(stored: Stored, response: Response) -> schemas.FeedbackOut:
     """The answer as stored (an undo returns the answer it withdrew: never kind "undo")."""
     response.status_code = 201 if stored.created else 200
-    return schemas.FeedbackOut(kind=cast(models.AnswerKind, stored.kind), id=stored.id,
-                               created=stored.created, trial_id=stored.trial_id,
-                               other_trial_id=stored.other_trial_id, score=stored.score,
-                               choice=cast(Choice | None, stored.choice),
-                               submitted_at=stored.submitted_at)
+    return schemas.FeedbackOut(
+        kind=cast(models.AnswerKind, stored.kind),
+        id=stored.id,
+        created=stored.created,
+        trial_id=stored.trial_id,
+        other_trial_id=stored.other_trial_id,
+        score=stored.score,
+        choice=cast(Choice | None, stored.choice),
+        submitted_at=stored.submitted_at,
+    )
 
 
-async def _record(answers: GroupWriter, holds: HoldBook, rater: models.Rater,
-                  orchestrator: OrchestratorDep, write: Callable[[Session], Stored], *,
-                  is_answer: bool = True) -> Stored:
+async def _record(
+    answers: GroupWriter,
+    holds: HoldBook,
+    rater: models.Rater,
+    orchestrator: OrchestratorDep,
+    write: Callable[[Session], Stored],
+    *,
+    is_answer: bool = True,
+) -> Stored:
     """Run the write in the group writer; the error as an HTTP error. Once an answer is
     committed, the rater's hold on the answered item is released (others may now have the
     trial), and the batch may be complete: check it. An undo (`is_answer=False`) does
@@ -81,11 +105,21 @@ def _own_session(db: Session, rater: models.Rater, session_id: int) -> None:
         raise ForbiddenError("this rater belongs to another session")
 
 
-@router.post("/trials/{trial_id}/scores", status_code=201, response_model=schemas.FeedbackOut,
-             responses=_RETRY)
-async def post_score(trial_id: IdPath, body: schemas.ScoreIn, answers: AnswersDep, holds: HoldsDep,
-                     rater: RaterDep, orchestrator: OrchestratorDep, response: Response
-                     ) -> schemas.FeedbackOut:
+@router.post(
+    "/trials/{trial_id}/scores",
+    status_code=201,
+    response_model=schemas.FeedbackOut,
+    responses=_RETRY,
+)
+async def post_score(
+    trial_id: IdPath,
+    body: schemas.ScoreIn,
+    answers: AnswersDep,
+    holds: HoldsDep,
+    rater: RaterDep,
+    orchestrator: OrchestratorDep,
+    response: Response,
+) -> schemas.FeedbackOut:
     """Score a finished trial 1-10 (a new score replaces the rater's earlier one).
 
     409 when the session's watch gate is on and the score came sooner after the trial was
@@ -94,41 +128,85 @@ async def post_score(trial_id: IdPath, body: schemas.ScoreIn, answers: AnswersDe
 
     def write(db: Session) -> Stored:
         return feedback.record_score(
-            db, rater=rater, trial_id=trial_id, score=body.score, client_id=body.client_id,
-            commit=False, timing=timing)
+            db,
+            rater=rater,
+            trial_id=trial_id,
+            score=body.score,
+            client_id=body.client_id,
+            commit=False,
+            timing=timing,
+        )
 
     return _out(await _record(answers, holds, rater, orchestrator, write), response)
 
 
-@router.post("/sessions/{session_id}/preferences", status_code=201,
-             response_model=schemas.FeedbackOut, responses=_RETRY)
-async def post_preference(session_id: IdPath, body: schemas.PreferenceIn, answers: AnswersDep,
-                          holds: HoldsDep, rater: RaterDep, orchestrator: OrchestratorDep,
-                          response: Response) -> schemas.FeedbackOut:
+@router.post(
+    "/sessions/{session_id}/preferences",
+    status_code=201,
+    response_model=schemas.FeedbackOut,
+    responses=_RETRY,
+)
+async def post_preference(
+    session_id: IdPath,
+    body: schemas.PreferenceIn,
+    answers: AnswersDep,
+    holds: HoldsDep,
+    rater: RaterDep,
+    orchestrator: OrchestratorDep,
+    response: Response,
+) -> schemas.FeedbackOut:
     """A (trial_a) or B (trial_b), equal, or can't tell (409 before the pair's replay
     could have been watched, as for scores)."""
-    timing = _timing(holds.served(rater.id, "compare", body.trial_b, body.trial_a),
-                     (body.trial_a, body.trial_b))
+    timing = _timing(
+        holds.served(rater.id, "compare", body.trial_b, body.trial_a), (body.trial_a, body.trial_b)
+    )
 
     def write(db: Session) -> Stored:
         _own_session(db, rater, session_id)
-        return feedback.record_preference(db, rater=rater, trial_a=body.trial_a,
-                                          trial_b=body.trial_b, choice=body.choice,
-                                          client_id=body.client_id, commit=False,
-                                          timing=timing)
+        return feedback.record_preference(
+            db,
+            rater=rater,
+            trial_a=body.trial_a,
+            trial_b=body.trial_b,
+            choice=body.choice,
+            client_id=body.client_id,
+            commit=False,
+            timing=timing,
+        )
 
     return _out(await _record(answers, holds, rater, orchestrator, write), response)
 
 
-@router.post("/trials/{trial_id}/skips", status_code=201, response_model=schemas.FeedbackOut,
-             responses=_RETRY)
-async def post_skip(trial_id: IdPath, body: schemas.SkipIn, answers: AnswersDep, holds: HoldsDep,
-                    rater: RaterDep, orchestrator: OrchestratorDep, response: Response
-                    ) -> schemas.FeedbackOut:
+@router.post(
+    "/trials/{trial_id}/skips",
+    status_code=201,
+    response_model=schemas.FeedbackOut,
+    responses=_RETRY,
+)
+async def post_skip(
+    trial_id: IdPath,
+    body: schemas.SkipIn,
+    answers: AnswersDep,
+    holds: HoldsDep,
+    rater: RaterDep,
+    orchestrator: OrchestratorDep,
+    response: Response,
+) -> schemas.FeedbackOut:
     """Skip a trial (or, with other_trial_id, the comparison of the two)."""
-    stored = await _record(answers, holds, rater, orchestrator, lambda db: feedback.record_skip(
-        db, rater=rater, trial_id=trial_id, other_trial_id=body.other_trial_id,
-        client_id=body.client_id, commit=False))
+    stored = await _record(
+        answers,
+        holds,
+        rater,
+        orchestrator,
+        lambda db: feedback.record_skip(
+            db,
+            rater=rater,
+            trial_id=trial_id,
+            other_trial_id=body.other_trial_id,
+            client_id=body.client_id,
+            commit=False,
+        ),
+    )
     return _out(stored, response)
 
 
@@ -145,10 +223,17 @@ def _item_of(stored: Stored) -> tuple[str, int, int | None] | None:
 
 
 @router.post("/sessions/{session_id}/undo", response_model=schemas.FeedbackOut)
-async def post_undo(session_id: IdPath, body: schemas.UndoIn, request: Request,
-                    answers: AnswersDep, holds: HoldsDep, rater: RaterDep,
-                    orchestrator: OrchestratorDep, settings: SettingsDep,
-                    response: Response) -> schemas.FeedbackOut:
+async def post_undo(
+    session_id: IdPath,
+    body: schemas.UndoIn,
+    request: Request,
+    answers: AnswersDep,
+    holds: HoldsDep,
+    rater: RaterDep,
+    orchestrator: OrchestratorDep,
+    settings: SettingsDep,
+    response: Response,
+) -> schemas.FeedbackOut:
     """Withdraw the rater's last live answer (it is kept, marked withdrawn). Returns it,
     and holds its item for the rater again, served now: answering it again waits for its
     replay as on first serving (the watch gate)."""
@@ -160,8 +245,12 @@ async def post_undo(session_id: IdPath, body: schemas.UndoIn, request: Request,
         item = _item_of(stored)
         if item is not None:
             shown = (item[1],) if item[2] is None else (item[2], item[1])
-            watch.append((watching.watch_s_of(db, settings.data_dir, shown),
-                          watching.gate_of(db, session_id)))
+            watch.append(
+                (
+                    watching.watch_s_of(db, settings.data_dir, shown),
+                    watching.gate_of(db, session_id),
+                )
+            )
         return stored
 
     stored = await _record(answers, holds, rater, orchestrator, write, is_answer=False)
@@ -172,8 +261,13 @@ async def post_undo(session_id: IdPath, body: schemas.UndoIn, request: Request,
             holds.set_watch(rater.id, *item, *watch[0])
     out = _out(stored, response)
     response.status_code = 200
-    pair = ((stored.trial_id, stored.other_trial_id) if stored.kind == "preference" else
-            (stored.other_trial_id, stored.trial_id) if stored.kind == "skip" else (None, None))
+    pair = (
+        (stored.trial_id, stored.other_trial_id)
+        if stored.kind == "preference"
+        else (stored.other_trial_id, stored.trial_id)
+        if stored.kind == "skip"
+        else (None, None)
+    )
     if pair[0] is not None and pair[1] is not None:
         out.replay_url = views.pair_url(request.app.state.pair_secret, pair[0], pair[1])
     return out

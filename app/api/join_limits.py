@@ -29,8 +29,10 @@ class JoinLimiter:
 
     def __init__(self, *, per_address: int, per_session: int) -> None:
         self._window = MovingWindowRateLimiter(MemoryStorage())
-        self._limits = (("address", RateLimitItemPerMinute(per_address)),
-                        ("session", RateLimitItemPerMinute(per_session)))
+        self._limits = (
+            ("address", RateLimitItemPerMinute(per_address)),
+            ("session", RateLimitItemPerMinute(per_session)),
+        )
 
     def _keys(self, address: str, session_id: int) -> dict[str, str]:
         return {"address": address, "session": str(session_id)}
@@ -40,14 +42,19 @@ class JoinLimiter:
         or "session": whose limit is reached), or None when it may be tried now."""
         keys = self._keys(address, session_id)
         (_, per_address), _ = self._limits
-        clean = self._window.get_window_stats(per_address, NAMESPACE, "address",
-                                              keys["address"]).remaining == per_address.amount
+        clean = (
+            self._window.get_window_stats(
+                per_address, NAMESPACE, "address", keys["address"]
+            ).remaining
+            == per_address.amount
+        )
         for kind, item in self._limits:
             if kind == "session" and clean:
                 continue  # an address with no wrong code this minute is not held back
             if not self._window.test(item, NAMESPACE, kind, keys[kind]):
-                reset_s = self._window.get_window_stats(item, NAMESPACE, kind,
-                                                        keys[kind]).reset_time
+                reset_s = self._window.get_window_stats(
+                    item, NAMESPACE, kind, keys[kind]
+                ).reset_time
                 return max(1, math.ceil(reset_s - time.time())), kind
         return None
 

@@ -19,20 +19,28 @@ from app.api.schemas import ErrorOut, ValidationErrorOut
 
 Responses = dict[int | str, dict[str, Any]]
 
-_RETRY_AFTER = {"Retry-After": {"description": "seconds to wait before asking again",
-                                "schema": {"type": "integer"}}}
+_RETRY_AFTER = {
+    "Retry-After": {
+        "description": "seconds to wait before asking again",
+        "schema": {"type": "integer"},
+    }
+}
 _ERRORS: dict[int, tuple[type[BaseModel], str]] = {
-    401: (ErrorOut, "no token, an Authorization header that is not 'Bearer <token>', or an "
-                    "unknown token"),
-    403: (ErrorOut, "the token's caller may not do this: a rater on an admin route, the "
-                    "admin on a rater's route, or a rater of another session"),
+    401: (
+        ErrorOut,
+        "no token, an Authorization header that is not 'Bearer <token>', or an unknown token",
+    ),
+    403: (
+        ErrorOut,
+        "the token's caller may not do this: a rater on an admin route, the "
+        "admin on a rater's route, or a rater of another session",
+    ),
     404: (ErrorOut, "an id that names no row"),
     409: (ErrorOut, "refused in the current state"),
     413: (ErrorOut, "a request body larger than the server's MAX_BODY_BYTES"),
     422: (ValidationErrorOut, "a refused field, or a body that is not JSON"),
     429: (ErrorOut, "too many attempts: try again after Retry-After seconds"),
-    503: (ErrorOut, "a trial's files cannot be read now (Retry-After: they are being "
-                    "made again)"),
+    503: (ErrorOut, "a trial's files cannot be read now (Retry-After: they are being made again)"),
 }
 _HEADERS: dict[int, dict[str, Any]] = {429: _RETRY_AFTER, 503: _RETRY_AFTER}
 

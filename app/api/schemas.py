@@ -52,8 +52,11 @@ class RaterCreate(Strict):
 
 class ScoreIn(Strict):
     score: StrictInt = Field(ge=1, le=10, description="1 (worst) to 10 (best), an integer")
-    client_id: Text = Field(min_length=1, max_length=100,
-                           description="made by the client; a retry with it stores nothing")
+    client_id: Text = Field(
+        min_length=1,
+        max_length=100,
+        description="made by the client; a retry with it stores nothing",
+    )
 
 
 class PreferenceIn(Strict):
@@ -66,7 +69,8 @@ class PreferenceIn(Strict):
 class SkipIn(Strict):
     client_id: Text = Field(min_length=1, max_length=100)
     other_trial_id: RowId | None = Field(
-        default=None, description="skipping a comparison: the other trial of the pair")
+        default=None, description="skipping a comparison: the other trial of the pair"
+    )
 
 
 class UndoIn(Strict):
@@ -88,9 +92,12 @@ class ErrorOut(BaseModel):
 
 
 class FieldError(BaseModel):
-    field: str = Field(description=(
-        "the refused field's dotted path (`config.seed`); `body` for the body as a whole, "
-        "`request` for a refusal that names no single field"))
+    field: str = Field(
+        description=(
+            "the refused field's dotted path (`config.seed`); `body` for the body as a whole, "
+            "`request` for a refusal that names no single field"
+        )
+    )
     message: str
 
 
@@ -135,9 +142,11 @@ class SessionStatusOut(SessionOut):
     n_raters: int
     n_fits: int
     last_refit_error: str | None = Field(
-        default=None, description="why the last refit failed (it is retried every few "
-                                  "seconds and the session keeps its policy); null after "
-                                  "a refit succeeds")
+        default=None,
+        description="why the last refit failed (it is retried every few "
+        "seconds and the session keeps its policy); null after "
+        "a refit succeeds",
+    )
 
 
 class RaterOut(BaseModel):
@@ -180,7 +189,8 @@ class ReplayTrialOut(BaseModel):
     start_s: float = Field(description="the trial time at the recording's time 0 (s)")
     offset_world: list[float] = Field(description="the trial's shift in the scene (m)")
     events_s: dict[str, float | None] = Field(
-        description="reach_start, first_contact, release, drop, gave_up in recording time")
+        description="reach_start, first_contact, release, drop, gave_up in recording time"
+    )
 
 
 class ReplayViewOut(BaseModel):
@@ -202,9 +212,12 @@ class NextRate(BaseModel):
     upcoming: UpcomingOut | None = None
     view_url: str
     watch_gate: bool = Field(description="answers wait until the replay was watched")
-    watch_s: float | None = Field(description=(
-        "seconds the replay takes to play at normal speed through release + 0.3 s; with "
-        "the watch gate on, an answer sooner than this after serving is refused (409)"))
+    watch_s: float | None = Field(
+        description=(
+            "seconds the replay takes to play at normal speed through release + 0.3 s; with "
+            "the watch gate on, an answer sooner than this after serving is refused (409)"
+        )
+    )
 
 
 class NextCompare(BaseModel):
@@ -216,8 +229,9 @@ class NextCompare(BaseModel):
     upcoming: UpcomingOut | None = None
     view_url: str
     watch_gate: bool = Field(description="answers wait until the replay was watched")
-    watch_s: float | None = Field(description=(
-        "seconds the pair's replay takes to play through both releases + 0.3 s"))
+    watch_s: float | None = Field(
+        description=("seconds the pair's replay takes to play through both releases + 0.3 s")
+    )
 
 
 class NextWait(BaseModel):
@@ -242,8 +256,9 @@ class FeedbackOut(BaseModel):
     score: int | None = None
     choice: Choice | None = None
     submitted_at: dt.datetime | None = None
-    replay_url: str | None = Field(default=None,
-                                   description="a comparison's signed pair replay (undo)")
+    replay_url: str | None = Field(
+        default=None, description="a comparison's signed pair replay (undo)"
+    )
 
 
 class ParamOut(BaseModel):
@@ -329,8 +344,9 @@ class RefitOut(BaseModel):
 
 
 class SyntheticRaterIn(Strict):
-    max_answers: int = Field(default=500, ge=1, le=10_000,
-                             description="stop after this many answers")
+    max_answers: int = Field(
+        default=500, ge=1, le=10_000, description="stop after this many answers"
+    )
     seed: StrictInt = Field(default=0, ge=0, le=2**31 - 1)
 
 

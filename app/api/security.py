@@ -20,11 +20,20 @@ from __future__ import annotations
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
-_BASE = {"default-src": "'self'", "img-src": "'self' data: blob:",
-         "font-src": "'self' data:", "connect-src": "'self'", "worker-src": "'self' blob:",
-         "frame-src": "'self'", "frame-ancestors": "'self'", "object-src": "'none'",
-         "base-uri": "'self'", "form-action": "'self'", "script-src": "'self'",
-         "style-src": "'self' 'unsafe-inline'"}
+_BASE = {
+    "default-src": "'self'",
+    "img-src": "'self' data: blob:",
+    "font-src": "'self' data:",
+    "connect-src": "'self'",
+    "worker-src": "'self' blob:",
+    "frame-src": "'self'",
+    "frame-ancestors": "'self'",
+    "object-src": "'none'",
+    "base-uri": "'self'",
+    "form-action": "'self'",
+    "script-src": "'self'",
+    "style-src": "'self' 'unsafe-inline'",
+}
 API_DOCS_CDN = "https://cdn.jsdelivr.net"
 
 
@@ -36,13 +45,20 @@ def _policy(**changes: str) -> str:
 
 
 CSP_PAGES = _policy()
-CSP_VIEWER = _policy(script_src="'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval'",
-                     connect_src="'self' data: blob:")
-CSP_API_DOCS = _policy(script_src=f"'self' 'unsafe-inline' {API_DOCS_CDN}",
-                       style_src=f"'self' 'unsafe-inline' {API_DOCS_CDN}",
-                       img_src="'self' data: https://fastapi.tiangolo.com")
-COMMON = {"x-content-type-options": "nosniff", "x-frame-options": "SAMEORIGIN",
-          "referrer-policy": "no-referrer"}
+CSP_VIEWER = _policy(
+    script_src="'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval'",
+    connect_src="'self' data: blob:",
+)
+CSP_API_DOCS = _policy(
+    script_src=f"'self' 'unsafe-inline' {API_DOCS_CDN}",
+    style_src=f"'self' 'unsafe-inline' {API_DOCS_CDN}",
+    img_src="'self' data: https://fastapi.tiangolo.com",
+)
+COMMON = {
+    "x-content-type-options": "nosniff",
+    "x-frame-options": "SAMEORIGIN",
+    "referrer-policy": "no-referrer",
+}
 
 Scope = MutableMapping[str, Any]
 Message = MutableMapping[str, Any]
@@ -64,8 +80,12 @@ class SecurityHeaders:
     def __init__(self, app: Callable[..., Awaitable[None]]) -> None:
         self.app = app
 
-    async def __call__(self, scope: Scope, receive: Callable[[], Awaitable[Message]],
-                       send: Callable[[Message], Awaitable[None]]) -> None:
+    async def __call__(
+        self,
+        scope: Scope,
+        receive: Callable[[], Awaitable[Message]],
+        send: Callable[[Message], Awaitable[None]],
+    ) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
@@ -75,8 +95,7 @@ class SecurityHeaders:
             if message["type"] == "http.response.start":
                 headers = list(message.get("headers", []))
                 present = {k.decode("latin-1").lower() for k, _ in headers}
-                headers += [(k.encode(), v.encode()) for k, v in wanted.items()
-                            if k not in present]
+                headers += [(k.encode(), v.encode()) for k, v in wanted.items() if k not in present]
                 message["headers"] = headers
             await send(message)
 

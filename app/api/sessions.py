@@ -32,17 +32,32 @@ from app.services.session_config import SessionConfig
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
-@router.post("", status_code=201, response_model=schemas.SessionOut,
-             responses=errors(*ROLE, *BODY, 409, why={
-                 409: "the server's bounds on open sessions or queued trials are reached"}))
-def create_session(body: schemas.SessionCreate, writer: WriterDep, _: AdminDep,
-                   orchestrator: OrchestratorDep, settings: SettingsDep) -> schemas.SessionOut:
+
+@router.post(
+    "",
+    status_code=201,
+    response_model=schemas.SessionOut,
+    responses=errors(
+        *ROLE,
+        *BODY,
+        409,
+        why={409: "the server's bounds on open sessions or queued trials are reached"},
+    ),
+)
+def create_session(
+    body: schemas.SessionCreate,
+    writer: WriterDep,
+    _: AdminDep,
+    orchestrator: OrchestratorDep,
+    settings: SettingsDep,
+) -> schemas.SessionOut:
     """Create a learning session (admin). `{"name": ...}` alone gives the paper's protocol.
     409 past the server's bounds on open sessions and queued trials."""
     try:
         with writer() as db:
-            sessions.check_room(db, session_bounds(settings),
-                                new_trials=body.config.n_initial_trials)
+            sessions.check_room(
+                db, session_bounds(settings), new_trials=body.config.n_initial_trials
+            )
             session = sessions.create_session(db, name=body.name, config=body.config)
     except DomainError as exc:
         raise http_error(exc) from exc
@@ -50,8 +65,12 @@ def create_session(body: schemas.SessionCreate, writer: WriterDep, _: AdminDep,
     return views.session_out(session, admin=True)
 
 
-@router.get("", response_model=list[schemas.SessionOut], responses=errors(*TOKEN),
-            openapi_extra=OPTIONAL_TOKEN)
+@router.get(
+    "",
+    response_model=list[schemas.SessionOut],
+    responses=errors(*TOKEN),
+    openapi_extra=OPTIONAL_TOKEN,
+)
 def list_sessions(db: DbDep, caller: OptionalCallerDep) -> list[schemas.SessionOut]:
     """All sessions (names and states are public; join codes only for the admin)."""
     rows = db.scalars(select(models.LearningSession).order_by(models.LearningSession.id))
@@ -59,42 +78,68 @@ def list_sessions(db: DbDep, caller: OptionalCallerDep) -> list[schemas.SessionO
     return [views.session_out(s, admin=admin) for s in rows]
 
 
-@router.api_route("/import", methods=["GET", "HEAD", "PUT", "PATCH", "DELETE", "OPTIONS"],
-                  include_in_schema=False)
+@router.api_route(
+    "/import", methods=["GET", "HEAD", "PUT", "PATCH", "DELETE", "OPTIONS"], include_in_schema=False
+)
 def import_other_methods() -> None:
     """405 for `/api/sessions/import` but POST (app/api/exports.py): without this route,
     the status route below takes "import" for a session id and answers a 422."""
     raise HTTPException(405, "Method Not Allowed", headers={"Allow": "POST"})
 
 
-@router.get("/{session_id}", response_model=schemas.SessionStatusOut,
-            responses=errors(*ROLE, *BY_ID))
-def session_status(session_id: IdPath, db: DbDep, caller: CallerDep,
-                   orchestrator: OrchestratorDep) -> schemas.SessionStatusOut:
+@router.get(
+    "/{session_id}", response_model=schemas.SessionStatusOut, responses=errors(*ROLE, *BY_ID)
+)
+def session_status(
+    session_id: IdPath, db: DbDep, caller: CallerDep, orchestrator: OrchestratorDep
+) -> schemas.SessionStatusOut:
     """Status: current policy version, batch progress, counts, refit state."""
     check_session_access(caller, session_id)
     session = get_session_or_404(db, session_id)
     refitting = orchestrator.is_refitting(session_id)
     st = sessions.status(db, session, refitting=refitting)
     base = views.session_out(session, admin=caller.is_admin)
-    progress = views.progress_of(st.config, st.progress, st.policy_version, st.trial_counts,
-                                 refitting=st.refitting)
+    progress = views.progress_of(
+        st.config, st.progress, st.policy_version, st.trial_counts, refitting=st.refitting
+    )
     return schemas.SessionStatusOut(
-        **base.model_dump(), progress=progress,
-        trial_counts=st.trial_counts, feedback_counts=st.feedback_counts,
-        n_raters=st.n_raters, n_fits=st.n_fits,
-        last_refit_error=orchestrator.last_refit_error.get(session_id))
+        **base.model_dump(),
+        progress=progress,
+        trial_counts=st.trial_counts,
+        feedback_counts=st.feedback_counts,
+        n_raters=st.n_raters,
+        n_fits=st.n_fits,
+        last_refit_error=orchestrator.last_refit_error.get(session_id),
+    )
 
 
-@router.post("/{session_id}/raters", status_code=201, response_model=schemas.RaterOut,
-             responses=errors(*ROLE, *BY_ID, *BODY, 409, 429, why={
-                 401: "no join_code and no admin token, or an unknown token",
-                 403: "join_code does not match this session",
-                 409: "the session has its max_raters raters (joining by code)",
-                 429: "too many wrong join codes from this address or to this session"}),
-             openapi_extra=OPTIONAL_TOKEN)
-def join_session(session_id: IdPath, body: schemas.RaterCreate, request: Request, db: DbDep,
-                 writer: WriterDep, caller: OptionalCallerDep) -> schemas.RaterOut:
+@router.post(
+    "/{session_id}/raters",
+    status_code=201,
+    response_model=schemas.RaterOut,
+    responses=errors(
+        *ROLE,
+        *BY_ID,
+        *BODY,
+        409,
+        429,
+        why={
+            401: "no join_code and no admin token, or an unknown token",
+            403: "join_code does not match this session",
+            409: "the session has its max_raters raters (joining by code)",
+            429: "too many wrong join codes from this address or to this session",
+        },
+    ),
+    openapi_extra=OPTIONAL_TOKEN,
+)
+def join_session(
+    session_id: IdPath,
+    body: schemas.RaterCreate,
+    request: Request,
+    db: DbDep,
+    writer: WriterDep,
+    caller: OptionalCallerDep,
+) -> schemas.RaterOut:
     """A new rater (admin, or anyone with the session's join code). The token is shown once.
 
     Wrong or missing codes are rate-limited per address and per session (429 with
@@ -108,30 +153,38 @@ def join_session(session_id: IdPath, body: schemas.RaterCreate, request: Request
         wait = limiter.retry_after_s(address, session_id)
         if wait is not None:
             whose = "from this address" if wait[1] == "address" else "to this session"
-            raise HTTPException(429, f"too many wrong join codes {whose}: try again in "
-                                     f"{wait[0]} s", headers={"Retry-After": str(wait[0])})
+            raise HTTPException(
+                429,
+                f"too many wrong join codes {whose}: try again in {wait[0]} s",
+                headers={"Retry-After": str(wait[0])},
+            )
         if body.join_code is None or not tokens.same_token(
-                body.join_code, tokens.hash_token(session.join_code)):
+            body.join_code, tokens.hash_token(session.join_code)
+        ):
             limiter.failed(address, session_id)
             if body.join_code is None:
-                raise HTTPException(401, "joining needs the session's join_code or the "
-                                         "admin token")
+                raise HTTPException(401, "joining needs the session's join_code or the admin token")
             raise HTTPException(403, "join_code does not match this session")
     cap = None if admin else SessionConfig.model_validate(session.config).max_raters
     try:
         with writer() as wdb:
-            rater, token = sessions.add_rater(wdb, session=session, name=body.name,
-                                              max_raters=cap)
+            rater, token = sessions.add_rater(wdb, session=session, name=body.name, max_raters=cap)
     except DomainError as exc:
         raise http_error(exc) from exc
     return schemas.RaterOut(id=rater.id, name=rater.name, session_id=session.id, token=token)
 
 
-@router.get("/{session_id}/next", response_model=schemas.NextOut,
-            responses=errors(*ROLE, *BY_ID))
-def next_item(session_id: IdPath, request: Request, db: DbDep, holds: HoldsDep,
-              caller: CallerDep, settings: SettingsDep, orchestrator: OrchestratorDep,
-              response: Response) -> schemas.NextRate | schemas.NextCompare | schemas.NextWait:
+@router.get("/{session_id}/next", response_model=schemas.NextOut, responses=errors(*ROLE, *BY_ID))
+def next_item(
+    session_id: IdPath,
+    request: Request,
+    db: DbDep,
+    holds: HoldsDep,
+    caller: CallerDep,
+    settings: SettingsDep,
+    orchestrator: OrchestratorDep,
+    response: Response,
+) -> schemas.NextRate | schemas.NextCompare | schemas.NextWait:
     """What the calling rater should judge next (held for it for `hold_seconds`).
 
     Only reads the database (the hold is kept in memory), so it never waits for a write."""
@@ -140,70 +193,113 @@ def next_item(session_id: IdPath, request: Request, db: DbDep, holds: HoldsDep,
         raise HTTPException(403, "next answers a rater: use a rater's token")
     session = get_session_or_404(db, session_id)
     refitting = orchestrator.is_refitting(session_id)
-    item = tasks.next_item(db, holds=holds, session=session, rater=caller.rater,
-                           hold_seconds=settings.hold_seconds, refitting=refitting)
+    item = tasks.next_item(
+        db,
+        holds=holds,
+        session=session,
+        rater=caller.rater,
+        hold_seconds=settings.hold_seconds,
+        refitting=refitting,
+    )
     progress = views.progress_out(db, session, refitting=refitting)
     if isinstance(item, tasks.Wait):
         response.headers["Retry-After"] = str(int(np.ceil(item.retry_after_s)))
-        return schemas.NextWait(reason=item.reason, message=item.message,
-                                retry_after_s=item.retry_after_s, progress=progress)
+        return schemas.NextWait(
+            reason=item.reason,
+            message=item.message,
+            retry_after_s=item.retry_after_s,
+            progress=progress,
+        )
     trial = views.trial_brief_of(db, item.trial_id)
     secret: bytes = request.app.state.pair_secret
     upcoming = views.upcoming_out(item.upcoming, secret)
     gate = SessionConfig.model_validate(session.config).watch_gate
-    shown = (item.trial_id,) if item.other_trial_id is None else (item.other_trial_id,
-                                                                  item.trial_id)
+    shown = (
+        (item.trial_id,) if item.other_trial_id is None else (item.other_trial_id, item.trial_id)
+    )
     watch = watching.watch_s_of(db, settings.data_dir, shown)
     # the answer routes read the watch time and the gate from the hold (no database work)
     holds.set_watch(caller.rater.id, item.kind, item.trial_id, item.other_trial_id, watch, gate)
     if item.kind == "rate":
-        return schemas.NextRate(trial=trial, progress=progress, upcoming=upcoming,
-                                view_url=views.view_url(item.trial_id, None), watch_gate=gate,
-                                watch_s=watch)
+        return schemas.NextRate(
+            trial=trial,
+            progress=progress,
+            upcoming=upcoming,
+            view_url=views.view_url(item.trial_id, None),
+            watch_gate=gate,
+            watch_s=watch,
+        )
     assert item.other_trial_id is not None
     earlier = views.trial_brief_of(db, item.other_trial_id)
     return schemas.NextCompare(
-        trial_a=earlier, trial_b=trial, replay_url=views.pair_url(secret, earlier.id, trial.id),
-        progress=progress, upcoming=upcoming, watch_gate=gate,
-        view_url=views.view_url(item.trial_id, earlier.id), watch_s=watch)
+        trial_a=earlier,
+        trial_b=trial,
+        replay_url=views.pair_url(secret, earlier.id, trial.id),
+        progress=progress,
+        upcoming=upcoming,
+        watch_gate=gate,
+        view_url=views.view_url(item.trial_id, earlier.id),
+        watch_s=watch,
+    )
 
 
-@router.get("/{session_id}/curve", response_model=list[schemas.CurvePoint],
-            responses=errors(*ROLE, *BY_ID))
+@router.get(
+    "/{session_id}/curve", response_model=list[schemas.CurvePoint], responses=errors(*ROLE, *BY_ID)
+)
 def learning_curve(session_id: IdPath, db: DbDep, _: AdminDep) -> list[schemas.CurvePoint]:
     """Per policy version: its batch's latent reward (newest fit) with spread, success,
     feedback counts."""
     get_session_or_404(db, session_id)
     latent = reads.latest_latent_means(db, session_id)
     points = []
-    for policy in db.scalars(select(models.PolicyVersion)
-                             .where(models.PolicyVersion.session_id == session_id)
-                             .order_by(models.PolicyVersion.version)):
-        trials = db.scalars(select(models.Trial)
-                            .where(models.Trial.policy_version_id == policy.id)).all()
+    for policy in db.scalars(
+        select(models.PolicyVersion)
+        .where(models.PolicyVersion.session_id == session_id)
+        .order_by(models.PolicyVersion.version)
+    ):
+        trials = db.scalars(
+            select(models.Trial).where(models.Trial.policy_version_id == policy.id)
+        ).all()
         if not trials:
             continue
         values = [latent[t.id] for t in trials if t.id in latent]
         done = [t for t in trials if t.state == "done"]
         successes = [bool((t.metrics or {}).get("success")) for t in done]
         ids = [t.id for t in trials]
-        n_scores = len(db.scalars(select(models.Score.id).where(
-            models.Score.trial_id.in_(ids), models.Score.withdrawn_at.is_(None))).all())
-        n_prefs = len(db.scalars(select(models.Preference.id).where(
-            models.Preference.trial_b_id.in_(ids),
-            models.Preference.withdrawn_at.is_(None))).all())
-        points.append(schemas.CurvePoint(
-            policy_version=policy.version, batch_index=trials[0].batch_index,
-            n_trials=len(trials),
-            latent_reward_mean=float(np.mean(values)) if values else None,
-            latent_reward_std=float(np.std(values)) if values else None,
-            success_rate=float(np.mean(successes)) if successes else None,
-            n_scores=n_scores, n_preferences=n_prefs))
+        n_scores = len(
+            db.scalars(
+                select(models.Score.id).where(
+                    models.Score.trial_id.in_(ids), models.Score.withdrawn_at.is_(None)
+                )
+            ).all()
+        )
+        n_prefs = len(
+            db.scalars(
+                select(models.Preference.id).where(
+                    models.Preference.trial_b_id.in_(ids), models.Preference.withdrawn_at.is_(None)
+                )
+            ).all()
+        )
+        points.append(
+            schemas.CurvePoint(
+                policy_version=policy.version,
+                batch_index=trials[0].batch_index,
+                n_trials=len(trials),
+                latent_reward_mean=float(np.mean(values)) if values else None,
+                latent_reward_std=float(np.std(values)) if values else None,
+                success_rate=float(np.mean(successes)) if successes else None,
+                n_scores=n_scores,
+                n_preferences=n_prefs,
+            )
+        )
     return points
 
 
-@router.get("/{session_id}/policies", response_model=list[schemas.PolicyOut],
-            responses=errors(*ROLE, *BY_ID))
+@router.get(
+    "/{session_id}/policies",
+    response_model=list[schemas.PolicyOut],
+    responses=errors(*ROLE, *BY_ID),
+)
 def policies(session_id: IdPath, db: DbDep, _: AdminDep) -> list[schemas.PolicyOut]:
     """Every policy version with its mean at a static and a dynamic approach speed (the
     session's preset's report speeds, or the middle of each of its own bands)."""
@@ -211,56 +307,106 @@ def policies(session_id: IdPath, db: DbDep, _: AdminDep) -> list[schemas.PolicyO
     report = SessionConfig.model_validate(session.config).contexts.report_contexts_m_per_s()
     space = parameter_space()
     out = []
-    for row in db.scalars(select(models.PolicyVersion)
-                          .where(models.PolicyVersion.session_id == session_id)
-                          .order_by(models.PolicyVersion.version)):
+    for row in db.scalars(
+        select(models.PolicyVersion)
+        .where(models.PolicyVersion.session_id == session_id)
+        .order_by(models.PolicyVersion.version)
+    ):
         policy = policy_from_row(row)
         means = space.clip(policy.mean(np.array(report)))
-        out.append(schemas.PolicyOut(
-            version=row.version, created_at=row.created_at, reward_fit_id=row.reward_fit_id,
-            mean_offset=list(row.mean_offset), gains=[list(r) for r in row.gains],
-            covariance=[list(r) for r in row.covariance], update_report=row.update_report,
-            param_names=list(space.names), static_m_per_s=report[0],
-            dynamic_m_per_s=report[1], mean_at_static=means[0].tolist(),
-            mean_at_dynamic=means[1].tolist()))
+        out.append(
+            schemas.PolicyOut(
+                version=row.version,
+                created_at=row.created_at,
+                reward_fit_id=row.reward_fit_id,
+                mean_offset=list(row.mean_offset),
+                gains=[list(r) for r in row.gains],
+                covariance=[list(r) for r in row.covariance],
+                update_report=row.update_report,
+                param_names=list(space.names),
+                static_m_per_s=report[0],
+                dynamic_m_per_s=report[1],
+                mean_at_static=means[0].tolist(),
+                mean_at_dynamic=means[1].tolist(),
+            )
+        )
     return out
 
 
-@router.post("/{session_id}/refit", status_code=202, response_model=schemas.RefitOut,
-             responses=errors(*ROLE, *BY_ID))
-async def force_refit(session_id: IdPath, db: DbDep, _: AdminDep,
-                      orchestrator: OrchestratorDep) -> schemas.RefitOut:
+@router.post(
+    "/{session_id}/refit",
+    status_code=202,
+    response_model=schemas.RefitOut,
+    responses=errors(*ROLE, *BY_ID),
+)
+async def force_refit(
+    session_id: IdPath, db: DbDep, _: AdminDep, orchestrator: OrchestratorDep
+) -> schemas.RefitOut:
     """Admin: refit the reward model and the policy now, on the feedback so far."""
     get_session_or_404(db, session_id)
     started, message = await orchestrator.force_refit(session_id)
     return schemas.RefitOut(started=started, message=message)
 
 
-@router.post("/{session_id}/synthetic-rater", response_model=schemas.SyntheticRaterOut,
-             responses=errors(*ROLE, *BY_ID, *BODY))
-def synthetic_rater(session_id: IdPath, db: DbDep, writer: WriterDep, holds: HoldsDep,
-                    _: AdminDep, settings: SettingsDep, orchestrator: OrchestratorDep,
-                    body: schemas.SyntheticRaterIn | None = None) -> schemas.SyntheticRaterOut:
+@router.post(
+    "/{session_id}/synthetic-rater",
+    response_model=schemas.SyntheticRaterOut,
+    responses=errors(*ROLE, *BY_ID, *BODY),
+)
+def synthetic_rater(
+    session_id: IdPath,
+    db: DbDep,
+    writer: WriterDep,
+    holds: HoldsDep,
+    _: AdminDep,
+    settings: SettingsDep,
+    orchestrator: OrchestratorDep,
+    body: schemas.SyntheticRaterIn | None = None,
+) -> schemas.SyntheticRaterOut:
     """Admin: let the session's synthetic rater answer every open item (to watch the loop
     turn, or to demonstrate it). Its answers are stored like anyone's."""
     get_session_or_404(db, session_id)
     body = body or schemas.SyntheticRaterIn()
     db.close()  # the answers are written one by one below; no read connection held
-    run = synthetic.answer_open_items(writer, holds, session_id,
-                                      max_answers=body.max_answers, seed=body.seed,
-                                      hold_seconds=settings.hold_seconds)
+    run = synthetic.answer_open_items(
+        writer,
+        holds,
+        session_id,
+        max_answers=body.max_answers,
+        seed=body.seed,
+        hold_seconds=settings.hold_seconds,
+    )
     orchestrator.check_session(session_id)
-    return schemas.SyntheticRaterOut(rater_id=run.rater_id, answers=run.answers,
-                                     scores=run.scores, preferences=run.preferences,
-                                     skips=run.skips, reason=run.reason)
+    return schemas.SyntheticRaterOut(
+        rater_id=run.rater_id,
+        answers=run.answers,
+        scores=run.scores,
+        preferences=run.preferences,
+        skips=run.skips,
+        reason=run.reason,
+    )
 
 
-@router.post("/{session_id}/state", response_model=schemas.SessionOut,
-             responses=errors(*ROLE, *BY_ID, *BODY, 409, why={
-                 409: "reopening a finished session passes the server's bounds"}))
-def set_state(session_id: IdPath, body: schemas.StateIn, db: DbDep, writer: WriterDep,
-              _: AdminDep, orchestrator: OrchestratorDep, settings: SettingsDep
-              ) -> schemas.SessionOut:
+@router.post(
+    "/{session_id}/state",
+    response_model=schemas.SessionOut,
+    responses=errors(
+        *ROLE,
+        *BY_ID,
+        *BODY,
+        409,
+        why={409: "reopening a finished session passes the server's bounds"},
+    ),
+)
+def set_state(
+    session_id: IdPath,
+    body: schemas.StateIn,
+    db: DbDep,
+    writer: WriterDep,
+    _: AdminDep,
+    orchestrator: OrchestratorDep,
+    settings: SettingsDep,
+) -> schemas.SessionOut:
     """Admin: pause, resume or finish the session. Reopening a finished one is bounded as
     creating one is (409 past the open sessions or queued trials allowed)."""
     get_session_or_404(db, session_id)
@@ -273,4 +419,3 @@ def set_state(session_id: IdPath, body: schemas.StateIn, db: DbDep, writer: Writ
     orchestrator.wake()
     orchestrator.check_session(session_id)
     return views.session_out(session, admin=True)
-

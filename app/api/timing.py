@@ -45,8 +45,12 @@ class ServerTiming:
         self.app = app
         self.slow_ms = slow_s * 1e3
 
-    async def __call__(self, scope: dict[str, Any], receive: Callable[[], Awaitable[Any]],
-                       send: Callable[[Any], Awaitable[None]]) -> None:
+    async def __call__(
+        self,
+        scope: dict[str, Any],
+        receive: Callable[[], Awaitable[Any]],
+        send: Callable[[Any], Awaitable[None]],
+    ) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
@@ -59,8 +63,12 @@ class ServerTiming:
                 headers.append((b"server-timing", f"app;dur={duration_ms:.2f}".encode()))
                 message = {**message, "headers": headers}
                 if duration_ms > self.slow_ms:
-                    log.warning("slow request: %s %s took %.0f ms", scope.get("method"),
-                                scope.get("path"), duration_ms)
+                    log.warning(
+                        "slow request: %s %s took %.0f ms",
+                        scope.get("method"),
+                        scope.get("path"),
+                        duration_ms,
+                    )
             await send(message)
 
         await self.app(scope, receive, timed_send)

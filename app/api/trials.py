@@ -35,14 +35,14 @@ VISER_MEDIA_TYPE = "application/octet-stream"
 # What every route about a trial's files may answer besides its own refusals: the trial is
 # not done or failed (409), its file is missing (404), unreadable or being re-simulated (503).
 _FILES = (*BY_ID, 409, 503)
-_FILES_WHY = {409: "the trial is not done, or failed: it has no replay",
-              404: "no such trial, or its file is missing"}
-_PAIR_WHY = {**_FILES_WHY, 422: "not ids in range, the same trial twice, or trials of "
-                                "two sessions"}
+_FILES_WHY = {
+    409: "the trial is not done, or failed: it has no replay",
+    404: "no such trial, or its file is missing",
+}
+_PAIR_WHY = {**_FILES_WHY, 422: "not ids in range, the same trial twice, or trials of two sessions"}
 
 
-@router.get("/trials/{trial_id}", response_model=schemas.TrialOut,
-            responses=errors(*ROLE, *BY_ID))
+@router.get("/trials/{trial_id}", response_model=schemas.TrialOut, responses=errors(*ROLE, *BY_ID))
 def trial_detail(trial_id: IdPath, db: DbDep, caller: CallerDep) -> schemas.TrialOut:
     """Parameters with units, contexts, outcome metrics, latent reward, feedback received.
 
@@ -52,28 +52,48 @@ def trial_detail(trial_id: IdPath, db: DbDep, caller: CallerDep) -> schemas.Tria
     check_session_access(caller, trial.session_id)
     policy = db.get_one(models.PolicyVersion, trial.policy_version_id)
     blind = caller.rater is not None
-    latest = None if blind else db.scalar(select(models.LatentReward)
-                       .join(models.RewardFit,
-                             models.RewardFit.id == models.LatentReward.reward_fit_id)
-                       .where(models.LatentReward.trial_id == trial.id)
-                       .order_by(models.RewardFit.id.desc()).limit(1))
+    latest = (
+        None
+        if blind
+        else db.scalar(
+            select(models.LatentReward)
+            .join(models.RewardFit, models.RewardFit.id == models.LatentReward.reward_fit_id)
+            .where(models.LatentReward.trial_id == trial.id)
+            .order_by(models.RewardFit.id.desc())
+            .limit(1)
+        )
+    )
     brief = views.trial_brief(trial)
     return schemas.TrialOut(
-        id=trial.id, session_id=trial.session_id, index_in_session=trial.index_in_session,
-        batch_index=trial.batch_index, policy_version=policy.version, state=trial.state,
-        seed=trial.seed, context_true_m_per_s=trial.context_true_m_per_s,
+        id=trial.id,
+        session_id=trial.session_id,
+        index_in_session=trial.index_in_session,
+        batch_index=trial.batch_index,
+        policy_version=policy.version,
+        state=trial.state,
+        seed=trial.seed,
+        context_true_m_per_s=trial.context_true_m_per_s,
         context_estimated_m_per_s=trial.context_estimated_m_per_s,
-        params=None if trial.params is None else [
+        params=None
+        if trial.params is None
+        else [
             schemas.ParamOut(name=name, unit=unit, value=value)
-            for name, unit, value in named_params(list(trial.params))],
-        metrics=trial.metrics, error=trial.error, attempts=trial.attempts,
-        created_at=trial.created_at, started_at=trial.started_at,
-        finished_at=trial.finished_at, replay_url=brief.replay_url, force_url=brief.force_url,
+            for name, unit, value in named_params(list(trial.params))
+        ],
+        metrics=trial.metrics,
+        error=trial.error,
+        attempts=trial.attempts,
+        created_at=trial.created_at,
+        started_at=trial.started_at,
+        finished_at=trial.finished_at,
+        replay_url=brief.replay_url,
+        force_url=brief.force_url,
         latent_reward_mean=None if latest is None else latest.mean,
         latent_reward_std=None if latest is None else latest.std,
-        feedback=views.feedback_rows(db, trial.id,
-                                     only_rater=None if caller.rater is None
-                                     else caller.rater.id))
+        feedback=views.feedback_rows(
+            db, trial.id, only_rater=None if caller.rater is None else caller.rater.id
+        ),
+    )
 
 
 def _done_trial(db: DbDep, trial_id: int, caller: Caller | None = None) -> models.Trial:
@@ -87,8 +107,7 @@ def _done_trial(db: DbDep, trial_id: int, caller: Caller | None = None) -> model
     return trial
 
 
-def _file(settings: Settings, trial: models.Trial,
-          kind: Literal["trajectory", "replay"]) -> str:
+def _file(settings: Settings, trial: models.Trial, kind: Literal["trajectory", "replay"]) -> str:
     """The trial's own trajectory or replay file, resolved under the data root
     (`app.services.files`): a stored path outside it is answered as a missing file."""
     stored = trial.trajectory_path if kind == "trajectory" else trial.replay_path
@@ -98,57 +117,83 @@ def _file(settings: Settings, trial: models.Trial,
     if stored is None and trial.error:
         raise HTTPException(409, f"trial {trial.id} has no replay: {trial.error}")
     if stored is None:
-        raise HTTPException(503, f"trial {trial.id} has no replay yet: the server is "
-                                 "re-simulating it from its seed (an imported trial)",
-                            headers={"Retry-After": "5"})
+        raise HTTPException(
+            503,
+            f"trial {trial.id} has no replay yet: the server is "
+            "re-simulating it from its seed (an imported trial)",
+            headers={"Retry-After": "5"},
+        )
     raise HTTPException(404, f"the {kind} file of trial {trial.id} is missing")
 
 
-@router.get("/trials/{trial_id}/force", response_model=schemas.ForceOut,
-            responses=errors(*ROLE, *_FILES, why=_FILES_WHY))
-def trial_force(trial_id: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
-                ) -> schemas.ForceOut:
+@router.get(
+    "/trials/{trial_id}/force",
+    response_model=schemas.ForceOut,
+    responses=errors(*ROLE, *_FILES, why=_FILES_WHY),
+)
+def trial_force(
+    trial_id: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
+) -> schemas.ForceOut:
     """The person's pull on the bottle over time (30 Hz) with contact and release marked."""
     trial = _done_trial(db, trial_id, caller)
     try:
         return schemas.ForceOut(**replays.force_curve(_file(settings, trial, "trajectory")))
     except (OSError, KeyError, ValueError) as exc:
-        raise HTTPException(503, f"could not read the force of trial {trial_id}: {exc}"
-                            ) from exc
+        raise HTTPException(503, f"could not read the force of trial {trial_id}: {exc}") from exc
 
 
-@router.get("/trials/{trial_id}/replay.viser", response_class=FileResponse, responses={
-    **binary(VISER_MEDIA_TYPE, "the replay, for viser's client"),
-    **errors(*_FILES, why=_FILES_WHY)})
+@router.get(
+    "/trials/{trial_id}/replay.viser",
+    response_class=FileResponse,
+    responses={
+        **binary(VISER_MEDIA_TYPE, "the replay, for viser's client"),
+        **errors(*_FILES, why=_FILES_WHY),
+    },
+)
 def trial_replay(trial_id: IdPath, db: DbDep, settings: SettingsDep) -> FileResponse:
     """The trial's 3D replay for viser's client (no token: the client fetches it itself)."""
     trial = _done_trial(db, trial_id)
-    return FileResponse(_file(settings, trial, "replay"), media_type=VISER_MEDIA_TYPE,
-                        headers=REPLAY_HEADERS)
+    return FileResponse(
+        _file(settings, trial, "replay"), media_type=VISER_MEDIA_TYPE, headers=REPLAY_HEADERS
+    )
 
 
-@router.get("/pairs/{trial_a}/{trial_b}/replay.viser", response_class=FileResponse, responses={
-    **binary(VISER_MEDIA_TYPE, "the A|B replay, for viser's client"),
-    **errors(403, *_FILES, why={**_PAIR_WHY, 403: "sig is not the server's for this pair"})})
-async def pair_replay(trial_a: IdPath, trial_b: IdPath, request: Request, db: DbDep,
-                      settings: SettingsDep, orchestrator: OrchestratorDep,
-                      sig: str = "") -> FileResponse:
+@router.get(
+    "/pairs/{trial_a}/{trial_b}/replay.viser",
+    response_class=FileResponse,
+    responses={
+        **binary(VISER_MEDIA_TYPE, "the A|B replay, for viser's client"),
+        **errors(403, *_FILES, why={**_PAIR_WHY, 403: "sig is not the server's for this pair"}),
+    },
+)
+async def pair_replay(
+    trial_a: IdPath,
+    trial_b: IdPath,
+    request: Request,
+    db: DbDep,
+    settings: SettingsDep,
+    orchestrator: OrchestratorDep,
+    sig: str = "",
+) -> FileResponse:
     """A (left) and B (right) side by side on one clock; built once, then cached. The URL
     comes signed from `/next` (viser's client cannot send a token)."""
     if trial_a == trial_b:
         raise HTTPException(422, "trial_a and trial_b must differ")
     expected = views.pair_signature(request.app.state.pair_secret, trial_a, trial_b)
     if not hmac.compare_digest(sig.encode(), expected.encode()):  # bytes: any characters
-        raise HTTPException(403, "sig: this pair's replay URL must come from the server "
-                                 "(GET /api/sessions/{id}/next)")
+        raise HTTPException(
+            403,
+            "sig: this pair's replay URL must come from the server (GET /api/sessions/{id}/next)",
+        )
     a, b = _done_trial(db, trial_a), _done_trial(db, trial_b)
     if a.session_id != b.session_id:
         raise HTTPException(422, "the two trials belong to different sessions")
     path = replays.pair_path(settings.data_dir, trial_a, trial_b)
     if not path.is_file():
         try:
-            await orchestrator.build_pair(_file(settings, a, "trajectory"),
-                                          _file(settings, b, "trajectory"), str(path))
+            await orchestrator.build_pair(
+                _file(settings, a, "trajectory"), _file(settings, b, "trajectory"), str(path)
+            )
         except OSError as exc:
             raise HTTPException(503, f"could not build the pair replay: {exc}") from exc
     return FileResponse(path, media_type=VISER_MEDIA_TYPE, headers=REPLAY_HEADERS)
@@ -163,25 +208,36 @@ def _view_out(trajectories: list[str], out: Path) -> schemas.ReplayViewOut:
         raise HTTPException(503, f"could not compute the replay's view: {exc}") from exc
 
 
-@router.get("/trials/{trial_id}/view", response_model=schemas.ReplayViewOut,
-            responses=errors(*ROLE, *_FILES, why=_FILES_WHY))
-def trial_view(trial_id: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
-               ) -> schemas.ReplayViewOut:
+@router.get(
+    "/trials/{trial_id}/view",
+    response_model=schemas.ReplayViewOut,
+    responses=errors(*ROLE, *_FILES, why=_FILES_WHY),
+)
+def trial_view(
+    trial_id: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
+) -> schemas.ReplayViewOut:
     """How to show the trial's replay: camera, events on its clock, the watch time."""
     trial = _done_trial(db, trial_id, caller)
-    return _view_out([_file(settings, trial, "trajectory")],
-                     replays.view_path(settings.data_dir, trial_id))
+    return _view_out(
+        [_file(settings, trial, "trajectory")], replays.view_path(settings.data_dir, trial_id)
+    )
 
 
-@router.get("/pairs/{trial_a}/{trial_b}/view", response_model=schemas.ReplayViewOut,
-            responses=errors(*ROLE, *_FILES, why=_PAIR_WHY))
-def pair_view(trial_a: IdPath, trial_b: IdPath, db: DbDep, caller: CallerDep,
-              settings: SettingsDep) -> schemas.ReplayViewOut:
+@router.get(
+    "/pairs/{trial_a}/{trial_b}/view",
+    response_model=schemas.ReplayViewOut,
+    responses=errors(*ROLE, *_FILES, why=_PAIR_WHY),
+)
+def pair_view(
+    trial_a: IdPath, trial_b: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
+) -> schemas.ReplayViewOut:
     """How to show the A|B replay of two trials of one session (A first)."""
     if trial_a == trial_b:
         raise HTTPException(422, "trial_a and trial_b must differ")
     a, b = _done_trial(db, trial_a, caller), _done_trial(db, trial_b, caller)
     if a.session_id != b.session_id:
         raise HTTPException(422, "the two trials belong to different sessions")
-    return _view_out([_file(settings, a, "trajectory"), _file(settings, b, "trajectory")],
-                     replays.view_path(settings.data_dir, trial_a, trial_b))
+    return _view_out(
+        [_file(settings, a, "trajectory"), _file(settings, b, "trajectory")],
+        replays.view_path(settings.data_dir, trial_a, trial_b),
+    )

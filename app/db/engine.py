@@ -37,9 +37,15 @@ MIGRATIONS_DIR = PROJECT_ROOT / "migrations"
 SQLITE_SYNCHRONOUS = ("FULL", "NORMAL")
 
 
-def make_engine(url: str, *, sqlite_foreign_keys: bool = True, echo: bool = False,
-                sqlite_immediate: bool = True, pool_size: int | None = None,
-                sqlite_synchronous: str = "FULL") -> Engine:
+def make_engine(
+    url: str,
+    *,
+    sqlite_foreign_keys: bool = True,
+    echo: bool = False,
+    sqlite_immediate: bool = True,
+    pool_size: int | None = None,
+    sqlite_synchronous: str = "FULL",
+) -> Engine:
     """An engine for ``url``; for SQLite, every new connection gets the pragmas above.
 
     ``sqlite_immediate``: every SQLite transaction starts with ``BEGIN IMMEDIATE``, taking
@@ -61,11 +67,13 @@ def make_engine(url: str, *, sqlite_foreign_keys: bool = True, echo: bool = Fals
     so that a test server in another thread sees the same tables.
     """
     if sqlite_synchronous not in SQLITE_SYNCHRONOUS:
-        raise ValueError(f"sqlite_synchronous must be one of {SQLITE_SYNCHRONOUS}, got "
-                         f"{sqlite_synchronous!r}")
+        raise ValueError(
+            f"sqlite_synchronous must be one of {SQLITE_SYNCHRONOUS}, got {sqlite_synchronous!r}"
+        )
     parsed = make_url(url)
-    sizing: dict[str, Any] = ({} if pool_size is None
-                              else {"pool_size": pool_size, "max_overflow": pool_size})
+    sizing: dict[str, Any] = (
+        {} if pool_size is None else {"pool_size": pool_size, "max_overflow": pool_size}
+    )
     if parsed.get_backend_name() != "sqlite":
         return create_engine(url, echo=echo, pool_pre_ping=True, **sizing)
 
@@ -92,6 +100,7 @@ def make_engine(url: str, *, sqlite_foreign_keys: bool = True, echo: bool = Fals
             dbapi_connection.isolation_level = None  # the driver's own BEGIN is off
 
     if sqlite_immediate:
+
         @event.listens_for(engine, "begin")
         def _begin_immediate(connection: Any) -> None:
             connection.exec_driver_sql("BEGIN IMMEDIATE")

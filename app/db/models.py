@@ -151,8 +151,7 @@ class Trial(Base):
     policy_version_id: Mapped[int] = mapped_column(ForeignKey("policy_versions.id"), index=True)
     batch_index: Mapped[int]
     index_in_session: Mapped[int]
-    state: Mapped[TrialState] = mapped_column(String(16), default="queued",
-                                             server_default="queued")
+    state: Mapped[TrialState] = mapped_column(String(16), default="queued", server_default="queued")
     seed: Mapped[int]
     context_true_m_per_s: Mapped[float] = mapped_column(Float)
     context_estimated_m_per_s: Mapped[float | None] = mapped_column(Float)

@@ -43,12 +43,15 @@ class Preference:
 
     def __post_init__(self) -> None:
         if self.answer not in PREFERENCE_CHOICES:
-            raise ValueError(f"answer must be one of {PREFERENCE_CHOICES}, got "
-                             f"{self.answer!r}")
+            raise ValueError(f"answer must be one of {PREFERENCE_CHOICES}, got {self.answer!r}")
 
 
-def to_feedback(n_trials: int, scores: Sequence[Score], preferences: Sequence[Preference],
-                keep: npt.ArrayLike | None = None) -> tuple[Feedback, list[Any]]:
+def to_feedback(
+    n_trials: int,
+    scores: Sequence[Score],
+    preferences: Sequence[Preference],
+    keep: npt.ArrayLike | None = None,
+) -> tuple[Feedback, list[Any]]:
     """The GP's `Feedback` over n_trials points and the rater ids in offset order.
 
     "a" makes a ≻ b, "b" makes b ≻ a, "equal" a tie term, "cant_tell" nothing. keep (n,)
@@ -58,10 +61,12 @@ def to_feedback(n_trials: int, scores: Sequence[Score], preferences: Sequence[Pr
     if kept.shape != (n_trials,):
         raise ValueError(f"keep must have shape ({n_trials},)")
     new_index = np.cumsum(kept) - 1
+
     def ok(i: int) -> bool:
         if not 0 <= i < n_trials:
             raise ValueError(f"feedback refers to trial {i}, but there are only {n_trials}")
         return bool(kept[i])
+
     preferred, other, tie_a, tie_b = [], [], [], []
     for p in preferences:
         kept_pair = ok(p.a) & ok(p.b)  # raises for an unknown trial
@@ -86,8 +91,10 @@ def to_feedback(n_trials: int, scores: Sequence[Score], preferences: Sequence[Pr
         n_points=int(kept.sum()),
         preferred=np.asarray(preferred, dtype=np.int64),
         other=np.asarray(other, dtype=np.int64),
-        tie_a=np.asarray(tie_a, dtype=np.int64), tie_b=np.asarray(tie_b, dtype=np.int64),
+        tie_a=np.asarray(tie_a, dtype=np.int64),
+        tie_b=np.asarray(tie_b, dtype=np.int64),
         score_index=np.asarray([new_index[s.trial] for s in rated], dtype=np.int64),
         score_value=np.asarray([s.value for s in rated], dtype=np.float64),
-        score_rater=np.asarray([number[s.rater] for s in rated], dtype=np.int64))
+        score_rater=np.asarray([number[s.rater] for s in rated], dtype=np.int64),
+    )
     return fb, rater_ids

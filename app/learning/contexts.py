@@ -42,15 +42,25 @@ class ContextPreset:
 
 
 AUTHORS = ContextPreset(
-    name="authors", static_m_per_s=(0.10, 0.35), dynamic_m_per_s=(0.35, 0.60),
-    eval_static_m_per_s=(0.12, 0.20, 0.28), eval_dynamic_m_per_s=(0.42, 0.50, 0.58),
-    report_static_m_per_s=0.20, report_dynamic_m_per_s=0.50,
-    meaning="the paper's speeds: hand speeds of about 0.1-0.6 m/s, four levels, 1-2 static")
+    name="authors",
+    static_m_per_s=(0.10, 0.35),
+    dynamic_m_per_s=(0.35, 0.60),
+    eval_static_m_per_s=(0.12, 0.20, 0.28),
+    eval_dynamic_m_per_s=(0.42, 0.50, 0.58),
+    report_static_m_per_s=0.20,
+    report_dynamic_m_per_s=0.50,
+    meaning="the paper's speeds: hand speeds of about 0.1-0.6 m/s, four levels, 1-2 static",
+)
 RUNNER = ContextPreset(
-    name="runner", static_m_per_s=(0.10, 0.35), dynamic_m_per_s=(0.60, 1.20),
-    eval_static_m_per_s=(0.12, 0.20, 0.28), eval_dynamic_m_per_s=(0.60, 0.90, 1.20),
-    report_static_m_per_s=0.20, report_dynamic_m_per_s=1.20,
-    meaning="ours: a runner passing a water station, dynamic at 0.6-1.2 m/s")
+    name="runner",
+    static_m_per_s=(0.10, 0.35),
+    dynamic_m_per_s=(0.60, 1.20),
+    eval_static_m_per_s=(0.12, 0.20, 0.28),
+    eval_dynamic_m_per_s=(0.60, 0.90, 1.20),
+    report_static_m_per_s=0.20,
+    report_dynamic_m_per_s=1.20,
+    meaning="ours: a runner passing a water station, dynamic at 0.6-1.2 m/s",
+)
 PRESETS: dict[str, ContextPreset] = {p.name: p for p in (AUTHORS, RUNNER)}
 DEFAULT_PRESET = AUTHORS.name
 

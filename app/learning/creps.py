@@ -303,8 +303,13 @@ def solve_dual(rewards: Array, features: Array, epsilon: float) -> DualSolution:
         x0 = np.zeros(1 + features.shape[1])
         x0[0] = log_eta0
         res = minimize(
-            creps_dual, x0, args=(r_std, f_std, epsilon), jac=True, method="L-BFGS-B",
-            bounds=bounds, options={"maxiter": 2000, "ftol": 1e-15, "gtol": 1e-10},
+            creps_dual,
+            x0,
+            args=(r_std, f_std, epsilon),
+            jac=True,
+            method="L-BFGS-B",
+            bounds=bounds,
+            options={"maxiter": 2000, "ftol": 1e-15, "gtol": 1e-10},
         )
         value, grad = creps_dual(res.x, r_std, f_std, epsilon)
         if not (np.isfinite(value) and np.all(np.isfinite(res.x))):
@@ -318,8 +323,12 @@ def solve_dual(rewards: Array, features: Array, epsilon: float) -> DualSolution:
         if converged:
             break  # the dual is convex in (η, θ): a converged start is the minimum
     if best is None:
-        return DualSolution(float("nan"), np.full(features.shape[1], np.nan), False,
-                            "dual is not finite at any start")
+        return DualSolution(
+            float("nan"),
+            np.full(features.shape[1], np.nan),
+            False,
+            "dual is not finite at any start",
+        )
     _, x, converged, message = best
     eta = scale.r_std * float(np.exp(x[0]))
     return DualSolution(eta, scale.theta_to_raw(x[1:]), converged, message)
@@ -496,8 +505,9 @@ def update(
     if not dual.converged:
         return failed(f"dual optimiser failed ({dual.message}); old policy kept", kl, ess)
     if kl > epsilon * (1.0 + _KL_SLACK):
-        return failed(f"achieved KL {kl:.4g} exceeds epsilon {epsilon:.4g}; old policy kept",
-                      kl, ess)
+        return failed(
+            f"achieved KL {kl:.4g} exceeds epsilon {epsilon:.4g}; old policy kept", kl, ess
+        )
     scale = float(np.trace(policy.Sigma)) / policy.n_params
     new_policy = refit_policy(s, omega, weights, ridge, floor if floor is not None else scale)
     return UpdateResult(new_policy, dual.eta, dual.theta, weights, kl, ess, True, "")

@@ -55,8 +55,9 @@ class PolicyCallable:
         return np.asarray(np.clip(omega, self.low, self.high))
 
 
-def policy_callable(policy: creps.LinearGaussianPolicy, space: ParameterSpace,
-                    z: npt.ArrayLike | None = None) -> PolicyCallable:
+def policy_callable(
+    policy: creps.LinearGaussianPolicy, space: ParameterSpace, z: npt.ArrayLike | None = None
+) -> PolicyCallable:
     """The policy sample with noise z (d,) as a callable of the estimated context (m/s);
     z None (or zeros) gives the policy mean, clipped."""
     d = space.n_params
@@ -65,14 +66,19 @@ def policy_callable(policy: creps.LinearGaussianPolicy, space: ParameterSpace,
     z_arr = np.zeros(d) if z is None else np.asarray(z, dtype=np.float64).reshape(-1)
     if z_arr.shape != (d,) or not np.all(np.isfinite(z_arr)):
         raise ValueError(f"z must be {d} finite values")
-    return PolicyCallable(a=policy.a.copy(), K=policy.K.copy(),
-                          L=np.asarray(np.linalg.cholesky(policy.Sigma), dtype=np.float64),
-                          z=z_arr,
-                          low=np.array(space.low), high=np.array(space.high))
+    return PolicyCallable(
+        a=policy.a.copy(),
+        K=policy.K.copy(),
+        L=np.asarray(np.linalg.cholesky(policy.Sigma), dtype=np.float64),
+        z=z_arr,
+        low=np.array(space.low),
+        high=np.array(space.high),
+    )
 
 
-def plan_batch(policy: creps.LinearGaussianPolicy, n: int, rng: np.random.Generator,
-               config: ProtocolConfig) -> list[TrialJob]:
+def plan_batch(
+    policy: creps.LinearGaussianPolicy, n: int, rng: np.random.Generator, config: ProtocolConfig
+) -> list[TrialJob]:
     """n jobs: contexts from the config's mixture, seeds in [0, 2³¹), z ~ N(0, I_d) each.
 
     The policy enters only through its dimension d: the jobs with the policy version they
@@ -83,8 +89,10 @@ def plan_batch(policy: creps.LinearGaussianPolicy, n: int, rng: np.random.Genera
     contexts = config.draw_contexts(n, rng)
     seeds = rng.integers(0, 2**31, size=n)
     z = rng.standard_normal((n, policy.n_params))
-    return [TrialJob(float(c), int(s), z[i].copy()) for i, (c, s) in
-            enumerate(zip(contexts, seeds, strict=True))]
+    return [
+        TrialJob(float(c), int(s), z[i].copy())
+        for i, (c, s) in enumerate(zip(contexts, seeds, strict=True))
+    ]
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,8 +109,9 @@ class SimulatedTrial:
 class Simulate(Protocol):
     """simulate(true context m/s, policy ŝ ↦ ω (d,), seed) -> SimulatedTrial."""
 
-    def __call__(self, context_m_per_s: float, policy: Callable[[float], FloatArray],
-                 seed: int) -> SimulatedTrial: ...
+    def __call__(
+        self, context_m_per_s: float, policy: Callable[[float], FloatArray], seed: int
+    ) -> SimulatedTrial: ...
 
 
 MapFn = Callable[..., Iterable[SimulatedTrial]]

@@ -30,7 +30,7 @@ def squared_distances(a: Array, b: Array, lengthscales: Array) -> Array:
     """Σ_d (a_d − b_d)² / ℓ_d² for a (n, D), b (m, D): shape (n, m)."""
     sa = a / lengthscales
     sb = b / lengthscales
-    d2 = (np.sum(sa**2, axis=1)[:, None] + np.sum(sb**2, axis=1)[None, :] - 2.0 * sa @ sb.T)
+    d2 = np.sum(sa**2, axis=1)[:, None] + np.sum(sb**2, axis=1)[None, :] - 2.0 * sa @ sb.T
     return np.maximum(d2, 0.0)
 
 

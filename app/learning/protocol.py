@@ -58,8 +58,9 @@ class ParameterSpace:
         for name in ("low", "high", "initial_mean", "initial_std"):
             arr = np.asarray(getattr(self, name), dtype=np.float64).reshape(-1)
             if arr.shape != (d,) or not np.all(np.isfinite(arr)):
-                raise ValueError(f"{name} must be {d} finite values (one per name), got "
-                                 f"shape {arr.shape}")
+                raise ValueError(
+                    f"{name} must be {d} finite values (one per name), got shape {arr.shape}"
+                )
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
         if d < 1:
@@ -157,8 +158,13 @@ class ProtocolConfig:
 
     def validate(self) -> ProtocolConfig:
         """Raise ValueError naming the first bad field; return self when all are fine."""
-        positive_ints = ("n_initial", "batch_size", "n_artificial", "comparisons_per_trial",
-                         "score_every")
+        positive_ints = (
+            "n_initial",
+            "batch_size",
+            "n_artificial",
+            "comparisons_per_trial",
+            "score_every",
+        )
         for name in positive_ints:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -167,11 +173,22 @@ class ProtocolConfig:
             raise ValueError(f"n_initial must be at least 2, got {self.n_initial}")
         if self.n_artificial < 2:
             raise ValueError(f"n_artificial must be at least 2, got {self.n_artificial}")
-        if isinstance(self.restarts, bool) or not isinstance(self.restarts, int) or \
-                self.restarts < 0:
+        if (
+            isinstance(self.restarts, bool)
+            or not isinstance(self.restarts, int)
+            or self.restarts < 0
+        ):
             raise ValueError(f"restarts must be a non-negative integer, got {self.restarts!r}")
-        positive = ("epsilon", "min_std_fraction", "initial_signal_std", "initial_lengthscale",
-                    "preference_noise_std", "score_noise_std", "tie_margin", "jitter")
+        positive = (
+            "epsilon",
+            "min_std_fraction",
+            "initial_signal_std",
+            "initial_lengthscale",
+            "preference_noise_std",
+            "score_noise_std",
+            "tie_margin",
+            "jitter",
+        )
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -179,33 +196,42 @@ class ProtocolConfig:
         if not (math.isfinite(self.ridge) and self.ridge >= 0):
             raise ValueError(f"ridge must be >= 0, got {self.ridge!r}")
         if self.rater_offset_std is not None and not (
-                math.isfinite(self.rater_offset_std) and self.rater_offset_std > 0):
-            raise ValueError(f"rater_offset_std must be positive or None, got "
-                             f"{self.rater_offset_std!r}")
+            math.isfinite(self.rater_offset_std) and self.rater_offset_std > 0
+        ):
+            raise ValueError(
+                f"rater_offset_std must be positive or None, got {self.rater_offset_std!r}"
+            )
         if not isinstance(self.learn_hyperparameters, bool):
-            raise ValueError(f"learn_hyperparameters must be True or False, got "
-                             f"{self.learn_hyperparameters!r}")
+            raise ValueError(
+                f"learn_hyperparameters must be True or False, got {self.learn_hyperparameters!r}"
+            )
         if self.initial_lengthscales is not None and not _positive_finite_sequence(
-                self.initial_lengthscales):
-            raise ValueError(f"initial_lengthscales must be a non-empty sequence of positive "
-                             f"finite numbers, got {self.initial_lengthscales!r}")
+            self.initial_lengthscales
+        ):
+            raise ValueError(
+                f"initial_lengthscales must be a non-empty sequence of positive "
+                f"finite numbers, got {self.initial_lengthscales!r}"
+            )
         if self.lengthscale_prior is not None and not self.learn_hyperparameters:
-            raise ValueError("lengthscale_prior needs learn_hyperparameters (held "
-                             "hyperparameters are not fitted)")
+            raise ValueError(
+                "lengthscale_prior needs learn_hyperparameters (held "
+                "hyperparameters are not fitted)"
+            )
         if self.lengthscale_prior is not None and not (
-                _positive_finite_sequence(self.lengthscale_prior)
-                and len(self.lengthscale_prior) == 2):
-            raise ValueError(f"lengthscale_prior must be (median, log-std), both positive "
-                             f"and finite, got {self.lengthscale_prior!r}")
+            _positive_finite_sequence(self.lengthscale_prior) and len(self.lengthscale_prior) == 2
+        ):
+            raise ValueError(
+                f"lengthscale_prior must be (median, log-std), both positive "
+                f"and finite, got {self.lengthscale_prior!r}"
+            )
         if self.score_model not in SCORE_MODELS:
-            raise ValueError(f"score_model must be one of {SCORE_MODELS}, got "
-                             f"{self.score_model!r}")
+            raise ValueError(f"score_model must be one of {SCORE_MODELS}, got {self.score_model!r}")
         if self.query_strategy not in queries.STRATEGIES:
-            raise ValueError(f"query_strategy must be one of {queries.STRATEGIES}, got "
-                             f"{self.query_strategy!r}")
+            raise ValueError(
+                f"query_strategy must be one of {queries.STRATEGIES}, got {self.query_strategy!r}"
+            )
         if not 0.0 <= self.dynamic_fraction <= 1.0:
-            raise ValueError(f"dynamic_fraction must lie in [0, 1], got "
-                             f"{self.dynamic_fraction!r}")
+            raise ValueError(f"dynamic_fraction must lie in [0, 1], got {self.dynamic_fraction!r}")
         for name in ("static_context_m_per_s", "dynamic_context_m_per_s"):
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
@@ -214,27 +240,36 @@ class ProtocolConfig:
 
     def with_contexts(self, preset: ContextPreset) -> ProtocolConfig:
         """This protocol drawing its contexts from `preset`'s static and dynamic bands."""
-        return dataclasses.replace(self, static_context_m_per_s=preset.static_m_per_s,
-                                   dynamic_context_m_per_s=preset.dynamic_m_per_s)
+        return dataclasses.replace(
+            self,
+            static_context_m_per_s=preset.static_m_per_s,
+            dynamic_context_m_per_s=preset.dynamic_m_per_s,
+        )
 
     def initial_hyperparameters(self, n_inputs: int) -> Hyperparameters:
         """The GP's starting hyperparameters over n_inputs = d + 1 normalised inputs."""
         return Hyperparameters(
             signal_std=self.initial_signal_std,
-            lengthscales=(np.full(n_inputs, self.initial_lengthscale)
-                          if self.initial_lengthscales is None
-                          else self._lengthscales_for(n_inputs)),
+            lengthscales=(
+                np.full(n_inputs, self.initial_lengthscale)
+                if self.initial_lengthscales is None
+                else self._lengthscales_for(n_inputs)
+            ),
             preference_noise_std=self.preference_noise_std,
-            score_noise_std=self.score_noise_std, tie_margin=self.tie_margin,
-            jitter=self.jitter, score_model=self.score_model,
-            rater_offset_std=self.rater_offset_std)
+            score_noise_std=self.score_noise_std,
+            tie_margin=self.tie_margin,
+            jitter=self.jitter,
+            score_model=self.score_model,
+            rater_offset_std=self.rater_offset_std,
+        )
 
     def _lengthscales_for(self, n_inputs: int) -> FloatArray:
         """`initial_lengthscales` as an array (n_inputs,), or ValueError for another count."""
         values = np.asarray(self.initial_lengthscales, dtype=np.float64).reshape(-1)
         if len(values) != n_inputs:
-            raise ValueError(f"initial_lengthscales has {len(values)} values for {n_inputs} "
-                             "GP inputs")
+            raise ValueError(
+                f"initial_lengthscales has {len(values)} values for {n_inputs} GP inputs"
+            )
         return values
 
     def min_std(self, space: ParameterSpace) -> FloatArray:
@@ -254,6 +289,10 @@ def _positive_finite_sequence(values: Any) -> bool:
     """A non-empty list or tuple of real numbers (not booleans), each positive and finite."""
     if not isinstance(values, list | tuple) or not values:
         return False
-    return all(isinstance(v, int | float | np.integer | np.floating)
-               and not isinstance(v, bool) and math.isfinite(float(v)) and float(v) > 0
-               for v in values)
+    return all(
+        isinstance(v, int | float | np.integer | np.floating)
+        and not isinstance(v, bool)
+        and math.isfinite(float(v))
+        and float(v) > 0
+        for v in values
+    )

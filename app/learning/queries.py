@@ -44,8 +44,7 @@ def consecutive_pair(new_index: int) -> tuple[int, int]:
     return new_index, new_index - 1
 
 
-def random_earlier_pairs(new_index: int, k: int, rng: np.random.Generator
-                         ) -> list[tuple[int, int]]:
+def random_earlier_pairs(new_index: int, k: int, rng: np.random.Generator) -> list[tuple[int, int]]:
     """(new, j) for k distinct earlier trials j drawn uniformly (fewer if there are fewer)."""
     if new_index < 1:
         raise ValueError("the first trial has no earlier trial to compare with")
@@ -53,8 +52,7 @@ def random_earlier_pairs(new_index: int, k: int, rng: np.random.Generator
     return [(new_index, int(j)) for j in chosen]
 
 
-def nearest_context_pairs(new_index: int, contexts: npt.ArrayLike, k: int
-                          ) -> list[tuple[int, int]]:
+def nearest_context_pairs(new_index: int, contexts: npt.ArrayLike, k: int) -> list[tuple[int, int]]:
     """(new, j) for the k earlier trials j whose context s_j (contexts[:new_index]) is
     closest to the new trial's s_new = contexts[new_index], nearest first; among equally
     near ones the most recent first (fewer pairs if there are fewer earlier trials).
@@ -68,7 +66,7 @@ def nearest_context_pairs(new_index: int, contexts: npt.ArrayLike, k: int
     s = np.asarray(contexts, dtype=np.float64).reshape(-1)
     if len(s) <= new_index:
         raise ValueError(f"contexts has {len(s)} entries; trial {new_index} has none")
-    if not np.all(np.isfinite(s[:new_index + 1])):
+    if not np.all(np.isfinite(s[: new_index + 1])):
         raise ValueError("contexts must be finite")
     distance = np.abs(s[:new_index] - s[new_index])
     earlier = np.arange(new_index)
@@ -82,8 +80,7 @@ def binary_entropy_bits(p: Array) -> Array:
     return np.asarray(-(p * np.log2(p) + (1.0 - p) * np.log2(1.0 - p)))
 
 
-def pair_information_bits(mean_diff: Array, var_diff: Array, preference_noise_std: float
-                          ) -> Array:
+def pair_information_bits(mean_diff: Array, var_diff: Array, preference_noise_std: float) -> Array:
     """Expected information (bits) from asking "is i better than j?" (BALD).
 
     With d = f_i − f_j ~ N(m, v) under the posterior and P(i ≻ j | d) = Φ(d / (√2 σ_p)):
@@ -99,8 +96,9 @@ def pair_information_bits(mean_diff: Array, var_diff: Array, preference_noise_st
     return np.asarray(np.maximum(marginal - expected, 0.0))
 
 
-def most_informative_pair(fit: LaplaceFit, candidates: Sequence[tuple[int, int]]
-                          ) -> tuple[tuple[int, int], float]:
+def most_informative_pair(
+    fit: LaplaceFit, candidates: Sequence[tuple[int, int]]
+) -> tuple[tuple[int, int], float]:
     """The candidate pair (i, j) of fitted trials with the largest expected information.
 
     Uses the Laplace posterior of the latent rewards at the fitted points.
@@ -114,8 +112,7 @@ def most_informative_pair(fit: LaplaceFit, candidates: Sequence[tuple[int, int]]
     return (int(i[best]), int(j[best])), float(gain[best])
 
 
-def pair_eubo(mean_i: Array, mean_j: Array, var_i: Array, var_j: Array, cov_ij: Array
-              ) -> Array:
+def pair_eubo(mean_i: Array, mean_j: Array, var_i: Array, var_j: Array, cov_ij: Array) -> Array:
     """E[max(f_i, f_j)] for (f_i, f_j) jointly Gaussian; all arguments broadcast (k,).
 
     max(f_i, f_j) = f_j + max(d, 0) with d = f_i − f_j ~ N(m, v), m = μ_i − μ_j,
@@ -124,8 +121,11 @@ def pair_eubo(mean_i: Array, mean_j: Array, var_i: Array, var_j: Array, cov_ij: 
     """
     mi = np.asarray(mean_i, dtype=np.float64)
     mj = np.asarray(mean_j, dtype=np.float64)
-    v = np.asarray(var_i, dtype=np.float64) + np.asarray(var_j, dtype=np.float64) \
+    v = (
+        np.asarray(var_i, dtype=np.float64)
+        + np.asarray(var_j, dtype=np.float64)
         - 2.0 * np.asarray(cov_ij, dtype=np.float64)
+    )
     if not (np.all(np.isfinite(mi)) and np.all(np.isfinite(mj)) and np.all(np.isfinite(v))):
         raise ValueError("EUBO needs finite means and covariances")
     sd = np.sqrt(np.maximum(v, 0.0))
@@ -136,8 +136,9 @@ def pair_eubo(mean_i: Array, mean_j: Array, var_i: Array, var_j: Array, cov_ij: 
     return np.asarray(mj + gain)
 
 
-def _pair_moments(fit: LaplaceFit, candidates: Sequence[tuple[int, int]]
-                  ) -> tuple[IntArray, Array, Array]:
+def _pair_moments(
+    fit: LaplaceFit, candidates: Sequence[tuple[int, int]]
+) -> tuple[IntArray, Array, Array]:
     """(pairs (k, 2), posterior means (n,), posterior covariance (n, n)) after checking."""
     if not candidates:
         raise ValueError("no candidate pairs to choose from")
@@ -148,8 +149,9 @@ def _pair_moments(fit: LaplaceFit, candidates: Sequence[tuple[int, int]]
     return pairs, fit.f_map, fit.posterior_covariance()
 
 
-def best_eubo_pair(fit: LaplaceFit, candidates: Sequence[tuple[int, int]]
-                   ) -> tuple[tuple[int, int], float]:
+def best_eubo_pair(
+    fit: LaplaceFit, candidates: Sequence[tuple[int, int]]
+) -> tuple[tuple[int, int], float]:
     """The candidate pair (i, j) of fitted trials with the largest EUBO, and its value.
 
     Uses the Laplace posterior N(f̂, (K⁻¹ + W)⁻¹) of the latent rewards at the fitted points.
@@ -161,8 +163,9 @@ def best_eubo_pair(fit: LaplaceFit, candidates: Sequence[tuple[int, int]]
     return (int(i[best]), int(j[best])), float(value[best])
 
 
-def choose_pair(fit: LaplaceFit, candidates: Sequence[tuple[int, int]],
-                criterion: str = "information") -> tuple[tuple[int, int], float]:
+def choose_pair(
+    fit: LaplaceFit, candidates: Sequence[tuple[int, int]], criterion: str = "information"
+) -> tuple[tuple[int, int], float]:
     """The best candidate pair under `criterion` ("information": BALD bits, as
     `most_informative_pair`; "eubo": `best_eubo_pair`), and its score."""
     if criterion == "information":

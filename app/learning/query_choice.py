@@ -31,9 +31,14 @@ class QueryChoice:
     ask_score: bool
 
 
-def choose_queries(new: int, config: ProtocolConfig, rng: np.random.Generator, *,
-                   fit: LaplaceFit | None = None,
-                   contexts_m_per_s: npt.ArrayLike | None = None) -> QueryChoice:
+def choose_queries(
+    new: int,
+    config: ProtocolConfig,
+    rng: np.random.Generator,
+    *,
+    fit: LaplaceFit | None = None,
+    contexts_m_per_s: npt.ArrayLike | None = None,
+) -> QueryChoice:
     """Queries for trial `new` (its index among all trials).
 
     "consecutive": the previous trial (the paper); "random": `comparisons_per_trial`
@@ -56,12 +61,11 @@ def choose_queries(new: int, config: ProtocolConfig, rng: np.random.Generator, *
     if config.query_strategy == "nearest":
         if contexts_m_per_s is None:
             raise ValueError("the nearest strategy needs the trials' contexts")
-        pairs = queries.nearest_context_pairs(new, contexts_m_per_s,
-                                              config.comparisons_per_trial)
+        pairs = queries.nearest_context_pairs(new, contexts_m_per_s, config.comparisons_per_trial)
         return QueryChoice([j for _, j in pairs], ask)
     if fit is None:
-        raise ValueError(f"the {config.query_strategy} strategy needs a fit that includes "
-                         "the new trial")
-    (_, j), _ = queries.choose_pair(fit, [(new, j) for j in range(new)],
-                                    config.query_strategy)
+        raise ValueError(
+            f"the {config.query_strategy} strategy needs a fit that includes the new trial"
+        )
+    (_, j), _ = queries.choose_pair(fit, [(new, j) for j in range(new)], config.query_strategy)
     return QueryChoice([j], ask)

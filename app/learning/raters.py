@@ -38,8 +38,7 @@ import numpy as np
 Outcome = Mapping[str, Any]
 Utility = Callable[[Outcome], float]
 
-FAILURE_UTILITY = {"dropped": 1.0, "collision": 1.5, "not_released": 2.0,
-                   "tracking_lost": 3.0}
+FAILURE_UTILITY = {"dropped": 1.0, "collision": 1.5, "not_released": 2.0, "tracking_lost": 3.0}
 # A perfect handover's utility before the penalties; fitted (with the force, time and jerk
 # weights below) by `handover bench rater-fit` (bench/rater_fit.py) on 160 simulated trials
 # of the paper's initial policy (seeds 5000-5039 and 7000-7119, contexts from the `authors`
@@ -135,9 +134,12 @@ class SyntheticRater:
         return int(min(10, max(1, round(u + rng.normal(0.0, self.score_noise)))))
 
     def compare(self, outcome_a: Outcome, outcome_b: Outcome, rng: np.random.Generator) -> str:
-        """"a", "b" or "equal"."""
-        diff = (self.utility(outcome_a) - self.utility(outcome_b)
-                + rng.normal(0.0, math.sqrt(2.0) * self.compare_noise))
+        """ "a", "b" or "equal"."""
+        diff = (
+            self.utility(outcome_a)
+            - self.utility(outcome_b)
+            + rng.normal(0.0, math.sqrt(2.0) * self.compare_noise)
+        )
         if abs(diff) <= self.tie_threshold:
             return "equal"
         return "a" if diff > 0 else "b"

@@ -67,19 +67,30 @@ class RefitResult:
     seconds: float
 
 
-def fit_reward(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike,
-               scores: Sequence[Score], preferences: Sequence[Preference],
-               hyp: Hyperparameters, space: ParameterSpace, *,
-               keep: npt.ArrayLike | None = None) -> tuple[LaplaceFit, Feedback]:
+def fit_reward(
+    omega: npt.ArrayLike,
+    contexts_m_per_s: npt.ArrayLike,
+    scores: Sequence[Score],
+    preferences: Sequence[Preference],
+    hyp: Hyperparameters,
+    space: ParameterSpace,
+    *,
+    keep: npt.ArrayLike | None = None,
+) -> tuple[LaplaceFit, Feedback]:
     """The Laplace fit at fixed hyperparameters over the kept trials (no evidence fit)."""
     x, fb = reward_data(omega, contexts_m_per_s, scores, preferences, space, keep=keep)
     return fit_map(x, fb, hyp), fb
 
 
-def reward_data(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike,
-                scores: Sequence[Score], preferences: Sequence[Preference],
-                space: ParameterSpace, *, keep: npt.ArrayLike | None = None
-                ) -> tuple[FloatArray, Feedback]:
+def reward_data(
+    omega: npt.ArrayLike,
+    contexts_m_per_s: npt.ArrayLike,
+    scores: Sequence[Score],
+    preferences: Sequence[Preference],
+    space: ParameterSpace,
+    *,
+    keep: npt.ArrayLike | None = None,
+) -> tuple[FloatArray, Feedback]:
     """The GP's inputs x (n_kept, d + 1) of the kept trials (keep (n,) bool; None: all) and
     their feedback, renumbered over the kept trials (`to_feedback`)."""
     om = np.asarray(omega, dtype=np.float64).reshape(-1, space.n_params)
@@ -88,8 +99,13 @@ def reward_data(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike,
     return space.gp_inputs(om[kept], np.asarray(contexts_m_per_s, dtype=np.float64)[kept]), fb
 
 
-def fit_reward_model(x: FloatArray, feedback: Feedback, previous_hyp: Hyperparameters | None,
-                     config: ProtocolConfig, rng: np.random.Generator) -> HyperparameterFit:
+def fit_reward_model(
+    x: FloatArray,
+    feedback: Feedback,
+    previous_hyp: Hyperparameters | None,
+    config: ProtocolConfig,
+    rng: np.random.Generator,
+) -> HyperparameterFit:
     """The protocol's reward GP on inputs x (n, d + 1) (`ParameterSpace.gp_inputs`).
 
     σ_f, ℓ maximise the Laplace evidence from previous_hyp (None: the config's initial
@@ -99,18 +115,33 @@ def fit_reward_model(x: FloatArray, feedback: Feedback, previous_hyp: Hyperparam
     """
     if config.learn_hyperparameters:
         start = previous_hyp or config.initial_hyperparameters(x.shape[1])
-        return fit_hyperparameters(x, feedback, start, rng=rng, restarts=config.restarts,
-                                   lengthscale_prior=config.lengthscale_prior)
+        return fit_hyperparameters(
+            x,
+            feedback,
+            start,
+            rng=rng,
+            restarts=config.restarts,
+            lengthscale_prior=config.lengthscale_prior,
+        )
     fixed = config.initial_hyperparameters(x.shape[1])
     held = fit_map(x, feedback, fixed)
     return HyperparameterFit(hyp=fixed, fit=held, restarts=0, log_evidence=held.log_evidence)
 
 
-def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.ArrayLike,
-          scores: Sequence[Score], preferences: Sequence[Preference],
-          previous_hyp: Hyperparameters | None, policy: creps.LinearGaussianPolicy,
-          space: ParameterSpace, config: ProtocolConfig, rng: np.random.Generator, *,
-          score_samples: SampleScorer | None = None) -> RefitResult:
+def refit(
+    omega: npt.ArrayLike,
+    contexts_m_per_s: npt.ArrayLike,
+    success: npt.ArrayLike,
+    scores: Sequence[Score],
+    preferences: Sequence[Preference],
+    previous_hyp: Hyperparameters | None,
+    policy: creps.LinearGaussianPolicy,
+    space: ParameterSpace,
+    config: ProtocolConfig,
+    rng: np.random.Generator,
+    *,
+    score_samples: SampleScorer | None = None,
+) -> RefitResult:
     """Reward refit and policy update from all trials so far (protocol: refit).
 
     omega (n, d): the ω each trial used; contexts_m_per_s (n,): the context the trial is
@@ -137,8 +168,10 @@ def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.Ar
     ok = np.asarray(success, dtype=bool).reshape(-1)
     n = len(om)
     if s.shape != (n,) or ok.shape != (n,):
-        raise ValueError(f"omega ({n}, d), contexts ({s.shape}) and success ({ok.shape}) "
-                         "must describe the same trials")
+        raise ValueError(
+            f"omega ({n}, d), contexts ({s.shape}) and success ({ok.shape}) "
+            "must describe the same trials"
+        )
     if not (np.all(np.isfinite(om)) and np.all(np.isfinite(s))):
         raise ValueError("omega and contexts must be finite")
     keep = ok if config.drop_failed_trials else np.ones(n, dtype=bool)
@@ -165,13 +198,33 @@ def refit(omega: npt.ArrayLike, contexts_m_per_s: npt.ArrayLike, success: npt.Ar
     else:
         art_r = np.asarray(score_samples(art_s, art_omega), dtype=np.float64).reshape(-1)
         if art_r.shape != (len(art_s),) or not np.all(np.isfinite(art_r)):
-            raise ValueError(f"score_samples must return {len(art_s)} finite rewards, got "
-                             f"shape {art_r.shape}")
-    update = creps.update(policy, art_s, art_omega, art_r, epsilon=config.epsilon,
-                          ridge=config.ridge, min_std=config.min_std(space))
+            raise ValueError(
+                f"score_samples must return {len(art_s)} finite rewards, got shape {art_r.shape}"
+            )
+    update = creps.update(
+        policy,
+        art_s,
+        art_omega,
+        art_r,
+        epsilon=config.epsilon,
+        ridge=config.ridge,
+        min_std=config.min_std(space),
+    )
     return RefitResult(
-        hyp=fitted.hyp, fit=fit, latent_mean=latent_mean, latent_std=latent_std,
-        score_offset=offset, log_evidence=fitted.log_evidence, policy=update.policy,
-        kl=update.kl, ess=update.ess, success=update.success, reason=update.reason,
-        artificial_contexts=art_s, artificial_omega=art_omega, artificial_rewards=art_r,
-        model_rewards=model_r, seconds=time.perf_counter() - start)
+        hyp=fitted.hyp,
+        fit=fit,
+        latent_mean=latent_mean,
+        latent_std=latent_std,
+        score_offset=offset,
+        log_evidence=fitted.log_evidence,
+        policy=update.policy,
+        kl=update.kl,
+        ess=update.ess,
+        success=update.success,
+        reason=update.reason,
+        artificial_contexts=art_s,
+        artificial_omega=art_omega,
+        artificial_rewards=art_r,
+        model_rewards=model_r,
+        seconds=time.perf_counter() - start,
+    )

@@ -79,10 +79,13 @@ class EvaluationConfig:
     @classmethod
     def for_preset(cls, preset: ContextPreset, **fields: Any) -> EvaluationConfig:
         """The evaluation at `preset`'s contexts (other fields as given)."""
-        return cls(static_contexts_m_per_s=preset.eval_static_m_per_s,
-                   dynamic_contexts_m_per_s=preset.eval_dynamic_m_per_s,
-                   report_static_m_per_s=preset.report_static_m_per_s,
-                   report_dynamic_m_per_s=preset.report_dynamic_m_per_s, **fields)
+        return cls(
+            static_contexts_m_per_s=preset.eval_static_m_per_s,
+            dynamic_contexts_m_per_s=preset.eval_dynamic_m_per_s,
+            report_static_m_per_s=preset.report_static_m_per_s,
+            report_dynamic_m_per_s=preset.report_dynamic_m_per_s,
+            **fields,
+        )
 
     def exploration_z(self, n_params: int) -> FloatArray:
         """(n_jobs, d) fixed standard normals, one row per evaluation job."""
@@ -163,11 +166,18 @@ class HandoverStudy:
     simulations per update.
     """
 
-    def __init__(self, space: ParameterSpace, simulate: Simulate, *, seed: int,
-                 rater: raters.SyntheticRater | None = None,
-                 config: ProtocolConfig | None = None,
-                 evaluation: EvaluationConfig | None = None,
-                 map_fn: MapFn | None = None, oracle: bool = False) -> None:
+    def __init__(
+        self,
+        space: ParameterSpace,
+        simulate: Simulate,
+        *,
+        seed: int,
+        rater: raters.SyntheticRater | None = None,
+        config: ProtocolConfig | None = None,
+        evaluation: EvaluationConfig | None = None,
+        map_fn: MapFn | None = None,
+        oracle: bool = False,
+    ) -> None:
         self.space = space
         self.simulate = simulate
         self.seed = seed
@@ -177,8 +187,7 @@ class HandoverStudy:
         self.map_fn: MapFn = map_fn or map
         self.oracle = oracle
         streams = study_seed_sequence(seed).spawn(len(_STREAMS))
-        self._rng = {k: np.random.default_rng(ss) for k, ss in zip(_STREAMS, streams,
-                                                                   strict=True)}
+        self._rng = {k: np.random.default_rng(ss) for k, ss in zip(_STREAMS, streams, strict=True)}
         self.policy = space.initial_policy()
         self.hyp: Hyperparameters | None = None
         self.last_refit: RefitResult | None = None
@@ -213,8 +222,9 @@ class HandoverStudy:
 
     # ---------------------------------------------------------------- steps
 
-    def _simulate_all(self, contexts: Sequence[float], policies: Sequence[PolicyCallable],
-                      seeds: Sequence[int]) -> list[SimulatedTrial]:
+    def _simulate_all(
+        self, contexts: Sequence[float], policies: Sequence[PolicyCallable], seeds: Sequence[int]
+    ) -> list[SimulatedTrial]:
         return list(self.map_fn(self.simulate, list(contexts), list(policies), list(seeds)))
 
     def run_batch(self, n: int) -> tuple[int, int, int, float]:
@@ -222,8 +232,9 @@ class HandoverStudy:
         feedback trial by trial. Returns (preferences, ties, scores, success rate)."""
         jobs = plan_batch(self.policy, n, self._rng["plan"], self.config)
         policies = [policy_callable(self.policy, self.space, job.z) for job in jobs]
-        results = self._simulate_all([j.context_m_per_s for j in jobs], policies,
-                                     [j.seed for j in jobs])
+        results = self._simulate_all(
+            [j.context_m_per_s for j in jobs], policies, [j.seed for j in jobs]
+        )
         counts = [0, 0, 0]
         for job, fn, res in zip(jobs, policies, results, strict=True):
             estimated = res.context_estimated_m_per_s
@@ -245,10 +256,17 @@ class HandoverStudy:
         fit = None
         if self.config.query_strategy in queries.PAIR_CRITERIA and new > 0:
             hyp = self.hyp or self.config.initial_hyperparameters(self.space.n_params + 1)
-            fit, _ = fit_reward(self.omega[:new + 1], self.contexts[:new + 1], self.scores,
-                                self.preferences, hyp, self.space)
-        choice = choose_queries(new, self.config, self._rng["queries"], fit=fit,
-                                contexts_m_per_s=self.contexts)
+            fit, _ = fit_reward(
+                self.omega[: new + 1],
+                self.contexts[: new + 1],
+                self.scores,
+                self.preferences,
+                hyp,
+                self.space,
+            )
+        choice = choose_queries(
+            new, self.config, self._rng["queries"], fit=fit, contexts_m_per_s=self.contexts
+        )
         n_pref = n_tie = n_score = 0
         for j in choice.partners:
             answer = self.rater.compare(self.outcomes[new], self.outcomes[j], rng)
@@ -268,19 +286,37 @@ class HandoverStudy:
         seeds from the study's oracle stream."""
         seeds = self._rng["oracle"].integers(0, 2**31, size=len(contexts_m_per_s))
         zero = np.zeros(self.space.n_params)
-        fns = [PolicyCallable(a=np.asarray(w, dtype=np.float64), K=np.zeros((len(w), 1)),
-                              L=np.zeros((len(w), len(w))), z=zero, low=self.space.low,
-                              high=self.space.high) for w in omega]
-        results = self._simulate_all([float(c) for c in contexts_m_per_s], fns,
-                                     [int(s) for s in seeds])
+        fns = [
+            PolicyCallable(
+                a=np.asarray(w, dtype=np.float64),
+                K=np.zeros((len(w), 1)),
+                L=np.zeros((len(w), len(w))),
+                z=zero,
+                low=self.space.low,
+                high=self.space.high,
+            )
+            for w in omega
+        ]
+        results = self._simulate_all(
+            [float(c) for c in contexts_m_per_s], fns, [int(s) for s in seeds]
+        )
         return np.array([self.rater.utility(r.metrics) for r in results])
 
     def refit(self) -> RefitResult:
         """`refit` on everything so far; adopts the new hyperparameters and policy."""
-        result = refit(self.omega, self.contexts, self.success > 0.5, self.scores,
-                       self.preferences, self.hyp, self.policy, self.space, self.config,
-                       self._rng["refit"],
-                       score_samples=self.oracle_rewards if self.oracle else None)
+        result = refit(
+            self.omega,
+            self.contexts,
+            self.success > 0.5,
+            self.scores,
+            self.preferences,
+            self.hyp,
+            self.policy,
+            self.space,
+            self.config,
+            self._rng["refit"],
+            score_samples=self.oracle_rewards if self.oracle else None,
+        )
         self.hyp = result.hyp
         self.policy = result.policy
         self.last_refit = result
@@ -298,8 +334,10 @@ class HandoverStudy:
         fns = [policy_callable(self.policy, self.space)] * len(jobs)
         explore = self.evaluation.explore
         if explore:
-            fns = fns + [policy_callable(self.policy, self.space, z)
-                         for z in self.evaluation.exploration_z(self.space.n_params)]
+            fns = fns + [
+                policy_callable(self.policy, self.space, z)
+                for z in self.evaluation.exploration_z(self.space.n_params)
+            ]
             jobs = jobs + jobs
         results = self._simulate_all([c for c, _, _ in jobs], fns, [s for _, s, _ in jobs])
         utility = np.array([self.rater.utility(r.metrics) for r in results])
@@ -307,11 +345,16 @@ class HandoverStudy:
         ok = np.array([float(bool(r.metrics["success"])) for r in results])
         latent = np.full(len(jobs), np.nan)
         if self.last_refit is not None:
-            contexts = [c if r.context_estimated_m_per_s is None else
-                        float(r.context_estimated_m_per_s) for (c, _, _), r in
-                        zip(jobs, results, strict=True)]
-            omega = np.array([fn(c) if r.omega is None else r.omega for fn, c, r in
-                              zip(fns, contexts, results, strict=True)])
+            contexts = [
+                c if r.context_estimated_m_per_s is None else float(r.context_estimated_m_per_s)
+                for (c, _, _), r in zip(jobs, results, strict=True)
+            ]
+            omega = np.array(
+                [
+                    fn(c) if r.omega is None else r.omega
+                    for fn, c, r in zip(fns, contexts, results, strict=True)
+                ]
+            )
             mean, _ = self.last_refit.fit.predict(self.space.gp_inputs(omega, contexts))
             latent = mean + self.last_refit.score_offset
         n_mean = len(self.evaluation.jobs())
@@ -319,6 +362,7 @@ class HandoverStudy:
 
         def avg(values: FloatArray, mask: npt.NDArray[np.bool_]) -> float:
             return float(np.mean(values[mask])) if mask.any() else math.nan
+
         return {
             "true_utility": avg(utility, part),
             "true_utility_static": avg(utility, part & ~dynamic),
@@ -333,16 +377,25 @@ class HandoverStudy:
             "eval_success_rate_exploring": avg(ok, ~part),
         }
 
-    def _record(self, batch: tuple[int, int, int, float], result: RefitResult | None,
-                figures: dict[str, float]) -> BatchRecord:
+    def _record(
+        self,
+        batch: tuple[int, int, int, float],
+        result: RefitResult | None,
+        figures: dict[str, float],
+    ) -> BatchRecord:
         n_pref, n_tie, n_score, rate = batch
         record = BatchRecord(
-            trials=self.n_trials, batch_success_rate=rate, n_preferences=n_pref,
-            n_ties=n_tie, n_scores=n_score,
-            policy_mean_static=[float(v) for v in
-                                self.policy_mean(self.evaluation.report_static_m_per_s)],
-            policy_mean_dynamic=[float(v) for v in
-                                 self.policy_mean(self.evaluation.report_dynamic_m_per_s)],
+            trials=self.n_trials,
+            batch_success_rate=rate,
+            n_preferences=n_pref,
+            n_ties=n_tie,
+            n_scores=n_score,
+            policy_mean_static=[
+                float(v) for v in self.policy_mean(self.evaluation.report_static_m_per_s)
+            ],
+            policy_mean_dynamic=[
+                float(v) for v in self.policy_mean(self.evaluation.report_dynamic_m_per_s)
+            ],
             kl=None if result is None else float(result.kl),
             ess=None if result is None else float(result.ess),
             update_success=None if result is None else bool(result.success),
@@ -350,7 +403,11 @@ class HandoverStudy:
             refit_seconds=0.0 if result is None else result.seconds,
             model_rank_correlation=(
                 float(spearmanr(result.model_rewards, result.artificial_rewards)[0])
-                if result is not None and self.oracle else math.nan), **figures)
+                if result is not None and self.oracle
+                else math.nan
+            ),
+            **figures,
+        )
         self.records.append(record)
         return record
 

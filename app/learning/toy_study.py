@@ -188,7 +188,8 @@ class Design:
     def comparisons_per_trial(self) -> int:
         """Earlier trials each new trial is compared with (0 without preferences)."""
         return {"consecutive": 1, "random1": 1, "random3": 3, "info": 1}.get(
-            self.preference or "", 0)
+            self.preference or "", 0
+        )
 
 
 def _split_suffixes(name: str) -> tuple[str, bool, str | None]:
@@ -210,8 +211,14 @@ def parse_setting(name: str) -> Design:
     if base.startswith("abs-only-"):
         return Design(name, None, int(base.removeprefix("abs-only-")), ours_model=ours)
     pref, _, score = base.partition("+")
-    return Design(name, pref, int(score.removeprefix("abs")) if score else None,
-                  ours_model=ours, min_std_rad=floor, epsilon=epsilon)
+    return Design(
+        name,
+        pref,
+        int(score.removeprefix("abs")) if score else None,
+        ours_model=ours,
+        min_std_rad=floor,
+        epsilon=epsilon,
+    )
 
 
 @dataclass(frozen=True)
@@ -266,8 +273,9 @@ class StudyResult:
     phase_seconds: dict[str, float] = field(default_factory=dict)
 
 
-def authors_preference_noise_start(score_values: npt.ArrayLike,
-                                   without_scores: float = 2.0) -> float:
+def authors_preference_noise_start(
+    score_values: npt.ArrayLike, without_scores: float = 2.0
+) -> float:
     """The authors' starting σ_p for the evidence search (their toy-task code): the
     interquartile range of the scores divided by √2, σ_p⁰ = (q₀.₇₅ − q₀.₂₅)/√2, or
     `without_scores` when there are no scores (or they have no spread).
@@ -283,8 +291,9 @@ def authors_preference_noise_start(score_values: npt.ArrayLike,
     return start if start > 0.0 else without_scores
 
 
-def joint_posterior_sample(fit: LaplaceFit, x: FloatArray, rng: np.random.Generator,
-                           max_jitter_steps: int = 6) -> FloatArray:
+def joint_posterior_sample(
+    fit: LaplaceFit, x: FloatArray, rng: np.random.Generator, max_jitter_steps: int = 6
+) -> FloatArray:
     """One draw f* ~ N(μ*, Σ*) of the latent rewards at x (m, D), jointly over the m points
     (the authors' scores of the artificial samples).
 
@@ -337,11 +346,15 @@ class ToyStudy:
         # a suffixed setting of ours draws the same numbers as its base setting, so the two
         # differ only by the policy update (a paired comparison seed by seed)
         streams = study_seed_sequence(self.design.stream_key, seed).spawn(len(_STREAMS))
-        self._rng = {name: np.random.default_rng(ss) for name, ss in
-                     zip(_STREAMS, streams, strict=True)}
+        self._rng = {
+            name: np.random.default_rng(ss) for name, ss in zip(_STREAMS, streams, strict=True)
+        }
         self.eval_contexts = tc.draw_eval_contexts(
-            eval_contexts_seed(seed), self.config.schedule.n_eval,
-            self.config.schedule.eval_context_low, self.config.schedule.eval_context_high)
+            eval_contexts_seed(seed),
+            self.config.schedule.n_eval,
+            self.config.schedule.eval_context_low,
+            self.config.schedule.eval_context_high,
+        )
         self.policy = creps.LinearGaussianPolicy.initial(tc.INITIAL_A_RAD, tc.INITIAL_SIGMA_RAD)
         self.hyp = self.config.initial_hyperparameters()
         self.fit: LaplaceFit | None = None
@@ -391,8 +404,12 @@ class ToyStudy:
 
     def gp_inputs(self, omega: npt.ArrayLike, contexts: npt.ArrayLike) -> FloatArray:
         """(n, 2) normalised GP inputs of ω (n,), s (n,) (protocol: reward model box)."""
-        x = np.column_stack([np.asarray(omega, dtype=np.float64).reshape(-1),
-                             np.asarray(contexts, dtype=np.float64).reshape(-1)])
+        x = np.column_stack(
+            [
+                np.asarray(omega, dtype=np.float64).reshape(-1),
+                np.asarray(contexts, dtype=np.float64).reshape(-1),
+            ]
+        )
         return kernels.normalise(x, INPUT_LOW, INPUT_HIGH)
 
     def feedback(self, n_points: int | None = None) -> Feedback:
@@ -420,8 +437,9 @@ class ToyStudy:
         rng = self._rng["trials"]
         for s in np.asarray(contexts, dtype=np.float64).reshape(-1):
             start = time.perf_counter()
-            omega = float(self.policy.sample(np.array([s]), rng, tc.ANGLE_MIN_RAD,
-                                             tc.ANGLE_MAX_RAD)[0, 0])
+            omega = float(
+                self.policy.sample(np.array([s]), rng, tc.ANGLE_MIN_RAD, tc.ANGLE_MAX_RAD)[0, 0]
+            )
             r = float(tc.reward(np.array([omega]), np.array([s]), rng)[0])
             self._omega.append(omega)
             self._contexts.append(float(s))
@@ -443,8 +461,7 @@ class ToyStudy:
             return [j for _, j in queries.random_earlier_pairs(new, k, self._rng["feedback"])]
         # "info" (ours): the most informative (new, j) under the current hyperparameters,
         # with the new trial in the fit (its latent reward known only through the prior).
-        fit = fit_map(self.gp_inputs(self._omega, self._contexts), self.feedback(new + 1),
-                      self.hyp)
+        fit = fit_map(self.gp_inputs(self._omega, self._contexts), self.feedback(new + 1), self.hyp)
         (_, j), _ = queries.most_informative_pair(fit, [(new, j) for j in range(new)])
         return [j]
 
@@ -464,8 +481,11 @@ class ToyStudy:
             self._other.append(loser)
         k = self.design.score_every
         if k is not None and new % k == 0:
-            value = (self._rewards[new] + self.config.score_offset
-                     + self.config.score_feedback_noise_std * rng.standard_normal())
+            value = (
+                self._rewards[new]
+                + self.config.score_offset
+                + self.config.score_feedback_noise_std * rng.standard_normal()
+            )
             self._score_index.append(new)
             self._score_value.append(float(value))
 
@@ -482,13 +502,20 @@ class ToyStudy:
         start = time.perf_counter()
         initial = self.hyp
         if self.design.learn_preference_noise:
-            initial = replace(initial, preference_noise_std=authors_preference_noise_start(
-                self._score_value, self.config.authors_preference_noise_start))
-        result = fit_hyperparameters(self.gp_inputs(self._omega, self._contexts),
-                                     self.feedback(), initial,
-                                     rng=self._rng["hyperparameters"],
-                                     restarts=self.config.restarts,
-                                     learn_preference_noise=self.design.learn_preference_noise)
+            initial = replace(
+                initial,
+                preference_noise_std=authors_preference_noise_start(
+                    self._score_value, self.config.authors_preference_noise_start
+                ),
+            )
+        result = fit_hyperparameters(
+            self.gp_inputs(self._omega, self._contexts),
+            self.feedback(),
+            initial,
+            rng=self._rng["hyperparameters"],
+            restarts=self.config.restarts,
+            learn_preference_noise=self.design.learn_preference_noise,
+        )
         self.hyp, self.fit = result.hyp, result.fit
         self._tick("hyperparameters", start)
         return result
@@ -498,8 +525,9 @@ class ToyStudy:
         policy, clipped to [1°, 89°] (protocol: policy update)."""
         rng = self._rng["artificial"]
         sched = self.config.schedule
-        s = rng.normal(sched.update_context_mean, math.sqrt(sched.update_context_var),
-                       self.config.n_artificial)
+        s = rng.normal(
+            sched.update_context_mean, math.sqrt(sched.update_context_var), self.config.n_artificial
+        )
         omega = self.policy.sample(s, rng, tc.ANGLE_MIN_RAD, tc.ANGLE_MAX_RAD)[:, 0]
         return s, omega
 
@@ -525,9 +553,15 @@ class ToyStudy:
                 rewards, _ = self.fit.predict(x)
         self._tick("scoring", start)
         start = time.perf_counter()
-        result = creps.update(self.policy, s, omega[:, None], rewards,
-                              epsilon=self.epsilon, ridge=self.config.ridge,
-                              min_std=self.min_std_rad)
+        result = creps.update(
+            self.policy,
+            s,
+            omega[:, None],
+            rewards,
+            epsilon=self.epsilon,
+            ridge=self.config.ridge,
+            min_std=self.min_std_rad,
+        )
         self._tick("creps", start)
         self.policy = result.policy
         self.n_updates += 1
@@ -594,14 +628,22 @@ class ToyStudy:
         """The run so far as a `StudyResult`."""
         a, A = self.policy_mean_coefficients()
         return StudyResult(
-            setting=self.design.name, seed=self.seed, evaluations=list(self.evaluations),
-            authors_reward=list(self.authors_reward), dense_reward=list(self.dense_reward),
-            final_a=a, final_A=A, n_failed_updates=self.n_failed_updates, seconds=seconds,
-            phase_seconds=dict(self.phase_seconds))
+            setting=self.design.name,
+            seed=self.seed,
+            evaluations=list(self.evaluations),
+            authors_reward=list(self.authors_reward),
+            dense_reward=list(self.dense_reward),
+            final_a=a,
+            final_A=A,
+            n_failed_updates=self.n_failed_updates,
+            seconds=seconds,
+            phase_seconds=dict(self.phase_seconds),
+        )
 
 
-def run(setting: str, seed: int, max_updates: int | None = None,
-        config: StudyConfig | None = None) -> StudyResult:
+def run(
+    setting: str, seed: int, max_updates: int | None = None, config: StudyConfig | None = None
+) -> StudyResult:
     """The whole study for one (setting, seed): initial trials, then the schedule's 30
     updates (or max_updates of them) (protocol: schedule). Reproducible in any process."""
     start = time.perf_counter()

@@ -46,21 +46,30 @@ def batch_progress(db: Session, session: models.LearningSession) -> BatchProgres
     # A done trial without files is being re-simulated from its seed (an imported one,
     # app.services.restoring): not finished yet; once that failed (its error says why) it
     # can never be shown, so it counts as failed, or its batch would never complete.
-    trials = [(row.id, shown_state(row.state, row.has_files, row.error))
-              for row in db.execute(select(
-                  models.Trial.id, models.Trial.state, models.Trial.error,
-                  models.Trial.trajectory_path.is_not(None).label("has_files")).where(
-                  models.Trial.session_id == session.id, models.Trial.batch_index == batch))]
+    trials = [
+        (row.id, shown_state(row.state, row.has_files, row.error))
+        for row in db.execute(
+            select(
+                models.Trial.id,
+                models.Trial.state,
+                models.Trial.error,
+                models.Trial.trajectory_path.is_not(None).label("has_files"),
+            ).where(models.Trial.session_id == session.id, models.Trial.batch_index == batch)
+        )
+    ]
     expected = len(config.batch_range(batch))
     done = [trial_id for trial_id, state in trials if state == "done"]
     failed = [trial_id for trial_id, state in trials if state in ("failed", "unavailable")]
     counts = batch_feedback_counts(db, session.id, batch)
-    short = sum(1 for trial_id in done
-                if counts.get(trial_id, NO_FEEDBACK).n_raters < config.raters_per_trial)
-    complete = (len(trials) == expected and len(done) + len(failed) == expected
-                and short == 0)
-    return BatchProgress(batch, expected, len(trials), len(done) + len(failed), len(failed),
-                         short, complete)
+    short = sum(
+        1
+        for trial_id in done
+        if counts.get(trial_id, NO_FEEDBACK).n_raters < config.raters_per_trial
+    )
+    complete = len(trials) == expected and len(done) + len(failed) == expected and short == 0
+    return BatchProgress(
+        batch, expected, len(trials), len(done) + len(failed), len(failed), short, complete
+    )
 
 
 def next_batch_exists(db: Session, session_id: int, after_batch: int) -> bool:

@@ -52,8 +52,11 @@ def relativize_paths(db: Session, data_dir: Path) -> tuple[int, int]:
     """Rewrite the trials' absolute stored paths inside the root as relative ones; leave
     those outside it (never served). Returns (paths rewritten, paths left outside)."""
     root = data_dir.resolve()
-    rows = db.scalars(select(models.Trial).where(or_(
-        models.Trial.trajectory_path.like("/%"), models.Trial.replay_path.like("/%")))).all()
+    rows = db.scalars(
+        select(models.Trial).where(
+            or_(models.Trial.trajectory_path.like("/%"), models.Trial.replay_path.like("/%"))
+        )
+    ).all()
     rewritten = outside = 0
     for trial in rows:
         for name in ("trajectory_path", "replay_path"):

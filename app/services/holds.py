@@ -42,8 +42,7 @@ class Hold:
     """Whether the session refuses an answer sooner than watch_s after serving."""
 
     def is_item(self, kind: str, trial_id: int, other_trial_id: int | None) -> bool:
-        return (self.kind, self.trial_id, self.other_trial_id) == (kind, trial_id,
-                                                                    other_trial_id)
+        return (self.kind, self.trial_id, self.other_trial_id) == (kind, trial_id, other_trial_id)
 
 
 class HoldBook:
@@ -70,29 +69,51 @@ class HoldBook:
         """Trial ids that other raters of the session hold now (the B trial of a pair)."""
         with self._lock:
             self._expire()
-            return {h.trial_id for h in self._by_rater.values()
-                    if h.session_id == session_id and h.rater_id != rater_id}
+            return {
+                h.trial_id
+                for h in self._by_rater.values()
+                if h.session_id == session_id and h.rater_id != rater_id
+            }
 
-    def hold(self, session_id: int, rater_id: int, kind: str, trial_id: int,
-             other_trial_id: int | None, seconds: float) -> Hold:
+    def hold(
+        self,
+        session_id: int,
+        rater_id: int,
+        kind: str,
+        trial_id: int,
+        other_trial_id: int | None,
+        seconds: float,
+    ) -> Hold:
         """Hold the item for the rater for `seconds` (replacing its earlier hold)."""
         if seconds <= 0:
             raise ValueError(f"seconds must be positive, got {seconds}")
         now = self._clock()
         with self._lock:
             old = self._by_rater.get(rater_id)
-            keep = (old is not None and old.expires_at_s >= now and old.session_id == session_id
-                    and old.is_item(kind, trial_id, other_trial_id))
+            keep = (
+                old is not None
+                and old.expires_at_s >= now
+                and old.session_id == session_id
+                and old.is_item(kind, trial_id, other_trial_id)
+            )
             if keep and old is not None:
                 held = replace(old, expires_at_s=now + seconds)
             else:
-                held = Hold(session_id, rater_id, kind, trial_id, other_trial_id, now + seconds,
-                            now)
+                held = Hold(
+                    session_id, rater_id, kind, trial_id, other_trial_id, now + seconds, now
+                )
             self._by_rater[rater_id] = held
         return held
 
-    def set_watch(self, rater_id: int, kind: str, trial_id: int, other_trial_id: int | None,
-                  watch_s: float | None, watch_gate: bool) -> None:
+    def set_watch(
+        self,
+        rater_id: int,
+        kind: str,
+        trial_id: int,
+        other_trial_id: int | None,
+        watch_s: float | None,
+        watch_gate: bool,
+    ) -> None:
         """Note, on the rater's hold of this item (if it still holds it), how long its replay
         takes to watch and whether the session's watch gate is on."""
         with self._lock:
@@ -100,21 +121,26 @@ class HoldBook:
             if held is not None and held.is_item(kind, trial_id, other_trial_id):
                 self._by_rater[rater_id] = replace(held, watch_s=watch_s, watch_gate=watch_gate)
 
-    def served(self, rater_id: int, kind: str, trial_id: int, other_trial_id: int | None
-               ) -> tuple[float, Hold] | None:
+    def served(
+        self, rater_id: int, kind: str, trial_id: int, other_trial_id: int | None
+    ) -> tuple[float, Hold] | None:
         """(seconds since the item was first served to the rater, its hold), or None when
         the rater holds another item or none (never served to it, or the hold expired or
         was released)."""
         with self._lock:
             held = self._by_rater.get(rater_id)
             now = self._clock()
-            if held is None or held.expires_at_s < now or not held.is_item(
-                    kind, trial_id, other_trial_id):
+            if (
+                held is None
+                or held.expires_at_s < now
+                or not held.is_item(kind, trial_id, other_trial_id)
+            ):
                 return None
             return now - held.served_at_s, held
 
-    def served_s_ago(self, rater_id: int, kind: str, trial_id: int,
-                     other_trial_id: int | None) -> float | None:
+    def served_s_ago(
+        self, rater_id: int, kind: str, trial_id: int, other_trial_id: int | None
+    ) -> float | None:
         """Seconds since the item was first served to the rater (see `served`), or None."""
         found = self.served(rater_id, kind, trial_id, other_trial_id)
         return None if found is None else found[0]

@@ -55,17 +55,26 @@ T = TypeVar("T")
 
 def _pool(workers: int) -> ProcessPoolExecutor:
     # spawn: a fresh interpreter per worker, nothing inherited from uvicorn's threads.
-    return ProcessPoolExecutor(max_workers=workers, initializer=single_threaded_blas,
-                               mp_context=multiprocessing.get_context("spawn"))
+    return ProcessPoolExecutor(
+        max_workers=workers,
+        initializer=single_threaded_blas,
+        mp_context=multiprocessing.get_context("spawn"),
+    )
 
 
 class Orchestrator:
     """Owns the trial pool, the refit pool and the dispatch task of one server process."""
 
-    def __init__(self, make_db: sessionmaker[Session], *, data_dir: Path, workers: int,
-                 max_attempts: int,
-                 pool_factory: Callable[[int], Executor] = _pool,
-                 make_read_db: sessionmaker[Session] | None = None) -> None:
+    def __init__(
+        self,
+        make_db: sessionmaker[Session],
+        *,
+        data_dir: Path,
+        workers: int,
+        max_attempts: int,
+        pool_factory: Callable[[int], Executor] = _pool,
+        make_read_db: sessionmaker[Session] | None = None,
+    ) -> None:
         self._make_db = make_db
         self._make_read_db = make_read_db or make_db
         self._data_dir = data_dir
@@ -97,13 +106,17 @@ class Orchestrator:
         if requeued:
             log.warning("requeued %d trial(s) left running by an earlier crash", requeued)
         moved, outside = await asyncio.to_thread(
-            self._with_db, lambda db: files.relativize_paths(db, self._data_dir))
+            self._with_db, lambda db: files.relativize_paths(db, self._data_dir)
+        )
         if moved:
             log.info("stored %d trial file path(s) relative to the data root", moved)
         if outside:
-            log.warning("%d trial file path(s) lie outside the data root %s and are not "
-                        "served (is HANDOVER_DATA_DIR the one they were written under?)",
-                        outside, self._data_dir)
+            log.warning(
+                "%d trial file path(s) lie outside the data root %s and are not "
+                "served (is HANDOVER_DATA_DIR the one they were written under?)",
+                outside,
+                self._data_dir,
+            )
         self._dispatcher = asyncio.create_task(self._dispatch_forever())
         for session_id in await asyncio.to_thread(self._with_db, _active_session_ids):
             self.check_session(session_id)
@@ -165,7 +178,8 @@ class Orchestrator:
                     # read on the loop, where the sets change: the claim runs in a thread
                     skip = frozenset(self._running | self._not_restored)
                     claimed = await asyncio.to_thread(
-                        self._with_db, lambda db, skip=skip: self._claim(db, skip))
+                        self._with_db, lambda db, skip=skip: self._claim(db, skip)
+                    )
                     if claimed is None:
                         break
                     trial_id, session_id, job, restore = claimed
@@ -187,8 +201,7 @@ class Orchestrator:
         finally:
             waiter.cancel()
 
-    def _claim(self, db: Session, skip: frozenset[int]
-               ) -> tuple[int, int, TrialJob, bool] | None:
+    def _claim(self, db: Session, skip: frozenset[int]) -> tuple[int, int, TrialJob, bool] | None:
         """A queued trial to run, else a done one whose files to restore (not in `skip`:
         running, or not to be restored again in this process), else None; with its job and
         whether it is a restore."""
@@ -199,20 +212,19 @@ class Orchestrator:
             if trial is None:
                 return None
         try:
-            return (trial.id, trial.session_id, queue.job_for(db, trial, self._data_dir),
-                    restore)
+            return (trial.id, trial.session_id, queue.job_for(db, trial, self._data_dir), restore)
         except Exception as exc:  # the row cannot make a job (a bad policy row): fail it
             error = f"cannot build the job: {type(exc).__name__}: {exc}"
             if restore:
                 restoring.mark_unrestorable(db, trial.id, error)
             else:
-                queue.mark_error(db, trial.id, error, retry=False,
-                                 max_attempts=self._max_attempts)
+                queue.mark_error(db, trial.id, error, retry=False, max_attempts=self._max_attempts)
             log.exception("trial %d failed before it ran", trial.id)
             return None
 
-    async def _run_trial(self, trial_id: int, session_id: int, job: TrialJob, *,
-                         restore: bool = False) -> None:
+    async def _run_trial(
+        self, trial_id: int, session_id: int, job: TrialJob, *, restore: bool = False
+    ) -> None:
         pool = self._trial_pool
         assert pool is not None
         loop = asyncio.get_running_loop()
@@ -221,20 +233,17 @@ class Orchestrator:
                 output: TrialOutput = await loop.run_in_executor(pool, run_job, job)
             except (InfrastructureError, BrokenProcessPool, OSError) as exc:
                 if isinstance(exc, BrokenProcessPool):
-                    self._trial_pool = self._replace_pool(pool, self._trial_pool,
-                                                          self._workers)
+                    self._trial_pool = self._replace_pool(pool, self._trial_pool, self._workers)
                 if restore:  # not again in this process; the next start tries it again
                     self._not_restored.add(trial_id)
                     log.warning("trial %d: its files were not restored: %s", trial_id, exc)
                 else:
-                    await self._record_error(trial_id, f"{type(exc).__name__}: {exc}",
-                                             retry=True)
+                    await self._record_error(trial_id, f"{type(exc).__name__}: {exc}", retry=True)
             except Exception as exc:  # the simulation raised: the trial fails, the session goes on
                 error = f"{type(exc).__name__}: {exc}"
                 if restore:
                     self._not_restored.add(trial_id)  # even if noting why fails below
-                    await self._store(lambda db: restoring.mark_unrestorable(db, trial_id,
-                                                                             error))
+                    await self._store(lambda db: restoring.mark_unrestorable(db, trial_id, error))
                 else:
                     await self._record_error(trial_id, error, retry=False)
             else:
@@ -266,15 +275,15 @@ class Orchestrator:
         """Store a restore's files, or note why not; a restore whose outcome cannot be
         stored at all is not tried again in this process (no endless re-simulation)."""
         try:
-            if not await self._store(lambda db: restoring.mark_restored(
-                    db, output, self._data_dir)):
+            if not await self._store(
+                lambda db: restoring.mark_restored(db, output, self._data_dir)
+            ):
                 log.warning("trial %d: its re-simulation did not reproduce it", trial_id)
         except Exception:
             self._not_restored.add(trial_id)
             log.exception("trial %d: its restored files could not be stored", trial_id)
 
-    def _replace_pool(self, broken: Executor, current: Executor | None, workers: int
-                      ) -> Executor:
+    def _replace_pool(self, broken: Executor, current: Executor | None, workers: int) -> Executor:
         """A new pool for a broken one, once: later reports of the same break reuse it."""
         if current is not broken and current is not None:
             return current
@@ -282,8 +291,11 @@ class Orchestrator:
         return self._pool_factory(workers)
 
     async def _record_error(self, trial_id: int, error: str, *, retry: bool) -> None:
-        state = await self._store(lambda db: queue.mark_error(
-            db, trial_id, error, retry=retry, max_attempts=self._max_attempts))
+        state = await self._store(
+            lambda db: queue.mark_error(
+                db, trial_id, error, retry=retry, max_attempts=self._max_attempts
+            )
+        )
         log.warning("trial %d: %s (now %s)", trial_id, error, state)
 
     # ------------------------------------------------------------------ replays
@@ -294,8 +306,11 @@ class Orchestrator:
         if pending is None:
             assert self._trial_pool is not None
             loop = asyncio.get_running_loop()
-            pending = asyncio.ensure_future(loop.run_in_executor(
-                self._trial_pool, replays.build_pair, trajectory_a, trajectory_b, out))
+            pending = asyncio.ensure_future(
+                loop.run_in_executor(
+                    self._trial_pool, replays.build_pair, trajectory_a, trajectory_b, out
+                )
+            )
             self._pair_builds[out] = pending
             pending.add_done_callback(lambda _: self._pair_builds.pop(out, None))
         return await asyncio.shield(pending)
@@ -310,6 +325,7 @@ class Orchestrator:
         `BATCH_CHECK_DELAY_S` before reading) share it, and a check asked for while another
         one runs is run again after it, so no completing answer is missed.
         """
+
         def check() -> None:
             if session_id in self._busy:
                 self._recheck.add(session_id)
@@ -325,8 +341,11 @@ class Orchestrator:
         A batch check in flight (milliseconds: every answer asks for one) is waited for,
         at most `CHECK_WAIT_S`; a running refit is not."""
         waited_s = 0.0
-        while (session_id in self._busy and session_id not in self._refitting
-               and waited_s < CHECK_WAIT_S):
+        while (
+            session_id in self._busy
+            and session_id not in self._refitting
+            and waited_s < CHECK_WAIT_S
+        ):
             await asyncio.sleep(0.01)
             waited_s += 0.01
         if session_id in self._busy:
@@ -334,7 +353,8 @@ class Orchestrator:
         self._busy.add(session_id)
         try:
             inputs = await asyncio.to_thread(
-                self._reading, lambda db: self._refit_inputs(db, session_id, True))
+                self._reading, lambda db: self._refit_inputs(db, session_id, True)
+            )
         except Exception as exc:
             self._busy.discard(session_id)
             return False, f"could not read the session: {exc}"
@@ -356,7 +376,8 @@ class Orchestrator:
         self._busy.add(session_id)
         try:
             inputs = await asyncio.to_thread(
-                self._reading, lambda db: self._refit_inputs(db, session_id, False))
+                self._reading, lambda db: self._refit_inputs(db, session_id, False)
+            )
         except Exception:
             log.exception("batch check of session %d failed; retrying", session_id)
             self._busy.discard(session_id)
@@ -375,16 +396,20 @@ class Orchestrator:
         try:
             loop = asyncio.get_running_loop()
             result = await loop.run_in_executor(pool, refits.compute_refit, inputs)
-            await self._store(lambda db: refits.store_refit(
-                db, inputs, result, queue_next=inputs.batch_complete))
+            await self._store(
+                lambda db: refits.store_refit(db, inputs, result, queue_next=inputs.batch_complete)
+            )
             self.last_refit_error.pop(session_id, None)
         except Exception as exc:
             if isinstance(exc, BrokenProcessPool):
                 self._refit_pool = self._replace_pool(pool, self._refit_pool, 1)
             self.last_refit_error[session_id] = f"{type(exc).__name__}: {exc}"
-            log.exception("refit of session %d failed; the session keeps its policy and "
-                          "the refit is tried again in %.0f s", session_id,
-                          REFIT_RETRY_DELAY_S)
+            log.exception(
+                "refit of session %d failed; the session keeps its policy and "
+                "the refit is tried again in %.0f s",
+                session_id,
+                REFIT_RETRY_DELAY_S,
+            )
             self._retry_later(session_id)
         finally:
             self._refitting.discard(session_id)
@@ -404,8 +429,9 @@ class Orchestrator:
         if self._loop is not None:
             self._loop.call_later(REFIT_RETRY_DELAY_S, self.check_session, session_id)
 
-    def _refit_inputs(self, db: Session, session_id: int, forced: bool
-                      ) -> refits.RefitInputs | None:
+    def _refit_inputs(
+        self, db: Session, session_id: int, forced: bool
+    ) -> refits.RefitInputs | None:
         session = db.get(models.LearningSession, session_id)
         if session is None or session.state != "active":
             return None
@@ -417,11 +443,13 @@ class Orchestrator:
             return None
         # A forced refit moves a stuck batch on (e.g. its last trial got only "can't tell"
         # and skips) once all of its trials are finished.
-        all_finished = (progress.n_created == progress.n_trials
-                        and progress.n_finished == progress.n_trials)
+        all_finished = (
+            progress.n_created == progress.n_trials and progress.n_finished == progress.n_trials
+        )
         queue_next = not newer and (progress.complete or (forced and all_finished))
-        return refits.gather_inputs(db, session, trigger="admin" if forced else "batch",
-                                    batch_complete=queue_next)
+        return refits.gather_inputs(
+            db, session, trigger="admin" if forced else "batch", batch_complete=queue_next
+        )
 
 
 def _shut_down(pool: Executor) -> None:
@@ -437,5 +465,8 @@ def _shut_down(pool: Executor) -> None:
 
 
 def _active_session_ids(db: Session) -> list[int]:
-    return list(db.scalars(select(models.LearningSession.id)
-                           .where(models.LearningSession.state == "active")))
+    return list(
+        db.scalars(
+            select(models.LearningSession.id).where(models.LearningSession.state == "active")
+        )
+    )

@@ -22,10 +22,13 @@ def parameter_space() -> ParameterSpace:
     """ω's box and the initial policy, from the one parameter table (sim.params.PARAMS)."""
     return ParameterSpace(
         names=tuple(p.name for p in PARAMS),
-        low=np.array([p.low for p in PARAMS]), high=np.array([p.high for p in PARAMS]),
+        low=np.array([p.low for p in PARAMS]),
+        high=np.array([p.high for p in PARAMS]),
         initial_mean=np.array([p.initial_mean for p in PARAMS]),
         initial_std=np.array([p.initial_std for p in PARAMS]),
-        context_low_m_per_s=CONTEXT_MIN_M_PER_S, context_high_m_per_s=CONTEXT_MAX_M_PER_S)
+        context_low_m_per_s=CONTEXT_MIN_M_PER_S,
+        context_high_m_per_s=CONTEXT_MAX_M_PER_S,
+    )
 
 
 def named_params(values: list[float]) -> list[tuple[str, str, float]]:
@@ -39,8 +42,10 @@ def protocol_config(config: SessionConfig) -> ProtocolConfig:
     """The loop's ProtocolConfig for a session (the loop's defaults for everything else)."""
     c = config.contexts
     return ProtocolConfig(
-        n_initial=config.n_initial_trials, batch_size=config.batch_size,
-        epsilon=config.kl_bound, score_model=config.score_model,
+        n_initial=config.n_initial_trials,
+        batch_size=config.batch_size,
+        epsilon=config.kl_bound,
+        score_model=config.score_model,
         learn_hyperparameters=config.reward_hyperparameters == "evidence",
         initial_lengthscale=config.reward_lengthscale,
         initial_signal_std=config.reward_signal_std,
@@ -59,6 +64,8 @@ def session_rng(config: SessionConfig, purpose: str, index: int) -> np.random.Ge
 
 def policy_from_row(row: models.PolicyVersion) -> creps.LinearGaussianPolicy:
     """The policy π(ω | s) = N(a + K s, Σ) a policy_versions row stores."""
-    return creps.LinearGaussianPolicy(a=np.asarray(row.mean_offset, dtype=np.float64),
-                                      K=np.asarray(row.gains, dtype=np.float64),
-                                      Sigma=np.asarray(row.covariance, dtype=np.float64))
+    return creps.LinearGaussianPolicy(
+        a=np.asarray(row.mean_offset, dtype=np.float64),
+        K=np.asarray(row.gains, dtype=np.float64),
+        Sigma=np.asarray(row.covariance, dtype=np.float64),
+    )

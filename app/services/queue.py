@@ -33,25 +33,44 @@ def trial_dir(data_dir: Path, session_id: int, index_in_session: int) -> Path:
     return data_dir / "sessions" / str(session_id) / "trials" / f"{index_in_session:05d}"
 
 
-def add_trials(db: Session, *, session_id: int, policy_version_id: int, batch_index: int,
-               first_index: int, contexts_m_per_s: Sequence[float], seeds: Sequence[int],
-               noises: np.ndarray) -> list[models.Trial]:
+def add_trials(
+    db: Session,
+    *,
+    session_id: int,
+    policy_version_id: int,
+    batch_index: int,
+    first_index: int,
+    contexts_m_per_s: Sequence[float],
+    seeds: Sequence[int],
+    noises: np.ndarray,
+) -> list[models.Trial]:
     """Queue one batch: one row per (context, seed, noise (d,)), indices from first_index."""
     rows = []
     for k, (s, seed, z) in enumerate(zip(contexts_m_per_s, seeds, noises, strict=True)):
-        rows.append(models.Trial(
-            session_id=session_id, policy_version_id=policy_version_id,
-            batch_index=batch_index, index_in_session=first_index + k, state="queued",
-            seed=int(seed), context_true_m_per_s=float(s),
-            policy_noise=[float(v) for v in z], attempts=0))
+        rows.append(
+            models.Trial(
+                session_id=session_id,
+                policy_version_id=policy_version_id,
+                batch_index=batch_index,
+                index_in_session=first_index + k,
+                state="queued",
+                seed=int(seed),
+                context_true_m_per_s=float(s),
+                policy_noise=[float(v) for v in z],
+                attempts=0,
+            )
+        )
     db.add_all(rows)
     return rows
 
 
 def requeue_running(db: Session) -> int:
     """Crash recovery: every trial left "running" goes back to "queued". Returns the count."""
-    result = db.execute(update(models.Trial).where(models.Trial.state == "running")
-                        .values(state="queued", started_at=None))
+    result = db.execute(
+        update(models.Trial)
+        .where(models.Trial.state == "running")
+        .values(state="queued", started_at=None)
+    )
     db.commit()
     return int(result.rowcount or 0)  # type: ignore[attr-defined]
 
@@ -62,13 +81,15 @@ def claim_next(db: Session) -> models.Trial | None:
         select(models.Trial.id)
         .join(models.LearningSession, models.LearningSession.id == models.Trial.session_id)
         .where(models.Trial.state == "queued", models.LearningSession.state == "active")
-        .order_by(models.Trial.session_id, models.Trial.index_in_session).limit(8)).all()
+        .order_by(models.Trial.session_id, models.Trial.index_in_session)
+        .limit(8)
+    ).all()
     for trial_id in candidates:
         claimed = db.execute(
             update(models.Trial)
             .where(models.Trial.id == trial_id, models.Trial.state == "queued")
-            .values(state="running", started_at=utc_now(),
-                    attempts=models.Trial.attempts + 1))
+            .values(state="running", started_at=utc_now(), attempts=models.Trial.attempts + 1)
+        )
         db.commit()
         if claimed.rowcount:  # type: ignore[attr-defined]
             return db.get(models.Trial, trial_id)
@@ -90,25 +111,30 @@ def job_for(db: Session, trial: models.Trial, data_dir: Path) -> TrialJob:
 def mark_done(db: Session, output: TrialOutput, data_dir: Path) -> None:
     """Store a finished simulation on its row (running → done), its file paths relative to
     the data root (`app.services.files`)."""
-    db.execute(update(models.Trial).where(models.Trial.id == output.trial_id)
-               .values(state="done", params=output.params,
-                       context_estimated_m_per_s=output.context_estimated_m_per_s,
-                       metrics=output.metrics,
-                       trajectory_path=files.stored_path(data_dir, output.trajectory_path),
-                       replay_path=files.stored_path(data_dir, output.replay_path),
-                       error=None, finished_at=utc_now()))
+    db.execute(
+        update(models.Trial)
+        .where(models.Trial.id == output.trial_id)
+        .values(
+            state="done",
+            params=output.params,
+            context_estimated_m_per_s=output.context_estimated_m_per_s,
+            metrics=output.metrics,
+            trajectory_path=files.stored_path(data_dir, output.trajectory_path),
+            replay_path=files.stored_path(data_dir, output.replay_path),
+            error=None,
+            finished_at=utc_now(),
+        )
+    )
     db.commit()
 
 
-def mark_error(db: Session, trial_id: int, error: str, *, retry: bool,
-               max_attempts: int) -> str:
+def mark_error(db: Session, trial_id: int, error: str, *, retry: bool, max_attempts: int) -> str:
     """Record a failed attempt: back to queued if `retry` and attempts remain, else failed.
 
     Returns the new state.
     """
     trial = db.get_one(models.Trial, trial_id)
-    state: models.TrialState = ("queued" if retry and trial.attempts < max_attempts
-                                 else "failed")
+    state: models.TrialState = "queued" if retry and trial.attempts < max_attempts else "failed"
     trial.state = state
     trial.error = error
     trial.started_at = None if state == "queued" else trial.started_at
@@ -119,9 +145,11 @@ def mark_error(db: Session, trial_id: int, error: str, *, retry: bool,
 
 def counts_by_state(db: Session, session_id: int) -> dict[str, int]:
     """Number of the session's trials in each state (all four keys present)."""
-    rows = db.execute(select(models.Trial.state, func.count())
-                      .where(models.Trial.session_id == session_id)
-                      .group_by(models.Trial.state)).all()
+    rows = db.execute(
+        select(models.Trial.state, func.count())
+        .where(models.Trial.session_id == session_id)
+        .group_by(models.Trial.state)
+    ).all()
     out = {"queued": 0, "running": 0, "done": 0, "failed": 0}
     out.update({str(state): int(n) for state, n in rows})
     return out

@@ -97,14 +97,19 @@ def hyperparameters_from_json(data: dict[str, Any]) -> Hyperparameters:
 
 
 def policy_to_json(policy: creps.LinearGaussianPolicy) -> dict[str, Any]:
-    return {"mean_offset": policy.a.tolist(), "gains": policy.K.tolist(),
-            "covariance": policy.Sigma.tolist()}
+    return {
+        "mean_offset": policy.a.tolist(),
+        "gains": policy.K.tolist(),
+        "covariance": policy.Sigma.tolist(),
+    }
 
 
 def _policy_from_json(data: dict[str, Any]) -> creps.LinearGaussianPolicy:
-    return creps.LinearGaussianPolicy(a=np.asarray(data["mean_offset"], dtype=np.float64),
-                                      K=np.asarray(data["gains"], dtype=np.float64),
-                                      Sigma=np.asarray(data["covariance"], dtype=np.float64))
+    return creps.LinearGaussianPolicy(
+        a=np.asarray(data["mean_offset"], dtype=np.float64),
+        K=np.asarray(data["gains"], dtype=np.float64),
+        Sigma=np.asarray(data["covariance"], dtype=np.float64),
+    )
 
 
 # --------------------------------------------------------------------------- 1. gather
@@ -117,22 +122,27 @@ def learning_context(trial: models.Trial) -> float:
     return float(trial.context_true_m_per_s)
 
 
-def gather_inputs(db: Session, session: models.LearningSession, *, trigger: str,
-                  batch_complete: bool) -> RefitInputs | None:
+def gather_inputs(
+    db: Session, session: models.LearningSession, *, trigger: str, batch_complete: bool
+) -> RefitInputs | None:
     """The refit's inputs from the database; None if there is no feedback to learn from."""
-    trials = db.scalars(select(models.Trial).where(models.Trial.session_id == session.id,
-                                                   models.Trial.state == "done")
-                        .order_by(models.Trial.index_in_session)).all()
+    trials = db.scalars(
+        select(models.Trial)
+        .where(models.Trial.session_id == session.id, models.Trial.state == "done")
+        .order_by(models.Trial.index_in_session)
+    ).all()
     position = {t.id: k for k, t in enumerate(trials)}
-    scores = db.scalars(select(models.Score).join(models.Trial,
-                                                  models.Trial.id == models.Score.trial_id)
-                        .where(models.Trial.session_id == session.id,
-                               models.Score.withdrawn_at.is_(None))
-                        .order_by(models.Score.id)).all()
-    prefs = db.scalars(select(models.Preference)
-                       .where(models.Preference.session_id == session.id,
-                              models.Preference.withdrawn_at.is_(None))
-                       .order_by(models.Preference.id)).all()
+    scores = db.scalars(
+        select(models.Score)
+        .join(models.Trial, models.Trial.id == models.Score.trial_id)
+        .where(models.Trial.session_id == session.id, models.Score.withdrawn_at.is_(None))
+        .order_by(models.Score.id)
+    ).all()
+    prefs = db.scalars(
+        select(models.Preference)
+        .where(models.Preference.session_id == session.id, models.Preference.withdrawn_at.is_(None))
+        .order_by(models.Preference.id)
+    ).all()
     used_scores = [s for s in scores if s.trial_id in position]
     used_prefs = [p for p in prefs if p.trial_a_id in position and p.trial_b_id in position]
     informative = [p for p in used_prefs if p.choice != "cant_tell"]
@@ -142,8 +152,14 @@ def gather_inputs(db: Session, session: models.LearningSession, *, trigger: str,
     newest = reads.latest_policy(db, session.id)
     if newest is None:
         raise RuntimeError(f"session {session.id} has no policy version")
-    n_fits = db.scalar(select(func.count()).select_from(models.RewardFit)
-                       .where(models.RewardFit.session_id == session.id)) or 0
+    n_fits = (
+        db.scalar(
+            select(func.count())
+            .select_from(models.RewardFit)
+            .where(models.RewardFit.session_id == session.id)
+        )
+        or 0
+    )
     batch = reads.current_batch(db, session.id) or 0
     space = parameter_space()
     omega = []
@@ -151,26 +167,40 @@ def gather_inputs(db: Session, session: models.LearningSession, *, trigger: str,
         if t.params is not None:
             omega.append([float(v) for v in t.params])
         else:  # the policy was never asked: what it would have chosen at the true speed
-            fn = policy_callable(policy_from_row(db.get_one(models.PolicyVersion,
-                                                            t.policy_version_id)),
-                                 space, t.policy_noise)
+            fn = policy_callable(
+                policy_from_row(db.get_one(models.PolicyVersion, t.policy_version_id)),
+                space,
+                t.policy_noise,
+            )
             omega.append(fn(t.context_true_m_per_s).tolist())
     return RefitInputs(
-        session_id=session.id, config=dict(session.config), trigger=trigger,
-        batch_complete=batch_complete, batch_index=int(batch),
-        trial_ids=[t.id for t in trials], omega=omega,
+        session_id=session.id,
+        config=dict(session.config),
+        trigger=trigger,
+        batch_complete=batch_complete,
+        batch_index=int(batch),
+        trial_ids=[t.id for t in trials],
+        omega=omega,
         contexts_m_per_s=[learning_context(t) for t in trials],
         success=[bool((t.metrics or {}).get("success", False)) for t in trials],
-        scores=[answers.Score(position[s.trial_id], float(s.score), s.rater_id)
-                for s in used_scores],
-        preferences=[answers.Preference(position[p.trial_a_id], position[p.trial_b_id],
-                                        p.choice, p.rater_id) for p in used_prefs],
+        scores=[
+            answers.Score(position[s.trial_id], float(s.score), s.rater_id) for s in used_scores
+        ],
+        preferences=[
+            answers.Preference(position[p.trial_a_id], position[p.trial_b_id], p.choice, p.rater_id)
+            for p in used_prefs
+        ],
         score_row_ids=[s.id for s in used_scores],
         preference_row_ids=[p.id for p in used_prefs],
         previous_hyperparameters=None if last_fit is None else dict(last_fit.hyperparameters),
-        policy={"mean_offset": newest.mean_offset, "gains": newest.gains,
-                "covariance": newest.covariance, "version": newest.version},
-        fit_number=int(n_fits))
+        policy={
+            "mean_offset": newest.mean_offset,
+            "gains": newest.gains,
+            "covariance": newest.covariance,
+            "version": newest.version,
+        },
+        fit_number=int(n_fits),
+    )
 
 
 # --------------------------------------------------------------------------- 2. compute
@@ -181,16 +211,25 @@ def compute_refit(inputs: RefitInputs) -> RefitOutputs:
     start = time.perf_counter()
     config = SessionConfig.model_validate(inputs.config)
     protocol = protocol_config(config)
-    previous = (None if inputs.previous_hyperparameters is None
-                else hyperparameters_from_json(inputs.previous_hyperparameters))
+    previous = (
+        None
+        if inputs.previous_hyperparameters is None
+        else hyperparameters_from_json(inputs.previous_hyperparameters)
+    )
     if previous is not None and previous.score_model != protocol.score_model:
         previous = None
     result = refit(
         np.asarray(inputs.omega, dtype=np.float64),
         np.asarray(inputs.contexts_m_per_s, dtype=np.float64),
-        np.asarray(inputs.success, dtype=bool), inputs.scores, inputs.preferences,
-        previous, _policy_from_json(inputs.policy), parameter_space(), protocol,
-        session_rng(config, "refit", inputs.fit_number))
+        np.asarray(inputs.success, dtype=bool),
+        inputs.scores,
+        inputs.preferences,
+        previous,
+        _policy_from_json(inputs.policy),
+        parameter_space(),
+        protocol,
+        session_rng(config, "refit", inputs.fit_number),
+    )
     return RefitOutputs(
         hyperparameters=hyperparameters_to_json(result.hyp),
         log_evidence=float(result.log_evidence),
@@ -198,11 +237,16 @@ def compute_refit(inputs: RefitInputs) -> RefitOutputs:
         latent_std=[float(v) for v in result.latent_std],
         score_offset=float(result.score_offset),
         policy=policy_to_json(result.policy),
-        update_report={"kl": _finite(result.kl), "ess": _finite(result.ess),
-                       "success": bool(result.success), "reason": result.reason,
-                       "epsilon": protocol.epsilon,
-                       "n_artificial": len(result.artificial_rewards)},
-        seconds=time.perf_counter() - start)
+        update_report={
+            "kl": _finite(result.kl),
+            "ess": _finite(result.ess),
+            "success": bool(result.success),
+            "reason": result.reason,
+            "epsilon": protocol.epsilon,
+            "n_artificial": len(result.artificial_rewards),
+        },
+        seconds=time.perf_counter() - start,
+    )
 
 
 def _finite(value: float) -> float | None:
@@ -212,28 +256,40 @@ def _finite(value: float) -> float | None:
 # --------------------------------------------------------------------------- 3. store
 
 
-def store_refit(db: Session, inputs: RefitInputs, outputs: RefitOutputs, *,
-                queue_next: bool) -> models.PolicyVersion:
+def store_refit(
+    db: Session, inputs: RefitInputs, outputs: RefitOutputs, *, queue_next: bool
+) -> models.PolicyVersion:
     """Store the fit, latent rewards and the new policy; queue the next batch. One commit."""
     fit = models.RewardFit(
-        session_id=inputs.session_id, hyperparameters=outputs.hyperparameters,
+        session_id=inputs.session_id,
+        hyperparameters=outputs.hyperparameters,
         log_evidence=outputs.log_evidence,
-        feedback_rows={"scores": inputs.score_row_ids,
-                       "preferences": inputs.preference_row_ids},
-        n_trials=len(inputs.trial_ids), seconds=outputs.seconds, trigger=inputs.trigger)
+        feedback_rows={"scores": inputs.score_row_ids, "preferences": inputs.preference_row_ids},
+        n_trials=len(inputs.trial_ids),
+        seconds=outputs.seconds,
+        trigger=inputs.trigger,
+    )
     db.add(fit)
     db.flush()
-    for trial_id, mean, std in zip(inputs.trial_ids, outputs.latent_mean, outputs.latent_std,
-                                   strict=True):
+    for trial_id, mean, std in zip(
+        inputs.trial_ids, outputs.latent_mean, outputs.latent_std, strict=True
+    ):
         if np.isfinite(mean) and np.isfinite(std):
-            db.add(models.LatentReward(reward_fit_id=fit.id, trial_id=trial_id,
-                                       mean=float(mean), std=float(std)))
+            db.add(
+                models.LatentReward(
+                    reward_fit_id=fit.id, trial_id=trial_id, mean=float(mean), std=float(std)
+                )
+            )
     version = int(inputs.policy["version"]) + 1
     policy = models.PolicyVersion(
-        session_id=inputs.session_id, version=version,
-        mean_offset=outputs.policy["mean_offset"], gains=outputs.policy["gains"],
-        covariance=outputs.policy["covariance"], reward_fit_id=fit.id,
-        update_report=outputs.update_report)
+        session_id=inputs.session_id,
+        version=version,
+        mean_offset=outputs.policy["mean_offset"],
+        gains=outputs.policy["gains"],
+        covariance=outputs.policy["covariance"],
+        reward_fit_id=fit.id,
+        update_report=outputs.update_report,
+    )
     db.add(policy)
     db.flush()
     if queue_next:
@@ -243,8 +299,9 @@ def store_refit(db: Session, inputs: RefitInputs, outputs: RefitOutputs, *,
     return policy
 
 
-def queue_batch(db: Session, session: models.LearningSession, policy: models.PolicyVersion,
-                batch_index: int) -> int:
+def queue_batch(
+    db: Session, session: models.LearningSession, policy: models.PolicyVersion, batch_index: int
+) -> int:
     """Queue batch `batch_index` under `policy`; finish the session past max_trials.
 
     Returns the number of trials queued. Not committed here.
@@ -254,10 +311,20 @@ def queue_batch(db: Session, session: models.LearningSession, policy: models.Pol
     if batch_index >= config.n_batches or len(indices) == 0:
         session.state = "finished"
         return 0
-    jobs = plan_batch(policy_from_row(policy), len(indices),
-                      session_rng(config, "plan", batch_index), protocol_config(config))
-    queue.add_trials(db, session_id=session.id, policy_version_id=policy.id,
-                     batch_index=batch_index, first_index=indices.start,
-                     contexts_m_per_s=[j.context_m_per_s for j in jobs],
-                     seeds=[j.seed for j in jobs], noises=np.array([j.z for j in jobs]))
+    jobs = plan_batch(
+        policy_from_row(policy),
+        len(indices),
+        session_rng(config, "plan", batch_index),
+        protocol_config(config),
+    )
+    queue.add_trials(
+        db,
+        session_id=session.id,
+        policy_version_id=policy.id,
+        batch_index=batch_index,
+        first_index=indices.start,
+        contexts_m_per_s=[j.context_m_per_s for j in jobs],
+        seeds=[j.seed for j in jobs],
+        noises=np.array([j.z for j in jobs]),
+    )
     return len(indices)

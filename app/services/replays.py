@@ -35,8 +35,9 @@ def build_pair(trajectory_a: str, trajectory_b: str, out: str) -> str:
     if target.is_file():
         return out
     with stdout_to_stderr():
-        data = replay.pair_replay(trajectory.load(Path(trajectory_a)),
-                                  trajectory.load(Path(trajectory_b)))
+        data = replay.pair_replay(
+            trajectory.load(Path(trajectory_a)), trajectory.load(Path(trajectory_b))
+        )
     target.parent.mkdir(parents=True, exist_ok=True)
     partial = target.with_suffix(f".{np.random.default_rng().integers(1 << 30)}.part")
     partial.write_bytes(data)

@@ -41,10 +41,16 @@ def shown_state(state: str, has_files: bool, error: str | None) -> str:
 
 def next_to_restore(db: Session, skip: Collection[int]) -> models.Trial | None:
     """The oldest done trial without files or an error, not in `skip`."""
-    query = (select(models.Trial)
-             .where(models.Trial.state == "done", models.Trial.trajectory_path.is_(None),
-                    models.Trial.error.is_(None))
-             .order_by(models.Trial.id).limit(1))
+    query = (
+        select(models.Trial)
+        .where(
+            models.Trial.state == "done",
+            models.Trial.trajectory_path.is_(None),
+            models.Trial.error.is_(None),
+        )
+        .order_by(models.Trial.id)
+        .limit(1)
+    )
     if skip:
         query = query.where(models.Trial.id.not_in(list(skip)))
     return db.scalar(query)
@@ -69,10 +75,16 @@ def _same(a: Any, b: Any) -> bool:
 
 def differences(trial: models.Trial, output: TrialOutput) -> list[str]:
     """The stored outcome fields that the re-simulation `output` does not reproduce."""
-    stored = {"params": trial.params, "metrics": trial.metrics,
-              "context_estimated_m_per_s": trial.context_estimated_m_per_s}
-    again = {"params": output.params, "metrics": output.metrics,
-             "context_estimated_m_per_s": output.context_estimated_m_per_s}
+    stored = {
+        "params": trial.params,
+        "metrics": trial.metrics,
+        "context_estimated_m_per_s": trial.context_estimated_m_per_s,
+    }
+    again = {
+        "params": output.params,
+        "metrics": output.metrics,
+        "context_estimated_m_per_s": output.context_estimated_m_per_s,
+    }
     return [name for name in stored if not _same(stored[name], again[name])]
 
 
@@ -82,9 +94,11 @@ def mark_restored(db: Session, output: TrialOutput, data_dir: Path) -> bool:
     trial = db.get_one(models.Trial, output.trial_id)
     differ = differences(trial, output)
     if differ:
-        trial.error = ("re-simulated from its seed, this trial did not reproduce its stored "
-                       f"{', '.join(differ)} (an export from another simulator version?): "
-                       "it has no replay")
+        trial.error = (
+            "re-simulated from its seed, this trial did not reproduce its stored "
+            f"{', '.join(differ)} (an export from another simulator version?): "
+            "it has no replay"
+        )
     else:
         trial.trajectory_path = files.stored_path(data_dir, output.trajectory_path)
         trial.replay_path = files.stored_path(data_dir, output.replay_path)
@@ -94,6 +108,9 @@ def mark_restored(db: Session, output: TrialOutput, data_dir: Path) -> bool:
 
 def mark_unrestorable(db: Session, trial_id: int, error: str) -> None:
     """The re-simulation itself failed: keep the trial done, without files, and say why."""
-    db.execute(update(models.Trial).where(models.Trial.id == trial_id)
-               .values(error=f"could not re-simulate it from its seed: {error}"))
+    db.execute(
+        update(models.Trial)
+        .where(models.Trial.id == trial_id)
+        .values(error=f"could not re-simulate it from its seed: {error}")
+    )
     db.commit()

@@ -40,8 +40,9 @@ log = logging.getLogger("handover.server_lock")
 
 LOCK_SUFFIX = ".server-lock"
 # One key for every handover server: the advisory lock is per database already.
-ADVISORY_KEY = int.from_bytes(hashlib.sha256(b"handover-lab serve").digest()[:8], "big",
-                              signed=True)
+ADVISORY_KEY = int.from_bytes(
+    hashlib.sha256(b"handover-lab serve").digest()[:8], "big", signed=True
+)
 # PostgreSQL keeps NAMEDATALEN - 1 bytes of an application_name (and turns non-ASCII into ?).
 APPLICATION_NAME_MAX = 63
 HOLDER_MAX_BYTES = 4096
@@ -105,11 +106,13 @@ class _AdvisoryLock(ServerLock):
         if connection is None:
             return
         try:
-            connection.execute(sa.text("SELECT pg_advisory_unlock(:key)"),
-                               {"key": ADVISORY_KEY})
+            connection.execute(sa.text("SELECT pg_advisory_unlock(:key)"), {"key": ADVISORY_KEY})
         except sa.exc.DBAPIError:
-            log.warning("the server lock could not be released explicitly; closing its "
-                        "connection releases it", exc_info=True)
+            log.warning(
+                "the server lock could not be released explicitly; closing its "
+                "connection releases it",
+                exc_info=True,
+            )
         finally:
             connection.close()
             self._engine.dispose()
@@ -133,8 +136,9 @@ def acquire(database_url: str, holder: str) -> ServerLock:
         return _acquire_file(Path(url.database).resolve(), holder)
     if backend == "postgresql":
         return _acquire_advisory(database_url, holder)
-    log.warning("no server lock for %s databases: nothing stops a second server on this "
-                "database", backend)
+    log.warning(
+        "no server lock for %s databases: nothing stops a second server on this database", backend
+    )
     return ServerLock()
 
 
@@ -177,8 +181,9 @@ def _acquire_advisory(database_url: str, holder: str) -> ServerLock:
         raise
     try:
         _set_application_name(connection, holder)
-        locked = connection.scalar(sa.text("SELECT pg_try_advisory_lock(:key)"),
-                                   {"key": ADVISORY_KEY})
+        locked = connection.scalar(
+            sa.text("SELECT pg_try_advisory_lock(:key)"), {"key": ADVISORY_KEY}
+        )
         if not locked:
             running = _advisory_holder(connection)
             raise ServerAlreadyRunningError(running, _describe_database(url))
@@ -193,20 +198,23 @@ def _set_application_name(connection: sa.Connection, holder: str) -> None:
     """The holder's description as the connection's application_name, cut to what
     PostgreSQL keeps (set_config takes a bound parameter; SET does not)."""
     name = holder.encode("ascii", errors="replace").decode()[:APPLICATION_NAME_MAX]
-    connection.execute(sa.text("SELECT set_config('application_name', :name, false)"),
-                       {"name": name})
+    connection.execute(
+        sa.text("SELECT set_config('application_name', :name, false)"), {"name": name}
+    )
 
 
 def _advisory_holder(connection: sa.Connection) -> str:
     """The application_name of the session holding the lock in this database. A bigint
     advisory key shows in pg_locks as classid (high 32 bits), objid (low) and objsubid 1."""
-    row = connection.execute(sa.text(
-        "SELECT a.application_name, a.pid FROM pg_locks l "
-        "JOIN pg_stat_activity a ON a.pid = l.pid "
-        "WHERE l.locktype = 'advisory' AND l.granted AND l.objsubid = 1 "
-        "AND l.classid::bigint = :classid AND l.objid::bigint = :objid "
-        "AND l.database = (SELECT oid FROM pg_database WHERE datname = current_database())"
-    ), {"classid": (ADVISORY_KEY >> 32) & 0xFFFF_FFFF, "objid": ADVISORY_KEY & 0xFFFF_FFFF}
+    row = connection.execute(
+        sa.text(
+            "SELECT a.application_name, a.pid FROM pg_locks l "
+            "JOIN pg_stat_activity a ON a.pid = l.pid "
+            "WHERE l.locktype = 'advisory' AND l.granted AND l.objsubid = 1 "
+            "AND l.classid::bigint = :classid AND l.objid::bigint = :objid "
+            "AND l.database = (SELECT oid FROM pg_database WHERE datname = current_database())"
+        ),
+        {"classid": (ADVISORY_KEY >> 32) & 0xFFFF_FFFF, "objid": ADVISORY_KEY & 0xFFFF_FFFF},
     ).first()
     if row is None:
         return "a server that has just stopped (try again)"

@@ -49,17 +49,25 @@ class ContextDistribution(BaseModel):
         """Bounds not given come from the named preset (a bare name is the preset alone)."""
         if isinstance(data, str):
             data = {"preset": data}
-        if isinstance(data, dict) and "preset" not in data and not any(
-                str(key).endswith("_m_per_s") for key in data):
+        if (
+            isinstance(data, dict)
+            and "preset" not in data
+            and not any(str(key).endswith("_m_per_s") for key in data)
+        ):
             data = {**data, "preset": AUTHORS.name}
-        if not isinstance(data, dict) or not isinstance(data.get("preset"), str) or (
-                data["preset"] not in PRESETS):
+        if (
+            not isinstance(data, dict)
+            or not isinstance(data.get("preset"), str)
+            or (data["preset"] not in PRESETS)
+        ):
             return data  # the field's own validation names a bad preset (or a list, ...)
         chosen = PRESETS[data["preset"]]
-        bands = {"static_low_m_per_s": chosen.static_m_per_s[0],
-                 "static_high_m_per_s": chosen.static_m_per_s[1],
-                 "dynamic_low_m_per_s": chosen.dynamic_m_per_s[0],
-                 "dynamic_high_m_per_s": chosen.dynamic_m_per_s[1]}
+        bands = {
+            "static_low_m_per_s": chosen.static_m_per_s[0],
+            "static_high_m_per_s": chosen.static_m_per_s[1],
+            "dynamic_low_m_per_s": chosen.dynamic_m_per_s[0],
+            "dynamic_high_m_per_s": chosen.dynamic_m_per_s[1],
+        }
         merged = {**bands, **data}
         if any(merged[key] != value for key, value in bands.items()):
             merged["preset"] = None  # the session's own bands: no preset's name
@@ -71,8 +79,10 @@ class ContextDistribution(BaseModel):
         if self.preset is not None:
             named = PRESETS[self.preset]
             return named.report_static_m_per_s, named.report_dynamic_m_per_s
-        return (0.5 * (self.static_low_m_per_s + self.static_high_m_per_s),
-                0.5 * (self.dynamic_low_m_per_s + self.dynamic_high_m_per_s))
+        return (
+            0.5 * (self.static_low_m_per_s + self.static_high_m_per_s),
+            0.5 * (self.dynamic_low_m_per_s + self.dynamic_high_m_per_s),
+        )
 
     @model_validator(mode="after")
     def _ordered(self) -> ContextDistribution:
@@ -80,8 +90,10 @@ class ContextDistribution(BaseModel):
             low = getattr(self, f"{kind}_low_m_per_s")
             high = getattr(self, f"{kind}_high_m_per_s")
             if low > high:
-                raise ValueError(f"contexts.{kind}_low_m_per_s ({low}) must not exceed "
-                                 f"contexts.{kind}_high_m_per_s ({high})")
+                raise ValueError(
+                    f"contexts.{kind}_low_m_per_s ({low}) must not exceed "
+                    f"contexts.{kind}_high_m_per_s ({high})"
+                )
         return self
 
 
@@ -120,8 +132,10 @@ class SessionConfig(BaseModel):
     @model_validator(mode="after")
     def _fits(self) -> SessionConfig:
         if self.max_trials < self.n_initial_trials:
-            raise ValueError(f"max_trials ({self.max_trials}) must be at least "
-                             f"n_initial_trials ({self.n_initial_trials})")
+            raise ValueError(
+                f"max_trials ({self.max_trials}) must be at least "
+                f"n_initial_trials ({self.n_initial_trials})"
+            )
         return self
 
     def batch_of(self, index_in_session: int) -> int:

@@ -70,17 +70,18 @@ def run_job(job: TrialJob) -> TrialOutput:
         result = run_trial(job.context_true_m_per_s, job.policy, job.seed)
         try:
             npz_path, _ = result.trajectory.save(out)
-            replay_path = replay.write_replay(replay.single_replay(result.trajectory),
-                                              out / "replay.viser")
+            replay_path = replay.write_replay(
+                replay.single_replay(result.trajectory), out / "replay.viser"
+            )
         except OSError as exc:
             raise InfrastructureError(f"cannot write the trial's files: {exc}") from exc
     estimated = result.context_estimated_m_per_s
     return TrialOutput(
         trial_id=job.trial_id,
-        params=None if result.params is None else [float(v) for v in
-                                                    result.params.as_array()],
-        context_estimated_m_per_s=(None if estimated is None or not math.isfinite(estimated)
-                                   else float(estimated)),
+        params=None if result.params is None else [float(v) for v in result.params.as_array()],
+        context_estimated_m_per_s=(
+            None if estimated is None or not math.isfinite(estimated) else float(estimated)
+        ),
         metrics=result.metrics.as_dict(),
         trajectory_path=str(npz_path),
         replay_path=str(replay_path),

@@ -44,19 +44,27 @@ class SyntheticRun:
 
 def synthetic_rater_row(db: Session, session: models.LearningSession) -> models.Rater:
     """The session's synthetic rater, made on first use."""
-    row = db.scalar(select(models.Rater).where(models.Rater.session_id == session.id,
-                                               models.Rater.is_synthetic.is_(True))
-                    .order_by(models.Rater.id).limit(1))
+    row = db.scalar(
+        select(models.Rater)
+        .where(models.Rater.session_id == session.id, models.Rater.is_synthetic.is_(True))
+        .order_by(models.Rater.id)
+        .limit(1)
+    )
     if row is None:
-        row, _ = sessions.add_rater(db, session=session, name=SYNTHETIC_RATER_NAME,
-                                    synthetic=True)
+        row, _ = sessions.add_rater(db, session=session, name=SYNTHETIC_RATER_NAME, synthetic=True)
     return row
 
 
-def answer_open_items(open_writer: Callable[[], AbstractContextManager[Session]],
-                      holds: HoldBook, session_id: int, *, max_answers: int, seed: int,
-                      hold_seconds: float, person: SyntheticRater | None = None
-                      ) -> SyntheticRun:
+def answer_open_items(
+    open_writer: Callable[[], AbstractContextManager[Session]],
+    holds: HoldBook,
+    session_id: int,
+    *,
+    max_answers: int,
+    seed: int,
+    hold_seconds: float,
+    person: SyntheticRater | None = None,
+) -> SyntheticRun:
     """Answer the session's open items until the server says wait (or max_answers).
 
     Each answer is its own short write (`open_writer()` gives a writer session, e.g. under
@@ -67,8 +75,14 @@ def answer_open_items(open_writer: Callable[[], AbstractContextManager[Session]]
         session = db.get_one(models.LearningSession, session_id)
         rater = synthetic_rater_row(db, session)
         config = SessionConfig.model_validate(session.config)
-        given = db.scalar(select(func.count()).select_from(models.Submission)
-                          .where(models.Submission.rater_id == rater.id)) or 0
+        given = (
+            db.scalar(
+                select(func.count())
+                .select_from(models.Submission)
+                .where(models.Submission.rater_id == rater.id)
+            )
+            or 0
+        )
     rng = np.random.default_rng([config.seed, rater.id, seed, int(given)])
     counts = {"score": 0, "preference": 0, "skip": 0}
     reason = "max_answers"
@@ -79,18 +93,25 @@ def answer_open_items(open_writer: Callable[[], AbstractContextManager[Session]]
             reason = kind.removeprefix("wait:")
             break
         counts[kind] += 1
-    return SyntheticRun(rater.id, counts["score"], counts["preference"], counts["skip"],
-                        reason)
+    return SyntheticRun(rater.id, counts["score"], counts["preference"], counts["skip"], reason)
 
 
-def _answer_one(db: Session, holds: HoldBook, session_id: int, rater: models.Rater,
-                person: SyntheticRater, rng: np.random.Generator, hold_seconds: float) -> str:
+def _answer_one(
+    db: Session,
+    holds: HoldBook,
+    session_id: int,
+    rater: models.Rater,
+    person: SyntheticRater,
+    rng: np.random.Generator,
+    hold_seconds: float,
+) -> str:
     """Ask for the next item and answer it; return the kind stored, or "wait:<reason>".
     Each answer is committed by the feedback service, then its hold is released (so that
     other raters may have the trial)."""
     session = db.get_one(models.LearningSession, session_id)
-    item = tasks.next_item(db, holds=holds, session=session, rater=rater,
-                           hold_seconds=hold_seconds, refitting=False)
+    item = tasks.next_item(
+        db, holds=holds, session=session, rater=rater, hold_seconds=hold_seconds, refitting=False
+    )
     if isinstance(item, tasks.Wait):
         return f"wait:{item.reason}"
     kind = _answer(db, item, rater, person, rng, client_id=f"synthetic-{uuid.uuid4().hex}")
@@ -98,22 +119,34 @@ def _answer_one(db: Session, holds: HoldBook, session_id: int, rater: models.Rat
     return kind
 
 
-def _answer(db: Session, item: tasks.Item, rater: models.Rater, person: SyntheticRater,
-            rng: np.random.Generator, client_id: str) -> str:
+def _answer(
+    db: Session,
+    item: tasks.Item,
+    rater: models.Rater,
+    person: SyntheticRater,
+    rng: np.random.Generator,
+    client_id: str,
+) -> str:
     """Judge the item as `person` and store (commit) the answer; return its kind."""
     trial = db.get_one(models.Trial, item.trial_id)
     if item.kind == "compare":
         assert item.other_trial_id is not None
         earlier = db.get_one(models.Trial, item.other_trial_id)
         choice = person.compare(earlier.metrics or {}, trial.metrics or {}, rng)
-        feedback.record_preference(db, rater=rater, trial_a=earlier.id, trial_b=trial.id,
-                                   choice=choice, client_id=client_id)
+        feedback.record_preference(
+            db,
+            rater=rater,
+            trial_a=earlier.id,
+            trial_b=trial.id,
+            choice=choice,
+            client_id=client_id,
+        )
         return "preference"
     score = person.score(trial.metrics or {}, rng)
     if score is None:
-        feedback.record_skip(db, rater=rater, trial_id=trial.id, other_trial_id=None,
-                             client_id=client_id)
+        feedback.record_skip(
+            db, rater=rater, trial_id=trial.id, other_trial_id=None, client_id=client_id
+        )
         return "skip"
-    feedback.record_score(db, rater=rater, trial_id=trial.id, score=score,
-                          client_id=client_id)
+    feedback.record_score(db, rater=rater, trial_id=trial.id, score=score, client_id=client_id)
     return "score"

@@ -102,35 +102,49 @@ def _batch_feedback_statement() -> Select[int, int, int]:
     are bound at execution.
     """
     score, pref, trial, skip = models.Score, models.Preference, models.Trial, models.Skip
-    in_batch = select(trial.id).where(trial.session_id == bindparam("session_id"),
-                                      trial.batch_index == bindparam("batch")
-                                      ).scalar_subquery()
+    in_batch = (
+        select(trial.id)
+        .where(trial.session_id == bindparam("session_id"), trial.batch_index == bindparam("batch"))
+        .scalar_subquery()
+    )
     live = (pref.withdrawn_at.is_(None), pref.choice != "cant_tell")
     # the preference's rater declined A's own items: skipped one, or could not tell A's
     # comparison with its predecessor
     own = aliased(models.Preference)
     declined_a = or_(
-        exists().where(skip.trial_id == pref.trial_a_id, skip.rater_id == pref.rater_id,
-                       skip.withdrawn_at.is_(None)),
-        exists().where(own.trial_b_id == pref.trial_a_id, own.rater_id == pref.rater_id,
-                       own.withdrawn_at.is_(None), own.choice == "cant_tell"))
+        exists().where(
+            skip.trial_id == pref.trial_a_id,
+            skip.rater_id == pref.rater_id,
+            skip.withdrawn_at.is_(None),
+        ),
+        exists().where(
+            own.trial_b_id == pref.trial_a_id,
+            own.rater_id == pref.rater_id,
+            own.withdrawn_at.is_(None),
+            own.choice == "cant_tell",
+        ),
+    )
     feedback = union_all(
-        select(score.trial_id.label("trial_id"), score.rater_id.label("rater_id"))
-        .where(score.trial_id.in_(in_batch), score.withdrawn_at.is_(None)),
+        select(score.trial_id.label("trial_id"), score.rater_id.label("rater_id")).where(
+            score.trial_id.in_(in_batch), score.withdrawn_at.is_(None)
+        ),
         select(pref.trial_b_id, pref.rater_id).where(pref.trial_b_id.in_(in_batch), *live),
-        select(pref.trial_a_id, pref.rater_id).where(pref.trial_a_id.in_(in_batch), *live,
-                                                     declined_a),
+        select(pref.trial_a_id, pref.rater_id).where(
+            pref.trial_a_id.in_(in_batch), *live, declined_a
+        ),
     ).subquery()
     from_rater = func.max(case((feedback.c.rater_id == bindparam("rater_id"), 1), else_=0))
-    return (select(feedback.c.trial_id, func.count(distinct(feedback.c.rater_id)), from_rater)
-            .group_by(feedback.c.trial_id))
+    return select(
+        feedback.c.trial_id, func.count(distinct(feedback.c.rater_id)), from_rater
+    ).group_by(feedback.c.trial_id)
 
 
 _BATCH_FEEDBACK = _batch_feedback_statement()
 
 
-def batch_feedback_counts(db: Session, session_id: int, batch: int, rater_id: int | None = None
-                    ) -> dict[int, FeedbackCount]:
+def batch_feedback_counts(
+    db: Session, session_id: int, batch: int, rater_id: int | None = None
+) -> dict[int, FeedbackCount]:
     """trial id -> the raters with live feedback on it (module docstring: a score; an
     informative preference with it as B, or as A from a rater who declined its own items),
     for the trials of the session's batch `batch` that have any ("can't tell" answers and
@@ -139,10 +153,18 @@ def batch_feedback_counts(db: Session, session_id: int, batch: int, rater_id: in
     Counted by the database in one aggregate over scores and both sides of preferences:
     loading every feedback row of a batch for each /next cost most of its time.
     """
-    rows = db.execute(_BATCH_FEEDBACK, {"session_id": session_id, "batch": batch,
-                                        "rater_id": -1 if rater_id is None else rater_id})
-    return {int(trial_id): FeedbackCount(int(n_raters), bool(from_rater))
-            for trial_id, n_raters, from_rater in rows}
+    rows = db.execute(
+        _BATCH_FEEDBACK,
+        {
+            "session_id": session_id,
+            "batch": batch,
+            "rater_id": -1 if rater_id is None else rater_id,
+        },
+    )
+    return {
+        int(trial_id): FeedbackCount(int(n_raters), bool(from_rater))
+        for trial_id, n_raters, from_rater in rows
+    }
 
 
 NO_FEEDBACK = FeedbackCount(0, False)
@@ -151,16 +173,23 @@ NO_FEEDBACK = FeedbackCount(0, False)
 def _answered_by(db: Session, rater_id: int, session_id: int) -> set[tuple[str, int, int | None]]:
     """Items the rater has a live answer or skip for: (kind, trial, other)."""
     done: set[tuple[str, int, int | None]] = set()
-    for (trial_id,) in db.execute(select(models.Score.trial_id).where(
-            models.Score.rater_id == rater_id, models.Score.withdrawn_at.is_(None))):
+    for (trial_id,) in db.execute(
+        select(models.Score.trial_id).where(
+            models.Score.rater_id == rater_id, models.Score.withdrawn_at.is_(None)
+        )
+    ):
         done.add(("rate", trial_id, None))
-    for a, b in db.execute(select(models.Preference.trial_a_id, models.Preference.trial_b_id)
-                           .where(models.Preference.rater_id == rater_id,
-                                  models.Preference.withdrawn_at.is_(None))):
+    for a, b in db.execute(
+        select(models.Preference.trial_a_id, models.Preference.trial_b_id).where(
+            models.Preference.rater_id == rater_id, models.Preference.withdrawn_at.is_(None)
+        )
+    ):
         done.add(("compare", b, a))
-    for trial_id, other in db.execute(select(models.Skip.trial_id, models.Skip.other_trial_id)
-                                      .where(models.Skip.rater_id == rater_id,
-                                             models.Skip.withdrawn_at.is_(None))):
+    for trial_id, other in db.execute(
+        select(models.Skip.trial_id, models.Skip.other_trial_id).where(
+            models.Skip.rater_id == rater_id, models.Skip.withdrawn_at.is_(None)
+        )
+    ):
         done.add(("rate", trial_id, None) if other is None else ("compare", trial_id, other))
         if other is not None:
             done.add(("compare", other, trial_id))
@@ -200,16 +229,29 @@ def _info_context(db: Session, session: models.LearningSession) -> _InfoContext 
         return None
     config = SessionConfig.model_validate(session.config)
     space = parameter_space()
-    hyp = (protocol_config(config).initial_hyperparameters(space.n_params + 1)
-           if inputs.previous_hyperparameters is None
-           else refits.hyperparameters_from_json(inputs.previous_hyperparameters))
-    fit, _ = fit_reward(np.asarray(inputs.omega), np.asarray(inputs.contexts_m_per_s),
-                        inputs.scores, inputs.preferences, hyp, space)
+    hyp = (
+        protocol_config(config).initial_hyperparameters(space.n_params + 1)
+        if inputs.previous_hyperparameters is None
+        else refits.hyperparameters_from_json(inputs.previous_hyperparameters)
+    )
+    fit, _ = fit_reward(
+        np.asarray(inputs.omega),
+        np.asarray(inputs.contexts_m_per_s),
+        inputs.scores,
+        inputs.preferences,
+        hyp,
+        space,
+    )
     return _InfoContext(fit, {t: k for k, t in enumerate(inputs.trial_ids)})
 
 
-def _partner(config: SessionConfig, trial: _TrialRef, earlier: list[_TrialRef],
-             rater_id: int, info: _InfoContext | None) -> int | None:
+def _partner(
+    config: SessionConfig,
+    trial: _TrialRef,
+    earlier: list[_TrialRef],
+    rater_id: int,
+    info: _InfoContext | None,
+) -> int | None:
     """The earlier finished trial t is compared with (module docstring), or None."""
     if not earlier:
         return None
@@ -225,8 +267,13 @@ def _partner(config: SessionConfig, trial: _TrialRef, earlier: list[_TrialRef],
     return earlier[-1].id
 
 
-def _items_for(config: SessionConfig, trial: _TrialRef, earlier: list[_TrialRef],
-               rater_id: int, info: _InfoContext | None) -> list[Item]:
+def _items_for(
+    config: SessionConfig,
+    trial: _TrialRef,
+    earlier: list[_TrialRef],
+    rater_id: int,
+    info: _InfoContext | None,
+) -> list[Item]:
     items: list[Item] = []
     partner = _partner(config, trial, earlier, rater_id, info)
     if partner is not None:
@@ -236,8 +283,15 @@ def _items_for(config: SessionConfig, trial: _TrialRef, earlier: list[_TrialRef]
     return items
 
 
-def next_item(db: Session, *, holds: HoldBook, session: models.LearningSession,
-              rater: models.Rater, hold_seconds: float, refitting: bool) -> Item | Wait:
+def next_item(
+    db: Session,
+    *,
+    holds: HoldBook,
+    session: models.LearningSession,
+    rater: models.Rater,
+    hold_seconds: float,
+    refitting: bool,
+) -> Item | Wait:
     """The rater's next item (held for it in `holds`), or why to wait.
 
     Choosing and holding is check-then-hold: it runs under the book's `choosing` lock, so
@@ -251,8 +305,14 @@ def next_item(db: Session, *, holds: HoldBook, session: models.LearningSession,
         return _next_item(db, holds, session, rater, hold_seconds, refitting)
 
 
-def _next_item(db: Session, holds: HoldBook, session: models.LearningSession,
-               rater: models.Rater, hold_seconds: float, refitting: bool) -> Item | Wait:
+def _next_item(
+    db: Session,
+    holds: HoldBook,
+    session: models.LearningSession,
+    rater: models.Rater,
+    hold_seconds: float,
+    refitting: bool,
+) -> Item | Wait:
     if session.state == "paused":
         return Wait("paused", "The researcher has paused this session.", 10.0)
     if session.state == "finished":
@@ -266,49 +326,72 @@ def _next_item(db: Session, holds: HoldBook, session: models.LearningSession,
     batch = current_batch(db, session.id)
     if batch is None:
         return Wait("simulating", "The first trials are being simulated.", 2.0)
-    items, waiting_on_others, pending = _open_items(db, held_by_others, session, config,
-                                                    rater, answered, batch)
+    items, waiting_on_others, pending = _open_items(
+        db, held_by_others, session, config, rater, answered, batch
+    )
     if mine is not None and mine.session_id == session.id:
         held = Item(mine.kind, mine.trial_id, mine.other_trial_id)
         if (held.kind, held.trial_id, held.other_trial_id) not in answered:
             # still on it: the hold lasts another hold_seconds, served when it first was
-            holds.hold(session.id, rater.id, held.kind, held.trial_id, held.other_trial_id,
-                       hold_seconds)
+            holds.hold(
+                session.id, rater.id, held.kind, held.trial_id, held.other_trial_id, hold_seconds
+            )
             following = [i for i in items if i != held]
             return replace(held, upcoming=following[0] if following else None)
         holds.drop(rater.id)
     if items:
         item = items[0]
-        holds.hold(session.id, rater.id, item.kind, item.trial_id, item.other_trial_id,
-                   hold_seconds)
+        holds.hold(
+            session.id, rater.id, item.kind, item.trial_id, item.other_trial_id, hold_seconds
+        )
         return replace(item, upcoming=items[1] if len(items) > 1 else None)
     if refitting:
-        return Wait("refitting", "Learning from the last batch: the next trials come in a "
-                                 "few seconds.", 2.0)
+        return Wait(
+            "refitting", "Learning from the last batch: the next trials come in a few seconds.", 2.0
+        )
     if pending:
-        return Wait("simulating", f"{pending} trial(s) of this batch are being "
-                                  "simulated.", 2.0)
+        return Wait("simulating", f"{pending} trial(s) of this batch are being simulated.", 2.0)
     if waiting_on_others:
         return Wait("others", "The remaining trials are with other raters right now.", 10.0)
-    return Wait("waiting", "Everything in this batch has your answer; waiting for the other "
-                           "raters or the next batch.", 5.0)
+    return Wait(
+        "waiting",
+        "Everything in this batch has your answer; waiting for the other raters or the next batch.",
+        5.0,
+    )
 
 
-def _open_items(db: Session, held_by_others: set[int], session: models.LearningSession,
-                config: SessionConfig, rater: models.Rater,
-                answered: set[tuple[str, int, int | None]], batch: int
-                ) -> tuple[list[Item], bool, int]:
+def _open_items(
+    db: Session,
+    held_by_others: set[int],
+    session: models.LearningSession,
+    config: SessionConfig,
+    rater: models.Rater,
+    answered: set[tuple[str, int, int | None]],
+    batch: int,
+) -> tuple[list[Item], bool, int]:
     """The rater's open items of the batch in order (module docstring), whether some were
     left out because other raters hold them, and how many of the batch's trials are still
     queued or running."""
-    trials = [_TrialRef(row.id, row.index_in_session, row.batch_index,
-                        shown_state(row.state, row.has_files, row.error))
-              for row in db.execute(
-        select(models.Trial.id, models.Trial.index_in_session, models.Trial.batch_index,
-               models.Trial.state, models.Trial.trajectory_path.is_not(None).label("has_files"),
-               models.Trial.error)
-        .where(models.Trial.session_id == session.id)
-        .order_by(models.Trial.index_in_session))]
+    trials = [
+        _TrialRef(
+            row.id,
+            row.index_in_session,
+            row.batch_index,
+            shown_state(row.state, row.has_files, row.error),
+        )
+        for row in db.execute(
+            select(
+                models.Trial.id,
+                models.Trial.index_in_session,
+                models.Trial.batch_index,
+                models.Trial.state,
+                models.Trial.trajectory_path.is_not(None).label("has_files"),
+                models.Trial.error,
+            )
+            .where(models.Trial.session_id == session.id)
+            .order_by(models.Trial.index_in_session)
+        )
+    ]
     in_batch = [t for t in trials if t.batch_index == batch]
     counts = batch_feedback_counts(db, session.id, batch, rater.id)
     finished = [t for t in trials if t.state == "done"]
@@ -318,8 +401,10 @@ def _open_items(db: Session, held_by_others: set[int], session: models.LearningS
     earlier: list[_TrialRef] = []  # the finished trials before `trial` (trials are in order)
     next_finished = 0
     for trial in in_batch:
-        while (next_finished < len(finished)
-               and finished[next_finished].index_in_session < trial.index_in_session):
+        while (
+            next_finished < len(finished)
+            and finished[next_finished].index_in_session < trial.index_in_session
+        ):
             earlier.append(finished[next_finished])
             next_finished += 1
         if trial.state != "done":
@@ -339,4 +424,3 @@ def _open_items(db: Session, held_by_others: set[int], session: models.LearningS
             items.append(item)
     pending = sum(1 for t in in_batch if t.state in ("queued", "running", "restoring"))
     return items, waiting_on_others, pending
-

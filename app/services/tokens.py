@@ -45,8 +45,9 @@ def ensure_admin_token(db: Session, configured: str | None) -> str | None:
     """
     if configured:
         digest = hash_token(configured)
-        exists = db.scalar(select(models.AdminCredential.id)
-                           .where(models.AdminCredential.token_hash == digest))
+        exists = db.scalar(
+            select(models.AdminCredential.id).where(models.AdminCredential.token_hash == digest)
+        )
         if exists is None:
             db.add(models.AdminCredential(token_hash=digest))
             db.commit()
@@ -62,8 +63,12 @@ def ensure_admin_token(db: Session, configured: str | None) -> str | None:
 def is_admin_token(db: Session, token: str) -> bool:
     """True if the token is one of the stored admin credentials."""
     digest = hash_token(token)
-    return db.scalar(select(models.AdminCredential.id)
-                     .where(models.AdminCredential.token_hash == digest)) is not None
+    return (
+        db.scalar(
+            select(models.AdminCredential.id).where(models.AdminCredential.token_hash == digest)
+        )
+        is not None
+    )
 
 
 def rater_for_token(db: Session, token: str) -> models.Rater | None:

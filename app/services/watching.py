@@ -55,8 +55,9 @@ def replay_times(meta: dict[str, Any]) -> ReplayTimes:
     release = events.get("release_s")
     n_frames = meta.get("array_shapes", {}).get("frame_time_s", [0])[0]
     end = (n_frames - 1) / float(meta.get("record_fps", 30)) if n_frames else start
-    return ReplayTimes(start_s=start, release_s=None if release is None else float(release),
-                       end_s=max(end, start))
+    return ReplayTimes(
+        start_s=start, release_s=None if release is None else float(release), end_s=max(end, start)
+    )
 
 
 def watch_s(trials: Sequence[ReplayTimes]) -> float:
@@ -76,23 +77,26 @@ def watch_s_of(db: Session, data_dir: Path, trial_ids: Sequence[int]) -> float |
     """`watch_s` of the replay showing `trial_ids` (one trial, or A then B on one clock);
     None when a trial is unknown, has no trajectory (inside the data root, `files.resolve`)
     yet, or its sidecar cannot be read."""
-    rows = db.execute(select(models.Trial.id, models.Trial.trajectory_path)
-                      .where(models.Trial.id.in_(trial_ids))).all()
+    rows = db.execute(
+        select(models.Trial.id, models.Trial.trajectory_path).where(models.Trial.id.in_(trial_ids))
+    ).all()
     paths = {row.id: files.resolve(data_dir, row.trajectory_path) for row in rows}
     found = [paths.get(t) for t in trial_ids]
     if any(p is None for p in found):
         return None
     try:
-        return watch_s([_times_of_sidecar(str(p.with_suffix(".json")))
-                        for p in found if p is not None])
+        return watch_s(
+            [_times_of_sidecar(str(p.with_suffix(".json"))) for p in found if p is not None]
+        )
     except (OSError, ValueError):
         return None
 
 
 def gate_of(db: Session, session_id: int) -> bool:
     """Whether the session's watch gate is on (its config's `watch_gate`)."""
-    config = db.scalar(select(models.LearningSession.config)
-                       .where(models.LearningSession.id == session_id))
+    config = db.scalar(
+        select(models.LearningSession.config).where(models.LearningSession.id == session_id)
+    )
     return bool(config is not None and SessionConfig.model_validate(config).watch_gate)
 
 
@@ -113,8 +117,9 @@ def answer_timing(served: tuple[float, Hold] | None, trial_ids: Sequence[int]) -
         shown = " and ".join(f"trial {t}" for t in trial_ids)
         raise ConflictError(
             f"answer came {ago:.1f} s after {shown} was served, but its replay takes "
-                 f"{hold.watch_s:.1f} s to play through the release; watch it first (this "
-                 "session's watch_gate is on)")
+            f"{hold.watch_s:.1f} s to play through the release; watch it first (this "
+            "session's watch_gate is on)"
+        )
     return (ago, hold.watch_s)
 
 
@@ -141,13 +146,16 @@ def answer_flags(submissions: Sequence[models.Submission]) -> dict[int, AnswerFl
     """
     flags: dict[int, AnswerFlags] = {}
     previous: dict[int, models.Submission] = {}
-    for s in sorted((s for s in submissions if s.kind != "undo"),
-                    key=lambda s: (s.created_at, s.id)):
+    for s in sorted(
+        (s for s in submissions if s.kind != "undo"), key=lambda s: (s.created_at, s.id)
+    ):
         before = previous.get(s.rater_id)
         gap = None if before is None else (s.created_at - before.created_at).total_seconds()
-        watched = (None if s.served_to_answer_s is None or s.watch_s is None
-                   else s.served_to_answer_s >= s.watch_s)
-        flags[s.id] = AnswerFlags(watched, gap,
-                                  gap is not None and gap < RAPID_AFTER_PREVIOUS_S)
+        watched = (
+            None
+            if s.served_to_answer_s is None or s.watch_s is None
+            else s.served_to_answer_s >= s.watch_s
+        )
+        flags[s.id] = AnswerFlags(watched, gap, gap is not None and gap < RAPID_AFTER_PREVIOUS_S)
         previous[s.rater_id] = s
     return flags

@@ -77,9 +77,13 @@ class GroupWriter:
     read what they need inside the transaction).
     """
 
-    def __init__(self, make_db: sessionmaker[Session], *,
-                 expected: tuple[type[Exception], ...] = (),
-                 max_group: int = MAX_GROUP) -> None:
+    def __init__(
+        self,
+        make_db: sessionmaker[Session],
+        *,
+        expected: tuple[type[Exception], ...] = (),
+        max_group: int = MAX_GROUP,
+    ) -> None:
         self._make_db = make_db
         self._expected = expected
         self._max_group = max_group
@@ -106,8 +110,12 @@ class GroupWriter:
                 # will answer it (the thread only drains the queue before it ends).
                 self._fail_queued()
             self._thread = None
-            log.info("group writer: %d answers committed in %d groups (largest %d)",
-                     self.jobs, self.groups, self.largest_group)
+            log.info(
+                "group writer: %d answers committed in %d groups (largest %d)",
+                self.jobs,
+                self.groups,
+                self.largest_group,
+            )
 
     def _fail_queued(self) -> None:
         while True:
@@ -174,8 +182,12 @@ class GroupWriter:
                 db.commit()
         except Exception as exc:
             if len(jobs) > 1:
-                log.warning("a group of %d answers failed (%s: %s); committing them one by "
-                            "one", len(jobs), type(exc).__name__, exc)
+                log.warning(
+                    "a group of %d answers failed (%s: %s); committing them one by one",
+                    len(jobs),
+                    type(exc).__name__,
+                    exc,
+                )
                 return None
             return [(jobs[0], exc, False)]
         self.groups += 1

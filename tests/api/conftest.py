@@ -30,14 +30,17 @@ class Server:
         return self.settings.database_url.startswith("sqlite")
 
     def create_session(self, name: str = "s", **config: Any) -> dict[str, Any]:
-        r = self.client.post("/api/sessions", json={"name": name, "config": {**SMALL, **config}},
-                             headers=ADMIN)
+        r = self.client.post(
+            "/api/sessions", json={"name": name, "config": {**SMALL, **config}}, headers=ADMIN
+        )
         assert r.status_code == 201, r.text
         return dict(r.json())
 
     def join(self, session: dict[str, Any], name: str = "rater") -> dict[str, str]:
-        r = self.client.post(f"/api/sessions/{session['id']}/raters",
-                             json={"name": name, "join_code": session["join_code"]})
+        r = self.client.post(
+            f"/api/sessions/{session['id']}/raters",
+            json={"name": name, "join_code": session["join_code"]},
+        )
         assert r.status_code == 201, r.text
         return {"Authorization": f"Bearer {r.json()['token']}"}
 
@@ -57,20 +60,28 @@ class Server:
 
     def next_task(self, session_id: int, rater: dict[str, str]) -> dict[str, Any]:
         """The rater's next item, waiting out "simulating" and "refitting"."""
+
         def ready() -> dict[str, Any] | None:
             body = self.client.get(f"/api/sessions/{session_id}/next", headers=rater).json()
             return None if body["kind"] == "wait" else dict(body)
+
         return dict(self.wait_until(ready))
 
 
 @pytest.fixture(scope="module", params=BACKENDS)
-def server(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
-           ) -> Iterator[Server]:
+def server(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Server]:
     """The app on a real SQLite file, and again on a real PostgreSQL database when one is
     configured (tests.databases)."""
     root: Path = tmp_path_factory.mktemp("server")
     with database_url(request.param, root) as url:
-        settings = Settings(database_url=url, data_dir=root / "data",
-                            admin_token=ADMIN_TOKEN, worker_processes=1, max_body_bytes=4096)
+        settings = Settings(
+            database_url=url,
+            data_dir=root / "data",
+            admin_token=ADMIN_TOKEN,
+            worker_processes=1,
+            max_body_bytes=4096,
+        )
         with TestClient(create_app(settings)) as client:
             yield Server(client, settings)

@@ -11,14 +11,23 @@ def test_trial_table_and_rater_activity_follow_the_answers(server: Server) -> No
     sid = session["id"]
     rater = server.join(session, name="Ada")
     first = server.next_task(sid, rater)["trial"]["id"]
-    assert c.post(f"/api/trials/{first}/scores", json={"score": 7, "client_id": "d1"},
-                  headers=rater).status_code == 201
+    assert (
+        c.post(
+            f"/api/trials/{first}/scores", json={"score": 7, "client_id": "d1"}, headers=rater
+        ).status_code
+        == 201
+    )
     task = server.next_task(sid, rater)
     assert task["kind"] == "compare"
     a, b = task["trial_a"]["id"], task["trial_b"]["id"]
-    assert c.post(f"/api/sessions/{sid}/preferences",
-                  json={"trial_a": a, "trial_b": b, "choice": "b", "client_id": "d2"},
-                  headers=rater).status_code == 201
+    assert (
+        c.post(
+            f"/api/sessions/{sid}/preferences",
+            json={"trial_a": a, "trial_b": b, "choice": "b", "client_id": "d2"},
+            headers=rater,
+        ).status_code
+        == 201
+    )
 
     rows = c.get(f"/api/sessions/{sid}/trials", headers=ADMIN).json()
     assert [r["index_in_session"] for r in rows] == [0, 1, 2]
@@ -30,15 +39,18 @@ def test_trial_table_and_rater_activity_follow_the_answers(server: Server) -> No
 
     raters = c.get(f"/api/sessions/{sid}/raters", headers=ADMIN).json()
     assert [(r["name"], r["n_scores"], r["n_preferences"], r["n_skips"]) for r in raters] == [
-        ("Ada", 1, 1, 0)]
+        ("Ada", 1, 1, 0)
+    ]
     assert len(raters[0]["answered_at"]) == 2
     # the watch gate is off in these sessions: both answers came before it could be watched
     assert (raters[0]["n_before_watched"], raters[0]["n_not_served"]) == (2, 0)
     assert 0.0 <= raters[0]["median_served_to_answer_s"] < 2.5
 
     # undo withdraws the preference: it leaves the counts
-    assert c.post(f"/api/sessions/{sid}/undo", json={"client_id": "d3"},
-                  headers=rater).status_code == 200
+    assert (
+        c.post(f"/api/sessions/{sid}/undo", json={"client_id": "d3"}, headers=rater).status_code
+        == 200
+    )
     raters = c.get(f"/api/sessions/{sid}/raters", headers=ADMIN).json()
     assert (raters[0]["n_scores"], raters[0]["n_preferences"]) == (1, 0)
     assert raters[0]["n_before_watched"] == 1  # only live answers count
@@ -63,8 +75,11 @@ def test_dashboard_routes_check_who_asks(server: Server) -> None:
         assert c.get(f"/api/sessions/{session['id']}/{path}").status_code == 401
         r = c.get(f"/api/sessions/{other['id']}/{path}", headers=rater)
         assert r.status_code == 403
-        assert r.json()["detail"] == ("this rater belongs to another session"
-                                      if path == "raters" else "only the admin may do this")
+        assert r.json()["detail"] == (
+            "this rater belongs to another session"
+            if path == "raters"
+            else "only the admin may do this"
+        )
         r = c.get(f"/api/sessions/999999/{path}", headers=ADMIN)
         assert r.status_code == 404 and r.json()["detail"] == "session 999999 does not exist"
     assert c.get("/api/me", headers={"Authorization": "Bearer nope"}).status_code == 401
@@ -82,13 +97,16 @@ def test_a_rater_sees_only_its_own_answers(server: Server) -> None:
         item = server.next_task(sid, who)
         assert item["kind"] == "rate"
         trial = item["trial"]["id"]
-        assert c.post(f"/api/trials/{trial}/scores", json={"score": score, "client_id": "o"},
-                      headers=who).status_code == 201
+        assert (
+            c.post(
+                f"/api/trials/{trial}/scores", json={"score": score, "client_id": "o"}, headers=who
+            ).status_code
+            == 201
+        )
     seen = c.get(f"/api/trials/{trial}", headers=ada).json()
     assert [(f["rater_name"], f["score"]) for f in seen["feedback"]] == [("Ada", 3)]
     assert seen["latent_reward_mean"] is None
-    assert [r["name"] for r in c.get(f"/api/sessions/{sid}/raters", headers=bob).json()] == [
-        "Bob"]
+    assert [r["name"] for r in c.get(f"/api/sessions/{sid}/raters", headers=bob).json()] == ["Bob"]
     everyone = c.get(f"/api/trials/{trial}", headers=ADMIN).json()["feedback"]
     assert sorted((f["rater_name"], f["score"]) for f in everyone) == [("Ada", 3), ("Bob", 9)]
     assert len(c.get(f"/api/sessions/{sid}/raters", headers=ADMIN).json()) == 2

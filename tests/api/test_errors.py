@@ -14,11 +14,19 @@ from app.services.errors import (
 )
 
 
-@pytest.mark.parametrize("kind, status", [(NotFoundError, 404), (InvalidError, 422),
-                                          (ConflictError, 409), (ForbiddenError, 403),
-                                          (DomainError, 400)])
-def test_a_refusal_keeps_its_message_and_gets_its_kinds_status(kind: type[DomainError],
-                                                               status: int) -> None:
+@pytest.mark.parametrize(
+    "kind, status",
+    [
+        (NotFoundError, 404),
+        (InvalidError, 422),
+        (ConflictError, 409),
+        (ForbiddenError, 403),
+        (DomainError, 400),
+    ],
+)
+def test_a_refusal_keeps_its_message_and_gets_its_kinds_status(
+    kind: type[DomainError], status: int
+) -> None:
     exc = http_error(kind("trial 7 does not exist"))
     assert exc.status_code == status
     assert exc.detail == "trial 7 does not exist"

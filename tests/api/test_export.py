@@ -10,7 +10,7 @@ import zipfile
 from sim.params import PARAM_NAMES
 from tests.api.conftest import ADMIN, Server
 
-FORMULA = "=HYPERLINK(\"http://example.invalid\",\"x\")"
+FORMULA = '=HYPERLINK("http://example.invalid","x")'
 
 
 def test_the_csv_export_has_a_column_per_value_and_no_formulas(server: Server) -> None:
@@ -19,20 +19,33 @@ def test_the_csv_export_has_a_column_per_value_and_no_formulas(server: Server) -
     sid = session["id"]
     rater = server.join(session, name="Ada")
     first = server.next_task(sid, rater)
-    assert c.post(f"/api/trials/{first['trial']['id']}/scores", headers=rater,
-                  json={"score": 4, "client_id": FORMULA}).status_code == 201
+    assert (
+        c.post(
+            f"/api/trials/{first['trial']['id']}/scores",
+            headers=rater,
+            json={"score": 4, "client_id": FORMULA},
+        ).status_code
+        == 201
+    )
     server.wait_until(lambda: server.status(sid)["trial_counts"]["done"] == 3)
-    assert c.post(f"/api/sessions/{sid}/synthetic-rater", json={},
-                  headers=ADMIN).status_code == 200
+    assert c.post(f"/api/sessions/{sid}/synthetic-rater", json={}, headers=ADMIN).status_code == 200
     server.wait_until(lambda: server.status(sid)["n_fits"] == 1)
     c.post(f"/api/sessions/{sid}/state", json={"state": "paused"}, headers=ADMIN)
 
-    zipped = zipfile.ZipFile(io.BytesIO(c.get(f"/api/sessions/{sid}/export?format=csv",
-                                              headers=ADMIN).content))
-    tables = {name: list(csv.DictReader(io.StringIO(zipped.read(name).decode())))
-              for name in zipped.namelist()}
-    assert sorted(tables) == ["feedback.csv", "fits.csv", "policies.csv", "raters.csv",
-                              "trials.csv"]
+    zipped = zipfile.ZipFile(
+        io.BytesIO(c.get(f"/api/sessions/{sid}/export?format=csv", headers=ADMIN).content)
+    )
+    tables = {
+        name: list(csv.DictReader(io.StringIO(zipped.read(name).decode())))
+        for name in zipped.namelist()
+    }
+    assert sorted(tables) == [
+        "feedback.csv",
+        "fits.csv",
+        "policies.csv",
+        "raters.csv",
+        "trials.csv",
+    ]
     first_batch = [t for t in tables["trials.csv"] if t["batch_index"] == "0"]
     assert len(first_batch) == 3
     for trial in first_batch:
@@ -44,17 +57,19 @@ def test_the_csv_export_has_a_column_per_value_and_no_formulas(server: Server) -
     stored = [row for row in tables["feedback.csv"] if row["score"] == "4"]
     assert [row["client_id"] for row in stored] == ["'" + FORMULA]
     assert "name" not in tables["feedback.csv"][0]  # raters by id only
-    assert {(r["id"], r["name"]) for r in tables["raters.csv"]} >= {
-        (stored[0]["rater_id"], "Ada")}
+    assert {(r["id"], r["name"]) for r in tables["raters.csv"]} >= {(stored[0]["rater_id"], "Ada")}
 
 
 def test_control_characters_are_refused_where_text_comes_in(server: Server) -> None:
     session = server.create_session("text")
-    r = server.client.post(f"/api/sessions/{session['id']}/raters",
-                           json={"name": "Ada\nBob", "join_code": session["join_code"]})
+    r = server.client.post(
+        f"/api/sessions/{session['id']}/raters",
+        json={"name": "Ada\nBob", "join_code": session["join_code"]},
+    )
     assert r.status_code == 422 and r.json()["errors"][0]["field"] == "name", r.text
     assert "U+000A" in r.json()["detail"]
     rater = server.join(session)
-    r = server.client.post(f"/api/sessions/{session['id']}/undo", headers=rater,
-                           json={"client_id": "a\x00b"})
+    r = server.client.post(
+        f"/api/sessions/{session['id']}/undo", headers=rater, json={"client_id": "a\x00b"}
+    )
     assert r.status_code == 422 and r.json()["errors"][0]["field"] == "client_id", r.text

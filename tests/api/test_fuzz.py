@@ -28,19 +28,37 @@ from tests.api.conftest import ADMIN, ADMIN_TOKEN, SMALL
 from tests.factories import mark_done
 
 MAX_EXAMPLES = 20
-CHECKS = [checks.not_a_server_error, checks.status_code_conformance,
-          checks.content_type_conformance, checks.response_headers_conformance,
-          checks.response_schema_conformance]
+CHECKS = [
+    checks.not_a_server_error,
+    checks.status_code_conformance,
+    checks.content_type_conformance,
+    checks.response_headers_conformance,
+    checks.response_schema_conformance,
+]
 # A successful handover's outcome, as a worker stores it (the synthetic rater reads it).
 OUTCOME = Metrics(
-    success=True, failure_kind=None, context_true_m_per_s=0.2, context_estimated_m_per_s=0.2,
-    dynamic=False, contact_to_release_s=0.4, handover_duration_s=1.6, peak_human_force_n=12.0,
-    peak_bottle_jerk_m_per_s3=80.0, robot_displacement_m=0.3, robot_peak_speed_m_per_s=0.4,
-    bottle_max_tilt_rad=0.1, taker_speed_kept_ratio=None, grasp_offset_m=0.01,
-    bottle_slip_in_grip_m=0.0, duration_s=3.0).as_dict()
+    success=True,
+    failure_kind=None,
+    context_true_m_per_s=0.2,
+    context_estimated_m_per_s=0.2,
+    dynamic=False,
+    contact_to_release_s=0.4,
+    handover_duration_s=1.6,
+    peak_human_force_n=12.0,
+    peak_bottle_jerk_m_per_s3=80.0,
+    robot_displacement_m=0.3,
+    robot_peak_speed_m_per_s=0.4,
+    bottle_max_tilt_rad=0.1,
+    taker_speed_kept_ratio=None,
+    grasp_offset_m=0.01,
+    bottle_slip_in_grip_m=0.0,
+    duration_s=3.0,
+).as_dict()
 # The operations a rater's token reaches (the admin's answers 403 on them).
-RATER_ROUTES = r"^/api/(me|trials/\{trial_id\}/(scores|skips)|sessions/\{session_id\}/" \
-               r"(next|preferences|undo))$"
+RATER_ROUTES = (
+    r"^/api/(me|trials/\{trial_id\}/(scores|skips)|sessions/\{session_id\}/"
+    r"(next|preferences|undo))$"
+)
 
 
 @pytest.fixture(scope="module")
@@ -48,24 +66,31 @@ def seeded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]
     """The app (its lifespan run by schemathesis, in its own event loop) and a rater's
     headers; the lifespan ends with the module."""
     root: Path = tmp_path_factory.mktemp("fuzz")
-    settings = Settings(database_url=f"sqlite:///{root / 'h.db'}", data_dir=root / "data",
-                        admin_token=ADMIN_TOKEN, max_body_bytes=4096)
+    settings = Settings(
+        database_url=f"sqlite:///{root / 'h.db'}",
+        data_dir=root / "data",
+        admin_token=ADMIN_TOKEN,
+        max_body_bytes=4096,
+    )
     app = create_app(settings, run_orchestrator=False)
     schema = schemathesis.openapi.from_asgi("/openapi.json", app)
     schema.config.generation.update(max_examples=MAX_EXAMPLES, database="none")
     try:
         with asgi.get_client(app) as client:
-            session = client.post("/api/sessions", headers=ADMIN,
-                                  json={"name": "fuzz", "config": SMALL}).json()
-            joined = client.post(f"/api/sessions/{session['id']}/raters",
-                                 json={"name": "r", "join_code": session["join_code"]})
+            session = client.post(
+                "/api/sessions", headers=ADMIN, json={"name": "fuzz", "config": SMALL}
+            ).json()
+            joined = client.post(
+                f"/api/sessions/{session['id']}/raters",
+                json={"name": "r", "join_code": session["join_code"]},
+            )
             with app.state.make_db() as db:
                 mark_done(db, [1, 2])
-                db.execute(update(models.Trial).where(models.Trial.id.in_([1, 2]))
-                           .values(metrics=OUTCOME))
+                db.execute(
+                    update(models.Trial).where(models.Trial.id.in_([1, 2])).values(metrics=OUTCOME)
+                )
                 db.commit()
-        yield {"schema": schema,
-               "rater": {"Authorization": f"Bearer {joined.json()['token']}"}}
+        yield {"schema": schema, "rater": {"Authorization": f"Bearer {joined.json()['token']}"}}
     finally:
         asgi.shutdown_lifespans()
 

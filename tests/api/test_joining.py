@@ -21,22 +21,29 @@ SMALL = {"n_initial_trials": 3, "batch_size": 2, "max_trials": 5}
 
 
 def _client(tmp_path: Path, **settings: Any) -> Iterator[TestClient]:
-    config = Settings(database_url=f"sqlite:///{tmp_path / 'h.db'}", data_dir=tmp_path / "d",
-                      admin_token=ADMIN_TOKEN, **settings)
+    config = Settings(
+        database_url=f"sqlite:///{tmp_path / 'h.db'}",
+        data_dir=tmp_path / "d",
+        admin_token=ADMIN_TOKEN,
+        **settings,
+    )
     with TestClient(create_app(config, run_orchestrator=False)) as client:
         yield client
 
 
 @pytest.fixture
 def client(tmp_path: Path) -> Iterator[TestClient]:
-    yield from _client(tmp_path, join_failures_per_minute_per_address=4,
-                       join_failures_per_minute_per_session=6, max_open_sessions=3,
-                       max_queued_trials=8)
+    yield from _client(
+        tmp_path,
+        join_failures_per_minute_per_address=4,
+        join_failures_per_minute_per_session=6,
+        max_open_sessions=3,
+        max_queued_trials=8,
+    )
 
 
 def _session(c: TestClient, **config: Any) -> dict[str, Any]:
-    r = c.post("/api/sessions", json={"name": "j", "config": {**SMALL, **config}},
-               headers=ADMIN)
+    r = c.post("/api/sessions", json={"name": "j", "config": {**SMALL, **config}}, headers=ADMIN)
     assert r.status_code == 201, r.text
     return dict(r.json())
 
@@ -48,8 +55,9 @@ def _join(c: TestClient, session: dict[str, Any], code: str | None) -> Any:
 
 
 def test_wrong_codes_are_limited_per_address_then_per_session(tmp_path: Path) -> None:
-    for client in _client(tmp_path, join_failures_per_minute_per_address=4,
-                          join_failures_per_minute_per_session=6):
+    for client in _client(
+        tmp_path, join_failures_per_minute_per_address=4, join_failures_per_minute_per_session=6
+    ):
         session = _session(client)
         statuses = [_join(client, session, "wrong").status_code for _ in range(3)]
         statuses.append(_join(client, session, None).status_code)  # no code counts too
@@ -60,18 +68,26 @@ def test_wrong_codes_are_limited_per_address_then_per_session(tmp_path: Path) ->
         assert "from this address" in refused.json()["detail"]
         other = _session(client)  # the address is limited for every session
         assert _join(client, other, other["join_code"]).status_code == 429
-        admin = client.post(f"/api/sessions/{session['id']}/raters", json={"name": "a"},
-                            headers=ADMIN)
+        admin = client.post(
+            f"/api/sessions/{session['id']}/raters", json={"name": "a"}, headers=ADMIN
+        )
         assert admin.status_code == 201  # the admin is never limited
 
 
 def test_a_session_guessed_at_from_many_addresses_is_limited(tmp_path: Path) -> None:
-    config = Settings(database_url=f"sqlite:///{tmp_path / 'h.db'}", data_dir=tmp_path / "d",
-                      admin_token=ADMIN_TOKEN, join_failures_per_minute_per_address=100,
-                      join_failures_per_minute_per_session=3)
+    config = Settings(
+        database_url=f"sqlite:///{tmp_path / 'h.db'}",
+        data_dir=tmp_path / "d",
+        admin_token=ADMIN_TOKEN,
+        join_failures_per_minute_per_address=100,
+        join_failures_per_minute_per_session=3,
+    )
     app = create_app(config, run_orchestrator=False)
-    with (TestClient(app) as first, TestClient(app, client=("10.0.0.2", 5000)) as second,
-          TestClient(app, client=("10.0.0.3", 5000)) as third):
+    with (
+        TestClient(app) as first,
+        TestClient(app, client=("10.0.0.2", 5000)) as second,
+        TestClient(app, client=("10.0.0.3", 5000)) as third,
+    ):
         session = _session(first)
         for c in (first, second, first):
             assert _join(c, session, "wrong").status_code == 403
@@ -85,12 +101,19 @@ def test_a_session_guessed_at_from_many_addresses_is_limited(tmp_path: Path) -> 
 
 def test_a_join_code_makes_at_most_max_raters(client: TestClient) -> None:
     session = _session(client, max_raters=2)
-    assert [_join(client, session, session["join_code"]).status_code
-            for _ in range(3)] == [201, 201, 409]
+    assert [_join(client, session, session["join_code"]).status_code for _ in range(3)] == [
+        201,
+        201,
+        409,
+    ]
     r = _join(client, session, session["join_code"])
     assert "max_raters" in r.json()["detail"]
-    assert client.post(f"/api/sessions/{session['id']}/raters", json={"name": "a"},
-                       headers=ADMIN).status_code == 201
+    assert (
+        client.post(
+            f"/api/sessions/{session['id']}/raters", json={"name": "a"}, headers=ADMIN
+        ).status_code
+        == 201
+    )
 
 
 def server_state(client: TestClient, session_id: int) -> str:
@@ -106,26 +129,34 @@ def test_the_server_bounds_open_sessions_and_queued_trials(client: TestClient) -
     _session(client, **two)  # 8 of 8, and 3 open sessions of 3
     r = client.post("/api/sessions", json={"name": "x", "config": two}, headers=ADMIN)
     assert r.status_code == 409 and "max_open_sessions" in r.json()["detail"], r.text
-    client.post(f"/api/sessions/{first['id']}/state", json={"state": "finished"},
-                headers=ADMIN)  # its queued trials never run
+    client.post(
+        f"/api/sessions/{first['id']}/state", json={"state": "finished"}, headers=ADMIN
+    )  # its queued trials never run
     r = client.post("/api/sessions", json={"name": "x", "config": two}, headers=ADMIN)
     assert r.status_code == 201, r.text
-    r = client.post(f"/api/sessions/{first['id']}/state", json={"state": "active"},
-                    headers=ADMIN)  # reopening is bounded as creating is
+    r = client.post(
+        f"/api/sessions/{first['id']}/state", json={"state": "active"}, headers=ADMIN
+    )  # reopening is bounded as creating is
     assert r.status_code == 409 and "max_open_sessions" in r.json()["detail"], r.text
     assert server_state(client, first["id"]) == "finished"
 
 
 def test_the_join_code_never_reaches_the_access_log(client: TestClient) -> None:
-    assert (redact("/ui/join.html?session=3&code=Ab-9_x")
-            == "/ui/join.html?session=3&code=<redacted>")
+    assert (
+        redact("/ui/join.html?session=3&code=Ab-9_x") == "/ui/join.html?session=3&code=<redacted>"
+    )
     assert redact("/x?join_code=abc&y=1") == "/x?join_code=<redacted>&y=1"
     from uvicorn.logging import AccessFormatter
 
-    record = logging.LogRecord(ACCESS_LOGGER, logging.INFO, __file__, 1,
-                               '%s - "%s %s HTTP/%s" %d',
-                               ("127.0.0.1:5", "GET", "/ui/join.html?session=1&code=SECRET",
-                                "1.1", 200), None)
+    record = logging.LogRecord(
+        ACCESS_LOGGER,
+        logging.INFO,
+        __file__,
+        1,
+        '%s - "%s %s HTTP/%s" %d',
+        ("127.0.0.1:5", "GET", "/ui/join.html?session=1&code=SECRET", "1.1", 200),
+        None,
+    )
     logger = logging.getLogger(ACCESS_LOGGER)
     assert all(f.filter(record) for f in logger.filters)  # the app installed its filter
     assert logger.filters

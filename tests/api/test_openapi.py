@@ -22,8 +22,11 @@ REGENERATE = "make openapi (or: handover openapi --out docs/openapi.json)"
 
 
 def _settings(tmp_path: Path) -> Settings:
-    return Settings(database_url=f"sqlite:///{tmp_path / 'h.db'}", data_dir=tmp_path / "data",
-                    admin_token=ADMIN_TOKEN)
+    return Settings(
+        database_url=f"sqlite:///{tmp_path / 'h.db'}",
+        data_dir=tmp_path / "data",
+        admin_token=ADMIN_TOKEN,
+    )
 
 
 @pytest.fixture
@@ -47,7 +50,8 @@ def test_the_committed_schema_is_the_apps(app: FastAPI) -> None:
     committed = ROOT / SCHEMA_FILE
     assert committed.is_file(), f"{SCHEMA_FILE} is missing: run {REGENERATE}"
     assert committed.read_text(encoding="utf-8") == schema_json(app), (
-        f"{SCHEMA_FILE} is not the app's schema: run {REGENERATE} and commit it")
+        f"{SCHEMA_FILE} is not the app's schema: run {REGENERATE} and commit it"
+    )
 
 
 def test_every_422_is_the_body_the_app_answers(schema: dict[str, Any]) -> None:
@@ -62,16 +66,19 @@ def test_every_422_is_the_body_the_app_answers(schema: dict[str, Any]) -> None:
         for status, response in operation["responses"].items():
             if int(status) >= 400 and status != "422":
                 assert response["content"]["application/json"]["schema"] == {
-                    "$ref": "#/components/schemas/ErrorOut"}, (name, status)
+                    "$ref": "#/components/schemas/ErrorOut"
+                }, (name, status)
     assert declared > 20
 
 
-def test_the_bearer_scheme_is_on_every_operation_that_takes_a_token(
-        schema: dict[str, Any]) -> None:
+def test_the_bearer_scheme_is_on_every_operation_that_takes_a_token(schema: dict[str, Any]) -> None:
     scheme = schema["components"]["securitySchemes"]["BearerToken"]
     assert (scheme["type"], scheme["scheme"]) == ("http", "bearer")
-    public = {"GET /api/health", "GET /api/trials/{trial_id}/replay.viser",
-              "GET /api/pairs/{trial_a}/{trial_b}/replay.viser"}
+    public = {
+        "GET /api/health",
+        "GET /api/trials/{trial_id}/replay.viser",
+        "GET /api/pairs/{trial_a}/{trial_b}/replay.viser",
+    }
     optional = {"GET /api/sessions", "POST /api/sessions/{session_id}/raters"}
     for name, operation in _operations(schema):
         if name in public:
@@ -92,10 +99,13 @@ def test_next_is_a_union_tagged_by_kind(schema: dict[str, Any]) -> None:
 
 def test_files_are_declared_with_their_content_types(schema: dict[str, Any]) -> None:
     paths = schema["paths"]
-    for path in ("/api/trials/{trial_id}/replay.viser",
-                 "/api/pairs/{trial_a}/{trial_b}/replay.viser"):
+    for path in (
+        "/api/trials/{trial_id}/replay.viser",
+        "/api/pairs/{trial_a}/{trial_b}/replay.viser",
+    ):
         assert set(paths[path]["get"]["responses"]["200"]["content"]) == {
-            "application/octet-stream"}
+            "application/octet-stream"
+        }
     export = paths["/api/sessions/{session_id}/export"]["get"]["responses"]["200"]
     assert set(export["content"]) == {"application/json", "application/zip"}
     body = paths["/api/sessions/import"]["post"]["requestBody"]
@@ -120,9 +130,12 @@ def test_import_answers_405_to_other_methods_not_a_422(client: TestClient) -> No
 def test_a_422_raised_by_a_route_names_its_field(client: TestClient) -> None:
     r = client.post("/api/sessions/import", headers=ADMIN, content=b"{")
     assert r.status_code == 422, r.text
-    assert r.json()["errors"] == [{"field": "body",
-                                   "message": r.json()["detail"].removeprefix("body: ")}]
+    assert r.json()["errors"] == [
+        {"field": "body", "message": r.json()["detail"].removeprefix("body: ")}
+    ]
     r = client.get("/api/pairs/3/3/view", headers=ADMIN)
     assert r.status_code == 422, r.text
-    assert r.json() == {"detail": "trial_a and trial_b must differ", "errors": [
-        {"field": "request", "message": "trial_a and trial_b must differ"}]}
+    assert r.json() == {
+        "detail": "trial_a and trial_b must differ",
+        "errors": [{"field": "request", "message": "trial_a and trial_b must differ"}],
+    }

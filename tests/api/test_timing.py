@@ -21,6 +21,7 @@ def _app(delay_s: float) -> Any:
         await asyncio.sleep(delay_s)
         await send({"type": "http.response.start", "status": 200, "headers": []})
         await send({"type": "http.response.body", "body": b"ok"})
+
     return app
 
 
@@ -38,7 +39,8 @@ def _call(middleware: ServerTiming, path: str) -> list[dict[str, Any]]:
 
 
 def test_only_requests_above_the_threshold_are_logged_each_once(
-        caplog: pytest.LogCaptureFixture) -> None:
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     caplog.set_level(logging.WARNING, logger="handover.server.timing")
     _call(ServerTiming(_app(0.0), slow_s=0.2), "/fast")
     _call(ServerTiming(_app(0.05), slow_s=0.2), "/also-fast")
@@ -63,7 +65,8 @@ def test_the_threshold_comes_from_the_settings() -> None:
 def test_the_public_url_is_an_http_url_kept_without_its_trailing_slash() -> None:
     assert Settings().public_url is None
     assert Settings(public_url="https://lab.example.org/rate/").public_url == (
-        "https://lab.example.org/rate")
+        "https://lab.example.org/rate"
+    )
     for bad in ("lab.example.org", "ftp://lab.example.org", "http://", "http://h/?a=1"):
         with pytest.raises(ValidationError, match="public_url"):
             Settings(public_url=bad)

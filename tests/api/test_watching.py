@@ -29,8 +29,9 @@ def test_the_gate_refuses_answers_before_the_replay_could_be_watched(server: Ser
     # the replay starts 2.5 s before the reach and the release follows the reach
     assert 2.5 < watch < 8.0
     trial = task["trial"]["id"]
-    r = c.post(f"/api/trials/{trial}/scores", json={"score": 6, "client_id": "early"},
-               headers=rater)
+    r = c.post(
+        f"/api/trials/{trial}/scores", json={"score": 6, "client_id": "early"}, headers=rater
+    )
     assert r.status_code == 409, r.text
     assert f"trial {trial} was served" in r.json()["detail"]
     assert "watch_gate" in r.json()["detail"]
@@ -39,19 +40,22 @@ def test_the_gate_refuses_answers_before_the_replay_could_be_watched(server: Ser
     again = server.next_task(sid, rater)
     assert again["trial"]["id"] == trial
     time.sleep(max(0.0, served_at + watch + 0.1 - time.monotonic()))
-    r = c.post(f"/api/trials/{trial}/scores", json={"score": 6, "client_id": "watched"},
-               headers=rater)
+    r = c.post(
+        f"/api/trials/{trial}/scores", json={"score": 6, "client_id": "watched"}, headers=rater
+    )
     assert r.status_code == 201, r.text
 
     pair = server.next_task(sid, rater)
     assert pair["kind"] == "compare" and pair["watch_s"] >= 2.5
     a, b = pair["trial_a"]["id"], pair["trial_b"]["id"]
-    r = c.post(f"/api/sessions/{sid}/preferences", headers=rater,
-               json={"trial_a": a, "trial_b": b, "choice": "a", "client_id": "early-pair"})
+    r = c.post(
+        f"/api/sessions/{sid}/preferences",
+        headers=rater,
+        json={"trial_a": a, "trial_b": b, "choice": "a", "client_id": "early-pair"},
+    )
     assert r.status_code == 409 and f"trial {a} and trial {b}" in r.json()["detail"], r.text
     # an answer about an item that was not served to the rater is kept, flagged unserved
-    r = c.post(f"/api/trials/{b}/scores", json={"score": 4, "client_id": "scripted"},
-               headers=rater)
+    r = c.post(f"/api/trials/{b}/scores", json={"score": 4, "client_id": "scripted"}, headers=rater)
     assert r.status_code == 201, r.text
 
     scores = {s["client_id"]: s for s in _export(server, sid)["scores"]}
@@ -67,8 +71,7 @@ def test_the_gate_refuses_answers_before_the_replay_could_be_watched(server: Ser
     # undo puts the item back with its rater, served again: answering at once is refused
     r = c.post(f"/api/sessions/{sid}/undo", json={"client_id": "undo-1"}, headers=rater)
     assert r.status_code == 200 and r.json()["trial_id"] == b, r.text
-    r = c.post(f"/api/trials/{b}/scores", json={"score": 4, "client_id": "again"},
-               headers=rater)
+    r = c.post(f"/api/trials/{b}/scores", json={"score": 4, "client_id": "again"}, headers=rater)
     assert r.status_code == 409 and "watch_gate" in r.json()["detail"], r.text
 
 
@@ -79,13 +82,23 @@ def test_without_the_gate_early_answers_are_kept_and_flagged(server: Server) -> 
     rater = server.join(session)
     task = server.next_task(sid, rater)
     assert task["watch_gate"] is False
-    r = c.post(f"/api/trials/{task['trial']['id']}/scores",
-               json={"score": 8, "client_id": "quick"}, headers=rater)
+    r = c.post(
+        f"/api/trials/{task['trial']['id']}/scores",
+        json={"score": 8, "client_id": "quick"},
+        headers=rater,
+    )
     assert r.status_code == 201, r.text
     pair = server.next_task(sid, rater)
-    r = c.post(f"/api/sessions/{sid}/preferences", headers=rater,
-               json={"trial_a": pair["trial_a"]["id"], "trial_b": pair["trial_b"]["id"],
-                     "choice": "b", "client_id": "quick-pair"})
+    r = c.post(
+        f"/api/sessions/{sid}/preferences",
+        headers=rater,
+        json={
+            "trial_a": pair["trial_a"]["id"],
+            "trial_b": pair["trial_b"]["id"],
+            "choice": "b",
+            "client_id": "quick-pair",
+        },
+    )
     assert r.status_code == 201, r.text
     data = _export(server, sid)
     (score,), (preference,) = data["scores"], data["preferences"]
@@ -125,8 +138,11 @@ def test_each_item_has_a_view_whose_watch_time_is_the_servers(server: Server) ->
     assert c.get(task["view_url"], headers=other).status_code == 403
     again = c.get(task["view_url"], headers=rater).json()  # from the file written the first time
     assert again == v
-    c.post(f"/api/trials/{task['trial']['id']}/scores", json={"score": 5, "client_id": "v1"},
-           headers=rater)
+    c.post(
+        f"/api/trials/{task['trial']['id']}/scores",
+        json={"score": 5, "client_id": "v1"},
+        headers=rater,
+    )
     pair = server.next_task(sid, rater)
     v = c.get(pair["view_url"], headers=rater).json()
     assert len(v["trials"]) == 2

@@ -11,13 +11,35 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 FORBIDDEN = {
     "sim": ("app", "sqlalchemy", "fastapi", "bench"),
-    "app/learning": ("pybullet", "sqlalchemy", "fastapi", "starlette", "uvicorn", "viser",
-                     "sim", "bench", "app.db", "app.api", "app.services", "app.main",
-                     "app.cli", "app.cli_server", "app.settings"),
+    "app/learning": (
+        "pybullet",
+        "sqlalchemy",
+        "fastapi",
+        "starlette",
+        "uvicorn",
+        "viser",
+        "sim",
+        "bench",
+        "app.db",
+        "app.api",
+        "app.services",
+        "app.main",
+        "app.cli",
+        "app.cli_server",
+        "app.settings",
+    ),
     "app/db": ("fastapi", "starlette", "app.api", "app.services", "sim", "pybullet"),
     # Services know no HTTP: they raise app.services.errors, which the API maps to statuses.
-    "app/services": ("fastapi", "starlette", "uvicorn", "app.api", "app.main", "app.cli",
-                     "app.cli_server", "bench"),
+    "app/services": (
+        "fastapi",
+        "starlette",
+        "uvicorn",
+        "app.api",
+        "app.main",
+        "app.cli",
+        "app.cli_server",
+        "bench",
+    ),
     # The API reaches the simulator and the learning package only through services.
     "app/api": ("sim", "pybullet", "viser", "app.learning", "bench", "app.cli"),
     # Benchmarks drive the public layers (sim, learning, a real server over HTTP), never
@@ -39,7 +61,7 @@ def imported_modules(path: Path, root: Path = ROOT) -> list[str]:
         if isinstance(node, ast.Import):
             names.extend(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
-            base = package[:len(package) - node.level + 1] if node.level else []
+            base = package[: len(package) - node.level + 1] if node.level else []
             module = ".".join([*base, *([node.module] if node.module else [])])
             if module:
                 names.append(module)
@@ -120,5 +142,4 @@ def test_the_environment_checker_tells_reading_from_writing(tmp_path: Path) -> N
 def test_the_checker_sees_a_violation(tmp_path: Path) -> None:
     bad = tmp_path / "bad.py"
     bad.write_text("import os\nfrom app.db import models\nimport sqlalchemy.orm\n")
-    assert imported_modules(bad, tmp_path) == ["os", "app.db", "app.db.models",
-                                                "sqlalchemy.orm"]
+    assert imported_modules(bad, tmp_path) == ["os", "app.db", "app.db.models", "sqlalchemy.orm"]

@@ -27,14 +27,16 @@ def _analytic(context_m_per_s: float, policy: Any, seed: int) -> loop.SimulatedT
     omega = policy(context_m_per_s)
     x = (omega - SPACE.low) / (SPACE.high - SPACE.low)
     u = 10.0 - 10.0 * float(np.sum((x - 0.7) ** 2)) - 0.5 * context_m_per_s
-    return loop.SimulatedTrial(omega=omega, context_estimated_m_per_s=None,
-                               metrics={"success": True, "u": u})
+    return loop.SimulatedTrial(
+        omega=omega, context_estimated_m_per_s=None, metrics={"success": True, "u": u}
+    )
 
 
 def _study(seed: int) -> loop.HandoverStudy:
     rater = raters.SyntheticRater(utility=lambda outcome: float(outcome["u"]))
-    return loop.HandoverStudy(SPACE, _analytic, seed=seed, rater=rater, config=SMALL,
-                              evaluation=EVAL)
+    return loop.HandoverStudy(
+        SPACE, _analytic, seed=seed, rater=rater, config=SMALL, evaluation=EVAL
+    )
 
 
 def _result(seeds: list[int], **overrides: Any) -> dict[str, Any]:
@@ -45,10 +47,15 @@ def _result(seeds: list[int], **overrides: Any) -> dict[str, Any]:
         list(study.run(N_TRIALS))
         per_seed.append(loop.study_records_as_dicts(study.records))
     result: dict[str, Any] = {
-        "per_seed": per_seed, "study_seeds": seeds, "utility": "default", "oracle": False,
+        "per_seed": per_seed,
+        "study_seeds": seeds,
+        "utility": "default",
+        "oracle": False,
         "config": {"epsilon": SMALL.epsilon, "n_artificial": SMALL.n_artificial},
         "parameter_names": list(SPACE.names),
-        "report_static": 0.2, "report_dynamic": 1.2}
+        "report_static": 0.2,
+        "report_dynamic": 1.2,
+    }
     result.update(overrides)
     return result
 
@@ -69,7 +76,8 @@ def test_the_pool_summarises_every_seed_of_every_run(runs: Any) -> None:
         assert pooled["true_utility_std"][k] == pytest.approx(np.std(values, ddof=1))
     assert pooled["trials"] == [r["trials"] for r in records[0]]
     assert pooled["goals"]["batch_success_after_learning"] == pytest.approx(
-        np.mean(pooled["batch_success_rate_mean"][1:]))
+        np.mean(pooled["batch_success_rate_mean"][1:])
+    )
     # every update reports its achieved KL (within the bound) and ESS; the initial policy none
     assert records[0][0]["kl"] is None and np.isnan(pooled["kl_mean"][0])
     for k in range(1, len(pooled["trials"])):
@@ -114,15 +122,32 @@ def test_the_command_prints_the_pooled_table(runs: Any, tmp_path: Path) -> None:
     paths = [tmp_path / "a.json", tmp_path / "b.json", tmp_path / "pooled.json"]
     for path, result in zip(paths, runs, strict=False):
         path.write_text(json.dumps(result))
-    proc = subprocess.run([sys.executable, "-m", "app.cli", "experiment-pool", str(paths[0]),
-                           str(paths[1]), "--json", str(paths[2])],
-                          capture_output=True, text=True, timeout=60, check=False)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "experiment-pool",
+            str(paths[0]),
+            str(paths[1]),
+            "--json",
+            str(paths[2]),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("trials") and "over 3 seed(s)" in proc.stdout
     written = json.loads(paths[2].read_text())
     assert written["study_seeds"] == [0, 1, 2]
     assert written["kl_mean"][0] is None  # not measured: standard JSON's null, not NaN
-    bad = subprocess.run([sys.executable, "-m", "app.cli", "experiment-pool", str(paths[0]),
-                          str(paths[0])], capture_output=True, text=True, timeout=60,
-                         check=False)
+    bad = subprocess.run(
+        [sys.executable, "-m", "app.cli", "experiment-pool", str(paths[0]), str(paths[0])],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert bad.returncode == 2 and "repeats study seed 0" in bad.stderr

@@ -15,9 +15,27 @@ from tests.bench.test_plots import _png_size
 
 def test_the_command_times_real_refits_and_draws_the_scaling(tmp_path: Path) -> None:
     out, png = tmp_path / "refit.json", tmp_path / "refit.png"
-    proc = subprocess.run([sys.executable, "-m", "app.cli", "bench", "refit", "--trials", "40",
-                           "--repeats", "1", "--json", str(out), "--plot", str(png)],
-                          capture_output=True, text=True, timeout=300, check=False)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "bench",
+            "refit",
+            "--trials",
+            "40",
+            "--repeats",
+            "1",
+            "--json",
+            str(out),
+            "--plot",
+            str(png),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("refit at 40 trials, 39 preferences, 13 scores")
     figures = json.loads(out.read_text())

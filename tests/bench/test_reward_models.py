@@ -27,10 +27,15 @@ def _analytic(context_m_per_s: float, policy: Any, seed: int) -> loop.SimulatedT
     """u = 10 − 10‖x − 0.7‖² − 2 s in box units x, plus N(0, 0.3²) for the person `seed`."""
     omega = policy(context_m_per_s)
     x = (omega - SPACE.low) / (SPACE.high - SPACE.low)
-    u = (10.0 - 10.0 * float(np.sum((x - 0.7) ** 2)) - 2.0 * context_m_per_s
-         + 0.3 * float(np.random.default_rng(seed).normal()))
-    return loop.SimulatedTrial(omega=omega, context_estimated_m_per_s=None,
-                               metrics={"success": True, "u": u})
+    u = (
+        10.0
+        - 10.0 * float(np.sum((x - 0.7) ** 2))
+        - 2.0 * context_m_per_s
+        + 0.3 * float(np.random.default_rng(seed).normal())
+    )
+    return loop.SimulatedTrial(
+        omega=omega, context_estimated_m_per_s=None, metrics={"success": True, "u": u}
+    )
 
 
 def test_within_context_removes_exactly_a_quadratic_in_the_context() -> None:
@@ -42,7 +47,8 @@ def test_within_context_removes_exactly_a_quadratic_in_the_context() -> None:
     np.testing.assert_allclose(psi.T @ residual, 0.0, atol=1e-9)  # orthogonal to ψ(s)
     shifted = predicted + 3.0 - 2.0 * s + 5.0 * s**2  # a different value function V(s)
     assert rank_correlations(shifted, target, s)[1] == pytest.approx(
-        rank_correlations(predicted, target, s)[1], abs=1e-12)
+        rank_correlations(predicted, target, s)[1], abs=1e-12
+    )
     # a model right about ω but wrong about how the context matters (a quadratic in s)
     # ranks perfectly within context, and not overall
     target = predicted + 4.0 * s**2
@@ -52,9 +58,18 @@ def test_within_context_removes_exactly_a_quadratic_in_the_context() -> None:
 
 def test_the_bake_off_on_a_noiseless_smooth_truth(tmp_path: Path) -> None:
     rater = raters.SyntheticRater(utility=lambda outcome: float(outcome["u"]))
-    result = run_benchmark(2, held_out=40, people=4, variants=["evidence", "smooth"],
-                           simulate=_analytic, space=SPACE, rater=rater, config=SMALL,
-                           map_fn=map, progress=False)
+    result = run_benchmark(
+        2,
+        held_out=40,
+        people=4,
+        variants=["evidence", "smooth"],
+        simulate=_analytic,
+        space=SPACE,
+        rater=rater,
+        config=SMALL,
+        map_fn=map,
+        progress=False,
+    )
     # the ceiling, computed here independently from the held-out utilities it reports:
     # split halves of the people, Spearman-Brown, and a quadratic fit in s for "within"
     u = np.array(result["held_out_utilities"])
@@ -64,8 +79,11 @@ def test_the_bake_off_on_a_noiseless_smooth_truth(tmp_path: Path) -> None:
 
     def residual(v: np.ndarray) -> np.ndarray:
         return v - np.polyval(np.polyfit(s, v, 2), s)
-    for key, (a, b) in (("rho", (first, second)),
-                        ("rho_within", (residual(first), residual(second)))):
+
+    for key, (a, b) in (
+        ("rho", (first, second)),
+        ("rho_within", (residual(first), residual(second))),
+    ):
         r = spearmanr(a, b)[0]
         assert result["ceiling"][key] == pytest.approx(np.sqrt(2 * r / (1 + r)), rel=1e-9)
         assert 0 < result["ceiling"][key] < 1  # the people differ: no model ranks perfectly
@@ -84,12 +102,24 @@ def test_the_bake_off_on_a_noiseless_smooth_truth(tmp_path: Path) -> None:
     reward_models_plot(result, out)
     assert _png_size(out) == (1320, 480)
     with pytest.raises(ValueError, match="unknown variant"):
-        run_benchmark(1, variants=["psychic"], simulate=_analytic, space=SPACE, rater=rater,
-                      config=SMALL, map_fn=map, progress=False)
+        run_benchmark(
+            1,
+            variants=["psychic"],
+            simulate=_analytic,
+            space=SPACE,
+            rater=rater,
+            config=SMALL,
+            map_fn=map,
+            progress=False,
+        )
 
 
 def test_the_command_refuses_an_unknown_model_by_name() -> None:
-    proc = subprocess.run([sys.executable, "-m", "app.cli", "bench", "reward-models",
-                           "--variants", "smooth,psychic"], capture_output=True, text=True,
-                          timeout=120, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "app.cli", "bench", "reward-models", "--variants", "smooth,psychic"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert proc.returncode == 2 and "psychic" in proc.stderr

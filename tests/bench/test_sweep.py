@@ -11,15 +11,23 @@ from sim.params import INITIAL_MEAN, PARAM_NAMES
 from sim.trial import run_trial
 
 
-@pytest.mark.parametrize(("kwargs", "message"), [
-    ({"param": "stiffness"}, "param must be one of"),
-    ({"values": [5000.0]}, "outside its bounds"),
-    ({"contexts_m_per_s": [-1.0]}, "contexts must be positive"),
-    ({"seeds": 0}, "seeds must be at least 1"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"param": "stiffness"}, "param must be one of"),
+        ({"values": [5000.0]}, "outside its bounds"),
+        ({"contexts_m_per_s": [-1.0]}, "contexts must be positive"),
+        ({"seeds": 0}, "seeds must be at least 1"),
+    ],
+)
 def test_bad_arguments_are_refused_by_name(kwargs: dict[str, object], message: str) -> None:
-    arguments: dict[str, object] = {"param": "trans_stiffness_x_n_per_m", "values": [275.0],
-                                    "contexts_m_per_s": [0.2], "seeds": 1, **kwargs}
+    arguments: dict[str, object] = {
+        "param": "trans_stiffness_x_n_per_m",
+        "values": [275.0],
+        "contexts_m_per_s": [0.2],
+        "seeds": 1,
+        **kwargs,
+    }
     with pytest.raises(ValueError, match=message):
         run_sweep(**arguments)  # type: ignore[arg-type]
 

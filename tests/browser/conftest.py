@@ -22,9 +22,16 @@ CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
 SMALL = {"n_initial_trials": 3, "batch_size": 2, "max_trials": 5}
 # As root, without a sandbox; no background traffic to hosts this machine cannot reach.
-CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update",
-                  "--disable-sync", "--disable-dev-shm-usage"]
+CHROMIUM_FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-dev-shm-usage",
+]
 
 
 class Live:
@@ -36,8 +43,9 @@ class Live:
         self.http = httpx.Client(base_url=server.url, timeout=30)
 
     def create_session(self, name: str, **config: Any) -> dict[str, Any]:
-        r = self.http.post("/api/sessions", json={"name": name, "config": {**SMALL, **config}},
-                           headers=ADMIN)
+        r = self.http.post(
+            "/api/sessions", json={"name": name, "config": {**SMALL, **config}}, headers=ADMIN
+        )
         assert r.status_code == 201, r.text
         return dict(r.json())
 
@@ -50,8 +58,9 @@ class Live:
         return f"{self.url}/ui/join.html?session={session['id']}&code={session['join_code']}"
 
     def pause(self, session: dict[str, Any]) -> None:
-        self.http.post(f"/api/sessions/{session['id']}/state", json={"state": "paused"},
-                       headers=ADMIN)
+        self.http.post(
+            f"/api/sessions/{session['id']}/state", json={"state": "paused"}, headers=ADMIN
+        )
 
 
 def wait_until(condition: Callable[[], Any], timeout_s: float = 60.0, what: str = "") -> Any:
@@ -67,13 +76,17 @@ def wait_until(condition: Callable[[], Any], timeout_s: float = 60.0, what: str 
 @pytest.fixture(scope="session")
 def browser() -> Iterator[Any]:
     if not CHROMIUM.is_file():
-        pytest.skip("Debian's Chromium is not installed (/usr/bin/chromium): "
-                    "apt-get install chromium chromium-driver, as .ci/run does")
-    sync_api = pytest.importorskip("playwright.sync_api",
-                                   reason="the Python package playwright (test extra) is missing")
+        pytest.skip(
+            "Debian's Chromium is not installed (/usr/bin/chromium): "
+            "apt-get install chromium chromium-driver, as .ci/run does"
+        )
+    sync_api = pytest.importorskip(
+        "playwright.sync_api", reason="the Python package playwright (test extra) is missing"
+    )
     with sync_api.sync_playwright() as playwright:
-        chromium = playwright.chromium.launch(executable_path=str(CHROMIUM), headless=True,
-                                              args=CHROMIUM_FLAGS)
+        chromium = playwright.chromium.launch(
+            executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_FLAGS
+        )
         yield chromium
         chromium.close()
 
@@ -81,8 +94,7 @@ def browser() -> Iterator[Any]:
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory, browser: Any) -> Iterator[Live]:
     # Holds of 60 s: a rater who leaves the page frees its item within the tests' waits.
-    server = LiveServer(tmp_path_factory.mktemp("browser-server"),
-                        settings={"HOLD_SECONDS": "60"})
+    server = LiveServer(tmp_path_factory.mktemp("browser-server"), settings={"HOLD_SECONDS": "60"})
     server.start()
     try:
         yield Live(server)
@@ -97,11 +109,11 @@ def new_page(browser: Any) -> Iterator[Callable[..., Any]]:
     errors: list[str] = []
 
     def make(width: int = 1280, height: int = 800, admin: bool = False) -> Any:
-        context = browser.new_context(viewport={"width": width, "height": height},
-                                      accept_downloads=True)
+        context = browser.new_context(
+            viewport={"width": width, "height": height}, accept_downloads=True
+        )
         if admin:
-            context.add_init_script(
-                f"localStorage.setItem('handover.admin', {ADMIN_TOKEN!r});")
+            context.add_init_script(f"localStorage.setItem('handover.admin', {ADMIN_TOKEN!r});")
         contexts.append(context)
         page = context.new_page()
         page.on("pageerror", lambda exc: errors.append(str(exc)))

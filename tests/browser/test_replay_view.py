@@ -29,8 +29,14 @@ def figure_mask(png: bytes) -> np.ndarray:
     chroma = top - low
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
-        hue = np.where(top == r, ((g - b) / chroma) % 6, np.where(
-            top == g, (b - r) / chroma + 2, (r - g) / chroma + 4)) / 6.0
+        hue = (
+            np.where(
+                top == r,
+                ((g - b) / chroma) % 6,
+                np.where(top == g, (b - r) / chroma + 2, (r - g) / chroma + 4),
+            )
+            / 6.0
+        )
     near = np.abs((hue - FIGURE_HUE + 0.5) % 1.0 - 0.5) < 0.05
     return np.asarray(near & (chroma > 0.2) & (top > 0.15))
 
@@ -56,8 +62,11 @@ def _at(page: Any, t_s: float) -> bytes:
     """Pause the replay at recording time t_s and return a screenshot of the replay box."""
     # asked again on every poll: a clock on a view still loading ignores a jump
     wait_until(lambda: page.evaluate(PAUSE_AT, t_s), 30, "the replay paused at the asked time")
-    wait_until(lambda: abs(float(page.get_attribute("#replay-state", "data-time") or -1)
-                           - t_s) < 0.01, 30, "the page showing the asked time")
+    wait_until(
+        lambda: abs(float(page.get_attribute("#replay-state", "data-time") or -1) - t_s) < 0.01,
+        30,
+        "the page showing the asked time",
+    )
     time.sleep(0.6)  # software WebGL: a few frames to draw it
     png: bytes = page.locator("#replay").screenshot(timeout=120_000)
     return png
@@ -68,8 +77,7 @@ def _events(page: Any) -> dict[str, float]:
     return {e["text"]: e["t"] for e in events}
 
 
-def test_a_person_is_in_every_replay_framed_close_at_contact(live: Live,
-                                                               new_page: Any) -> None:
+def test_a_person_is_in_every_replay_framed_close_at_contact(live: Live, new_page: Any) -> None:
     session = live.create_session("Framing study")
     page = new_page()
     _join(page, live, session, "Fay")
@@ -80,8 +88,9 @@ def test_a_person_is_in_every_replay_framed_close_at_contact(live: Live,
     assert page.locator("#track .mark.release").count() <= 1
     contact = _events(page)["contact"]
     png = _at(page, contact)
-    (shot_dir := shot(page, "rate-single-at-contact")).with_name("replay-single.png") \
-        .write_bytes(png)
+    (shot_dir := shot(page, "rate-single-at-contact")).with_name("replay-single.png").write_bytes(
+        png
+    )
     mask = figure_mask(png)
     # the person's clothes are in view, and the person fills most of its height at contact
     assert mask.mean() > 0.03, f"only {mask.mean():.3f} of the view shows the person"
@@ -103,12 +112,13 @@ def test_a_person_is_in_every_replay_framed_close_at_contact(live: Live,
         png = _at(page, events[f"contact {label}"])
         mask = figure_mask(png)
         width = mask.shape[1]
-        mine = mask[:, half * width // 2:(half + 1) * width // 2]
-        other = mask[:, (1 - half) * width // 2:(2 - half) * width // 2]
+        mine = mask[:, half * width // 2 : (half + 1) * width // 2]
+        other = mask[:, (1 - half) * width // 2 : (2 - half) * width // 2]
         assert height_fraction(mine) >= 1 / 3, f"{label}'s person is too small"
         assert mine.mean() > 0.01 and other.mean() > 0.005  # both people in view
         shot(page, f"rate-compare-at-contact-{label}").with_name(
-            f"replay-compare-{label}.png").write_bytes(png)
+            f"replay-compare-{label}.png"
+        ).write_bytes(png)
     live.pause(session)
 
 
@@ -116,8 +126,9 @@ LAYOUT = ["#replay", "#timeline", "#task-title", "#force", "#status", "#skip"]
 
 
 @pytest.mark.parametrize(("width", "height"), [(1280, 800), (1440, 900)])
-def test_the_station_fits_the_screen_without_scrolling(live: Live, new_page: Any,
-                                                        width: int, height: int) -> None:
+def test_the_station_fits_the_screen_without_scrolling(
+    live: Live, new_page: Any, width: int, height: int
+) -> None:
     session = live.create_session(f"Layout {width}")
     page = new_page(width=width, height=height)
     _join(page, live, session, "Lou")
@@ -129,7 +140,8 @@ def test_the_station_fits_the_screen_without_scrolling(live: Live, new_page: Any
         assert box["x"] >= 0 and box["y"] >= 0, selector
         assert box["x"] + box["width"] <= width and box["y"] + box["height"] <= height, (
             f"{selector} ends at ({box['x'] + box['width']:.0f}, "
-            f"{box['y'] + box['height']:.0f}) outside {width}x{height}")
+            f"{box['y'] + box['height']:.0f}) outside {width}x{height}"
+        )
     assert page.evaluate("document.documentElement.scrollHeight") <= height
     assert page.evaluate("document.documentElement.scrollWidth") <= width
     shot(page, f"rate-layout-{width}x{height}")
@@ -156,14 +168,16 @@ def test_at_800_px_the_station_stacks(live: Live, new_page: Any) -> None:
 
 
 def test_two_raters_never_judge_the_same_trial(live: Live, new_page: Any) -> None:
-    session = live.create_session("Two raters", raters_per_trial=1, overlap=False,
-                                  max_trials=3)
+    session = live.create_session("Two raters", raters_per_trial=1, overlap=False, max_trials=3)
     pages = [new_page(), new_page()]
     for page, name in zip(pages, ("Ana", "Ben"), strict=True):
         _join(page, live, session, name)
     sid = session["id"]
-    wait_until(lambda: live.get(f"/api/sessions/{sid}")["trial_counts"]["done"] == 3, 120,
-               "the trials to be simulated")
+    wait_until(
+        lambda: live.get(f"/api/sessions/{sid}")["trial_counts"]["done"] == 3,
+        120,
+        "the trials to be simulated",
+    )
     deadline = time.monotonic() + 300  # software WebGL under a loaded CI machine is slow
     while live.get(f"/api/sessions/{sid}")["progress"]["batch_need_feedback"] > 0:
         assert time.monotonic() < deadline, "the batch did not get its feedback"

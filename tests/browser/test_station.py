@@ -57,7 +57,8 @@ def _my_counts(live: Live, session: dict[str, Any]) -> tuple[int, int]:
 
 
 def test_home_admin_creates_a_session_and_a_new_rater_joins_by_its_link(
-        live: Live, new_page: Any) -> None:
+    live: Live, new_page: Any
+) -> None:
     page = new_page()
     page.goto(live.url)  # / redirects to the home page
     page.wait_for_selector("#sessions tr")
@@ -101,8 +102,11 @@ def test_home_admin_creates_a_session_and_a_new_rater_joins_by_its_link(
     sessions = live.get("/api/sessions")
     created = next(s for s in sessions if s["name"] == "Browser study")
     assert created["config"]["batch_size"] == 2
-    assert (created["config"]["reward_hyperparameters"], created["config"]["reward_lengthscale"],
-            created["config"]["reward_signal_std"]) == ("fixed", 5.0, 1.0)
+    assert (
+        created["config"]["reward_hyperparameters"],
+        created["config"]["reward_lengthscale"],
+        created["config"]["reward_signal_std"],
+    ) == ("fixed", 5.0, 1.0)
 
     # a new rater in another browser opens the join link
     rater_page = new_page()
@@ -139,8 +143,9 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     # the replay plays on the page's clock, and viser's own (hidden) clock shows the same
     page.wait_for_selector("#replay-state[data-loaded='1']")
     seen: set[float] = set()
-    wait_until(lambda: seen.add(page_clock(page) or -1.0) or len(seen) >= 4, 60,
-               "the clock to move")
+    wait_until(
+        lambda: seen.add(page_clock(page) or -1.0) or len(seen) >= 4, 60, "the clock to move"
+    )
     # Space pauses: both clocks stop, at the same time; Space again plays on
     page.keyboard.press("Space")
     page.wait_for_selector("#replay-state[data-paused='1']")
@@ -184,7 +189,8 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     # undo: the comparison is withdrawn and back on screen; answer it again
     page.keyboard.press("u")
     page.wait_for_function(
-        "() => Number(document.getElementById('status').dataset.undone || 0) >= 1")
+        "() => Number(document.getElementById('status').dataset.undone || 0) >= 1"
+    )
     assert "Undone" in page.text_content("#status")
     _task(page, "compare")
     assert page.get_attribute("#task", "data-item") == pair
@@ -215,8 +221,7 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     board.goto(f"{live.url}/ui/dashboard.html?session={session['id']}")
     board.wait_for_selector("#status[data-policy='1']")
     board.wait_for_selector("#curve canvas")
-    board.wait_for_function(
-        "() => Number(document.getElementById('curve').dataset.points) >= 2")
+    board.wait_for_function("() => Number(document.getElementById('curve').dataset.points) >= 2")
     board.wait_for_selector("#raters canvas")
     assert board.locator("#params .chart canvas").count() >= 7
     assert board.locator("#trial-body tr").count() >= 3
@@ -270,11 +275,15 @@ def _trace(page: Any) -> list[tuple[float, str, str]]:
 
 
 def test_on_an_answer_the_next_item_plays_at_once_and_opens_once_the_server_served_it(
-        live: Live, new_page: Any) -> None:
+    live: Live, new_page: Any
+) -> None:
     session = live.create_session("Ahead study")
     trials = session["config"]["n_initial_trials"]
-    wait_until(lambda: live.get(f"/api/sessions/{session['id']}")["trial_counts"]["done"]
-               == trials, 120, "the first batch simulated")  # so each item has an upcoming one
+    wait_until(
+        lambda: live.get(f"/api/sessions/{session['id']}")["trial_counts"]["done"] == trials,
+        120,
+        "the first batch simulated",
+    )  # so each item has an upcoming one
     page = new_page()
     _join(page, live, session, "Ada")
     _task(page, "rate")
@@ -315,7 +324,8 @@ def test_on_an_answer_the_next_item_plays_at_once_and_opens_once_the_server_serv
 
 
 def test_a_lost_submission_is_retried_with_the_same_client_id_at_tablet_width(
-        live: Live, new_page: Any) -> None:
+    live: Live, new_page: Any
+) -> None:
     session = live.create_session("Tablet study")
     page = new_page(width=820, height=1180)
     _join(page, live, session, "Tab")
@@ -347,15 +357,21 @@ def test_a_lost_submission_is_retried_with_the_same_client_id_at_tablet_width(
     live.pause(session)
 
 
-def test_the_printed_join_link_opens_the_demo_session(tmp_path: Path, browser: Any,
-                                                      new_page: Any) -> None:
+def test_the_printed_join_link_opens_the_demo_session(
+    tmp_path: Path, browser: Any, new_page: Any
+) -> None:
     server = LiveServer(tmp_path, demo=True)
     server.start()
     try:
         log = server.root / "server.log"
-        line = wait_until(lambda: next((x for x in log.read_text().splitlines()
-                                        if "raters join the demo session at" in x), None),
-                          30, "the printed join link")
+        line = wait_until(
+            lambda: next(
+                (x for x in log.read_text().splitlines() if "raters join the demo session at" in x),
+                None,
+            ),
+            30,
+            "the printed join link",
+        )
         link = line.rsplit(" ", 1)[1]
         assert link.startswith(f"{server.url}/ui/join.html?session=")
         page = new_page()

@@ -33,15 +33,24 @@ class Serve:
         self.log = root / "serve.log"
         self.port = _free_port()
         environment = {k: v for k, v in os.environ.items() if not k.startswith("HANDOVER_")}
-        environment.update({"HANDOVER_DATABASE_URL": f"sqlite:///{root / 'h.db'}",
-                            "HANDOVER_DATA_DIR": str(root / "data"),
-                            "HANDOVER_ADMIN_TOKEN": ADMIN["Authorization"].split()[1],
-                            "HANDOVER_WORKER_PROCESSES": "1", **env})
+        environment.update(
+            {
+                "HANDOVER_DATABASE_URL": f"sqlite:///{root / 'h.db'}",
+                "HANDOVER_DATA_DIR": str(root / "data"),
+                "HANDOVER_ADMIN_TOKEN": ADMIN["Authorization"].split()[1],
+                "HANDOVER_WORKER_PROCESSES": "1",
+                **env,
+            }
+        )
         with self.log.open("wb") as out:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "app.cli", "serve", "--port", str(self.port), *args],
-                cwd=root, env=environment, stdout=out, stderr=subprocess.STDOUT,
-                start_new_session=True)
+                cwd=root,
+                env=environment,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
 
     def output(self) -> str:
         return self.log.read_text(errors="replace")
@@ -79,7 +88,8 @@ def servers() -> Iterator[list[Serve]]:
 
 
 def test_the_join_link_names_the_bound_port_and_the_terminal_stays_quiet(
-        tmp_path: Path, servers: list[Serve]) -> None:
+    tmp_path: Path, servers: list[Serve]
+) -> None:
     server = Serve(tmp_path)
     servers.append(server)
     join_url = server.line_starting(JOIN).removeprefix(JOIN)
@@ -89,8 +99,9 @@ def test_the_join_link_names_the_bound_port_and_the_terminal_stays_quiet(
         assert client.get(join_url).status_code == 200
         sid, code = re.findall(r"session=(\d+)&code=(\S+)", join_url)[0]
         base = f"http://127.0.0.1:{server.port}"
-        token = client.post(f"{base}/api/sessions/{sid}/raters",
-                            json={"name": "ann", "join_code": code}).json()["token"]
+        token = client.post(
+            f"{base}/api/sessions/{sid}/raters", json={"name": "ann", "join_code": code}
+        ).json()["token"]
         rater = {"Authorization": f"Bearer {token}"}
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:  # the demo's trials are simulated meanwhile
@@ -113,10 +124,12 @@ def test_the_join_link_names_the_bound_port_and_the_terminal_stays_quiet(
 
 
 def test_with_a_public_url_every_printed_link_starts_with_it_and_slow_requests_log_once(
-        tmp_path: Path, servers: list[Serve]) -> None:
+    tmp_path: Path, servers: list[Serve]
+) -> None:
     public = "https://rating.example.org/lab"
-    server = Serve(tmp_path, HANDOVER_PUBLIC_URL=public + "/",
-                   HANDOVER_SLOW_REQUEST_S="0.000001")  # every request is "slow"
+    server = Serve(
+        tmp_path, HANDOVER_PUBLIC_URL=public + "/", HANDOVER_SLOW_REQUEST_S="0.000001"
+    )  # every request is "slow"
     servers.append(server)
     join_line = server.line_starting(JOIN)
     assert join_line.removeprefix(JOIN).startswith(f"{public}/ui/join.html?session=")
@@ -136,10 +149,13 @@ def test_with_a_public_url_every_printed_link_starts_with_it_and_slow_requests_l
     assert len(slow) == 6, slow
 
 
-@pytest.mark.parametrize(("addresses", "url"), [
-    ([("127.0.0.1", 38249)], "http://127.0.0.1:38249"),
-    ([("::1", 8001, 0, 0)], "http://[::1]:8001"),
-])
+@pytest.mark.parametrize(
+    ("addresses", "url"),
+    [
+        ([("127.0.0.1", 38249)], "http://127.0.0.1:38249"),
+        ([("::1", 8001, 0, 0)], "http://[::1]:8001"),
+    ],
+)
 def test_bound_url(addresses: list[tuple[object, ...]], url: str) -> None:
     assert bound_url(addresses) == url
 
@@ -153,4 +169,5 @@ def test_a_wildcard_address_is_named_by_the_host_name() -> None:
 def test_announcement_lists_the_station_and_the_new_demo_session() -> None:
     assert announcement("http://h:1", None) == ["handover: rating station at http://h:1/ui/"]
     assert announcement("http://h:1", "/ui/join.html?session=1&code=x")[1] == (
-        f"{JOIN}http://h:1/ui/join.html?session=1&code=x")
+        f"{JOIN}http://h:1/ui/join.html?session=1&code=x"
+    )

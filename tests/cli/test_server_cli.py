@@ -27,22 +27,25 @@ HANDOVER = [sys.executable, "-m", "app.cli"]
 
 def _run(url: str, *args: str) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "HANDOVER_DATABASE_URL": url}
-    return subprocess.run([*HANDOVER, *args], capture_output=True, text=True, timeout=120,
-                          check=False, env=env)
+    return subprocess.run(
+        [*HANDOVER, *args], capture_output=True, text=True, timeout=120, check=False, env=env
+    )
 
 
 def _session_with_answers(url: str) -> int:
     upgrade_to_head(url)
     engine = make_engine(url)
     with make_sessionmaker(engine)() as db:
-        session = sessions.create_session(db, name="cli", config=SessionConfig(
-            n_initial_trials=2, max_trials=2))
+        session = sessions.create_session(
+            db, name="cli", config=SessionConfig(n_initial_trials=2, max_trials=2)
+        )
         a, b = db.scalars(select(models.Trial.id).order_by(models.Trial.id)).all()
         mark_done(db, [a, b])
         rater, _ = sessions.add_rater(db, session=session, name="ann")
         feedback.record_score(db, rater=rater, trial_id=a, score=9, client_id="1")
-        feedback.record_preference(db, rater=rater, trial_a=a, trial_b=b, choice="equal",
-                                   client_id="2")
+        feedback.record_preference(
+            db, rater=rater, trial_a=a, trial_b=b, choice="equal", client_id="2"
+        )
         sid = session.id
     engine.dispose()
     return sid
@@ -59,8 +62,7 @@ def test_export_then_import_round_trips_a_session(tmp_path: Path) -> None:
     assert [s["score"] for s in data["scores"]] == [9]
     assert [p["choice"] for p in data["preferences"]] == ["equal"]
     zipped = tmp_path / "s.zip"
-    assert _run(url, "export", str(sid), "--format", "csv", "--out",
-                str(zipped)).returncode == 0
+    assert _run(url, "export", str(sid), "--format", "csv", "--out", str(zipped)).returncode == 0
     with zipfile.ZipFile(zipped) as zf:
         assert "equal" in zf.read("feedback.csv").decode()
     proc = _run(url, "import", str(out))
@@ -76,17 +78,24 @@ def test_export_then_import_round_trips_a_session(tmp_path: Path) -> None:
 
 
 def test_a_generated_admin_token_is_printed_once_and_works(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    settings = Settings(database_url=f"sqlite:///{tmp_path / 'h.db'}",
-                        data_dir=tmp_path / "data", admin_token=None)
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    settings = Settings(
+        database_url=f"sqlite:///{tmp_path / 'h.db'}", data_dir=tmp_path / "data", admin_token=None
+    )
     with TestClient(create_app(settings, run_orchestrator=False)) as client:
         printed = capsys.readouterr().err
         token = printed.split("admin token (shown once, stored hashed): ")[1].split()[0]
-        ok = client.post("/api/sessions", json={"name": "x"},
-                         headers={"Authorization": f"Bearer {token}"})
+        ok = client.post(
+            "/api/sessions", json={"name": "x"}, headers={"Authorization": f"Bearer {token}"}
+        )
         assert ok.status_code == 201
-        assert client.post("/api/sessions", json={"name": "x"},
-                           headers={"Authorization": "Bearer wrong"}).status_code == 401
+        assert (
+            client.post(
+                "/api/sessions", json={"name": "x"}, headers={"Authorization": "Bearer wrong"}
+            ).status_code
+            == 401
+        )
     engine = make_engine(settings.database_url)
     with make_sessionmaker(engine)() as db:
         (stored,) = db.scalars(select(models.AdminCredential.token_hash)).all()

@@ -22,8 +22,9 @@ def test_a_job_replays_identically_on_the_simulator() -> None:
     job = loop.plan_batch(policy, 1, np.random.default_rng(11), loop.ProtocolConfig())[0]
     fn = loop.policy_callable(policy, SPACE, job.z)
     first = simulate_trial(job.context_m_per_s, fn, job.seed)
-    again = simulate_trial(job.context_m_per_s, loop.policy_callable(policy, SPACE, job.z),
-                           job.seed)
+    again = simulate_trial(
+        job.context_m_per_s, loop.policy_callable(policy, SPACE, job.z), job.seed
+    )
     assert first.metrics == again.metrics
     assert first.omega is not None and again.omega is not None
     np.testing.assert_array_equal(first.omega, again.omega)
@@ -33,10 +34,10 @@ def test_a_job_replays_identically_on_the_simulator() -> None:
     assert np.all((first.omega >= SPACE.low) & (first.omega <= SPACE.high))
 
 
-UTILITY = '''
+UTILITY = """
 def success_only(outcome):
     return 10.0 if outcome["success"] else 1.0
-'''
+"""
 
 
 def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
@@ -44,20 +45,64 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
     utility.write_text(UTILITY)
     out, png = tmp_path / "experiment.json", tmp_path / "experiment.png"
     proc = subprocess.run(
-        [sys.executable, "-m", "app.cli", "experiment", "--trials", "8", "--seeds", "1",
-         "--initial-trials", "4", "--batch-size", "4", "--eval-seeds", "1", "--workers", "2",
-         "--utility", f"{utility}:success_only", "--json", str(out), "--plot", str(png),
-         "--score-model", "ordinal", "--query", "random", "--comparisons", "2", "--oracle",
-         "--artificial", "12", "--fixed-hyperparameters", "--lengthscale", "5",
-         "--signal-std", "1"],
-        capture_output=True, text=True, timeout=300, check=False)
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "experiment",
+            "--trials",
+            "8",
+            "--seeds",
+            "1",
+            "--initial-trials",
+            "4",
+            "--batch-size",
+            "4",
+            "--eval-seeds",
+            "1",
+            "--workers",
+            "2",
+            "--utility",
+            f"{utility}:success_only",
+            "--json",
+            str(out),
+            "--plot",
+            str(png),
+            "--score-model",
+            "ordinal",
+            "--query",
+            "random",
+            "--comparisons",
+            "2",
+            "--oracle",
+            "--artificial",
+            "12",
+            "--fixed-hyperparameters",
+            "--lengthscale",
+            "5",
+            "--signal-std",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("trials")  # the table, no banner, on stdout
     assert "experiment" in proc.stderr  # the progress bar went to stderr
     result = json.loads(out.read_text())
-    for key in ("trials", "true_utility_mean", "true_utility_std", "latent_reward_mean",
-                "success_rate", "true_utility_static_mean", "true_utility_dynamic_mean",
-                "policy_mean_static", "policy_mean_dynamic"):
+    for key in (
+        "trials",
+        "true_utility_mean",
+        "true_utility_std",
+        "latent_reward_mean",
+        "success_rate",
+        "true_utility_static_mean",
+        "true_utility_dynamic_mean",
+        "policy_mean_static",
+        "policy_mean_dynamic",
+    ):
         assert key in result
     assert result["trials"] == [4, 8]
     assert result["utility"].endswith("mine.py:success_only")
@@ -65,16 +110,17 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
     assert result["config"]["query_strategy"] == "random"
     assert result["config"]["comparisons_per_trial"] == 2
     assert result["config"]["learn_hyperparameters"] is False
-    assert (result["config"]["initial_lengthscale"], result["config"]["initial_signal_std"]) \
-        == (5.0, 1.0)
+    assert (result["config"]["initial_lengthscale"], result["config"]["initial_signal_std"]) == (
+        5.0,
+        1.0,
+    )
     # each trial after the first is compared with 2 earlier ones (1 for the second trial)
     assert result["per_seed"][0][0]["n_preferences"] + result["per_seed"][0][0]["n_ties"] == 5
     # the update weighed 12 simulated handovers by the true utility (the oracle)
     assert result["oracle"] is True and result["config"]["n_artificial"] == 12
     assert "ORACLE" in proc.stdout
     # the plugged-in utility is the ground truth: 10 for a success, 1 for a failure
-    for u, ok in zip(result["true_utility_mean"], result["eval_success_rate_mean"],
-                     strict=True):
+    for u, ok in zip(result["true_utility_mean"], result["eval_success_rate_mean"], strict=True):
         assert math.isclose(u, 1.0 + 9.0 * ok)
     assert math.isfinite(result["latent_reward_mean"][1])
     assert all(0.0 <= v <= 1.0 for v in result["success_rate"])
@@ -85,6 +131,11 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
 
 
 def test_experiment_cli_refuses_a_bad_option_by_name() -> None:
-    proc = subprocess.run([sys.executable, "-m", "app.cli", "experiment", "--lengthscale", "0"],
-                          capture_output=True, text=True, timeout=60, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "app.cli", "experiment", "--lengthscale", "0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert proc.returncode == 2 and "--lengthscale must be positive" in proc.stderr

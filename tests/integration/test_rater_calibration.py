@@ -42,11 +42,17 @@ def test_initial_policy_averages_about_six_point_eight(outcomes: list[dict[str, 
     assert float(np.mean(utilities)) == pytest.approx(6.8, abs=0.5)
 
 
-@pytest.mark.parametrize("key, people", [("peak_human_force_n", -0.60),
-                                         ("handover_duration_s", -0.68),
-                                         ("peak_bottle_jerk_m_per_s3", -0.42)])
-def test_utility_falls_with_what_people_disliked(outcomes: list[dict[str, Any]], key: str,
-                                                people: float) -> None:
+@pytest.mark.parametrize(
+    "key, people",
+    [
+        ("peak_human_force_n", -0.60),
+        ("handover_duration_s", -0.68),
+        ("peak_bottle_jerk_m_per_s3", -0.42),
+    ],
+)
+def test_utility_falls_with_what_people_disliked(
+    outcomes: list[dict[str, Any]], key: str, people: float
+) -> None:
     done = [o for o in outcomes if o["success"]]
     rho = spearmanr([handover_utility(o) for o in done], [o[key] for o in done])[0]
     assert rho < 0

@@ -55,8 +55,9 @@ def _botorch_model(x: np.ndarray, winners: np.ndarray, losers: np.ndarray) -> Pa
     kernel = kernel.to(torch.float64)
     comparisons = torch.tensor(np.stack([winners, losers], axis=1), dtype=torch.long)
     # Building the model runs its MAP (fsolve) at the kernel's hyperparameters; no fitting.
-    model = PairwiseGP(torch.tensor(x, dtype=torch.float64), comparisons,
-                       covar_module=kernel, xtol=1e-12)
+    model = PairwiseGP(
+        torch.tensor(x, dtype=torch.float64), comparisons, covar_module=kernel, xtol=1e-12
+    )
     model.eval()
     return model
 
@@ -65,9 +66,13 @@ def _botorch_model(x: np.ndarray, winners: np.ndarray, losers: np.ndarray) -> Pa
 def test_map_and_predictions_match_botorch_pairwise_gp(seed: int) -> None:
     x, winners, losers = _data(seed)
     ours = reward.fit_map(
-        x, Feedback(n_points=len(x), preferred=winners, other=losers),
-        Hyperparameters(signal_std=SIGNAL_STD, lengthscales=LENGTHSCALES,
-                        preference_noise_std=1.0, jitter=1e-10), tol=1e-12)
+        x,
+        Feedback(n_points=len(x), preferred=winners, other=losers),
+        Hyperparameters(
+            signal_std=SIGNAL_STD, lengthscales=LENGTHSCALES, preference_noise_std=1.0, jitter=1e-10
+        ),
+        tol=1e-12,
+    )
     z = (ours.f_map[winners] - ours.f_map[losers]) / np.sqrt(2.0)
     assert np.max(np.abs(z)) < BOTORCH_Z_CLAMP  # inside BoTorch's clamp: same likelihood
 

@@ -31,8 +31,12 @@ def test_the_split_is_the_simulators_and_every_preset_respects_it() -> None:
 
 def test_a_protocol_draws_half_and_half_from_its_presets_bands() -> None:
     for p in contexts.PRESETS.values():
-        drawn = ProtocolConfig().with_contexts(p).validate().draw_contexts(
-            4000, np.random.default_rng(0))
+        drawn = (
+            ProtocolConfig()
+            .with_contexts(p)
+            .validate()
+            .draw_contexts(4000, np.random.default_rng(0))
+        )
         static = drawn < contexts.STATIC_DYNAMIC_SPLIT_M_PER_S
         assert static.mean() == pytest.approx(0.5, abs=0.03)
         assert drawn[static].min() >= p.static_m_per_s[0]
@@ -48,16 +52,21 @@ def test_a_session_names_a_preset_or_gives_its_own_bounds() -> None:
     assert SessionConfig.model_validate({}).contexts.preset == "authors"
     runner = SessionConfig.model_validate({"contexts": "runner"}).contexts
     assert (runner.dynamic_low_m_per_s, runner.dynamic_high_m_per_s) == (0.6, 1.2)
-    mixed = ContextDistribution.model_validate({"preset": "runner",
-                                                "dynamic_high_m_per_s": 1.0})
+    mixed = ContextDistribution.model_validate({"preset": "runner", "dynamic_high_m_per_s": 1.0})
     assert (mixed.dynamic_low_m_per_s, mixed.dynamic_high_m_per_s) == (0.6, 1.0)
     assert mixed.preset is None  # bands of its own are no longer the preset's
     assert mixed.report_contexts_m_per_s() == pytest.approx((0.225, 0.8))
     assert runner.preset == "runner" and runner.report_contexts_m_per_s() == (0.2, 1.2)
     # a stored config from before presets keeps its numbers and no preset's name
-    old = ContextDistribution.model_validate({
-        "dynamic_fraction": 0.5, "static_low_m_per_s": 0.2, "static_high_m_per_s": 0.45,
-        "dynamic_low_m_per_s": 0.6, "dynamic_high_m_per_s": 1.2})
+    old = ContextDistribution.model_validate(
+        {
+            "dynamic_fraction": 0.5,
+            "static_low_m_per_s": 0.2,
+            "static_high_m_per_s": 0.45,
+            "dynamic_low_m_per_s": 0.6,
+            "dynamic_high_m_per_s": 1.2,
+        }
+    )
     assert old.preset is None and old.static_high_m_per_s == 0.45
     assert set(get_args(PresetName)) == set(contexts.PRESETS)
     with pytest.raises(ValidationError, match="preset"):

@@ -92,8 +92,13 @@ def test_achieved_kl_is_epsilon_and_weights_are_a_distribution(epsilon: float) -
 def test_reported_eta_theta_reproduce_the_weights_on_raw_rewards() -> None:
     rng = np.random.default_rng(3)
     contexts, samples, rewards = _random_problem(rng, 150)
-    result = update(LinearGaussianPolicy.initial([0.0, 0.0], [1.0, 1.0]), contexts, samples,
-                    rewards, epsilon=0.5)
+    result = update(
+        LinearGaussianPolicy.initial([0.0, 0.0], [1.0, 1.0]),
+        contexts,
+        samples,
+        rewards,
+        epsilon=0.5,
+    )
     psi = np.stack([np.ones_like(contexts), contexts, contexts**2], axis=1)
     logits = (rewards - psi @ result.theta) / result.eta
     expected = np.exp(logits - logits.max())
@@ -125,8 +130,7 @@ def test_repeated_updates_find_the_optimal_linear_policy() -> None:
     for _ in range(30):
         s = rng.uniform(0.0, 1.0, size=500)
         omega = policy.sample(s, rng)
-        result = update(policy, s, omega, _quadratic_reward(s, omega), epsilon=0.5,
-                        min_std=[0.05])
+        result = update(policy, s, omega, _quadratic_reward(s, omega), epsilon=0.5, min_std=[0.05])
         assert result.success, result.reason
         policy = result.policy
     assert policy.a[0] == pytest.approx(2.0, abs=0.2)
@@ -204,8 +208,11 @@ def test_weighted_linear_fit_recovers_an_exact_linear_map() -> None:
 
 def test_samples_with_a_box_lie_in_the_box() -> None:
     rng = np.random.default_rng(10)
-    policy = LinearGaussianPolicy(a=np.array([0.0, 1.0]), K=np.array([[1.0], [-1.0]]),
-                                  Sigma=np.array([[1.0, 0.3], [0.3, 2.0]]))
+    policy = LinearGaussianPolicy(
+        a=np.array([0.0, 1.0]),
+        K=np.array([[1.0], [-1.0]]),
+        Sigma=np.array([[1.0, 0.3], [0.3, 2.0]]),
+    )
     low, high = np.array([-0.5, 0.0]), np.array([1.0, 1.5])
     omega = policy.sample(rng.uniform(size=2000), rng, low=low, high=high)
     assert omega.shape == (2000, 2)
@@ -217,8 +224,7 @@ def test_samples_with_a_box_lie_in_the_box() -> None:
 def test_samples_follow_the_policy_and_log_density_is_gaussian() -> None:
     rng = np.random.default_rng(11)
     Sigma = np.array([[1.0, 0.3], [0.3, 2.0]])
-    policy = LinearGaussianPolicy(a=np.array([0.5, 1.0]), K=np.array([[1.0], [-1.0]]),
-                                  Sigma=Sigma)
+    policy = LinearGaussianPolicy(a=np.array([0.5, 1.0]), K=np.array([[1.0], [-1.0]]), Sigma=Sigma)
     s = np.full(20000, 0.7)
     omega = policy.sample(s, rng)
     np.testing.assert_allclose(omega.mean(axis=0), [1.2, 0.3], atol=0.05)
@@ -228,8 +234,9 @@ def test_samples_follow_the_policy_and_log_density_is_gaussian() -> None:
 
 
 def test_mean_accepts_flat_and_column_contexts() -> None:
-    policy = LinearGaussianPolicy(a=np.array([1.0, 2.0]), K=np.array([[3.0], [4.0]]),
-                                  Sigma=np.eye(2))
+    policy = LinearGaussianPolicy(
+        a=np.array([1.0, 2.0]), K=np.array([[3.0], [4.0]]), Sigma=np.eye(2)
+    )
     s = np.array([0.0, 0.5, 1.0])
     np.testing.assert_allclose(policy.mean(s), policy.mean(s[:, None]))
     np.testing.assert_allclose(policy.mean(s)[2], [4.0, 6.0])

@@ -20,12 +20,16 @@ from scipy.stats import rankdata
 from app.learning import creps, loop, queries, raters
 
 SPACE = loop.ParameterSpace(
-    names=("stiffness_n_per_m", "slope_counts_per_n"), low=np.array([50.0, 0.5]),
-    high=np.array([500.0, 5.0]), initial_mean=np.array([275.0, 2.75]),
-    initial_std=np.array([112.0, 1.12]))
+    names=("stiffness_n_per_m", "slope_counts_per_n"),
+    low=np.array([50.0, 0.5]),
+    high=np.array([500.0, 5.0]),
+    initial_mean=np.array([275.0, 2.75]),
+    initial_std=np.array([112.0, 1.12]),
+)
 SMALL = loop.ProtocolConfig(n_initial=12, batch_size=6, n_artificial=200, restarts=0)
-EVAL = loop.EvaluationConfig(static_contexts_m_per_s=(0.25, 0.4),
-                             dynamic_contexts_m_per_s=(0.7, 1.1), seeds=(1, 2))
+EVAL = loop.EvaluationConfig(
+    static_contexts_m_per_s=(0.25, 0.4), dynamic_contexts_m_per_s=(0.7, 1.1), seeds=(1, 2)
+)
 
 
 def _best_normalised(s: float) -> np.ndarray:
@@ -33,15 +37,17 @@ def _best_normalised(s: float) -> np.ndarray:
     return np.array([0.95 - 0.7 * (s - 0.2), 0.1 + 0.7 * (s - 0.2)])
 
 
-def _analytic(context_m_per_s: float, policy: Callable[[float], np.ndarray],
-              seed: int) -> loop.SimulatedTrial:
+def _analytic(
+    context_m_per_s: float, policy: Callable[[float], np.ndarray], seed: int
+) -> loop.SimulatedTrial:
     """A stand-in simulator: the estimate is s + N(0, 0.02²) (seeded), u = 10 − 25‖ω' − ω*‖²."""
     estimate = context_m_per_s + 0.02 * np.random.default_rng(seed).standard_normal()
     omega = policy(estimate)
     x = (omega - SPACE.low) / (SPACE.high - SPACE.low)
     u = 10.0 - 25.0 * float(np.sum((x - _best_normalised(context_m_per_s)) ** 2))
-    return loop.SimulatedTrial(omega=omega, context_estimated_m_per_s=estimate,
-                               metrics={"success": True, "u": max(1.0, u)})
+    return loop.SimulatedTrial(
+        omega=omega, context_estimated_m_per_s=estimate, metrics={"success": True, "u": max(1.0, u)}
+    )
 
 
 def _utility(outcome: dict[str, Any]) -> float:
@@ -52,17 +58,20 @@ RATER = raters.SyntheticRater(utility=_utility)
 
 
 def _study(seed: int, config: loop.ProtocolConfig = SMALL) -> loop.HandoverStudy:
-    return loop.HandoverStudy(SPACE, _analytic, seed=seed, rater=RATER, config=config,
-                              evaluation=EVAL)
+    return loop.HandoverStudy(
+        SPACE, _analytic, seed=seed, rater=RATER, config=config, evaluation=EVAL
+    )
 
 
 # --- jobs and the policy callable ----------------------------------------------------------
 
 
 def test_jobs_replay_identically_from_context_seed_and_z() -> None:
-    policy = creps.LinearGaussianPolicy(a=np.array([250.0, 3.0]),
-                                        K=np.array([[-50.0], [1.0]]),
-                                        Sigma=np.array([[900.0, 5.0], [5.0, 0.4]]))
+    policy = creps.LinearGaussianPolicy(
+        a=np.array([250.0, 3.0]),
+        K=np.array([[-50.0], [1.0]]),
+        Sigma=np.array([[900.0, 5.0], [5.0, 0.4]]),
+    )
     first = loop.plan_batch(policy, 5, np.random.default_rng(7), SMALL)
     again = loop.plan_batch(policy, 5, np.random.default_rng(7), SMALL)
     for a, b in zip(first, again, strict=True):
@@ -106,8 +115,12 @@ def test_contexts_follow_the_configured_mixture() -> None:
 
 
 def test_feedback_answers_map_to_terms_and_cant_tell_carries_nothing() -> None:
-    prefs = [loop.Preference(1, 0, "a"), loop.Preference(2, 1, "b"),
-             loop.Preference(3, 2, "equal"), loop.Preference(3, 0, "cant_tell")]
+    prefs = [
+        loop.Preference(1, 0, "a"),
+        loop.Preference(2, 1, "b"),
+        loop.Preference(3, 2, "equal"),
+        loop.Preference(3, 0, "cant_tell"),
+    ]
     scores = [loop.Score(0, 7.0, "ann"), loop.Score(2, 3.0, "bob"), loop.Score(3, 9.0, "ann")]
     fb, ids = loop.to_feedback(4, scores, prefs)
     assert list(fb.preferred) == [1, 1] and list(fb.other) == [0, 2]
@@ -126,8 +139,7 @@ def test_feedback_answers_map_to_terms_and_cant_tell_carries_nothing() -> None:
         loop.to_feedback(4, [], [loop.Preference(9, 9, "a")])
     for answer in ("cant_tell", "a"):
         with pytest.raises(ValueError, match="trial 2 with itself"):
-            loop.to_feedback(4, [], [loop.Preference(2, 2, answer)],
-                             keep=[True, True, False, True])
+            loop.to_feedback(4, [], [loop.Preference(2, 2, answer)], keep=[True, True, False, True])
     with pytest.raises(ValueError, match="answer must be one of"):
         loop.Preference(1, 0, "maybe")
 
@@ -136,8 +148,9 @@ def test_query_choice_by_strategy() -> None:
     rng = np.random.default_rng(0)
     assert loop.choose_queries(0, SMALL, rng) == loop.QueryChoice([], True)
     assert loop.choose_queries(5, SMALL, rng).partners == [4]
-    random3 = dataclasses.replace(SMALL, query_strategy="random", comparisons_per_trial=3,
-                                  score_every=2)
+    random3 = dataclasses.replace(
+        SMALL, query_strategy="random", comparisons_per_trial=3, score_every=2
+    )
     choice = loop.choose_queries(5, random3, rng)
     assert len(set(choice.partners)) == 3 and all(0 <= j < 5 for j in choice.partners)
     assert not choice.ask_score and loop.choose_queries(6, random3, rng).ask_score
@@ -166,11 +179,14 @@ def test_eubo_queries_pick_the_partner_with_the_largest_expected_best_utility() 
     assert len(study.preferences) == config.n_initial - 1
     new = study.n_trials - 1
     hyp = config.initial_hyperparameters(SPACE.n_params + 1)
-    fit, _ = loop.fit_reward(study.omega, study.contexts, study.scores, study.preferences,
-                             hyp, SPACE)
+    fit, _ = loop.fit_reward(
+        study.omega, study.contexts, study.scores, study.preferences, hyp, SPACE
+    )
     mean, cov = fit.f_map, fit.posterior_covariance()
-    eubo = [queries.pair_eubo(mean[new], mean[j], cov[new, new], cov[j, j], cov[new, j])
-            for j in range(new)]
+    eubo = [
+        queries.pair_eubo(mean[new], mean[j], cov[new, new], cov[j, j], cov[new, j])
+        for j in range(new)
+    ]
     choice = loop.choose_queries(new, config, np.random.default_rng(0), fit=fit)
     assert choice.partners == [int(np.argmax(eubo))]
 
@@ -183,7 +199,7 @@ def test_nearest_queries_in_the_study_pair_each_trial_with_its_closest_context()
     assert len(study.preferences) == config.n_initial - 1
     for p in study.preferences:
         assert p.b < p.a
-        assert abs(s[p.b] - s[p.a]) == pytest.approx(np.min(np.abs(s[:p.a] - s[p.a])))
+        assert abs(s[p.b] - s[p.a]) == pytest.approx(np.min(np.abs(s[: p.a] - s[p.a])))
     # closer than the paper's consecutive partners on average (contexts are drawn i.i.d.)
     near = np.mean([abs(s[p.a] - s[p.b]) for p in study.preferences])
     consecutive = np.mean(np.abs(np.diff(s)))
@@ -194,14 +210,14 @@ def test_held_hyperparameters_stay_put_and_a_lengthscale_prior_reaches_the_fit()
     study = _study(4)
     study.initial_trials()
     args = (study.omega, study.contexts, study.success > 0.5, study.scores, study.preferences)
-    held_config = dataclasses.replace(SMALL, learn_hyperparameters=False,
-                                      initial_lengthscale=3.0, initial_signal_std=1.0)
+    held_config = dataclasses.replace(
+        SMALL, learn_hyperparameters=False, initial_lengthscale=3.0, initial_signal_std=1.0
+    )
     held = loop.refit(*args, None, study.policy, SPACE, held_config, np.random.default_rng(0))
     np.testing.assert_array_equal(held.hyp.lengthscales, np.full(SPACE.n_params + 1, 3.0))
     assert held.hyp.signal_std == 1.0 and held.success
     learned_config = dataclasses.replace(held_config, learn_hyperparameters=True)
-    fitted = loop.refit(*args, None, study.policy, SPACE, learned_config,
-                        np.random.default_rng(0))
+    fitted = loop.refit(*args, None, study.policy, SPACE, learned_config, np.random.default_rng(0))
     # the evidence fit starts at the held values, so it can only gain evidence
     assert fitted.log_evidence >= held.log_evidence - 1e-9
     assert not np.array_equal(fitted.hyp.lengthscales, held.hyp.lengthscales)
@@ -239,9 +255,18 @@ def test_refit_respects_the_kl_bound_and_reports_latents() -> None:
     floor = SMALL.min_std(SPACE)
     assert np.all(np.sqrt(np.diag(result.policy.Sigma)) >= floor * (1 - 1e-9))
     # warm start: the next refit starts from these hyperparameters and stays finite
-    again = loop.refit(study.omega, study.contexts, study.success > 0.5, study.scores,
-                       study.preferences, result.hyp, result.policy, SPACE, SMALL,
-                       np.random.default_rng(0))
+    again = loop.refit(
+        study.omega,
+        study.contexts,
+        study.success > 0.5,
+        study.scores,
+        study.preferences,
+        result.hyp,
+        result.policy,
+        SPACE,
+        SMALL,
+        np.random.default_rng(0),
+    )
     assert np.isfinite(again.log_evidence) and again.kl <= SMALL.epsilon * 1.01
 
 
@@ -251,13 +276,33 @@ def test_refit_drops_failed_trials_only_when_asked() -> None:
     ok = np.ones(study.n_trials, dtype=bool)
     ok[[2, 5]] = False
     cfg = dataclasses.replace(SMALL, drop_failed_trials=True)
-    result = loop.refit(study.omega, study.contexts, ok, study.scores, study.preferences,
-                        None, study.policy, SPACE, cfg, np.random.default_rng(0))
+    result = loop.refit(
+        study.omega,
+        study.contexts,
+        ok,
+        study.scores,
+        study.preferences,
+        None,
+        study.policy,
+        SPACE,
+        cfg,
+        np.random.default_rng(0),
+    )
     assert np.all(np.isnan(result.latent_mean[[2, 5]]))
     assert np.sum(np.isfinite(result.latent_mean)) == study.n_trials - 2
     with pytest.raises(ValueError, match="no feedback"):
-        loop.refit(study.omega, study.contexts, ok, [], [], None, study.policy, SPACE,
-                   SMALL, np.random.default_rng(0))
+        loop.refit(
+            study.omega,
+            study.contexts,
+            ok,
+            [],
+            [],
+            None,
+            study.policy,
+            SPACE,
+            SMALL,
+            np.random.default_rng(0),
+        )
 
 
 def test_learning_improves_the_true_utility_on_the_analytic_task() -> None:
@@ -285,10 +330,20 @@ def test_an_oracle_update_weighs_the_scorers_rewards_not_the_model() -> None:
         seen.append((s, omega))
         return -omega[:, 0] / 100.0  # the lower the stiffness, the better, whatever s is
 
-    result = loop.refit(study.omega, study.contexts, study.success > 0.5, study.scores,
-                        study.preferences, None, study.policy, SPACE, SMALL,
-                        np.random.default_rng(0), score_samples=prefers_low_stiffness)
-    (s, omega), = seen
+    result = loop.refit(
+        study.omega,
+        study.contexts,
+        study.success > 0.5,
+        study.scores,
+        study.preferences,
+        None,
+        study.policy,
+        SPACE,
+        SMALL,
+        np.random.default_rng(0),
+        score_samples=prefers_low_stiffness,
+    )
+    ((s, omega),) = seen
     assert s.shape == (SMALL.n_artificial,) and omega.shape == (SMALL.n_artificial, 2)
     np.testing.assert_array_equal(result.artificial_rewards, -omega[:, 0] / 100.0)
     # the initial mean (275 N/m) is near the stand-in's static optimum: the model alone
@@ -297,14 +352,25 @@ def test_an_oracle_update_weighs_the_scorers_rewards_not_the_model() -> None:
         mean = result.policy.mean(np.array([c]))[0]
         assert mean[0] < SPACE.initial_mean[0] - 20.0, (c, mean)
     with pytest.raises(ValueError, match="score_samples must return"):
-        loop.refit(study.omega, study.contexts, study.success > 0.5, study.scores,
-                   study.preferences, None, study.policy, SPACE, SMALL,
-                   np.random.default_rng(0), score_samples=lambda s, w: np.zeros(3))
+        loop.refit(
+            study.omega,
+            study.contexts,
+            study.success > 0.5,
+            study.scores,
+            study.preferences,
+            None,
+            study.policy,
+            SPACE,
+            SMALL,
+            np.random.default_rng(0),
+            score_samples=lambda s, w: np.zeros(3),
+        )
 
 
 def test_the_oracle_study_scores_simulated_samples_by_the_true_utility() -> None:
-    study = loop.HandoverStudy(SPACE, _analytic, seed=8, rater=RATER, config=SMALL,
-                               evaluation=EVAL, oracle=True)
+    study = loop.HandoverStudy(
+        SPACE, _analytic, seed=8, rater=RATER, config=SMALL, evaluation=EVAL, oracle=True
+    )
     study.initial_trials()
     result = study.refit()
     # each artificial sample's reward is the stand-in's utility of ω held fixed at its
@@ -313,19 +379,20 @@ def test_the_oracle_study_scores_simulated_samples_by_the_true_utility() -> None
     best = np.array([_best_normalised(c) for c in result.artificial_contexts])
     truth = np.maximum(1.0, 10.0 - 25.0 * np.sum((x - best) ** 2, axis=1))
     np.testing.assert_allclose(result.artificial_rewards, truth)
-    fresh = loop.HandoverStudy(SPACE, _analytic, seed=8, rater=RATER, config=SMALL,
-                               evaluation=EVAL, oracle=True)
+    fresh = loop.HandoverStudy(
+        SPACE, _analytic, seed=8, rater=RATER, config=SMALL, evaluation=EVAL, oracle=True
+    )
     records = list(fresh.run(SMALL.n_initial + 3 * SMALL.batch_size))
     assert records[-1].true_utility > records[0].true_utility + 1.0
     # each update reports how well the GP ranks the samples it did not weigh
-    again = loop.HandoverStudy(SPACE, _analytic, seed=8, rater=RATER, config=SMALL,
-                               evaluation=EVAL, oracle=True)
+    again = loop.HandoverStudy(
+        SPACE, _analytic, seed=8, rater=RATER, config=SMALL, evaluation=EVAL, oracle=True
+    )
     again.initial_trials()
     record = again.update()
     refit = again.last_refit
     assert refit is not None
-    model, _ = refit.fit.predict(SPACE.gp_inputs(refit.artificial_omega,
-                                                 refit.artificial_contexts))
+    model, _ = refit.fit.predict(SPACE.gp_inputs(refit.artificial_omega, refit.artificial_contexts))
     np.testing.assert_allclose(refit.model_rewards, model)
     ranks = [rankdata(v) for v in (model, refit.artificial_rewards)]  # ties: mean rank
     assert record.model_rank_correlation == pytest.approx(np.corrcoef(*ranks)[0, 1])
@@ -340,9 +407,15 @@ def test_same_seed_same_study_and_the_seed_matters() -> None:
     a, b, c = _study(5), _study(5), _study(6)
     for s in (a, b, c):
         list(s.run(SMALL.n_initial + SMALL.batch_size))
+
     def comparable(study: loop.HandoverStudy) -> str:  # JSON text: NaN equals NaN there
-        return json.dumps([{k: v for k, v in r.items() if k != "refit_seconds"}
-                           for r in loop.study_records_as_dicts(study.records)])
+        return json.dumps(
+            [
+                {k: v for k, v in r.items() if k != "refit_seconds"}
+                for r in loop.study_records_as_dicts(study.records)
+            ]
+        )
+
     assert comparable(a) == comparable(b)
     np.testing.assert_array_equal(a.omega, b.omega)
     assert a.preferences == b.preferences and a.scores == b.scores
@@ -352,17 +425,33 @@ def test_same_seed_same_study_and_the_seed_matters() -> None:
 # --- configuration -------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("field, value", [
-    ("n_initial", 1), ("batch_size", 0), ("epsilon", 0.0), ("epsilon", float("nan")),
-    ("n_artificial", 1), ("score_model", "poisson"), ("query_strategy", "psychic"),
-    ("min_std_fraction", -0.1), ("restarts", -1), ("dynamic_fraction", 1.5),
-    ("static_context_m_per_s", (0.4, 0.2)), ("rater_offset_std", 0.0), ("score_every", 0),
-    ("comparisons_per_trial", 2.5), ("learn_hyperparameters", 1),
-    ("lengthscale_prior", (0.0, 1.0)), ("lengthscale_prior", (1.0, float("inf"))),
-    ("lengthscale_prior", (1.0, 2.0, 3.0)), ("initial_lengthscales", (1.0, -2.0)),
-    ("initial_lengthscales", ()), ("initial_lengthscales", 2.0),
-    ("initial_lengthscales", (True, 1.0)),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("n_initial", 1),
+        ("batch_size", 0),
+        ("epsilon", 0.0),
+        ("epsilon", float("nan")),
+        ("n_artificial", 1),
+        ("score_model", "poisson"),
+        ("query_strategy", "psychic"),
+        ("min_std_fraction", -0.1),
+        ("restarts", -1),
+        ("dynamic_fraction", 1.5),
+        ("static_context_m_per_s", (0.4, 0.2)),
+        ("rater_offset_std", 0.0),
+        ("score_every", 0),
+        ("comparisons_per_trial", 2.5),
+        ("learn_hyperparameters", 1),
+        ("lengthscale_prior", (0.0, 1.0)),
+        ("lengthscale_prior", (1.0, float("inf"))),
+        ("lengthscale_prior", (1.0, 2.0, 3.0)),
+        ("initial_lengthscales", (1.0, -2.0)),
+        ("initial_lengthscales", ()),
+        ("initial_lengthscales", 2.0),
+        ("initial_lengthscales", (True, 1.0)),
+    ],
+)
 def test_bad_config_names_the_field(field: str, value: Any) -> None:
     with pytest.raises(ValueError, match=field):
         dataclasses.replace(loop.ProtocolConfig(), **{field: value}).validate()

@@ -16,8 +16,10 @@ def test_pair_information_matches_monte_carlo(m: float, v: float) -> None:
     rng = np.random.default_rng(0)
     d = rng.normal(m, np.sqrt(v), size=400_000)
     p_given_d = norm.cdf(d / (np.sqrt(2) * sp))
-    exact = (queries.binary_entropy_bits(np.array(p_given_d.mean()))
-             - queries.binary_entropy_bits(p_given_d).mean())
+    exact = (
+        queries.binary_entropy_bits(np.array(p_given_d.mean()))
+        - queries.binary_entropy_bits(p_given_d).mean()
+    )
     approx = queries.pair_information_bits(np.array(m), np.array(v), sp)
     # Houlsby et al.'s approximation is within a few hundredths of a bit.
     assert float(approx) == pytest.approx(float(exact), abs=0.03)
@@ -29,8 +31,10 @@ def test_information_is_bounded_and_vanishes_without_uncertainty() -> None:
         gain = queries.pair_information_bits(m, np.full_like(m, v), 1.0)
         assert np.all(gain >= 0) and np.all(gain <= 1.0)
     # More posterior uncertainty about an undecided pair means more to learn from it.
-    at_zero = [float(queries.pair_information_bits(np.array(0.0), np.array(v), 1.0))
-               for v in (0.1, 0.5, 2.0, 8.0)]
+    at_zero = [
+        float(queries.pair_information_bits(np.array(0.0), np.array(v), 1.0))
+        for v in (0.1, 0.5, 2.0, 8.0)
+    ]
     assert np.all(np.diff(at_zero) > 0)
     # The most uncertain, least decided comparison is the most informative.
     gains = queries.pair_information_bits(np.array([0.0, 2.0]), np.array([4.0, 4.0]), 1.0)
@@ -77,24 +81,33 @@ def test_design_helpers_and_bad_input() -> None:
     assert len(queries.random_earlier_pairs(2, 3, np.random.default_rng(1))) == 2
     with pytest.raises(ValueError, match="no previous trial"):
         queries.consecutive_pair(0)
-    fit = reward.fit_map(np.array([[0.0], [1.0]]),
-                         Feedback(n_points=2, preferred=np.array([1]), other=np.array([0])),
-                         Hyperparameters(signal_std=1.0, lengthscales=np.array([0.5])))
+    fit = reward.fit_map(
+        np.array([[0.0], [1.0]]),
+        Feedback(n_points=2, preferred=np.array([1]), other=np.array([0])),
+        Hyperparameters(signal_std=1.0, lengthscales=np.array([0.5])),
+    )
     with pytest.raises(ValueError, match="two different fitted trials"):
         queries.most_informative_pair(fit, [(0, 0)])
 
 
-@pytest.mark.parametrize("mi, mj, vi, vj, rho", [
-    (0.0, 0.0, 1.0, 1.0, 0.0), (1.5, -0.3, 0.4, 2.0, 0.3), (-2.0, 1.0, 3.0, 0.5, -0.6),
-    (4.0, 3.9, 0.01, 0.02, 0.9), (0.7, 0.2, 1.0, 1.0, 0.999)])
-def test_eubo_matches_monte_carlo(mi: float, mj: float, vi: float, vj: float,
-                                  rho: float) -> None:
+@pytest.mark.parametrize(
+    "mi, mj, vi, vj, rho",
+    [
+        (0.0, 0.0, 1.0, 1.0, 0.0),
+        (1.5, -0.3, 0.4, 2.0, 0.3),
+        (-2.0, 1.0, 3.0, 0.5, -0.6),
+        (4.0, 3.9, 0.01, 0.02, 0.9),
+        (0.7, 0.2, 1.0, 1.0, 0.999),
+    ],
+)
+def test_eubo_matches_monte_carlo(mi: float, mj: float, vi: float, vj: float, rho: float) -> None:
     rng = np.random.default_rng(3)
     cov_ij = rho * np.sqrt(vi * vj)
     samples = rng.multivariate_normal([mi, mj], [[vi, cov_ij], [cov_ij, vj]], size=1_000_000)
     best = samples.max(axis=1)
-    exact = float(queries.pair_eubo(np.array(mi), np.array(mj), np.array(vi), np.array(vj),
-                                    np.array(cov_ij)))
+    exact = float(
+        queries.pair_eubo(np.array(mi), np.array(mj), np.array(vi), np.array(vj), np.array(cov_ij))
+    )
     # within 4 Monte Carlo standard errors
     assert exact == pytest.approx(best.mean(), abs=4 * best.std() / np.sqrt(len(best)) + 1e-12)
 
@@ -108,15 +121,18 @@ def test_eubo_bounds_symmetry_and_degenerate_pairs() -> None:
     assert np.all(value >= np.maximum(mi, mj) - 1e-12)  # Jensen: E max ≥ max E
     np.testing.assert_allclose(value, queries.pair_eubo(mj, mi, vj, vi, cov), atol=1e-12)
     # perfectly correlated, equal variances: the difference is certain, EUBO = max of means
-    np.testing.assert_allclose(queries.pair_eubo(mi, mj, vi, vi, vi), np.maximum(mi, mj),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        queries.pair_eubo(mi, mj, vi, vi, vi), np.maximum(mi, mj), atol=1e-12
+    )
     # more uncertainty about the difference, more expected utility of the better option
-    grow = queries.pair_eubo(np.zeros(4), np.zeros(4), np.array([0.1, 0.5, 2.0, 8.0]),
-                             np.ones(4), np.zeros(4))
+    grow = queries.pair_eubo(
+        np.zeros(4), np.zeros(4), np.array([0.1, 0.5, 2.0, 8.0]), np.ones(4), np.zeros(4)
+    )
     assert np.all(np.diff(grow) > 0)
     with pytest.raises(ValueError, match="finite"):
-        queries.pair_eubo(np.array(np.nan), np.array(0.0), np.array(1.0), np.array(1.0),
-                          np.array(0.0))
+        queries.pair_eubo(
+            np.array(np.nan), np.array(0.0), np.array(1.0), np.array(1.0), np.array(0.0)
+        )
 
 
 def test_best_eubo_pair_against_posterior_samples() -> None:
@@ -134,8 +150,7 @@ def test_best_eubo_pair_against_posterior_samples() -> None:
     assert value == pytest.approx(mc[pair], abs=0.01)
     assert value >= max(mc.values()) - 0.01
     assert queries.choose_pair(fit, candidates, "eubo") == (pair, value)
-    assert queries.choose_pair(fit, candidates) == queries.most_informative_pair(fit,
-                                                                                candidates)
+    assert queries.choose_pair(fit, candidates) == queries.most_informative_pair(fit, candidates)
     with pytest.raises(ValueError, match="criterion must be one of"):
         queries.choose_pair(fit, candidates, "thompson")
     with pytest.raises(ValueError, match="two different fitted trials"):

@@ -15,11 +15,22 @@ from app.learning.raters import SyntheticRater, handover_utility
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
 
-def _success(force: float = 30.0, total: float = 0.5, jerk: float = 300.0,
-             dynamic: bool = False, kept: float | None = None) -> dict:
-    return dict(success=True, failure_kind=None, dynamic=dynamic, peak_human_force_n=force,
-                handover_duration_s=total, peak_bottle_jerk_m_per_s3=jerk,
-                taker_speed_kept_ratio=kept)
+def _success(
+    force: float = 30.0,
+    total: float = 0.5,
+    jerk: float = 300.0,
+    dynamic: bool = False,
+    kept: float | None = None,
+) -> dict:
+    return dict(
+        success=True,
+        failure_kind=None,
+        dynamic=dynamic,
+        peak_human_force_n=force,
+        handover_duration_s=total,
+        peak_bottle_jerk_m_per_s3=jerk,
+        taker_speed_kept_ratio=kept,
+    )
 
 
 def test_utility_is_monotone_in_what_people_disliked_and_failures_rate_lowest() -> None:
@@ -71,9 +82,14 @@ def test_utility_agrees_with_real_peoples_scores_on_the_real_robots_handovers() 
         pytest.skip("the shared data folder is not beside the project")
     rows = [r for r in csv.DictReader(path.open()) if r["score"]]
     assert len(rows) == 20
-    utility = [handover_utility(_success(force=float(r["peak_force"]),
-                                         total=float(r["column_6_s"]),
-                                         jerk=float(r["jerk"]))) for r in rows]
+    utility = [
+        handover_utility(
+            _success(
+                force=float(r["peak_force"]), total=float(r["column_6_s"]), jerk=float(r["jerk"])
+            )
+        )
+        for r in rows
+    ]
     people = [float(r["score"]) for r in rows]
     rho = spearmanr(utility, people)[0]
     assert rho > 0.5  # people's own scores rank these handovers as the utility does
@@ -81,8 +97,9 @@ def test_utility_agrees_with_real_peoples_scores_on_the_real_robots_handovers() 
 
 def test_pluggable_utility(tmp_path: Path) -> None:
     module = tmp_path / "mine.py"
-    module.write_text("def prefer_gentle(outcome):\n"
-                      "    return 11.0 - outcome['peak_human_force_n'] / 10\n")
+    module.write_text(
+        "def prefer_gentle(outcome):\n    return 11.0 - outcome['peak_human_force_n'] / 10\n"
+    )
     utility = raters.load_utility(f"{module}:prefer_gentle")
     assert utility(_success(force=30.0)) == pytest.approx(8.0)
     with pytest.raises(ValueError, match="has no function 'other'"):

@@ -17,8 +17,7 @@ RNG = np.random.default_rng(7)
 
 
 def _hyp(d: int, **kw: float) -> Hyperparameters:
-    return Hyperparameters(signal_std=kw.pop("signal_std", 2.0),
-                           lengthscales=np.full(d, 0.4), **kw)
+    return Hyperparameters(signal_std=kw.pop("signal_std", 2.0), lengthscales=np.full(d, 0.4), **kw)
 
 
 def _mixed_feedback(n: int, rng: np.random.Generator) -> Feedback:
@@ -26,20 +25,38 @@ def _mixed_feedback(n: int, rng: np.random.Generator) -> Feedback:
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     ties = np.array([[0, 1], [2, 3]])
     scored = rng.choice(n, size=5, replace=False)
-    return Feedback(n_points=n, preferred=pairs[:6, 0], other=pairs[:6, 1],
-                    tie_a=ties[:, 0], tie_b=ties[:, 1], score_index=scored,
-                    score_value=rng.uniform(1, 10, size=5))
+    return Feedback(
+        n_points=n,
+        preferred=pairs[:6, 0],
+        other=pairs[:6, 1],
+        tie_a=ties[:, 0],
+        tie_b=ties[:, 1],
+        score_index=scored,
+        score_value=rng.uniform(1, 10, size=5),
+    )
 
 
 def _terms_of(kind: int, n: int, lo: float = -np.inf, hi: float = np.inf) -> _Terms:
-    return _Terms(c=sparse.csr_matrix(np.eye(n)), kind=np.full(n, kind),
-                  target=np.full(n, 4.0), lo=np.full(n, lo), hi=np.full(n, hi))
+    return _Terms(
+        c=sparse.csr_matrix(np.eye(n)),
+        kind=np.full(n, kind),
+        target=np.full(n, 4.0),
+        lo=np.full(n, lo),
+        hi=np.full(n, hi),
+    )
 
 
-@pytest.mark.parametrize("kind, lo, hi", [
-    (reward.PREF, -np.inf, np.inf), (reward.TIE, -np.inf, np.inf),
-    (reward.SCORE, -np.inf, np.inf), (reward.ORDINAL, 4.5, 5.5),
-    (reward.ORDINAL, -np.inf, 1.5), (reward.ORDINAL, 9.5, np.inf)])
+@pytest.mark.parametrize(
+    "kind, lo, hi",
+    [
+        (reward.PREF, -np.inf, np.inf),
+        (reward.TIE, -np.inf, np.inf),
+        (reward.SCORE, -np.inf, np.inf),
+        (reward.ORDINAL, 4.5, 5.5),
+        (reward.ORDINAL, -np.inf, 1.5),
+        (reward.ORDINAL, 9.5, np.inf),
+    ],
+)
 def test_term_derivatives_match_finite_differences(kind: int, lo: float, hi: float) -> None:
     hyp = _hyp(1, preference_noise_std=0.7, score_noise_std=0.8, tie_margin=0.6)
     u = np.array([-30.0, -6.0, -1.3, -0.2, 0.0, 0.4, 2.5, 7.0, 25.0])
@@ -79,9 +96,16 @@ def test_objective_gradient_matches_finite_differences() -> None:
     f = RNG.normal(size=n)
     grad = reward.objective_gradient(f, x, fb, hyp)
     h = 1e-6
-    numeric = np.array([
-        (reward.objective_value(f + h * e, x, fb, hyp)
-         - reward.objective_value(f - h * e, x, fb, hyp)) / (2 * h) for e in np.eye(n)])
+    numeric = np.array(
+        [
+            (
+                reward.objective_value(f + h * e, x, fb, hyp)
+                - reward.objective_value(f - h * e, x, fb, hyp)
+            )
+            / (2 * h)
+            for e in np.eye(n)
+        ]
+    )
     np.testing.assert_allclose(grad, numeric, rtol=1e-5, atol=1e-6)
 
 
@@ -90,8 +114,10 @@ def test_map_is_the_unique_optimum_from_any_start() -> None:
     x = RNG.uniform(size=(n, dim))
     fb = _mixed_feedback(n, RNG)
     hyp = _hyp(dim)
-    fits = [reward.fit_map(x, fb, hyp, f0=start, tol=1e-10)
-            for start in (None, RNG.normal(scale=5, size=n), np.full(n, 8.0))]
+    fits = [
+        reward.fit_map(x, fb, hyp, f0=start, tol=1e-10)
+        for start in (None, RNG.normal(scale=5, size=n), np.full(n, 8.0))
+    ]
     for fit in fits[1:]:
         np.testing.assert_allclose(fit.f_map, fits[0].f_map, atol=1e-6)
     assert np.max(np.abs(reward.objective_gradient(fits[0].f_map, x, fb, hyp))) < 1e-5
@@ -117,8 +143,8 @@ def test_scores_only_gives_exact_gp_regression_and_evidence() -> None:
     mean, var = fit.predict(x_new)
     np.testing.assert_allclose(mean, k_star.T @ np.linalg.solve(ky, y), atol=1e-8)
     np.testing.assert_allclose(
-        var, hyp.signal_std**2 - np.sum(k_star * np.linalg.solve(ky, k_star), axis=0),
-        atol=1e-8)
+        var, hyp.signal_std**2 - np.sum(k_star * np.linalg.solve(ky, k_star), axis=0), atol=1e-8
+    )
 
 
 def test_preferences_order_the_map_and_shrink_the_variance() -> None:
@@ -139,20 +165,24 @@ def test_a_tie_pulls_two_rewards_together() -> None:
     hyp = _hyp(1)
     base = dict(n_points=n, preferred=np.array([1, 2, 3]), other=np.array([0, 1, 2]))
     without = reward.fit_map(x, Feedback(**base), hyp)
-    with_tie = reward.fit_map(x, Feedback(**base, tie_a=np.array([3]), tie_b=np.array([0])),
-                              hyp)
+    with_tie = reward.fit_map(x, Feedback(**base, tie_a=np.array([3]), tie_b=np.array([0])), hyp)
     gap = lambda fit: fit.f_map[3] - fit.f_map[0]  # noqa: E731
     assert gap(with_tie) < gap(without)
 
 
-@pytest.mark.parametrize("kwargs, message", [
-    (dict(preferred=np.array([0]), other=np.array([7])), "refers to trial 7"),
-    (dict(preferred=np.array([2]), other=np.array([2])), "compares trial 2 with itself"),
-    (dict(score_index=np.array([1]), score_value=np.array([11.0])),
-     r"scores must lie in \[1, 10\]"),
-    (dict(score_index=np.array([1]), score_value=np.array([np.nan])), "scores must be finite"),
-    (dict(tie_a=np.array([0, 1]), tie_b=np.array([2])), "differ in length"),
-])
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(preferred=np.array([0]), other=np.array([7])), "refers to trial 7"),
+        (dict(preferred=np.array([2]), other=np.array([2])), "compares trial 2 with itself"),
+        (
+            dict(score_index=np.array([1]), score_value=np.array([11.0])),
+            r"scores must lie in \[1, 10\]",
+        ),
+        (dict(score_index=np.array([1]), score_value=np.array([np.nan])), "scores must be finite"),
+        (dict(tie_a=np.array([0, 1]), tie_b=np.array([2])), "differ in length"),
+    ],
+)
 def test_bad_feedback_is_refused_by_name(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         Feedback(n_points=5, **kwargs)
@@ -176,28 +206,37 @@ def test_non_finite_inputs_and_hyperparameters_are_refused() -> None:
         fit.predict(np.zeros((3, 2)))
 
 
-def _assert_evidence_gradient(x: np.ndarray, fb: Feedback, signal_std: float,
-                              lengthscales: list[float], **likelihood: object) -> None:
+def _assert_evidence_gradient(
+    x: np.ndarray, fb: Feedback, signal_std: float, lengthscales: list[float], **likelihood: object
+) -> None:
     """The analytic ∂ log Z / ∂(log σ_f, log ℓ) against central differences of refits."""
 
     def hyp_at(theta: np.ndarray) -> Hyperparameters:
-        return Hyperparameters(signal_std=float(np.exp(theta[0])), lengthscales=np.exp(theta[1:]),
-                               **likelihood)
+        return Hyperparameters(
+            signal_std=float(np.exp(theta[0])), lengthscales=np.exp(theta[1:]), **likelihood
+        )
 
     theta = np.log([signal_std, *lengthscales])
     analytic = reward.log_evidence_gradient(x, fb, hyp_at(theta))
     step = 1e-5
-    numeric = np.array([
-        (reward.fit_map(x, fb, hyp_at(theta + step * e), tol=1e-12).log_evidence
-         - reward.fit_map(x, fb, hyp_at(theta - step * e), tol=1e-12).log_evidence) / (2 * step)
-        for e in np.eye(len(theta))])
+    numeric = np.array(
+        [
+            (
+                reward.fit_map(x, fb, hyp_at(theta + step * e), tol=1e-12).log_evidence
+                - reward.fit_map(x, fb, hyp_at(theta - step * e), tol=1e-12).log_evidence
+            )
+            / (2 * step)
+            for e in np.eye(len(theta))
+        ]
+    )
     np.testing.assert_allclose(analytic, numeric, rtol=1e-4, atol=1e-6)
 
 
 def test_evidence_gradient_matches_finite_differences() -> None:
     x = RNG.uniform(size=(10, 2))
-    _assert_evidence_gradient(x, _mixed_feedback(10, RNG), 1.7, [0.3, 0.8],
-                              preference_noise_std=0.8, score_noise_std=1.2)
+    _assert_evidence_gradient(
+        x, _mixed_feedback(10, RNG), 1.7, [0.3, 0.8], preference_noise_std=0.8, score_noise_std=1.2
+    )
 
 
 def test_hyperparameter_fit_does_not_lose_evidence_and_finds_the_relevant_input() -> None:
@@ -207,8 +246,7 @@ def test_hyperparameter_fit_does_not_lose_evidence_and_finds_the_relevant_input(
     x = rng.uniform(size=(n, 2))
     y = np.clip(5.5 + 4.0 * np.sin(3.0 * x[:, 0]) - 2.0, 1, 10)
     fb = Feedback(n_points=n, score_index=np.arange(n), score_value=y)
-    start = Hyperparameters(signal_std=2.0, lengthscales=np.array([0.5, 0.5]),
-                            score_noise_std=0.5)
+    start = Hyperparameters(signal_std=2.0, lengthscales=np.array([0.5, 0.5]), score_noise_std=0.5)
     result = reward.fit_hyperparameters(x, fb, start, rng=rng, restarts=2)
     assert result.log_evidence >= reward.fit_map(x, fb, start).log_evidence - 1e-9
     assert result.hyp.lengthscales[1] > 3 * result.hyp.lengthscales[0]
@@ -230,29 +268,34 @@ def test_lengthscale_prior_fit_is_the_optimum_of_evidence_plus_prior() -> None:
     prior = (4.0, 0.5)
 
     def objective(hyp: Hyperparameters) -> float:
-        log_prior = -0.5 * np.sum((np.log(hyp.lengthscales) - np.log(prior[0]))**2) \
-            / prior[1]**2
+        log_prior = (
+            -0.5 * np.sum((np.log(hyp.lengthscales) - np.log(prior[0])) ** 2) / prior[1] ** 2
+        )
         return reward.fit_map(x, fb, hyp).log_evidence + float(log_prior)
 
     plain = reward.fit_hyperparameters(x, fb, start, rng=np.random.default_rng(0), restarts=2)
-    with_prior = reward.fit_hyperparameters(x, fb, start, rng=np.random.default_rng(0),
-                                            restarts=2, lengthscale_prior=prior)
+    with_prior = reward.fit_hyperparameters(
+        x, fb, start, rng=np.random.default_rng(0), restarts=2, lengthscale_prior=prior
+    )
     evidence_gradient = reward.log_evidence_gradient(x, fb, with_prior.hyp)
     log_ls = np.log(with_prior.hyp.lengthscales)
     total = evidence_gradient.copy()
-    total[1:] -= (log_ls - np.log(prior[0])) / prior[1]**2
+    total[1:] -= (log_ls - np.log(prior[0])) / prior[1] ** 2
     assert np.all(np.log(with_prior.hyp.lengthscales) < np.log(50.0) - 0.1)  # interior
     assert np.max(np.abs(evidence_gradient[2:])) > 0.1  # the prior is what holds them
     np.testing.assert_allclose(total, 0.0, atol=1e-2)
     assert objective(with_prior.hyp) >= objective(plain.hyp) - 1e-6
     assert plain.log_evidence >= with_prior.log_evidence - 1e-6  # the prior costs evidence
+
     # (b) and the evidence's ordering imply log p(ℓ_prior) >= log p(ℓ_plain): closer in sum
     def squared_log_distance(hyp: Hyperparameters) -> float:
-        return float(np.sum((np.log(hyp.lengthscales) - np.log(prior[0]))**2))
+        return float(np.sum((np.log(hyp.lengthscales) - np.log(prior[0])) ** 2))
+
     assert squared_log_distance(with_prior.hyp) <= squared_log_distance(plain.hyp) + 1e-6
     # the reported fit is the one at the returned hyperparameters
     assert with_prior.fit.log_evidence == pytest.approx(
-        reward.fit_map(x, fb, with_prior.hyp).log_evidence, abs=1e-6)
+        reward.fit_map(x, fb, with_prior.hyp).log_evidence, abs=1e-6
+    )
     for bad in [(0.0, 1.0), (2.0, -1.0), (np.nan, 1.0)]:
         with pytest.raises(ValueError, match="lengthscale_prior"):
             reward.fit_hyperparameters(x, fb, start, rng=rng, lengthscale_prior=bad)
@@ -264,8 +307,9 @@ def test_ordinal_probabilities_of_the_ten_levels_sum_to_one() -> None:
     edges = np.concatenate([[-np.inf], hyp.cutpoints, [np.inf]])
     total = np.zeros_like(f)
     for level in range(1, 11):
-        log_p, _, _ = reward.interval_log_prob(f, edges[level - 1], edges[level],
-                                               hyp.score_noise_std)
+        log_p, _, _ = reward.interval_log_prob(
+            f, edges[level - 1], edges[level], hyp.score_noise_std
+        )
         total += np.exp(log_p)
     np.testing.assert_allclose(total, 1.0, atol=1e-12)
 
@@ -304,19 +348,34 @@ def test_evidence_gradient_with_ordinal_scores_and_rater_offsets() -> None:
     n, dim = 9, 2
     x = RNG.uniform(size=(n, dim))
     base = _mixed_feedback(n, RNG)
-    fb = Feedback(n_points=n, preferred=base.preferred, other=base.other, tie_a=base.tie_a,
-                  tie_b=base.tie_b, score_index=base.score_index,
-                  score_value=np.rint(base.score_value),
-                  score_rater=np.array([0, 1, 1, 2, 0]))
-    _assert_evidence_gradient(x, fb, 2.2, [0.5, 0.3], preference_noise_std=0.9,
-                              score_noise_std=0.8, score_model="ordinal", rater_offset_std=1.5)
+    fb = Feedback(
+        n_points=n,
+        preferred=base.preferred,
+        other=base.other,
+        tie_a=base.tie_a,
+        tie_b=base.tie_b,
+        score_index=base.score_index,
+        score_value=np.rint(base.score_value),
+        score_rater=np.array([0, 1, 1, 2, 0]),
+    )
+    _assert_evidence_gradient(
+        x,
+        fb,
+        2.2,
+        [0.5, 0.3],
+        preference_noise_std=0.9,
+        score_noise_std=0.8,
+        score_model="ordinal",
+        rater_offset_std=1.5,
+    )
 
 
 # --- learned likelihood parameters: cutpoints, σ_p, σ_a --------------------------------
 
 
-@pytest.mark.parametrize("lo, hi", [(0.0, np.inf), (-0.6, 0.6), (4.5, 5.5), (-np.inf, 1.5),
-                                    (9.5, np.inf)])
+@pytest.mark.parametrize(
+    "lo, hi", [(0.0, np.inf), (-0.6, 0.6), (4.5, 5.5), (-np.inf, 1.5), (9.5, np.inf)]
+)
 def test_interval_partials_match_finite_differences(lo: float, hi: float) -> None:
     """ℓ''' and ∂(ℓ, ℓ', ℓ'')/∂(lo, hi, log s) of log(Φ((hi − u)/s) − Φ((lo − u)/s))."""
     s = 0.8
@@ -333,8 +392,9 @@ def test_interval_partials_match_finite_differences(lo: float, hi: float) -> Non
     def stencil(at: Callable[[float], np.ndarray]) -> np.ndarray:
         return (-at(2 * h) + 8 * at(h) - 8 * at(-h) + at(-2 * h)) / (12 * h)
 
-    np.testing.assert_allclose(p.d3, stencil(lambda e: derivs(u + e, lo, hi, s)[2]),
-                               rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(
+        p.d3, stencil(lambda e: derivs(u + e, lo, hi, s)[2]), rtol=1e-5, atol=1e-7
+    )
     cases = [("log_s", lambda e: derivs(u, lo, hi, s * np.exp(e)))]
     if np.isfinite(lo):
         cases.append(("lo", lambda e: derivs(u, lo + e, hi, s)))
@@ -344,8 +404,9 @@ def test_interval_partials_match_finite_differences(lo: float, hi: float) -> Non
         numeric = stencil(at)
         analytic = [getattr(p, name), getattr(p, name + "1"), getattr(p, name + "2")]
         for k in range(3):
-            np.testing.assert_allclose(analytic[k], numeric[k], rtol=1e-5, atol=1e-7,
-                                       err_msg=f"{name}, derivative {k}")
+            np.testing.assert_allclose(
+                analytic[k], numeric[k], rtol=1e-5, atol=1e-7, err_msg=f"{name}, derivative {k}"
+            )
 
 
 def test_cutpoint_parametrisation_is_ordered_and_invertible() -> None:
@@ -355,13 +416,16 @@ def test_cutpoint_parametrisation_is_ordered_and_invertible() -> None:
         cuts = reward.cutpoints_from_params(beta)
         assert np.all(np.diff(cuts) > 0)
         np.testing.assert_allclose(reward.cutpoint_params(cuts), beta, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(reward.cutpoints_from_params(
-        reward.cutpoint_params(reward.DEFAULT_CUTPOINTS)), reward.DEFAULT_CUTPOINTS)
+    np.testing.assert_allclose(
+        reward.cutpoints_from_params(reward.cutpoint_params(reward.DEFAULT_CUTPOINTS)),
+        reward.DEFAULT_CUTPOINTS,
+    )
     with pytest.raises(ValueError, match="9 increasing values"):
         reward.cutpoint_params(np.r_[1.0, 1.0, np.arange(7.0) + 3])
     with pytest.raises(ValueError, match="cutpoints must be 9 increasing values"):
-        Hyperparameters(signal_std=1.0, lengthscales=np.ones(1),
-                        cutpoints=np.r_[np.arange(8.0), np.inf])
+        Hyperparameters(
+            signal_std=1.0, lengthscales=np.ones(1), cutpoints=np.r_[np.arange(8.0), np.inf]
+        )
 
 
 def test_ordinal_probabilities_sum_to_one_for_any_ordered_cutpoints() -> None:
@@ -371,16 +435,27 @@ def test_ordinal_probabilities_sum_to_one_for_any_ordered_cutpoints() -> None:
         cuts = reward.cutpoints_from_params(rng.normal(scale=1.5, size=9))
         sd = float(rng.uniform(0.05, 3.0))
         edges = np.concatenate([[-np.inf], cuts, [np.inf]])
-        probs = np.array([np.exp(reward.interval_log_prob(f, edges[k - 1], edges[k], sd)[0])
-                          for k in range(1, 11)])
+        probs = np.array(
+            [
+                np.exp(reward.interval_log_prob(f, edges[k - 1], edges[k], sd)[0])
+                for k in range(1, 11)
+            ]
+        )
         assert np.all(probs >= 0)
         np.testing.assert_allclose(probs.sum(axis=0), 1.0, atol=1e-12)
 
 
-def _hyp_from_theta(theta: np.ndarray, dim: int, base: Hyperparameters, *, cutpoints: bool,
-                    preference_noise: bool, score_noise: bool) -> Hyperparameters:
-    rest = list(theta[1 + dim:])
-    kw: dict = {"signal_std": float(np.exp(theta[0])), "lengthscales": np.exp(theta[1:1 + dim])}
+def _hyp_from_theta(
+    theta: np.ndarray,
+    dim: int,
+    base: Hyperparameters,
+    *,
+    cutpoints: bool,
+    preference_noise: bool,
+    score_noise: bool,
+) -> Hyperparameters:
+    rest = list(theta[1 + dim :])
+    kw: dict = {"signal_std": float(np.exp(theta[0])), "lengthscales": np.exp(theta[1 : 1 + dim])}
     if cutpoints:
         kw["cutpoints"] = reward.cutpoints_from_params(np.array(rest[:9]))
         rest = rest[9:]
@@ -393,37 +468,62 @@ def _hyp_from_theta(theta: np.ndarray, dim: int, base: Hyperparameters, *, cutpo
     return replace(base, **kw)
 
 
-@pytest.mark.parametrize("model, cutpoints, preference_noise, score_noise, offsets", [
-    ("ordinal", True, False, False, None),
-    ("ordinal", True, True, True, 1.5),
-    ("ordinal", False, True, True, None),
-    ("gaussian", False, True, True, None),
-    ("gaussian", False, False, True, 2.0),
-])
+@pytest.mark.parametrize(
+    "model, cutpoints, preference_noise, score_noise, offsets",
+    [
+        ("ordinal", True, False, False, None),
+        ("ordinal", True, True, True, 1.5),
+        ("ordinal", False, True, True, None),
+        ("gaussian", False, True, True, None),
+        ("gaussian", False, False, True, 2.0),
+    ],
+)
 def test_evidence_gradient_in_likelihood_parameters_matches_finite_differences(
-        model: str, cutpoints: bool, preference_noise: bool, score_noise: bool,
-        offsets: float | None) -> None:
+    model: str, cutpoints: bool, preference_noise: bool, score_noise: bool, offsets: float | None
+) -> None:
     rng = np.random.default_rng(21)
     n, dim = 11, 2
     x = rng.uniform(size=(n, dim))
     base = _mixed_feedback(n, rng)
     values = np.array([2.0, 4.0, 5.0, 7.0, 10.0])  # levels at both open ends
-    fb = Feedback(n_points=n, preferred=base.preferred, other=base.other, tie_a=base.tie_a,
-                  tie_b=base.tie_b, score_index=base.score_index, score_value=values,
-                  score_rater=np.array([0, 1, 0, 1, 0]))
+    fb = Feedback(
+        n_points=n,
+        preferred=base.preferred,
+        other=base.other,
+        tie_a=base.tie_a,
+        tie_b=base.tie_b,
+        score_index=base.score_index,
+        score_value=values,
+        score_rater=np.array([0, 1, 0, 1, 0]),
+    )
     cuts = reward.cutpoints_from_params(np.r_[1.2, np.log(rng.uniform(0.4, 1.6, size=8))])
-    hyp = Hyperparameters(signal_std=2.5, lengthscales=np.array([0.5, 0.3]),
-                          preference_noise_std=0.9, score_noise_std=0.8, tie_margin=0.5,
-                          score_model=model, cutpoints=cuts, rater_offset_std=offsets)
-    flags = dict(cutpoints=cutpoints, preference_noise=preference_noise,
-                 score_noise=score_noise)
-    theta = np.concatenate([[np.log(hyp.signal_std)], np.log(hyp.lengthscales),
-                            reward.cutpoint_params(cuts) if cutpoints else [],
-                            [np.log(hyp.preference_noise_std)] if preference_noise else [],
-                            [np.log(hyp.score_noise_std)] if score_noise else []])
+    hyp = Hyperparameters(
+        signal_std=2.5,
+        lengthscales=np.array([0.5, 0.3]),
+        preference_noise_std=0.9,
+        score_noise_std=0.8,
+        tie_margin=0.5,
+        score_model=model,
+        cutpoints=cuts,
+        rater_offset_std=offsets,
+    )
+    flags = dict(cutpoints=cutpoints, preference_noise=preference_noise, score_noise=score_noise)
+    theta = np.concatenate(
+        [
+            [np.log(hyp.signal_std)],
+            np.log(hyp.lengthscales),
+            reward.cutpoint_params(cuts) if cutpoints else [],
+            [np.log(hyp.preference_noise_std)] if preference_noise else [],
+            [np.log(hyp.score_noise_std)] if score_noise else [],
+        ]
+    )
     analytic = reward.log_evidence_gradient(
-        x, fb, reward.fit_map(x, fb, hyp, tol=1e-12).hyp,
-        reward.fit_map(x, fb, hyp, tol=1e-12), **flags)
+        x,
+        fb,
+        reward.fit_map(x, fb, hyp, tol=1e-12).hyp,
+        reward.fit_map(x, fb, hyp, tol=1e-12),
+        **flags,
+    )
     assert analytic.shape == theta.shape
     step = 1e-5
 
@@ -431,8 +531,12 @@ def test_evidence_gradient_in_likelihood_parameters_matches_finite_differences(
         h = _hyp_from_theta(t, dim, hyp, **flags)
         return reward.fit_map(x, fb, h, tol=1e-12).log_evidence
 
-    numeric = np.array([(evidence(theta + step * e) - evidence(theta - step * e)) / (2 * step)
-                        for e in np.eye(len(theta))])
+    numeric = np.array(
+        [
+            (evidence(theta + step * e) - evidence(theta - step * e)) / (2 * step)
+            for e in np.eye(len(theta))
+        ]
+    )
     np.testing.assert_allclose(analytic, numeric, rtol=1e-4, atol=1e-6)
 
 
@@ -447,14 +551,24 @@ def test_learned_cutpoints_stay_ordered_and_gain_evidence() -> None:
     true_cuts = np.array([1.5, 2.5, 3.5, 4.5, 5.5, 6.0, 6.5, 7.0, 7.5])
     noisy = latent + rng.normal(0, 0.3, size=n)
     levels = 1 + np.searchsorted(true_cuts, noisy)
-    fb = Feedback(n_points=n, score_index=np.arange(n), score_value=levels.astype(float),
-                  preferred=np.arange(1, 20), other=np.arange(0, 19))
-    start = Hyperparameters(signal_std=3.0, lengthscales=np.array([0.5, 0.5]),
-                            score_model="ordinal", score_noise_std=0.5,
-                            rater_offset_std=5.0)
+    fb = Feedback(
+        n_points=n,
+        score_index=np.arange(n),
+        score_value=levels.astype(float),
+        preferred=np.arange(1, 20),
+        other=np.arange(0, 19),
+    )
+    start = Hyperparameters(
+        signal_std=3.0,
+        lengthscales=np.array([0.5, 0.5]),
+        score_model="ordinal",
+        score_noise_std=0.5,
+        rater_offset_std=5.0,
+    )
     fixed = reward.fit_hyperparameters(x, fb, start, rng=np.random.default_rng(0), restarts=0)
-    learned = reward.fit_hyperparameters(x, fb, start, rng=np.random.default_rng(0),
-                                         restarts=0, learn_cutpoints=True)
+    learned = reward.fit_hyperparameters(
+        x, fb, start, rng=np.random.default_rng(0), restarts=0, learn_cutpoints=True
+    )
     assert np.all(np.diff(learned.hyp.cutpoints) > 0)
     assert learned.log_evidence > fixed.log_evidence
     assert learned.log_evidence == pytest.approx(learned.fit.log_evidence)
@@ -468,8 +582,7 @@ def test_learning_cutpoints_needs_the_ordinal_model_and_f0_must_fit() -> None:
     fb = Feedback(n_points=2, preferred=np.array([1]), other=np.array([0]))
     hyp = Hyperparameters(signal_std=1.0, lengthscales=np.array([0.5]))
     with pytest.raises(ValueError, match="learn_cutpoints needs score_model 'ordinal'"):
-        reward.fit_hyperparameters(x, fb, hyp, rng=np.random.default_rng(0),
-                                   learn_cutpoints=True)
+        reward.fit_hyperparameters(x, fb, hyp, rng=np.random.default_rng(0), learn_cutpoints=True)
     with pytest.raises(ValueError, match="f0 must hold 2 finite values"):
         reward.fit_map(x, fb, hyp, f0=np.array([0.0, np.nan]))
 
@@ -488,8 +601,9 @@ def test_factored_prediction_matches_the_direct_formulas() -> None:
     direct = np.linalg.solve(np.eye(n) + fit.w @ fit.k, fit.w @ k_star)
     np.testing.assert_allclose(mean, k_star.T @ fit.alpha, atol=1e-10)
     np.testing.assert_allclose(var, 1.5**2 - np.sum(k_star * direct, axis=0), atol=1e-9)
-    np.testing.assert_allclose(fit.posterior_covariance(),
-                               np.linalg.solve(np.eye(n) + fit.k @ fit.w, fit.k), atol=1e-9)
+    np.testing.assert_allclose(
+        fit.posterior_covariance(), np.linalg.solve(np.eye(n) + fit.k @ fit.w, fit.k), atol=1e-9
+    )
 
 
 def test_a_gap_prior_keeps_the_cutpoints_of_unused_levels_off_their_bounds() -> None:
@@ -500,18 +614,31 @@ def test_a_gap_prior_keeps_the_cutpoints_of_unused_levels_off_their_bounds() -> 
     x = rng.uniform(size=(n, 1))
     levels = np.clip(np.rint(4 + 5 * x[:, 0] + rng.normal(0, 0.4, n)), 4, 9)
     fb = Feedback(n_points=n, score_index=np.arange(n), score_value=levels)
-    start = Hyperparameters(signal_std=3.0, lengthscales=np.array([0.5]),
-                            score_model="ordinal", rater_offset_std=5.0)
+    start = Hyperparameters(
+        signal_std=3.0, lengthscales=np.array([0.5]), score_model="ordinal", rater_offset_std=5.0
+    )
     low, high = reward.LOG_BOUNDS_CUTPOINT_GAP
-    fitted = reward.fit_hyperparameters(x, fb, start, rng=np.random.default_rng(0),
-                                        restarts=0, learn_cutpoints=True,
-                                        cutpoint_gap_prior_std=1.0)
+    fitted = reward.fit_hyperparameters(
+        x,
+        fb,
+        start,
+        rng=np.random.default_rng(0),
+        restarts=0,
+        learn_cutpoints=True,
+        cutpoint_gap_prior_std=1.0,
+    )
     gaps = np.log(np.diff(fitted.hyp.cutpoints))
     assert np.all(gaps > low + 0.5) and np.all(gaps < high - 0.5)
     assert np.all(np.diff(fitted.hyp.cutpoints) > 0)
     with pytest.raises(ValueError, match="cutpoint_gap_prior_std must be positive"):
-        reward.fit_hyperparameters(x, fb, start, rng=np.random.default_rng(0),
-                                   learn_cutpoints=True, cutpoint_gap_prior_std=0.0)
+        reward.fit_hyperparameters(
+            x,
+            fb,
+            start,
+            rng=np.random.default_rng(0),
+            learn_cutpoints=True,
+            cutpoint_gap_prior_std=0.0,
+        )
 
 
 def test_map_predictor_is_first_order_in_the_kernel_parameters() -> None:
@@ -521,15 +648,21 @@ def test_map_predictor_is_first_order_in_the_kernel_parameters() -> None:
     rng = np.random.default_rng(1)
     n = 20
     x = rng.uniform(size=(n, 2))
-    fb = Feedback(n_points=n, preferred=np.arange(1, n), other=np.arange(0, n - 1),
-                  score_index=np.arange(0, n, 3), score_value=rng.uniform(1, 10, size=7))
+    fb = Feedback(
+        n_points=n,
+        preferred=np.arange(1, n),
+        other=np.arange(0, n - 1),
+        score_index=np.arange(0, n, 3),
+        score_value=rng.uniform(1, 10, size=7),
+    )
     hyp = Hyperparameters(signal_std=2.0, lengthscales=np.array([0.4, 0.7]))
     fit = reward.fit_map(x, fb, hyp, tol=1e-12)
     misses = []
     for size in (1e-2, 1e-3):
         step = np.array([0.5, -1.0, 0.7]) * size
-        moved = replace(hyp, signal_std=2.0 * np.exp(step[0]),
-                        lengthscales=hyp.lengthscales * np.exp(step[1:]))
+        moved = replace(
+            hyp, signal_std=2.0 * np.exp(step[0]), lengthscales=hyp.lengthscales * np.exp(step[1:])
+        )
         target = reward.fit_map(x, fb, moved, tol=1e-12).f_map
         assert np.max(np.abs(target - fit.f_map)) > 0.5 * size  # the MAP does move
         misses.append(np.max(np.abs(target - _predict_map(fit, step))))

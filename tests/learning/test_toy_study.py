@@ -228,8 +228,17 @@ def test_benchmark_returns_the_documented_dict_and_table() -> None:
     names = [s["name"] for s in result["settings"]]
     assert names == ["oracle", "consecutive+abs5"]
     for s in result["settings"]:
-        assert {"name", "evaluations", "mean", "std", "dense_mean", "dense_std", "curve_mean",
-                "per_seed", "paper"} <= set(s)
+        assert {
+            "name",
+            "evaluations",
+            "mean",
+            "std",
+            "dense_mean",
+            "dense_std",
+            "curve_mean",
+            "per_seed",
+            "paper",
+        } <= set(s)
         assert s["evaluations"] == [40, 45]
         assert len(s["curve_mean"]) == 2
         (seed,) = s["per_seed"]
@@ -304,15 +313,17 @@ def test_joint_predictive_moments_are_the_laplace_posterior_at_new_points() -> N
 
 
 @pytest.mark.parametrize("jitter_steps", [6, 0])  # Cholesky with jitter; eigen fallback
-def test_joint_posterior_sample_has_the_predictive_mean_and_covariance(
-    jitter_steps: int
-) -> None:
+def test_joint_posterior_sample_has_the_predictive_mean_and_covariance(jitter_steps: int) -> None:
     _, fit = _small_fit()
     ref_mean, ref_cov = _reference_moments(fit, X_NEW)
     rng = np.random.default_rng(7)
     n = 4000
-    draws = np.array([ts.joint_posterior_sample(fit, X_NEW, rng, max_jitter_steps=jitter_steps)
-                      for _ in range(n)])
+    draws = np.array(
+        [
+            ts.joint_posterior_sample(fit, X_NEW, rng, max_jitter_steps=jitter_steps)
+            for _ in range(n)
+        ]
+    )
     sd = np.sqrt(np.diag(ref_cov) + fit.hyp.jitter)
     assert np.all(np.abs(draws.mean(axis=0) - ref_mean) < 5.0 * sd / math.sqrt(n))
     emp = np.cov(draws, rowvar=False)
@@ -336,7 +347,8 @@ def test_joint_posterior_sample_is_seeded() -> None:
 def test_authors_preference_noise_start() -> None:
     # quartiles by MATLAB's rule on 1..8: positions (k − ½)/8 -> q25 = 2.5, q75 = 6.5
     assert ts.authors_preference_noise_start(np.arange(1.0, 9.0)) == pytest.approx(
-        4.0 / math.sqrt(2.0))
+        4.0 / math.sqrt(2.0)
+    )
     assert ts.authors_preference_noise_start([]) == 2.0  # no scores: the authors' 2
     assert ts.authors_preference_noise_start([3.0, 3.0]) == 2.0  # no spread
 
@@ -356,15 +368,21 @@ def test_preference_noise_is_learned_towards_the_simulated_noise(truth: float) -
     assert (learned - start) * (truth - start) > 0
 
 
-def _captured_update_rewards(setting: str, monkeypatch: pytest.MonkeyPatch
-                             ) -> tuple[ts.ToyStudy, np.ndarray, np.ndarray, np.ndarray]:
+def _captured_update_rewards(
+    setting: str, monkeypatch: pytest.MonkeyPatch
+) -> tuple[ts.ToyStudy, np.ndarray, np.ndarray, np.ndarray]:
     """One fit and one policy update; the rewards C-REPS got and the posterior mean and
     variance at the same artificial samples."""
     seen: dict[str, np.ndarray] = {}
     update = ts.creps.update
 
-    def spy(policy: creps.LinearGaussianPolicy, s: np.ndarray, omega: np.ndarray,
-            rewards: np.ndarray, **kwargs: Any) -> creps.UpdateResult:
+    def spy(
+        policy: creps.LinearGaussianPolicy,
+        s: np.ndarray,
+        omega: np.ndarray,
+        rewards: np.ndarray,
+        **kwargs: Any,
+    ) -> creps.UpdateResult:
         seen.update(s=s, omega=omega[:, 0], rewards=rewards)
         return update(policy, s, omega, rewards, **kwargs)
 
@@ -389,7 +407,7 @@ def test_paper_names_are_the_authors_model_and_ours_are_named(name: str) -> None
 
 
 def test_the_paper_row_learns_sigma_p_and_scores_with_a_posterior_sample(
-    monkeypatch: pytest.MonkeyPatch
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     study, rewards, mean, var = _captured_update_rewards("consecutive+abs5", monkeypatch)
     assert study.hyp.preference_noise_std != study.config.preference_noise_std
@@ -398,7 +416,7 @@ def test_the_paper_row_learns_sigma_p_and_scores_with_a_posterior_sample(
 
 
 def test_the_ours_row_keeps_sigma_p_and_scores_with_the_posterior_mean(
-    monkeypatch: pytest.MonkeyPatch
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     study, rewards, mean, _ = _captured_update_rewards("consecutive+abs5+ours", monkeypatch)
     assert study.hyp.preference_noise_std == study.config.preference_noise_std == 0.1

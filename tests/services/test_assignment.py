@@ -32,31 +32,45 @@ def db(engine: Engine) -> Iterator[Session]:
 
 def _session_done(db: Session, **config: object) -> tuple[models.LearningSession, list[int]]:
     """A one-batch session of 6 trials, all done; the trial ids in order."""
-    cfg = SessionConfig.model_validate({"n_initial_trials": 6, "batch_size": 2,
-                                        "max_trials": 8, "overlap": False, **config})
+    cfg = SessionConfig.model_validate(
+        {"n_initial_trials": 6, "batch_size": 2, "max_trials": 8, "overlap": False, **config}
+    )
     session = sessions.create_session(db, name="assign", config=cfg)
-    ids = list(db.scalars(select(models.Trial.id).where(models.Trial.session_id == session.id)
-                          .order_by(models.Trial.index_in_session)))[:6]
+    ids = list(
+        db.scalars(
+            select(models.Trial.id)
+            .where(models.Trial.session_id == session.id)
+            .order_by(models.Trial.index_in_session)
+        )
+    )[:6]
     mark_done(db, ids)
     return session, ids
 
 
-def _next(db: Session, holds: HoldBook, session: models.LearningSession,
-          rater: models.Rater) -> tasks.Item | tasks.Wait:
-    return tasks.next_item(db, holds=holds, session=session, rater=rater, hold_seconds=60.0,
-                           refitting=False)
+def _next(
+    db: Session, holds: HoldBook, session: models.LearningSession, rater: models.Rater
+) -> tasks.Item | tasks.Wait:
+    return tasks.next_item(
+        db, holds=holds, session=session, rater=rater, hold_seconds=60.0, refitting=False
+    )
 
 
-def _answer(db: Session, holds: HoldBook, rater: models.Rater, item: tasks.Item,
-            client_id: str) -> None:
+def _answer(
+    db: Session, holds: HoldBook, rater: models.Rater, item: tasks.Item, client_id: str
+) -> None:
     """Answer informatively (a score, or "b"), then release the hold as the server does."""
     if item.kind == "rate":
-        feedback.record_score(db, rater=rater, trial_id=item.trial_id, score=6,
-                              client_id=client_id)
+        feedback.record_score(db, rater=rater, trial_id=item.trial_id, score=6, client_id=client_id)
     else:
         assert item.other_trial_id is not None
-        feedback.record_preference(db, rater=rater, trial_a=item.other_trial_id,
-                                   trial_b=item.trial_id, choice="b", client_id=client_id)
+        feedback.record_preference(
+            db,
+            rater=rater,
+            trial_a=item.other_trial_id,
+            trial_b=item.trial_id,
+            choice="b",
+            client_id=client_id,
+        )
     holds.release(rater.id, item.trial_id, item.other_trial_id)
 
 
@@ -64,12 +78,17 @@ def _raters_of_each_trial(db: Session, trial_ids: list[int]) -> dict[int, set[in
     """trial -> every rater with any live answer on it: a score, or a preference (any
     choice) with the trial as B."""
     found: dict[int, set[int]] = {t: set() for t in trial_ids}
-    for trial_id, rater_id in db.execute(select(models.Score.trial_id, models.Score.rater_id)
-                                         .where(models.Score.withdrawn_at.is_(None))):
+    for trial_id, rater_id in db.execute(
+        select(models.Score.trial_id, models.Score.rater_id).where(
+            models.Score.withdrawn_at.is_(None)
+        )
+    ):
         found.setdefault(trial_id, set()).add(rater_id)
     for trial_id, rater_id in db.execute(
-            select(models.Preference.trial_b_id, models.Preference.rater_id)
-            .where(models.Preference.withdrawn_at.is_(None))):
+        select(models.Preference.trial_b_id, models.Preference.rater_id).where(
+            models.Preference.withdrawn_at.is_(None)
+        )
+    ):
         found.setdefault(trial_id, set()).add(rater_id)
     return {t: found[t] for t in trial_ids}
 
@@ -102,11 +121,15 @@ def test_comparing_73_against_72_does_not_make_a_second_scorer_of_72(db: Session
     counts = tasks.batch_feedback_counts(db, session.id, 0)
     assert {t: counts[t].n_raters for t in (t71, t72, t73)} == {t71: 1, t72: 1, t73: 1}
     assert _raters_of_each_trial(db, [t71, t72, t73]) == {
-        t71: {first.id}, t72: {first.id}, t73: {second.id}}
+        t71: {first.id},
+        t72: {first.id},
+        t73: {second.id},
+    }
 
 
 def test_a_trial_another_rater_holds_is_not_given_to_the_rater_who_used_it_as_a(
-        db: Session) -> None:
+    db: Session,
+) -> None:
     """k = 2: the second rater compared 73 against 72 while the first held 72's score; it
     may become 72's second rater, but only once nobody holds 72, and then with 72's own
     comparison first (it has not judged 72 itself yet)."""
@@ -130,16 +153,17 @@ def test_a_trial_another_rater_holds_is_not_given_to_the_rater_who_used_it_as_a(
     assert _next(db, holds, session, second) == tasks.Item("compare", t72, t71)
 
 
-@pytest.mark.parametrize(("k", "n_raters", "seed"), [(1, 2, 0), (1, 2, 1), (1, 3, 2),
-                                                     (2, 2, 3), (2, 3, 4), (2, 3, 5)])
+@pytest.mark.parametrize(
+    ("k", "n_raters", "seed"), [(1, 2, 0), (1, 2, 1), (1, 3, 2), (2, 2, 3), (2, 3, 4), (2, 3, 5)]
+)
 def test_interleaved_raters_give_every_trial_exactly_k_raters(
-        db: Session, k: int, n_raters: int, seed: int) -> None:
+    db: Session, k: int, n_raters: int, seed: int
+) -> None:
     """Raters ask and answer in a seeded random interleaving until nobody has an item:
     every trial ends with exactly k raters, and the batch is complete."""
     holds = HoldBook()
     session, ids = _session_done(db, raters_per_trial=k)
-    raters = [sessions.add_rater(db, session=session, name=f"r{n}")[0]
-              for n in range(n_raters)]
+    raters = [sessions.add_rater(db, session=session, name=f"r{n}")[0] for n in range(n_raters)]
     rng = np.random.default_rng(seed)
     shown: dict[int, tasks.Item | None] = {r.id: None for r in raters}
     idle_rounds = 0
@@ -166,7 +190,8 @@ def test_interleaved_raters_give_every_trial_exactly_k_raters(
 
 
 def test_a_rater_who_declined_a_trial_counts_for_it_once_it_compares_the_next_against_it(
-        db: Session) -> None:
+    db: Session,
+) -> None:
     """The only rater skips the first trial's score (its only item): its comparison of the
     second trial against the first then counts for the first too, so the batch can
     complete; an informative comparison alone (nothing declined) does not count for A."""
@@ -176,17 +201,21 @@ def test_a_rater_who_declined_a_trial_counts_for_it_once_it_compares_the_next_ag
     other, _ = sessions.add_rater(db, session=session, name="other")
     feedback.record_skip(db, rater=rater, trial_id=ids[0], other_trial_id=None, client_id="1")
     assert ids[0] not in tasks.batch_feedback_counts(db, session.id, 0)
-    feedback.record_preference(db, rater=other, trial_a=ids[1], trial_b=ids[2], choice="a",
-                               client_id="o1")  # nothing declined: counts for B only
-    feedback.record_preference(db, rater=rater, trial_a=ids[0], trial_b=ids[1], choice="b",
-                               client_id="2")
+    feedback.record_preference(
+        db, rater=other, trial_a=ids[1], trial_b=ids[2], choice="a", client_id="o1"
+    )  # nothing declined: counts for B only
+    feedback.record_preference(
+        db, rater=rater, trial_a=ids[0], trial_b=ids[1], choice="b", client_id="2"
+    )
     counts = tasks.batch_feedback_counts(db, session.id, 0, rater.id)
     assert counts[ids[0]] == tasks.FeedbackCount(1, True)
     assert counts[ids[1]] == tasks.FeedbackCount(1, True)  # rater, as B; not other, as A
-    feedback.record_preference(db, rater=rater, trial_a=ids[1], trial_b=ids[2],
-                               choice="cant_tell", client_id="3")  # declined 3's comparison
-    feedback.record_preference(db, rater=rater, trial_a=ids[2], trial_b=ids[3], choice="a",
-                               client_id="4")
+    feedback.record_preference(
+        db, rater=rater, trial_a=ids[1], trial_b=ids[2], choice="cant_tell", client_id="3"
+    )  # declined 3's comparison
+    feedback.record_preference(
+        db, rater=rater, trial_a=ids[2], trial_b=ids[3], choice="a", client_id="4"
+    )
     assert tasks.batch_feedback_counts(db, session.id, 0)[ids[2]].n_raters == 2  # other, rater
     feedback.undo_last(db, rater=rater, client_id="5")  # the A-side answer withdrawn
     assert tasks.batch_feedback_counts(db, session.id, 0)[ids[2]].n_raters == 1

@@ -39,8 +39,11 @@ def make_db(engine: Engine) -> sessionmaker[Session]:
 def study(make_db: sessionmaker[Session]) -> tuple[list[models.Rater], list[int]]:
     """Two raters and four done trials of one session (raters detached, as the API's are)."""
     with make_db() as db:
-        session = sessions.create_session(db, name="g", config=SessionConfig.model_validate(
-            {"n_initial_trials": 4, "max_trials": 4}))
+        session = sessions.create_session(
+            db,
+            name="g",
+            config=SessionConfig.model_validate({"n_initial_trials": 4, "max_trials": 4}),
+        )
         raters = [sessions.add_rater(db, session=session, name=n)[0] for n in ("a", "b")]
         ids = list(db.scalars(select(models.Trial.id).order_by(models.Trial.id)))
         mark_done(db, ids)
@@ -49,14 +52,15 @@ def study(make_db: sessionmaker[Session]) -> tuple[list[models.Rater], list[int]
     return raters, ids
 
 
-def _score(rater: models.Rater, trial_id: int, score: int, client_id: str
-           ) -> Callable[[Session], Stored]:
-    return lambda db: feedback.record_score(db, rater=rater, trial_id=trial_id, score=score,
-                                            client_id=client_id, commit=False)
+def _score(
+    rater: models.Rater, trial_id: int, score: int, client_id: str
+) -> Callable[[Session], Stored]:
+    return lambda db: feedback.record_score(
+        db, rater=rater, trial_id=trial_id, score=score, client_id=client_id, commit=False
+    )
 
 
-def _in_one_group(writer: GroupWriter, jobs: list[Callable[[Session], Any]]
-                  ) -> list[Any]:
+def _in_one_group(writer: GroupWriter, jobs: list[Callable[[Session], Any]]) -> list[Any]:
     """Run the jobs as ONE group (behind a first job that waits until all are queued);
     each job's result, or the exception it got."""
     entered, release = threading.Event(), threading.Event()
@@ -91,21 +95,29 @@ def writer(make_db: sessionmaker[Session]) -> Iterator[GroupWriter]:
 
 def _live_scores(make_db: sessionmaker[Session]) -> list[tuple[int, int, int]]:
     with make_db() as db:
-        return [(r, t, s) for r, t, s in db.execute(
-            select(models.Score.rater_id, models.Score.trial_id, models.Score.score)
-            .where(models.Score.withdrawn_at.is_(None)).order_by(models.Score.id))]
+        return [
+            (r, t, s)
+            for r, t, s in db.execute(
+                select(models.Score.rater_id, models.Score.trial_id, models.Score.score)
+                .where(models.Score.withdrawn_at.is_(None))
+                .order_by(models.Score.id)
+            )
+        ]
 
 
 def test_a_rejected_answer_in_a_group_gets_its_error_and_the_others_are_stored(
-        writer: GroupWriter, make_db: sessionmaker[Session],
-        study: tuple[list[models.Rater], list[int]]) -> None:
+    writer: GroupWriter, make_db: sessionmaker[Session], study: tuple[list[models.Rater], list[int]]
+) -> None:
     (a, b), trials = study
-    results = _in_one_group(writer, [
-        _score(a, trials[0], 7, "a1"),
-        _score(a, 999_999, 5, "a2"),  # no such trial
-        _score(b, trials[1], 3, "b1"),
-        _score(a, trials[0], 8, "a3"),  # an edit of the group's first answer
-    ])
+    results = _in_one_group(
+        writer,
+        [
+            _score(a, trials[0], 7, "a1"),
+            _score(a, 999_999, 5, "a2"),  # no such trial
+            _score(b, trials[1], 3, "b1"),
+            _score(a, trials[0], 8, "a3"),  # an edit of the group's first answer
+        ],
+    )
     assert writer.largest_group == 4
     first, missing, other, edit = results
     assert isinstance(first, Stored) and first.created and first.score == 7
@@ -121,12 +133,17 @@ def test_a_rejected_answer_in_a_group_gets_its_error_and_the_others_are_stored(
 
 
 def test_a_retry_inside_the_same_group_returns_the_answer_stored_just_before(
-        writer: GroupWriter, make_db: sessionmaker[Session],
-        study: tuple[list[models.Rater], list[int]]) -> None:
+    writer: GroupWriter, make_db: sessionmaker[Session], study: tuple[list[models.Rater], list[int]]
+) -> None:
     (a, _), trials = study
-    stored, retry, conflict = _in_one_group(writer, [
-        _score(a, trials[2], 4, "same"), _score(a, trials[2], 4, "same"),
-        _score(a, trials[2], 9, "same")])
+    stored, retry, conflict = _in_one_group(
+        writer,
+        [
+            _score(a, trials[2], 4, "same"),
+            _score(a, trials[2], 4, "same"),
+            _score(a, trials[2], 9, "same"),
+        ],
+    )
     assert isinstance(stored, Stored) and stored.created
     assert isinstance(retry, Stored) and not retry.created
     assert (retry.id, retry.score, retry.trial_id) == (stored.id, 4, trials[2])
@@ -135,35 +152,54 @@ def test_a_retry_inside_the_same_group_returns_the_answer_stored_just_before(
 
 
 def test_an_unexpected_failure_rolls_the_group_back_and_its_answers_run_one_by_one(
-        writer: GroupWriter, make_db: sessionmaker[Session],
-        study: tuple[list[models.Rater], list[int]]) -> None:
+    writer: GroupWriter, make_db: sessionmaker[Session], study: tuple[list[models.Rater], list[int]]
+) -> None:
     (a, b), trials = study
 
     def broken(db: Session) -> None:  # writes, then fails outside any savepoint
-        db.execute(text("INSERT INTO submissions (rater_id, client_id, kind, created_at) "
-                        "VALUES (:r, 'orphan', 'score', CURRENT_TIMESTAMP)"), {"r": a.id})
-        db.execute(text("INSERT INTO submissions (rater_id, client_id, kind, created_at) "
-                        "VALUES (:r, 'orphan', 'score', CURRENT_TIMESTAMP)"), {"r": a.id})
+        db.execute(
+            text(
+                "INSERT INTO submissions (rater_id, client_id, kind, created_at) "
+                "VALUES (:r, 'orphan', 'score', CURRENT_TIMESTAMP)"
+            ),
+            {"r": a.id},
+        )
+        db.execute(
+            text(
+                "INSERT INTO submissions (rater_id, client_id, kind, created_at) "
+                "VALUES (:r, 'orphan', 'score', CURRENT_TIMESTAMP)"
+            ),
+            {"r": a.id},
+        )
 
-    first, bad, last = _in_one_group(writer, [
-        _score(a, trials[0], 2, "a1"), broken, _score(b, trials[0], 6, "b1")])
+    first, bad, last = _in_one_group(
+        writer, [_score(a, trials[0], 2, "a1"), broken, _score(b, trials[0], 6, "b1")]
+    )
     assert isinstance(bad, IntegrityError)
     assert isinstance(first, Stored) and first.created
     assert isinstance(last, Stored) and last.created
     assert _live_scores(make_db) == [(a.id, trials[0], 2), (b.id, trials[0], 6)]
     with make_db() as db:  # nothing of the broken job was kept
-        assert db.scalar(select(func.count()).select_from(models.Submission)
-                         .where(models.Submission.client_id == "orphan")) == 0
+        assert (
+            db.scalar(
+                select(func.count())
+                .select_from(models.Submission)
+                .where(models.Submission.client_id == "orphan")
+            )
+            == 0
+        )
 
 
 def test_an_answer_is_committed_when_its_result_arrives(
-        writer: GroupWriter, engine: Engine,
-        study: tuple[list[models.Rater], list[int]]) -> None:
+    writer: GroupWriter, engine: Engine, study: tuple[list[models.Rater], list[int]]
+) -> None:
     (a, _), trials = study
     stored = run_async(writer.run(_score(a, trials[3], 10, "c")))
     with engine.connect() as other:  # another connection sees it: it is committed
-        assert other.execute(select(models.Score.score)
-                             .where(models.Score.id == stored.id)).scalar() == 10
+        assert (
+            other.execute(select(models.Score.score).where(models.Score.id == stored.id)).scalar()
+            == 10
+        )
 
 
 def test_a_stopped_writer_refuses_new_answers(make_db: sessionmaker[Session]) -> None:
@@ -175,7 +211,8 @@ def test_a_stopped_writer_refuses_new_answers(make_db: sessionmaker[Session]) ->
 
 
 def test_an_answer_queued_as_the_writer_stops_gets_an_error_not_silence(
-        make_db: sessionmaker[Session]) -> None:
+    make_db: sessionmaker[Session],
+) -> None:
     """run() checked that the writer accepts, then the thread ended before the job was
     queued: stop() must still answer it (a request would otherwise wait forever)."""
     writer = GroupWriter(make_db)
@@ -198,12 +235,15 @@ def test_an_answer_queued_as_the_writer_stops_gets_an_error_not_silence(
 
 
 def test_answers_arriving_together_share_one_batch_check(
-        make_db: sessionmaker[Session], study: tuple[list[models.Rater], list[int]],
-        monkeypatch: pytest.MonkeyPatch) -> None:
+    make_db: sessionmaker[Session],
+    study: tuple[list[models.Rater], list[int]],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     reads: list[int] = []
     orch = Orchestrator(make_db, data_dir=Path("."), workers=1, max_attempts=1)
-    monkeypatch.setattr(orch, "_refit_inputs",
-                        lambda db, session_id, forced: reads.append(session_id))
+    monkeypatch.setattr(
+        orch, "_refit_inputs", lambda db, session_id, forced: reads.append(session_id)
+    )
 
     async def settled(n_reads: int) -> None:
         for _ in range(1000):

@@ -28,30 +28,58 @@ def real_server(tmp_path: Path) -> Iterator[LiveServer]:
         server.stop()
 
 
-def _answer(client: httpx.Client, url: str, sid: int, rater: dict[str, str], task: dict[str, Any],
-            client_id: str) -> httpx.Response:
+def _answer(
+    client: httpx.Client,
+    url: str,
+    sid: int,
+    rater: dict[str, str],
+    task: dict[str, Any],
+    client_id: str,
+) -> httpx.Response:
     if task["kind"] == "rate":
-        return client.post(f"{url}/api/trials/{task['trial']['id']}/scores", headers=rater,
-                           json={"score": 5 + len(client_id) % 5, "client_id": client_id})
-    return client.post(f"{url}/api/sessions/{sid}/preferences", headers=rater,
-                       json={"trial_a": task["trial_a"]["id"],
-                             "trial_b": task["trial_b"]["id"], "choice": "a",
-                             "client_id": client_id})
+        return client.post(
+            f"{url}/api/trials/{task['trial']['id']}/scores",
+            headers=rater,
+            json={"score": 5 + len(client_id) % 5, "client_id": client_id},
+        )
+    return client.post(
+        f"{url}/api/sessions/{sid}/preferences",
+        headers=rater,
+        json={
+            "trial_a": task["trial_a"]["id"],
+            "trial_b": task["trial_b"]["id"],
+            "choice": "a",
+            "client_id": client_id,
+        },
+    )
 
 
 def test_concurrent_raters_then_sigkill_loses_no_acknowledged_answer(
-        real_server: LiveServer) -> None:
+    real_server: LiveServer,
+) -> None:
     url = real_server.url
     with httpx.Client(timeout=30) as c:
-        session = c.post(f"{url}/api/sessions", headers=ADMIN, json={
-            "name": "crash", "config": {"n_initial_trials": 4, "batch_size": 2,
-                                        "max_trials": 6, "overlap": True,
-                                        "watch_gate": False}}).json()
+        session = c.post(
+            f"{url}/api/sessions",
+            headers=ADMIN,
+            json={
+                "name": "crash",
+                "config": {
+                    "n_initial_trials": 4,
+                    "batch_size": 2,
+                    "max_trials": 6,
+                    "overlap": True,
+                    "watch_gate": False,
+                },
+            },
+        ).json()
         sid = session["id"]
         raters = []
         for name in ("ann", "bob"):
-            token = c.post(f"{url}/api/sessions/{sid}/raters",
-                           json={"name": name, "join_code": session["join_code"]}).json()
+            token = c.post(
+                f"{url}/api/sessions/{sid}/raters",
+                json={"name": name, "join_code": session["join_code"]},
+            ).json()
             raters.append({"Authorization": f"Bearer {token['token']}"})
 
     acknowledged: list[tuple[int, str]] = []
@@ -79,6 +107,7 @@ def test_concurrent_raters_then_sigkill_loses_no_acknowledged_answer(
     threads = [threading.Thread(target=rate, args=(k, r)) for k, r in enumerate(raters)]
     for t in threads:
         t.start()
+
     def both_answered_enough() -> bool:
         with lock:
             return len(acknowledged) >= 4 and {k for k, _ in acknowledged} == {0, 1}
@@ -98,8 +127,11 @@ def test_concurrent_raters_then_sigkill_loses_no_acknowledged_answer(
     real_server.start()
     with httpx.Client(timeout=30) as c:
         exported = c.get(f"{url}/api/sessions/{sid}/export", headers=ADMIN).json()
-        stored = {(r["rater_id"], r["client_id"]) for kind in ("scores", "preferences")
-                  for r in exported[kind]}
+        stored = {
+            (r["rater_id"], r["client_id"])
+            for kind in ("scores", "preferences")
+            for r in exported[kind]
+        }
         rater_ids = sorted({r["id"] for r in exported["raters"]})
         for k, client_id in acknowledged:
             assert (rater_ids[k], client_id) in stored, (k, client_id)
@@ -114,8 +146,7 @@ def test_concurrent_raters_then_sigkill_loses_no_acknowledged_answer(
             if task["kind"] == "wait":
                 time.sleep(0.3)
                 continue
-            assert _answer(c, url, sid, raters[0], task, f"after-{n}").status_code in (200,
-                                                                                       201)
+            assert _answer(c, url, sid, raters[0], task, f"after-{n}").status_code in (200, 201)
             n += 1
         assert status["progress"]["policy_version"] >= 1
         counts = c.get(f"{url}/api/sessions/{sid}", headers=ADMIN).json()["trial_counts"]

@@ -32,8 +32,9 @@ def real_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
         server.stop()
 
 
-def _rater_loop(url: str, sid: int, rater: dict[str, str], seed: int, deadline: float,
-                errors: list[str]) -> None:
+def _rater_loop(
+    url: str, sid: int, rater: dict[str, str], seed: int, deadline: float, errors: list[str]
+) -> None:
     """Ask and answer (informatively: a score, or "a" / "b") until the session finishes."""
     rng = np.random.default_rng(seed)
     n = 0
@@ -47,15 +48,22 @@ def _rater_loop(url: str, sid: int, rater: dict[str, str], seed: int, deadline: 
                 continue
             time.sleep(0.03 * rng.random())  # "watching": shuffles the raters' order
             if task["kind"] == "rate":
-                r = client.post(f"{url}/api/trials/{task['trial']['id']}/scores",
-                                headers=rater, json={"score": int(rng.integers(1, 11)),
-                                                     "client_id": f"{seed}-{n}"})
+                r = client.post(
+                    f"{url}/api/trials/{task['trial']['id']}/scores",
+                    headers=rater,
+                    json={"score": int(rng.integers(1, 11)), "client_id": f"{seed}-{n}"},
+                )
             else:
-                r = client.post(f"{url}/api/sessions/{sid}/preferences", headers=rater,
-                                json={"trial_a": task["trial_a"]["id"],
-                                      "trial_b": task["trial_b"]["id"],
-                                      "choice": "a" if rng.random() < 0.5 else "b",
-                                      "client_id": f"{seed}-{n}"})
+                r = client.post(
+                    f"{url}/api/sessions/{sid}/preferences",
+                    headers=rater,
+                    json={
+                        "trial_a": task["trial_a"]["id"],
+                        "trial_b": task["trial_b"]["id"],
+                        "choice": "a" if rng.random() < 0.5 else "b",
+                        "client_id": f"{seed}-{n}",
+                    },
+                )
             if r.status_code not in (200, 201):
                 errors.append(f"{r.status_code} {r.text}")
                 return
@@ -65,27 +73,39 @@ def _rater_loop(url: str, sid: int, rater: dict[str, str], seed: int, deadline: 
 
 @pytest.mark.parametrize(("n_raters", "k"), [(2, 1), (3, 1), (2, 2), (3, 2)])
 def test_concurrent_raters_give_every_trial_exactly_k_raters(
-        real_server: LiveServer, n_raters: int, k: int) -> None:
+    real_server: LiveServer, n_raters: int, k: int
+) -> None:
     url = real_server.url
-    config: dict[str, Any] = {"n_initial_trials": N_TRIALS, "batch_size": 2,
-                              "max_trials": N_TRIALS, "overlap": False,
-                              "raters_per_trial": k, "ask_scores": True}
+    config: dict[str, Any] = {
+        "n_initial_trials": N_TRIALS,
+        "batch_size": 2,
+        "max_trials": N_TRIALS,
+        "overlap": False,
+        "raters_per_trial": k,
+        "ask_scores": True,
+    }
     if "watch_gate" in SessionConfig.model_fields:  # answers come at once, not after watching
         config["watch_gate"] = False
     with httpx.Client(timeout=60) as c:
-        session = c.post(f"{url}/api/sessions", headers=ADMIN,
-                         json={"name": f"assign {n_raters}/{k}", "config": config}).json()
+        session = c.post(
+            f"{url}/api/sessions",
+            headers=ADMIN,
+            json={"name": f"assign {n_raters}/{k}", "config": config},
+        ).json()
         sid = session["id"]
         raters = []
         for n in range(n_raters):
-            token = c.post(f"{url}/api/sessions/{sid}/raters",
-                           json={"name": f"r{n}", "join_code": session["join_code"]}).json()
+            token = c.post(
+                f"{url}/api/sessions/{sid}/raters",
+                json={"name": f"r{n}", "join_code": session["join_code"]},
+            ).json()
             raters.append({"Authorization": f"Bearer {token['token']}"})
     errors: list[str] = []
     deadline = time.monotonic() + 240
-    threads = [threading.Thread(target=_rater_loop,
-                                args=(url, sid, rater, 100 * k + n, deadline, errors))
-               for n, rater in enumerate(raters)]
+    threads = [
+        threading.Thread(target=_rater_loop, args=(url, sid, rater, 100 * k + n, deadline, errors))
+        for n, rater in enumerate(raters)
+    ]
     for t in threads:
         t.start()
     for t in threads:

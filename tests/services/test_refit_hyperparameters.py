@@ -21,21 +21,36 @@ def _inputs(config: dict[str, object]) -> RefitInputs:
     omega = space.clip(space.initial_mean + space.initial_std * rng.standard_normal((n, 7)))
     contexts = rng.uniform(0.2, 1.2, n)
     utility = 6.0 + (omega[:, 1] - space.initial_mean[1]) / 100.0 - contexts
-    prefs = [loop.Preference(k, k - 1, "a" if utility[k] > utility[k - 1] else "b")
-             for k in range(1, n)]
+    prefs = [
+        loop.Preference(k, k - 1, "a" if utility[k] > utility[k - 1] else "b") for k in range(1, n)
+    ]
     scores = [loop.Score(k, float(np.clip(np.rint(utility[k] + 2), 1, 10))) for k in (0, 5, 9)]
     return RefitInputs(
-        session_id=1, config=SessionConfig.model_validate(config).model_dump(),
-        trigger="test", batch_complete=False, batch_index=0, trial_ids=list(range(n)),
-        omega=omega.tolist(), contexts_m_per_s=contexts.tolist(), success=[True] * n,
-        scores=scores, preferences=prefs, score_row_ids=[0, 1, 2],
-        preference_row_ids=list(range(n - 1)), previous_hyperparameters=None,
-        policy=policy_to_json(space.initial_policy()), fit_number=0)
+        session_id=1,
+        config=SessionConfig.model_validate(config).model_dump(),
+        trigger="test",
+        batch_complete=False,
+        batch_index=0,
+        trial_ids=list(range(n)),
+        omega=omega.tolist(),
+        contexts_m_per_s=contexts.tolist(),
+        success=[True] * n,
+        scores=scores,
+        preferences=prefs,
+        score_row_ids=[0, 1, 2],
+        preference_row_ids=list(range(n - 1)),
+        previous_hyperparameters=None,
+        policy=policy_to_json(space.initial_policy()),
+        fit_number=0,
+    )
 
 
 def test_held_hyperparameters_are_the_sessions_and_fitted_ones_move() -> None:
-    held = compute_refit(_inputs({"reward_hyperparameters": "fixed",
-                                  "reward_lengthscale": 5.0, "reward_signal_std": 1.0}))
+    held = compute_refit(
+        _inputs(
+            {"reward_hyperparameters": "fixed", "reward_lengthscale": 5.0, "reward_signal_std": 1.0}
+        )
+    )
     assert held.hyperparameters["lengthscales"] == [5.0] * 8
     assert held.hyperparameters["signal_std"] == 1.0
     evidence_config = {"reward_lengthscale": 5.0, "reward_signal_std": 1.0}
@@ -50,10 +65,15 @@ def test_held_hyperparameters_are_the_sessions_and_fitted_ones_move() -> None:
         assert 0 < out.update_report["kl"] <= out.update_report["epsilon"] * 1.01
 
 
-@pytest.mark.parametrize("field, value", [("reward_hyperparameters", "guess"),
-                                          ("reward_lengthscale", 0.0),
-                                          ("reward_lengthscale", 60.0),
-                                          ("reward_signal_std", -1.0)])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("reward_hyperparameters", "guess"),
+        ("reward_lengthscale", 0.0),
+        ("reward_lengthscale", 60.0),
+        ("reward_signal_std", -1.0),
+    ],
+)
 def test_bad_reward_hyperparameters_are_refused_by_name(field: str, value: object) -> None:
     with pytest.raises(ValidationError, match=field):
         SessionConfig.model_validate({field: value})

@@ -55,8 +55,9 @@ else:
 
 
 def _try_in_another_process(url: str) -> str:
-    done = subprocess.run([sys.executable, "-c", TRY, url], capture_output=True, text=True,
-                          timeout=60, check=True)
+    done = subprocess.run(
+        [sys.executable, "-c", TRY, url], capture_output=True, text=True, timeout=60, check=True
+    )
     return done.stdout.strip()
 
 
@@ -64,9 +65,12 @@ class Holder:
     """A process holding the server lock of `url`, described by `holder`."""
 
     def __init__(self, url: str, holder: str = HOLDER) -> None:
-        self.process = subprocess.Popen([sys.executable, "-c", HOLD, url, holder],
-                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                        text=True)
+        self.process = subprocess.Popen(
+            [sys.executable, "-c", HOLD, url, holder],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         assert self.process.stdout is not None
         line = self.process.stdout.readline()
         assert line == "locked\n", (line, self.process.wait(timeout=30))
@@ -118,15 +122,19 @@ def _acquire_soon(url: str, holder: str, timeout_s: float = 10.0) -> server_lock
 
 
 def test_a_second_process_is_refused_naming_the_holder_until_it_releases(
-        url: str, holders: list[Holder]) -> None:
+    url: str, holders: list[Holder]
+) -> None:
     holders.append(first := Holder(url))
     with pytest.raises(ServerAlreadyRunningError) as refused:
         server_lock.acquire(url, "the second")
     assert isinstance(refused.value, ConflictError)
     assert refused.value.holder == HOLDER
     assert HOLDER in refused.value.message
-    database = (str(Path(url.removeprefix("sqlite:///")).resolve())
-                if url.startswith("sqlite") else url.split("@")[-1])
+    database = (
+        str(Path(url.removeprefix("sqlite:///")).resolve())
+        if url.startswith("sqlite")
+        else url.split("@")[-1]
+    )
     assert database in refused.value.message
     assert "handover:handover@" not in refused.value.message  # no password in the message
     first.release()
@@ -165,7 +173,8 @@ def test_a_second_acquire_in_the_same_process_is_refused_too(url: str) -> None:
 
 
 def test_the_sqlite_lock_file_sits_beside_the_database_and_symlinks_share_it(
-        tmp_path: Path) -> None:
+    tmp_path: Path,
+) -> None:
     real = tmp_path / "real" / "h.db"
     real.parent.mkdir()
     (tmp_path / "link").symlink_to(real.parent)
@@ -190,13 +199,17 @@ def test_in_memory_sqlite_needs_no_lock(memory: str) -> None:
 
 
 def test_the_app_takes_the_lock_before_it_migrates_and_only_with_its_orchestrator(
-        tmp_path: Path, holders: list[Holder], caplog: pytest.LogCaptureFixture) -> None:
+    tmp_path: Path, holders: list[Holder], caplog: pytest.LogCaptureFixture
+) -> None:
     database = tmp_path / "h.db"
-    settings = Settings(database_url=f"sqlite:///{database}", data_dir=tmp_path / "data",
-                        admin_token="t", worker_processes=1)
+    settings = Settings(
+        database_url=f"sqlite:///{database}",
+        data_dir=tmp_path / "data",
+        admin_token="t",
+        worker_processes=1,
+    )
     holders.append(Holder(settings.database_url))
-    with pytest.raises(ServerAlreadyRunningError, match=HOLDER), \
-            TestClient(create_app(settings)):
+    with pytest.raises(ServerAlreadyRunningError, match=HOLDER), TestClient(create_app(settings)):
         pass
     assert not database.exists()  # not migrated
     assert not (tmp_path / "data").exists()
@@ -207,7 +220,8 @@ def test_the_app_takes_the_lock_before_it_migrates_and_only_with_its_orchestrato
 
 
 def test_postgresql_keeps_the_description_postgresql_stores_and_locks_per_database(
-        tmp_path: Path, holders: list[Holder]) -> None:
+    tmp_path: Path, holders: list[Holder]
+) -> None:
     base = postgresql_base_url()
     with database_url("postgresql", tmp_path) as url:
         assert base is not None
@@ -221,53 +235,83 @@ def test_postgresql_keeps_the_description_postgresql_stores_and_locks_per_databa
             server_lock.acquire(other, "another database").release()
 
 
-def test_a_second_handover_serve_is_refused_at_once_and_changes_nothing(
-        tmp_path: Path) -> None:
+def test_a_second_handover_serve_is_refused_at_once_and_changes_nothing(tmp_path: Path) -> None:
     first = LiveServer(tmp_path)
     first.start()
     second: subprocess.Popen[str] | None = None
     database = tmp_path / "h.db"
     try:
         with httpx.Client(timeout=30) as client:
-            created = client.post(f"{first.url}/api/sessions", headers=ADMIN, json={
-                "name": "s", "config": {"n_initial_trials": 3, "batch_size": 2,
-                                        "max_trials": 5, "watch_gate": False}})
+            created = client.post(
+                f"{first.url}/api/sessions",
+                headers=ADMIN,
+                json={
+                    "name": "s",
+                    "config": {
+                        "n_initial_trials": 3,
+                        "batch_size": 2,
+                        "max_trials": 5,
+                        "watch_gate": False,
+                    },
+                },
+            )
             assert created.status_code == 201, created.text
         session_id = created.json()["id"]
         # Trials the first server would be running: the second one's start-up would requeue
         # them. Taken from "queued" by the same conditional update as the orchestrator's
         # claim, so the first server never runs them itself.
         with closing(sqlite3.connect(database, timeout=30)) as db, db:
-            parked = db.execute("UPDATE trials SET state = 'running' WHERE session_id = ? "
-                                "AND state = 'queued' RETURNING id", (session_id,)).fetchall()
+            parked = db.execute(
+                "UPDATE trials SET state = 'running' WHERE session_id = ? "
+                "AND state = 'queued' RETURNING id",
+                (session_id,),
+            ).fetchall()
         assert parked
         env = {k: v for k, v in os.environ.items() if not k.startswith("HANDOVER_")}
-        env.update({"HANDOVER_DATABASE_URL": f"sqlite:///{database}",
-                    "HANDOVER_DATA_DIR": str(tmp_path / "data-of-the-second"),
-                    "HANDOVER_ADMIN_TOKEN": "another-token", "HANDOVER_WORKER_PROCESSES": "1"})
+        env.update(
+            {
+                "HANDOVER_DATABASE_URL": f"sqlite:///{database}",
+                "HANDOVER_DATA_DIR": str(tmp_path / "data-of-the-second"),
+                "HANDOVER_ADMIN_TOKEN": "another-token",
+                "HANDOVER_WORKER_PROCESSES": "1",
+            }
+        )
         started = time.monotonic()
         second = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--port", str(_free_port()),
-             "--no-demo"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, text=True, start_new_session=True)
+            [sys.executable, "-m", "app.cli", "serve", "--port", str(_free_port()), "--no-demo"],
+            cwd=tmp_path,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
         out, err = second.communicate(timeout=30)
         took = time.monotonic() - started
         assert second.returncode == 1, (out, err)
         ours = [line for line in err.splitlines() if line.startswith("handover:")]
-        assert ours == [f"handover: another server is running on {database}: handover serve "
-                        f"pid {first.process.pid} on {first.url}; not starting"], err
+        assert ours == [
+            f"handover: another server is running on {database}: handover serve "
+            f"pid {first.process.pid} on {first.url}; not starting"
+        ], err
         assert "Traceback" not in err and "startup" not in err and "requeued" not in err
         assert took < 20, took
         assert not (tmp_path / "data-of-the-second").exists()
         with closing(sqlite3.connect(database, timeout=30)) as db, db:
-            states = {state for (state,) in db.execute(
-                f"SELECT state FROM trials WHERE id IN ({','.join('?' * len(parked))})",
-                [trial_id for (trial_id,) in parked])}
+            states = {
+                state
+                for (state,) in db.execute(
+                    f"SELECT state FROM trials WHERE id IN ({','.join('?' * len(parked))})",
+                    [trial_id for (trial_id,) in parked],
+                )
+            }
         assert states == {"running"}  # not requeued
         with httpx.Client(timeout=30) as client:
             assert client.get(f"{first.url}/api/health").status_code == 200
-            assert client.get(f"{first.url}/api/sessions/{session_id}",
-                              headers=ADMIN).status_code == 200
+            assert (
+                client.get(f"{first.url}/api/sessions/{session_id}", headers=ADMIN).status_code
+                == 200
+            )
         assert "requeued" not in (tmp_path / "server.log").read_text()
     finally:
         if second is not None and second.poll() is None:

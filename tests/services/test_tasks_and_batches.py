@@ -28,15 +28,21 @@ def db(engine: Engine) -> Iterator[Session]:
 
 
 def _session(db: Session, **config: object) -> models.LearningSession:
-    cfg = SessionConfig.model_validate({"n_initial_trials": 4, "batch_size": 2,
-                                        "max_trials": 6, **config})
+    cfg = SessionConfig.model_validate(
+        {"n_initial_trials": 4, "batch_size": 2, "max_trials": 6, **config}
+    )
     return sessions.create_session(db, name="t", config=cfg)
 
 
 def _finish(db: Session, session: models.LearningSession, n: int | None = None) -> list[int]:
     """Mark the first n queued trials of the session done; return all trial ids in order."""
-    ids = list(db.scalars(select(models.Trial.id).where(models.Trial.session_id == session.id)
-                          .order_by(models.Trial.index_in_session)))
+    ids = list(
+        db.scalars(
+            select(models.Trial.id)
+            .where(models.Trial.session_id == session.id)
+            .order_by(models.Trial.index_in_session)
+        )
+    )
     mark_done(db, ids[:n])
     return ids
 
@@ -46,14 +52,17 @@ def holds() -> HoldBook:
     return HoldBook()
 
 
-def _next(db: Session, holds: HoldBook, session: models.LearningSession, rater: models.Rater
-          ) -> tasks.Item | tasks.Wait:
-    return tasks.next_item(db, holds=holds, session=session, rater=rater, hold_seconds=60.0,
-                           refitting=False)
+def _next(
+    db: Session, holds: HoldBook, session: models.LearningSession, rater: models.Rater
+) -> tasks.Item | tasks.Wait:
+    return tasks.next_item(
+        db, holds=holds, session=session, rater=rater, hold_seconds=60.0, refitting=False
+    )
 
 
 def test_consecutive_design_rates_the_first_then_compares_each_with_the_previous(
-        db: Session, holds: HoldBook) -> None:
+    db: Session, holds: HoldBook
+) -> None:
     session = _session(db)
     rater, _ = sessions.add_rater(db, session=session, name="a")
     assert isinstance(_next(db, holds, session, rater), tasks.Wait)  # nothing simulated yet
@@ -64,8 +73,9 @@ def test_consecutive_design_rates_the_first_then_compares_each_with_the_previous
     feedback.record_score(db, rater=rater, trial_id=ids[0], score=5, client_id="1")
     second = _next(db, holds, session, rater)
     assert second == tasks.Item("compare", ids[1], ids[0])
-    feedback.record_preference(db, rater=rater, trial_a=ids[0], trial_b=ids[1], choice="b",
-                               client_id="2")
+    feedback.record_preference(
+        db, rater=rater, trial_a=ids[0], trial_b=ids[1], choice="b", client_id="2"
+    )
     assert _next(db, holds, session, rater) == tasks.Item("rate", ids[1])  # the optional score
 
 
@@ -79,19 +89,27 @@ def test_without_scores_only_comparisons_and_the_first_rating(db: Session, holds
         assert isinstance(item, tasks.Item)
         kinds.append(item.kind)
         if item.kind == "rate":
-            feedback.record_score(db, rater=rater, trial_id=item.trial_id, score=5,
-                                  client_id=str(k))
+            feedback.record_score(
+                db, rater=rater, trial_id=item.trial_id, score=5, client_id=str(k)
+            )
         else:
             assert item.other_trial_id is not None
-            feedback.record_preference(db, rater=rater, trial_a=item.other_trial_id,
-                                       trial_b=item.trial_id, choice="a", client_id=str(k))
+            feedback.record_preference(
+                db,
+                rater=rater,
+                trial_a=item.other_trial_id,
+                trial_b=item.trial_id,
+                choice="a",
+                client_id=str(k),
+            )
     assert kinds == ["rate", "compare", "compare", "compare"]
     assert batch_progress(db, session).complete
     assert len(ids) == 4
 
 
 def test_two_raters_never_get_the_same_held_trial_unless_overlap(
-        db: Session, holds: HoldBook) -> None:
+    db: Session, holds: HoldBook
+) -> None:
     for overlap in (False, True):
         session = _session(db, overlap=overlap)
         a, _ = sessions.add_rater(db, session=session, name="a")
@@ -103,7 +121,8 @@ def test_two_raters_never_get_the_same_held_trial_unless_overlap(
 
 
 def test_a_trial_held_by_another_rater_is_offered_once_the_hold_is_released_or_expires(
-        db: Session) -> None:
+    db: Session,
+) -> None:
     clock = [0.0]
     holds = HoldBook(clock=lambda: clock[0])
     session = _session(db, overlap=False, raters_per_trial=3)
@@ -120,23 +139,29 @@ def test_a_trial_held_by_another_rater_is_offered_once_the_hold_is_released_or_e
 
 
 def test_feedback_is_counted_once_per_rater_and_a_preference_only_for_its_b_trial(
-        db: Session) -> None:
+    db: Session,
+) -> None:
     session = _session(db, raters_per_trial=3)
     a, b, c = (sessions.add_rater(db, session=session, name=n)[0] for n in "abc")
     ids = _finish(db, session)
     feedback.record_score(db, rater=a, trial_id=ids[0], score=5, client_id="a1")
     feedback.record_score(db, rater=a, trial_id=ids[0], score=6, client_id="a2")  # an edit
-    feedback.record_preference(db, rater=a, trial_a=ids[0], trial_b=ids[1], choice="b",
-                               client_id="a3")
-    feedback.record_preference(db, rater=b, trial_a=ids[0], trial_b=ids[1],
-                               choice="cant_tell", client_id="b1")
-    feedback.record_preference(db, rater=c, trial_a=ids[1], trial_b=ids[2], choice="a",
-                               client_id="c1")
+    feedback.record_preference(
+        db, rater=a, trial_a=ids[0], trial_b=ids[1], choice="b", client_id="a3"
+    )
+    feedback.record_preference(
+        db, rater=b, trial_a=ids[0], trial_b=ids[1], choice="cant_tell", client_id="b1"
+    )
+    feedback.record_preference(
+        db, rater=c, trial_a=ids[1], trial_b=ids[2], choice="a", client_id="c1"
+    )
     feedback.record_skip(db, rater=b, trial_id=ids[2], other_trial_id=None, client_id="b2")
     for_a = tasks.batch_feedback_counts(db, session.id, 0, a.id)
-    assert for_a == {ids[0]: tasks.FeedbackCount(1, True),  # a's score (a's A side is not)
-                     ids[1]: tasks.FeedbackCount(1, True),  # a, as B; c's pref has it as A
-                     ids[2]: tasks.FeedbackCount(1, False)}  # c; b's skip does not count
+    assert for_a == {
+        ids[0]: tasks.FeedbackCount(1, True),  # a's score (a's A side is not)
+        ids[1]: tasks.FeedbackCount(1, True),  # a, as B; c's pref has it as A
+        ids[2]: tasks.FeedbackCount(1, False),
+    }  # c; b's skip does not count
     for_b = tasks.batch_feedback_counts(db, session.id, 0, b.id)  # "can't tell" is nothing
     assert {t: f.from_rater for t, f in for_b.items()} == {t: False for t in for_a}
     feedback.undo_last(db, rater=c, client_id="c2")
@@ -152,10 +177,17 @@ def test_a_batch_is_complete_only_when_every_done_trial_has_feedback(db: Session
     for k, trial_id in enumerate(ids):
         assert not batch_progress(db, session).complete
         if k == 2:  # "can't tell" and skips do not count as feedback
-            feedback.record_preference(db, rater=rater, trial_a=ids[1], trial_b=trial_id,
-                                       choice="cant_tell", client_id="ct")
-            feedback.record_skip(db, rater=rater, trial_id=trial_id, other_trial_id=None,
-                                 client_id="sk")
+            feedback.record_preference(
+                db,
+                rater=rater,
+                trial_a=ids[1],
+                trial_b=trial_id,
+                choice="cant_tell",
+                client_id="ct",
+            )
+            feedback.record_skip(
+                db, rater=rater, trial_id=trial_id, other_trial_id=None, client_id="sk"
+            )
             assert batch_progress(db, session).n_need_feedback == 2
         feedback.record_score(db, rater=rater, trial_id=trial_id, score=6, client_id=str(k))
     assert batch_progress(db, session).complete
@@ -164,8 +196,7 @@ def test_a_batch_is_complete_only_when_every_done_trial_has_feedback(db: Session
     assert not progress.complete and progress.n_need_feedback == 1
 
 
-def test_a_rater_never_gets_an_item_it_answered_or_skipped(
-        db: Session, holds: HoldBook) -> None:
+def test_a_rater_never_gets_an_item_it_answered_or_skipped(db: Session, holds: HoldBook) -> None:
     session = _session(db)
     rater, _ = sessions.add_rater(db, session=session, name="a")
     _finish(db, session)
@@ -177,35 +208,49 @@ def test_a_rater_never_gets_an_item_it_answered_or_skipped(
         key = (item.kind, item.trial_id, item.other_trial_id)
         assert key not in seen
         seen.add(key)
-        feedback.record_skip(db, rater=rater, trial_id=item.trial_id,
-                             other_trial_id=item.other_trial_id, client_id=str(k))
+        feedback.record_skip(
+            db,
+            rater=rater,
+            trial_id=item.trial_id,
+            other_trial_id=item.other_trial_id,
+            client_id=str(k),
+        )
     assert isinstance(item, tasks.Wait) and item.reason == "waiting"
     assert len(seen) == 7  # 4 ratings + 3 comparisons, each offered once
 
 
 def test_info_strategy_never_asks_about_a_pair_it_already_knows_the_answer_to(
-        db: Session, holds: HoldBook) -> None:
+    db: Session, holds: HoldBook
+) -> None:
     """BALD: a pair with identical inputs has f_t = f_j under the GP, so its outcome is
     known and carries no information; the paper's design would ask exactly that pair."""
     for strategy, expect_previous in (("consecutive", True), ("info", False)):
         session = _session(db, query_strategy=strategy, n_initial_trials=4, max_trials=4)
         rater, _ = sessions.add_rater(db, session=session, name="a")
         ids = _finish(db, session)
-        omegas = [[0.8, 60.0, 120.0, 60.0, 0.6, 0.11, 0.32],
-                  [4.8, 480.0, 780.0, 480.0, 4.8, 0.29, 0.78],
-                  [2.75, 275.0, 450.0, 275.0, 2.75, 0.2, 0.55],
-                  [2.75, 275.0, 450.0, 275.0, 2.75, 0.2, 0.55]]  # the last two: the same ω
+        omegas = [
+            [0.8, 60.0, 120.0, 60.0, 0.6, 0.11, 0.32],
+            [4.8, 480.0, 780.0, 480.0, 4.8, 0.29, 0.78],
+            [2.75, 275.0, 450.0, 275.0, 2.75, 0.2, 0.55],
+            [2.75, 275.0, 450.0, 275.0, 2.75, 0.2, 0.55],
+        ]  # the last two: the same ω
         for trial_id, omega in zip(ids, omegas, strict=True):
-            db.execute(update(models.Trial).where(models.Trial.id == trial_id).values(
-                params=omega, context_true_m_per_s=0.3, context_estimated_m_per_s=0.3))
+            db.execute(
+                update(models.Trial)
+                .where(models.Trial.id == trial_id)
+                .values(params=omega, context_true_m_per_s=0.3, context_estimated_m_per_s=0.3)
+            )
         db.commit()
         for k, (trial_id, value) in enumerate(zip(ids[:3], (9, 2, 6), strict=True)):
-            feedback.record_score(db, rater=rater, trial_id=trial_id, score=value,
-                                  client_id=f"s{k}")
-        feedback.record_preference(db, rater=rater, trial_a=ids[0], trial_b=ids[1],
-                                   choice="a", client_id="p1")
-        feedback.record_preference(db, rater=rater, trial_a=ids[1], trial_b=ids[2],
-                                   choice="b", client_id="p2")
+            feedback.record_score(
+                db, rater=rater, trial_id=trial_id, score=value, client_id=f"s{k}"
+            )
+        feedback.record_preference(
+            db, rater=rater, trial_a=ids[0], trial_b=ids[1], choice="a", client_id="p1"
+        )
+        feedback.record_preference(
+            db, rater=rater, trial_a=ids[1], trial_b=ids[2], choice="b", client_id="p2"
+        )
         item = _next(db, holds, session, rater)
         assert isinstance(item, tasks.Item) and item.kind == "compare"
         assert item.trial_id == ids[3]

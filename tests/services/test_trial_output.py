@@ -21,8 +21,9 @@ SCRIPT = textwrap.dedent("""
 
 
 def test_connect_banners_are_dropped_and_other_output_reaches_stderr() -> None:
-    proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
-                          timeout=120, check=True)
+    proc = subprocess.run(
+        [sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=120, check=True
+    )
     assert "argv[" not in proc.stdout + proc.stderr
     assert proc.stdout == "stdout still works\n"
     assert "Warning: a real one\n" in proc.stderr and "and a second\n" in proc.stderr

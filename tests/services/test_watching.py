@@ -40,18 +40,29 @@ def test_the_gate_refuses_only_a_served_item_answered_too_soon() -> None:
     assert answer_timing(book.served(7, "rate", 3, None), (3,)) == (pytest.approx(0.5), 2.5)
 
 
-def _submission(i: int, rater: int, at_s: float, served: float | None, watch: float | None,
-                kind: str = "score") -> models.Submission:
+def _submission(
+    i: int, rater: int, at_s: float, served: float | None, watch: float | None, kind: str = "score"
+) -> models.Submission:
     t0 = dt.datetime(2026, 12, 17, tzinfo=dt.UTC)
-    return models.Submission(id=i, rater_id=rater, client_id=str(i), kind=kind,
-                             created_at=t0 + dt.timedelta(seconds=at_s),
-                             served_to_answer_s=served, watch_s=watch)
+    return models.Submission(
+        id=i,
+        rater_id=rater,
+        client_id=str(i),
+        kind=kind,
+        created_at=t0 + dt.timedelta(seconds=at_s),
+        served_to_answer_s=served,
+        watch_s=watch,
+    )
 
 
 def test_flags_say_could_not_have_watched_unmeasured_and_rapid_per_rater() -> None:
-    rows = [_submission(1, 1, 0.0, 3.0, 2.5), _submission(2, 1, 0.6, 0.6, 2.5),
-            _submission(3, 2, 0.7, None, None), _submission(4, 1, 5.0, 4.4, 4.0),
-            _submission(5, 1, 5.2, None, None, kind="undo")]
+    rows = [
+        _submission(1, 1, 0.0, 3.0, 2.5),
+        _submission(2, 1, 0.6, 0.6, 2.5),
+        _submission(3, 2, 0.7, None, None),
+        _submission(4, 1, 5.0, 4.4, 4.0),
+        _submission(5, 1, 5.2, None, None, kind="undo"),
+    ]
     flags = answer_flags(rows)
     assert set(flags) == {1, 2, 3, 4}  # an undo is not an answer
     assert [flags[i].could_have_watched for i in (1, 2, 3, 4)] == [True, False, None, True]

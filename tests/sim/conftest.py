@@ -21,6 +21,7 @@ def omega_with(**changes: float) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=64)
-def cached_trial(context: float, omega: tuple[float, ...], seed: int,
-                 config: TrialConfig | None = None) -> TrialResult:
+def cached_trial(
+    context: float, omega: tuple[float, ...], seed: int, config: TrialConfig | None = None
+) -> TrialResult:
     return run_trial(context, np.array(omega), seed, config=config)

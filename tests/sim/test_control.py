@@ -13,8 +13,7 @@ def test_finger_law_is_the_papers_line_clipped_to_the_count_range() -> None:
     g, m, p_min = 15.2, 2.75, 95.0
     assert control.finger_command_counts(0.0, m, p_min, g) == pytest.approx(g * m + p_min)
     assert control.finger_command_counts(g, m, p_min, g) == pytest.approx(p_min)
-    assert control.finger_command_counts(10.0, m, p_min, g) == pytest.approx(
-        (g - 10.0) * m + p_min)
+    assert control.finger_command_counts(10.0, m, p_min, g) == pytest.approx((g - 10.0) * m + p_min)
     assert control.finger_command_counts(500.0, m, p_min, g) == 0.0
     assert control.finger_command_counts(-500.0, m, p_min, g) == 255.0
 
@@ -73,13 +72,15 @@ def test_orientation_error_matches_scipy_rotation_vector(seed: int) -> None:
 
 def test_stiffness_matrix_order() -> None:
     params = ControllerParams.initial_mean()
-    np.testing.assert_array_equal(np.diag(control.stiffness_matrix(params)),
-                                  [275, 450, 275, 2.75, 2.75, 2.75])
+    np.testing.assert_array_equal(
+        np.diag(control.stiffness_matrix(params)), [275, 450, 275, 2.75, 2.75, 2.75]
+    )
 
 
 def _generator(d_min: float, d_max: float) -> control.TrajectoryGenerator:
-    return control.TrajectoryGenerator(home_world=np.zeros(3), grip_offset_world=np.zeros(3),
-                                       d_min_m=d_min, d_max_m=d_max)
+    return control.TrajectoryGenerator(
+        home_world=np.zeros(3), grip_offset_world=np.zeros(3), d_min_m=d_min, d_max_m=d_max
+    )
 
 
 def test_generator_follows_only_inside_the_window_at_constant_speed() -> None:
@@ -121,8 +122,9 @@ def test_task_model_is_the_operational_space_model(seed: int) -> None:
     model = control.task_model(jac, mass, stiffness)
     lam = np.linalg.inv(jac @ np.linalg.inv(mass) @ jac.T + 1e-6 * np.eye(6))
     np.testing.assert_allclose(model.task_inertia, lam, rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(model.damping, control.critical_damping(lam, stiffness),
-                               rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(
+        model.damping, control.critical_damping(lam, stiffness), rtol=1e-6, atol=1e-8
+    )
     # Null-space torques produce no task-space acceleration: J M⁻¹ N τ = 0 for any τ.
     tau = rng.normal(size=7)
     accel = jac @ np.linalg.solve(mass, model.nullspace @ tau)

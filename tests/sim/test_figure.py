@@ -17,8 +17,7 @@ from sim.params import INITIAL_MEAN
 from sim.trajectory import Trajectory
 from tests.sim.conftest import cached_trial
 
-CASES = [(0.1, 3), (0.2, 0), (0.2, 1), (0.4, 2), (0.45, 5), (0.6, 4), (0.9, 3), (1.2, 4),
-         (1.6, 5)]
+CASES = [(0.1, 3), (0.2, 0), (0.2, 1), (0.4, 2), (0.45, 5), (0.6, 4), (0.9, 3), (1.2, 4), (1.6, 5)]
 
 
 def _trial(context: float, seed: int) -> tuple[Trajectory, figure.FigureFrames]:
@@ -52,7 +51,8 @@ def _approach(traj: Trajectory) -> np.ndarray:
         hand = _hand(traj)
         at_contact = hand[np.searchsorted(times, contact - 1e-9)]
         far = np.linalg.norm(hand[:, :2] - at_contact[:2], axis=1) > (
-            person["reach_distance_m"] + person["speed_m_per_s"] * figure.STOP_S + 0.02)
+            person["reach_distance_m"] + person["speed_m_per_s"] * figure.STOP_S + 0.02
+        )
         window &= far
     return np.asarray(window)
 
@@ -83,8 +83,7 @@ def _planted_runs(planted: np.ndarray) -> list[tuple[int, int]]:
 def test_the_right_hand_is_the_recorded_hand_at_every_frame(case: tuple) -> None:
     traj, fig = case
     np.testing.assert_array_equal(fig.joint("r_hand"), _hand(traj))
-    assert fig.joint_pos_world.shape == (len(traj.arrays["frame_time_s"]),
-                                         len(fig.joint_names), 3)
+    assert fig.joint_pos_world.shape == (len(traj.arrays["frame_time_s"]), len(fig.joint_names), 3)
 
 
 def test_the_hand_never_leaves_the_arms_reach_and_no_limb_stretches(case: tuple) -> None:
@@ -92,12 +91,16 @@ def test_the_hand_never_leaves_the_arms_reach_and_no_limb_stretches(case: tuple)
     body = fig.body
     reach = np.linalg.norm(fig.joint("r_shoulder") - fig.joint("r_hand"), axis=1)
     assert reach.max() <= body.arm_length_m
-    for a, b, length in (("r_shoulder", "r_elbow", body.upper_arm_m),
-                         ("r_elbow", "r_wrist", body.forearm_m),
-                         ("l_shoulder", "l_elbow", body.upper_arm_m),
-                         ("l_elbow", "l_wrist", body.forearm_m),
-                         ("l_hip", "l_knee", body.thigh_m), ("l_knee", "l_ankle", body.shank_m),
-                         ("r_hip", "r_knee", body.thigh_m), ("r_knee", "r_ankle", body.shank_m)):
+    for a, b, length in (
+        ("r_shoulder", "r_elbow", body.upper_arm_m),
+        ("r_elbow", "r_wrist", body.forearm_m),
+        ("l_shoulder", "l_elbow", body.upper_arm_m),
+        ("l_elbow", "l_wrist", body.forearm_m),
+        ("l_hip", "l_knee", body.thigh_m),
+        ("l_knee", "l_ankle", body.shank_m),
+        ("r_hip", "r_knee", body.thigh_m),
+        ("r_knee", "r_ankle", body.shank_m),
+    ):
         seg = np.linalg.norm(fig.joint(a) - fig.joint(b), axis=1)
         np.testing.assert_allclose(seg, length, rtol=1e-6, err_msg=f"{a}-{b}")
     # The right elbow points down and outwards (to the person's right) off the arm's chord.
@@ -114,7 +117,7 @@ def test_a_planted_foot_does_not_slide(case: tuple) -> None:
         for part in ("ankle", "toe"):
             pos = fig.joint(side + part)
             for first, last in _planted_runs(fig.foot_planted[:, j]):
-                slide = np.linalg.norm(pos[first:last + 1] - pos[first], axis=1).max()
+                slide = np.linalg.norm(pos[first : last + 1] - pos[first], axis=1).max()
                 assert slide < 0.02, (side + part, first, last, slide)
 
 
@@ -160,8 +163,7 @@ def test_the_torso_faces_the_walking_direction_while_walking(case: tuple) -> Non
             assert np.degrees(off[settled]).max() < 20.0
 
 
-@pytest.mark.parametrize("context,seed",
-                         [c for c in CASES if c[0] < taker.DYNAMIC_SPEED_M_PER_S])
+@pytest.mark.parametrize("context,seed", [c for c in CASES if c[0] < taker.DYNAMIC_SPEED_M_PER_S])
 def test_a_static_taker_stands_still_while_reaching(context: float, seed: int) -> None:
     traj, fig = _trial(context, seed)
     times = fig.time_s
@@ -180,14 +182,15 @@ def test_a_static_taker_stands_still_while_reaching(context: float, seed: int) -
     bottle = traj.arrays["body_pos_world"][:, traj.body_names.index("bottle")]
     k = int(np.flatnonzero(reach)[-1])
     to_bottle = bottle[k, :2] - fig.pelvis_pos_world[k, :2]
-    off = abs((math.atan2(to_bottle[1], to_bottle[0]) - fig.facing_rad[k] + math.pi)
-              % (2 * math.pi) - math.pi)
+    off = abs(
+        (math.atan2(to_bottle[1], to_bottle[0]) - fig.facing_rad[k] + math.pi) % (2 * math.pi)
+        - math.pi
+    )
     assert math.degrees(off) < 35.0
 
 
 @pytest.mark.parametrize("context,seed", [(0.2, 0), (0.4, 2), (0.9, 3), (1.2, 4), (1.6, 5)])
-def test_steps_are_as_long_as_the_walk_ratio_gives_for_the_speed(context: float,
-                                                                  seed: int) -> None:
+def test_steps_are_as_long_as_the_walk_ratio_gives_for_the_speed(context: float, seed: int) -> None:
     """Footfalls on the walk up are a step length L = √(WR·v) apart (±15 %)."""
     traj, fig = _trial(context, seed)
     times = fig.time_s
@@ -220,12 +223,14 @@ def test_steps_are_as_long_as_the_walk_ratio_gives_for_the_speed(context: float,
     # too few footfalls to measure a step length, but a stride period).
     periods = []
     for j in range(2):
-        lifts = [first for first, _ in _planted_runs(~fig.foot_planted[:, j])
-                 if first > 0 and times[first] < contact]
+        lifts = [
+            first
+            for first, _ in _planted_runs(~fig.foot_planted[:, j])
+            if first > 0 and times[first] < contact
+        ]
         periods += list(np.diff(times[lifts]))
     if periods:
-        assert np.mean(periods) == pytest.approx(2.0 / figure.step_rate_hz(context),
-                                                 rel=0.1)
+        assert np.mean(periods) == pytest.approx(2.0 / figure.step_rate_hz(context), rel=0.1)
     assert len(gaps) + len(periods) >= 1
 
 
@@ -233,10 +238,12 @@ def test_the_left_arm_swings_against_the_right_leg() -> None:
     traj, fig = _trial(0.9, 3)
     approach = _approach(traj)
     forward = np.column_stack([np.cos(fig.facing_rad), np.sin(fig.facing_rad)])
-    hand_ahead = np.sum((fig.joint("l_hand")[:, :2] - fig.pelvis_pos_world[:, :2]) * forward,
-                        axis=1)
-    right_foot_ahead = np.sum((fig.joint("r_ankle")[:, :2] - fig.joint("l_ankle")[:, :2])
-                              * forward, axis=1)
+    hand_ahead = np.sum(
+        (fig.joint("l_hand")[:, :2] - fig.pelvis_pos_world[:, :2]) * forward, axis=1
+    )
+    right_foot_ahead = np.sum(
+        (fig.joint("r_ankle")[:, :2] - fig.joint("l_ankle")[:, :2]) * forward, axis=1
+    )
     r = np.corrcoef(hand_ahead[approach], right_foot_ahead[approach])[0, 1]
     assert r > 0.9
 
@@ -245,8 +252,7 @@ def test_walk_ratio_relation() -> None:
     """Step length × step rate is the speed, and their ratio the walk ratio (SI)."""
     for v in (0.1, 0.5, 1.3):
         assert figure.step_length_m(v) * figure.step_rate_hz(v) == pytest.approx(v)
-        assert figure.step_length_m(v) / figure.step_rate_hz(v) == pytest.approx(
-            0.0065 * 60.0)
+        assert figure.step_length_m(v) / figure.step_rate_hz(v) == pytest.approx(0.0065 * 60.0)
     # A brisk 1.3 m/s: about 0.71 m steps at 110 steps/min, as people walk.
     assert figure.step_length_m(1.3) == pytest.approx(0.71, abs=0.01)
     assert figure.step_rate_hz(1.3) * 60 == pytest.approx(110, abs=2)
@@ -281,4 +287,4 @@ def test_a_trial_without_contact_still_gets_a_whole_figure(context: float, seed:
     for j, side in enumerate(("l_", "r_")):
         ankle = fig.joint(side + "ankle")
         for first, last in _planted_runs(fig.foot_planted[:, j]):
-            assert np.abs(ankle[first:last + 1] - ankle[first]).max() == 0.0
+            assert np.abs(ankle[first : last + 1] - ankle[first]).max() == 0.0

@@ -32,22 +32,25 @@ def test_linear_jacobian_matches_finite_differences_at_the_tool_point() -> None:
             step[i] = h
             numeric[:, i] = (tool(q0 + step) - tool(q0 - step)) / (2 * h)
         tool(q0)
-        jac_t, _ = client.calculateJacobian(w.robot, w.palm_link, point.tolist(), q0.tolist(),
-                                            zeros, zeros)
+        jac_t, _ = client.calculateJacobian(
+            w.robot, w.palm_link, point.tolist(), q0.tolist(), zeros, zeros
+        )
         analytic = np.array(jac_t)[:, :7]
         # Central differences are exact to O(h²) ≈ 1e-6 here; allow for float32 poses.
         assert np.max(np.abs(analytic - numeric)) < 2e-4
         com = np.array(client.getDynamicsInfo(w.robot, w.palm_link)[3])
-        jac_com, _ = client.calculateJacobian(w.robot, w.palm_link, (point - com).tolist(),
-                                              q0.tolist(), zeros, zeros)
+        jac_com, _ = client.calculateJacobian(
+            w.robot, w.palm_link, (point - com).tolist(), q0.tolist(), zeros, zeros
+        )
         assert np.max(np.abs(np.array(jac_com)[:, :7] - numeric)) > 1e-2
 
 
 def test_stored_home_configuration_is_the_ik_solution_and_reaches_the_handover_pose() -> None:
     with world.fresh_world() as w:
         client = w.client
-        solved = world.home_configuration_by_ik(client, w.robot, w.palm_link, w.arm_joints,
-                                                w.movable_joints)
+        solved = world.home_configuration_by_ik(
+            client, w.robot, w.palm_link, w.arm_joints, w.movable_joints
+        )
         np.testing.assert_allclose(solved, world.HOME_Q_RAD, atol=1e-6)
         for j, q in zip(w.arm_joints, world.HOME_Q_RAD, strict=True):
             client.resetJointState(w.robot, j, float(q))
@@ -58,8 +61,9 @@ def test_stored_home_configuration_is_the_ik_solution_and_reaches_the_handover_p
 
 
 def test_stored_grasp_is_where_fingers_closing_from_open_come_to_rest() -> None:
-    p_hold = control.finger_command_counts(0.0, TrialConfig().pre_context_slope_counts_per_n,
-                                           P_MIN_COUNTS, G_BOTTLE_N)
+    p_hold = control.finger_command_counts(
+        0.0, TrialConfig().pre_context_slope_counts_per_n, P_MIN_COUNTS, G_BOTTLE_N
+    )
     with world.fresh_world() as w:
         q = hold_still(w, p_hold, 240)
     np.testing.assert_allclose(q, world.FINGER_GRASP_Q_RAD, atol=0.01)

@@ -18,8 +18,14 @@ from sim.params import (
 def test_table_is_the_authors_original_one() -> None:
     assert len(PARAMS) == 7
     assert [(p.low, p.high) for p in PARAMS] == [
-        (0.5, 5.0), (50.0, 500.0), (100.0, 800.0), (50.0, 500.0), (0.5, 5.0), (0.1, 0.3),
-        (0.3, 0.8)]
+        (0.5, 5.0),
+        (50.0, 500.0),
+        (100.0, 800.0),
+        (50.0, 500.0),
+        (0.5, 5.0),
+        (0.1, 0.3),
+        (0.3, 0.8),
+    ]
     np.testing.assert_allclose(INITIAL_MEAN, [2.75, 275, 450, 275, 2.75, 0.2, 0.55])
     assert all(p.low <= p.initial_mean <= p.high for p in PARAMS)
 
@@ -48,8 +54,9 @@ def test_wrong_shape_and_unknown_names() -> None:
     with pytest.raises(ValueError, match=r"shape \(7,\)"):
         validate([1.0, 2.0])
     with pytest.raises(ValueError, match="unknown controller parameter"):
-        ControllerParams.from_mapping({**dict(zip(PARAM_NAMES, INITIAL_MEAN, strict=True)),
-                                       "gain": 1.0})
+        ControllerParams.from_mapping(
+            {**dict(zip(PARAM_NAMES, INITIAL_MEAN, strict=True)), "gain": 1.0}
+        )
     with pytest.raises(ValueError, match="missing controller parameter"):
         ControllerParams.from_mapping({"rot_stiffness_nm_per_rad": 1.0})
 

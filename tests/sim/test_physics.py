@@ -29,8 +29,11 @@ def test_initial_policy_static_handover_lands_in_the_real_robots_ranges(seed: in
     assert m.context_estimated_m_per_s == pytest.approx(0.2, rel=0.1)
 
 
-EVENT_OF_FAILURE = {"tracking_lost": "track_lost_s", "collision": "collision_s",
-                    "dropped": "drop_s"}
+EVENT_OF_FAILURE = {
+    "tracking_lost": "track_lost_s",
+    "collision": "collision_s",
+    "dropped": "drop_s",
+}
 
 
 def assert_outcome_matches_events(result) -> None:  # type: ignore[no-untyped-def]
@@ -47,8 +50,7 @@ def assert_outcome_matches_events(result) -> None:  # type: ignore[no-untyped-de
 
 
 @pytest.mark.parametrize("context", [0.42, 0.58])
-def test_a_person_passing_at_the_authors_speeds_walks_through_the_handover(
-        context: float) -> None:
+def test_a_person_passing_at_the_authors_speeds_walks_through_the_handover(context: float) -> None:
     """At the authors' dynamic speeds (about 0.4-0.6 m/s) the initial mean hands over while
     the person walks on: the hand keeps at least half the walking speed through contact,
     which lasts the paper's 0.3-0.6 s."""
@@ -70,10 +72,19 @@ def test_a_person_passing_at_the_authors_speeds_walks_through_the_handover(
 def test_a_faster_walker_closes_farther_off_the_bottle_and_the_bottle_slips_more() -> None:
     """The grasp offset grows with the speed (latency times speed, sim/taker.py), and the
     weaker, off-centre grasp lets the bottle slide farther in the hand."""
+
     def mean(context: float, key: str) -> float:
-        return float(np.mean([getattr(cached_trial(context, tuple(INITIAL_MEAN), seed,
-                                                   NO_TRACKING_LOSS).metrics, key)
-                              for seed in range(3)]))
+        return float(
+            np.mean(
+                [
+                    getattr(
+                        cached_trial(context, tuple(INITIAL_MEAN), seed, NO_TRACKING_LOSS).metrics,
+                        key,
+                    )
+                    for seed in range(3)
+                ]
+            )
+        )
 
     static = cached_trial(0.2, tuple(INITIAL_MEAN), 0, NO_TRACKING_LOSS).metrics
     assert static.grasp_offset_m is not None and static.grasp_offset_m < 0.005
@@ -82,18 +93,24 @@ def test_a_faster_walker_closes_farther_off_the_bottle_and_the_bottle_slips_more
 
 
 def test_without_the_slip_reflex_a_fast_takers_bottle_slips_out(
-        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """The counterfactual of the slip reflex (sim/taker.py): with it, every one of six
     people at 0.58 m/s takes the bottle; a person who never answers a felt slip lets it
     slide out of an off-centre grasp (the same people, the same seeds)."""
-    with_reflex = [cached_trial(0.58, tuple(INITIAL_MEAN), seed, NO_TRACKING_LOSS).metrics
-                   for seed in range(6)]
+    with_reflex = [
+        cached_trial(0.58, tuple(INITIAL_MEAN), seed, NO_TRACKING_LOSS).metrics for seed in range(6)
+    ]
     assert all(m.success for m in with_reflex)
     monkeypatch.setattr(taker, "SLIP_REFLEX_S", float("inf"))
-    without = [run_trial(0.58, INITIAL_MEAN, seed, config=NO_TRACKING_LOSS).metrics
-               for seed in range(6)]
-    slipped_out = [m for m in without if m.failure_kind == "not_released"
-                   and m.bottle_slip_in_grip_m > taker.GRIP_SLIP_OFF_M]
+    without = [
+        run_trial(0.58, INITIAL_MEAN, seed, config=NO_TRACKING_LOSS).metrics for seed in range(6)
+    ]
+    slipped_out = [
+        m
+        for m in without
+        if m.failure_kind == "not_released" and m.bottle_slip_in_grip_m > taker.GRIP_SLIP_OFF_M
+    ]
     assert slipped_out
 
 
@@ -115,10 +132,12 @@ def test_a_runner_grasps_off_the_bottle_and_it_slips_out() -> None:
 @pytest.mark.parametrize("seed", range(3))
 def test_firmer_finger_releases_later_and_at_higher_force(seed: int) -> None:
     """A smaller slope opens the fingers more slowly as the person pulls (sim/params.py)."""
-    firm = cached_trial(0.2, tuple(omega_with(finger_slope_counts_per_n=0.5)), seed,
-                        NO_TRACKING_LOSS).metrics
-    soft = cached_trial(0.2, tuple(omega_with(finger_slope_counts_per_n=5.0)), seed,
-                        NO_TRACKING_LOSS).metrics
+    firm = cached_trial(
+        0.2, tuple(omega_with(finger_slope_counts_per_n=0.5)), seed, NO_TRACKING_LOSS
+    ).metrics
+    soft = cached_trial(
+        0.2, tuple(omega_with(finger_slope_counts_per_n=5.0)), seed, NO_TRACKING_LOSS
+    ).metrics
     assert firm.success and soft.success
     assert firm.contact_to_release_s > soft.contact_to_release_s  # type: ignore[operator]
     # The pull it takes before the grip gives way (the force falls once the bottle is free).
@@ -155,8 +174,9 @@ def test_a_fast_takers_first_touch_opens_a_soft_finger_but_not_a_firm_one(seed: 
     firm one (slope 0.5) only a little."""
     lowest = {}
     for slope in (0.5, 5.0):
-        result = cached_trial(1.5, tuple(omega_with(finger_slope_counts_per_n=slope)), seed,
-                              NO_TRACKING_LOSS)
+        result = cached_trial(
+            1.5, tuple(omega_with(finger_slope_counts_per_n=slope)), seed, NO_TRACKING_LOSS
+        )
         contact = result.events.first_contact_s
         assert contact is not None
         t = result.trajectory.arrays["step_time_s"]
@@ -171,16 +191,24 @@ def test_a_fast_takers_first_touch_opens_a_soft_finger_but_not_a_firm_one(seed: 
 
 def test_a_hand_that_cannot_hold_drops_the_bottle_and_says_so() -> None:
     """With p_min far below the holding position the fingers never grip: the bottle falls."""
-    result = run_trial(0.4, INITIAL_MEAN, 0, config=TrialConfig(p_min_counts=0.0,
-                                                                pre_context_slope_counts_per_n=0.5))
+    result = run_trial(
+        0.4,
+        INITIAL_MEAN,
+        0,
+        config=TrialConfig(p_min_counts=0.0, pre_context_slope_counts_per_n=0.5),
+    )
     assert result.metrics.failure_kind == "dropped"
     bottle = result.trajectory.arrays["bottle_pos_world"]
     assert bottle[-1, 2] < 0.6  # it fell from its 1.05 m handover height
 
 
 def test_window_that_never_contains_the_hand_keeps_the_arm_home() -> None:
-    empty = cached_trial(0.2, tuple(omega_with(track_min_distance_m=0.3,
-                                               track_max_distance_m=0.3)), 0, NO_TRACKING_LOSS)
+    empty = cached_trial(
+        0.2,
+        tuple(omega_with(track_min_distance_m=0.3, track_max_distance_m=0.3)),
+        0,
+        NO_TRACKING_LOSS,
+    )
     normal = cached_trial(0.2, tuple(INITIAL_MEAN), 0, NO_TRACKING_LOSS)
 
     def moved_before_contact(result) -> float:  # type: ignore[no-untyped-def]
@@ -196,8 +224,9 @@ def test_window_that_never_contains_the_hand_keeps_the_arm_home() -> None:
 
 
 def test_lost_track_is_reported_and_the_arm_stops_following() -> None:
-    config = TrialConfig(tracker=taker.TrackerConfig(loss_probability=1.0,
-                                                     loss_after_context_s=(0.5, 0.5)))
+    config = TrialConfig(
+        tracker=taker.TrackerConfig(loss_probability=1.0, loss_after_context_s=(0.5, 0.5))
+    )
     result = run_trial(0.4, INITIAL_MEAN, 5, config=config)
     assert result.metrics.failure_kind == "tracking_lost"
     assert not result.metrics.success
@@ -222,8 +251,9 @@ def test_wrist_sensor_reads_the_bottle_weight_while_holding() -> None:
 
 
 def test_a_hand_lost_after_the_handover_does_not_spoil_it() -> None:
-    late_loss = TrialConfig(tracker=taker.TrackerConfig(loss_probability=1.0,
-                                                        loss_after_context_s=(2.5, 2.5)))
+    late_loss = TrialConfig(
+        tracker=taker.TrackerConfig(loss_probability=1.0, loss_after_context_s=(2.5, 2.5))
+    )
     result = run_trial(0.5, INITIAL_MEAN, 0, config=late_loss)
     assert result.events.release_s is not None
     assert result.events.release_s < result.events.context_time_s + 2.5  # lost afterwards
@@ -235,10 +265,12 @@ def test_frames_and_steps_describe_the_same_moments() -> None:
     steps = np.searchsorted(arrays["step_time_s"], arrays["frame_time_s"])
     np.testing.assert_allclose(arrays["step_time_s"][steps], arrays["frame_time_s"])
     # Body 0 of every frame is the bottle; the step channel holds the same positions.
-    np.testing.assert_allclose(arrays["body_pos_world"][:, 0], arrays["bottle_pos_world"][steps],
-                               atol=1e-12)
-    np.testing.assert_allclose(arrays["body_pos_world"][:, 1],
-                               arrays["taker_hand_pos_world"][steps], atol=1e-12)
+    np.testing.assert_allclose(
+        arrays["body_pos_world"][:, 0], arrays["bottle_pos_world"][steps], atol=1e-12
+    )
+    np.testing.assert_allclose(
+        arrays["body_pos_world"][:, 1], arrays["taker_hand_pos_world"][steps], atol=1e-12
+    )
 
 
 def test_same_inputs_give_identical_bytes() -> None:
@@ -290,8 +322,9 @@ def test_no_divergence_at_any_corner_of_the_box(context: float, corner: int) -> 
     palm = arrays["palm_pos_world"]
     assert np.max(np.linalg.norm(palm - palm[0], axis=1)) < 0.6
     m = result.metrics
-    assert np.isfinite([m.peak_human_force_n, m.peak_bottle_jerk_m_per_s3,
-                        m.robot_peak_speed_m_per_s]).all()
+    assert np.isfinite(
+        [m.peak_human_force_n, m.peak_bottle_jerk_m_per_s3, m.robot_peak_speed_m_per_s]
+    ).all()
     assert_outcome_matches_events(result)
 
 
@@ -312,12 +345,20 @@ def _pull_bottle_out_m(p_counts: float, *, gear: bool, pull_n: float) -> float:
             qd = np.array([s[1] for s in states])
             target, caps = fingers.command(p_counts, q, qd if gear else None)
             c.setJointMotorControlArray(
-                w.robot, w.finger_joints, pybullet.POSITION_CONTROL,
-                targetPositions=target.tolist(), forces=caps.tolist(),
-                positionGains=fingers.position_gains())
+                w.robot,
+                w.finger_joints,
+                pybullet.POSITION_CONTROL,
+                targetPositions=target.tolist(),
+                forces=caps.tolist(),
+                positionGains=fingers.position_gains(),
+            )
             c.setJointMotorControlArray(
-                w.robot, w.arm_joints, pybullet.POSITION_CONTROL,
-                targetPositions=w.home_q_rad.tolist(), forces=[300.0] * len(w.arm_joints))
+                w.robot,
+                w.arm_joints,
+                pybullet.POSITION_CONTROL,
+                targetPositions=w.home_q_rad.tolist(),
+                forces=[300.0] * len(w.arm_joints),
+            )
             pos = c.getBasePositionAndOrientation(w.bottle)[0]
             if k == settle:
                 start_x = pos[0]

@@ -8,8 +8,7 @@ def test_speed_estimate_recovers_a_noisy_straight_walk() -> None:
     rng = np.random.default_rng(0)
     t = np.arange(0.0, 2.5, 1 / 30)
     truth = np.array([-0.8, 0.3, 0.0])
-    samples = [(ti, np.array([2.0, 0.0, 1.1]) + truth * ti + rng.normal(0, 0.01, 3))
-               for ti in t]
+    samples = [(ti, np.array([2.0, 0.0, 1.1]) + truth * ti + rng.normal(0, 0.01, 3)) for ti in t]
     assert taker.estimate_speed(samples) == pytest.approx(np.linalg.norm(truth), rel=0.02)
     with pytest.raises(ValueError, match="at least 3"):
         taker.estimate_speed(samples[:2])

@@ -13,16 +13,27 @@ from tests.sim.conftest import cached_trial
 
 @pytest.fixture(scope="module")
 def pair() -> tuple[trajectory.Trajectory, trajectory.Trajectory]:
-    return (cached_trial(0.2, tuple(INITIAL_MEAN), 0).trajectory,
-            cached_trial(0.5, tuple(INITIAL_MEAN), 1).trajectory)
+    return (
+        cached_trial(0.2, tuple(INITIAL_MEAN), 0).trajectory,
+        cached_trial(0.5, tuple(INITIAL_MEAN), 1).trajectory,
+    )
 
 
 def test_save_load_round_trip_with_sidecar(tmp_path: Path, pair: tuple) -> None:
     traj = pair[0]
     npz, side = traj.save(tmp_path)
     meta = json.loads(side.read_text())
-    for key in ("context_m_per_s", "params", "seed", "versions", "metrics", "array_shapes",
-                "body_names", "events", "context_estimated_m_per_s"):
+    for key in (
+        "context_m_per_s",
+        "params",
+        "seed",
+        "versions",
+        "metrics",
+        "array_shapes",
+        "body_names",
+        "events",
+        "context_estimated_m_per_s",
+    ):
         assert key in meta
     assert meta["array_shapes"]["body_pos_world"] == list(traj.arrays["body_pos_world"].shape)
     loaded = trajectory.load(npz)
@@ -54,7 +65,8 @@ def test_force_arrow_is_the_persons_force_on_the_bottle(pair: tuple) -> None:
     holding = arrays["step_time_s"] < 1.0
     assert np.median(np.linalg.norm(force[holding], axis=1)) < 1.0  # nobody touches it
     during = (arrays["step_time_s"] > traj.meta["events"]["first_contact_s"]) & (
-        arrays["step_time_s"] < traj.meta["events"]["release_s"])
+        arrays["step_time_s"] < traj.meta["events"]["release_s"]
+    )
     # While both hold it, the person pulls back towards themselves (+x) in a static handover.
     assert np.median(force[during][:, 0]) > 2.0
 
@@ -110,19 +122,21 @@ def test_replay_view_times_are_on_the_recordings_clock(pair: tuple) -> None:
     json.dumps(view)  # JSON-able as it is
     fps = pair[0].meta["record_fps"]
     lengths = [float(t.arrays["frame_time_s"][-1]) - replay._replay_start(t) for t in pair]
-    assert view["duration_s"] == pytest.approx(np.floor(max(lengths) * fps + 1e-9) / fps
-                                               + 1 / fps)
+    assert view["duration_s"] == pytest.approx(np.floor(max(lengths) * fps + 1e-9) / fps + 1 / fps)
     watch = []
     for traj, trial, sign in zip(pair, view["trials"], (-1, 1), strict=True):
         start = replay._replay_start(traj)
         assert trial["start_s"] == start
-        np.testing.assert_allclose(trial["offset_world"],
-                                   sign * replay.PAIR_OFFSET_M * replay.VIEW_RIGHT_WORLD)
+        np.testing.assert_allclose(
+            trial["offset_world"], sign * replay.PAIR_OFFSET_M * replay.VIEW_RIGHT_WORLD
+        )
         events = traj.meta["events"]
         assert trial["events_s"]["reach_start"] == pytest.approx(
-            min(replay.LEAD_IN_S, events["reach_start_s"]))
+            min(replay.LEAD_IN_S, events["reach_start_s"])
+        )
         assert trial["events_s"]["first_contact"] == pytest.approx(
-            events["first_contact_s"] - start)
+            events["first_contact_s"] - start
+        )
         assert trial["events_s"]["release"] == pytest.approx(events["release_s"] - start)
         assert trial["events_s"]["drop"] is None and trial["events_s"]["gave_up"] is None
         watch.append(events["release_s"] - start + 0.3)
@@ -140,11 +154,18 @@ def test_replay_view_fov_is_vertical_in_radians_for_the_url() -> None:
 
 def test_project_to_view_is_a_pinhole_camera() -> None:
     # From +x looking back at the origin, z up: +y is to the right (three.js's lookAt).
-    camera = {"position": [3.0, 0.0, 1.0], "look_at": [0.0, 0.0, 1.0], "up": [0, 0, 1],
-              "fov_rad": np.radians(60.0)}
+    camera = {
+        "position": [3.0, 0.0, 1.0],
+        "look_at": [0.0, 0.0, 1.0],
+        "up": [0, 0, 1],
+        "fov_rad": np.radians(60.0),
+    }
     tan = np.tan(np.radians(30.0))
-    ndc = replay.project_to_view([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0 + 3 * tan],
-                                  [0.0, 3 * tan * 2.0, 1.0], [4.0, 0.0, 1.0]], camera, 2.0)
+    ndc = replay.project_to_view(
+        [[0.0, 0.0, 1.0], [0.0, 0.0, 1.0 + 3 * tan], [0.0, 3 * tan * 2.0, 1.0], [4.0, 0.0, 1.0]],
+        camera,
+        2.0,
+    )
     np.testing.assert_allclose(ndc[:3], [[0, 0], [0, 1], [1, 0]], atol=1e-12)
     assert np.isnan(ndc[3]).all()  # behind the camera
 
@@ -169,8 +190,7 @@ def test_a_single_view_frames_the_handover_at_first_contact(context: float, seed
     k = replay._frame_at_contact(traj)
     fig = figure.figure_frames(traj)
     names = traj.body_names
-    must_see = [traj.arrays["body_pos_world"][k, names.index(n)]
-                for n in ("bottle", "hand_palm")]
+    must_see = [traj.arrays["body_pos_world"][k, names.index(n)] for n in ("bottle", "hand_palm")]
     must_see += [fig.joint(j)[k] for j in ("head", "l_shoulder", "r_shoulder", "r_hand")]
     ndc = replay.project_to_view(np.array(must_see), camera, view["aspect"])
     assert (np.abs(ndc) < 1.0).all(), ndc
@@ -179,15 +199,18 @@ def test_a_single_view_frames_the_handover_at_first_contact(context: float, seed
     spread = replay.project_to_view(points, camera, view["aspect"])
     assert np.ptp(spread[:, 0]) > 1.4 or np.ptp(spread[:, 1]) > 1.4
     # ... and the figure spans well over a third of the view's height.
-    assert _visible_height(replay.project_to_view(_figure_at_contact(traj, np.zeros(3)),
-                                                  camera, view["aspect"])) > 0.5
+    assert (
+        _visible_height(
+            replay.project_to_view(_figure_at_contact(traj, np.zeros(3)), camera, view["aspect"])
+        )
+        > 0.5
+    )
     # Seen from the side: the robot's base left of the person (the view's right axis).
     base = replay.project_to_view([traj.meta["robot_base_pos_world"]], camera, 2.0)[0]
     assert base[0] > replay.project_to_view(must_see[2:3], camera, 2.0)[0, 0]
 
 
-@pytest.mark.parametrize("a,b", [((0.2, 0), (1.0, 1)), ((1.2, 4), (0.4, 2)),
-                                 ((0.9, 3), (1.6, 5))])
+@pytest.mark.parametrize("a,b", [((0.2, 0), (1.0, 1)), ((1.2, 4), (0.4, 2)), ((0.9, 3), (1.6, 5))])
 def test_a_pair_view_shows_a_left_and_b_right_each_framed(a: tuple, b: tuple) -> None:
     trajs = [_traj(*a), _traj(*b)]
     view = replay.replay_view(trajs)
@@ -195,8 +218,12 @@ def test_a_pair_view_shows_a_left_and_b_right_each_framed(a: tuple, b: tuple) ->
     for traj, trial, half in zip(trajs, view["trials"], (-1, 1), strict=True):
         offset = np.array(trial["offset_world"])
         fig_ndc = replay.project_to_view(_figure_at_contact(traj, offset), camera, aspect)
-        robot = traj.arrays["body_pos_world"][replay._frame_at_contact(traj)][
-            [i for i, n in enumerate(traj.body_names) if n.startswith("lbr_iiwa")]] + offset
+        robot = (
+            traj.arrays["body_pos_world"][replay._frame_at_contact(traj)][
+                [i for i, n in enumerate(traj.body_names) if n.startswith("lbr_iiwa")]
+            ]
+            + offset
+        )
         robot_ndc = replay.project_to_view(robot, camera, aspect)
         for ndc in (fig_ndc, robot_ndc):
             assert (np.abs(ndc) <= 1.0).all()
@@ -209,8 +236,9 @@ def _scene_extent_along_offset(traj: trajectory.Trajectory) -> tuple[float, floa
     the pair's offset axis (m), before the offset: (lowest, highest)."""
     fig = figure.figure_frames(traj)
     shown = fig.time_s >= replay._replay_start(traj)
-    arm = traj.arrays["body_pos_world"][:, [i for i, n in enumerate(traj.body_names)
-                                            if n != "taker_hand"]].reshape(-1, 3)
+    arm = traj.arrays["body_pos_world"][
+        :, [i for i, n in enumerate(traj.body_names) if n != "taker_hand"]
+    ].reshape(-1, 3)
     person = fig.joint_pos_world[shown].reshape(-1, 3)
     along = np.vstack([arm, person]) @ replay.VIEW_RIGHT_WORLD
     margin = 0.2  # the limbs' and the torso's thickness, the pedestal
@@ -221,11 +249,24 @@ def test_the_two_scenes_of_a_pair_never_overlap() -> None:
     """Over static and dynamic people, both headings' signs, 0.1 to 1.6 m/s: A's scene
     (shifted −PAIR_OFFSET_M along the offset axis) ends before B's (+PAIR_OFFSET_M)
     begins, whichever two trials are paired."""
-    cases = [(0.1, 3), (0.2, 0), (0.2, 1), (0.4, 2), (0.45, 5), (0.6, 4), (0.9, 3), (1.0, 1),
-             (1.2, 4), (1.6, 5)]
+    cases = [
+        (0.1, 3),
+        (0.2, 0),
+        (0.2, 1),
+        (0.4, 2),
+        (0.45, 5),
+        (0.6, 4),
+        (0.9, 3),
+        (1.0, 1),
+        (1.2, 4),
+        (1.6, 5),
+    ]
     extents = [_scene_extent_along_offset(_traj(*c)) for c in cases]
-    headings = {np.sign(_traj(*c).meta["person"]["heading_rad"]) for c in cases
-                if _traj(*c).meta["person"]["dynamic"]}
+    headings = {
+        np.sign(_traj(*c).meta["person"]["heading_rad"])
+        for c in cases
+        if _traj(*c).meta["person"]["dynamic"]
+    }
     assert headings == {-1.0, 1.0}  # dynamic people from both sides
     highest_a = max(hi for _, hi in extents) - replay.PAIR_OFFSET_M
     lowest_b = min(lo for lo, _ in extents) + replay.PAIR_OFFSET_M
@@ -246,7 +287,7 @@ def _recorded(recording: bytes) -> dict:
     """The decoded msgpack part of a `.viser` file: durationSeconds, [(time, message)]..."""
     inner = _messages(recording)
     length = int.from_bytes(inner[:8], "little")
-    return dict(msgspec.msgpack.decode(inner[8:8 + length]))
+    return dict(msgspec.msgpack.decode(inner[8 : 8 + length]))
 
 
 def test_halos_flash_at_contact_and_release_on_the_views_clock(pair: tuple) -> None:
@@ -256,9 +297,11 @@ def test_halos_flash_at_contact_and_release_on_the_views_clock(pair: tuple) -> N
     assert recorded["durationSeconds"] == pytest.approx(view["duration_s"])
     dt = 1.0 / traj.meta["record_fps"]
     for name, event in (("contact_halo", "first_contact"), ("release_halo", "release")):
-        shown = [(t, m["visible"]) for t, m in recorded["messages"]
-                 if m.get("type") == "SetSceneNodeVisibilityMessage"
-                 and m["name"] == f"/trial/{name}"]
+        shown = [
+            (t, m["visible"])
+            for t, m in recorded["messages"]
+            if m.get("type") == "SetSceneNodeVisibilityMessage" and m["name"] == f"/trial/{name}"
+        ]
         on = [t for t, visible in shown if visible]
         off = [t for t, visible in shown if not visible and t > 0]
         assert len(on) == 1 and len(off) == 1

@@ -38,10 +38,16 @@ if TYPE_CHECKING:  # a type only: hyperparameters.py imports this module
     from app.learning.reward.hyperparameters import Hyperparameters
 
 
-def log_evidence_gradient(x: Array, feedback: Feedback, hyp: Hyperparameters,
-                          fit: LaplaceFit | None = None, *, cutpoints: bool = False,
-                          preference_noise: bool = False, score_noise: bool = False
-                          ) -> Array:
+def log_evidence_gradient(
+    x: Array,
+    feedback: Feedback,
+    hyp: Hyperparameters,
+    fit: LaplaceFit | None = None,
+    *,
+    cutpoints: bool = False,
+    preference_noise: bool = False,
+    score_noise: bool = False,
+) -> Array:
     """∂ log Z / ∂θ of the Laplace evidence: θ = (log σ_f, log ℓ_1..D) (1 + D,), followed by
     the cutpoint parameters β (9,) of :func:`cutpoints_from_params` when `cutpoints`, then
     log σ_p when `preference_noise`, then log σ_a when `score_noise` (each held otherwise).
@@ -58,16 +64,28 @@ def log_evidence_gradient(x: Array, feedback: Feedback, hyp: Hyperparameters,
     Everything is analytic (no finite differences), and reuses the MAP's factors of K and B.
     """
     terms = _terms(feedback, hyp)
-    fit = fit or _laplace(np.asarray(x, dtype=np.float64),
-                          prior_covariance(np.asarray(x, dtype=np.float64), hyp,
-                                           n_offsets(feedback, hyp)),
-                          terms, hyp, f0=None, tol=1e-6, max_iterations=100)
-    return _evidence_gradient(fit, terms, cutpoints=cutpoints,
-                              preference_noise=preference_noise, score_noise=score_noise)
+    fit = fit or _laplace(
+        np.asarray(x, dtype=np.float64),
+        prior_covariance(np.asarray(x, dtype=np.float64), hyp, n_offsets(feedback, hyp)),
+        terms,
+        hyp,
+        f0=None,
+        tol=1e-6,
+        max_iterations=100,
+    )
+    return _evidence_gradient(
+        fit, terms, cutpoints=cutpoints, preference_noise=preference_noise, score_noise=score_noise
+    )
 
 
-def _evidence_gradient(fit: LaplaceFit, terms: _Terms, *, cutpoints: bool = False,
-                       preference_noise: bool = False, score_noise: bool = False) -> Array:
+def _evidence_gradient(
+    fit: LaplaceFit,
+    terms: _Terms,
+    *,
+    cutpoints: bool = False,
+    preference_noise: bool = False,
+    score_noise: bool = False,
+) -> Array:
     """:func:`log_evidence_gradient` on a fit and its terms."""
     hyp = fit.hyp
     chol_k, chol_b = fit.factors()
@@ -81,8 +99,7 @@ def _evidence_gradient(fit: LaplaceFit, terms: _Terms, *, cutpoints: bool = Fals
     s_vec = 0.5 * terms.apply_t(d3 * v)
 
     def sigma_times(vec: Array) -> Array:
-        return np.asarray(chol_k @ cho_solve((chol_b, True), chol_k.T @ vec,
-                                             check_finite=False))
+        return np.asarray(chol_k @ cho_solve((chol_b, True), chol_k.T @ vec, check_finite=False))
 
     sigma_s = sigma_times(s_vec)
     r = s_vec - terms.apply_t(dd * terms.apply(sigma_s))  # (I + W K)⁻¹ s
@@ -103,13 +120,20 @@ def _evidence_gradient(fit: LaplaceFit, terms: _Terms, *, cutpoints: bool = Fals
     parts = [np.array([2.0 * float(h.sum())]), dist]
     if cutpoints or preference_noise or score_noise:
         w_vec = terms.apply(sigma_s)
-        lik = [float(np.sum(p0 + 0.5 * v * p2 + w_vec * p1)) for p0, p1, p2 in
-               _likelihood_partials(u, terms, hyp, cutpoints=cutpoints,
-                                    preference_noise=preference_noise,
-                                    score_noise=score_noise)]
+        lik = [
+            float(np.sum(p0 + 0.5 * v * p2 + w_vec * p1))
+            for p0, p1, p2 in _likelihood_partials(
+                u,
+                terms,
+                hyp,
+                cutpoints=cutpoints,
+                preference_noise=preference_noise,
+                score_noise=score_noise,
+            )
+        ]
         if cutpoints:
             beta = cutpoint_params(hyp.cutpoints)
-            parts.append(_cutpoint_jacobian(beta).T @ np.asarray(lik[:N_SCORE_LEVELS - 1]))
-            lik = lik[N_SCORE_LEVELS - 1:]
+            parts.append(_cutpoint_jacobian(beta).T @ np.asarray(lik[: N_SCORE_LEVELS - 1]))
+            lik = lik[N_SCORE_LEVELS - 1 :]
         parts.append(np.asarray(lik))
     return np.concatenate(parts)

@@ -54,8 +54,11 @@ class Feedback:
     score_range: tuple[float, float] = (SCORE_MIN, SCORE_MAX)
 
     def __post_init__(self) -> None:
-        raters = (np.zeros(len(np.asarray(self.score_index).reshape(-1)), dtype=np.int64)
-                  if self.score_rater is None else np.asarray(self.score_rater))
+        raters = (
+            np.zeros(len(np.asarray(self.score_index).reshape(-1)), dtype=np.int64)
+            if self.score_rater is None
+            else np.asarray(self.score_rater)
+        )
         if raters.size and (not np.issubdtype(raters.dtype, np.integer) or raters.min() < 0):
             raise ValueError("score_rater must hold non-negative integer rater numbers")
         raters = raters.astype(np.int64).reshape(-1)
@@ -69,8 +72,9 @@ class Feedback:
             arr = arr.astype(np.int64).reshape(-1)
             if np.any((arr < 0) | (arr >= self.n_points)):
                 bad = arr[(arr < 0) | (arr >= self.n_points)][0]
-                raise ValueError(f"{name} refers to trial {bad}, but there are only "
-                                 f"{self.n_points} trials")
+                raise ValueError(
+                    f"{name} refers to trial {bad}, but there are only {self.n_points} trials"
+                )
             object.__setattr__(self, name, arr)
         values = np.asarray(self.score_value, dtype=np.float64).reshape(-1)
         object.__setattr__(self, "score_value", values)
@@ -79,8 +83,7 @@ class Feedback:
                 raise ValueError(f"{a} and {b} differ in length")
             same = getattr(self, a) == getattr(self, b)
             if np.any(same):
-                raise ValueError(f"a {what} compares trial {getattr(self, a)[same][0]} with "
-                                 "itself")
+                raise ValueError(f"a {what} compares trial {getattr(self, a)[same][0]} with itself")
         if len(values) != len(self.score_index):
             raise ValueError("score_index and score_value differ in length")
         if not np.all(np.isfinite(values)):
@@ -88,8 +91,7 @@ class Feedback:
         low, high = self.score_range
         outside = (values < low) | (values > high)
         if np.any(outside):
-            raise ValueError(f"scores must lie in [{low:g}, {high:g}], got "
-                             f"{values[outside][0]:g}")
+            raise ValueError(f"scores must lie in [{low:g}, {high:g}], got {values[outside][0]:g}")
 
     @property
     def n_terms(self) -> int:

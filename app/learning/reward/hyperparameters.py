@@ -55,17 +55,29 @@ class Hyperparameters:
         cuts = np.asarray(self.cutpoints, dtype=np.float64).reshape(-1)
         object.__setattr__(self, "cutpoints", cuts)
         if self.score_model not in ("gaussian", "ordinal"):
-            raise ValueError(f"score_model must be 'gaussian' or 'ordinal', got "
-                             f"{self.score_model!r}")
-        if (len(cuts) != N_SCORE_LEVELS - 1 or not np.all(np.isfinite(cuts))
-                or not np.all(np.diff(cuts) > 0)):
+            raise ValueError(
+                f"score_model must be 'gaussian' or 'ordinal', got {self.score_model!r}"
+            )
+        if (
+            len(cuts) != N_SCORE_LEVELS - 1
+            or not np.all(np.isfinite(cuts))
+            or not np.all(np.diff(cuts) > 0)
+        ):
             raise ValueError(f"cutpoints must be {N_SCORE_LEVELS - 1} increasing values")
         if self.rater_offset_std is not None and not (
-                math.isfinite(self.rater_offset_std) and self.rater_offset_std > 0):
-            raise ValueError("rater_offset_std must be positive and finite (or None for no "
-                             f"offsets), got {self.rater_offset_std}")
-        for name in ("signal_std", "preference_noise_std", "score_noise_std", "tie_margin",
-                     "jitter"):
+            math.isfinite(self.rater_offset_std) and self.rater_offset_std > 0
+        ):
+            raise ValueError(
+                "rater_offset_std must be positive and finite (or None for no "
+                f"offsets), got {self.rater_offset_std}"
+            )
+        for name in (
+            "signal_std",
+            "preference_noise_std",
+            "score_noise_std",
+            "tie_margin",
+            "jitter",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive and finite, got {value}")
@@ -106,10 +118,19 @@ class _EvidenceObjective:
     finite objective seen, so that the optimum needs no refit.
     """
 
-    def __init__(self, x: Array, feedback: Feedback, initial: Hyperparameters, *,
-                 learn_cutpoints: bool, learn_preference_noise: bool,
-                 learn_score_noise: bool, cutpoint_gap_prior_std: float | None,
-                 lengthscale_prior: tuple[float, float] | None, f0: Array | None) -> None:
+    def __init__(
+        self,
+        x: Array,
+        feedback: Feedback,
+        initial: Hyperparameters,
+        *,
+        learn_cutpoints: bool,
+        learn_preference_noise: bool,
+        learn_score_noise: bool,
+        cutpoint_gap_prior_std: float | None,
+        lengthscale_prior: tuple[float, float] | None,
+        f0: Array | None,
+    ) -> None:
         self.x = x
         self.initial = initial
         self.learn_cutpoints = learn_cutpoints
@@ -128,29 +149,47 @@ class _EvidenceObjective:
     def unpack(self, theta: Array) -> Hyperparameters:
         """The hyperparameters at θ: `initial` with the searched ones replaced."""
         initial, dim = self.initial, self.dim
-        rest = list(theta[1 + dim:])
+        rest = list(theta[1 + dim :])
         cuts = initial.cutpoints
         if self.learn_cutpoints:
-            cuts = cutpoints_from_params(np.asarray(rest[:N_SCORE_LEVELS - 1]))
-            rest = rest[N_SCORE_LEVELS - 1:]
-        sp = (math.exp(rest.pop(0)) if self.learn_preference_noise
-              else initial.preference_noise_std)
+            cuts = cutpoints_from_params(np.asarray(rest[: N_SCORE_LEVELS - 1]))
+            rest = rest[N_SCORE_LEVELS - 1 :]
+        sp = math.exp(rest.pop(0)) if self.learn_preference_noise else initial.preference_noise_std
         sa = math.exp(rest.pop(0)) if self.learn_score_noise else initial.score_noise_std
-        return replace(initial, signal_std=float(np.exp(theta[0])),
-                       lengthscales=np.exp(theta[1:1 + dim]), preference_noise_std=sp,
-                       score_noise_std=sa, cutpoints=cuts)
+        return replace(
+            initial,
+            signal_std=float(np.exp(theta[0])),
+            lengthscales=np.exp(theta[1 : 1 + dim]),
+            preference_noise_std=sp,
+            score_noise_std=sa,
+            cutpoints=cuts,
+        )
 
     def evaluate(self, theta: Array) -> tuple[LaplaceFit, _Terms]:
         """The MAP and the terms at θ, Newton warm-started from the state (not updated)."""
         dim = self.dim
         hyp = self.unpack(theta)
-        terms = (_with_cutpoints(self.base_terms, hyp.cutpoints) if self.learn_cutpoints
-                 else self.base_terms)
+        terms = (
+            _with_cutpoints(self.base_terms, hyp.cutpoints)
+            if self.learn_cutpoints
+            else self.base_terms
+        )
         k = prior_covariance(self.x, hyp, self.n_off)
-        predicted = (_predict_map(self.previous[1], theta[:1 + dim] - self.previous[0][:1 + dim])
-                     if self.previous is not None else None)
-        fit = _laplace(self.x, k, terms, hyp, f0=self.f_start, tol=1e-6, max_iterations=100,
-                       f0_alternative=predicted)
+        predicted = (
+            _predict_map(self.previous[1], theta[: 1 + dim] - self.previous[0][: 1 + dim])
+            if self.previous is not None
+            else None
+        )
+        fit = _laplace(
+            self.x,
+            k,
+            terms,
+            hyp,
+            f0=self.f_start,
+            tol=1e-6,
+            max_iterations=100,
+            f0_alternative=predicted,
+        )
         return fit, terms
 
     def negative(self, theta: Array) -> tuple[float, Array]:
@@ -159,9 +198,13 @@ class _EvidenceObjective:
         fit, terms = self.evaluate(theta)
         self.f_start = fit.f_map  # the next evaluation's Newton starts next to it
         self.previous = (np.array(theta, copy=True), fit)
-        grad = _evidence_gradient(fit, terms, cutpoints=self.learn_cutpoints,
-                                  preference_noise=self.learn_preference_noise,
-                                  score_noise=self.learn_score_noise)
+        grad = _evidence_gradient(
+            fit,
+            terms,
+            cutpoints=self.learn_cutpoints,
+            preference_noise=self.learn_preference_noise,
+            score_noise=self.learn_score_noise,
+        )
         value = fit.log_evidence
         gap_std, lengthscale_prior = self.cutpoint_gap_prior_std, self.lengthscale_prior
         if self.learn_cutpoints and gap_std is not None:
@@ -169,9 +212,9 @@ class _EvidenceObjective:
             value -= 0.5 * float(np.sum(gaps**2)) / gap_std**2
             grad[self.gap_slice] -= gaps / gap_std**2
         if lengthscale_prior is not None:
-            centred = theta[1:1 + dim] - math.log(lengthscale_prior[0])
-            value -= 0.5 * float(np.sum(centred**2)) / lengthscale_prior[1]**2
-            grad[1:1 + dim] -= centred / lengthscale_prior[1]**2
+            centred = theta[1 : 1 + dim] - math.log(lengthscale_prior[0])
+            value -= 0.5 * float(np.sum(centred**2)) / lengthscale_prior[1] ** 2
+            grad[1 : 1 + dim] -= centred / lengthscale_prior[1] ** 2
         if np.isfinite(value) and (self.best is None or value > self.best[2]):
             self.best = (np.array(theta, copy=True), fit, value)
         return -value, -grad
@@ -184,14 +227,21 @@ class _EvidenceObjective:
         return fit
 
 
-def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, *,
-                        rng: np.random.Generator, restarts: int = 3,
-                        max_iterations: int = 50, learn_cutpoints: bool = False,
-                        learn_preference_noise: bool = False,
-                        learn_score_noise: bool = False,
-                        cutpoint_gap_prior_std: float | None = None,
-                        lengthscale_prior: tuple[float, float] | None = None,
-                        f0: Array | None = None) -> HyperparameterFit:
+def fit_hyperparameters(
+    x: Array,
+    feedback: Feedback,
+    initial: Hyperparameters,
+    *,
+    rng: np.random.Generator,
+    restarts: int = 3,
+    max_iterations: int = 50,
+    learn_cutpoints: bool = False,
+    learn_preference_noise: bool = False,
+    learn_score_noise: bool = False,
+    cutpoint_gap_prior_std: float | None = None,
+    lengthscale_prior: tuple[float, float] | None = None,
+    f0: Array | None = None,
+) -> HyperparameterFit:
     """Maximise the Laplace evidence by L-BFGS-B with the analytic gradient.
 
     Always over (log σ_f, log ℓ); with `learn_cutpoints` also over the ordinal cutpoints
@@ -225,14 +275,16 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
     if learn_cutpoints and initial.score_model != "ordinal":
         raise ValueError("learn_cutpoints needs score_model 'ordinal'")
     if cutpoint_gap_prior_std is not None and not (
-            math.isfinite(cutpoint_gap_prior_std) and cutpoint_gap_prior_std > 0):
+        math.isfinite(cutpoint_gap_prior_std) and cutpoint_gap_prior_std > 0
+    ):
         raise ValueError("cutpoint_gap_prior_std must be positive and finite (or None)")
     if lengthscale_prior is not None:
         median, log_std = lengthscale_prior
-        if not (math.isfinite(median) and median > 0 and math.isfinite(log_std)
-                and log_std > 0):
-            raise ValueError("lengthscale_prior must be (median > 0, log-std > 0), finite, "
-                             f"got {lengthscale_prior!r}")
+        if not (math.isfinite(median) and median > 0 and math.isfinite(log_std) and log_std > 0):
+            raise ValueError(
+                "lengthscale_prior must be (median > 0, log-std > 0), finite, "
+                f"got {lengthscale_prior!r}"
+            )
     dim = len(initial.lengthscales)
     bounds = [LOG_BOUNDS_SIGNAL] + [LOG_BOUNDS_LENGTHSCALE] * dim
     start_lik: list[float] = []
@@ -248,21 +300,33 @@ def fit_hyperparameters(x: Array, feedback: Feedback, initial: Hyperparameters, 
         start_lik.append(math.log(initial.score_noise_std))
     low = np.array([b[0] for b in bounds])
     high = np.array([b[1] for b in bounds])
-    objective = _EvidenceObjective(x, feedback, initial, learn_cutpoints=learn_cutpoints,
-                                   learn_preference_noise=learn_preference_noise,
-                                   learn_score_noise=learn_score_noise,
-                                   cutpoint_gap_prior_std=cutpoint_gap_prior_std,
-                                   lengthscale_prior=lengthscale_prior, f0=f0)
-    starts = [np.concatenate([[math.log(initial.signal_std)], np.log(initial.lengthscales),
-                              start_lik])]
+    objective = _EvidenceObjective(
+        x,
+        feedback,
+        initial,
+        learn_cutpoints=learn_cutpoints,
+        learn_preference_noise=learn_preference_noise,
+        learn_score_noise=learn_score_noise,
+        cutpoint_gap_prior_std=cutpoint_gap_prior_std,
+        lengthscale_prior=lengthscale_prior,
+        f0=f0,
+    )
+    starts = [
+        np.concatenate([[math.log(initial.signal_std)], np.log(initial.lengthscales), start_lik])
+    ]
     for _ in range(restarts):
-        kernel = [rng.uniform(*b) for b in bounds[:1 + dim]]
+        kernel = [rng.uniform(*b) for b in bounds[: 1 + dim]]
         starts.append(np.concatenate([kernel, start_lik]))
     best: tuple[float, Array] | None = None
     for theta0 in starts:
-        result = minimize(objective.negative, np.clip(theta0, low, high), jac=True,
-                          method="L-BFGS-B", bounds=bounds,
-                          options={"maxiter": max_iterations, "ftol": EVIDENCE_FTOL})
+        result = minimize(
+            objective.negative,
+            np.clip(theta0, low, high),
+            jac=True,
+            method="L-BFGS-B",
+            bounds=bounds,
+            options={"maxiter": max_iterations, "ftol": EVIDENCE_FTOL},
+        )
         if np.isfinite(result.fun) and (best is None or result.fun < best[0]):
             best = (float(result.fun), np.asarray(result.x))
     if best is None:

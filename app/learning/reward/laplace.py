@@ -110,8 +110,9 @@ class LaplaceFit:
         if not np.all(np.isfinite(x_new)):
             raise ValueError("x_new must be finite")
         k_star = np.zeros((len(self.k), len(x_new)))  # offsets are independent of f*
-        k_star[:len(self.x)] = kernels.se_ard(self.x, x_new, self.hyp.signal_std,
-                                              self.hyp.lengthscales)
+        k_star[: len(self.x)] = kernels.se_ard(
+            self.x, x_new, self.hyp.signal_std, self.hyp.lengthscales
+        )
         chol_k, chol_b = self.factors()
         v = solve_triangular(chol_k, k_star, lower=True, check_finite=False)
         v_b = solve_triangular(chol_b, v, lower=True, check_finite=False)
@@ -138,15 +139,21 @@ class LaplaceFit:
         return np.asarray(z.T @ z)
 
 
-def negative_log_posterior(f: Array, alpha: Array, terms: _Terms, hyp: Hyperparameters
-                           ) -> float:
+def negative_log_posterior(f: Array, alpha: Array, terms: _Terms, hyp: Hyperparameters) -> float:
     """S(f) = −Σ ℓ_t(c_tᵀ f) + ½ fᵀ α with α = K⁻¹ f."""
     ell, _, _ = term_log_likelihoods(terms.apply(f), terms, hyp)
     return float(-ell.sum() + 0.5 * f @ alpha)
 
 
-def fit_map(x: Array, feedback: Feedback, hyp: Hyperparameters, *, f0: Array | None = None,
-            tol: float = 1e-6, max_iterations: int = 100) -> LaplaceFit:
+def fit_map(
+    x: Array,
+    feedback: Feedback,
+    hyp: Hyperparameters,
+    *,
+    f0: Array | None = None,
+    tol: float = 1e-6,
+    max_iterations: int = 100,
+) -> LaplaceFit:
     """MAP of the latent rewards by damped Newton, and the Laplace approximation there.
 
     Stops when the Newton step moves f by less than tol (max norm). f0 (n,) starts Newton
@@ -163,9 +170,17 @@ def fit_map(x: Array, feedback: Feedback, hyp: Hyperparameters, *, f0: Array | N
     return _laplace(x, k, terms, hyp, f0=f0, tol=tol, max_iterations=max_iterations)
 
 
-def _laplace(x: Array, k: Array, terms: _Terms, hyp: Hyperparameters, *,
-             f0: Array | None, tol: float, max_iterations: int,
-             f0_alternative: Array | None = None) -> LaplaceFit:
+def _laplace(
+    x: Array,
+    k: Array,
+    terms: _Terms,
+    hyp: Hyperparameters,
+    *,
+    f0: Array | None,
+    tol: float,
+    max_iterations: int,
+    f0_alternative: Array | None = None,
+) -> LaplaceFit:
     """Damped Newton on S(f) with one Cholesky of B = I + Lᵀ W L (n, n) an iteration.
 
     With K = L Lᵀ, W = Gᵀ G (G = diag(√−ℓ'') C, (n_terms, n)) and b = W f + Cᵀ ℓ':
@@ -230,9 +245,19 @@ def _laplace(x: Array, k: Array, terms: _Terms, hyp: Hyperparameters, *,
     if chol_b is None or not converged:  # stopped at max_iterations: factor at the last f
         chol_b = factor_b(d2)
     logdet = 2.0 * float(np.sum(np.log(np.diag(chol_b))))
-    return LaplaceFit(x=x, hyp=hyp, f_map=f, alpha=alpha, w=_curvature(terms, d2), k=k,
-                      objective=objective, log_evidence=-objective - 0.5 * logdet,
-                      newton_iterations=iterations, chol_k=chol_k, chol_b=chol_b)
+    return LaplaceFit(
+        x=x,
+        hyp=hyp,
+        f_map=f,
+        alpha=alpha,
+        w=_curvature(terms, d2),
+        k=k,
+        objective=objective,
+        log_evidence=-objective - 0.5 * logdet,
+        newton_iterations=iterations,
+        chol_k=chol_k,
+        chol_b=chol_b,
+    )
 
 
 def objective_gradient(f: Array, x: Array, feedback: Feedback, hyp: Hyperparameters) -> Array:
@@ -265,7 +290,7 @@ def _predict_map(fit: LaplaceFit, step: Array) -> Array:
     k_se = fit.k[:n, :n] - fit.hyp.jitter * np.eye(n)
     prods = k_se @ np.column_stack([g, xc * g[:, None], xc**2 * g[:, None]])
     dim = fit.x.shape[1]
-    kg, kxg, kx2g = prods[:, 0], prods[:, 1:1 + dim], prods[:, 1 + dim:]
+    kg, kxg, kx2g = prods[:, 0], prods[:, 1 : 1 + dim], prods[:, 1 + dim :]
     weights = step[1:] / fit.hyp.lengthscales**2
     # (K ⊙ (x_a − x_b)²) g = x² ⊙ K g − 2 x ⊙ K (x ⊙ g) + K (x² ⊙ g), per dimension
     k_delta_g = np.zeros(len(fit.k))

@@ -111,8 +111,10 @@ class _Terms:
     def apply_t(self, v: Array) -> Array:
         """Cᵀ v (n,) for v (n_terms,)."""
         idx, coef = np.asarray(self.index), np.asarray(self.coef)
-        return np.asarray(np.bincount(idx.ravel(), weights=(coef * v[:, None]).ravel(),
-                                      minlength=self.n_latent), dtype=np.float64)
+        return np.asarray(
+            np.bincount(idx.ravel(), weights=(coef * v[:, None]).ravel(), minlength=self.n_latent),
+            dtype=np.float64,
+        )
 
     def curvature(self, weights: Array) -> Array:
         """W = Cᵀ diag(weights) C, dense (n, n)."""
@@ -121,8 +123,11 @@ class _Terms:
         flat = np.zeros(n * n)
         for p in (0, 1):
             for q in (0, 1):
-                flat += np.bincount(idx[:, p] * n + idx[:, q],
-                                    weights=weights * coef[:, p] * coef[:, q], minlength=n * n)
+                flat += np.bincount(
+                    idx[:, p] * n + idx[:, q],
+                    weights=weights * coef[:, p] * coef[:, q],
+                    minlength=n * n,
+                )
         return flat.reshape(n, n)
 
 
@@ -170,10 +175,8 @@ def _terms(fb: Feedback, hyp: Hyperparameters) -> _Terms:
         level[idx] = score_levels(fb.score_value)
         lo[idx], hi[idx] = _level_edges(level[idx], hyp.cutpoints)
     used = coef != 0
-    c = sparse.csr_matrix((coef[used], (np.nonzero(used)[0], index[used])),
-                          shape=(rows, n_latent))
-    return _Terms(c=c, kind=kind, target=target, lo=lo, hi=hi, level=level, index=index,
-                  coef=coef)
+    c = sparse.csr_matrix((coef[used], (np.nonzero(used)[0], index[used])), shape=(rows, n_latent))
+    return _Terms(c=c, kind=kind, target=target, lo=lo, hi=hi, level=level, index=index, coef=coef)
 
 
 def _level_edges(level: IntArray, cutpoints: Array) -> tuple[Array, Array]:
@@ -190,8 +193,9 @@ def _with_cutpoints(terms: _Terms, cutpoints: Array) -> _Terms:
     return replace(terms, lo=lo, hi=hi)
 
 
-def term_log_likelihoods(u: Array, terms: _Terms, hyp: Hyperparameters
-                         ) -> tuple[Array, Array, Array]:
+def term_log_likelihoods(
+    u: Array, terms: _Terms, hyp: Hyperparameters
+) -> tuple[Array, Array, Array]:
     """(ℓ, dℓ/du, d²ℓ/du²), each (n_terms,), at the term values u = C f.
 
     Preferences: ℓ = log Φ(z), z = u/s, s = √2 σ_p; ℓ' = λ(z)/s, ℓ'' = −λ(z)(z + λ(z))/s²
@@ -215,13 +219,13 @@ def term_log_likelihoods(u: Array, terms: _Terms, hyp: Hyperparameters
 
     tie = terms.kind == TIE
     if tie.any():
-        ell[tie], d1[tie], d2[tie] = interval_log_prob(
-            u[tie], -hyp.tie_margin, hyp.tie_margin, s)
+        ell[tie], d1[tie], d2[tie] = interval_log_prob(u[tie], -hyp.tie_margin, hyp.tie_margin, s)
 
     ordinal = terms.kind == ORDINAL
     if ordinal.any():
         ell[ordinal], d1[ordinal], d2[ordinal] = interval_log_prob(
-            u[ordinal], terms.lo[ordinal], terms.hi[ordinal], hyp.score_noise_std)
+            u[ordinal], terms.lo[ordinal], terms.hi[ordinal], hyp.score_noise_std
+        )
 
     score = terms.kind == SCORE
     if score.any():
@@ -243,8 +247,9 @@ def _density_ratios(z: Array, log_p: Array) -> tuple[Array, Array]:
     return ratio, z_ratio
 
 
-def _interval_log_p(u: Array, lo: Array | float, hi: Array | float, s: float
-                    ) -> tuple[Array, Array, Array]:
+def _interval_log_p(
+    u: Array, lo: Array | float, hi: Array | float, s: float
+) -> tuple[Array, Array, Array]:
     """(log P, a, b) of P = Φ(b) − Φ(a), a = (lo − u)/s, b = (hi − u)/s, in log space."""
     lo_arr = np.broadcast_to(np.asarray(lo, dtype=np.float64), u.shape)
     hi_arr = np.broadcast_to(np.asarray(hi, dtype=np.float64), u.shape)
@@ -258,8 +263,9 @@ def _interval_log_p(u: Array, lo: Array | float, hi: Array | float, s: float
     return log_p, a, b
 
 
-def interval_log_prob(u: Array, lo: Array | float, hi: Array | float, s: float
-                      ) -> tuple[Array, Array, Array]:
+def interval_log_prob(
+    u: Array, lo: Array | float, hi: Array | float, s: float
+) -> tuple[Array, Array, Array]:
     """log P(lo < u + ε < hi), ε ~ N(0, s²), and its first two derivatives in u.
 
     P = Φ(b) − Φ(a), a = (lo − u)/s, b = (hi − u)/s (lo may be −∞, hi +∞). Evaluated on
@@ -296,8 +302,7 @@ class IntervalPartials:
     log_s2: Array
 
 
-def interval_partials(u: Array, lo: Array | float, hi: Array | float, s: float
-                      ) -> IntervalPartials:
+def interval_partials(u: Array, lo: Array | float, hi: Array | float, s: float) -> IntervalPartials:
     """Third derivative in u and the derivatives in (lo, hi, log s) of ℓ, ℓ', ℓ''.
 
     With ψ_a = φ(a)/P, ψ_b = φ(b)/P (log space) the partials in (a, b) are
@@ -325,11 +330,16 @@ def interval_partials(u: Array, lo: Array | float, hi: Array | float, s: float
     t_b = laab + 2.0 * labb + lbbb
     return IntervalPartials(
         d3=-(laaa + 3.0 * laab + 3.0 * labb + lbbb) / s**3,
-        lo=la / s, lo1=-(laa + lab) / s**2, lo2=t_a / s**3,
-        hi=lb / s, hi1=-(lab + lbb) / s**2, hi2=t_b / s**3,
+        lo=la / s,
+        lo1=-(laa + lab) / s**2,
+        lo2=t_a / s**3,
+        hi=lb / s,
+        hi1=-(lab + lbb) / s**2,
+        hi2=t_b / s**3,
         log_s=-(af * la + bf * lb),
         log_s1=((la + lb) + af * (laa + lab) + bf * (lab + lbb)) / s,
-        log_s2=-(2.0 * t + af * t_a + bf * t_b) / s**2)
+        log_s2=-(2.0 * t + af * t_a + bf * t_b) / s**2,
+    )
 
 
 def _third_derivatives(u: Array, terms: _Terms, hyp: Hyperparameters) -> Array:
@@ -348,14 +358,21 @@ def _third_derivatives(u: Array, terms: _Terms, hyp: Hyperparameters) -> Array:
         d3[tie] = interval_partials(u[tie], -hyp.tie_margin, hyp.tie_margin, s).d3
     ordinal = terms.kind == ORDINAL
     if ordinal.any():
-        d3[ordinal] = interval_partials(u[ordinal], terms.lo[ordinal], terms.hi[ordinal],
-                                        hyp.score_noise_std).d3
+        d3[ordinal] = interval_partials(
+            u[ordinal], terms.lo[ordinal], terms.hi[ordinal], hyp.score_noise_std
+        ).d3
     return d3
 
 
-def _likelihood_partials(u: Array, terms: _Terms, hyp: Hyperparameters, *, cutpoints: bool,
-                         preference_noise: bool, score_noise: bool
-                         ) -> list[tuple[Array, Array, Array]]:
+def _likelihood_partials(
+    u: Array,
+    terms: _Terms,
+    hyp: Hyperparameters,
+    *,
+    cutpoints: bool,
+    preference_noise: bool,
+    score_noise: bool,
+) -> list[tuple[Array, Array, Array]]:
     """Per likelihood parameter, (∂ℓ, ∂ℓ', ∂ℓ'') over the terms, each (n_terms,), in the order
     b_1..b_9 (the cutpoints themselves), log σ_p, log σ_a."""
     m = len(u)
@@ -364,12 +381,12 @@ def _likelihood_partials(u: Array, terms: _Terms, hyp: Hyperparameters, *, cutpo
     if cutpoints:
         per = np.zeros((3, N_SCORE_LEVELS - 1, m))
         if len(ordinal):
-            p = interval_partials(u[ordinal], terms.lo[ordinal], terms.hi[ordinal],
-                                  hyp.score_noise_std)
+            p = interval_partials(
+                u[ordinal], terms.lo[ordinal], terms.hi[ordinal], hyp.score_noise_std
+            )
             level = np.asarray(terms.level)[ordinal]
             has_lo, has_hi = level > 1, level < N_SCORE_LEVELS
-            for row, (lo_v, hi_v) in enumerate(((p.lo, p.hi), (p.lo1, p.hi1),
-                                                (p.lo2, p.hi2))):
+            for row, (lo_v, hi_v) in enumerate(((p.lo, p.hi), (p.lo1, p.hi1), (p.lo2, p.hi2))):
                 per[row, level[has_lo] - 2, ordinal[has_lo]] = lo_v[has_lo]
                 per[row, level[has_hi] - 1, ordinal[has_hi]] = hi_v[has_hi]
         out.extend((per[0, k], per[1, k], per[2, k]) for k in range(N_SCORE_LEVELS - 1))
@@ -385,10 +402,10 @@ def _likelihood_partials(u: Array, terms: _Terms, hyp: Hyperparameters, *, cutpo
     if score_noise:
         parts = [np.zeros(m) for _ in range(3)]
         if len(ordinal):
-            p = interval_partials(u[ordinal], terms.lo[ordinal], terms.hi[ordinal],
-                                  hyp.score_noise_std)
-            parts[0][ordinal], parts[1][ordinal], parts[2][ordinal] = (
-                p.log_s, p.log_s1, p.log_s2)
+            p = interval_partials(
+                u[ordinal], terms.lo[ordinal], terms.hi[ordinal], hyp.score_noise_std
+            )
+            parts[0][ordinal], parts[1][ordinal], parts[2][ordinal] = (p.log_s, p.log_s1, p.log_s2)
         score = terms.kind == SCORE
         if score.any():  # ℓ = −r²/(2σ²) − log σ − ½ log 2π, r = u − y
             var = hyp.score_noise_std**2
