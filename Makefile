@@ -4,12 +4,15 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run demo test lint typecheck pytest bench openapi clean
+.PHONY: run demo test lint typecheck pytest bench openapi lock wheelhouse clean
 
-$(STAMP): pyproject.toml
+# The environment comes from the lock file (exact versions, hashes checked), then the
+# project itself on top without its dependencies (docs/development.md#the-lock-files).
+$(STAMP): pyproject.toml requirements/dev.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet --require-hashes -r requirements/dev.txt
+	$(BIN)/pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
 # The rating server on http://127.0.0.1:8000: SQLite file handover.db and trial files in
@@ -43,6 +46,23 @@ bench: $(STAMP)
 openapi: $(STAMP)
 	$(BIN)/handover openapi --out docs/openapi.json
 
+# requirements/*.txt from pyproject.toml's ranges and requirements/constraints.txt, keeping
+# every version already locked that still fits (`uv pip compile --upgrade` moves them on).
+# app.txt: what the image installs; build.txt: what building the wheel needs; dev.txt: both,
+# the benchmarks' extra and the dev tools, in one resolution.
+LOCK := $(BIN)/uv pip compile --universal --python-version 3.11 --generate-hashes --quiet \
+	-c requirements/constraints.txt --custom-compile-command 'make lock'
+lock: $(STAMP)
+	$(LOCK) pyproject.toml --extra postgresql -o requirements/app.txt
+	$(LOCK) requirements/build.in -o requirements/build.txt
+	$(LOCK) pyproject.toml requirements/build.in --extra postgresql --extra bench \
+		--group pyproject.toml:dev -o requirements/dev.txt
+
+# The image's locked wheels, for an offline `docker build` / `podman build` (docs/deployment.md).
+wheelhouse:
+	$(PYTHON) -m pip download --quiet --require-hashes --no-deps --only-binary=:all: \
+		--dest wheelhouse -r requirements/app.txt -r requirements/build.txt
+
 clean:
 	rm -rf $(VENV) demo handover-data handover.db handover.db-wal handover.db-shm .pytest_cache .mypy_cache .ruff_cache \
-		.hypothesis
+		.hypothesis wheelhouse/*.whl

@@ -19,7 +19,13 @@ def serve(
         str | None, typer.Option(help="address to bind (default: the setting, 127.0.0.1)")
     ] = None,
     port: Annotated[int | None, typer.Option(help="port (default: the setting, 8000)")] = None,
-    demo: Annotated[bool, typer.Option(help="create a demo session in an empty database")] = True,
+    demo: Annotated[
+        bool,
+        typer.Option(
+            envvar="HANDOVER_DEMO",
+            help="create a demo session in an empty database (the Docker image: off)",
+        ),
+    ] = True,
 ) -> None:
     """Run the rating server: migrations applied, trials simulated in a process pool.
 

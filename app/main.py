@@ -18,13 +18,14 @@ from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import func, select
 
-from app.api import access_log, dashboard, exports, feedback, sessions, trials
+from app.api import access_log, api_docs, dashboard, exports, feedback, sessions, trials
 from app.api.errors import install_error_handlers
 from app.api.join_limits import JoinLimiter
 from app.api.security import SecurityHeaders
 from app.api.timing import ServerTiming
 from app.db import models
 from app.db.engine import make_engine, make_sessionmaker, upgrade_to_head
+from app.resources import resource_root
 from app.services import server_lock, tokens
 from app.services.errors import DomainError
 from app.services.holds import HoldBook
@@ -37,7 +38,7 @@ from app.settings import Settings, get_settings
 
 log = logging.getLogger("handover.server")
 
-FRONTEND_DIR = Path(__file__).resolve().parents[1] / "frontend"
+FRONTEND_DIR = resource_root() / "frontend"
 IMPORT_MAX_BODY_BYTES = 256 * 1024 * 1024  # a whole session export
 DEMO_SESSION_NAME = "Demo session"
 # Reads may wait on the write gate while holding their connection: one per request thread.
@@ -247,6 +248,8 @@ def create_app(
         lifespan=lifespan,
         description="Rate simulated robot-to-human handovers; the ratings teach "
         "the robot (Kupcsik, Hsu, Lee).",
+        docs_url=None,  # served from this server by app.api.api_docs, not from a CDN
+        redoc_url=None,  # ReDoc is off (docs/server.md)
     )
     install_error_handlers(app)
     access_log.install()  # no join code in the access log
@@ -265,6 +268,7 @@ def create_app(
     def health() -> dict[str, str]:
         return {"status": "ok"}
 
+    api_docs.install(app, FRONTEND_DIR / "vendor" / "swagger-ui")
     client = viser_client_dir()
     if client.is_dir():
         app.mount(

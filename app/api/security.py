@@ -7,9 +7,13 @@
     `'unsafe-inline'`, `'unsafe-eval'` and `'wasm-unsafe-eval'` for scripts, and it
     fetches its decoders and its environment map from `data:` URLs. It only ever loads
     replays this server wrote, and it is framed by our own pages only.
-  - FastAPI's Swagger UI and ReDoc (`/docs`, `/redoc`) load their assets from their CDN
-    with an inline starter script.
-  Inline styles stay allowed everywhere (the chart library and the pages set some).
+  - Swagger UI (`/docs`) loads everything from this server: FastAPI's page, and swagger-ui's
+    own files (vendored from `swagger-ui-dist`, Apache-2.0) under `/docs/assets/`. That
+    page starts Swagger UI with one inline script, and its OAuth2 redirect page is one
+    inline script: each of the two pages allows exactly its own inline scripts, by their
+    SHA-256 hashes (`csp_api_docs`), and no other. Its images are this server's and the
+    `data:` icons of its CSS, its styles this server's alone. ReDoc (`/redoc`) is off.
+  Inline styles stay allowed everywhere else (the chart library and the pages set some).
 - `X-Content-Type-Options: nosniff`: a replay or an export is never run as a script.
 - `X-Frame-Options` and `frame-ancestors`: only this server's pages frame its pages.
 - `Referrer-Policy: no-referrer`: a join link's code never leaves in a Referer header.
@@ -17,6 +21,9 @@
 
 from __future__ import annotations
 
+import base64
+import hashlib
+import re
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
@@ -34,7 +41,6 @@ _BASE = {
     "script-src": "'self'",
     "style-src": "'self' 'unsafe-inline'",
 }
-API_DOCS_CDN = "https://cdn.jsdelivr.net"
 
 
 def _policy(**changes: str) -> str:
@@ -49,11 +55,22 @@ CSP_VIEWER = _policy(
     script_src="'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval'",
     connect_src="'self' data: blob:",
 )
-CSP_API_DOCS = _policy(
-    script_src=f"'self' 'unsafe-inline' {API_DOCS_CDN}",
-    style_src=f"'self' 'unsafe-inline' {API_DOCS_CDN}",
-    img_src="'self' data: https://fastapi.tiangolo.com",
-)
+# Swagger UI: its CSS draws its icons from data: URLs; it sets no inline style markup
+_API_DOCS = {"img_src": "'self' data:", "style_src": "'self'"}
+CSP_API_DOCS = _policy(**_API_DOCS)  # its assets (and any other /docs path): no inline script
+_INLINE_SCRIPT = re.compile(r"<script>(.*?)</script>", re.DOTALL)
+
+
+def csp_api_docs(page: str) -> str:
+    """The policy of one of Swagger UI's HTML pages: CSP_API_DOCS, and that page's own
+    inline scripts (each `<script>` without attributes) allowed by their SHA-256 hashes."""
+    hashes = [
+        "'sha256-" + base64.b64encode(hashlib.sha256(body.encode()).digest()).decode() + "'"
+        for body in _INLINE_SCRIPT.findall(page)
+    ]
+    return _policy(**_API_DOCS, script_src=" ".join(["'self'", *hashes]))
+
+
 COMMON = {
     "x-content-type-options": "nosniff",
     "x-frame-options": "SAMEORIGIN",
@@ -68,7 +85,7 @@ def csp_for(path: str) -> str:
     """The Content-Security-Policy of the response to a request for `path`."""
     if path.startswith("/viewer"):
         return CSP_VIEWER
-    if path in ("/docs", "/redoc") or path.startswith("/docs/"):
+    if path == "/docs" or path.startswith("/docs/"):
         return CSP_API_DOCS
     return CSP_PAGES
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
 from typing import Any
 
 from alembic import command
@@ -25,13 +24,14 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
 
+from app.resources import resource_root
+
 # Longer than the driver's own 5 s default: under load a writer had better wait than fail.
 SQLITE_BUSY_TIMEOUT_MS = 10_000
 
-# The repository's top level, where alembic.ini and migrations/ live beside app/.
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
-ALEMBIC_INI = PROJECT_ROOT / "alembic.ini"
-MIGRATIONS_DIR = PROJECT_ROOT / "migrations"
+# alembic.ini and migrations/: beside app/ in a checkout, in the wheel's data files otherwise.
+ALEMBIC_INI = resource_root() / "alembic.ini"
+MIGRATIONS_DIR = resource_root() / "migrations"
 
 
 SQLITE_SYNCHRONOUS = ("FULL", "NORMAL")
@@ -140,16 +140,13 @@ def session_scope(factory: sessionmaker[Session]) -> Iterator[Session]:
 def alembic_config(url: str) -> Config:
     """Alembic's configuration for ``url``, independent of the working directory.
 
-    It reads the top-level ``alembic.ini`` and points ``script_location`` at the top-level
-    ``migrations/`` found from this file's location (the project is installed editable or
-    copied whole, as in the Docker image). The URL goes to ``migrations/env.py`` through
-    ``Config.attributes``, not the ini file, so a ``%`` in a password needs no escaping.
+    It reads ``alembic.ini`` and points ``script_location`` at ``migrations/``, both found by
+    ``app.resources.resource_root`` (a source checkout or an installed wheel). The URL goes
+    to ``migrations/env.py`` through ``Config.attributes``, not the ini file, so a ``%`` in a
+    password needs no escaping.
     """
-    if not ALEMBIC_INI.is_file() or not (MIGRATIONS_DIR / "env.py").is_file():
-        raise FileNotFoundError(
-            f"alembic.ini and migrations/ are expected in {PROJECT_ROOT}; "
-            "install the project from its source tree (pip install -e .) or copy it whole"
-        )
+    if not (MIGRATIONS_DIR / "env.py").is_file():
+        raise FileNotFoundError(f"{MIGRATIONS_DIR} holds no env.py: the installation is damaged")
     config = Config(str(ALEMBIC_INI))
     config.set_main_option("script_location", str(MIGRATIONS_DIR))
     config.attributes["database_url"] = url

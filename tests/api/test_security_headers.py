@@ -1,4 +1,5 @@
-"""Every response carries the security headers; only viser's client may run inline script."""
+"""Every response carries the security headers; only viser's client may run any inline script
+(Swagger UI's pages run their own, allowed by hash)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ from tests.api.conftest import Server
 
 
 @pytest.mark.parametrize(
-    "path", ["/api/health", "/api/sessions/1/next", "/ui/", "/nowhere", "/viewer/", "/docs"]
+    "path",
+    ["/api/health", "/api/sessions/1/next", "/ui/", "/nowhere", "/viewer/", "/docs", "/redoc"],
 )
 def test_every_response_says_what_the_browser_may_do(server: Server, path: str) -> None:
     r = server.client.get(path)
@@ -20,4 +22,4 @@ def test_every_response_says_what_the_browser_may_do(server: Server, path: str) 
     )
     assert policy["frame-ancestors"] == "'self'" and policy["object-src"] == "'none'"
     inline_script = "'unsafe-inline'" in policy["script-src"]
-    assert inline_script == (path in ("/viewer/", "/docs")), policy["script-src"]
+    assert inline_script == (path == "/viewer/"), policy["script-src"]
