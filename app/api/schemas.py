@@ -12,6 +12,7 @@ from app.db.models import AnswerKind, SessionState, TrialState
 from app.services.feedback import Choice
 from app.services.session_config import SessionConfig
 from app.services.tasks import WaitReason
+from app.services.text import no_control_characters
 
 
 class Strict(BaseModel):
@@ -25,16 +26,8 @@ RowId = Annotated[StrictInt, Field(ge=1, le=ID_MAX, description="a row id")]
 IdPath = Annotated[int, Path(ge=1, le=ID_MAX, description="a row id")]
 
 
-def _no_control_characters(value: str) -> str:
-    bad = next((c for c in value if ord(c) < 0x20 or 0x7F <= ord(c) < 0xA0), None)
-    if bad is not None:
-        raise ValueError(f"control characters are not allowed (found U+{ord(bad):04X})")
-    return value
-
-
-# Text a person typed or a client made: no control characters (NUL, line breaks, escapes),
-# which would reach the exports and the logs as they are.
-Text = Annotated[str, AfterValidator(_no_control_characters)]
+# Text a person typed or a client made: no control characters (app.services.text).
+Text = Annotated[str, AfterValidator(no_control_characters)]
 
 
 # --------------------------------------------------------------------------- requests

@@ -31,6 +31,7 @@ from sqlalchemy.orm import Session
 from app.db import models
 from app.services import tokens, watching
 from app.services.session_config import SessionConfig
+from app.services.text import checked_text
 from sim.params import PARAM_NAMES
 
 FORMAT = "handover-lab-session/1"
@@ -365,7 +366,7 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
     # live copy of the study until the researcher resumes it on purpose.
     state = "finished" if meta["state"] == "finished" else "paused"
     session = models.LearningSession(
-        name=meta["name"],
+        name=checked_text(meta["name"], "the session's name", 200),
         config=config.model_dump(mode="json"),
         join_code=tokens.new_join_code(),
         state=state,
@@ -377,7 +378,7 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
     for r in data["raters"]:
         row = models.Rater(
             session_id=session.id,
-            name=r["name"],
+            name=checked_text(r["name"], f"rater {r['id']}'s name", 100),
             token_hash=tokens.hash_token(tokens.new_token()),
             is_synthetic=bool(r["is_synthetic"]),
             created_at=_time(r["created_at"]),
@@ -448,7 +449,7 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
     def submission(kind: str, row: dict[str, Any]) -> models.Submission:
         s = models.Submission(
             rater_id=raters[row["rater_id"]],
-            client_id=row["client_id"],
+            client_id=checked_text(row["client_id"], f"{kind} client_id", 100),
             kind=kind,
             created_at=_time(row["submitted_at"]),
             served_to_answer_s=row.get("served_to_answer_s"),

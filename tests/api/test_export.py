@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import zipfile
 
 from sim.params import PARAM_NAMES
@@ -73,3 +74,23 @@ def test_control_characters_are_refused_where_text_comes_in(server: Server) -> N
         f"/api/sessions/{session['id']}/undo", headers=rater, json={"client_id": "a\x00b"}
     )
     assert r.status_code == 422 and r.json()["errors"][0]["field"] == "client_id", r.text
+
+
+def test_an_import_refuses_control_characters_as_the_api_does(server: Server) -> None:
+    session = server.create_session("import-text")
+    server.join(session, name="Ada")
+    export = server.client.get(f"/api/sessions/{session['id']}/export", headers=ADMIN).json()
+    before = len(server.client.get("/api/sessions", headers=ADMIN).json())
+    spoiled = [
+        ("session", lambda d: d["session"].__setitem__("name", "pilot\x1b[31m"), "name"),
+        ("rater", lambda d: d["raters"][0].__setitem__("name", "Ada\nBob"), "name"),
+    ]
+    for what, spoil, field in spoiled:
+        data = json.loads(json.dumps(export))
+        spoil(data)
+        r = server.client.post("/api/sessions/import", json=data, headers=ADMIN)
+        assert r.status_code == 422, (what, r.text)
+        assert field in r.json()["detail"] and "control characters" in r.json()["detail"]
+    assert len(server.client.get("/api/sessions", headers=ADMIN).json()) == before
+    r = server.client.post("/api/sessions/import", json=export, headers=ADMIN)
+    assert r.status_code == 201, r.text  # the same export, unspoiled, imports
