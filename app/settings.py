@@ -92,8 +92,9 @@ class Settings(BaseSettings):
     max_queued_trials: int = Field(
         default=10_000,
         ge=1,
-        description="Trials queued across the open sessions; a session created, imported "
-        "or reopened whose queued trials would pass this is refused (409).",
+        description="Trials queued across the open sessions, with the imported trials whose "
+        "files wait to be re-simulated; a session created, imported or reopened whose "
+        "trials would pass this is refused (409).",
     )
     slow_request_s: float = Field(
         default=1.0,

@@ -125,7 +125,8 @@ async def import_session(
 
     def store() -> tuple[int, int, int]:
         with writer() as db:
-            sessions.check_room(db, session_bounds(settings), new_trials=export.queued_trials(data))
+            simulations = export.simulations_to_queue(data)
+            sessions.check_room(db, session_bounds(settings), new_trials=simulations)
             session, n_trials, n_feedback = export.import_session(db, data)
             return session.id, n_trials, n_feedback
 

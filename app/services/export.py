@@ -328,13 +328,16 @@ def export_csv_zip(data: dict[str, Any]) -> bytes:
     return buffer.getvalue()
 
 
-def queued_trials(data: Any) -> int:
-    """How many trials an import would queue (those queued or running in the export; 0 for
-    what is not an export, which the import then refuses)."""
+def simulations_to_queue(data: Any) -> int:
+    """How many simulations an import would queue: its queued or running trials, which run
+    again, and its done ones, whose files are re-simulated (app.services.restoring); 0 for
+    what is not an export, which the import then refuses."""
     trials = data.get("trials") if isinstance(data, dict) else None
     if not isinstance(trials, list):
         return 0
-    return sum(1 for t in trials if isinstance(t, dict) and t.get("state") in ("queued", "running"))
+    return sum(
+        1 for t in trials if isinstance(t, dict) and t.get("state") in ("queued", "running", "done")
+    )
 
 
 def _time(value: str | None) -> dt.datetime | None:

@@ -57,11 +57,26 @@ def check_room(db: Session, bounds: Bounds, *, new_trials: int) -> None:
         )
         or 0
     )
-    if n_queued + new_trials > max_queued_trials:
+    # Imported done trials wait for their files to be re-simulated whatever their session's
+    # state (app.services.restoring): work for the same pool, so counted too.
+    n_restoring = (
+        db.scalar(
+            select(func.count())
+            .select_from(models.Trial)
+            .where(
+                models.Trial.state == "done",
+                models.Trial.trajectory_path.is_(None),
+                models.Trial.error.is_(None),
+            )
+        )
+        or 0
+    )
+    if n_queued + n_restoring + new_trials > max_queued_trials:
         raise ConflictError(
             f"{new_trials} more trials would pass the server's "
             f"{max_queued_trials} queued trials (max_queued_trials; "
-            f"{n_queued} are queued now)"
+            f"{n_queued} are queued now and {n_restoring} imported ones wait to be "
+            "re-simulated)"
         )
 
 

@@ -11,11 +11,14 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 
 from app.api.access_log import ACCESS_LOGGER, redact
+from app.db import models
 from app.main import create_app
 from app.settings import Settings
 from tests.api.conftest import ADMIN, ADMIN_TOKEN
+from tests.factories import mark_done
 
 SMALL = {"n_initial_trials": 3, "batch_size": 2, "max_trials": 5}
 
@@ -139,6 +142,21 @@ def test_the_server_bounds_open_sessions_and_queued_trials(client: TestClient) -
     )  # reopening is bounded as creating is
     assert r.status_code == 409 and "max_open_sessions" in r.json()["detail"], r.text
     assert server_state(client, first["id"]) == "finished"
+
+
+def test_imported_trials_awaiting_re_simulation_count_as_queued(client: TestClient) -> None:
+    session = _session(client)  # 3 queued trials of 8
+    with client.app.state.make_db() as db:  # type: ignore[attr-defined]
+        ids = db.scalars(select(models.Trial.id).where(models.Trial.session_id == session["id"]))
+        mark_done(db, list(ids))
+    sid = session["id"]
+    client.post(f"/api/sessions/{sid}/state", json={"state": "finished"}, headers=ADMIN)
+    exported = client.get(f"/api/sessions/{sid}/export", headers=ADMIN).json()
+    for _ in range(2):  # each import: 3 done trials whose files the pool re-simulates
+        r = client.post("/api/sessions/import", json=exported, headers=ADMIN)
+        assert r.status_code == 201, r.text
+    r = client.post("/api/sessions/import", json=exported, headers=ADMIN)  # 9 of 8
+    assert r.status_code == 409 and "6 imported ones wait" in r.json()["detail"], r.text
 
 
 def test_the_join_code_never_reaches_the_access_log(client: TestClient) -> None:
