@@ -47,6 +47,7 @@ def serve(
         lock = server_lock.acquire(
             settings.database_url,
             server_lock.holder_description("handover serve", bound_url([(bind_host, bind_port)])),
+            settings.data_dir,
         )
     except server_lock.ServerAlreadyRunningError as exc:
         print(f"handover: {exc.message}; not starting", file=sys.stderr, flush=True)

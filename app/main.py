@@ -178,7 +178,7 @@ def create_app(
             base = settings.public_url or f"http://{settings.host}:{settings.port}"
             description = server_lock.holder_description("handover server", base)
             try:
-                held = server_lock.acquire(settings.database_url, description)
+                held = server_lock.acquire(settings.database_url, description, settings.data_dir)
             except ServerAlreadyRunningError as exc:
                 log.error("%s; this server changed nothing and does not start", exc.message)
                 raise

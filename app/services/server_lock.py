@@ -20,6 +20,11 @@ The lock dies with its process, so a crashed or SIGKILLed server never leaves a 
   which a refused server reads from `pg_stat_activity`. Advisory locks are per database,
   so servers on different databases of one PostgreSQL server do not meet.
 - In-memory SQLite: nothing to share with another process; the lock does nothing.
+
+The data folder is locked too (`flock` on `<data folder>/.server-lock`, as for a SQLite
+file): two servers on two databases but one data folder would write their trials' files
+into the same `trials/<id>/` folders, each overwriting the other's (trial ids restart in
+every database).
 """
 
 from __future__ import annotations
@@ -124,16 +129,48 @@ def holder_description(program: str, base_url: str) -> str:
     return f"{program} pid {os.getpid()} on {base_url}"
 
 
-def acquire(database_url: str, holder: str) -> ServerLock:
-    """The database's server lock, described by `holder` (e.g. "handover serve pid 1234 on
-    http://127.0.0.1:8000"); ServerAlreadyRunningError naming the holder when another
-    process has it. Keep the returned lock for as long as the server runs."""
+class _Locks(ServerLock):
+    """Several locks held together (the database's and the data folder's)."""
+
+    def __init__(self, locks: list[ServerLock]) -> None:
+        self._locks = locks
+
+    def describe(self, holder: str) -> None:
+        for lock in self._locks:
+            lock.describe(holder)
+
+    def release(self) -> None:
+        for lock in reversed(self._locks):
+            lock.release()
+
+
+def acquire(database_url: str, holder: str, data_dir: Path | None = None) -> ServerLock:
+    """The database's server lock and, given `data_dir`, the data folder's, described by
+    `holder` (e.g. "handover serve pid 1234 on http://127.0.0.1:8000");
+    ServerAlreadyRunningError naming the holder when another process has either. Keep the
+    returned lock for as long as the server runs."""
+    database = _acquire_database(database_url, holder)
+    if data_dir is None:
+        return database
+    try:
+        data_dir.mkdir(parents=True, exist_ok=True)
+        folder = _acquire_file(
+            data_dir.resolve() / LOCK_SUFFIX, holder, f"the data folder {data_dir.resolve()}"
+        )
+    except BaseException:
+        database.release()
+        raise
+    return _Locks([database, folder])
+
+
+def _acquire_database(database_url: str, holder: str) -> ServerLock:
     url = make_url(database_url)
     backend = url.get_backend_name()
     if backend == "sqlite":
         if url.database in (None, "", ":memory:"):
             return ServerLock()
-        return _acquire_file(Path(url.database).resolve(), holder)
+        database = Path(url.database).resolve()
+        return _acquire_file(lock_path(database), holder, str(database))
     if backend == "postgresql":
         return _acquire_advisory(database_url, holder)
     log.warning(
@@ -147,8 +184,9 @@ def lock_path(database: Path) -> Path:
     return database.with_name(database.name + LOCK_SUFFIX)
 
 
-def _acquire_file(database: Path, holder: str) -> ServerLock:
-    fd = os.open(lock_path(database), os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+def _acquire_file(path: Path, holder: str, what: str) -> ServerLock:
+    """flock on the file `path`, guarding `what` (named in a refusal)."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -157,7 +195,7 @@ def _acquire_file(database: Path, holder: str) -> ServerLock:
         finally:
             os.close(fd)
         raise ServerAlreadyRunningError(
-            running or "a server that has not written its description yet", str(database)
+            running or "a server that has not written its description yet", what
         ) from None
     except BaseException:
         os.close(fd)

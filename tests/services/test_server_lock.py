@@ -34,8 +34,10 @@ HOLDER = "handover serve pid 4242 on http://127.0.0.1:8765"
 # Holds the lock until its standard input closes, then releases it.
 HOLD = """
 import sys
+from pathlib import Path
 from app.services import server_lock
-lock = server_lock.acquire(sys.argv[1], sys.argv[2])
+data_dir = Path(sys.argv[3]) if len(sys.argv) > 3 else None
+lock = server_lock.acquire(sys.argv[1], sys.argv[2], data_dir)
 print("locked", flush=True)
 sys.stdin.read()
 lock.release()
@@ -44,9 +46,11 @@ print("released", flush=True)
 # Tries once: prints the refusal's message, or takes the lock and lets it go.
 TRY = """
 import sys
+from pathlib import Path
 from app.services import server_lock
+data_dir = Path(sys.argv[2]) if len(sys.argv) > 2 else None
 try:
-    server_lock.acquire(sys.argv[1], "the one trying").release()
+    server_lock.acquire(sys.argv[1], "the one trying", data_dir).release()
 except server_lock.ServerAlreadyRunningError as exc:
     print(exc.message)
 else:
@@ -54,9 +58,13 @@ else:
 """
 
 
-def _try_in_another_process(url: str) -> str:
+def _try_in_another_process(url: str, *data_dir: Path) -> str:
     done = subprocess.run(
-        [sys.executable, "-c", TRY, url], capture_output=True, text=True, timeout=60, check=True
+        [sys.executable, "-c", TRY, url, *map(str, data_dir)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
     )
     return done.stdout.strip()
 
@@ -64,9 +72,9 @@ def _try_in_another_process(url: str) -> str:
 class Holder:
     """A process holding the server lock of `url`, described by `holder`."""
 
-    def __init__(self, url: str, holder: str = HOLDER) -> None:
+    def __init__(self, url: str, holder: str = HOLDER, *data_dir: Path) -> None:
         self.process = subprocess.Popen(
-            [sys.executable, "-c", HOLD, url, holder],
+            [sys.executable, "-c", HOLD, url, holder, *map(str, data_dir)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,
@@ -187,6 +195,21 @@ def test_the_sqlite_lock_file_sits_beside_the_database_and_symlinks_share_it(
     finally:
         lock.release()
     assert (real.parent / "h.db.server-lock").read_text() == ""  # names no stopped server
+
+
+def test_two_databases_sharing_one_data_folder_are_refused(
+    tmp_path: Path, holders: list[Holder]
+) -> None:
+    first, second = (f"sqlite:///{tmp_path / name}" for name in ("one.db", "two.db"))
+    shared = tmp_path / "trials"
+    holders.append(Holder(first, HOLDER, shared))
+    refused = _try_in_another_process(second, shared)
+    assert refused == f"another server is running on the data folder {shared}: {HOLDER}"
+    # The refused server let its database's lock go again; another folder is free.
+    assert _try_in_another_process(second) == "acquired"
+    assert _try_in_another_process(second, tmp_path / "elsewhere") == "acquired"
+    holders[0].release()
+    assert _try_in_another_process(second, shared) == "acquired"
 
 
 @pytest.mark.parametrize("memory", ["sqlite://", "sqlite:///:memory:"])
