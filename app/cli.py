@@ -230,6 +230,31 @@ def bench_refit(
         refit_plot(figures, plot)
 
 
+@bench_app.command("crash")
+def bench_crash(
+    kills: Annotated[int, typer.Option(min=1, help="SIGKILLs (load, start-up, refit in turn)")] = 6,
+    raters: Annotated[int, typer.Option(min=1, max=50, help="raters answering at once")] = 32,
+    batch_size: Annotated[int, typer.Option(min=2, help="trials per batch (refit after)")] = 4,
+    workers: Annotated[int, typer.Option(min=1, help="trial processes of the server")] = 2,
+    seed: Annotated[int, typer.Option(help="seed of the kill moments and the answers")] = 0,
+    retry: Annotated[
+        bool, typer.Option(help="send an answer that got no response again, same client_id")
+    ] = True,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """SIGKILL a real `handover serve` under rating load, in start-up and in refits; then
+    every acknowledged answer must be in its database once. Exits 1 on a loss, a duplicate,
+    a restart that failed or another failed check (bench/crash.py)."""
+    from bench.crash import failed, format_table, run_crash
+
+    figures = run_crash(
+        kills, raters=raters, workers=workers, batch_size=batch_size, seed=seed, retry=retry
+    )
+    _report(format_table(figures), figures, json_out)
+    if failed(figures):
+        raise typer.Exit(1)
+
+
 @bench_app.command("reward-models")
 def bench_reward_models(
     seeds: Annotated[int, typer.Option(help="study seeds (each: the 40 initial trials)")] = 5,
@@ -302,6 +327,23 @@ def bench_toy_cannon(
         from bench.plots import toy_cannon_plot
 
         toy_cannon_plot(result, plot)
+
+
+@bench_app.command("fuzz")
+def bench_fuzz(
+    cases: Annotated[int, typer.Option(min=1, help="requests to send in all (at least)")] = 20_000,
+    seed: Annotated[int, typer.Option(help="Hypothesis's seed (top-up rounds add 1 each)")] = 0,
+    workers: Annotated[int, typer.Option(min=1, help="trial processes of the server")] = 1,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """schemathesis against a real `handover serve`: coverage, fuzzing and stateful phases
+    with the admin's and a rater's token; exits 1 on any 5xx, schema violation or outage."""
+    from bench.fuzz import format_table, run_benchmark
+
+    figures = run_benchmark(cases, seed=seed, workers=workers)
+    _report(format_table(figures), figures, json_out)
+    if not figures["clean"]:
+        raise typer.Exit(1)
 
 
 @app.command()

@@ -5,7 +5,8 @@ headers that match the declared ones.
 Bounded: 20 examples per operation, no shrinking beyond Hypothesis's own, no example
 database. The app runs without the orchestrator (nothing is simulated): a session with two
 of its trials marked done (with an outcome; their files missing) and one rater give the
-routes rows to find.
+routes rows to find. `handover bench fuzz` (bench/fuzz.py, whose CHECKS and RATER_ROUTES
+these are) runs the same checks at length against a real server.
 """
 
 from __future__ import annotations
@@ -16,25 +17,18 @@ from typing import Any
 
 import pytest
 import schemathesis
-from schemathesis import checks
 from schemathesis.python import asgi
 from sqlalchemy import update
 
 from app.db import models
 from app.main import create_app
 from app.settings import Settings
+from bench.fuzz import CHECKS, RATER_ROUTES
 from sim.metrics import Metrics
 from tests.api.conftest import ADMIN, ADMIN_TOKEN, SMALL
 from tests.factories import mark_done
 
 MAX_EXAMPLES = 20
-CHECKS = [
-    checks.not_a_server_error,
-    checks.status_code_conformance,
-    checks.content_type_conformance,
-    checks.response_headers_conformance,
-    checks.response_schema_conformance,
-]
 # A successful handover's outcome, as a worker stores it (the synthetic rater reads it).
 OUTCOME = Metrics(
     success=True,
@@ -54,11 +48,6 @@ OUTCOME = Metrics(
     bottle_slip_in_grip_m=0.0,
     duration_s=3.0,
 ).as_dict()
-# The operations a rater's token reaches (the admin's answers 403 on them).
-RATER_ROUTES = (
-    r"^/api/(me|trials/\{trial_id\}/(scores|skips)|sessions/\{session_id\}/"
-    r"(next|preferences|undo))$"
-)
 
 
 @pytest.fixture(scope="module")
