@@ -151,55 +151,52 @@ def session_raters(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[Rat
     only itself."""
     check_session_access(caller, session_id)
     get_session_or_404(db, session_id)
-    out = []
     query = select(models.Rater).where(models.Rater.session_id == session_id)
     if caller.rater is not None:
         query = query.where(models.Rater.id == caller.rater.id)
-    for rater in db.scalars(query.order_by(models.Rater.id)):
-        score_times = db.scalars(
-            select(models.Score.created_at).where(
-                models.Score.rater_id == rater.id, models.Score.withdrawn_at.is_(None)
+    raters = db.scalars(query.order_by(models.Rater.id)).all()
+    ids = [r.id for r in raters]
+    # A fixed number of queries for the whole session, grouped by rater here (not a set of
+    # queries per rater: hundreds of raters took seconds, docs/benchmarks.md#api-fuzzing).
+    answered: dict[int, list[dt.datetime]] = {i: [] for i in ids}
+    counts = {kind: dict.fromkeys(ids, 0) for kind in ("score", "preference", "skip")}
+    live: set[int] = set()
+    for kind, table in (("score", models.Score), ("preference", models.Preference)):
+        for rater_id, created_at, submission_id in db.execute(
+            select(table.rater_id, table.created_at, table.submission_id).where(
+                table.rater_id.in_(ids), table.withdrawn_at.is_(None)
             )
-        ).all()
-        pref_times = db.scalars(
-            select(models.Preference.created_at).where(
-                models.Preference.rater_id == rater.id, models.Preference.withdrawn_at.is_(None)
-            )
-        ).all()
-        skips = db.scalars(
-            select(models.Skip.id).where(
-                models.Skip.rater_id == rater.id, models.Skip.withdrawn_at.is_(None)
-            )
-        ).all()
-        live = set(
-            db.scalars(
-                select(models.Score.submission_id).where(
-                    models.Score.rater_id == rater.id, models.Score.withdrawn_at.is_(None)
-                )
-            ).all()
+        ):
+            answered[rater_id].append(created_at)
+            counts[kind][rater_id] += 1
+            live.add(submission_id)
+    for (rater_id,) in db.execute(
+        select(models.Skip.rater_id).where(
+            models.Skip.rater_id.in_(ids), models.Skip.withdrawn_at.is_(None)
         )
-        live |= set(
-            db.scalars(
-                select(models.Preference.submission_id).where(
-                    models.Preference.rater_id == rater.id, models.Preference.withdrawn_at.is_(None)
-                )
-            ).all()
-        )
-        submissions = db.scalars(
-            select(models.Submission).where(models.Submission.rater_id == rater.id)
-        ).all()
-        flags = watching.answer_flags(submissions)
-        judged = [s for s in submissions if s.id in live]
+    ):
+        counts["skip"][rater_id] += 1
+    submissions: dict[int, list[models.Submission]] = {i: [] for i in ids}
+    for submission in db.scalars(
+        select(models.Submission)
+        .where(models.Submission.rater_id.in_(ids))
+        .order_by(models.Submission.id)
+    ):
+        submissions[submission.rater_id].append(submission)
+    out = []
+    for rater in raters:
+        flags = watching.answer_flags(submissions[rater.id])
+        judged = [s for s in submissions[rater.id] if s.id in live]
         delays = [s.served_to_answer_s for s in judged if s.served_to_answer_s is not None]
         out.append(
             RaterActivity(
                 id=rater.id,
                 name=rater.name,
                 is_synthetic=rater.is_synthetic,
-                n_scores=len(score_times),
-                n_preferences=len(pref_times),
-                n_skips=len(skips),
-                answered_at=sorted([*score_times, *pref_times]),
+                n_scores=counts["score"][rater.id],
+                n_preferences=counts["preference"][rater.id],
+                n_skips=counts["skip"][rater.id],
+                answered_at=sorted(answered[rater.id]),
                 n_before_watched=sum(flags[s.id].could_have_watched is False for s in judged),
                 n_not_served=sum(s.served_to_answer_s is None for s in judged),
                 n_rapid=sum(flags[s.id].rapid for s in judged),
