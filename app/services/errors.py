@@ -1,12 +1,14 @@
 """What a service refuses, by kind; the API maps each kind to an HTTP status (app/api/errors.py).
 
 Services know no HTTP: they raise one of these with a message that names what is wrong.
+Not a ValueError: an `except ValueError` around a parse or a numeric step must never swallow
+a refusal that the API should answer with its own status.
 """
 
 from __future__ import annotations
 
 
-class DomainError(ValueError):
+class DomainError(Exception):
     """A request the service refuses; `message` says why."""
 
     def __init__(self, message: str) -> None:
