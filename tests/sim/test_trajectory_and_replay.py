@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import zstandard
 
-from sim import figure, replay, trajectory
+from sim import figure, replay, replay_camera, replay_clock, trajectory
 from sim.params import INITIAL_MEAN
 from tests.sim.conftest import cached_trial
 
@@ -104,7 +104,7 @@ def test_recording_a_replay_prints_nothing(pair: tuple, capfd: pytest.CaptureFix
 
 def test_replay_starts_shortly_before_the_reach(pair: tuple) -> None:
     traj = pair[0]
-    start = replay._replay_start(traj)
+    start = replay_clock._replay_start(traj)
     assert start == pytest.approx(traj.meta["events"]["reach_start_s"] - replay.LEAD_IN_S)
 
 
@@ -121,11 +121,11 @@ def test_replay_view_times_are_on_the_recordings_clock(pair: tuple) -> None:
     view = replay.replay_view(list(pair))
     json.dumps(view)  # JSON-able as it is
     fps = pair[0].meta["record_fps"]
-    lengths = [float(t.arrays["frame_time_s"][-1]) - replay._replay_start(t) for t in pair]
+    lengths = [float(t.arrays["frame_time_s"][-1]) - replay_clock._replay_start(t) for t in pair]
     assert view["duration_s"] == pytest.approx(np.floor(max(lengths) * fps + 1e-9) / fps + 1 / fps)
     watch = []
     for traj, trial, sign in zip(pair, view["trials"], (-1, 1), strict=True):
-        start = replay._replay_start(traj)
+        start = replay_clock._replay_start(traj)
         assert trial["start_s"] == start
         np.testing.assert_allclose(
             trial["offset_world"], sign * replay.PAIR_OFFSET_M * replay.VIEW_RIGHT_WORLD
@@ -172,7 +172,7 @@ def test_project_to_view_is_a_pinhole_camera() -> None:
 
 def _figure_at_contact(traj: trajectory.Trajectory, offset: np.ndarray) -> np.ndarray:
     fig = figure.figure_frames(traj)
-    k = replay._frame_at_contact(traj)
+    k = replay_camera._frame_at_contact(traj)
     head_top = fig.joint("head")[k] + [0.0, 0.0, fig.body.head_radius_m]
     return np.vstack([fig.joint_pos_world[k], head_top]) + offset
 
@@ -187,7 +187,7 @@ def test_a_single_view_frames_the_handover_at_first_contact(context: float, seed
     traj = _traj(context, seed)
     view = replay.replay_view([traj])
     camera = view["camera"]
-    k = replay._frame_at_contact(traj)
+    k = replay_camera._frame_at_contact(traj)
     fig = figure.figure_frames(traj)
     names = traj.body_names
     must_see = [traj.arrays["body_pos_world"][k, names.index(n)] for n in ("bottle", "hand_palm")]
@@ -219,7 +219,7 @@ def test_a_pair_view_shows_a_left_and_b_right_each_framed(a: tuple, b: tuple) ->
         offset = np.array(trial["offset_world"])
         fig_ndc = replay.project_to_view(_figure_at_contact(traj, offset), camera, aspect)
         robot = (
-            traj.arrays["body_pos_world"][replay._frame_at_contact(traj)][
+            traj.arrays["body_pos_world"][replay_camera._frame_at_contact(traj)][
                 [i for i, n in enumerate(traj.body_names) if n.startswith("lbr_iiwa")]
             ]
             + offset
@@ -235,7 +235,7 @@ def _scene_extent_along_offset(traj: trajectory.Trajectory) -> tuple[float, floa
     """The arm (all frames) and the figure's whole path during the replay, projected on
     the pair's offset axis (m), before the offset: (lowest, highest)."""
     fig = figure.figure_frames(traj)
-    shown = fig.time_s >= replay._replay_start(traj)
+    shown = fig.time_s >= replay_clock._replay_start(traj)
     arm = traj.arrays["body_pos_world"][
         :, [i for i, n in enumerate(traj.body_names) if n != "taker_hand"]
     ].reshape(-1, 3)
@@ -278,7 +278,7 @@ def test_replay_view_of_a_trial_that_never_released_watches_it_to_the_end() -> N
     events = {**traj.meta["events"], "release_s": None}
     kept = trajectory.Trajectory(arrays=traj.arrays, meta={**traj.meta, "events": events})
     view = replay.replay_view([kept])
-    end = float(traj.arrays["frame_time_s"][-1]) - replay._replay_start(traj)
+    end = float(traj.arrays["frame_time_s"][-1]) - replay_clock._replay_start(traj)
     assert view["trials"][0]["events_s"]["release"] is None
     assert view["watch_until_s"] == pytest.approx(min(end, view["duration_s"]))
 

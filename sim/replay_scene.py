@@ -1,0 +1,314 @@
+"""The replay's scene: what is drawn and how each recorded frame moves it.
+
+What a viewer sees: the arm (pybullet's iiwa meshes) on its grey pedestal, the 3-finger
+hand, the bottle, and the person who takes it: a whole figure (sim/figure.py: head, torso,
+arms, legs, walking with planted feet) in clothes of one colour of its own, FIGURE_RGB,
+with skin-coloured head and hands; the right hand is the simulated hand itself, at its
+recorded pose. An arrow shows the person's force on the bottle (1 cm per newton, from
+first contact until just after release). At first contact a translucent green halo
+flashes round the bottle, at release an orange one, each for EVENT_HALO_S of trial time.
+There is no text in the scene: the page draws the A/B badges and the event timeline.
+The lighting is :func:`_light`'s.
+
+Poses are rounded (robot and bottle to 0.1 mm and 1e-4 of a quaternion, the figure to
+1 mm and 1e-3), invisibly, so that a still node sends nothing and the file compresses
+well. sim/replay.py owns the recording server and the frame loop; this module adds one
+trial's nodes to a server (:func:`_place`) and sets them for a trial time (:func:`_update`).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import cast
+
+import numpy as np
+import numpy.typing as npt
+import trimesh
+import viser
+
+from sim import assets
+from sim.figure import FigureFrames, figure_frames
+from sim.replay_clock import _index_at, _replay_start
+from sim.trajectory import Trajectory
+
+Vec = npt.NDArray[np.float64]
+FORCE_ARROW_M_PER_N = 0.01
+EVENT_HALO_S = 0.3  # the contact / release halo shows this long (trial time)
+MESH_DIR = assets.IIWA_URDF.parent / "meshes"
+G_BOTTLE_N = assets.BOTTLE.mass_kg * 9.81
+
+# Colours. FIGURE_RGB is the person's clothing and nothing else in the scene uses its hue
+# (a browser test finds the figure's pixels by it).
+FIGURE_RGB = (125, 60, 200)
+SKY_RGB = (255, 255, 255)  # the hemisphere fill (`_light`): white from above,
+GROUND_RGB = (120, 110, 100)  # warm grey from the floor
+SKIN_RGB = (224, 172, 132)
+ARM_RGB = (235, 120, 30)
+CONTACT_RGB = (40, 200, 70)
+RELEASE_RGB = (255, 150, 30)
+
+
+def wxyz_from_xyzw(quat_xyzw: npt.ArrayLike) -> tuple[float, float, float, float]:
+    """PyBullet's (x, y, z, w) quaternion as viser's (w, x, y, z)."""
+    x, y, z, w = (float(v) for v in np.asarray(quat_xyzw))
+    return (w, x, y, z)
+
+
+@functools.lru_cache(maxsize=16)
+def _mesh(name: str) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32]]:
+    """(vertices (n, 3), faces (m, 3)) of one of pybullet's iiwa visual meshes."""
+    mesh = cast(trimesh.Trimesh, trimesh.load(MESH_DIR / f"{name}.obj", force="mesh"))
+    return (np.asarray(mesh.vertices, dtype=np.float32), np.asarray(mesh.faces, dtype=np.uint32))
+
+
+def _add_link_geometry(server: viser.ViserServer, node: str, link: str) -> None:
+    scene = server.scene
+    if link.startswith("lbr_iiwa_link_"):
+        vertices, faces = _mesh(link.removeprefix("lbr_iiwa_"))
+        scene.add_mesh_simple(f"{node}/mesh", vertices=vertices, faces=faces, color=ARM_RGB)
+    elif link == assets.PALM_LINK_NAME:
+        scene.add_box(
+            f"{node}/box",
+            dimensions=assets.PALM_SIZE_M,
+            color=(60, 60, 70),
+            position=(0.0, 0.0, assets.PALM_SIZE_M[2] / 2),
+        )
+    elif link.startswith("finger_"):
+        index = int(link.rsplit("_", 1)[1]) - 1
+        length = assets.PHALANGES[index].length_m
+        scene.add_box(
+            f"{node}/box",
+            color=(35, 35, 40),
+            dimensions=(assets.PHALANX_WIDTH_M, assets.PHALANX_THICKNESS_M, length),
+            position=(0.0, 0.0, length / 2),
+        )
+
+
+def wxyz_z_onto(direction: Vec) -> Vec:
+    """Quaternions (n, 4), viser's (w, x, y, z), turning +z onto each row of direction (n, 3).
+
+    The shortest arc: q ∝ (1 + ẑ·d, ẑ × d) for unit d; d = −ẑ turns about x.
+    """
+    d = direction / np.maximum(np.linalg.norm(direction, axis=1), 1e-12)[:, None]
+    q = np.column_stack([1.0 + d[:, 2], -d[:, 1], d[:, 0], np.zeros(len(d))])
+    flipped = q[:, 0] < 1e-9
+    q[flipped] = (0.0, 1.0, 0.0, 0.0)
+    return np.asarray(q / np.linalg.norm(q, axis=1)[:, None], dtype=np.float64)
+
+
+@dataclass
+class _FigureTrack:
+    """The figure's per-frame node poses, rounded so that unchanged poses send nothing."""
+
+    nodes: list[viser.SceneNodeHandle]
+    position: Vec  # (n_frames, n_nodes, 3)
+    wxyz: Vec  # (n_frames, n_turning, 4) for the first n_turning nodes (torso and limbs)
+    shown_frame: int | None = None  # the frame whose poses the nodes hold
+
+
+def _wxyz_yaw_pitch(yaw_rad: Vec, pitch_rad: Vec) -> Vec:
+    """Quaternions (n, 4), (w, x, y, z), of R_z(yaw) R_y(pitch): a torso leaning forward."""
+    c1, s1 = np.cos(yaw_rad / 2.0), np.sin(yaw_rad / 2.0)
+    c2, s2 = np.cos(pitch_rad / 2.0), np.sin(pitch_rad / 2.0)
+    return np.column_stack([c1 * c2, -s1 * s2, c1 * s2, s1 * c2])
+
+
+def _add_figure(
+    server: viser.ViserServer, prefix: str, fig: FigureFrames, offset: Vec
+) -> _FigureTrack:
+    """The torso box, cylinders between joints and spheres on them (clothing FIGURE_RGB,
+    skin head and left hand; the right hand is the simulated hand's own node)."""
+    scene = server.scene
+    nodes: list[viser.SceneNodeHandle] = []
+    positions, quats = [], []
+    width, depth, height = fig.body.torso_box_m()
+    pelvis, chest = fig.joint("pelvis") + offset, fig.joint("chest") + offset
+    spine = (chest - pelvis) / np.linalg.norm(chest - pelvis, axis=1)[:, None]
+    nodes.append(
+        scene.add_box(f"{prefix}/figure/torso", dimensions=(depth, width, height), color=FIGURE_RGB)
+    )
+    positions.append(chest - spine * (height / 2.0))
+    quats.append(_wxyz_yaw_pitch(fig.facing_rad, fig.torso_pitch_rad))
+    for a, b, radius in fig.limbs:
+        pa, pb = fig.joint(a) + offset, fig.joint(b) + offset
+        length = float(np.median(np.linalg.norm(pb - pa, axis=1)))
+        nodes.append(
+            scene.add_cylinder(
+                f"{prefix}/figure/{a}-{b}",
+                radius=radius,
+                height=length,
+                color=FIGURE_RGB,
+                radial_segments=12,
+            )
+        )
+        positions.append((pa + pb) / 2.0)
+        quats.append(wxyz_z_onto(pb - pa))
+    for joint, radius in fig.body.joint_spheres():
+        skin = joint in ("head", "l_hand")
+        nodes.append(
+            scene.add_icosphere(
+                f"{prefix}/figure/{joint}",
+                radius=radius,
+                color=SKIN_RGB if skin else FIGURE_RGB,
+                subdivisions=2,
+            )
+        )
+        positions.append(fig.joint(joint) + offset)
+    return _FigureTrack(
+        nodes=nodes,
+        position=np.round(np.stack(positions, axis=1), 3).astype(np.float64),
+        wxyz=np.round(np.stack(quats, axis=1), 3).astype(np.float64),
+    )
+
+
+@dataclass
+class _Placed:
+    """One trajectory in the scene: its node handles and where its time window starts."""
+
+    traj: Trajectory
+    prefix: str
+    offset: Vec
+    nodes: list[viser.SceneNodeHandle]
+    figure: _FigureTrack
+    arrow_name: str
+    arrow_shown: bool
+    start_s: float
+    halos: list[tuple[float, viser.SceneNodeHandle]]  # (event time, halo round the bottle)
+
+
+def _place(server: viser.ViserServer, traj: Trajectory, prefix: str, offset: Vec) -> _Placed:
+    scene = server.scene
+    base = np.asarray(traj.meta["robot_base_pos_world"]) + offset
+    scene.add_frame(f"{prefix}/base", show_axes=False, position=tuple(base))
+    vertices, faces = _mesh("link_0")
+    scene.add_mesh_simple(f"{prefix}/base/mesh", vertices=vertices, faces=faces, color=ARM_RGB)
+    scene.add_box(
+        f"{prefix}/pedestal",
+        dimensions=(0.3, 0.3, float(base[2])),
+        color=(120, 120, 120),
+        position=(float(base[0]), float(base[1]), float(base[2]) / 2),
+    )
+    nodes: list[viser.SceneNodeHandle] = []
+    for name in traj.body_names:
+        node = f"{prefix}/{name}"
+        nodes.append(scene.add_frame(node, show_axes=False))
+        if name == "bottle":
+            scene.add_cylinder(
+                f"{node}/shape",
+                radius=assets.BOTTLE.radius_m,
+                height=assets.BOTTLE.height_m,
+                color=(120, 190, 255),
+                opacity=0.85,
+            )
+        elif name == "taker_hand":  # the figure's right hand: the simulated hand itself
+            scene.add_box(f"{node}/shape", dimensions=assets.TAKER_HAND.size_m, color=SKIN_RGB)
+        else:
+            _add_link_geometry(server, node, name)
+    figure = _add_figure(server, prefix, figure_frames(traj), offset)
+    events = traj.meta.get("events", {})
+    halos: list[tuple[float, viser.SceneNodeHandle]] = []
+    for key, color, name in (
+        ("first_contact_s", CONTACT_RGB, "contact_halo"),
+        ("release_s", RELEASE_RGB, "release_halo"),
+    ):
+        when = events.get(key)
+        if when is not None:
+            halo = scene.add_icosphere(
+                f"{prefix}/{name}",
+                radius=0.2,
+                color=color,
+                opacity=0.3,
+                subdivisions=2,
+                visible=False,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            halos.append((float(when), halo))
+    return _Placed(
+        traj=traj,
+        prefix=prefix,
+        offset=offset,
+        nodes=nodes,
+        figure=figure,
+        arrow_name=f"{prefix}/force",
+        arrow_shown=False,
+        start_s=_replay_start(traj),
+        halos=halos,
+    )
+
+
+def human_force_on_bottle_world(traj: Trajectory) -> Vec:
+    """The person's force on the bottle (n_steps, 3), world frame: G ẑ minus the robot's load.
+
+    With the bottle in (quasi-)equilibrium, robot support + person's force = weight.
+    """
+    load = traj.arrays["ft_force_world_n"]
+    return np.array([0.0, 0.0, G_BOTTLE_N]) - load
+
+
+def _update(server: viser.ViserServer, placed: _Placed, t_s: float) -> None:
+    arrays = placed.traj.arrays
+    frame = _index_at(arrays["frame_time_s"], t_s)
+    pos = arrays["body_pos_world"][frame]
+    quat = arrays["body_quat_xyzw"][frame]
+    for i, node in enumerate(placed.nodes):
+        node.position = tuple(np.round(pos[i] + placed.offset, 4))
+        node.wxyz = tuple(np.round(wxyz_from_xyzw(quat[i]), 4))
+    fig = placed.figure
+    if fig.shown_frame != frame:  # only the nodes whose rounded pose changed
+        n_turning = fig.wxyz.shape[1]
+        if fig.shown_frame is None:
+            moved = np.ones(len(fig.nodes), dtype=bool)
+            turned = np.ones(n_turning, dtype=bool)
+        else:
+            moved = np.any(fig.position[frame] != fig.position[fig.shown_frame], axis=1)
+            turned = np.any(fig.wxyz[frame] != fig.wxyz[fig.shown_frame], axis=1)
+        for i in np.flatnonzero(moved).tolist():
+            fig.nodes[i].position = tuple(fig.position[frame, i])
+        for i in np.flatnonzero(turned).tolist():
+            fig.nodes[i].wxyz = tuple(fig.wxyz[frame, i])
+        fig.shown_frame = frame
+    bottle_idx = placed.traj.body_names.index("bottle")
+    bottle = pos[bottle_idx] + placed.offset
+    for when, halo in placed.halos:
+        showing = when <= t_s < when + EVENT_HALO_S
+        if showing:
+            halo.position = tuple(np.round(bottle, 3))
+        halo.visible = showing
+    events = placed.traj.meta.get("events", {})
+    contact, release = events.get("first_contact_s"), events.get("release_s")
+    step = _index_at(arrays["step_time_s"], t_s)
+    showing = contact is not None and t_s >= contact and (release is None or t_s <= release + 0.3)
+    force = human_force_on_bottle_world(placed.traj)[step] if showing else np.zeros(3)
+    visible = bool(showing and np.linalg.norm(force) > 1)
+    if visible or placed.arrow_shown:
+        grip = bottle + np.array([0.0, 0.0, assets.BOTTLE.taker_grip_above_centre_m])
+        tip = grip + force * FORCE_ARROW_M_PER_N
+        server.scene.add_arrows(
+            placed.arrow_name,
+            points=np.array([[grip, tip]], np.float32),
+            colors=(220, 30, 30),
+            shaft_radius=0.008,
+            head_radius=0.018,
+            head_length=0.03,
+            visible=visible,
+        )
+        placed.arrow_shown = visible
+
+
+def _light(server: viser.ViserServer) -> None:
+    """The recording's lighting: viser's two directional lights without shadows, a
+    hemisphere fill, and no environment map.
+
+    Chosen for machines without a GPU, where Chromium renders WebGL in software
+    (SwiftShader) and reads every frame back for its compositor: the environment map's
+    physically based shading and the cascaded shadow maps made each frame and each viser
+    client's start several times slower there (docs/station.md), and neither shows anything
+    a rater judges. The fill keeps the sides turned away from the lights readable.
+    """
+    server.scene.configure_environment_map(None)
+    server.scene.configure_default_lights(True, cast_shadow=False)
+    server.scene.add_light_hemisphere(
+        "/fill", sky_color=SKY_RGB, ground_color=GROUND_RGB, intensity=1.0
+    )
