@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from bench.fuzz import PHASES, TOKENS, _connections
+from bench.fuzz import PHASES, TOKENS
+from bench.fuzz_log import _connections
 
 
 @pytest.mark.slow
