@@ -7,12 +7,14 @@ STAMP := $(VENV)/.installed
 .PHONY: run demo test lint typecheck pytest bench openapi lock wheelhouse clean
 
 # The environment comes from the lock file (exact versions, hashes checked), then the
-# project itself on top without its dependencies (docs/development.md#the-lock-files).
+# project itself on top, without its dependencies and built with the locked setuptools
+# (docs/development.md#the-lock-files). pip never removes what a newer lock dropped:
+# `make clean` first then.
 $(STAMP): pyproject.toml requirements/dev.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet --require-hashes -r requirements/dev.txt
-	$(BIN)/pip install --quiet --no-deps -e .
+	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
 # The rating server on http://127.0.0.1:8000: SQLite file handover.db and trial files in

@@ -10,23 +10,30 @@ is the root; the source tree wins, so a checkout never runs an older installed c
 
 from __future__ import annotations
 
+import os
 import sys
+import sysconfig
 from pathlib import Path
 
 SOURCE_ROOT = Path(__file__).resolve().parents[1]
-INSTALLED_ROOT = Path(sys.prefix) / "share" / "handover-lab"
+# pip's data folder: the environment's prefix, or the user's base for `pip install --user`.
+INSTALLED_ROOTS = (
+    Path(sys.prefix) / "share" / "handover-lab",
+    Path(sysconfig.get_path("data", f"{os.name}_user")) / "share" / "handover-lab",
+)
 
 
 def resource_root() -> Path:
     """The folder holding ``alembic.ini``, ``migrations/`` and ``frontend/``.
 
-    Raises FileNotFoundError naming both places looked in when neither holds them.
+    Raises FileNotFoundError naming every place looked in when none holds them.
     """
-    for root in (SOURCE_ROOT, INSTALLED_ROOT):
+    for root in (SOURCE_ROOT, *INSTALLED_ROOTS):
         if (root / "alembic.ini").is_file():
             return root
+    places = ", ".join(str(r) for r in INSTALLED_ROOTS)
     raise FileNotFoundError(
         f"alembic.ini, migrations/ and frontend/ are in neither {SOURCE_ROOT} (a source "
-        f"checkout) nor {INSTALLED_ROOT} (an installed wheel's data files); install the "
-        "project with pip from its source tree or from its wheel"
+        f"checkout) nor {places} (an installed wheel's data files); install the project "
+        "with pip from its source tree or from its wheel"
     )

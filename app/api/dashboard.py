@@ -156,6 +156,8 @@ def session_raters(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[Rat
         query = query.where(models.Rater.id == caller.rater.id)
     raters = db.scalars(query.order_by(models.Rater.id)).all()
     ids = [r.id for r in raters]
+    # The session's raters as a subquery, not a list of ids: no bound-parameter limit.
+    of_raters = query.with_only_columns(models.Rater.id)
     # A fixed number of queries for the whole session, grouped by rater here (not a set of
     # queries per rater: hundreds of raters took seconds, docs/benchmarks.md#api-fuzzing).
     answered: dict[int, list[dt.datetime]] = {i: [] for i in ids}
@@ -164,7 +166,7 @@ def session_raters(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[Rat
     for kind, table in (("score", models.Score), ("preference", models.Preference)):
         for rater_id, created_at, submission_id in db.execute(
             select(table.rater_id, table.created_at, table.submission_id).where(
-                table.rater_id.in_(ids), table.withdrawn_at.is_(None)
+                table.rater_id.in_(of_raters), table.withdrawn_at.is_(None)
             )
         ):
             answered[rater_id].append(created_at)
@@ -172,14 +174,14 @@ def session_raters(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[Rat
             live.add(submission_id)
     for (rater_id,) in db.execute(
         select(models.Skip.rater_id).where(
-            models.Skip.rater_id.in_(ids), models.Skip.withdrawn_at.is_(None)
+            models.Skip.rater_id.in_(of_raters), models.Skip.withdrawn_at.is_(None)
         )
     ):
         counts["skip"][rater_id] += 1
     submissions: dict[int, list[models.Submission]] = {i: [] for i in ids}
     for submission in db.scalars(
         select(models.Submission)
-        .where(models.Submission.rater_id.in_(ids))
+        .where(models.Submission.rater_id.in_(of_raters))
         .order_by(models.Submission.id)
     ):
         submissions[submission.rater_id].append(submission)

@@ -330,14 +330,16 @@ def export_csv_zip(data: dict[str, Any]) -> bytes:
 
 def simulations_to_queue(data: Any) -> int:
     """How many simulations an import would queue: its queued or running trials, which run
-    again, and its done ones, whose files are re-simulated (app.services.restoring); 0 for
-    what is not an export, which the import then refuses."""
+    again (unless the session is finished), and its done ones, whose files are re-simulated
+    (app.services.restoring); 0 for what is not an export, which the import then refuses."""
     trials = data.get("trials") if isinstance(data, dict) else None
     if not isinstance(trials, list):
         return 0
-    return sum(
-        1 for t in trials if isinstance(t, dict) and t.get("state") in ("queued", "running", "done")
-    )
+    meta = data.get("session")
+    finished = isinstance(meta, dict) and meta.get("state") == "finished"
+    # A finished session is imported finished: its queued trials never run.
+    states = ("done",) if finished else ("queued", "running", "done")
+    return sum(1 for t in trials if isinstance(t, dict) and t.get("state") in states)
 
 
 def _time(value: str | None) -> dt.datetime | None:

@@ -113,4 +113,6 @@ def test_the_environment_is_the_locked_one() -> None:
     # Installed by hand and not locked: what the suite ran on is not what CI will install.
     allowed = {"handover-lab", "pip", "setuptools", "wheel"}
     unlocked = sorted(set(installed) - set(wanted) - allowed)
-    assert not unlocked, f"installed but not in requirements/dev.txt: {unlocked}"
+    assert not unlocked, (
+        f"installed but not in requirements/dev.txt: {unlocked} (`make clean`, then `make`)"
+    )

@@ -205,7 +205,12 @@ def test_two_databases_sharing_one_data_folder_are_refused(
     holders.append(Holder(first, HOLDER, shared))
     refused = _try_in_another_process(second, shared)
     assert refused == f"another server is running on the data folder {shared}: {HOLDER}"
-    # The refused server let its database's lock go again; another folder is free.
+    # Refused in this process, it lets its database's lock go again: a lock it kept would
+    # refuse the next acquire here (a flock conflicts between two descriptors of one process).
+    with pytest.raises(ServerAlreadyRunningError, match="the data folder"):
+        server_lock.acquire(second, "this process", shared)
+    server_lock.acquire(second, "this process").release()
+    # Another folder is free.
     assert _try_in_another_process(second) == "acquired"
     assert _try_in_another_process(second, tmp_path / "elsewhere") == "acquired"
     holders[0].release()
