@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from bench.live_server import ADMIN_TOKEN, LiveServer
+from bench.live_server import LiveServer
 
 # uvicorn's lines at the start of its lifespan and once it is over
 LIFESPAN_STARTS = "Waiting for application startup."
@@ -33,14 +33,7 @@ class CrashServer(LiveServer):
         self.spawned_at = 0.0
 
     def spawn(self) -> None:
-        env = {
-            **os.environ,
-            "HANDOVER_DATABASE_URL": f"sqlite:///{self.root / 'h.db'}",
-            "HANDOVER_DATA_DIR": str(self.root / "data"),
-            "HANDOVER_ADMIN_TOKEN": ADMIN_TOKEN,
-            "HANDOVER_WORKER_PROCESSES": str(self.workers),
-            "HANDOVER_HOST": "127.0.0.1",
-        }
+        env = {**self.environment(), "HANDOVER_HOST": "127.0.0.1"}
         self.log_offset = self.log_path.stat().st_size if self.log_path.exists() else 0
         with self.log_path.open("ab") as log:
             self.process = subprocess.Popen(

@@ -42,8 +42,10 @@ class LiveServer:
         self.url = f"http://127.0.0.1:{self.port}"
         self.process: subprocess.Popen[bytes] | None = None
 
-    def start(self) -> None:
-        env = {
+    def environment(self) -> dict[str, str]:
+        """The server's environment: this one's, with its database, files, admin token,
+        trial processes and the extra settings under `root`."""
+        return {
             **os.environ,
             "HANDOVER_DATABASE_URL": f"sqlite:///{self.root / 'h.db'}",
             "HANDOVER_DATA_DIR": str(self.root / "data"),
@@ -51,6 +53,9 @@ class LiveServer:
             "HANDOVER_WORKER_PROCESSES": str(self.workers),
             **{f"HANDOVER_{k}": v for k, v in self.settings.items()},
         }
+
+    def start(self) -> None:
+        env = self.environment()
         log = (self.root / "server.log").open("ab")
         self.process = subprocess.Popen(
             [

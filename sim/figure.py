@@ -52,19 +52,10 @@ How the figure is placed, frame by frame (30 fps, `frame_time_s`):
    pointing down and out; the left arm swings against the right leg (amplitude growing
    with speed).
 
-Sources of the constants (each module's docstring cites those of the constants it holds):
-- Segment lengths and heights as fractions of body height H: Winter, D. A. (2009),
-  Biomechanics and Motor Control of Human Movement, 4th ed., Fig. 4.1 (after Drillis &
-  Contini 1966).
-- Step length vs speed: the walk ratio WR (step length / step rate) of healthy adults is
-  nearly constant over a wide range of speeds, around 0.006-0.0065 m/(steps/min)
-  (Sekiya & Nagasaki 1998, Gait & Posture 7:225-227; we take 0.0065), so step length
-  L = √(WR·v) and step rate √(v/WR). The constancy breaks below about 1 m/s (62 m/min),
-  where the ratio rises: real slow walkers take somewhat longer, slower steps (J. Phys.
-  Ther. Sci. 2017, PMC5430280); we keep the relation there too.
-- Stance 60 % and swing 40 % of the gait cycle at free speed: Perry & Burnfield (2010),
-  Gait Analysis: Normal and Pathological Function, 2nd ed., ch. 1.
-- Everything marked "ours" in these modules is a visual choice, not a measurement.
+Sources of the constants: the body's proportions (Winter 2009) in sim/anthropometry.py,
+the gait's (Sekiya & Nagasaki 1998; Perry & Burnfield 2010) in sim/gait.py, each cited in
+its module's docstring. Everything marked "ours" in these modules is a visual choice, not a
+measurement.
 """
 
 from __future__ import annotations
