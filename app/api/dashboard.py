@@ -19,7 +19,7 @@ from app.api.deps import (
     get_session_or_404,
 )
 from app.api.responses import BY_ID, ROLE, errors
-from app.api.schemas import IdPath
+from app.api.schemas import IdPath, Me
 from app.db import models
 from app.services import reads, watching
 
@@ -65,12 +65,6 @@ class RaterActivity(BaseModel):
     )
     n_rapid: int = Field(description="live answers within 1 s of the rater's previous answer")
     median_served_to_answer_s: float | None
-
-
-class Me(BaseModel):
-    id: int
-    name: str
-    session_id: int
 
 
 @router.get("/me", response_model=Me, responses=errors(*ROLE))

@@ -10,6 +10,8 @@ start) or a rater's token. No token: 401. Admin-only routes answer 403 to raters
 reaches only its own session (403 otherwise). FastAPI's `HTTPBearer` reads the header, so
 the OpenAPI schema declares the scheme (Swagger's "Authorize" sends the token); it never
 answers itself (`auto_error=False`): the refusals and their messages are the ones below.
+Without the header, the pages' httpOnly cookie that `X-Handover-Caller` names is the token
+(app.api.cookies).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session, sessionmaker
 
+from app.api import cookies
 from app.db import models
 from app.services import tokens
 from app.services.holds import HoldBook
@@ -103,7 +106,9 @@ bearer = HTTPBearer(
     scheme_name="BearerToken",
     description=(
         "The admin token (HANDOVER_ADMIN_TOKEN, or the one `handover serve` prints at first "
-        "start) or a rater's token (POST /api/sessions/{id}/raters answers it once)."
+        "start) or a rater's token (POST /api/sessions/{id}/raters answers it once). "
+        "The pages send none: they name an httpOnly cookie that POST /api/login or a "
+        "cookie join set, in the header X-Handover-Caller."
     ),
 )
 # The token of `Authorization: Bearer <token>` (stripped), None without one.
@@ -116,12 +121,26 @@ async def optional_caller(request: Request, credentials: BearerDep) -> Caller | 
     Async: a known rater (the common caller) is found in the cache without a thread hop;
     only an unknown token is looked up in the database, in the thread pool. The
     `require_*` dependencies call it directly (one dependency per route, not a chain)."""
-    settings: Settings = request.app.state.settings
-    token = None if credentials is None else credentials.credentials
-    if token is None:
-        if request.headers.get("authorization"):
-            raise HTTPException(401, "the Authorization header must be 'Bearer <token>'")
+    if credentials is not None:
+        return await caller_for_token(request, credentials.credentials)
+    if request.headers.get("authorization"):
+        raise HTTPException(401, "the Authorization header must be 'Bearer <token>'")
+    from_cookie = cookies.cookie_token(request)  # a page's cookie, if the request names one
+    if from_cookie is None:
         return None
+    named, token = from_cookie
+    caller = await caller_for_token(request, token)
+    cookies.check_cookie_holder(
+        named,
+        admin=caller.is_admin,
+        session_id=None if caller.rater is None else caller.rater.session_id,
+    )
+    return caller
+
+
+async def caller_for_token(request: Request, token: str) -> Caller:
+    """The admin or the rater whose token this is; 401 for an unknown token."""
+    settings: Settings = request.app.state.settings
     if settings.admin_token and tokens.same_token(token, _admin_digest(settings.admin_token)):
         return Caller(None)
     digest = tokens.hash_token(token)

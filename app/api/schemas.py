@@ -6,8 +6,9 @@ import datetime as dt
 from typing import Annotated, Any, Literal
 
 from fastapi import Path
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictInt
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool, StrictInt
 
+from app.api import cookies
 from app.db.models import AnswerKind, SessionState, TrialState
 from app.services.feedback import Choice
 from app.services.session_config import SessionConfig
@@ -41,6 +42,30 @@ class SessionCreate(Strict):
 class RaterCreate(Strict):
     name: Text = Field(min_length=1, max_length=100)
     join_code: Text | None = Field(default=None, max_length=100)
+    cookie: StrictBool = Field(
+        default=False,
+        description=(
+            "the pages' way: set the token as an httpOnly cookie and leave it out of the "
+            "answer (app/api/cookies.py)"
+        ),
+    )
+
+
+class LoginIn(Strict):
+    token: Text = Field(min_length=1, max_length=200, description="an admin or rater token")
+
+
+def _cookie_caller(value: str) -> str:
+    if cookies.parse_caller(value) is None:
+        raise ValueError("must be 'admin' or 'rater:<session id>' (an id up to 2^63 - 1)")
+    return value
+
+
+class LogoutIn(Strict):
+    caller: Annotated[str, AfterValidator(_cookie_caller)] = Field(
+        pattern=r"^(admin|rater:[1-9][0-9]{0,18})$",
+        description="whose cookie to clear: 'admin' or 'rater:<session id>'",
+    )
 
 
 class ScoreIn(Strict):
@@ -146,7 +171,20 @@ class RaterOut(BaseModel):
     id: int
     name: str
     session_id: int
-    token: str = Field(description="the bearer token; shown only now")
+    token: str | None = Field(
+        description="the bearer token, shown only now; None when it was set as a cookie"
+    )
+
+
+class Me(BaseModel):
+    id: int
+    name: str
+    session_id: int
+
+
+class LoginOut(BaseModel):
+    caller: Literal["admin", "rater"]
+    rater: Me | None = Field(description="the rater, when the token is a rater's")
 
 
 class TrialBrief(BaseModel):

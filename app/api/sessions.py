@@ -6,7 +6,7 @@ import numpy as np
 from fastapi import APIRouter, HTTPException, Request, Response
 from sqlalchemy import select
 
-from app.api import schemas, views
+from app.api import cookies, schemas, views
 from app.api.deps import (
     AdminDep,
     CallerDep,
@@ -125,7 +125,7 @@ def session_status(
         429,
         why={
             401: "no join_code and no admin token, or an unknown token",
-            403: "join_code does not match this session",
+            403: "join_code does not match this session, or a cookie join from another site",
             409: "the session has its max_raters raters (joining by code)",
             429: "too many wrong join codes from this address or to this session",
         },
@@ -136,15 +136,19 @@ def join_session(
     session_id: IdPath,
     body: schemas.RaterCreate,
     request: Request,
+    response: Response,
     db: DbDep,
     writer: WriterDep,
     caller: OptionalCallerDep,
 ) -> schemas.RaterOut:
-    """A new rater (admin, or anyone with the session's join code). The token is shown once.
+    """A new rater (admin, or anyone with the session's join code). The token is shown once,
+    or with `cookie: true` set as the page's httpOnly cookie instead (app/api/cookies.py).
 
     Wrong or missing codes are rate-limited per address and per session (429 with
     Retry-After, app/api/join_limits.py); a join code makes at most the session's
     `max_raters` raters (the admin may add more)."""
+    if body.cookie:
+        cookies.check_same_origin(request)  # before anything is made
     session = get_session_or_404(db, session_id)
     admin = caller is not None and caller.is_admin
     if not admin:
@@ -171,7 +175,11 @@ def join_session(
             rater, token = sessions.add_rater(wdb, session=session, name=body.name, max_raters=cap)
     except DomainError as exc:
         raise http_error(exc) from exc
-    return schemas.RaterOut(id=rater.id, name=rater.name, session_id=session.id, token=token)
+    if body.cookie:
+        cookies.set_token_cookie(response, request, cookies.CookieCaller(session.id), token)
+    return schemas.RaterOut(
+        id=rater.id, name=rater.name, session_id=session.id, token=None if body.cookie else token
+    )
 
 
 @router.get("/{session_id}/next", response_model=schemas.NextOut, responses=errors(*ROLE, *BY_ID))

@@ -20,9 +20,11 @@ function describe(status, data, text) {
   return `the server answered ${status}`;
 }
 
-export async function api(path, { method = "GET", body, token, signal } = {}) {
+/** `caller`: whose httpOnly cookie the request uses, "admin" or "rater:<session id>"
+ *  (app/api/cookies.py); without it the request carries no identity. */
+export async function api(path, { method = "GET", body, caller, signal } = {}) {
   const headers = {};
-  if (token) headers.Authorization = `Bearer ${token}`;
+  if (caller) headers["X-Handover-Caller"] = caller;
   if (body !== undefined) headers["Content-Type"] = "application/json";
   let response;
   try {
@@ -40,11 +42,11 @@ export async function api(path, { method = "GET", body, token, signal } = {}) {
   return data;
 }
 
-/** Download a file that needs the bearer token (a plain link cannot send it). */
-export async function download(path, token, fallbackName) {
+/** Download a file that needs a caller's cookie (a plain link cannot name it). */
+export async function download(path, caller, fallbackName) {
   let response;
   try {
-    response = await fetch(path, { headers: token ? { Authorization: `Bearer ${token}` } : {} });
+    response = await fetch(path, { headers: caller ? { "X-Handover-Caller": caller } : {} });
   } catch {
     throw new ApiError(0, "the server could not be reached (network error)");
   }

@@ -1,6 +1,6 @@
 // Session dashboard (researcher): status, plots, trial table, export, admin actions.
 import { api, download, param, showError, el, fmt } from "./api.js";
-import { store } from "./store.js";
+import { store, upgradeStoredTokens } from "./store.js";
 import { curvePlot, ratersPlot, paramPlot } from "./charts.js";
 import { UNITS, unitOf } from "./units.js";
 
@@ -8,9 +8,10 @@ const $ = (id) => document.getElementById(id);
 const sid = Number(param("session"));
 const errorBox = $("error");
 // The researcher's page: raters judge blind to each other's answers, so only the admin
-// token reads what it shows (docs/server.md).
-const token = store.adminToken();
-const isAdmin = Boolean(token);
+// reads what it shows (docs/server.md); its requests use the admin's httpOnly cookie.
+await upgradeStoredTokens();
+const caller = "admin";
+const isAdmin = store.isAdmin();
 
 function pretty(name) {
   let base = name;
@@ -115,11 +116,11 @@ function showStatus(s) {
 async function refresh() {
   try {
     const [s, rows, curve, policies, raters] = await Promise.all([
-      api(`/api/sessions/${sid}`, { token }),
-      api(`/api/sessions/${sid}/trials`, { token }),
-      api(`/api/sessions/${sid}/curve`, { token }),
-      api(`/api/sessions/${sid}/policies`, { token }),
-      api(`/api/sessions/${sid}/raters`, { token }),
+      api(`/api/sessions/${sid}`, { caller }),
+      api(`/api/sessions/${sid}/trials`, { caller }),
+      api(`/api/sessions/${sid}/curve`, { caller }),
+      api(`/api/sessions/${sid}/policies`, { caller }),
+      api(`/api/sessions/${sid}/raters`, { caller }),
     ]);
     showError(errorBox, null);
     $("content").hidden = false;
@@ -166,7 +167,7 @@ function plot(curve, policies, raters) {
 async function admin(path, body, done) {
   $("admin-result").textContent = "…";
   try {
-    const out = await api(path, { method: "POST", body, token });
+    const out = await api(path, { method: "POST", body, caller });
     $("admin-result").textContent = done(out);
     refresh();
   } catch (err) {
@@ -176,7 +177,7 @@ async function admin(path, body, done) {
 
 async function exportAs(format) {
   try {
-    await download(`/api/sessions/${sid}/export?format=${format}`, token,
+    await download(`/api/sessions/${sid}/export?format=${format}`, caller,
       `handover-session-${sid}.${format === "json" ? "json" : "zip"}`);
   } catch (err) {
     showError(errorBox, err, "The export failed");
@@ -185,7 +186,7 @@ async function exportAs(format) {
 
 function start() {
   if (!sid) { showError(errorBox, "No session given: open the dashboard from the home page."); return; }
-  if (!token) {
+  if (!isAdmin) {
     showError(errorBox, "The dashboard is the researcher's: it shows every rater's answers, which raters do not see. Type the admin token on the home page.");
     return;
   }

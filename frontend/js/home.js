@@ -1,13 +1,13 @@
 // Home: the sessions with their state, joining, and (admin) creating a session.
 import { api, showError, el } from "./api.js";
-import { store } from "./store.js";
+import { store, logOut, upgradeStoredTokens } from "./store.js";
 
 const $ = (id) => document.getElementById(id);
 
 async function loadSessions() {
   const body = $("sessions");
   try {
-    const rows = await api("/api/sessions", { token: store.adminToken() || undefined });
+    const rows = await api("/api/sessions", { caller: store.isAdmin() ? "admin" : undefined });
     body.replaceChildren(...rows.map((s) => {
       const mine = store.rater(s.id);
       return el("tr", { "data-session": s.id },
@@ -23,8 +23,8 @@ async function loadSessions() {
     if (!rows.length) body.replaceChildren(el("tr", {}, el("td", { colspan: 6, text: "No sessions yet." })));
     showError($("error"), null);
   } catch (err) {
-    if (err.status === 401) {  // a stale admin token: ask without it
-      store.setAdminToken("");
+    if (err.status === 401) {  // the admin cookie expired: ask without it
+      store.setAdmin(false);
       showAdmin();
       loadSessions();
       return;
@@ -34,29 +34,36 @@ async function loadSessions() {
 }
 
 function showAdmin() {
-  const token = store.adminToken();
-  $("admin-state").textContent = token ? "An admin token is kept in this browser." : "No admin token yet.";
+  const admin = store.isAdmin();
+  $("admin-state").textContent = admin ? "This browser is logged in as the admin." : "Not logged in as the admin.";
   $("admin-token").value = "";
-  document.body.classList.toggle("is-admin", Boolean(token));
-  if (token) $("researcher").open = true;
+  document.body.classList.toggle("is-admin", admin);
+  if (admin) $("researcher").open = true;
 }
 
 async function saveAdmin(event) {
   event.preventDefault();
   const token = $("admin-token").value.trim();
   if (!token) { $("admin-state").textContent = "Type the token first."; return; }
+  let out;
   try {
-    // the largest id the API takes, a session that does not exist: 404 for an admin,
-    // 401 for a wrong token
-    await api("/api/sessions/9223372036854775807", { token });
+    out = await api("/api/login", { method: "POST", body: { token } });  // sets the cookie
   } catch (err) {
+    $("admin-token").value = "";
     if (err.status === 401) { $("admin-state").textContent = `Not accepted: ${err.message}`; return; }
-    if (err.status === 403) { $("admin-state").textContent = "Not accepted: that is a rater's token, not the admin token."; return; }
-    if (err.status !== 404) { $("admin-state").textContent = `Could not check the token: ${err.message}`; return; }
+    $("admin-state").textContent = `Could not check the token: ${err.message}`;
+    return;
   }
-  store.setAdminToken(token);
+  if (out.caller === "rater") {  // a rater moving to this browser: rate as them
+    store.setRater(out.rater.session_id, out.rater);
+    showAdmin();
+    $("admin-state").textContent = `That is not the admin token: it is rater ${out.rater.name}'s of session ${out.rater.session_id}, and this browser now rates as them.`;
+    loadSessions();
+    return;
+  }
+  store.setAdmin(true);
   showAdmin();
-  $("admin-state").textContent = "Token accepted and kept in this browser.";
+  $("admin-state").textContent = "Token accepted: this browser is logged in as the admin (an httpOnly cookie no script reads).";
   loadSessions();
 }
 
@@ -69,8 +76,7 @@ async function create(event) {
   event.preventDefault();
   showError($("create-error"), null);
   $("create-result").textContent = "";
-  const token = store.adminToken();
-  if (!token) { showError($("create-error"), "Only the admin creates sessions: type the admin token above first."); return; }
+  if (!store.isAdmin()) { showError($("create-error"), "Only the admin creates sessions: type the admin token above first."); return; }
   const name = $("c-name").value.trim();
   if (!name) { showError($("create-error"), "name: give the session a name"); $("c-name").focus(); return; }
   const config = {
@@ -86,7 +92,7 @@ async function create(event) {
   if (config.contexts.dynamic_fraction === undefined) delete config.contexts.dynamic_fraction;
   $("create-submit").disabled = true;
   try {
-    const s = await api("/api/sessions", { method: "POST", body: { name, config }, token });
+    const s = await api("/api/sessions", { method: "POST", body: { name, config }, caller: "admin" });
     const link = `${location.origin}/ui/join.html?session=${s.id}&code=${encodeURIComponent(s.join_code)}`;
     $("create-result").replaceChildren("Created ", el("strong", { text: `${s.name} (session ${s.id})` }),
       ". Raters join with this link: ", el("a", { href: link, id: "new-join-link", text: link }), " · ",
@@ -100,7 +106,8 @@ async function create(event) {
 }
 
 $("admin-form").addEventListener("submit", saveAdmin);
-$("admin-forget").addEventListener("click", () => { store.setAdminToken(""); showAdmin(); loadSessions(); });
+$("admin-forget").addEventListener("click", async () => { await logOut("admin"); showAdmin(); loadSessions(); });
 $("create-form").addEventListener("submit", create);
+await upgradeStoredTokens();
 showAdmin();
 loadSessions();

@@ -1,7 +1,7 @@
 // Join a session as a rater (name + join code, or a join link ?session=ID&code=CODE); the
-// token is kept in this browser so a returning rater continues.
+// server keeps the token as this browser's httpOnly cookie, so a returning rater continues.
 import { api, param, showError, el } from "./api.js";
-import { store } from "./store.js";
+import { store, upgradeStoredTokens } from "./store.js";
 
 const $ = (id) => document.getElementById(id);
 const errorBox = $("error");
@@ -11,6 +11,7 @@ async function start() {
   // the sessions are listed, so an early click can neither submit the form natively
   // (reloading the page) nor join before a session is chosen.
   $("join-form").addEventListener("submit", join);
+  await upgradeStoredTokens();
   const wanted = param("session");
   if (param("code")) $("code").value = param("code");
   let sessions = [];
@@ -57,8 +58,9 @@ async function join(event) {
   if (!code) { showError(errorBox, "Type the join code the researcher gave you, or open their join link."); $("code").focus(); return; }
   $("join-submit").disabled = true;
   try {
-    const rater = await api(`/api/sessions/${sid}/raters`, { method: "POST", body: { name, join_code: code } });
-    store.setRater(sid, { id: rater.id, name: rater.name, token: rater.token });
+    const rater = await api(`/api/sessions/${sid}/raters`,
+      { method: "POST", body: { name, join_code: code, cookie: true } });
+    store.setRater(sid, rater);
     location.href = `rate.html?session=${sid}`;
   } catch (err) {
     showError(errorBox, err, "Could not join");

@@ -1,12 +1,14 @@
 // The rating station: asks the server what is next, shows it, sends the answer (retried
 // with the same client id until the server acknowledges it), and moves on.
 import { api, ApiError, newClientId, param, showError } from "./api.js";
-import { store } from "./store.js";
+import { store, logOut, upgradeStoredTokens } from "./store.js";
 import { ReplayClock, ReplayStage, viewerUrl } from "./viewer.js";
 import { forcePlot } from "./charts.js";
 
 const $ = (id) => document.getElementById(id);
 const sid = Number(param("session"));
+// whose httpOnly cookie this page answers with (app/api/cookies.py)
+const caller = `rater:${sid}`;
 const errorBox = $("error");
 const CHOICE_TEXT = { a: "A was better", b: "B was better", equal: "equal", cant_tell: "can't tell" };
 const KEY_CHOICE = { ArrowLeft: "a", ArrowRight: "b", ArrowDown: "equal", ArrowUp: "cant_tell" };
@@ -71,7 +73,7 @@ function showProgress(p) {
 
 async function pollStatus() {
   try {
-    const status = await api(`/api/sessions/${sid}`, { token: rater.token });
+    const status = await api(`/api/sessions/${sid}`, { caller });
     config = status.config;
     $("session-name").textContent = status.name;
     showState(status.state);
@@ -93,7 +95,7 @@ function showState(state) {
 // or a long think never lets the hold lapse and the item go to someone else.
 async function keepHold() {
   if (!rater || !current || current.answered || busy) return;
-  try { await api(`/api/sessions/${sid}/next`, { token: rater.token }); } catch { /* next time */ }
+  try { await api(`/api/sessions/${sid}/next`, { caller }); } catch { /* next time */ }
 }
 
 function setMine(n) {
@@ -149,7 +151,7 @@ async function loadNext() {
   clearTimeout(waitTimer);
   let data;
   try {
-    data = await api(`/api/sessions/${sid}/next`, { token: rater.token });
+    data = await api(`/api/sessions/${sid}/next`, { caller });
     showError(errorBox, null);
   } catch (err) {
     if (err instanceof ApiError && err.status === 401) { forgetMe("the server no longer knows this rater"); return; }
@@ -170,7 +172,7 @@ const CACHED_GETS = 40;
 /** GET `url` once (kept in `cache`, the oldest dropped past CACHED_GETS; a failure is not kept). */
 function cachedGet(cache, url) {
   if (!cache.has(url)) {
-    const promise = api(url, { token: rater.token });
+    const promise = api(url, { caller });
     promise.catch(() => cache.delete(url));
     cache.set(url, promise);
     if (cache.size > CACHED_GETS) cache.delete(cache.keys().next().value);
@@ -550,7 +552,7 @@ async function postUntilAnswered(path, body, waiting) {
   for (let attempt = 1; ; attempt += 1) {
     waiting(attempt, lastError);
     try {
-      return await api(path, { method: "POST", body, token: rater.token });
+      return await api(path, { method: "POST", body, caller });
     } catch (err) {
       if (!(err instanceof ApiError && err.retryable)) throw err;
       lastError = err.message;
@@ -682,7 +684,7 @@ function onKey(event) {
 }
 
 function forgetMe(why) {
-  store.forgetRater(sid);
+  logOut(caller);  // the cookie names a rater the server does not know: clear it too
   current = null;
   clock.stop();
   $("task").hidden = true;
@@ -733,6 +735,7 @@ async function start() {
     showError(errorBox, "No session given: open the rating station from the home page or from a join link.");
     return;
   }
+  await upgradeStoredTokens();
   rater = store.rater(sid);
   if (!rater) {
     $("join-needed").hidden = false;
@@ -746,7 +749,7 @@ async function start() {
   other.textContent = "not you?";
   $("who").append(other);
   try {
-    await api("/api/me", { token: rater.token });
+    await api("/api/me", { caller });
   } catch (err) {
     if (err instanceof ApiError && (err.status === 401 || err.status === 403)) {
       forgetMe("the server no longer knows this rater");
@@ -755,7 +758,7 @@ async function start() {
   }
   await pollStatus();
   try {
-    const raters = await api(`/api/sessions/${sid}/raters`, { token: rater.token });
+    const raters = await api(`/api/sessions/${sid}/raters`, { caller });
     const me = raters.find((r) => r.id === rater.id);
     if (me) setMine(me.n_scores + me.n_preferences);
   } catch { /* the count is a nicety */ }

@@ -1,6 +1,6 @@
 // One trial: its replay and force curve, context, parameters with units, outcome, feedback.
 import { api, param, showError, el, fmt } from "./api.js";
-import { store } from "./store.js";
+import { store, upgradeStoredTokens } from "./store.js";
 import { ReplayClock, ViserView, viewerUrl } from "./viewer.js";
 import { forcePlot } from "./charts.js";
 import { unitOf } from "./units.js";
@@ -35,21 +35,21 @@ function answerOf(f) {
 
 async function start() {
   if (!id) { showError(errorBox, "No trial given: open a trial from the dashboard's table."); return; }
-  // the token: any session's rater in this browser, or the admin; the server checks access
+  // the caller: the admin or any session's rater in this browser; the server checks access
+  await upgradeStoredTokens();
   let trial;
-  const candidates = [store.adminToken(), ...Object.keys(localStorage)
-    .filter((k) => k.startsWith("handover.rater.")).map((k) => JSON.parse(localStorage.getItem(k)).token)]
+  const candidates = [store.isAdmin() ? "admin" : "", ...store.raterSessions().map((s) => `rater:${s}`)]
     .filter(Boolean);
   let lastError = null;
-  for (const token of candidates) {
-    try { trial = await api(`/api/trials/${id}`, { token }); break; } catch (err) { lastError = err; }
+  for (const caller of candidates) {
+    try { trial = await api(`/api/trials/${id}`, { caller }); break; } catch (err) { lastError = err; }
   }
   if (!trial) {
-    showError(errorBox, lastError || "This browser has no token: type the admin token on the home page, or join the session.",
+    showError(errorBox, lastError || "This browser is neither the admin nor a rater: log in with the admin token on the home page, or join the session.",
       lastError ? "Could not load the trial" : "");
     return;
   }
-  const token = store.readToken(trial.session_id) || candidates[0];
+  const caller = store.readCaller(trial.session_id) || candidates[0];
   document.title = `Trial ${trial.index_in_session + 1} · Handover Lab`;
   $("title").textContent = `Trial ${trial.index_in_session + 1} of session ${trial.session_id}`;
   $("back").href = `dashboard.html?session=${trial.session_id}`;
@@ -78,7 +78,7 @@ async function start() {
   });
   if (trial.force_url) {
     try {
-      const curve = await api(trial.force_url, { token });
+      const curve = await api(trial.force_url, { caller });
       force = forcePlot($("force"), [{ label: "force (N)", color: "#1a5fd0", force: curve }]);
       $("force").dataset.ready = "1";
       if (curve.first_contact_s !== null) {  // the contact phase slowed, as on the rating station

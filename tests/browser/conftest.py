@@ -108,12 +108,16 @@ def new_page(browser: Any) -> Iterator[Callable[..., Any]]:
     contexts: list[Any] = []
     errors: list[str] = []
 
-    def make(width: int = 1280, height: int = 800, admin: bool = False) -> Any:
+    def make(width: int = 1280, height: int = 800, admin_at: str | None = None) -> Any:
+        """`admin_at`: the server's URL, to log in there as the admin first (the cookie that
+        the home page's log-in sets, and the flag it keeps)."""
         context = browser.new_context(
             viewport={"width": width, "height": height}, accept_downloads=True
         )
-        if admin:
-            context.add_init_script(f"localStorage.setItem('handover.admin', {ADMIN_TOKEN!r});")
+        if admin_at is not None:
+            login = context.request.post(f"{admin_at}/api/login", data={"token": ADMIN_TOKEN})
+            assert login.status == 200, login.text()
+            context.add_init_script("localStorage.setItem('handover.admin', 'cookie');")
         contexts.append(context)
         page = context.new_page()
         page.on("pageerror", lambda exc: errors.append(str(exc)))

@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from bench.live_server import LiveServer
+from bench.live_server import ADMIN_TOKEN, LiveServer
 from tests.browser.conftest import Live, client_clock, page_clock, shot, wait_until
 
 
@@ -30,6 +30,8 @@ def _task(page: Any, kind: str | None = None, timeout_s: float = 60) -> str:
 
 
 SAVES = "n => Number(document.getElementById('status').dataset.saved || 0) > n"
+# What a script on the page can read: localStorage and the cookies that are not httpOnly.
+READABLE = "() => JSON.stringify({storage: {...localStorage}, cookie: document.cookie})"
 TEXT_HAS = "([id, text]) => document.getElementById(id).textContent.includes(text)"
 
 
@@ -68,12 +70,14 @@ def test_home_admin_creates_a_session_and_a_new_rater_joins_by_its_link(
     assert not page.is_visible("th.admin-only")  # the dashboard column
     page.get_by_text("I run studies (researcher)").click()
     page.get_by_label("Admin token").fill("not-the-token")
-    page.get_by_role("button", name="Use this token").click()
+    page.get_by_role("button", name="Log in").click()
     _text_has(page, "admin-state", "Not accepted")
-    page.get_by_label("Admin token").fill("live-server-admin")
-    page.get_by_role("button", name="Use this token").click()
+    page.get_by_label("Admin token").fill(ADMIN_TOKEN)
+    page.get_by_role("button", name="Log in").click()
     _text_has(page, "admin-state", "Token accepted")
     page.wait_for_selector("th.admin-only", state="visible")
+    # the token is an httpOnly cookie: nothing a script reads holds it
+    assert ADMIN_TOKEN not in page.evaluate(READABLE)
     # the session form fits the window: nothing scrolls sideways at 1280 px
     assert page.evaluate("document.documentElement.scrollWidth") <= 1280
     box = page.locator("#create-form").bounding_box()
@@ -121,11 +125,50 @@ def test_home_admin_creates_a_session_and_a_new_rater_joins_by_its_link(
     assert "Rating as Nia" in rater_page.text_content("#who")
     raters = live.get(f"/api/sessions/{created['id']}/raters")
     assert [r["name"] for r in raters] == ["Nia"]
+    readable = json.loads(rater_page.evaluate(READABLE))
+    assert readable["cookie"] == ""  # httpOnly: no script sees the rater's cookie
+    storage = {k: json.loads(v) for k, v in readable["storage"].items()}
+    assert storage == {
+        f"handover.rater.{created['id']}": {"id": raters[0]["id"], "name": "Nia"},
+        "handover.slowMotion": 1,
+    }  # the rater's id and name, no token
     # a returning rater (same browser) continues without joining again
     rater_page.goto(f"{live.url}/ui/rate.html?session={created['id']}")
     assert _task(rater_page) == "rate"
     assert len(live.get(f"/api/sessions/{created['id']}/raters")) == 1
     live.pause(created)
+
+
+def test_tokens_an_older_page_kept_become_cookies_of_the_same_rater(
+    live: Live, new_page: Any
+) -> None:
+    session = live.create_session("Upgrade study")
+    live.pause(session)  # no trial needs to run for this
+    joined = live.http.post(
+        f"/api/sessions/{session['id']}/raters",
+        json={"name": "Olek", "join_code": session["join_code"]},
+    ).json()
+    page = new_page()
+    page.goto(f"{live.url}/ui/index.html")
+    page.evaluate(
+        "([key, rater, admin]) => { localStorage.setItem(key, JSON.stringify(rater));"
+        " localStorage.setItem('handover.admin', admin); }",
+        [f"handover.rater.{session['id']}", joined, ADMIN_TOKEN],
+    )  # as the pages before cookies kept them
+    page.goto(f"{live.url}/ui/rate.html?session={session['id']}")
+    _text_has(page, "who", "Rating as Olek")
+    wait_until(lambda: joined["token"] not in page.evaluate(READABLE), 30, "the upgrade")
+    readable = page.evaluate(READABLE)
+    assert ADMIN_TOKEN not in readable and '"handover.admin":"cookie"' in readable
+    assert page.is_hidden("#join-needed")
+    # the same rater, known to the server through the cookie alone
+    me = page.evaluate(
+        "sid => fetch('/api/me', {headers: {'X-Handover-Caller': `rater:${sid}`}})"
+        ".then((r) => r.json())",
+        session["id"],
+    )
+    assert me == {"id": joined["id"], "name": "Olek", "session_id": session["id"]}
+    assert [r["name"] for r in live.get(f"/api/sessions/{session['id']}/raters")] == ["Olek"]
 
 
 def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_page: Any) -> None:
@@ -217,7 +260,7 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     n_scores, n_prefs = _my_counts(live, session)
 
     # the dashboard shows the new policy version, the plots and the answers just given
-    board = new_page(admin=True)
+    board = new_page(admin_at=live.url)
     board.goto(f"{live.url}/ui/dashboard.html?session={session['id']}")
     board.wait_for_selector("#status[data-policy='1']")
     board.wait_for_selector("#curve canvas")
