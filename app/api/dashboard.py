@@ -6,10 +6,11 @@ from __future__ import annotations
 import datetime as dt
 
 import numpy as np
-from fastapi import APIRouter
+from fastapi import APIRouter, Request, Response
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 
+from app.api import cookies
 from app.api.deps import (
     AdminDep,
     CallerDep,
@@ -68,8 +69,10 @@ class RaterActivity(BaseModel):
 
 
 @router.get("/me", response_model=Me, responses=errors(*ROLE))
-def me(rater: RaterDep) -> Me:
-    """The rater whose token came with the request (401 for an unknown token)."""
+def me(rater: RaterDep, request: Request, response: Response) -> Me:
+    """The rater whose token came with the request (401 for an unknown token). A page's
+    rater cookie is set again with a fresh max-age (app/api/cookies.py)."""
+    cookies.renew_cookie(response, request)
     return Me(id=rater.id, name=rater.name, session_id=rater.session_id)
 
 

@@ -134,6 +134,11 @@ async function refresh() {
       plot(curve, policies, raters);
     }
   } catch (err) {
+    if (err.status === 401) {  // the admin cookie expired (12 h): log in again
+      store.setAdmin(false);
+      showError(errorBox, "The admin log-in of this browser has expired: type the admin token on the home page again.");
+      return;
+    }
     showError(errorBox, err, "Could not load the session");
   }
 }

@@ -60,11 +60,15 @@ export async function upgradeStoredTokens() {
     if (rater && rater.token) kept.push([RATER(sid), rater.token]);
   }
   for (const [key, token] of kept) {
-    localStorage.removeItem(key);
+    let out;
     try {
-      const out = await api("/api/login", { method: "POST", body: { token } });
-      if (out.caller === "admin") store.setAdmin(true);
-      else store.setRater(out.rater.session_id, out.rater);
-    } catch { /* an unknown token: forgotten */ }
+      out = await api("/api/login", { method: "POST", body: { token } });
+    } catch (err) {
+      if (err.status === 401) localStorage.removeItem(key);  // a token the server does not know
+      continue;  // anything else (unreachable, busy): kept, and tried again on the next page
+    }
+    localStorage.removeItem(key);
+    if (out.caller === "admin") store.setAdmin(true);
+    else store.setRater(out.rater.session_id, out.rater);
   }
 }

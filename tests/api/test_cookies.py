@@ -167,3 +167,74 @@ def test_login_and_logout(client: TestClient) -> None:
     for bad in ("root", "rater:9223372036854775808"):
         refused = client.post("/api/logout", json={"caller": bad})
         assert refused.status_code == 422 and "caller" in refused.text, bad
+
+
+def _app(tmp_path: Path, **settings: Any) -> Any:
+    config = Settings(
+        database_url=f"sqlite:///{tmp_path / 'h.db'}",
+        data_dir=tmp_path / "d",
+        admin_token=ADMIN_TOKEN,
+        **settings,
+    )
+    return create_app(config, run_orchestrator=False)
+
+
+@pytest.mark.parametrize("how", ["https request", "https PUBLIC_URL"])
+def test_over_https_the_cookies_are_secure_host_prefixed_and_on_the_whole_origin(
+    tmp_path: Path, how: str
+) -> None:
+    if how == "https request":
+        app, base = _app(tmp_path), "https://testserver"
+    else:  # a TLS proxy in front: the server itself sees plain http
+        app, base = _app(tmp_path, public_url="https://lab.example.org"), "http://testserver"
+    with TestClient(app, base_url=base) as c:
+        session = _session(c)
+        r = _cookie_join(c, session)
+        assert r.status_code == 201, r.text
+        jar = _set_cookie(r)
+        assert f"handover_rater_{session['id']}" not in jar
+        morsel = jar[f"__Host-handover_rater_{session['id']}"]
+        assert morsel["secure"] and morsel["path"] == "/" and not morsel["domain"]
+        if how == "https request":  # the client keeps Secure cookies over https only
+            me = c.get("/api/me", headers={CALLER: f"rater:{session['id']}"})
+            assert me.status_code == 200, me.text
+        # a plain-named cookie (as a sibling subdomain could set) is not read over https
+        c.cookies.clear()
+        c.cookies.set(f"handover_rater_{session['id']}", "planted", path="/api")
+        planted = c.get("/api/me", headers={CALLER: f"rater:{session['id']}"})
+        assert planted.status_code == 401 and "no cookie" in planted.json()["detail"]
+
+
+def test_same_origin_is_judged_without_case_or_default_ports_and_by_public_url(
+    tmp_path: Path,
+) -> None:
+    with TestClient(_app(tmp_path, public_url="https://lab.example.org:8443")) as c:
+        session = _session(c)
+        allowed = [
+            {},  # no browser headers at all: not a cross-site page
+            {"Host": "Lab.Example.ORG", "Origin": "http://lab.example.org:80"},
+            {"Host": "127.0.0.1:8000", "Origin": "https://lab.example.org:8443"},  # the proxy's
+            {"Sec-Fetch-Site": "same-origin", "Origin": "https://unrelated.example"},
+        ]
+        for k, headers in enumerate(allowed):
+            r = _cookie_join(c, session, **headers)
+            assert r.status_code == 201, (k, r.text)
+        refused = [
+            {"Origin": "https://lab.example.org"},  # the public URL's host on another port
+            {"Host": "lab.example.org", "Origin": "https://lab.example.org.evil.example"},
+            {"Sec-Fetch-Site": "same-site", "Origin": "http://testserver"},
+        ]
+        for k, headers in enumerate(refused):
+            r = _cookie_join(c, session, **headers)
+            assert r.status_code == 403, (k, r.text)
+        assert len(_raters(c, session["id"])) == len(allowed)
+
+
+def test_the_station_asking_who_it_is_renews_the_raters_cookie(client: TestClient) -> None:
+    session = _session(client)
+    token = _set_cookie(_cookie_join(client, session))[f"handover_rater_{session['id']}"].value
+    r = client.get("/api/me", headers={CALLER: f"rater:{session['id']}"})
+    renewed = _set_cookie(r)[f"handover_rater_{session['id']}"]
+    assert renewed.value == token and int(renewed["max-age"]) == 90 * 24 * 3600
+    bearer = client.get("/api/me", headers={"Authorization": f"Bearer {token}"})
+    assert bearer.status_code == 200 and not bearer.headers.get_list("set-cookie")

@@ -155,6 +155,20 @@ def test_tokens_an_older_page_kept_become_cookies_of_the_same_rater(
         " localStorage.setItem('handover.admin', admin); }",
         [f"handover.rater.{session['id']}", joined, ADMIN_TOKEN],
     )  # as the pages before cookies kept them
+    # while the server cannot be asked, the old token stays where it was
+    tried: list[str] = []
+
+    def unavailable(route: Any) -> None:
+        tried.append(route.request.post_data_json["token"])
+        route.fulfill(status=503, body="{}")
+
+    page.route("**/api/login", unavailable)
+    page.goto(f"{live.url}/ui/index.html")
+    page.wait_for_selector("#sessions tr")
+    wait_until(lambda: len(tried) == 2, 30, "both stored tokens offered to /api/login")
+    assert sorted(tried) == sorted([ADMIN_TOKEN, joined["token"]])
+    assert joined["token"] in page.evaluate(READABLE)
+    page.unroute("**/api/login")
     page.goto(f"{live.url}/ui/rate.html?session={session['id']}")
     _text_has(page, "who", "Rating as Olek")
     wait_until(lambda: joined["token"] not in page.evaluate(READABLE), 30, "the upgrade")
