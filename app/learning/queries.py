@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -32,7 +33,8 @@ from app.learning.reward import LaplaceFit
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
-STRATEGIES = ("consecutive", "random", "nearest", "information", "eubo")
+QueryStrategy = Literal["consecutive", "random", "nearest", "information", "eubo"]
+STRATEGIES: tuple[QueryStrategy, ...] = get_args(QueryStrategy)
 PAIR_CRITERIA = ("information", "eubo")
 _C2_PER_VAR = math.pi * math.log(2.0)  # h(Φ(x)) ≈ exp(−x² / (π ln 2)) (Houlsby et al.)
 

@@ -47,8 +47,9 @@ def choose_queries(
     the new one's (`queries.nearest_context_pairs`); "information" / "eubo": the earlier
     trial j with the largest expected information (BALD, `queries.most_informative_pair`)
     / the largest EUBO (`queries.best_eubo_pair`) under `fit`, a Laplace fit
-    over at least the first new + 1 trials (the new one known through the prior only).
-    A score is asked for when new mod score_every = 0.
+    over at least the first new + 1 trials (the new one known through the prior only);
+    without a fit (no feedback yet: nothing tells the trials apart, the server's case) the
+    previous trial. A score is asked for when new mod score_every = 0.
     """
     ask = new % config.score_every == 0
     if new < 1:
@@ -64,8 +65,11 @@ def choose_queries(
         pairs = queries.nearest_context_pairs(new, contexts_m_per_s, config.comparisons_per_trial)
         return QueryChoice([j for _, j in pairs], ask)
     if fit is None:
+        return QueryChoice([queries.consecutive_pair(new)[1]], ask)
+    if len(fit.f_map) <= new:
         raise ValueError(
-            f"the {config.query_strategy} strategy needs a fit that includes the new trial"
+            f"the {config.query_strategy} strategy needs a fit that includes trial {new}, "
+            f"not one of {len(fit.f_map)} trials"
         )
     (_, j), _ = queries.choose_pair(fit, [(new, j) for j in range(new)], config.query_strategy)
     return QueryChoice([j], ask)

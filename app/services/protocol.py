@@ -14,8 +14,6 @@ from app.services.session_config import SessionConfig
 from sim.params import PARAMS
 from sim.taker import CONTEXT_MAX_M_PER_S, CONTEXT_MIN_M_PER_S
 
-QUERY_STRATEGIES = {"consecutive": "consecutive", "random": "random", "info": "information"}
-
 
 @functools.cache
 def parameter_space() -> ParameterSpace:
@@ -49,7 +47,7 @@ def protocol_config(config: SessionConfig) -> ProtocolConfig:
         learn_hyperparameters=config.reward_hyperparameters == "evidence",
         initial_lengthscale=config.reward_lengthscale,
         initial_signal_std=config.reward_signal_std,
-        query_strategy=QUERY_STRATEGIES[config.query_strategy],
+        query_strategy=config.query_strategy,
         dynamic_fraction=c.dynamic_fraction,
         static_context_m_per_s=(c.static_low_m_per_s, c.static_high_m_per_s),
         dynamic_context_m_per_s=(c.dynamic_low_m_per_s, c.dynamic_high_m_per_s),

@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from sqlalchemy import func, select
@@ -115,7 +115,14 @@ def _policy_from_json(data: dict[str, Any]) -> creps.LinearGaussianPolicy:
 # --------------------------------------------------------------------------- 1. gather
 
 
-def learning_context(trial: models.Trial) -> float:
+class HasContexts(Protocol):
+    """A trial row, or the two columns of one."""
+
+    context_true_m_per_s: float
+    context_estimated_m_per_s: float | None
+
+
+def learning_context(trial: HasContexts) -> float:
     """The context a trial is learned with: the robot's estimate, else the true speed."""
     if trial.context_estimated_m_per_s is not None:
         return float(trial.context_estimated_m_per_s)

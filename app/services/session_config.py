@@ -10,9 +10,10 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictInt, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, model_validator
 
 from app.learning.contexts import AUTHORS, PRESETS
+from app.learning.queries import QueryStrategy
 from sim.taker import CONTEXT_MAX_M_PER_S as CONTEXT_HIGH_M_PER_S
 from sim.taker import CONTEXT_MIN_M_PER_S as CONTEXT_LOW_M_PER_S
 
@@ -21,6 +22,10 @@ Speed = Annotated[float, Field(ge=CONTEXT_LOW_M_PER_S, le=CONTEXT_HIGH_M_PER_S)]
 
 
 PresetName = Literal["authors", "runner"]
+
+
+def _old_strategy_names(value: object) -> object:
+    return "information" if value == "info" else value
 
 
 class ContextDistribution(BaseModel):
@@ -116,7 +121,10 @@ class SessionConfig(BaseModel):
     reward_hyperparameters: Literal["evidence", "fixed"] = "evidence"
     reward_lengthscale: float = Field(default=0.5, gt=0.0, le=50.0)  # the evidence fit's bound
     reward_signal_std: float = Field(default=2.0, gt=0.0, le=20.0)  # the evidence fit's bound
-    query_strategy: Literal["consecutive", "random", "info"] = "consecutive"
+    # which earlier trial a new one is compared with (app.learning.queries, the headless
+    # study's names); "info", this field's name for "information" before both shared one,
+    # is read as "information" (stored configs, old exports)
+    query_strategy: Annotated[QueryStrategy, BeforeValidator(_old_strategy_names)] = "consecutive"
     ask_scores: bool = True
     raters_per_trial: StrictInt = Field(default=1, ge=1, le=50)
     # how many raters the join code makes (None: no cap); the admin may add more

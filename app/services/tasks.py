@@ -4,12 +4,12 @@ Items come from the open batch (the newest one), trial by trial in the order the
 made. For a trial t the items are, in order:
 
 - compare: t against an earlier finished trial, shown as A = the earlier one, B = t. The
-  partner follows the session's `query_strategy`: "consecutive" (the paper: the previous
-  finished trial), "random" (an earlier finished trial drawn from a generator keyed by the
-  trial and the rater, so the choice is stable across calls) or "info" (the earlier trial
-  whose comparison with t has the largest expected information about the preference (BALD,
-  `queries.most_informative_pair`) under a Laplace fit over all done trials at the newest
-  fit's hyperparameters; the previous trial while there is no feedback at all);
+  partner is the protocol's own query choice (`app.learning.query_choice.choose_queries`,
+  the same function the headless study runs) under the session's `query_strategy`:
+  "consecutive" (the paper: the previous finished trial), "random", "nearest" (the earlier
+  trial of the closest context), "information" (BALD) or "eubo", the last two under a
+  Laplace fit over all done trials at the newest fit's hyperparameters (the previous trial
+  while there is no feedback at all);
 - rate: a 1-10 score of t, if the session asks for scores, and always for the very first
   trial (it has nobody to be compared with).
 
@@ -49,7 +49,9 @@ from sqlalchemy import Select, bindparam, case, distinct, exists, func, or_, sel
 from sqlalchemy.orm import Session, aliased
 
 from app.db import models
-from app.learning.queries import most_informative_pair
+from app.learning.protocol import ProtocolConfig
+from app.learning.queries import PAIR_CRITERIA
+from app.learning.query_choice import choose_queries
 from app.learning.refit import fit_reward
 from app.learning.reward import LaplaceFit
 from app.services import refits
@@ -198,25 +200,28 @@ def _answered_by(db: Session, rater_id: int, session_id: int) -> set[tuple[str, 
 
 @dataclass(frozen=True)
 class _TrialRef:
-    """The four columns of a trial that choosing an item needs (no JSON columns: loading
-    whole trials for every /next cost most of its time)."""
+    """The columns of a trial that choosing an item needs (no JSON columns: loading whole
+    trials for every /next cost most of its time); `context_m_per_s` is the one it is
+    learned with (app.services.refits.learning_context)."""
 
     id: int
     index_in_session: int
     batch_index: int
     state: str
+    context_m_per_s: float
 
 
 @dataclass(frozen=True, eq=False)
-class _InfoContext:
-    """The posterior the "info" strategy asks about: a Laplace fit over the session's done
-    trials at the newest fit's hyperparameters; `position` maps trial ids to its points."""
+class _FitContext:
+    """The posterior the "information" and "eubo" strategies ask about: a Laplace fit over
+    the session's done trials (in their order) at the newest fit's hyperparameters;
+    `trial_ids` (n,) names its points."""
 
     fit: LaplaceFit
-    position: dict[int, int]
+    trial_ids: list[int]
 
 
-def _info_context(db: Session, session: models.LearningSession) -> _InfoContext | None:
+def _fit_context(db: Session, session: models.LearningSession) -> _FitContext | None:
     """The fit for information-based pairs, or None before there is any feedback.
 
     Every done trial is a point of the fit, a new one known only through the prior and its
@@ -242,43 +247,45 @@ def _info_context(db: Session, session: models.LearningSession) -> _InfoContext 
         hyp,
         space,
     )
-    return _InfoContext(fit, {t: k for k, t in enumerate(inputs.trial_ids)})
+    return _FitContext(fit, list(inputs.trial_ids))
 
 
-def _partner(
+def _partners(
     config: SessionConfig,
+    protocol: ProtocolConfig,
     trial: _TrialRef,
     earlier: list[_TrialRef],
     rater_id: int,
-    info: _InfoContext | None,
-) -> int | None:
-    """The earlier finished trial t is compared with (module docstring), or None."""
+    fitted: _FitContext | None,
+) -> list[int]:
+    """The earlier finished trials t is compared with: the protocol's own query choice
+    (app.learning.query_choice.choose_queries, as in the headless study) with the session's
+    finished trials in their order as the trial indices, or the fit's points for the
+    information criteria. "random" draws from a generator keyed by the trial and the rater,
+    so the choice is stable across calls."""
     if not earlier:
-        return None
-    if config.query_strategy == "random":
-        rng = np.random.default_rng([config.seed, trial.id, rater_id])
-        return earlier[int(rng.integers(len(earlier)))].id
-    if config.query_strategy == "info" and info is not None and trial.id in info.position:
-        known = [e for e in earlier if e.id in info.position]
-        if known:
-            pairs = [(info.position[trial.id], info.position[e.id]) for e in known]
-            (_, best), _ = most_informative_pair(info.fit, pairs)
-            return next(e.id for e in known if info.position[e.id] == best)
-    return earlier[-1].id
+        return []
+    rng = np.random.default_rng([config.seed, trial.id, rater_id])
+    if fitted is not None and trial.id in fitted.trial_ids:
+        new = fitted.trial_ids.index(trial.id)
+        choice = choose_queries(new, protocol, rng, fit=fitted.fit)
+        return [fitted.trial_ids[j] for j in choice.partners]
+    contexts = [e.context_m_per_s for e in earlier] + [trial.context_m_per_s]
+    choice = choose_queries(len(earlier), protocol, rng, contexts_m_per_s=contexts)
+    return [earlier[j].id for j in choice.partners]
 
 
 def _items_for(
     config: SessionConfig,
+    protocol: ProtocolConfig,
     trial: _TrialRef,
     earlier: list[_TrialRef],
     rater_id: int,
-    info: _InfoContext | None,
+    fitted: _FitContext | None,
 ) -> list[Item]:
-    items: list[Item] = []
-    partner = _partner(config, trial, earlier, rater_id, info)
-    if partner is not None:
-        items.append(Item("compare", trial.id, partner))
-    if config.ask_scores or partner is None:
+    partners = _partners(config, protocol, trial, earlier, rater_id, fitted)
+    items = [Item("compare", trial.id, partner) for partner in partners]
+    if config.ask_scores or not partners:
         items.append(Item("rate", trial.id))
     return items
 
@@ -378,6 +385,7 @@ def _open_items(
             row.index_in_session,
             row.batch_index,
             shown_state(row.state, row.has_files, row.error),
+            refits.learning_context(row),
         )
         for row in db.execute(
             select(
@@ -387,6 +395,8 @@ def _open_items(
                 models.Trial.state,
                 models.Trial.trajectory_path.is_not(None).label("has_files"),
                 models.Trial.error,
+                models.Trial.context_true_m_per_s,
+                models.Trial.context_estimated_m_per_s,
             )
             .where(models.Trial.session_id == session.id)
             .order_by(models.Trial.index_in_session)
@@ -395,7 +405,8 @@ def _open_items(
     in_batch = [t for t in trials if t.batch_index == batch]
     counts = batch_feedback_counts(db, session.id, batch, rater.id)
     finished = [t for t in trials if t.state == "done"]
-    info = _info_context(db, session) if config.query_strategy == "info" else None
+    protocol = protocol_config(config)
+    fitted = _fit_context(db, session) if protocol.query_strategy in PAIR_CRITERIA else None
     waiting_on_others = False
     items: list[Item] = []
     earlier: list[_TrialRef] = []  # the finished trials before `trial` (trials are in order)
@@ -416,7 +427,7 @@ def _open_items(
         if not config.overlap and trial.id in held_by_others:
             waiting_on_others = True
             continue
-        for item in _items_for(config, trial, earlier, rater.id, info):
+        for item in _items_for(config, protocol, trial, earlier, rater.id, fitted):
             if (item.kind, item.trial_id, item.other_trial_id) in answered:
                 continue
             if enough and item.kind == "compare":

@@ -161,8 +161,16 @@ def test_query_choice_by_strategy() -> None:
     with pytest.raises(ValueError, match="needs the trials' contexts"):
         loop.choose_queries(3, nearest2, rng)
     info = dataclasses.replace(SMALL, query_strategy="information")
-    with pytest.raises(ValueError, match="needs a fit"):
-        loop.choose_queries(3, info, rng)
+    # no fit yet (no feedback): nothing tells the trials apart, so the previous trial
+    assert loop.choose_queries(3, info, rng).partners == [2]
+    study = _study(1, info)
+    study.initial_trials()
+    hyp = info.initial_hyperparameters(SPACE.n_params + 1)
+    small_fit, _ = loop.fit_reward(
+        study.omega[:3], study.contexts[:3], [], [], hyp, SPACE
+    )  # trials 0-2: trial 3 is not in it
+    with pytest.raises(ValueError, match="needs a fit that includes trial 3"):
+        loop.choose_queries(3, info, rng, fit=small_fit)
 
 
 def test_information_queries_run_in_the_study() -> None:

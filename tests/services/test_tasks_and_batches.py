@@ -224,7 +224,12 @@ def test_info_strategy_never_asks_about_a_pair_it_already_knows_the_answer_to(
 ) -> None:
     """BALD: a pair with identical inputs has f_t = f_j under the GP, so its outcome is
     known and carries no information; the paper's design would ask exactly that pair."""
-    for strategy, expect_previous in (("consecutive", True), ("info", False)):
+    for strategy, expect_previous in (
+        ("consecutive", True),
+        ("information", False),
+        ("eubo", False),
+        ("info", False),  # the old name of "information", as stored sessions have it
+    ):
         session = _session(db, query_strategy=strategy, n_initial_trials=4, max_trials=4)
         rater, _ = sessions.add_rater(db, session=session, name="a")
         ids = _finish(db, session)
@@ -255,3 +260,37 @@ def test_info_strategy_never_asks_about_a_pair_it_already_knows_the_answer_to(
         assert isinstance(item, tasks.Item) and item.kind == "compare"
         assert item.trial_id == ids[3]
         assert (item.other_trial_id == ids[2]) == expect_previous, strategy
+
+
+def test_nearest_strategy_compares_with_the_earlier_trial_of_the_closest_context(
+    db: Session, holds: HoldBook
+) -> None:
+    """The server asks what the headless study asks (app.learning.query_choice): with
+    "nearest", the earlier trial whose learned context is closest, not the previous one."""
+    session = _session(db, query_strategy="nearest", n_initial_trials=4, max_trials=4)
+    rater, _ = sessions.add_rater(db, session=session, name="a")
+    ids = _finish(db, session)
+    estimates = [0.2, 0.9, 0.5, 0.85]
+    for trial_id, estimate in zip(ids, estimates, strict=True):
+        db.execute(
+            update(models.Trial)
+            .where(models.Trial.id == trial_id)
+            .values(context_true_m_per_s=0.3, context_estimated_m_per_s=estimate)
+        )
+    db.commit()
+    partners = {}
+    for k in range(7):
+        item = _next(db, holds, session, rater)
+        assert isinstance(item, tasks.Item)
+        if item.kind == "compare":
+            partners[item.trial_id] = item.other_trial_id
+        feedback.record_skip(
+            db,
+            rater=rater,
+            trial_id=item.trial_id,
+            other_trial_id=item.other_trial_id,
+            client_id=f"k{k}",
+        )
+    # trial 1 (0.9 m/s) has only trial 0; trial 2 (0.5) is nearer 0.2 than 0.9 is... no:
+    # |0.5 - 0.2| = 0.3 < |0.5 - 0.9| = 0.4; trial 3 (0.85): trial 1 (0.9), not trial 2
+    assert partners == {ids[1]: ids[0], ids[2]: ids[0], ids[3]: ids[1]}
