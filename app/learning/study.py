@@ -17,9 +17,16 @@ The evaluation recorded at 40 + 10 k trials is of the policy that draws trials
 40 + 10 (k − 1) + 1 .. 40 + 10 k, learned from the 40 + 10 (k − 1) trials before them; the
 one at 40 is the initial policy.
 
-Randomness: every stream is a `numpy.random.Generator` spawned from a SeedSequence keyed by
-the study seed, one per purpose (`study_seed_sequence`). Nothing here imports the
-simulator: `simulate` comes in as a function argument (`jobs.Simulate`). Pure numpy/scipy.
+Randomness: the protocol's numbers come from generators keyed by the study seed, a purpose
+and indices (`streams.protocol_rng`), the server's keys: batch k's plan from ("plan", k),
+the k-th refit's from ("refit", k), the queries about trial i from ("queries", i), the
+synthetic rater's comparison of trials j < i from ("compare", j, i, RATER_SEED) and its score
+of trial i from ("score", i, RATER_SEED). So the same seed and config draw the same trials,
+answers and updates here and through the server (`handover experiment --through-server`).
+Only the oracle's simulations draw from a stream of the study seed (`study_seed_sequence`).
+Preferences are stored as the station asks them: A = the earlier trial, B = the new one.
+Nothing here imports the simulator: `simulate` comes in as a function argument
+(`jobs.Simulate`). Pure numpy/scipy.
 """
 
 from __future__ import annotations
@@ -49,10 +56,13 @@ from app.learning.protocol import ParameterSpace, ProtocolConfig
 from app.learning.query_choice import choose_queries
 from app.learning.refit import RefitResult, fit_reward, refit
 from app.learning.reward import Hyperparameters
+from app.learning.streams import protocol_rng
 
 FloatArray = npt.NDArray[np.float64]
 
-_STREAMS = ("plan", "feedback", "queries", "refit", "oracle")
+# The synthetic rater's own seed, the last index of its keys (the server's synthetic rater
+# takes one per run; 0 answers as this study's rater does).
+RATER_SEED = 0
 
 
 @dataclass(frozen=True)
@@ -186,8 +196,9 @@ class HandoverStudy:
         self.evaluation = evaluation or EvaluationConfig()
         self.map_fn: MapFn = map_fn or map
         self.oracle = oracle
-        streams = study_seed_sequence(seed).spawn(len(_STREAMS))
-        self._rng = {k: np.random.default_rng(ss) for k, ss in zip(_STREAMS, streams, strict=True)}
+        self._oracle_rng = np.random.default_rng(study_seed_sequence(seed))
+        self._n_batches = 0  # batches planned so far: the next one's plan key
+        self._n_refits = 0  # refits so far: the next one's key
         self.policy = space.initial_policy()
         self.hyp: Hyperparameters | None = None
         self.last_refit: RefitResult | None = None
@@ -230,7 +241,10 @@ class HandoverStudy:
     def run_batch(self, n: int) -> tuple[int, int, int, float]:
         """Plan n jobs under the current policy, simulate them, then give the rater's
         feedback trial by trial. Returns (preferences, ties, scores, success rate)."""
-        jobs = plan_batch(self.policy, n, self._rng["plan"], self.config)
+        jobs = plan_batch(
+            self.policy, n, protocol_rng(self.seed, "plan", self._n_batches), self.config
+        )
+        self._n_batches += 1
         policies = [policy_callable(self.policy, self.space, job.z) for job in jobs]
         results = self._simulate_all(
             [j.context_m_per_s for j in jobs], policies, [j.seed for j in jobs]
@@ -252,7 +266,6 @@ class HandoverStudy:
     def give_feedback(self, new: int) -> tuple[int, int, int]:
         """The synthetic rater's answers about trial `new` (protocol: queries).
         Returns (preferences, ties, scores) given."""
-        rng = self._rng["feedback"]
         fit = None
         if self.config.query_strategy in queries.PAIR_CRITERIA and new > 0:
             hyp = self.hyp or self.config.initial_hyperparameters(self.space.n_params + 1)
@@ -265,15 +278,21 @@ class HandoverStudy:
                 self.space,
             )
         choice = choose_queries(
-            new, self.config, self._rng["queries"], fit=fit, contexts_m_per_s=self.contexts
+            new,
+            self.config,
+            protocol_rng(self.seed, "queries", new),
+            fit=fit,
+            contexts_m_per_s=self.contexts,
         )
         n_pref = n_tie = n_score = 0
         for j in choice.partners:
-            answer = self.rater.compare(self.outcomes[new], self.outcomes[j], rng)
-            self.preferences.append(Preference(new, j, answer))
+            rng = protocol_rng(self.seed, "compare", j, new, RATER_SEED)
+            answer = self.rater.compare(self.outcomes[j], self.outcomes[new], rng)
+            self.preferences.append(Preference(j, new, answer))  # A earlier, B new
             n_tie += answer == "equal"
             n_pref += answer != "equal"
         if choice.ask_score:
+            rng = protocol_rng(self.seed, "score", new, RATER_SEED)
             value = self.rater.score(self.outcomes[new], rng)
             if value is not None:
                 self.scores.append(Score(new, float(value)))
@@ -284,7 +303,7 @@ class HandoverStudy:
         """R (N,): the rater's true utility of one handover per artificial sample, simulated
         at its (true) context s (N,) with ω (N, d) held fixed (whatever the estimate), on
         seeds from the study's oracle stream."""
-        seeds = self._rng["oracle"].integers(0, 2**31, size=len(contexts_m_per_s))
+        seeds = self._oracle_rng.integers(0, 2**31, size=len(contexts_m_per_s))
         zero = np.zeros(self.space.n_params)
         fns = [
             PolicyCallable(
@@ -314,9 +333,10 @@ class HandoverStudy:
             self.policy,
             self.space,
             self.config,
-            self._rng["refit"],
+            protocol_rng(self.seed, "refit", self._n_refits),
             score_samples=self.oracle_rewards if self.oracle else None,
         )
+        self._n_refits += 1
         self.hyp = result.hyp
         self.policy = result.policy
         self.last_refit = result

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import functools
-import zlib
 
 import numpy as np
 
 from app.db import models
 from app.learning import creps
 from app.learning.protocol import ParameterSpace, ProtocolConfig
+from app.learning.streams import protocol_rng
 from app.services.session_config import SessionConfig
 from sim.params import PARAMS
 from sim.taker import CONTEXT_MAX_M_PER_S, CONTEXT_MIN_M_PER_S
@@ -54,10 +54,10 @@ def protocol_config(config: SessionConfig) -> ProtocolConfig:
     ).validate()
 
 
-def session_rng(config: SessionConfig, purpose: str, index: int) -> np.random.Generator:
-    """A generator keyed by (session seed, purpose, index): the same numbers in any process."""
-    tag = zlib.crc32(purpose.encode("utf-8"))
-    return np.random.default_rng(np.random.SeedSequence([config.seed, tag, index]))
+def session_rng(config: SessionConfig, purpose: str, *index: int) -> np.random.Generator:
+    """A generator keyed by (session seed, purpose, index...): the headless study's
+    (app.learning.streams), so the same seed draws the same numbers in both."""
+    return protocol_rng(config.seed, purpose, *index)
 
 
 def policy_from_row(row: models.PolicyVersion) -> creps.LinearGaussianPolicy:

@@ -6,7 +6,9 @@ session (`POST /api/sessions/{id}/synthetic-rater`). It is an ordinary rater row
 same feedback functions, so its answers are stored, exported and learned from like anyone
 else's. Its judgement is `app.learning.raters.SyntheticRater` on the trial's outcome metrics
 (the ground-truth utility documented there); a score it does not bother to give becomes a
-skip.
+skip. Its random numbers are the headless study's (`app.learning.streams`): the comparison
+of trials i < j from ("compare", i, j, seed) and the score of trial i from ("score", i,
+seed), i and j their indices in the session and `seed` the run's (0: the study's rater).
 """
 
 from __future__ import annotations
@@ -16,12 +18,12 @@ from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 
-import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import models
 from app.learning.raters import SyntheticRater
+from app.learning.streams import protocol_rng
 from app.services import feedback, sessions, tasks
 from app.services.holds import HoldBook
 from app.services.session_config import SessionConfig
@@ -75,20 +77,13 @@ def answer_open_items(
         session = db.get_one(models.LearningSession, session_id)
         rater = synthetic_rater_row(db, session)
         config = SessionConfig.model_validate(session.config)
-        given = (
-            db.scalar(
-                select(func.count())
-                .select_from(models.Submission)
-                .where(models.Submission.rater_id == rater.id)
-            )
-            or 0
-        )
-    rng = np.random.default_rng([config.seed, rater.id, seed, int(given)])
     counts = {"score": 0, "preference": 0, "skip": 0}
     reason = "max_answers"
     for _ in range(max_answers):
         with open_writer() as db:
-            kind = _answer_one(db, holds, session_id, rater, person, rng, hold_seconds)
+            kind = _answer_one(
+                db, holds, session_id, rater, person, (config.seed, seed), hold_seconds
+            )
         if kind.startswith("wait:"):
             reason = kind.removeprefix("wait:")
             break
@@ -102,7 +97,7 @@ def _answer_one(
     session_id: int,
     rater: models.Rater,
     person: SyntheticRater,
-    rng: np.random.Generator,
+    seeds: tuple[int, int],
     hold_seconds: float,
 ) -> str:
     """Ask for the next item and answer it; return the kind stored, or "wait:<reason>".
@@ -114,7 +109,7 @@ def _answer_one(
     )
     if isinstance(item, tasks.Wait):
         return f"wait:{item.reason}"
-    kind = _answer(db, item, rater, person, rng, client_id=f"synthetic-{uuid.uuid4().hex}")
+    kind = _answer(db, item, rater, person, seeds, client_id=f"synthetic-{uuid.uuid4().hex}")
     holds.release(rater.id, item.trial_id)
     return kind
 
@@ -124,14 +119,19 @@ def _answer(
     item: tasks.Item,
     rater: models.Rater,
     person: SyntheticRater,
-    rng: np.random.Generator,
+    seeds: tuple[int, int],
     client_id: str,
 ) -> str:
-    """Judge the item as `person` and store (commit) the answer; return its kind."""
+    """Judge the item as `person` and store (commit) the answer; return its kind. `seeds`:
+    the session's seed and the run's (module docstring)."""
+    session_seed, run_seed = seeds
     trial = db.get_one(models.Trial, item.trial_id)
     if item.kind == "compare":
         assert item.other_trial_id is not None
         earlier = db.get_one(models.Trial, item.other_trial_id)
+        rng = protocol_rng(
+            session_seed, "compare", earlier.index_in_session, trial.index_in_session, run_seed
+        )
         choice = person.compare(earlier.metrics or {}, trial.metrics or {}, rng)
         feedback.record_preference(
             db,
@@ -142,6 +142,7 @@ def _answer(
             client_id=client_id,
         )
         return "preference"
+    rng = protocol_rng(session_seed, "score", trial.index_in_session, run_seed)
     score = person.score(trial.metrics or {}, rng)
     if score is None:
         feedback.record_skip(

@@ -6,7 +6,8 @@ made. For a trial t the items are, in order:
 - compare: t against an earlier finished trial, shown as A = the earlier one, B = t. The
   partner is the protocol's own query choice (`app.learning.query_choice.choose_queries`,
   the same function the headless study runs) under the session's `query_strategy`:
-  "consecutive" (the paper: the previous finished trial), "random", "nearest" (the earlier
+  "consecutive" (the paper: the previous finished trial), "random" (the same draw for every
+  rater), "nearest" (the earlier
   trial of the closest context), "information" (BALD) or "eubo", the last two under a
   Laplace fit over all done trials at the newest fit's hyperparameters (the previous trial
   while there is no feedback at all);
@@ -56,7 +57,7 @@ from app.learning.refit import fit_reward
 from app.learning.reward import LaplaceFit
 from app.services import refits
 from app.services.holds import HoldBook
-from app.services.protocol import parameter_space, protocol_config
+from app.services.protocol import parameter_space, protocol_config, session_rng
 from app.services.reads import current_batch
 from app.services.restoring import shown_state
 from app.services.session_config import SessionConfig
@@ -255,17 +256,17 @@ def _partners(
     protocol: ProtocolConfig,
     trial: _TrialRef,
     earlier: list[_TrialRef],
-    rater_id: int,
     fitted: _FitContext | None,
 ) -> list[int]:
     """The earlier finished trials t is compared with: the protocol's own query choice
     (app.learning.query_choice.choose_queries, as in the headless study) with the session's
     finished trials in their order as the trial indices, or the fit's points for the
-    information criteria. "random" draws from a generator keyed by the trial and the rater,
-    so the choice is stable across calls."""
+    information criteria. "random" draws from the study's generator of the trial ("queries",
+    its index), so the choice is stable across calls, the same for every rater (whose
+    answers then agree or not about one pair) and the headless study's."""
     if not earlier:
         return []
-    rng = np.random.default_rng([config.seed, trial.id, rater_id])
+    rng = session_rng(config, "queries", trial.index_in_session)
     if fitted is not None and trial.id in fitted.trial_ids:
         new = fitted.trial_ids.index(trial.id)
         choice = choose_queries(new, protocol, rng, fit=fitted.fit)
@@ -280,10 +281,9 @@ def _items_for(
     protocol: ProtocolConfig,
     trial: _TrialRef,
     earlier: list[_TrialRef],
-    rater_id: int,
     fitted: _FitContext | None,
 ) -> list[Item]:
-    partners = _partners(config, protocol, trial, earlier, rater_id, fitted)
+    partners = _partners(config, protocol, trial, earlier, fitted)
     items = [Item("compare", trial.id, partner) for partner in partners]
     if config.ask_scores or not partners:
         items.append(Item("rate", trial.id))
@@ -427,7 +427,7 @@ def _open_items(
         if not config.overlap and trial.id in held_by_others:
             waiting_on_others = True
             continue
-        for item in _items_for(config, protocol, trial, earlier, rater.id, fitted):
+        for item in _items_for(config, protocol, trial, earlier, fitted):
             if (item.kind, item.trial_id, item.other_trial_id) in answered:
                 continue
             if enough and item.kind == "compare":
