@@ -415,12 +415,21 @@ def experiment(
             "(ours, dynamic at 0.6-1.2 m/s); trials and evaluation"
         ),
     ] = "authors",
+    through_server: Annotated[
+        bool,
+        typer.Option(
+            help="run each seed as a session of an in-process server (its orchestrator, "
+            "refits and synthetic rater, on a SQLite file) instead of the headless loop: the "
+            "same table, from what the server ships (bench/experiment_server.py)"
+        ),
+    ] = False,
 ) -> None:
     """The headless study: the paper's protocol on the simulator with a synthetic rater."""
     from app.learning.contexts import preset
     from app.learning.protocol import ProtocolConfig
     from app.learning.study import EvaluationConfig
     from bench.experiment import format_table, run_benchmark, write_plot
+    from bench.experiment_server import run_through_server
 
     try:
         for option, value in (
@@ -451,17 +460,31 @@ def experiment(
         evaluation = EvaluationConfig.for_preset(
             preset(contexts), seeds=tuple(910_001 + i for i in range(eval_seeds))
         )
-        with stdout_to_stderr():
-            result = run_benchmark(
-                trials,
-                seeds,
-                utility=utility,
-                workers=workers,
-                config=config,
-                evaluation=evaluation,
-                oracle=oracle,
-                first_seed=first_seed,
+        if through_server and (utility is not None or oracle):
+            raise ValueError(
+                "--through-server runs the server's own rater: no --utility or --oracle"
             )
+        with stdout_to_stderr():
+            if through_server:
+                result = run_through_server(
+                    trials,
+                    seeds,
+                    workers=workers,
+                    config=config,
+                    evaluation=evaluation,
+                    first_seed=first_seed,
+                )
+            else:
+                result = run_benchmark(
+                    trials,
+                    seeds,
+                    utility=utility,
+                    workers=workers,
+                    config=config,
+                    evaluation=evaluation,
+                    oracle=oracle,
+                    first_seed=first_seed,
+                )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     _report(format_table(result), result, json_out)

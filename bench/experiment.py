@@ -243,7 +243,7 @@ def run_benchmark(
         "workers": workers,
         "utility": utility or "default",
         "oracle": oracle,
-        "config": _jsonable(vars(cfg)),
+        "config": jsonable(vars(cfg)),
         "report_static": ev.report_static_m_per_s,
         "report_dynamic": ev.report_dynamic_m_per_s,
     }
@@ -270,7 +270,7 @@ def pool(results: list[dict[str, Any]]) -> dict[str, Any]:
         raise ValueError("nothing to pool: give at least one result")
     first = results[0]
 
-    defaults = _jsonable(vars(ProtocolConfig()))
+    defaults = jsonable(vars(ProtocolConfig()))
 
     def setting(result: dict[str, Any], key: str) -> Any:
         # files from before the oracle existed ran without it, and files from before a
@@ -313,7 +313,7 @@ def pool(results: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def _jsonable(values: dict[str, Any]) -> dict[str, Any]:
+def jsonable(values: dict[str, Any]) -> dict[str, Any]:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
 
 
@@ -387,6 +387,12 @@ def format_table(result: dict[str, Any]) -> str:
         + (
             "; ORACLE: updates weigh the true utility, not the model"
             if result.get("oracle")
+            else ""
+        )
+        + (
+            "; THROUGH THE SERVER: each seed ran as a session of an in-process server "
+            "(bench/experiment_server.py; no latent estimate)"
+            if result.get("through_server")
             else ""
         )
     )
