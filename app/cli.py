@@ -415,6 +415,15 @@ def experiment(
             "(ours, dynamic at 0.6-1.2 m/s); trials and evaluation"
         ),
     ] = "authors",
+    protocol_preset: Annotated[
+        str | None,
+        typer.Option(
+            "--preset",
+            help="a protocol preset (app/learning/presets.py): paper (as published) or "
+            "recommended (ours, the best measured); sets the reward model and the KL bound, "
+            "over --fixed-hyperparameters, --lengthscale, --signal-std and --kl-bound",
+        ),
+    ] = None,
     through_server: Annotated[
         bool,
         typer.Option(
@@ -426,6 +435,7 @@ def experiment(
 ) -> None:
     """The headless study: the paper's protocol on the simulator with a synthetic rater."""
     from app.learning.contexts import preset
+    from app.learning.presets import with_preset
     from app.learning.protocol import ProtocolConfig
     from app.learning.study import EvaluationConfig
     from bench.experiment import format_table, run_benchmark, write_plot
@@ -455,6 +465,8 @@ def experiment(
             .with_contexts(preset(contexts))
             .validate()
         )
+        if protocol_preset is not None:
+            config = with_preset(config, protocol_preset).validate()
         if eval_seeds < 1:
             raise ValueError(f"eval_seeds must be at least 1, got {eval_seeds}")
         evaluation = EvaluationConfig.for_preset(

@@ -4,6 +4,7 @@ and the calling rater itself (so a returning rater's stored token can be checked
 from __future__ import annotations
 
 import datetime as dt
+from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Request, Response
@@ -22,7 +23,9 @@ from app.api.deps import (
 from app.api.responses import BY_ID, ROLE, errors
 from app.api.schemas import IdPath, Me
 from app.db import models
+from app.learning.presets import PROTOCOL_PRESETS
 from app.services import reads, watching
+from app.services.session_config import preset_fields
 
 router = APIRouter(prefix="/api", tags=["dashboard"])
 
@@ -66,6 +69,22 @@ class RaterActivity(BaseModel):
     )
     n_rapid: int = Field(description="live answers within 1 s of the rater's previous answer")
     median_served_to_answer_s: float | None
+
+
+class ProtocolPresetOut(BaseModel):
+    name: str
+    why: str = Field(description="why it is offered, with the figure behind it")
+    config: dict[str, Any] = Field(description="the session config fields it sets")
+
+
+@router.get("/protocol-presets", response_model=list[ProtocolPresetOut])
+def protocol_presets() -> list[ProtocolPresetOut]:
+    """The protocol presets a session's `protocol_preset` names (app/learning/presets.py):
+    "paper" (as published) and "recommended" (ours, the best measured). Public."""
+    return [
+        ProtocolPresetOut(name=p.name, why=p.why, config=preset_fields(p.name))
+        for p in PROTOCOL_PRESETS.values()
+    ]
 
 
 @router.get("/me", response_model=Me, responses=errors(*ROLE))

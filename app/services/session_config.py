@@ -8,11 +8,13 @@ previous one, with an optional 1-10 score.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, model_validator
 
 from app.learning.contexts import AUTHORS, PRESETS
+from app.learning.presets import PROTOCOL_PRESETS
+from app.learning.presets import PresetName as ProtocolPresetName
 from app.learning.queries import QueryStrategy
 from sim.taker import CONTEXT_MAX_M_PER_S as CONTEXT_HIGH_M_PER_S
 from sim.taker import CONTEXT_MIN_M_PER_S as CONTEXT_LOW_M_PER_S
@@ -102,10 +104,32 @@ class ContextDistribution(BaseModel):
         return self
 
 
+# A protocol preset's ProtocolConfig fields as this config's: field name, value map.
+_PRESET_FIELDS: dict[str, tuple[str, Any]] = {
+    "learn_hyperparameters": ("reward_hyperparameters", lambda v: "evidence" if v else "fixed"),
+    "initial_lengthscale": ("reward_lengthscale", float),
+    "initial_signal_std": ("reward_signal_std", float),
+    "epsilon": ("kl_bound", float),
+}
+
+
+def preset_fields(name: str) -> dict[str, Any]:
+    """The session fields a protocol preset sets (app.learning.presets), in this config's
+    names."""
+    values = PROTOCOL_PRESETS[name].values
+    return {field: to(values[key]) for key, (field, to) in _PRESET_FIELDS.items()}
+
+
 class SessionConfig(BaseModel):
-    """What a researcher chooses when creating a session (all optional)."""
+    """What a researcher chooses when creating a session (all optional).
+
+    `protocol_preset` ("paper" or "recommended", app.learning.presets) fills the reward
+    model's and the KL bound's fields not given; a config whose fields differ from the
+    named preset's keeps no preset's name (None), as the contexts' presets do."""
 
     model_config = ConfigDict(extra="forbid")
+
+    protocol_preset: ProtocolPresetName | None = None
 
     robot: Literal["kuka-lbr-iiwa-3finger"] = "kuka-lbr-iiwa-3finger"
     object: Literal["bottle-1.5l"] = "bottle-1.5l"
@@ -136,6 +160,18 @@ class SessionConfig(BaseModel):
     # takes to play (app.services.watching). Off for demonstrations.
     watch_gate: bool = True
     seed: StrictInt = Field(default=0, ge=0, le=2**31 - 1)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_protocol_preset(cls, data: Any) -> Any:
+        """Fields the named protocol preset sets come from it where not given."""
+        if not isinstance(data, dict) or data.get("protocol_preset") not in PROTOCOL_PRESETS:
+            return data  # the field's own validation names a bad preset
+        chosen = preset_fields(data["protocol_preset"])
+        merged = {**chosen, **data}
+        if any(merged[key] != value for key, value in chosen.items()):
+            merged["protocol_preset"] = None  # the session's own settings: no preset's name
+        return merged
 
     @model_validator(mode="after")
     def _fits(self) -> SessionConfig:

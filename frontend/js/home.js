@@ -79,7 +79,9 @@ async function create(event) {
   if (!store.isAdmin()) { showError($("create-error"), "Only the admin creates sessions: type the admin token above first."); return; }
   const name = $("c-name").value.trim();
   if (!name) { showError($("create-error"), "name: give the session a name"); $("c-name").focus(); return; }
+  const preset = $("c-protocol").value;
   const config = {
+    protocol_preset: preset || undefined,
     n_initial_trials: numberOf("c-initial"), batch_size: numberOf("c-batch"), max_trials: numberOf("c-max"),
     kl_bound: numberOf("c-kl"), query_strategy: $("c-query").value, ask_scores: $("c-scores").value === "true",
     score_model: $("c-model").value, raters_per_trial: numberOf("c-raters"), seed: numberOf("c-seed"),
@@ -88,6 +90,9 @@ async function create(event) {
     ...($("c-reward").value === "smooth"
       ? { reward_hyperparameters: "fixed", reward_lengthscale: 5, reward_signal_std: 1 } : {}),
   };
+  if (preset) {  // the preset sets the KL bound and the reward model (the server fills them)
+    for (const key of ["kl_bound", "reward_hyperparameters", "reward_lengthscale", "reward_signal_std"]) delete config[key];
+  }
   for (const key of Object.keys(config)) if (config[key] === undefined) delete config[key];
   if (config.contexts.dynamic_fraction === undefined) delete config.contexts.dynamic_fraction;
   $("create-submit").disabled = true;
@@ -105,9 +110,30 @@ async function create(event) {
   }
 }
 
+/** The protocol presets (GET /api/protocol-presets): choosing one shows its settings in the
+ *  KL bound and reward model fields, read-only, and why it is offered. */
+async function loadPresets() {
+  let presets = [];
+  try { presets = await api("/api/protocol-presets"); } catch { return; }  // custom only
+  const select = $("c-protocol");
+  for (const p of presets) select.append(el("option", { value: p.name, text: p.name }));
+  const show = () => {
+    const chosen = presets.find((p) => p.name === select.value);
+    $("c-protocol-why").textContent = chosen ? chosen.why : "";
+    $("c-kl").disabled = $("c-reward").disabled = Boolean(chosen);
+    if (!chosen) return;
+    $("c-kl").value = String(chosen.config.kl_bound);
+    $("c-reward").value = chosen.config.reward_hyperparameters === "fixed" ? "smooth" : "evidence";
+  };
+  select.addEventListener("change", show);
+  select.value = "paper";
+  show();
+}
+
 $("admin-form").addEventListener("submit", saveAdmin);
 $("admin-forget").addEventListener("click", async () => { await logOut("admin"); showAdmin(); loadSessions(); });
 $("create-form").addEventListener("submit", create);
 await upgradeStoredTokens();
 showAdmin();
 loadSessions();
+loadPresets();

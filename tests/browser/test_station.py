@@ -96,7 +96,11 @@ def test_home_admin_creates_a_session_and_a_new_rater_joins_by_its_link(
     page.get_by_label("Initial trials").fill("3")
     page.get_by_label("Batch size").fill("2")
     page.get_by_label("Trials in all").fill("5")
-    page.get_by_label("Reward model").select_option("smooth")
+    # the recommended preset shows why, and sets the KL bound and reward model itself
+    assert page.is_disabled("#c-kl") and page.is_disabled("#c-reward")  # "paper" at first
+    page.get_by_label("Protocol").select_option("recommended")
+    assert "7.97" in page.text_content("#c-protocol-why")
+    assert page.input_value("#c-kl") == "1" and page.input_value("#c-reward") == "smooth"
     page.get_by_role("button", name="Create session").click()
     link = page.locator("#new-join-link")
     link.wait_for()
@@ -107,10 +111,12 @@ def test_home_admin_creates_a_session_and_a_new_rater_joins_by_its_link(
     created = next(s for s in sessions if s["name"] == "Browser study")
     assert created["config"]["batch_size"] == 2
     assert (
+        created["config"]["protocol_preset"],
+        created["config"]["kl_bound"],
         created["config"]["reward_hyperparameters"],
         created["config"]["reward_lengthscale"],
         created["config"]["reward_signal_std"],
-    ) == ("fixed", 5.0, 1.0)
+    ) == ("recommended", 1.0, "fixed", 5.0, 1.0)
 
     # a new rater in another browser opens the join link
     rater_page = new_page()
