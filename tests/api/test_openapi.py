@@ -78,6 +78,7 @@ def test_the_bearer_scheme_is_on_every_operation_that_takes_a_token(schema: dict
         "GET /api/health",
         "GET /api/trials/{trial_id}/replay.viser",
         "GET /api/pairs/{trial_a}/{trial_b}/replay.viser",
+        "GET /api/protocol-presets",
         "POST /api/login",  # the token is the body
         "POST /api/logout",
     }
