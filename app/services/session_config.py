@@ -165,9 +165,10 @@ class SessionConfig(BaseModel):
     @classmethod
     def _from_protocol_preset(cls, data: Any) -> Any:
         """Fields the named protocol preset sets come from it where not given."""
-        if not isinstance(data, dict) or data.get("protocol_preset") not in PROTOCOL_PRESETS:
+        name = data.get("protocol_preset") if isinstance(data, dict) else None
+        if not isinstance(name, str) or name not in PROTOCOL_PRESETS:
             return data  # the field's own validation names a bad preset
-        chosen = preset_fields(data["protocol_preset"])
+        chosen = preset_fields(name)
         merged = {**chosen, **data}
         if any(merged[key] != value for key, value in chosen.items()):
             merged["protocol_preset"] = None  # the session's own settings: no preset's name

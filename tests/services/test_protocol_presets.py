@@ -47,7 +47,8 @@ def test_a_config_of_its_own_keeps_no_preset_name() -> None:
 
 
 def test_unknown_presets_are_refused_by_name() -> None:
-    with pytest.raises(ValidationError, match="protocol_preset"):
-        SessionConfig.model_validate({"protocol_preset": "fastest"})
+    for bad in ("fastest", {}, ["paper"]):
+        with pytest.raises(ValidationError, match="protocol_preset"):
+            SessionConfig.model_validate({"protocol_preset": bad})
     with pytest.raises(ValueError, match="preset must be one of"):
         with_preset(ProtocolConfig(), "fastest")
