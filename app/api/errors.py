@@ -5,7 +5,9 @@ Every 422 has the body `{"detail": "<field>: <message>; ...", "errors": [{"field
 "message"}]}` (`ValidationErrorOut` in app/api/schemas.py), whether pydantic refused a
 field, the body could not be parsed at all (not JSON, not UTF-8, nested too deeply), or a
 route or a service refused a value (its message, which names the field as
-"<field>: ..." where it can); every other error is FastAPI's `{"detail": "..."}`.
+"<field>: ..." where it can); every other error is FastAPI's `{"detail": "..."}`. A
+service's refusal (`DomainError`) that reaches FastAPI is answered with its kind's status
+(`STATUS`): routes do not catch it.
 """
 
 from __future__ import annotations
@@ -113,6 +115,14 @@ async def _http_error(request: Request, exc: Exception) -> Response:
     return await http_exception_handler(request, exc)
 
 
+async def _domain_error(request: Request, exc: Exception) -> Response:
+    """A service's refusal that a route let through: answered as `http_error` says, so a
+    route never catches DomainError just to translate it."""
+    assert isinstance(exc, DomainError)
+    return await _http_error(request, http_error(exc))
+
+
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(DomainError, _domain_error)

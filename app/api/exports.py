@@ -19,11 +19,9 @@ from app.api.deps import (
     get_session_or_404,
     session_bounds,
 )
-from app.api.errors import http_error
 from app.api.responses import BINARY, BODY, BY_ID, ROLE, errors
 from app.api.schemas import IdPath
 from app.services import export, sessions
-from app.services.errors import DomainError
 
 router = APIRouter(prefix="/api/sessions", tags=["export"])
 
@@ -134,7 +132,5 @@ async def import_session(
         session_id, n_trials, n_feedback = await run_in_threadpool(store)
     except export.ExportFormatError as exc:
         raise HTTPException(422, str(exc)) from exc
-    except DomainError as exc:
-        raise http_error(exc) from exc
     orchestrator.wake()
     return schemas.ImportOut(session_id=session_id, n_trials=n_trials, n_feedback=n_feedback)

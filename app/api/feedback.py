@@ -15,12 +15,11 @@ from sqlalchemy.orm import Session
 
 from app.api import schemas, views
 from app.api.deps import AnswersDep, HoldsDep, OrchestratorDep, RaterDep, SettingsDep
-from app.api.errors import http_error
 from app.api.responses import BODY, BY_ID, ROLE, Responses, errors
 from app.api.schemas import IdPath
 from app.db import models
 from app.services import feedback, watching
-from app.services.errors import DomainError, ForbiddenError, NotFoundError
+from app.services.errors import ForbiddenError, NotFoundError
 from app.services.feedback import Choice, Stored, Timing
 from app.services.holds import Hold, HoldBook
 from app.services.writing import GroupWriter
@@ -79,10 +78,7 @@ async def _record(
     committed, the rater's hold on the answered item is released (others may now have the
     trial), and the batch may be complete: check it. An undo (`is_answer=False`) does
     neither: the route holds the undone item for its rater again (`post_undo`)."""
-    try:
-        stored = await answers.run(write)
-    except DomainError as exc:
-        raise http_error(exc) from exc
+    stored = await answers.run(write)
     if is_answer:
         holds.release(rater.id, stored.trial_id, stored.other_trial_id)
         orchestrator.check_session(rater.session_id)
@@ -91,10 +87,7 @@ async def _record(
 
 def _timing(served: tuple[float, Hold] | None, trial_ids: tuple[int, ...]) -> Timing:
     """The answer's timing from the rater's hold; the watch gate's refusal as a 409."""
-    try:
-        return watching.answer_timing(served, trial_ids)
-    except DomainError as exc:
-        raise http_error(exc) from exc
+    return watching.answer_timing(served, trial_ids)
 
 
 def _own_session(db: Session, rater: models.Rater, session_id: int) -> None:

@@ -20,13 +20,11 @@ from app.api.deps import (
     get_session_or_404,
     session_bounds,
 )
-from app.api.errors import http_error
 from app.api.join_limits import JoinLimiter
 from app.api.responses import BODY, BY_ID, OPTIONAL_TOKEN, ROLE, TOKEN, errors
 from app.api.schemas import IdPath
 from app.db import models
 from app.services import reads, sessions, synthetic, tasks, tokens, watching
-from app.services.errors import DomainError
 from app.services.protocol import parameter_space, policy_from_row
 from app.services.session_config import SessionConfig
 
@@ -53,14 +51,9 @@ def create_session(
 ) -> schemas.SessionOut:
     """Create a learning session (admin). `{"name": ...}` alone gives the paper's protocol.
     409 past the server's bounds on open sessions and queued trials."""
-    try:
-        with writer() as db:
-            sessions.check_room(
-                db, session_bounds(settings), new_trials=body.config.n_initial_trials
-            )
-            session = sessions.create_session(db, name=body.name, config=body.config)
-    except DomainError as exc:
-        raise http_error(exc) from exc
+    with writer() as db:
+        sessions.check_room(db, session_bounds(settings), new_trials=body.config.n_initial_trials)
+        session = sessions.create_session(db, name=body.name, config=body.config)
     orchestrator.wake()
     return views.session_out(session, admin=True)
 
@@ -170,11 +163,8 @@ def join_session(
                 raise HTTPException(401, "joining needs the session's join_code or the admin token")
             raise HTTPException(403, "join_code does not match this session")
     cap = None if admin else SessionConfig.model_validate(session.config).max_raters
-    try:
-        with writer() as wdb:
-            rater, token = sessions.add_rater(wdb, session=session, name=body.name, max_raters=cap)
-    except DomainError as exc:
-        raise http_error(exc) from exc
+    with writer() as wdb:
+        rater, token = sessions.add_rater(wdb, session=session, name=body.name, max_raters=cap)
     if body.cookie:
         cookies.set_token_cookie(response, request, cookies.CookieCaller(session.id), token)
     return schemas.RaterOut(
@@ -418,12 +408,9 @@ def set_state(
     """Admin: pause, resume or finish the session. Reopening a finished one is bounded as
     creating one is (409 past the open sessions or queued trials allowed)."""
     get_session_or_404(db, session_id)
-    try:
-        with writer() as wdb:
-            session = wdb.get_one(models.LearningSession, session_id)
-            sessions.set_state(wdb, session, body.state, session_bounds(settings))
-    except DomainError as exc:
-        raise http_error(exc) from exc
+    with writer() as wdb:
+        session = wdb.get_one(models.LearningSession, session_id)
+        sessions.set_state(wdb, session, body.state, session_bounds(settings))
     orchestrator.wake()
     orchestrator.check_session(session_id)
     return views.session_out(session, admin=True)
