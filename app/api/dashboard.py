@@ -23,9 +23,7 @@ from app.api.deps import (
 from app.api.responses import BY_ID, ROLE, errors
 from app.api.schemas import IdPath, Me
 from app.db import models
-from app.learning.presets import PROTOCOL_PRESETS
-from app.services import reads, watching
-from app.services.session_config import preset_fields
+from app.services import reads, session_config, watching
 
 router = APIRouter(prefix="/api", tags=["dashboard"])
 
@@ -78,12 +76,12 @@ class ProtocolPresetOut(BaseModel):
 
 
 @router.get("/protocol-presets", response_model=list[ProtocolPresetOut])
-def protocol_presets() -> list[ProtocolPresetOut]:
+def list_protocol_presets() -> list[ProtocolPresetOut]:
     """The protocol presets a session's `protocol_preset` names (app/learning/presets.py):
     "paper" (as published) and "recommended" (ours, the best measured). Public."""
     return [
-        ProtocolPresetOut(name=p.name, why=p.why, config=preset_fields(p.name))
-        for p in PROTOCOL_PRESETS.values()
+        ProtocolPresetOut(name=name, why=why, config=fields)
+        for name, why, fields in session_config.protocol_presets()
     ]
 
 

@@ -113,6 +113,11 @@ _PRESET_FIELDS: dict[str, tuple[str, Any]] = {
 }
 
 
+def protocol_presets() -> list[tuple[str, str, dict[str, Any]]]:
+    """Every protocol preset as (name, why, the session fields it sets)."""
+    return [(p.name, p.why, preset_fields(p.name)) for p in PROTOCOL_PRESETS.values()]
+
+
 def preset_fields(name: str) -> dict[str, Any]:
     """The session fields a protocol preset sets (app.learning.presets), in this config's
     names."""

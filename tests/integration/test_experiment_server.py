@@ -1,7 +1,7 @@
-"""What is measured is what ships: the study run through the server's services (an
-in-process app, its orchestrator, refits and synthetic rater on a SQLite file) makes the
-same trials, answers and policies as the headless study for the same seed and config,
-because both draw from the same keyed streams (app.learning.streams)."""
+"""What is measured is what ships: the study run through a real server (uvicorn on loopback,
+its orchestrator, refits and synthetic rater on a SQLite file) makes the same trials,
+answers and policies as the headless study for the same seed and config, because both draw
+from the same keyed streams (app.learning.streams)."""
 
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ def test_the_server_learns_what_the_headless_study_learns() -> None:
 
 
 def test_only_what_a_session_can_hold_runs_through_the_server() -> None:
-    assert session_config_for(SMALL, 8, 0).max_trials == 8
+    assert session_config_for(SMALL, 8, 0)["max_trials"] == 8
     with pytest.raises(ValueError, match="4 \\+ a multiple of 2"):
         session_config_for(SMALL, 9, 0)
     many = ProtocolConfig(n_initial=4, batch_size=2, n_artificial=100, comparisons_per_trial=2)
