@@ -537,21 +537,21 @@ def test_a_forced_refit_waits_for_a_batch_check_in_flight_but_not_for_a_refit(
     assert r.status_code == 201, r.text
     server.wait_until(lambda: server.status(sid)["trial_counts"]["done"] == 3)
     orchestrator = server.client.app.state.orchestrator  # type: ignore[attr-defined]
-    server.wait_until(lambda: sid not in orchestrator._busy)
+    server.wait_until(lambda: sid not in orchestrator._refits.busy)
     # A refit in progress: refused at once, even with a check wait far longer than the
     # refusal may take.
     monkeypatch.setattr(orchestration, "CHECK_WAIT_S", 60.0)
-    orchestrator._busy.add(sid)
-    orchestrator._refitting.add(sid)
+    orchestrator._refits.busy.add(sid)
+    orchestrator._refits.refitting.add(sid)
     start = time.monotonic()
     try:
         r = c.post(f"/api/sessions/{sid}/refit", headers=ADMIN).json()
     finally:
-        orchestrator._refitting.discard(sid)
+        orchestrator._refits.refitting.discard(sid)
     assert time.monotonic() - start < 30.0
     assert (r["started"], "running" in r["message"]) == (False, True), r
     # A batch check in flight (busy, not refitting) that ends in 0.3 s: waited for.
-    ends = threading.Timer(0.3, orchestrator._busy.discard, args=(sid,))
+    ends = threading.Timer(0.3, orchestrator._refits.busy.discard, args=(sid,))
     ends.start()
     r = c.post(f"/api/sessions/{sid}/refit", headers=ADMIN).json()
     ends.join()

@@ -242,18 +242,18 @@ def test_answers_arriving_together_share_one_batch_check(
     reads: list[int] = []
     orch = Orchestrator(make_db, data_dir=Path("."), workers=1, max_attempts=1)
     monkeypatch.setattr(
-        orch, "_refit_inputs", lambda db, session_id, forced: reads.append(session_id)
+        orch._refits, "refit_inputs", lambda db, session_id, forced: reads.append(session_id)
     )
 
     async def settled(n_reads: int) -> None:
         for _ in range(1000):
-            idle = 1 not in orch._busy and 1 not in orch._checks_pending
+            idle = 1 not in orch._refits.busy and 1 not in orch._refits.checks_pending
             if idle and len(reads) >= n_reads:
                 return
             await asyncio.sleep(orchestrator.BATCH_CHECK_DELAY_S)
 
     async def main() -> None:
-        orch._loop = asyncio.get_running_loop()
+        orch._loop_tasks.loop = asyncio.get_running_loop()
         for _ in range(20):  # twenty answers of one session, all before the check reads
             orch.check_session(1)
         await settled(1)
