@@ -232,20 +232,40 @@ def run_benchmark(
             for _ in study.run(trials):
                 bar.update(1)
             per_seed.append(study_records_as_dicts(study.records))
+    return study_result(
+        per_seed,
+        space,
+        cfg,
+        ev,
+        study_seeds,
+        workers=workers,
+        utility=utility or "default",
+        oracle=oracle,
+    )
+
+
+def study_result(
+    per_seed: list[list[dict[str, Any]]],
+    space: ParameterSpace,
+    config: ProtocolConfig,
+    evaluation: EvaluationConfig,
+    study_seeds: list[int],
+    **settings: Any,
+) -> dict[str, Any]:
+    """The JSON-able result of a study's seeds: the summary, goals, every record, and the
+    settings it ran with (`settings`: workers, utility, oracle, ...)."""
     summary = summarise(per_seed, space.names)
     return {
         **summary,
         "goals": goals(summary, space.names),
         "per_seed": per_seed,
         "parameter_names": list(space.names),
-        "seeds": seeds,
+        "seeds": len(study_seeds),
         "study_seeds": study_seeds,
-        "workers": workers,
-        "utility": utility or "default",
-        "oracle": oracle,
-        "config": jsonable(vars(cfg)),
-        "report_static": ev.report_static_m_per_s,
-        "report_dynamic": ev.report_dynamic_m_per_s,
+        **settings,
+        "config": jsonable(vars(config)),
+        "report_static": evaluation.report_static_m_per_s,
+        "report_dynamic": evaluation.report_dynamic_m_per_s,
     }
 
 

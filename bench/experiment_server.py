@@ -39,14 +39,7 @@ from app.learning.blas import single_threaded_blas
 from app.learning.creps import LinearGaussianPolicy
 from app.learning.protocol import ProtocolConfig
 from app.learning.study import BatchRecord, EvaluationConfig, HandoverStudy
-from bench.experiment import (
-    goals,
-    jsonable,
-    parameter_space,
-    simulate_trial,
-    summarise,
-    worker_map,
-)
+from bench.experiment import parameter_space, simulate_trial, study_result, worker_map
 from bench.live_server import ADMIN, LiveServer
 
 # The synthetic rater's run seed: 0 answers as the headless study's rater does.
@@ -253,19 +246,14 @@ def run_through_server(
                     )
                     records = session_records(exported, cfg, trials, evaluator)
             per_seed.append([dict(vars(r)) for r in records])
-    summary = summarise(per_seed, space.names)
-    return {
-        **summary,
-        "goals": goals(summary, space.names),
-        "per_seed": per_seed,
-        "parameter_names": list(space.names),
-        "seeds": seeds,
-        "study_seeds": study_seeds,
-        "workers": workers,
-        "utility": "default",
-        "oracle": False,
-        "through_server": True,
-        "config": jsonable(vars(cfg)),
-        "report_static": ev.report_static_m_per_s,
-        "report_dynamic": ev.report_dynamic_m_per_s,
-    }
+    return study_result(
+        per_seed,
+        space,
+        cfg,
+        ev,
+        study_seeds,
+        workers=workers,
+        utility="default",
+        oracle=False,
+        through_server=True,
+    )

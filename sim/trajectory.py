@@ -37,10 +37,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-ARRAY_NAMES: tuple[str, ...] = (
-    "frame_time_s",
-    "body_pos_world",
-    "body_quat_xyzw",
+# The arrays recorded at every physics step (sim/trial_recorder.py appends to them).
+STEP_ARRAY_NAMES: tuple[str, ...] = (
     "step_time_s",
     "ft_force_world_n",
     "ft_torque_sensor_nm",
@@ -52,6 +50,12 @@ ARRAY_NAMES: tuple[str, ...] = (
     "bottle_pos_world",
     "palm_pos_world",
     "taker_hand_pos_world",
+)
+ARRAY_NAMES: tuple[str, ...] = (
+    "frame_time_s",
+    "body_pos_world",
+    "body_quat_xyzw",
+    *STEP_ARRAY_NAMES,
     "tracked_time_s",
     "tracked_hand_world",
 )

@@ -22,6 +22,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from sim import taker, world
 from sim.params import PARAM_NAMES, ControllerParams
+from sim.trajectory import STEP_ARRAY_NAMES
 
 Vec = npt.NDArray[np.float64]
 
@@ -45,22 +46,7 @@ class Recorder:
     """Collects the arrays of sim/trajectory.py while the trial runs."""
 
     def __init__(self, robot_links: list[int]) -> None:
-        self.steps: dict[str, list[Any]] = {
-            k: []
-            for k in (
-                "step_time_s",
-                "ft_force_world_n",
-                "ft_torque_sensor_nm",
-                "human_force_n",
-                "pull_force_world_n",
-                "finger_command_counts",
-                "finger_q_rad",
-                "reference_pos_world",
-                "bottle_pos_world",
-                "palm_pos_world",
-                "taker_hand_pos_world",
-            )
-        }
+        self.steps: dict[str, list[Any]] = {k: [] for k in STEP_ARRAY_NAMES}
         self.frame_time: list[float] = []
         self.frame_pos: list[Vec] = []
         self.frame_quat: list[Vec] = []
