@@ -6,13 +6,20 @@ made. For a trial t the items are, in order:
 - compare: t against an earlier finished trial, shown as A = the earlier one, B = t. The
   partner is the protocol's own query choice (`app.learning.query_choice.choose_queries`,
   the same function the headless study runs) under the session's `query_strategy`:
-  "consecutive" (the paper: the previous finished trial), "random" (the same draw for every
-  rater), "nearest" (the earlier
-  trial of the closest context), "information" (BALD) or "eubo", the last two under a
-  Laplace fit over all done trials at the newest fit's hyperparameters (the previous trial
-  while there is no feedback at all);
+  "consecutive" (the paper: the previous trial; past a failed one, the one before),
+  "random" (the same draw for every rater), "nearest" (the earlier trial of the closest
+  context), "information" (BALD) or "eubo", the last two under a Laplace fit over all done
+  trials at the newest fit's hyperparameters (the previous trial while there is no
+  feedback at all);
 - rate: a 1-10 score of t, if the session asks for scores, and always for the very first
   trial (it has nobody to be compared with).
+
+A trial's items wait until every trial before it has finished (done or failed), so its
+partner is chosen among all the trials the headless study would choose from, and a trial
+that finished early is never judged before the one it follows. (Choosing among the trials
+finished so far, as this server once did, let a trial finished before its predecessor be
+scored without its comparison; when the first trial's score was then skipped, nobody ever
+judged it, and the batch waited forever.)
 
 A rater never gets an item it has answered (a live answer) or skipped; an item is held for
 the rater it was shown to for `hold_seconds` (in the server's `HoldBook`, in memory:
@@ -197,6 +204,10 @@ def _answered_by(db: Session, rater_id: int, session_id: int) -> set[tuple[str, 
         if other is not None:
             done.add(("compare", other, trial_id))
     return done
+
+
+# The states of a trial that will still finish (done or failed).
+UNFINISHED = ("queued", "running", "restoring")
 
 
 @dataclass(frozen=True)
@@ -418,6 +429,8 @@ def _open_items(
         ):
             earlier.append(finished[next_finished])
             next_finished += 1
+        if trial.state in UNFINISHED:
+            break  # a trial is compared with those before it: later ones wait for it
         if trial.state != "done":
             continue
         feedback = counts.get(trial.id, NO_FEEDBACK)
@@ -433,5 +446,5 @@ def _open_items(
             if enough and item.kind == "compare":
                 continue
             items.append(item)
-    pending = sum(1 for t in in_batch if t.state in ("queued", "running", "restoring"))
+    pending = sum(1 for t in in_batch if t.state in UNFINISHED)
     return items, waiting_on_others, pending

@@ -294,3 +294,50 @@ def test_nearest_strategy_compares_with_the_earlier_trial_of_the_closest_context
     # trial 1 (0.9 m/s) has only trial 0; trial 2 (0.5) is nearer 0.2 than 0.9 is... no:
     # |0.5 - 0.2| = 0.3 < |0.5 - 0.9| = 0.4; trial 3 (0.85): trial 1 (0.9), not trial 2
     assert partners == {ids[1]: ids[0], ids[2]: ids[0], ids[3]: ids[1]}
+
+
+def test_a_trial_finished_before_its_predecessor_waits_for_it(db: Session, holds: HoldBook) -> None:
+    """Trials finish out of order in the pool. A trial's items wait for those before it, so
+    it is compared with its predecessor (the headless study's pair) instead of being
+    scored alone; the paper's first trial then gets an informative comparison as A even
+    when its own score is skipped, and the batch can complete."""
+    session = _session(db, n_initial_trials=3, max_trials=3)
+    rater, _ = sessions.add_rater(db, session=session, name="a")
+    ids = list(
+        db.scalars(
+            select(models.Trial.id)
+            .where(models.Trial.session_id == session.id)
+            .order_by(models.Trial.index_in_session)
+        )
+    )
+    mark_done(db, [ids[1]])  # the second trial finished first
+    waiting = _next(db, holds, session, rater)
+    assert isinstance(waiting, tasks.Wait) and waiting.reason == "simulating"
+    mark_done(db, [ids[0], ids[2]])
+    asked = []
+    for k in range(6):
+        item = _next(db, holds, session, rater)
+        if isinstance(item, tasks.Wait):
+            break
+        asked.append((item.kind, item.trial_id, item.other_trial_id))
+        if item.kind == "rate":  # every score skipped, as a rater who does not bother
+            feedback.record_skip(
+                db, rater=rater, trial_id=item.trial_id, other_trial_id=None, client_id=str(k)
+            )
+        else:
+            feedback.record_preference(
+                db,
+                rater=rater,
+                trial_a=item.other_trial_id,
+                trial_b=item.trial_id,
+                choice="b",
+                client_id=str(k),
+            )
+    assert asked == [
+        ("rate", ids[0], None),
+        ("compare", ids[1], ids[0]),
+        ("rate", ids[1], None),
+        ("compare", ids[2], ids[1]),
+        ("rate", ids[2], None),
+    ]
+    assert batch_progress(db, session).complete
