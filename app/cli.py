@@ -438,8 +438,9 @@ def experiment(
     from app.learning.presets import with_preset
     from app.learning.protocol import ProtocolConfig
     from app.learning.study import EvaluationConfig
-    from bench.experiment import format_table, run_benchmark, write_plot
+    from bench.experiment import run_benchmark
     from bench.experiment_server import run_through_server
+    from bench.experiment_table import format_table, write_plot
 
     try:
         for option, value in (
@@ -515,7 +516,8 @@ def experiment_pool(
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
 ) -> None:
     """One table over the seeds of several headless-study runs (split runs pooled)."""
-    from bench.experiment import format_table, pool
+    from bench.experiment import pool
+    from bench.experiment_table import format_table
 
     try:
         results = []

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from app.learning import loop, raters
-from bench.experiment import format_table, parameter_space, pool
+from bench.experiment import parameter_space, pool
+from bench.experiment_table import format_table
 
 SPACE = parameter_space()  # the handover's 7 parameters: the goals read them by name
 SMALL = loop.ProtocolConfig(n_initial=12, batch_size=6, n_artificial=200, restarts=0)
