@@ -34,6 +34,10 @@ Per-seed variation of the person, all uniform in the ranges below:
 | pull: maximum force (N)                | 60 .. 90             | 70 .. 100             |
 | pull speed back to the body (m/s)      | 0.45 .. 0.70         | (walking speed s)     |
 | gives up after holding for (s)         | 1.5 .. 2.5           | 0.8 .. 1.4            |
+
+Why one module of about 500 lines: it is the one simulated person (approach, reach, grip,
+pull, giving up) with the hand tracker that reports the person's hand to the robot; issue 13
+reworks the person's mechanisms, and the tracker is the split to make then.
 """
 
 from __future__ import annotations

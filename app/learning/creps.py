@@ -19,6 +19,10 @@ One update (Kupcsik et al. 2013, Sec. 3; Peters et al. 2010 for the episodic REP
 
 If the weights are not finite or the dual solver fails, the old policy is kept and the
 failure is reported, as the authors did when the weights came out NaN.
+
+Why one module of about 500 lines: it is one algorithm, C-REPS, whose parts (the dual and
+its gradient, the weights, the weighted maximum-likelihood step, the policy they update)
+refer to each other's equations; split, each part would be read against the others.
 """
 
 from __future__ import annotations

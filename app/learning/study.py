@@ -27,6 +27,10 @@ Only the oracle's simulations draw from a stream of the study seed (`study_seed_
 Preferences are stored as the station asks them: A = the earlier trial, B = the new one.
 Nothing here imports the simulator: `simulate` comes in as a function argument
 (`jobs.Simulate`). Pure numpy/scipy.
+
+Why about 460 lines: the study's loop, its record and its evaluation are one protocol step
+sequence; the evaluation (`HandoverStudy.evaluate`, also used by the through-server run) is
+the piece to move into a module of its own next.
 """
 
 from __future__ import annotations

@@ -73,6 +73,10 @@ designs:
 The loop shape (`ToyStudy.initial_trials`, then `ToyStudy.update` repeatedly) is the one the
 real study will drive; its parts (`run_trials`, `fit_reward_model`, `improve_policy`,
 `evaluate`) are callable one at a time. Pure numpy/scipy.
+
+Why about 660 lines: this is the toy task's own study framework, which issue 14 replaces by
+the toy task plugged into the one protocol engine; it is kept whole, as the recorded toy
+results were made with it, until that replacement reproduces them.
 """
 
 from __future__ import annotations
