@@ -213,6 +213,10 @@ def bench_station(
     raters: Annotated[str, typer.Option(help="numbers of raters at once, comma-separated")] = "1,8",
     items: Annotated[int, typer.Option(min=2, help="answers each rater gives")] = 11,
     workers: Annotated[int, typer.Option(help="trial processes of the server")] = 2,
+    api_raters: Annotated[
+        int,
+        typer.Option(min=0, help="more raters answering through the API at a watching pace"),
+    ] = 0,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
 ) -> None:
     """The rating station in Chromium: from an answer to the next replay playing."""
@@ -227,7 +231,7 @@ def bench_station(
     if not counts or min(counts) < 1:
         raise typer.BadParameter("each number of raters must be at least 1", param_hint="--raters")
     try:
-        figures = run_benchmark(counts, items=items, workers=workers)
+        figures = run_benchmark(counts, items=items, workers=workers, api_raters=api_raters)
     except RuntimeError as exc:
         raise typer.BadParameter(str(exc)) from exc
     typer.echo(format_table(figures))

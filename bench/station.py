@@ -14,12 +14,20 @@ Figures, per number of raters:
 - the answers per minute each rater sustained (median over raters);
 - refused: answers the server refused (none is expected: the page's gate is stricter than
   the server's); stalls: key presses after which the item did not change within 20 s.
+- client starts: viser clients the pages started (one a page when every later recording
+  was fed to the running client, frontend/js/viser_feed.js);
 - watch: the median time from an item on screen to its answers opening (loading included);
   open->answer: from the answers opening to the key press (DECIDE_S plus this benchmark's
   polling of a busy page), both from the station's trace (`window.__handoverTrace`).
 
 All pages share the machine's 2 cores with the server and its trial processes, and
-Chromium renders WebGL in software here, so 8 raters measure a loaded machine.
+Chromium renders WebGL in software here, so 8 pages measure a loaded machine more than the
+server: each page renders its replay in software on the same 2 cores, where each rater
+would have a machine of their own. `api_raters` adds raters that answer through the API
+at a watching rater's pace instead (each asks /next, downloads the item's view and
+recording as a page does, so pairs get built, waits the server's watch time and DECIDE_S,
+and answers): one page among them measures what a rater sees while the server serves
+many.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ from __future__ import annotations
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -81,7 +90,69 @@ def _session(http: httpx.Client, raters: int, trials: int) -> dict[str, Any]:
     return session
 
 
+def _api_rater(url: str, session: dict[str, Any], k: int, stop: threading.Event) -> int:
+    """One rater through the API until `stop`: /next, the item's view and recording, the
+    server's watch time plus DECIDE_S, the answer. Returns the answers it gave."""
+    answers = 0
+    with httpx.Client(base_url=url, timeout=60) as http:
+        joined = http.post(
+            f"/api/sessions/{session['id']}/raters",
+            json={"name": f"api-rater-{k}", "join_code": session["join_code"]},
+        )
+        joined.raise_for_status()
+        auth = {"Authorization": f"Bearer {joined.json()['token']}"}
+        while not stop.is_set():
+            item = http.get(f"/api/sessions/{session['id']}/next", headers=auth).json()
+            if item["kind"] not in ("rate", "compare"):
+                stop.wait(1.0)
+                continue
+            compare = item["kind"] == "compare"
+            http.get(item["replay_url"] if compare else item["trial"]["replay_url"])
+            if item.get("view_url"):
+                http.get(item["view_url"], headers=auth)
+            stop.wait(float(item.get("watch_s") or 0.0) + DECIDE_S)
+            if stop.is_set():
+                break
+            body: dict[str, Any]
+            if not compare:
+                path, body = f"/api/trials/{item['trial']['id']}/scores", {"score": 6}
+            else:
+                path = f"/api/sessions/{session['id']}/preferences"
+                body = {
+                    "trial_a": item["trial_a"]["id"],
+                    "trial_b": item["trial_b"]["id"],
+                    "choice": "b",
+                }
+            r = http.post(path, headers=auth, json={**body, "client_id": f"api{k}-{answers}"})
+            answers += int(r.status_code in (200, 201))
+    return answers
+
+
 def _run(
+    browser: Any, url: str, session: dict[str, Any], raters: int, items: int, api_raters: int = 0
+) -> dict[str, Any]:
+    stop = threading.Event()
+    api_answers = [0] * api_raters
+
+    def scripted(k: int) -> None:
+        api_answers[k] = _api_rater(url, session, k, stop)
+
+    threads = [threading.Thread(target=scripted, args=(k,), daemon=True) for k in range(api_raters)]
+    for thread in threads:
+        thread.start()
+    try:
+        return {
+            **_run_pages(browser, url, session, raters, items),
+            "api_raters": api_raters,
+            "api_answers": api_answers,
+        }
+    finally:
+        stop.set()
+        for thread in threads:
+            thread.join(timeout=90)
+
+
+def _run_pages(
     browser: Any, url: str, session: dict[str, Any], raters: int, items: int
 ) -> dict[str, Any]:
     pages = []
@@ -141,6 +212,8 @@ def _run(
         watch_ms += w
         decide_ms += d
     refused = sum(int("Not saved" in (page.text_content("#status") or "")) for page in pages)
+    # viser clients started (one per page when every later recording was fed to it)
+    starts = sum(int(page.evaluate("window.__handoverStation.stage.view.starts")) for page in pages)
     for page in pages:
         page.context.close()
     rates = [60.0 * (len(t) - 1) / (t[-1] - t[0]) for t in answer_times if len(t) >= 2]
@@ -156,6 +229,7 @@ def _run(
         "answers_per_minute_median": statistics.median(rates) if rates else None,
         "refused": refused,
         "stalls": stalls,
+        "client_starts": starts,
         "watch_median_ms": float(np.median(watch_ms)) if watch_ms else None,
         "open_to_answer_median_ms": float(np.median(decide_ms)) if decide_ms else None,
     }
@@ -181,9 +255,10 @@ def _phases(trace: list[list[Any]]) -> tuple[list[float], list[float]]:
 
 
 def run_benchmark(
-    raters: tuple[int, ...] = (1, 8), items: int = 11, workers: int = 2
+    raters: tuple[int, ...] = (1, 8), items: int = 11, workers: int = 2, api_raters: int = 0
 ) -> dict[str, Any]:
-    """Each number of raters on a fresh server; `items` answers per rater."""
+    """Each number of raters (pages) on a fresh server, with `api_raters` more answering
+    through the API meanwhile; `items` answers per page."""
     if not CHROMIUM.is_file():
         raise RuntimeError(
             "bench station needs Debian's Chromium (/usr/bin/chromium): "
@@ -208,8 +283,8 @@ def run_benchmark(
                     server.start()
                     try:
                         with httpx.Client(base_url=server.url, timeout=30) as http:
-                            session = _session(http, n, trials)
-                        results.append(_run(browser, server.url, session, n, items))
+                            session = _session(http, n + api_raters, trials)
+                        results.append(_run(browser, server.url, session, n, items, api_raters))
                         print(
                             format_table({"items_per_rater": items, "runs": results[-1:]}),
                             file=sys.stderr,
@@ -229,17 +304,18 @@ def format_table(figures: dict[str, Any]) -> str:
     lines = [
         f"rating station in Chromium, {figures['items_per_rater']} answers a rater, "
         f"each {DECIDE_S:.0f} s after the replay played through the release",
-        "raters  answers  answer->playing median / p90 / max (ms)  answers/min  refused"
-        "  stalls  watch (ms)  open->answer (ms)",
+        "pages  api raters  answers  answer->playing median / p90 / max (ms)  answers/min"
+        "  refused  stalls  starts  watch (ms)  open->answer (ms)  api answers",
     ]
     for run in figures["runs"]:
         w = run["answer_to_playing"]
         rate = run["answers_per_minute_median"]
         lines.append(
-            f"{run['raters']:>6}  {run['answers']:>7}  "
+            f"{run['raters']:>5}  {run.get('api_raters', 0):>10}  {run['answers']:>7}  "
             f"{ms(w['median_ms']):>14} / {ms(w['p90_ms'])} / {ms(w['max_ms'])}"
             f"{'':>12}{'-' if rate is None else f'{rate:.1f}':>8}  {run['refused']:>7}"
-            f"  {run['stalls']:>6}  {ms(run['watch_median_ms']):>10}"
-            f"  {ms(run['open_to_answer_median_ms']):>17}"
+            f"  {run['stalls']:>6}  {run.get('client_starts', '-'):>6}"
+            f"  {ms(run['watch_median_ms']):>10}"
+            f"  {ms(run['open_to_answer_median_ms']):>17}  {sum(run.get('api_answers', [])):>11}"
         )
     return "\n".join(lines)

@@ -46,7 +46,7 @@ function eventTime(event) {
 }
 window.__handoverTimings = [];  // answer -> next replay playing (ms), read by `handover bench station`
 
-const stage = new ReplayStage([$("viewer-0"), $("viewer-1")], onKey);
+const stage = new ReplayStage($("viewer"), onKey);
 const clock = new ReplayClock({ onTick });
 let timeline = { events: [], windows: [], watchUntil: null, gate: false };
 let lastTickTime = null;
@@ -340,13 +340,13 @@ function setEvents(view, compare) {
   drawTimeline();
 }
 
-// Load the replay of the item that comes next in the standby view, and its force curves:
-// every /next answer carries an `upcoming` hint (not held for us), so moving on is a swap.
-// The view and the force curves at once (small); the replay's client once this one has
-// played through its (last) release: starting a viser client takes the page's main thread
-// for a while (the iframe is same-origin), which without a GPU stalls the replay on screen,
-// so not during the contact, but early enough to be ready when the rater has decided
-// (started at the gate, 0.3 s of slowed replay later, it was not: docs/station.md).
+// Hold the replay of the item that comes next as the standby, and its force curves: every
+// /next answer carries an `upcoming` hint (not held for us), so moving on is a feed of a
+// decoded recording to the running client. The view and the force curves at once (small);
+// the recording's decoding once this replay has played through its (last) release:
+// decoding runs on the page's main thread (the iframe is same-origin) for tens of
+// milliseconds, which without a GPU would stall the replay on screen, so not during the
+// contact, but well before the rater has decided (docs/station.md).
 async function prefetchAfter(item) {
   const up = item.upcoming;
   if (!up) return;
@@ -354,7 +354,7 @@ async function prefetchAfter(item) {
   const ids = up.kind === "compare" ? [up.other_trial_id, up.trial_id] : [up.trial_id];
   for (const id of ids) forceOf(`/api/trials/${id}/force`).catch(() => {});
   // The recording's bytes now, into the browser's cache (a pair is built on this first ask):
-  // a download does not hold the page, so the standby's client later finds them at hand.
+  // a download does not hold the page, so the decoding later finds them at hand.
   if (up.replay_url) fetch(up.replay_url, { priority: "low" }).catch(() => {});
   const { url } = await framedUrl(up.replay_url, up.view_url, up.kind === "compare" ? "pair" : "single");
   pendingPreload = { owner, url };

@@ -2,13 +2,16 @@
 // iframe, with the PAGE as its one clock.
 //
 // The client has no API for the page, but it is served from the same origin, so the page
-// reaches into its DOM (viser 1.1.1, pinned): once a recording is loaded its playback bar
-// holds a time field and a slider (role=slider, aria-valuemax = the recording's length).
+// reaches into its DOM (viser 1.1.1, pinned in requirements/): once a recording is loaded
+// its playback bar holds a time field and a slider (role=slider, aria-valuemax = the
+// recording's length). Later recordings are fed to the same client (viser_feed.js).
 // The page hides that bar and viser's notifications (the "Software WebGL rendering"
 // notice would cover the replay on every machine without a GPU), and drives the replay
 // itself: every animation frame it sets the time field, which makes the client show that
 // moment (and keeps the client paused, so its own clock never runs). So the page's clock,
 // timeline, slow motion and force-plot playhead are the only ones, and always agree.
+
+import { ClientFeed, parseViewerUrl } from "./viser_feed.js";
 
 // Used only when a replay's view (sim.replay.replay_view) cannot be had: typical views of
 // a static trial and of a pair, from the person's right, the robot on the right.
@@ -16,6 +19,8 @@ const DEFAULT_CAMERAS = {
   single: { position: [0.0, 1.5, 1.6], look_at: [0.6, 0.0, 1.2], up: [0, 0, 1], fov_rad: 0.5585 },
   pair: { position: [-1.35, 4.8, 2.2], look_at: [0.6, 0.0, 0.9], up: [0, 0, 1], fov_rad: 0.5585 },
 };
+// a client that has not loaded its recording by then is given up for a fresh one
+const START_TIMEOUT_MS = 30_000;
 const HIDE_CSS = `
   [data-handover-hidden] { display: none !important; }
   .mantine-Notifications-root { display: none !important; }
@@ -34,7 +39,14 @@ export function viewerUrl(replayUrl, camera, kind = "single") {
   return `/viewer/?${q.join("&")}`;
 }
 
-/** One iframe of viser's client: load a URL, know when the recording is ready, seek. */
+/**
+ * One iframe of viser's client: show a viewer URL, know when its recording is ready, seek.
+ *
+ * The client is started once (the iframe's first URL); every later URL is fed to the
+ * running client (viser_feed.js), which takes tens of milliseconds where a start takes
+ * seconds without a GPU. If the client cannot be fed (another viser version), each URL
+ * starts a fresh client, as before.
+ */
 export class ViserView {
   constructor(iframe, onKey) {
     this.iframe = iframe;
@@ -42,9 +54,15 @@ export class ViserView {
     this.url = null;
     this.duration = null;  // the recording's length (s) once loaded
     this.loadedAt = null;
+    this.starts = 0;  // clients started in this iframe
+    this.feeds = 0;   // recordings fed to a running client
+    this.feed = null;  // the running client's ClientFeed, once it has loaded
+    this._startedUrl = null;
+    this._startedAt = null;
     this._input = null;
     this._waiters = [];
     this._poll = null;
+    this._feedSeq = 0;
     iframe.addEventListener("load", () => this._attach());
   }
 
@@ -52,8 +70,42 @@ export class ViserView {
     if (this.url === url) return;
     this.url = url;
     this.duration = null;
+    if (this.feed) {
+      this._feedTo(url);
+    } else if (this._startedUrl === null || this._input !== null
+        || performance.now() - this._startedAt > START_TIMEOUT_MS) {
+      this._start(url);
+    }  // else a client is starting: it takes this URL once it has loaded (_find)
+  }
+
+  _start(url) {
+    this._startedUrl = url;
+    this._startedAt = performance.now();
     this._input = null;
+    this.feed = null;
+    this.starts += 1;
     this.iframe.src = url;
+  }
+
+  async _feedTo(url) {
+    const seq = ++this._feedSeq;
+    const { path, camera } = parseViewerUrl(url);
+    try {
+      const duration = await this.feed.play(path, camera);
+      if (seq !== this._feedSeq) return;  // another URL came meanwhile
+      this.feeds += 1;
+      this._loaded(duration);
+    } catch (err) {
+      if (seq !== this._feedSeq) return;
+      console.warn(`viser's client could not be fed ${path} (${err.message}); starting a new one`);
+      this._start(url);
+    }
+  }
+
+  /** Decode the recording of `url` ahead, in the running client (if it can be fed). */
+  prefetch(url) {
+    if (this.feed) return this.feed.decode(parseViewerUrl(url).path).then(() => true);
+    return Promise.resolve(false);
   }
 
   get ready() { return this.duration !== null; }
@@ -99,14 +151,28 @@ export class ViserView {
     if (!doc) return;
     const slider = doc.querySelector("[role=slider][aria-valuemax]");
     if (!slider) return;
-    const input = [...doc.querySelectorAll("input")].find((i) => /^\d+(\.\d+)?$/.test(i.value));
-    if (!input) return;
+    if (!this._timeField(doc)) return;
     clearInterval(this._poll);
     const bar = slider.closest(".mantine-Paper-root");
     if (bar) bar.setAttribute("data-handover-hidden", "");
-    this._input = input;
-    this.duration = parseFloat(slider.getAttribute("aria-valuemax"));
+    this.feed = ClientFeed.attach(this.iframe.contentWindow, parseViewerUrl(this._startedUrl).path);
+    if (this.url !== this._startedUrl) {  // another URL came while the client started
+      if (this.feed) this._feedTo(this.url);
+      else this._start(this.url);
+      return;
+    }
+    this._loaded(parseFloat(slider.getAttribute("aria-valuemax")));
+  }
+
+  _timeField(doc) {
+    this._input = [...doc.querySelectorAll("input")].find((i) => /^-?\d+(\.\d+)?$/.test(i.value)) || null;
+    return this._input;
+  }
+
+  _loaded(duration) {
+    this.duration = duration;
     this.loadedAt = performance.now();
+    this._timeField(this._doc());
     this.seek(0);
     for (const resolve of this._waiters.splice(0)) resolve(this);
   }
@@ -217,42 +283,37 @@ export class ReplayClock {
 }
 
 /**
- * Two stacked views: the one on screen and a standby that loads the next replay while the
- * current one plays, so moving on is a swap, not a download and a client start.
+ * The view on screen and a standby: the next replay, decoded ahead in the running client
+ * while the current one plays, so moving on is a feed of a decoded recording (tens of
+ * milliseconds), not a download and a client start.
  */
 export class ReplayStage {
-  constructor(iframes, onKey) {
-    this.views = iframes.map((f) => new ViserView(f, onKey));
-    this.active = 0;
-    this._show(0);
+  constructor(iframe, onKey) {
+    this.view = new ViserView(iframe, onKey);
+    this.standby = new Standby(null, Promise.resolve(false));
   }
 
-  get view() { return this.views[this.active]; }
-
-  get standby() { return this.views[1 - this.active]; }
-
-  _show(index) {
-    this.active = index;
-    this.views.forEach((v, i) => {
-      v.iframe.classList.toggle("standby", i !== index);
-      v.iframe.setAttribute("aria-hidden", i === index ? "false" : "true");
-    });
-  }
-
-  /** Put `url` on screen (swapping in the standby if it holds it); returns the view. */
+  /** Put `url` on screen; returns the view. */
   show(url) {
-    if (this.view.url === url) return this.view;
-    if (this.standby.url === url) {
-      this._show(1 - this.active);
-      return this.view;
-    }
     this.view.load(url);
     return this.view;
   }
 
-  /** Load `url` in the standby view (not shown), unless it is on screen already. */
+  /** Decode `url`'s recording ahead as the standby, unless it is on screen or held. */
   preload(url) {
     if (!url || this.view.url === url || this.standby.url === url) return;
-    this.standby.load(url);
+    // a client still starting is fed once it has loaded (the first item's standby)
+    this.standby = new Standby(url, this.view.whenReady().then(() => this.view.prefetch(url)));
   }
+}
+
+/** The next replay held ready: `url`, and whether its recording is decoded in the client. */
+class Standby {
+  constructor(url, decoding) {
+    this.url = url;
+    this.ready = false;
+    this._done = decoding.then((ok) => { this.ready = ok; return this; }, () => this);
+  }
+
+  whenReady() { return this._done; }
 }

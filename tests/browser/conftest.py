@@ -142,7 +142,7 @@ def client_clock(page: Any) -> float | None:
     """The time viser's own client shows in the replay on screen (None while loading): its
     playback slider's value, hidden from the rater (the page is the one clock)."""
     return page.evaluate("""() => {
-        const frame = document.querySelector('.replay iframe:not(.standby)');
+        const frame = document.querySelector('.replay iframe');
         const doc = frame && frame.contentDocument;
         const slider = doc && doc.querySelector('[role=slider][aria-valuenow]');
         return slider ? parseFloat(slider.getAttribute('aria-valuenow')) : null; }""")
