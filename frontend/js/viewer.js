@@ -11,7 +11,7 @@
 // moment (and keeps the client paused, so its own clock never runs). So the page's clock,
 // timeline, slow motion and force-plot playhead are the only ones, and always agree.
 
-import { ClientFeed, parseViewerUrl } from "./viser_feed.js";
+import { ClientFeed, FeedUnavailable, parseViewerUrl } from "./viser_feed.js";
 
 // Used only when a replay's view (sim.replay.replay_view) cannot be had: typical views of
 // a static trial and of a pair, from the person's right, the robot on the right.
@@ -59,6 +59,7 @@ export class ViserView {
     this.feed = null;  // the running client's ClientFeed, once it has loaded
     this._startedUrl = null;
     this._startedAt = null;
+    this._startFailed = false;
     this._input = null;
     this._waiters = [];
     this._poll = null;
@@ -72,15 +73,17 @@ export class ViserView {
     this.duration = null;
     if (this.feed) {
       this._feedTo(url);
-    } else if (this._startedUrl === null || this._input !== null
+    } else if (this._startedUrl === null || this._input !== null || this._startFailed
         || performance.now() - this._startedAt > START_TIMEOUT_MS) {
       this._start(url);
     }  // else a client is starting: it takes this URL once it has loaded (_find)
   }
 
   _start(url) {
+    this._feedSeq += 1;  // a feed still on its way is not wanted any more
     this._startedUrl = url;
     this._startedAt = performance.now();
+    this._startFailed = false;
     this._input = null;
     this.feed = null;
     this.starts += 1;
@@ -89,16 +92,25 @@ export class ViserView {
 
   async _feedTo(url) {
     const seq = ++this._feedSeq;
+    const wanted = () => seq === this._feedSeq;
+    const feed = this.feed;
     const { path, camera } = parseViewerUrl(url);
     try {
-      const duration = await this.feed.play(path, camera);
-      if (seq !== this._feedSeq) return;  // another URL came meanwhile
+      const data = await feed.decode(path);
+      if (!wanted()) return;  // another URL came meanwhile: this one is not shown
+      const duration = await feed.take(data, camera, wanted);
+      if (duration === null || !wanted()) return;
       this.feeds += 1;
       this._loaded(duration);
     } catch (err) {
-      if (seq !== this._feedSeq) return;
-      console.warn(`viser's client could not be fed ${path} (${err.message}); starting a new one`);
-      this._start(url);
+      if (!wanted()) return;
+      if (err instanceof FeedUnavailable) {
+        console.warn(`viser's client could not be fed ${path} (${err.message}); starting a new one`);
+        this._start(url);
+      } else {  // the download or its decoding failed: the view stays not ready (the page
+        // says so and the rater can skip); the client stays for the next recording
+        console.warn(`the replay ${path} could not be loaded (${err.message})`);
+      }
     }
   }
 
@@ -130,6 +142,11 @@ export class ViserView {
       style.textContent = HIDE_CSS;
       (doc.head || doc.documentElement).append(style);
     }
+    // a client whose first download fails never loads: the next URL starts a fresh one
+    // instead of waiting for it (viser's playback leaves the rejection unhandled)
+    win.addEventListener("unhandledrejection", () => {
+      if (this._input === null && this.iframe.contentWindow === win) this._startFailed = true;
+    });
     if (!win.__handoverKeys) {
       win.__handoverKeys = true;
       // Capture phase, before the client's own window listener: Space must not start the

@@ -64,21 +64,30 @@ const isRecording = (v) => isObject(v) && Array.isArray(v.messages)
 const isCursor = (v) => isObject(v) && isObject(v.current)
   && "currentTime" in v.current && "currentIndex" in v.current;
 
+/** The running client is not what this module expects (another viser version, or a new
+ * client in the same iframe): it cannot be fed, start a fresh one. Other errors (a download
+ * or decoding that failed) leave the client as it is. */
+export class FeedUnavailable extends Error {}
+
 /** One running client (an iframe's window) that can be handed other recordings. */
 export class ClientFeed {
   /** The feed of a client that has loaded `startPath`, or null if its internals are not
    * what this module expects. */
   static attach(win, startPath) {
-    const feed = new ClientFeed(win, startPath);
-    return feed._playback() && feed._viewer() ? feed : null;
+    try {
+      const feed = new ClientFeed(win, startPath);
+      return feed._playback() && feed._viewer() ? feed : null;
+    } catch {
+      return null;
+    }
   }
 
   constructor(win, startPath) {
     this.win = win;
+    this.doc = win.document;  // a new client in the iframe has another document
     this.startPath = startPath;
     this.decoded = new Map();  // path -> promise of the decoded recording
     this._redirect = null;
-    this._queue = Promise.resolve();
     const realFetch = win.fetch.bind(win);
     win.fetch = (input, init) => {
       const to = this._redirect;
@@ -88,6 +97,10 @@ export class ClientFeed {
       }
       return realFetch(input, init);
     };
+  }
+
+  _alive() {
+    if (this.win.document !== this.doc) throw new FeedUnavailable("the client was replaced");
   }
 
   _root() {
@@ -119,7 +132,15 @@ export class ClientFeed {
     return fiber ? fiber.memoizedProps.value : null;
   }
 
-  /** The decoded recording at `path` (downloaded and decoded by viser's own code, once). */
+  _found(what, value) {
+    this._alive();
+    if (!value) throw new FeedUnavailable(`viser's ${what} was not found`);
+    return value;
+  }
+
+  /** The decoded recording at `path` (downloaded and decoded by viser's own code, once).
+   * viser's download calls `fetch` before its first await, so the redirect is set and
+   * cleared around that call alone, and downloads may run side by side. */
   decode(path) {
     if (this.decoded.has(path)) {
       const hit = this.decoded.get(path);
@@ -127,54 +148,64 @@ export class ClientFeed {
       this.decoded.set(path, hit);
       return hit;
     }
-    const run = this._queue.then(() => {
-      const playback = this._playback();
-      if (!playback) throw new Error("viser's playback component was not found");
+    let run;
+    try {
+      const playback = this._found("playback component", this._playback());
       this._redirect = path;
       try {
-        return playback.fiber.memoizedProps.deserialize(() => {});
+        run = Promise.resolve(playback.fiber.memoizedProps.deserialize(() => {}));
       } finally {
         this._redirect = null;
       }
-    });
-    this._queue = run.catch(() => {});
+    } catch (err) {
+      run = Promise.reject(err);
+    }
     this.decoded.set(path, run);
-    run.catch(() => this.decoded.delete(path));
+    run.catch(() => { if (this.decoded.get(path) === run) this.decoded.delete(path); });
     while (this.decoded.size > CACHE_SIZE) this.decoded.delete(this.decoded.keys().next().value);
     return run;
   }
 
-  /** Show the recording at `path` from its start, seen by `camera`; resolves to its
-   * length (s) once the client has taken it. */
-  async play(path, camera) {
-    const data = await this.decode(path);
-    const playback = this._playback();
-    if (!playback) throw new Error("viser's playback component was not found");
+  /** Hand the client a decoded recording, from its start, seen by `camera`; resolves to
+   * its length (s) once the client has taken it, or to null if `wanted()` turns false
+   * first (another recording was asked for meanwhile). */
+  async take(data, camera, wanted) {
+    const playback = this._found("playback component", this._playback());
     // rewind the cursor: the next seek replays the new recording from its first message
     Object.assign(playback.cursor.memoizedState.current, { currentTime: 0, currentIndex: 0 });
     playback.recording.queue.dispatch(data);
     const t0 = performance.now();
     for (;;) {
+      if (!wanted()) return null;
       const now = this._playback();
       if (now && now.recording.memoizedState === data) break;
-      if (performance.now() - t0 > COMMIT_TIMEOUT_MS) throw new Error("viser did not take the recording");
+      if (performance.now() - t0 > COMMIT_TIMEOUT_MS) {
+        throw new FeedUnavailable("viser did not take the recording");
+      }
       await new Promise((resolve) => { this.win.setTimeout(resolve, 4); });
     }
-    if (camera.position && camera.look_at) this.setCamera(camera);
+    if (camera.position && camera.look_at) {
+      try {
+        this.setCamera(camera);
+      } catch (err) {  // the recording is shown; a camera left as it was is no reason to restart
+        console.warn(`viser's camera could not be set (${err.message})`);
+      }
+    }
     return data.durationSeconds;
   }
 
   /** Point the client's camera as its URL parameters would at start-up (world frame, m;
-   * vertical field of view in rad). */
+   * vertical field of view in rad). A client whose camera controls have not mounted yet
+   * applies the stored camera itself when they do (viser's CameraControls.tsx). */
   setCamera(camera) {
-    const viewer = this._viewer();
-    if (!viewer) throw new Error("viser's viewer context was not found");
+    const viewer = this._found("viewer context", this._viewer());
     const actions = viewer.initialCameraActions;
     actions.setPosition(camera.position, "url");
     actions.setLookAt(camera.look_at, "url");
     actions.setUp(camera.up, "url");
     if (camera.fov_rad) actions.setFov(camera.fov_rad, "url");
     const mutable = viewer.mutable.current;
+    if (typeof mutable.resetCameraPose !== "function" || !mutable.camera) return;
     mutable.resetCameraPose(false);
     const cam = mutable.camera;
     // tan(fov / 2) = 0.5 film height / focal length, as the client sets it at start-up

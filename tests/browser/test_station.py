@@ -238,6 +238,7 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     assert page.is_visible("#label-a") and page.is_visible("#label-b")
     page.wait_for_function("""() => /playbackPath=%2Fapi%2Fpairs%2F\\d+%2F\\d+%2Freplay\\.viser/
         .test(window.__handoverStation.stage.view.url)""")
+    _client_took_the_item(page)
     pair = page.get_attribute("#task", "data-item")
     page.wait_for_selector("#replay-state[data-loaded='1']")
     _watched(page)
@@ -333,6 +334,18 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     live.pause(session)
 
 
+def _client_took_the_item(page: Any) -> None:
+    """Wait until viser's client shows the item on screen, and check that it does: its own
+    playback bar reads the length of the item's recording as the server's view gives it."""
+    page.wait_for_function("() => window.__handoverStation.stage.view.ready")
+    client_s = page.evaluate("""() => parseFloat(window.__handoverStation.stage.view.iframe
+        .contentDocument.querySelector('[role=slider][aria-valuemax]')
+        .getAttribute('aria-valuemax'))""")
+    page.wait_for_function("() => window.__handoverStation.timeline().view !== null")
+    server_s = page.evaluate("() => window.__handoverStation.timeline().view.duration_s")
+    assert client_s == pytest.approx(server_s, abs=1e-6)
+
+
 def _trace(page: Any) -> list[tuple[float, str, str]]:
     return [tuple(e) for e in page.evaluate("window.__handoverTrace")]
 
@@ -369,13 +382,10 @@ def test_on_an_answer_the_next_item_plays_at_once_and_opens_once_the_server_serv
     assert shown < nxt and "standby" in events[shown][2] and "provisional" in events[shown][2]
     ahead = events[shown][2].split(" ")[0]
     assert ahead != first
-    # one client for the page: the next recording was fed to it, not given a new client,
-    # and the client took it (its own playback bar reads the new recording's length)
-    stage = "window.__handoverStation.stage.view"
-    assert page.evaluate(f"{stage}.starts") == 1 and page.evaluate(f"{stage}.feeds") >= 1
-    assert page.evaluate(f"""() => parseFloat({stage}.iframe.contentDocument
-        .querySelector('[role=slider][aria-valuemax]').getAttribute('aria-valuemax'))
-        """) == pytest.approx(page.evaluate(f"{stage}.duration"))
+    # one client for the page: the next recording was fed to it, not given a new client
+    _client_took_the_item(page)
+    view = "window.__handoverStation.stage.view"
+    assert page.evaluate(f"{view}.starts") == 1 and page.evaluate(f"{view}.feeds") >= 1
     # ... it is the item the server then served, and its answers opened only after that
     confirmed = names.index("confirmed", answered)
     assert events[confirmed][2] == ahead == page.get_attribute("#task", "data-item")
