@@ -3,7 +3,7 @@
 A batch is complete when all of its trials exist and are finished (done or failed) and
 every done trial has feedback from at least `raters_per_trial` raters (a live score, or a
 live preference other than "can't tell" with the trial as its B, or as its A from a rater
-who declined the trial's own items; skips do not count: app.services.tasks). Then the
+who declined the trial's own items; skips do not count: app.services.feedback_counts). Then the
 session refits and
 queues the next batch (`app.services.orchestrator`).
 """
@@ -16,10 +16,10 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import models
+from app.services.feedback_counts import NO_FEEDBACK, batch_feedback_counts
 from app.services.reads import current_batch
 from app.services.restoring import shown_state
 from app.services.session_config import SessionConfig
-from app.services.tasks import NO_FEEDBACK, batch_feedback_counts
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from app.db import models
 from app.db.engine import make_sessionmaker
 from app.services import feedback, sessions, tasks
 from app.services.batches import batch_progress
+from app.services.feedback_counts import FeedbackCount, batch_feedback_counts
 from app.services.holds import HoldBook
 from app.services.session_config import SessionConfig
 from tests.factories import mark_done
@@ -118,7 +119,7 @@ def test_comparing_73_against_72_does_not_make_a_second_scorer_of_72(db: Session
     after = _next(db, holds, session, second)  # was: "rate 72", a duplicate judgement
     assert after != tasks.Item("rate", t72)
     assert after == tasks.Item("compare", t75, t74)  # 74 is the first rater's
-    counts = tasks.batch_feedback_counts(db, session.id, 0)
+    counts = batch_feedback_counts(db, session.id, 0)
     assert {t: counts[t].n_raters for t in (t71, t72, t73)} == {t71: 1, t72: 1, t73: 1}
     assert _raters_of_each_trial(db, [t71, t72, t73]) == {
         t71: {first.id},
@@ -146,7 +147,7 @@ def test_a_trial_another_rater_holds_is_not_given_to_the_rater_who_used_it_as_a(
     _answer(db, holds, second, tasks.Item("rate", t71), "s0")
     assert _next(db, holds, session, second) == tasks.Item("compare", t73, t72)
     _answer(db, holds, second, tasks.Item("compare", t73, t72), "s1")
-    assert tasks.batch_feedback_counts(db, session.id, 0)[t72].n_raters == 1
+    assert batch_feedback_counts(db, session.id, 0)[t72].n_raters == 1
     assert _next(db, holds, session, second) == tasks.Item("rate", t73)  # 72 is held
     _answer(db, holds, first, tasks.Item("rate", t72), "f2")
     _answer(db, holds, second, tasks.Item("rate", t73), "s2")
@@ -200,25 +201,25 @@ def test_a_rater_who_declined_a_trial_counts_for_it_once_it_compares_the_next_ag
     rater, _ = sessions.add_rater(db, session=session, name="only")
     other, _ = sessions.add_rater(db, session=session, name="other")
     feedback.record_skip(db, rater=rater, trial_id=ids[0], other_trial_id=None, client_id="1")
-    assert ids[0] not in tasks.batch_feedback_counts(db, session.id, 0)
+    assert ids[0] not in batch_feedback_counts(db, session.id, 0)
     feedback.record_preference(
         db, rater=other, trial_a=ids[1], trial_b=ids[2], choice="a", client_id="o1"
     )  # nothing declined: counts for B only
     feedback.record_preference(
         db, rater=rater, trial_a=ids[0], trial_b=ids[1], choice="b", client_id="2"
     )
-    counts = tasks.batch_feedback_counts(db, session.id, 0, rater.id)
-    assert counts[ids[0]] == tasks.FeedbackCount(1, True)
-    assert counts[ids[1]] == tasks.FeedbackCount(1, True)  # rater, as B; not other, as A
+    counts = batch_feedback_counts(db, session.id, 0, rater.id)
+    assert counts[ids[0]] == FeedbackCount(1, True)
+    assert counts[ids[1]] == FeedbackCount(1, True)  # rater, as B; not other, as A
     feedback.record_preference(
         db, rater=rater, trial_a=ids[1], trial_b=ids[2], choice="cant_tell", client_id="3"
     )  # declined 3's comparison
     feedback.record_preference(
         db, rater=rater, trial_a=ids[2], trial_b=ids[3], choice="a", client_id="4"
     )
-    assert tasks.batch_feedback_counts(db, session.id, 0)[ids[2]].n_raters == 2  # other, rater
+    assert batch_feedback_counts(db, session.id, 0)[ids[2]].n_raters == 2  # other, rater
     feedback.undo_last(db, rater=rater, client_id="5")  # the A-side answer withdrawn
-    assert tasks.batch_feedback_counts(db, session.id, 0)[ids[2]].n_raters == 1
+    assert batch_feedback_counts(db, session.id, 0)[ids[2]].n_raters == 1
     for n, item in enumerate(iter(lambda: _next(db, holds, session, rater), None)):
         if isinstance(item, tasks.Wait):
             break

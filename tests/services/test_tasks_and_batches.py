@@ -16,6 +16,7 @@ from app.db import models
 from app.db.engine import make_sessionmaker
 from app.services import feedback, sessions, tasks
 from app.services.batches import batch_progress
+from app.services.feedback_counts import FeedbackCount, batch_feedback_counts
 from app.services.holds import HoldBook
 from app.services.session_config import SessionConfig
 from tests.factories import mark_done
@@ -156,16 +157,16 @@ def test_feedback_is_counted_once_per_rater_and_a_preference_only_for_its_b_tria
         db, rater=c, trial_a=ids[1], trial_b=ids[2], choice="a", client_id="c1"
     )
     feedback.record_skip(db, rater=b, trial_id=ids[2], other_trial_id=None, client_id="b2")
-    for_a = tasks.batch_feedback_counts(db, session.id, 0, a.id)
+    for_a = batch_feedback_counts(db, session.id, 0, a.id)
     assert for_a == {
-        ids[0]: tasks.FeedbackCount(1, True),  # a's score (a's A side is not)
-        ids[1]: tasks.FeedbackCount(1, True),  # a, as B; c's pref has it as A
-        ids[2]: tasks.FeedbackCount(1, False),
+        ids[0]: FeedbackCount(1, True),  # a's score (a's A side is not)
+        ids[1]: FeedbackCount(1, True),  # a, as B; c's pref has it as A
+        ids[2]: FeedbackCount(1, False),
     }  # c; b's skip does not count
-    for_b = tasks.batch_feedback_counts(db, session.id, 0, b.id)  # "can't tell" is nothing
+    for_b = batch_feedback_counts(db, session.id, 0, b.id)  # "can't tell" is nothing
     assert {t: f.from_rater for t, f in for_b.items()} == {t: False for t in for_a}
     feedback.undo_last(db, rater=c, client_id="c2")
-    assert ids[2] not in tasks.batch_feedback_counts(db, session.id, 0)
+    assert ids[2] not in batch_feedback_counts(db, session.id, 0)
 
 
 def test_a_batch_is_complete_only_when_every_done_trial_has_feedback(db: Session) -> None:
