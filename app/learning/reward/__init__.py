@@ -9,6 +9,8 @@ ones name `Hyperparameters` as a type only):
 
 - `feedback`: `Feedback` on n trials (preferences, ties, scores and their raters), the
   1-10 scale's ordinal levels and the cutpoints' parametrisation b(β);
+- `interval`: log P(lo < u + ε < hi) for Gaussian noise ε ~ N(0, s²) (ties and ordinal
+  scores) and its derivatives in u, lo, hi and log s;
 - `likelihood`: the terms C (n_terms, n + offsets), (ℓ, ℓ', ℓ'') at u = C f, ℓ''' and the
   derivatives in the likelihood parameters;
 - `laplace`: the prior covariance, the damped-Newton MAP of S(f) = −Σ ℓ_t + ½ fᵀK⁻¹f and
@@ -42,6 +44,7 @@ from app.learning.reward.hyperparameters import (
     Hyperparameters,
     fit_hyperparameters,
 )
+from app.learning.reward.interval import IntervalPartials, interval_log_prob, interval_partials
 from app.learning.reward.laplace import (
     LaplaceFit,
     fit_map,
@@ -55,9 +58,6 @@ from app.learning.reward.likelihood import (
     PREF,
     SCORE,
     TIE,
-    IntervalPartials,
-    interval_log_prob,
-    interval_partials,
     n_offsets,
     term_log_likelihoods,
 )
