@@ -18,7 +18,17 @@ from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import func, select
 
-from app.api import access_log, api_docs, dashboard, exports, feedback, login, sessions, trials
+from app.api import (
+    access_log,
+    api_docs,
+    dashboard,
+    exports,
+    feedback,
+    learning,
+    login,
+    sessions,
+    trials,
+)
 from app.api.errors import install_error_handlers
 from app.api.join_limits import JoinLimiter
 from app.api.security import SecurityHeaders
@@ -257,7 +267,7 @@ def create_app(
         per_address=settings.join_failures_per_minute_per_address,
         per_session=settings.join_failures_per_minute_per_session,
     )
-    for module in (sessions, feedback, trials, exports, dashboard, login):
+    for module in (sessions, learning, feedback, trials, exports, dashboard, login):
         app.include_router(module.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     # its duration includes the body limit

@@ -1,4 +1,5 @@
-"""Session routes: create, list, status, join, next item, curve, policies, admin actions."""
+"""Session routes: create, list, status, join, next item, admin actions (the learning
+curve and the policies: app/api/learning.py)."""
 
 from __future__ import annotations
 
@@ -24,8 +25,7 @@ from app.api.join_limits import JoinLimiter
 from app.api.responses import BODY, BY_ID, OPTIONAL_TOKEN, ROLE, TOKEN, errors
 from app.api.schemas import IdPath
 from app.db import models
-from app.services import reads, sessions, synthetic, tasks, tokens, watching
-from app.services.protocol import parameter_space, policy_from_row
+from app.services import sessions, synthetic, tasks, tokens, watching
 from app.services.session_config import SessionConfig
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
@@ -239,96 +239,6 @@ def next_item(
         view_url=views.view_url(item.trial_id, earlier.id),
         watch_s=watch,
     )
-
-
-@router.get(
-    "/{session_id}/curve", response_model=list[schemas.CurvePoint], responses=errors(*ROLE, *BY_ID)
-)
-def learning_curve(session_id: IdPath, db: DbDep, _: AdminDep) -> list[schemas.CurvePoint]:
-    """Per policy version: its batch's latent reward (newest fit) with spread, success,
-    feedback counts."""
-    get_session_or_404(db, session_id)
-    latent = reads.latest_latent_means(db, session_id)
-    points = []
-    for policy in db.scalars(
-        select(models.PolicyVersion)
-        .where(models.PolicyVersion.session_id == session_id)
-        .order_by(models.PolicyVersion.version)
-    ):
-        trials = db.scalars(
-            select(models.Trial).where(models.Trial.policy_version_id == policy.id)
-        ).all()
-        if not trials:
-            continue
-        values = [latent[t.id] for t in trials if t.id in latent]
-        done = [t for t in trials if t.state == "done"]
-        successes = [bool((t.metrics or {}).get("success")) for t in done]
-        ids = [t.id for t in trials]
-        n_scores = len(
-            db.scalars(
-                select(models.Score.id).where(
-                    models.Score.trial_id.in_(ids), models.Score.withdrawn_at.is_(None)
-                )
-            ).all()
-        )
-        n_prefs = len(
-            db.scalars(
-                select(models.Preference.id).where(
-                    models.Preference.trial_b_id.in_(ids), models.Preference.withdrawn_at.is_(None)
-                )
-            ).all()
-        )
-        points.append(
-            schemas.CurvePoint(
-                policy_version=policy.version,
-                batch_index=trials[0].batch_index,
-                n_trials=len(trials),
-                latent_reward_mean=float(np.mean(values)) if values else None,
-                latent_reward_std=float(np.std(values)) if values else None,
-                success_rate=float(np.mean(successes)) if successes else None,
-                n_scores=n_scores,
-                n_preferences=n_prefs,
-            )
-        )
-    return points
-
-
-@router.get(
-    "/{session_id}/policies",
-    response_model=list[schemas.PolicyOut],
-    responses=errors(*ROLE, *BY_ID),
-)
-def policies(session_id: IdPath, db: DbDep, _: AdminDep) -> list[schemas.PolicyOut]:
-    """Every policy version with its mean at a static and a dynamic approach speed (the
-    session's preset's report speeds, or the middle of each of its own bands)."""
-    session = get_session_or_404(db, session_id)
-    report = SessionConfig.model_validate(session.config).contexts.report_contexts_m_per_s()
-    space = parameter_space()
-    out = []
-    for row in db.scalars(
-        select(models.PolicyVersion)
-        .where(models.PolicyVersion.session_id == session_id)
-        .order_by(models.PolicyVersion.version)
-    ):
-        policy = policy_from_row(row)
-        means = space.clip(policy.mean(np.array(report)))
-        out.append(
-            schemas.PolicyOut(
-                version=row.version,
-                created_at=row.created_at,
-                reward_fit_id=row.reward_fit_id,
-                mean_offset=list(row.mean_offset),
-                gains=[list(r) for r in row.gains],
-                covariance=[list(r) for r in row.covariance],
-                update_report=row.update_report,
-                param_names=list(space.names),
-                static_m_per_s=report[0],
-                dynamic_m_per_s=report[1],
-                mean_at_static=means[0].tolist(),
-                mean_at_dynamic=means[1].tolist(),
-            )
-        )
-    return out
 
 
 @router.post(
