@@ -191,7 +191,8 @@ def bench_server(
     ] = 1,
 ) -> None:
     """The rating server under load: capacity, a 32-rater study, batch turnaround."""
-    from bench.server_load import format_table, run_benchmark
+    from bench.server_load import run_benchmark
+    from bench.server_load_table import format_table
 
     figures = run_benchmark(
         capacity_s=capacity_s,
