@@ -456,12 +456,12 @@ def experiment(
                 raise ValueError(f"{option} must be positive and finite, got {value}")
         config = (
             ProtocolConfig(
-                n_initial=initial_trials,
+                n_initial_trials=initial_trials,
                 batch_size=batch_size,
                 score_model=score_model,
                 query_strategy=query,
                 comparisons_per_trial=comparisons,
-                epsilon=kl_bound,
+                kl_bound=kl_bound,
                 n_artificial=artificial,
                 learn_hyperparameters=not fixed_hyperparameters,
                 initial_lengthscale=lengthscale,

@@ -197,8 +197,10 @@ def run_benchmark(
     cfg = (config or ProtocolConfig()).validate()
     if seeds < 1:
         raise ValueError(f"need at least 1 seed, got {seeds}")
-    if trials < cfg.n_initial:
-        raise ValueError(f"need at least n_initial = {cfg.n_initial} trials, got {trials}")
+    if trials < cfg.n_initial_trials:
+        raise ValueError(
+            f"need at least n_initial_trials = {cfg.n_initial_trials} trials, got {trials}"
+        )
     if workers < 1:
         raise ValueError(f"need at least 1 worker, got {workers}")
     if first_seed < 0:
@@ -210,7 +212,7 @@ def run_benchmark(
     )
     ev = evaluation or EvaluationConfig()
     space = parameter_space()
-    n_records = 1 + math.ceil((trials - cfg.n_initial) / cfg.batch_size)
+    n_records = 1 + math.ceil((trials - cfg.n_initial_trials) / cfg.batch_size)
     single_threaded_blas()
     study_seeds = list(range(first_seed, first_seed + seeds))
     per_seed: list[list[dict[str, Any]]] = []

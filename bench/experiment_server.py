@@ -48,9 +48,9 @@ POLL_S = 0.1
 # What a session's config sets, as ProtocolConfig fields (app/services/protocol.py maps a
 # session's config back to these); every other field must keep its default.
 SESSION_SETS = (
-    "n_initial",
+    "n_initial_trials",
     "batch_size",
-    "epsilon",
+    "kl_bound",
     "score_model",
     "learn_hyperparameters",
     "initial_lengthscale",
@@ -65,10 +65,10 @@ SESSION_SETS = (
 def session_config_for(config: ProtocolConfig, trials: int, seed: int) -> dict[str, Any]:
     """The session config (JSON) that runs `config` for `trials` trials; ValueError naming
     what a session cannot be configured with (the headless study's other settings)."""
-    extra = (trials - config.n_initial) % config.batch_size
-    if trials < config.n_initial or extra:
+    extra = (trials - config.n_initial_trials) % config.batch_size
+    if trials < config.n_initial_trials or extra:
         raise ValueError(
-            f"--through-server needs --trials = {config.n_initial} + a multiple of "
+            f"--through-server needs --trials = {config.n_initial_trials} + a multiple of "
             f"{config.batch_size} (the server's last batch stops at max_trials, the headless "
             f"study's does not), got {trials}"
         )
@@ -84,10 +84,10 @@ def session_config_for(config: ProtocolConfig, trials: int, seed: int) -> dict[s
             f"set {', '.join(differ)} (leave them at their defaults)"
         )
     return {
-        "n_initial_trials": config.n_initial,
+        "n_initial_trials": config.n_initial_trials,
         "batch_size": config.batch_size,
         "max_trials": trials,
-        "kl_bound": config.epsilon,
+        "kl_bound": config.kl_bound,
         "score_model": config.score_model,
         "reward_hyperparameters": "evidence" if config.learn_hyperparameters else "fixed",
         "reward_lengthscale": config.initial_lengthscale,
@@ -149,7 +149,7 @@ def session_records(
     """One record per policy version that drew trials, as `HandoverStudy` records them:
     the version's evaluation (by `evaluator`), its batch's success and feedback, and the
     update that made it; from the session's export."""
-    n_records = 1 + (trials - config.n_initial) // config.batch_size
+    n_records = 1 + (trials - config.n_initial_trials) // config.batch_size
     rows = exported["trials"]
     batch_of = {t["id"]: t["batch_index"] for t in rows}
     scored = [batch_of[s["trial_id"]] for s in exported["scores"] if not s["withdrawn_at"]]
@@ -179,7 +179,7 @@ def session_records(
         batch = [t for t in rows if t["batch_index"] == k]
         records.append(
             BatchRecord(
-                trials=config.n_initial + k * config.batch_size,
+                trials=config.n_initial_trials + k * config.batch_size,
                 batch_success_rate=float(
                     np.mean([bool((t["metrics"] or {}).get("success")) for t in batch])
                 ),
@@ -226,7 +226,7 @@ def run_through_server(
     space = parameter_space()
     rater = raters.SyntheticRater()
     single_threaded_blas()
-    n_records = 1 + (trials - cfg.n_initial) // cfg.batch_size
+    n_records = 1 + (trials - cfg.n_initial_trials) // cfg.batch_size
     per_seed: list[list[dict[str, Any]]] = []
     with tqdm(
         total=seeds * n_records, unit="policy", disable=not progress, desc="through server"

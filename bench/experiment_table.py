@@ -72,7 +72,7 @@ def format_table(result: dict[str, Any]) -> str:
     lines.append(
         f"true utility 1-10 (the rater's ground truth), mean ± std over "
         f"{result['seeds']} seed(s); KL: the update's achieved KL (bound "
-        f"{result.get('config', {}).get('epsilon', '?')}), ESS: its effective "
+        f"{result.get('config', {}).get('kl_bound', '?')}), ESS: its effective "
         f"sample size of {result.get('config', {}).get('n_artificial', '?')}; "
         f"feedback counts summed over seeds; "
         f"failed updates {result['failed_updates']}; utility {result['utility']}"

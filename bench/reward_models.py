@@ -151,7 +151,7 @@ def run_benchmark(
     Keys: "variants" [{"name", "description", "rho", "rho_within" (per seed), "rho_mean",
     "rho_within_mean", "lengthscales" (per seed, one per input)}], "ceiling" {"rho",
     "rho_within"}, "held_out_contexts_m_per_s" (held_out,), "held_out_utilities" (people,
-    held_out), "seeds", "held_out", "people", "n_initial", "inputs" (the GP's input
+    held_out), "seeds", "held_out", "people", "n_initial_trials", "inputs" (the GP's input
     names). simulate, space, rater and map_fn default to the handover simulator, its 7
     parameters, the default rater and a pool of `workers` processes.
     """
@@ -229,7 +229,7 @@ def run_benchmark(
         "seeds": seeds,
         "held_out": held_out,
         "people": people,
-        "n_initial": base.n_initial,
+        "n_initial_trials": base.n_initial_trials,
         "inputs": [*space.names, "context_m_per_s"],
     }
 
@@ -264,7 +264,7 @@ def format_table(result: dict[str, Any]) -> str:
     ceiling = result["ceiling"]
     lines.append(
         f"Spearman ρ of each model's posterior mean (fitted to a seed's "
-        f"{result['n_initial']} initial trials "
+        f"{result['n_initial_trials']} initial trials "
         f"and their feedback) against the true utility, averaged over {result['people']} "
         f"simulated people, of {result['held_out']} held-out samples of the initial "
         f"policy; {result['seeds']} seed(s). A perfect model would reach about ρ "

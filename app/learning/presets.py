@@ -32,7 +32,7 @@ PAPER = ProtocolPreset(
         "learn_hyperparameters": True,
         "initial_lengthscale": 0.5,
         "initial_signal_std": 2.0,
-        "epsilon": 0.5,
+        "kl_bound": 0.5,
     },
     "the protocol as published (Kupcsik, Hsu, Lee 2015): the reward GP's hyperparameters "
     "fitted on the evidence at every refit, KL bound 0.5",
@@ -43,7 +43,7 @@ RECOMMENDED = ProtocolPreset(
         "learn_hyperparameters": False,
         "initial_lengthscale": 5.0,
         "initial_signal_std": 1.0,
-        "epsilon": 1.0,
+        "kl_bound": 1.0,
     },
     "ours, the best measured: the reward GP held smooth (lengthscale 5, signal std 1) and KL "
     "bound 1.0 reached 7.97 ± 0.18 true utility at 70 trials over 10 seeds, the paper's "

@@ -130,9 +130,9 @@ class ProtocolConfig:
     `min_std_fraction` · initial_std, so exploration never collapses.
     """
 
-    n_initial: int = 40
+    n_initial_trials: int = 40
     batch_size: int = 10
-    epsilon: float = 0.5
+    kl_bound: float = 0.5
     n_artificial: int = 500
     ridge: float = 1e-6
     min_std_fraction: float = 0.1
@@ -159,7 +159,7 @@ class ProtocolConfig:
     def validate(self) -> ProtocolConfig:
         """Raise ValueError naming the first bad field; return self when all are fine."""
         positive_ints = (
-            "n_initial",
+            "n_initial_trials",
             "batch_size",
             "n_artificial",
             "comparisons_per_trial",
@@ -169,8 +169,8 @@ class ProtocolConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if self.n_initial < 2:
-            raise ValueError(f"n_initial must be at least 2, got {self.n_initial}")
+        if self.n_initial_trials < 2:
+            raise ValueError(f"n_initial_trials must be at least 2, got {self.n_initial_trials}")
         if self.n_artificial < 2:
             raise ValueError(f"n_artificial must be at least 2, got {self.n_artificial}")
         if (
@@ -180,7 +180,7 @@ class ProtocolConfig:
         ):
             raise ValueError(f"restarts must be a non-negative integer, got {self.restarts!r}")
         positive = (
-            "epsilon",
+            "kl_bound",
             "min_std_fraction",
             "initial_signal_std",
             "initial_lengthscale",

@@ -206,7 +206,7 @@ def refit(
         art_s,
         art_omega,
         art_r,
-        epsilon=config.epsilon,
+        epsilon=config.kl_bound,
         ridge=config.ridge,
         min_std=config.min_std(space),
     )

@@ -438,11 +438,12 @@ class HandoverStudy:
     # ---------------------------------------------------------------- the loop
 
     def initial_trials(self) -> BatchRecord:
-        """The n_initial trials of the initial policy with feedback, and its evaluation."""
+        """The n_initial_trials initial trials of the initial policy with feedback, and its
+        evaluation."""
         if self.n_trials:
             raise RuntimeError("the initial trials have already been run")
         figures = self.evaluate()
-        batch = self.run_batch(self.config.n_initial)
+        batch = self.run_batch(self.config.n_initial_trials)
         return self._record(batch, None, figures)
 
     def update(self) -> BatchRecord:
@@ -457,8 +458,10 @@ class HandoverStudy:
 
     def run(self, n_trials: int) -> Iterator[BatchRecord]:
         """Initial trials, then updates while fewer than n_trials have run; yields records."""
-        if n_trials < self.config.n_initial:
-            raise ValueError(f"n_trials must be at least n_initial = {self.config.n_initial}")
+        if n_trials < self.config.n_initial_trials:
+            raise ValueError(
+                f"n_trials must be at least n_initial_trials = {self.config.n_initial_trials}"
+            )
         yield self.initial_trials()
         while self.n_trials < n_trials:
             yield self.update()

@@ -231,7 +231,7 @@ class ToyCannonSchedule:
     Evaluation on 30 contexts drawn once from U[2, 10].
     """
 
-    n_initial: int = 40
+    n_initial_trials: int = 40
     n_updates: int = 30
     per_update: int = 5
     initial_context_low: float = 2.0
@@ -245,12 +245,14 @@ class ToyCannonSchedule:
 
     @property
     def n_evaluations(self) -> int:
-        """Total trials: n_initial + n_updates · per_update (190)."""
-        return self.n_initial + self.n_updates * self.per_update
+        """Total trials: n_initial_trials + n_updates · per_update (190)."""
+        return self.n_initial_trials + self.n_updates * self.per_update
 
     def initial_contexts(self, rng: np.random.Generator) -> FloatArray:
-        """(n_initial,) contexts s ~ U[initial_context_low, initial_context_high]."""
-        return rng.uniform(self.initial_context_low, self.initial_context_high, self.n_initial)
+        """(n_initial_trials,) contexts s ~ U[initial_context_low, initial_context_high]."""
+        return rng.uniform(
+            self.initial_context_low, self.initial_context_high, self.n_initial_trials
+        )
 
     def update_contexts(self, rng: np.random.Generator) -> FloatArray:
         """(per_update,) contexts s ~ N(mean, var) for one update, not clipped."""

@@ -62,7 +62,7 @@ designs:
 - a policy straddling both solutions of the task (low shots a ≈ 0.05, A ≈ 0.055; lobs a ≈ 1.6,
   A ≈ −0.063): with ε = 0.75 the weights stay spread over both, the Gaussian M-step averages
   them into a mean between the branches and the std grows to 0.5 rad for tens of updates.
-  "+floor2eps1.5" also widens the KL bound to `WIDE_EPSILON`, so the weights commit to one
+  "+floor2eps1.5" also widens the KL bound to `WIDE_KL_BOUND`, so the weights commit to one
   branch sooner; the floor keeps the faster-shrinking std from collapsing (the authors'
   oracle with ε = 1.5 and the 0.01 floor stalled on some seeds). Measured on 15 seeds it
   rescues the straddling info+abs5+ours seed but is not robust: with preferences alone one seed
@@ -135,15 +135,15 @@ model is the authors' (σ_p learned, one joint posterior sample scores the artif
 samples); "+ours" (module docstring) fixes σ_p at the true comparison noise and scores them
 with the posterior mean. Suffixes of ours change only the policy update: "+floor2" raises
 the C-REPS covariance floor from 0.01 rad to `EXPLORATION_FLOOR_RAD` (2°, twice the
-cannon's angle noise); "+floor2eps1.5" also sets the KL bound ε to `WIDE_EPSILON`."""
+cannon's angle noise); "+floor2eps1.5" also sets the KL bound ε to `WIDE_KL_BOUND`."""
 
 EXPLORATION_FLOOR_RAD = 2.0 * tc.ANGLE_NOISE_STD_RAD
 """Policy std floor of the "+floor2" settings (ours): twice the 1° execution noise."""
-WIDE_EPSILON = 1.5
+WIDE_KL_BOUND = 1.5
 """C-REPS KL bound of the "+floor2eps1.5" settings (ours; the protocol's is 0.75)."""
 # suffix -> (covariance floor, ε); the longest suffix is matched first
 _POLICY_SUFFIXES: dict[str, tuple[float, float | None]] = {
-    "+floor2eps1.5": (EXPLORATION_FLOOR_RAD, WIDE_EPSILON),
+    "+floor2eps1.5": (EXPLORATION_FLOOR_RAD, WIDE_KL_BOUND),
     "+floor2": (EXPLORATION_FLOOR_RAD, None),
 }
 
@@ -168,7 +168,7 @@ class Design:
     oracle: bool = False
     ours_model: bool = False  # "+ours": σ_p fixed at the true noise, posterior mean
     min_std_rad: float | None = None  # None: the config's floor; else this one (ours)
-    epsilon: float | None = None  # None: the config's KL bound; else this one (ours)
+    kl_bound: float | None = None  # None: the config's KL bound; else this one (ours)
 
     @property
     def learn_preference_noise(self) -> bool:
@@ -211,7 +211,7 @@ def parse_setting(name: str) -> Design:
     if name == "oracle":
         return Design(name, None, None, oracle=True)
     base, ours, policy = _split_suffixes(name)
-    floor, epsilon = _POLICY_SUFFIXES[policy] if policy else (None, None)
+    floor, kl_bound = _POLICY_SUFFIXES[policy] if policy else (None, None)
     if base.startswith("abs-only-"):
         return Design(name, None, int(base.removeprefix("abs-only-")), ours_model=ours)
     pref, _, score = base.partition("+")
@@ -221,7 +221,7 @@ def parse_setting(name: str) -> Design:
         int(score.removeprefix("abs")) if score else None,
         ours_model=ours,
         min_std_rad=floor,
-        epsilon=epsilon,
+        kl_bound=kl_bound,
     )
 
 
@@ -241,7 +241,7 @@ class StudyConfig:
     initial_lengthscales: tuple[float, float] = (0.3, 0.3)
     restarts: int = 3
     n_artificial: int = 500
-    epsilon: float = 0.75
+    kl_bound: float = 0.75
     min_std_rad: float = 0.01
     ridge: float = 1e-6
 
@@ -562,7 +562,7 @@ class ToyStudy:
             s,
             omega[:, None],
             rewards,
-            epsilon=self.epsilon,
+            epsilon=self.kl_bound,
             ridge=self.config.ridge,
             min_std=self.min_std_rad,
         )
@@ -596,10 +596,10 @@ class ToyStudy:
         return self.config.min_std_rad
 
     @property
-    def epsilon(self) -> float:
+    def kl_bound(self) -> float:
         """The C-REPS KL bound of this run: the setting's own ("+floor2eps1.5", ours) or the
         config's (protocol: policy update)."""
-        return self.design.epsilon if self.design.epsilon is not None else self.config.epsilon
+        return self.design.kl_bound if self.design.kl_bound is not None else self.config.kl_bound
 
     def policy_mean_coefficients(self) -> tuple[float, float]:
         """(a, A) of the current policy mean a + A s."""

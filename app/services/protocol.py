@@ -40,9 +40,9 @@ def protocol_config(config: SessionConfig) -> ProtocolConfig:
     """The loop's ProtocolConfig for a session (the loop's defaults for everything else)."""
     c = config.contexts
     return ProtocolConfig(
-        n_initial=config.n_initial_trials,
+        n_initial_trials=config.n_initial_trials,
         batch_size=config.batch_size,
-        epsilon=config.kl_bound,
+        kl_bound=config.kl_bound,
         score_model=config.score_model,
         learn_hyperparameters=config.reward_hyperparameters == "evidence",
         initial_lengthscale=config.reward_lengthscale,

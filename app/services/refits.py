@@ -249,7 +249,7 @@ def compute_refit(inputs: RefitInputs) -> RefitOutputs:
             "ess": _finite(result.ess),
             "success": bool(result.success),
             "reason": result.reason,
-            "epsilon": protocol.epsilon,
+            "kl_bound": protocol.kl_bound,
             "n_artificial": len(result.artificial_rewards),
         },
         seconds=time.perf_counter() - start,

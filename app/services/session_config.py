@@ -109,7 +109,7 @@ _PRESET_FIELDS: dict[str, tuple[str, Any]] = {
     "learn_hyperparameters": ("reward_hyperparameters", lambda v: "evidence" if v else "fixed"),
     "initial_lengthscale": ("reward_lengthscale", float),
     "initial_signal_std": ("reward_signal_std", float),
-    "epsilon": ("kl_bound", float),
+    "kl_bound": ("kl_bound", float),
 }
 
 

@@ -18,9 +18,9 @@ from bench.experiment import parameter_space, pool
 from bench.experiment_table import format_table
 
 SPACE = parameter_space()  # the handover's 7 parameters: the goals read them by name
-SMALL = loop.ProtocolConfig(n_initial=12, batch_size=6, n_artificial=200, restarts=0)
+SMALL = loop.ProtocolConfig(n_initial_trials=12, batch_size=6, n_artificial=200, restarts=0)
 EVAL = loop.EvaluationConfig(seeds=(1,))
-N_TRIALS = SMALL.n_initial + 2 * SMALL.batch_size
+N_TRIALS = SMALL.n_initial_trials + 2 * SMALL.batch_size
 
 
 def _analytic(context_m_per_s: float, policy: Any, seed: int) -> loop.SimulatedTrial:
@@ -52,7 +52,7 @@ def _result(seeds: list[int], **overrides: Any) -> dict[str, Any]:
         "study_seeds": seeds,
         "utility": "default",
         "oracle": False,
-        "config": {"epsilon": SMALL.epsilon, "n_artificial": SMALL.n_artificial},
+        "config": {"kl_bound": SMALL.kl_bound, "n_artificial": SMALL.n_artificial},
         "parameter_names": list(SPACE.names),
         "report_static": 0.2,
         "report_dynamic": 1.2,
@@ -84,7 +84,7 @@ def test_the_pool_summarises_every_seed_of_every_run(runs: Any) -> None:
     for k in range(1, len(pooled["trials"])):
         kl = [r[k]["kl"] for r in records]
         assert pooled["kl_mean"][k] == pytest.approx(np.mean(kl))
-        assert 0 < pooled["kl_mean"][k] <= first["config"]["epsilon"] * 1.01
+        assert 0 < pooled["kl_mean"][k] <= first["config"]["kl_bound"] * 1.01
         assert 1 <= pooled["ess_mean"][k] <= first["config"]["n_artificial"]
     table = format_table(pooled).splitlines()
     assert "KL / ESS" in table[0]
@@ -99,7 +99,7 @@ def test_runs_that_do_not_belong_together_are_refused(runs: Any) -> None:
     with pytest.raises(ValueError, match="result 2 differs from result 1 in 'oracle'"):
         pool([first, {**second, "oracle": True}])
     with pytest.raises(ValueError, match="'config'"):
-        pool([first, {**second, "config": {"epsilon": 1.5}}])
+        pool([first, {**second, "config": {"kl_bound": 1.5}}])
     with pytest.raises(ValueError, match="lists 2 study seeds but holds 1"):
         pool([first, {**second, "study_seeds": [5, 6]}])
     # a file from before study_seeds were recorded ran seeds 0 .. seeds - 1

@@ -20,7 +20,7 @@ from bench.reward_models import format_table, rank_correlations, run_benchmark, 
 from tests.bench.test_plots import _png_size
 
 SPACE = parameter_space()
-SMALL = loop.ProtocolConfig(n_initial=14, n_artificial=100, restarts=0)
+SMALL = loop.ProtocolConfig(n_initial_trials=14, n_artificial=100, restarts=0)
 
 
 def _analytic(context_m_per_s: float, policy: Any, seed: int) -> loop.SimulatedTrial:

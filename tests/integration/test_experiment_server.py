@@ -13,7 +13,7 @@ from app.learning.study import EvaluationConfig
 from bench.experiment import run_benchmark
 from bench.experiment_server import run_through_server, session_config_for
 
-SMALL = ProtocolConfig(n_initial=4, batch_size=2).validate()
+SMALL = ProtocolConfig(n_initial_trials=4, batch_size=2).validate()
 TINY_EVALUATION = EvaluationConfig(
     static_contexts_m_per_s=(0.2,),
     dynamic_contexts_m_per_s=(0.5,),
@@ -55,6 +55,8 @@ def test_only_what_a_session_can_hold_runs_through_the_server() -> None:
     assert session_config_for(SMALL, 8, 0)["max_trials"] == 8
     with pytest.raises(ValueError, match="4 \\+ a multiple of 2"):
         session_config_for(SMALL, 9, 0)
-    many = ProtocolConfig(n_initial=4, batch_size=2, n_artificial=100, comparisons_per_trial=2)
+    many = ProtocolConfig(
+        n_initial_trials=4, batch_size=2, n_artificial=100, comparisons_per_trial=2
+    )
     with pytest.raises(ValueError, match="n_artificial, comparisons_per_trial"):
         session_config_for(many.validate(), 8, 0)

@@ -26,7 +26,7 @@ SPACE = loop.ParameterSpace(
     initial_mean=np.array([275.0, 2.75]),
     initial_std=np.array([112.0, 1.12]),
 )
-SMALL = loop.ProtocolConfig(n_initial=12, batch_size=6, n_artificial=200, restarts=0)
+SMALL = loop.ProtocolConfig(n_initial_trials=12, batch_size=6, n_artificial=200, restarts=0)
 EVAL = loop.EvaluationConfig(
     static_contexts_m_per_s=(0.25, 0.4), dynamic_contexts_m_per_s=(0.7, 1.1), seeds=(1, 2)
 )
@@ -177,14 +177,14 @@ def test_information_queries_run_in_the_study() -> None:
     study = _study(1, dataclasses.replace(SMALL, query_strategy="information"))
     study.initial_trials()
     assert all(p.a < p.b for p in study.preferences)  # A earlier, B new (the station's)
-    assert len(study.preferences) == SMALL.n_initial - 1
+    assert len(study.preferences) == SMALL.n_initial_trials - 1
 
 
 def test_eubo_queries_pick_the_partner_with_the_largest_expected_best_utility() -> None:
     config = dataclasses.replace(SMALL, query_strategy="eubo")
     study = _study(2, config)
     study.initial_trials()
-    assert len(study.preferences) == config.n_initial - 1
+    assert len(study.preferences) == config.n_initial_trials - 1
     new = study.n_trials - 1
     hyp = config.initial_hyperparameters(SPACE.n_params + 1)
     fit, _ = loop.fit_reward(
@@ -204,7 +204,7 @@ def test_nearest_queries_in_the_study_pair_each_trial_with_its_closest_context()
     study = _study(1, config)
     study.initial_trials()
     s = study.contexts
-    assert len(study.preferences) == config.n_initial - 1
+    assert len(study.preferences) == config.n_initial_trials - 1
     for p in study.preferences:  # A: the earlier trial, B: the new one
         assert p.a < p.b
         assert abs(s[p.a] - s[p.b]) == pytest.approx(np.min(np.abs(s[: p.b] - s[p.b])))
@@ -251,7 +251,7 @@ def test_refit_respects_the_kl_bound_and_reports_latents() -> None:
     before = study.policy
     result = study.refit()
     assert result.success, result.reason
-    assert 0 < result.kl <= SMALL.epsilon * 1.01
+    assert 0 < result.kl <= SMALL.kl_bound * 1.01
     assert 1 <= result.ess <= SMALL.n_artificial
     assert result.latent_mean.shape == result.latent_std.shape == (study.n_trials,)
     assert np.all(np.isfinite(result.latent_mean)) and np.all(result.latent_std > 0)
@@ -275,7 +275,7 @@ def test_refit_respects_the_kl_bound_and_reports_latents() -> None:
         SMALL,
         np.random.default_rng(0),
     )
-    assert np.isfinite(again.log_evidence) and again.kl <= SMALL.epsilon * 1.01
+    assert np.isfinite(again.log_evidence) and again.kl <= SMALL.kl_bound * 1.01
 
 
 def test_refit_drops_failed_trials_only_when_asked() -> None:
@@ -320,7 +320,7 @@ def test_learning_improves_the_true_utility_on_the_analytic_task() -> None:
     gains, softer, firmer = [], [], []
     for seed in range(6):
         study = _study(seed)
-        records = list(study.run(SMALL.n_initial + 5 * SMALL.batch_size))
+        records = list(study.run(SMALL.n_initial_trials + 5 * SMALL.batch_size))
         assert [r.trials for r in records] == [12, 18, 24, 30, 36, 42]
         assert all(r.update_success for r in records[1:])
         gains.append(records[-1].true_utility - records[0].true_utility)
@@ -394,7 +394,7 @@ def test_the_oracle_study_scores_simulated_samples_by_the_true_utility() -> None
     fresh = loop.HandoverStudy(
         SPACE, _analytic, seed=8, rater=RATER, config=SMALL, evaluation=EVAL, oracle=True
     )
-    records = list(fresh.run(SMALL.n_initial + 3 * SMALL.batch_size))
+    records = list(fresh.run(SMALL.n_initial_trials + 3 * SMALL.batch_size))
     assert records[-1].true_utility > records[0].true_utility + 1.0
     # each update reports how well the GP ranks the samples it did not weigh
     again = loop.HandoverStudy(
@@ -411,14 +411,14 @@ def test_the_oracle_study_scores_simulated_samples_by_the_true_utility() -> None
     assert record.model_rank_correlation > 0.3  # the stand-in is easy to learn
     assert math.isnan(records[0].model_rank_correlation)  # the initial policy: no update
     plain = _study(8)
-    list(plain.run(SMALL.n_initial + SMALL.batch_size))
+    list(plain.run(SMALL.n_initial_trials + SMALL.batch_size))
     assert math.isnan(plain.records[-1].model_rank_correlation)  # no truth to rank against
 
 
 def test_same_seed_same_study_and_the_seed_matters() -> None:
     a, b, c = _study(5), _study(5), _study(6)
     for s in (a, b, c):
-        list(s.run(SMALL.n_initial + SMALL.batch_size))
+        list(s.run(SMALL.n_initial_trials + SMALL.batch_size))
 
     def comparable(study: loop.HandoverStudy) -> str:  # JSON text: NaN equals NaN there
         return json.dumps(
@@ -440,10 +440,10 @@ def test_same_seed_same_study_and_the_seed_matters() -> None:
 @pytest.mark.parametrize(
     "field, value",
     [
-        ("n_initial", 1),
+        ("n_initial_trials", 1),
         ("batch_size", 0),
-        ("epsilon", 0.0),
-        ("epsilon", float("nan")),
+        ("kl_bound", 0.0),
+        ("kl_bound", float("nan")),
         ("n_artificial", 1),
         ("score_model", "poisson"),
         ("query_strategy", "psychic"),
@@ -471,7 +471,12 @@ def test_bad_config_names_the_field(field: str, value: Any) -> None:
 
 def test_paper_defaults_and_bad_parameter_spaces() -> None:
     cfg = loop.ProtocolConfig().validate()
-    assert (cfg.n_initial, cfg.batch_size, cfg.epsilon, cfg.n_artificial) == (40, 10, 0.5, 500)
+    assert (cfg.n_initial_trials, cfg.batch_size, cfg.kl_bound, cfg.n_artificial) == (
+        40,
+        10,
+        0.5,
+        500,
+    )
     with pytest.raises(ValueError, match="initial_mean must lie inside"):
         dataclasses.replace(SPACE, initial_mean=np.array([600.0, 1.0]))
     with pytest.raises(ValueError, match="low must be below high"):

@@ -197,7 +197,7 @@ def test_best_linear_policy_reaches_the_notes_figure(
 
 def test_schedule_numbers() -> None:
     sch = tc.ToyCannonSchedule()
-    assert (sch.n_initial, sch.n_updates, sch.per_update, sch.n_eval, sch.n_seeds) == (
+    assert (sch.n_initial_trials, sch.n_updates, sch.per_update, sch.n_eval, sch.n_seeds) == (
         40,
         30,
         5,

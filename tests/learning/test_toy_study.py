@@ -167,7 +167,7 @@ def test_every_known_setting_parses() -> None:
 
 
 @pytest.mark.parametrize(
-    ("name", "base", "floor", "epsilon"),
+    ("name", "base", "floor", "kl_bound"),
     [
         ("random3+abs5+ours+floor2", "random3+abs5+ours", 2.0, None),
         ("random3+abs5+ours+floor2eps1.5", "random3+abs5+ours", 2.0, 1.5),
@@ -176,7 +176,7 @@ def test_every_known_setting_parses() -> None:
     ],
 )
 def test_policy_update_suffixes_change_only_the_update(
-    name: str, base: str, floor: float, epsilon: float | None
+    name: str, base: str, floor: float, kl_bound: float | None
 ) -> None:
     design, plain = ts.parse_setting(name), ts.parse_setting(base)
     assert (design.preference, design.score_every) == (plain.preference, plain.score_every)
@@ -184,10 +184,10 @@ def test_policy_update_suffixes_change_only_the_update(
     assert design.stream_key == plain.stream_key == base.removesuffix("+ours")
     # the floor is twice the cannon's 1° angle noise
     assert design.min_std_rad == pytest.approx(floor * tc.ANGLE_NOISE_STD_RAD)
-    assert design.epsilon == epsilon
+    assert design.kl_bound == kl_bound
     study = ts.ToyStudy(name, 3)
     assert study.min_std_rad == pytest.approx(floor * math.pi / 180.0)
-    assert study.epsilon == (epsilon if epsilon is not None else study.config.epsilon)
+    assert study.kl_bound == (kl_bound if kl_bound is not None else study.config.kl_bound)
     # same random streams as the base setting: identical initial trials and feedback
     other = ts.ToyStudy(base, 3)
     study.initial_trials()
@@ -202,7 +202,7 @@ def test_the_paper_settings_keep_the_protocol_update() -> None:
         study = ts.ToyStudy(name, 0)
         assert study.design.stream_key == name
         assert study.min_std_rad == study.config.min_std_rad == 0.01
-        assert study.epsilon == study.config.epsilon == 0.75
+        assert study.kl_bound == study.config.kl_bound == 0.75
 
 
 def test_wide_kl_update_meets_its_bound_and_the_floor() -> None:
@@ -213,7 +213,7 @@ def test_wide_kl_update_meets_its_bound_and_the_floor() -> None:
         result = study.improve_policy()
         assert result.success
         # the dual's KL constraint is active at ε = 1.5 (within the solver's slack)
-        assert result.kl == pytest.approx(ts.WIDE_EPSILON, rel=1e-2)
+        assert result.kl == pytest.approx(ts.WIDE_KL_BOUND, rel=1e-2)
         std = math.sqrt(float(study.policy.Sigma[0, 0]))
         assert std >= ts.EXPLORATION_FLOOR_RAD * (1.0 - 1e-9)
         study.run_trials(study.config.schedule.update_contexts(study._rng["trials"]))

@@ -62,7 +62,7 @@ def test_held_hyperparameters_are_the_sessions_and_fitted_ones_move() -> None:
     # the evidence fit starts at the same values, so it can only gain evidence
     assert fitted.log_evidence >= held.log_evidence - 1e-9
     for out in (held, fitted):
-        assert 0 < out.update_report["kl"] <= out.update_report["epsilon"] * 1.01
+        assert 0 < out.update_report["kl"] <= out.update_report["kl_bound"] * 1.01
 
 
 @pytest.mark.parametrize(
