@@ -23,7 +23,7 @@ from app.api.deps import (
 from app.api.responses import BY_ID, ROLE, errors
 from app.api.schemas import IdPath, Me
 from app.db import models
-from app.services import reads, session_config, watching
+from app.services import answer_counts, reads, session_config, watching
 
 router = APIRouter(prefix="/api", tags=["dashboard"])
 
@@ -42,7 +42,10 @@ class TrialRow(BaseModel):
     handover_duration_s: float | None
     n_scores: int
     mean_score: float | None
-    n_preferences: int
+    n_preferences: int = Field(
+        description="live preferences the trial takes part in, as A or as B "
+        "(app.services.answer_counts)"
+    )
     latent_reward_mean: float | None
 
 
@@ -120,14 +123,7 @@ def session_trials(session_id: IdPath, db: DbDep, _: AdminDep) -> list[TrialRow]
         )
     ):
         scores[trial_id].append(score)
-    prefs: dict[int, int] = dict.fromkeys(ids, 0)
-    for a, b in db.execute(
-        select(models.Preference.trial_a_id, models.Preference.trial_b_id).where(
-            models.Preference.session_id == session_id, models.Preference.withdrawn_at.is_(None)
-        )
-    ):
-        prefs[a] = prefs.get(a, 0) + 1
-        prefs[b] = prefs.get(b, 0) + 1
+    prefs = answer_counts.comparisons_of_trials(db, session_id)
     latent = reads.latest_latent_means(db, session_id)
     rows = []
     for t in trials:

@@ -11,7 +11,7 @@ from app.api.deps import AdminDep, DbDep, get_session_or_404
 from app.api.responses import BY_ID, ROLE, errors
 from app.api.schemas import IdPath
 from app.db import models
-from app.services import reads
+from app.services import answer_counts, reads
 from app.services.protocol import parameter_space, policy_from_row
 from app.services.session_config import SessionConfig
 
@@ -41,20 +41,8 @@ def learning_curve(session_id: IdPath, db: DbDep, _: AdminDep) -> list[schemas.C
         done = [t for t in trials if t.state == "done"]
         successes = [bool((t.metrics or {}).get("success")) for t in done]
         ids = [t.id for t in trials]
-        n_scores = len(
-            db.scalars(
-                select(models.Score.id).where(
-                    models.Score.trial_id.in_(ids), models.Score.withdrawn_at.is_(None)
-                )
-            ).all()
-        )
-        n_prefs = len(
-            db.scalars(
-                select(models.Preference.id).where(
-                    models.Preference.trial_b_id.in_(ids), models.Preference.withdrawn_at.is_(None)
-                )
-            ).all()
-        )
+        n_scores = answer_counts.live_scores_for(db, ids)
+        n_prefs = answer_counts.comparisons_for(db, ids)
         points.append(
             schemas.CurvePoint(
                 policy_version=policy.version,

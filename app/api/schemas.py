@@ -351,7 +351,10 @@ class CurvePoint(BaseModel):
     latent_reward_std: float | None
     success_rate: float | None
     n_scores: int
-    n_preferences: int
+    n_preferences: int = Field(
+        description="live preferences asked for the batch's trials (their B is one of them), "
+        "each counted once (app.services.answer_counts)"
+    )
 
 
 class PolicyOut(BaseModel):
