@@ -38,7 +38,12 @@ from app.learning import raters
 from app.learning.blas import single_threaded_blas
 from app.learning.creps import LinearGaussianPolicy
 from app.learning.protocol import ProtocolConfig
-from app.learning.study import BatchRecord, EvaluationConfig, HandoverStudy
+from app.learning.study import (
+    BatchRecord,
+    EvaluationConfig,
+    HandoverStudy,
+    study_records_as_dicts,
+)
 from bench.experiment import parameter_space, simulate_trial, study_result, worker_map
 from bench.live_server import ADMIN, LiveServer
 
@@ -245,7 +250,7 @@ def run_through_server(
                         map_fn=map_fn,
                     )
                     records = session_records(exported, cfg, trials, evaluator)
-            per_seed.append([dict(vars(r)) for r in records])
+            per_seed.append(study_records_as_dicts(records))
     return study_result(
         per_seed,
         space,
