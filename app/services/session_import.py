@@ -143,7 +143,6 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
         db.add(trial_row)
         db.flush()
         trials[t["id"]] = trial_row.id
-    n_feedback = 0
     new_ids: dict[tuple[str, int], int] = {}
 
     def submission(kind: str, row: dict[str, Any]) -> models.Submission:
@@ -159,6 +158,12 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
         db.flush()
         return s
 
+    def keep(kind: str, old_id: int, row: models.Score | models.Preference | models.Skip) -> None:
+        """Insert one answer row and note its new id under its exported (kind, id)."""
+        db.add(row)
+        db.flush()
+        new_ids[(kind, old_id)] = row.id
+
     for s in data["scores"]:
         sub = submission("score", s)
         score_row = models.Score(
@@ -169,10 +174,7 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
             created_at=_time(s["created_at"]),
             withdrawn_at=_time(s["withdrawn_at"]),
         )
-        db.add(score_row)
-        db.flush()
-        new_ids[("score", s["id"])] = score_row.id
-        n_feedback += 1
+        keep("score", s["id"], score_row)
     for p in data["preferences"]:
         sub = submission("preference", p)
         pref_row = models.Preference(
@@ -185,10 +187,7 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
             created_at=_time(p["created_at"]),
             withdrawn_at=_time(p["withdrawn_at"]),
         )
-        db.add(pref_row)
-        db.flush()
-        new_ids[("preference", p["id"])] = pref_row.id
-        n_feedback += 1
+        keep("preference", p["id"], pref_row)
     for k in data["skips"]:
         sub = submission("skip", k)
         skip_row = models.Skip(
@@ -199,9 +198,7 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
             created_at=_time(k["created_at"]),
             withdrawn_at=_time(k["withdrawn_at"]),
         )
-        db.add(skip_row)
-        db.flush()
-        new_ids[("skip", k["id"])] = skip_row.id
+        keep("skip", k["id"], skip_row)
     for u in data["undos"]:
         sub = submission("undo", u)
         db.add(
@@ -239,4 +236,4 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
             )
         )
     db.commit()
-    return session, len(trials), n_feedback
+    return session, len(trials), len(data["scores"]) + len(data["preferences"])
