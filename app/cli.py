@@ -385,18 +385,20 @@ def experiment(
         int,
         typer.Option(help="earlier trials each new trial is compared with (random and nearest)"),
     ] = 1,
-    fixed_hyperparameters: Annotated[
-        bool,
+    reward_hyperparameters: Annotated[
+        str,
         typer.Option(
-            help="hold the GP's signal std and lengthscales at --signal-std and --lengthscale "
-            "instead of fitting them on the evidence"
+            help="the reward GP's signal std and lengthscales: evidence (the paper's: fitted "
+            "on the evidence at every refit, from --reward-signal-std and "
+            "--reward-lengthscale) or fixed (held at them)"
         ),
-    ] = False,
-    lengthscale: Annotated[
-        float, typer.Option(help="the GP's (initial) lengthscale over the normalised inputs")
+    ] = "evidence",
+    reward_lengthscale: Annotated[
+        float,
+        typer.Option(help="the reward GP's (initial) lengthscale over the normalised inputs"),
     ] = 0.5,
-    signal_std: Annotated[
-        float, typer.Option(help="the GP's (initial) signal std on the score scale")
+    reward_signal_std: Annotated[
+        float, typer.Option(help="the reward GP's (initial) signal std on the score scale")
     ] = 2.0,
     kl_bound: Annotated[
         float, typer.Option(help="C-REPS KL bound per update (the paper: 0.5)")
@@ -425,7 +427,8 @@ def experiment(
             "--preset",
             help="a protocol preset (app/learning/presets.py): paper (as published) or "
             "recommended (ours, the best measured); sets the reward model and the KL bound, "
-            "over --fixed-hyperparameters, --lengthscale, --signal-std and --kl-bound",
+            "over --reward-hyperparameters, --reward-lengthscale, --reward-signal-std and "
+            "--kl-bound",
         ),
     ] = None,
     through_server: Annotated[
@@ -440,17 +443,22 @@ def experiment(
     """The headless study: the paper's protocol on the simulator with a synthetic rater."""
     from app.learning.contexts import preset
     from app.learning.presets import with_preset
-    from app.learning.protocol import ProtocolConfig
+    from app.learning.protocol import REWARD_HYPERPARAMETERS, ProtocolConfig
     from app.learning.study import EvaluationConfig
     from bench.experiment import run_benchmark
     from bench.experiment_server import run_through_server
     from bench.experiment_table import format_table, write_plot
 
     try:
+        if reward_hyperparameters not in REWARD_HYPERPARAMETERS:
+            raise ValueError(
+                f"--reward-hyperparameters must be one of {', '.join(REWARD_HYPERPARAMETERS)}, "
+                f"got {reward_hyperparameters!r}"
+            )
         for option, value in (
             ("--kl-bound", kl_bound),
-            ("--lengthscale", lengthscale),
-            ("--signal-std", signal_std),
+            ("--reward-lengthscale", reward_lengthscale),
+            ("--reward-signal-std", reward_signal_std),
         ):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{option} must be positive and finite, got {value}")
@@ -463,9 +471,9 @@ def experiment(
                 comparisons_per_trial=comparisons,
                 kl_bound=kl_bound,
                 n_artificial=artificial,
-                learn_hyperparameters=not fixed_hyperparameters,
-                initial_lengthscale=lengthscale,
-                initial_signal_std=signal_std,
+                reward_hyperparameters=reward_hyperparameters,
+                reward_lengthscale=reward_lengthscale,
+                reward_signal_std=reward_signal_std,
             )
             .with_contexts(preset(contexts))
             .validate()

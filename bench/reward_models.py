@@ -61,21 +61,21 @@ AUTHORS_LENGTHSCALES = (
 VARIANTS: dict[str, dict[str, Any]] = {
     "evidence": {},
     "evidence+prior": {"lengthscale_prior": (4.0, 0.5)},
-    "fixed-0.5": {"learn_hyperparameters": False},
+    "fixed-0.5": {"reward_hyperparameters": "fixed"},
     "fixed-2": {
-        "learn_hyperparameters": False,
-        "initial_lengthscale": 2.0,
-        "initial_signal_std": 1.0,
+        "reward_hyperparameters": "fixed",
+        "reward_lengthscale": 2.0,
+        "reward_signal_std": 1.0,
     },
     "smooth": {
-        "learn_hyperparameters": False,
-        "initial_lengthscale": 5.0,
-        "initial_signal_std": 1.0,
+        "reward_hyperparameters": "fixed",
+        "reward_lengthscale": 5.0,
+        "reward_signal_std": 1.0,
     },
     "authors": {
-        "learn_hyperparameters": False,
-        "initial_lengthscales": AUTHORS_LENGTHSCALES,
-        "initial_signal_std": AUTHORS_SIGNAL_STD,
+        "reward_hyperparameters": "fixed",
+        "reward_lengthscales": AUTHORS_LENGTHSCALES,
+        "reward_signal_std": AUTHORS_SIGNAL_STD,
     },
 }
 DESCRIPTIONS = {

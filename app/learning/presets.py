@@ -29,9 +29,9 @@ class ProtocolPreset:
 PAPER = ProtocolPreset(
     "paper",
     {
-        "learn_hyperparameters": True,
-        "initial_lengthscale": 0.5,
-        "initial_signal_std": 2.0,
+        "reward_hyperparameters": "evidence",
+        "reward_lengthscale": 0.5,
+        "reward_signal_std": 2.0,
         "kl_bound": 0.5,
     },
     "the protocol as published (Kupcsik, Hsu, Lee 2015): the reward GP's hyperparameters "
@@ -40,9 +40,9 @@ PAPER = ProtocolPreset(
 RECOMMENDED = ProtocolPreset(
     "recommended",
     {
-        "learn_hyperparameters": False,
-        "initial_lengthscale": 5.0,
-        "initial_signal_std": 1.0,
+        "reward_hyperparameters": "fixed",
+        "reward_lengthscale": 5.0,
+        "reward_signal_std": 1.0,
         "kl_bound": 1.0,
     },
     "ours, the best measured: the reward GP held smooth (lengthscale 5, signal std 1) and KL "

@@ -34,6 +34,8 @@ from app.learning.reward import Hyperparameters
 FloatArray = npt.NDArray[np.float64]
 
 SCORE_MODELS = ("gaussian", "ordinal")
+# How the reward GP gets σ_f and ℓ: fitted on the evidence, or held at the config's values.
+REWARD_HYPERPARAMETERS = ("evidence", "fixed")
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,10 +123,11 @@ class ProtocolConfig:
     mean is a per-rater latent offset with prior std `rater_offset_std` (the zero-mean
     prior otherwise pulls every latent reward towards 0 instead of the scores' mean).
 
-    `learn_hyperparameters` False holds σ_f and ℓ at `initial_signal_std` and
-    `initial_lengthscale` (or per input, `initial_lengthscales` (d + 1,)): no evidence
-    fit. `lengthscale_prior` (median, log-std) puts a log-normal prior on every lengthscale
-    of the evidence fit (`reward.fit_hyperparameters`).
+    `reward_hyperparameters` "fixed" holds σ_f and ℓ at `reward_signal_std` and
+    `reward_lengthscale` (or per input, `reward_lengthscales` (d + 1,)): no evidence fit
+    ("evidence", the default, fits them starting from these values). `lengthscale_prior`
+    (median, log-std) puts a log-normal prior on every lengthscale of the evidence fit
+    (`reward.fit_hyperparameters`).
 
     Covariance floor (ours): every marginal std of Σ stays at least
     `min_std_fraction` · initial_std, so exploration never collapses.
@@ -141,11 +144,11 @@ class ProtocolConfig:
     comparisons_per_trial: int = 1
     score_every: int = 1
     restarts: int = 1
-    learn_hyperparameters: bool = True
+    reward_hyperparameters: str = "evidence"
     lengthscale_prior: tuple[float, float] | None = None
-    initial_signal_std: float = 2.0
-    initial_lengthscale: float = 0.5
-    initial_lengthscales: tuple[float, ...] | None = None  # per input [ω, s]; overrides
+    reward_signal_std: float = 2.0
+    reward_lengthscale: float = 0.5
+    reward_lengthscales: tuple[float, ...] | None = None  # per input [ω, s]; overrides
     preference_noise_std: float = 1.56  # the paper's evidence-fitted σ_p (docs/sources.md)
     score_noise_std: float = 1.0
     tie_margin: float = 0.3
@@ -182,8 +185,8 @@ class ProtocolConfig:
         positive = (
             "kl_bound",
             "min_std_fraction",
-            "initial_signal_std",
-            "initial_lengthscale",
+            "reward_signal_std",
+            "reward_lengthscale",
             "preference_noise_std",
             "score_noise_std",
             "tie_margin",
@@ -201,20 +204,21 @@ class ProtocolConfig:
             raise ValueError(
                 f"rater_offset_std must be positive or None, got {self.rater_offset_std!r}"
             )
-        if not isinstance(self.learn_hyperparameters, bool):
+        if self.reward_hyperparameters not in REWARD_HYPERPARAMETERS:
             raise ValueError(
-                f"learn_hyperparameters must be True or False, got {self.learn_hyperparameters!r}"
+                f"reward_hyperparameters must be one of {REWARD_HYPERPARAMETERS}, "
+                f"got {self.reward_hyperparameters!r}"
             )
-        if self.initial_lengthscales is not None and not _positive_finite_sequence(
-            self.initial_lengthscales
+        if self.reward_lengthscales is not None and not _positive_finite_sequence(
+            self.reward_lengthscales
         ):
             raise ValueError(
-                f"initial_lengthscales must be a non-empty sequence of positive "
-                f"finite numbers, got {self.initial_lengthscales!r}"
+                f"reward_lengthscales must be a non-empty sequence of positive "
+                f"finite numbers, got {self.reward_lengthscales!r}"
             )
-        if self.lengthscale_prior is not None and not self.learn_hyperparameters:
+        if self.lengthscale_prior is not None and self.reward_hyperparameters != "evidence":
             raise ValueError(
-                "lengthscale_prior needs learn_hyperparameters (held "
+                'lengthscale_prior needs reward_hyperparameters "evidence" (held '
                 "hyperparameters are not fitted)"
             )
         if self.lengthscale_prior is not None and not (
@@ -249,10 +253,10 @@ class ProtocolConfig:
     def initial_hyperparameters(self, n_inputs: int) -> Hyperparameters:
         """The GP's starting hyperparameters over n_inputs = d + 1 normalised inputs."""
         return Hyperparameters(
-            signal_std=self.initial_signal_std,
+            signal_std=self.reward_signal_std,
             lengthscales=(
-                np.full(n_inputs, self.initial_lengthscale)
-                if self.initial_lengthscales is None
+                np.full(n_inputs, self.reward_lengthscale)
+                if self.reward_lengthscales is None
                 else self._lengthscales_for(n_inputs)
             ),
             preference_noise_std=self.preference_noise_std,
@@ -264,11 +268,11 @@ class ProtocolConfig:
         )
 
     def _lengthscales_for(self, n_inputs: int) -> FloatArray:
-        """`initial_lengthscales` as an array (n_inputs,), or ValueError for another count."""
-        values = np.asarray(self.initial_lengthscales, dtype=np.float64).reshape(-1)
+        """`reward_lengthscales` as an array (n_inputs,), or ValueError for another count."""
+        values = np.asarray(self.reward_lengthscales, dtype=np.float64).reshape(-1)
         if len(values) != n_inputs:
             raise ValueError(
-                f"initial_lengthscales has {len(values)} values for {n_inputs} GP inputs"
+                f"reward_lengthscales has {len(values)} values for {n_inputs} GP inputs"
             )
         return values
 

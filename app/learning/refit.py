@@ -110,10 +110,10 @@ def fit_reward_model(
 
     σ_f, ℓ maximise the Laplace evidence from previous_hyp (None: the config's initial
     values) and `config.restarts` random starts, plus the log prior of ℓ when
-    `config.lengthscale_prior` is set; with `config.learn_hyperparameters` False they are
+    `config.lengthscale_prior` is set; with `config.reward_hyperparameters` "fixed" they are
     held at the config's initial values and only the MAP is found.
     """
-    if config.learn_hyperparameters:
+    if config.reward_hyperparameters == "evidence":
         start = previous_hyp or config.initial_hyperparameters(x.shape[1])
         return fit_hyperparameters(
             x,

@@ -104,13 +104,8 @@ class ContextDistribution(BaseModel):
         return self
 
 
-# A protocol preset's ProtocolConfig fields as this config's: field name, value map.
-_PRESET_FIELDS: dict[str, tuple[str, Any]] = {
-    "learn_hyperparameters": ("reward_hyperparameters", lambda v: "evidence" if v else "fixed"),
-    "initial_lengthscale": ("reward_lengthscale", float),
-    "initial_signal_std": ("reward_signal_std", float),
-    "kl_bound": ("kl_bound", float),
-}
+# The fields a protocol preset sets: its ProtocolConfig fields, this config's by the same name.
+_PRESET_FIELDS = ("reward_hyperparameters", "reward_lengthscale", "reward_signal_std", "kl_bound")
 
 
 def protocol_presets() -> list[tuple[str, str, dict[str, Any]]]:
@@ -119,10 +114,9 @@ def protocol_presets() -> list[tuple[str, str, dict[str, Any]]]:
 
 
 def preset_fields(name: str) -> dict[str, Any]:
-    """The session fields a protocol preset sets (app.learning.presets), in this config's
-    names."""
+    """The session fields a protocol preset sets (app.learning.presets) and their values."""
     values = PROTOCOL_PRESETS[name].values
-    return {field: to(values[key]) for key, (field, to) in _PRESET_FIELDS.items()}
+    return {field: values[field] for field in _PRESET_FIELDS}
 
 
 class SessionConfig(BaseModel):

@@ -108,8 +108,8 @@ def test_runs_that_do_not_belong_together_are_refused(runs: Any) -> None:
     older = {k: v for k, v in old.items() if k != "oracle"}  # from before the oracle
     assert pool([older, second])["oracle"] is False
     # a file from before a protocol field existed ran with its default
-    held = {**second, "config": {**second["config"], "learn_hyperparameters": False}}
-    learned = {**second, "config": {**second["config"], "learn_hyperparameters": True}}
+    held = {**second, "config": {**second["config"], "reward_hyperparameters": "fixed"}}
+    learned = {**second, "config": {**second["config"], "reward_hyperparameters": "evidence"}}
     assert pool([first, learned])["seeds"] == 3
     with pytest.raises(ValueError, match="'config'"):
         pool([first, held])

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from app.learning import loop
 from bench.experiment import parameter_space, simulate_trial
@@ -77,10 +78,11 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
             "--oracle",
             "--artificial",
             "12",
-            "--fixed-hyperparameters",
-            "--lengthscale",
+            "--reward-hyperparameters",
+            "fixed",
+            "--reward-lengthscale",
             "5",
-            "--signal-std",
+            "--reward-signal-std",
             "1",
         ],
         capture_output=True,
@@ -109,8 +111,8 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
     assert result["config"]["score_model"] == "ordinal"
     assert result["config"]["query_strategy"] == "random"
     assert result["config"]["comparisons_per_trial"] == 2
-    assert result["config"]["learn_hyperparameters"] is False
-    assert (result["config"]["initial_lengthscale"], result["config"]["initial_signal_std"]) == (
+    assert result["config"]["reward_hyperparameters"] == "fixed"
+    assert (result["config"]["reward_lengthscale"], result["config"]["reward_signal_std"]) == (
         5.0,
         1.0,
     )
@@ -130,12 +132,19 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
     assert png.stat().st_size > 0
 
 
-def test_experiment_cli_refuses_a_bad_option_by_name() -> None:
+@pytest.mark.parametrize(
+    ("option", "value", "message"),
+    [
+        ("--reward-lengthscale", "0", "--reward-lengthscale must be positive"),
+        ("--reward-hyperparameters", "guess", "--reward-hyperparameters must be one of"),
+    ],
+)
+def test_experiment_cli_refuses_a_bad_option_by_name(option: str, value: str, message: str) -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "app.cli", "experiment", "--lengthscale", "0"],
+        [sys.executable, "-m", "app.cli", "experiment", option, value],
         capture_output=True,
         text=True,
         timeout=60,
         check=False,
     )
-    assert proc.returncode == 2 and "--lengthscale must be positive" in proc.stderr
+    assert proc.returncode == 2 and message in proc.stderr

@@ -1,6 +1,6 @@
 """Our preference GP against an independent implementation: BoTorch's PairwiseGP.
 
-Preference-only data, fixed hyperparameters, the same kernel and the same noise convention:
+Preference-only data, held hyperparameters, the same kernel and the same noise convention:
 
 - BoTorch's PairwiseProbitLikelihood is P(v ≻ u) = Φ((f_v − f_u)/√2) ("the noise term is
   fixed at 1"), which is ours, Φ((f_i − f_j)/(√2 σ_p)), with σ_p = 1;

@@ -219,23 +219,23 @@ def test_held_hyperparameters_stay_put_and_a_lengthscale_prior_reaches_the_fit()
     study.initial_trials()
     args = (study.omega, study.contexts, study.success > 0.5, study.scores, study.preferences)
     held_config = dataclasses.replace(
-        SMALL, learn_hyperparameters=False, initial_lengthscale=3.0, initial_signal_std=1.0
+        SMALL, reward_hyperparameters="fixed", reward_lengthscale=3.0, reward_signal_std=1.0
     )
     held = loop.refit(*args, None, study.policy, SPACE, held_config, np.random.default_rng(0))
     np.testing.assert_array_equal(held.hyp.lengthscales, np.full(SPACE.n_params + 1, 3.0))
     assert held.hyp.signal_std == 1.0 and held.success
-    learned_config = dataclasses.replace(held_config, learn_hyperparameters=True)
+    learned_config = dataclasses.replace(held_config, reward_hyperparameters="evidence")
     fitted = loop.refit(*args, None, study.policy, SPACE, learned_config, np.random.default_rng(0))
     # the evidence fit starts at the held values, so it can only gain evidence
     assert fitted.log_evidence >= held.log_evidence - 1e-9
     assert not np.array_equal(fitted.hyp.lengthscales, held.hyp.lengthscales)
-    per_input = dataclasses.replace(held_config, initial_lengthscales=(0.5, 2.0, 9.0))
+    per_input = dataclasses.replace(held_config, reward_lengthscales=(0.5, 2.0, 9.0))
     held3 = loop.refit(*args, None, study.policy, SPACE, per_input, np.random.default_rng(0))
     np.testing.assert_array_equal(held3.hyp.lengthscales, [0.5, 2.0, 9.0])
     with pytest.raises(ValueError, match="2 values for 3 GP inputs"):
-        dataclasses.replace(held_config, initial_lengthscales=(1.0, 2.0)).initial_hyperparameters(3)
+        dataclasses.replace(held_config, reward_lengthscales=(1.0, 2.0)).initial_hyperparameters(3)
     # a tight prior around 3 holds the fitted lengthscales near 3
-    with pytest.raises(ValueError, match="lengthscale_prior needs learn_hyperparameters"):
+    with pytest.raises(ValueError, match="lengthscale_prior needs reward_hyperparameters"):
         dataclasses.replace(held_config, lengthscale_prior=(3.0, 0.5)).validate()
     tight = dataclasses.replace(SMALL, lengthscale_prior=(3.0, 0.01))
     pulled = loop.refit(*args, None, study.policy, SPACE, tight, np.random.default_rng(0))
@@ -454,14 +454,17 @@ def test_same_seed_same_study_and_the_seed_matters() -> None:
         ("rater_offset_std", 0.0),
         ("score_every", 0),
         ("comparisons_per_trial", 2.5),
-        ("learn_hyperparameters", 1),
+        ("reward_hyperparameters", True),
+        ("reward_hyperparameters", "learned"),
+        ("reward_signal_std", 0.0),
+        ("reward_lengthscale", float("nan")),
         ("lengthscale_prior", (0.0, 1.0)),
         ("lengthscale_prior", (1.0, float("inf"))),
         ("lengthscale_prior", (1.0, 2.0, 3.0)),
-        ("initial_lengthscales", (1.0, -2.0)),
-        ("initial_lengthscales", ()),
-        ("initial_lengthscales", 2.0),
-        ("initial_lengthscales", (True, 1.0)),
+        ("reward_lengthscales", (1.0, -2.0)),
+        ("reward_lengthscales", ()),
+        ("reward_lengthscales", 2.0),
+        ("reward_lengthscales", (True, 1.0)),
     ],
 )
 def test_bad_config_names_the_field(field: str, value: Any) -> None:

@@ -55,8 +55,8 @@ def test_held_hyperparameters_are_the_sessions_and_fitted_ones_move() -> None:
     assert held.hyperparameters["signal_std"] == 1.0
     evidence_config = {"reward_lengthscale": 5.0, "reward_signal_std": 1.0}
     protocol = protocol_config(SessionConfig.model_validate(evidence_config))
-    assert protocol.learn_hyperparameters
-    assert (protocol.initial_lengthscale, protocol.initial_signal_std) == (5.0, 1.0)
+    assert protocol.reward_hyperparameters == "evidence"
+    assert (protocol.reward_lengthscale, protocol.reward_signal_std) == (5.0, 1.0)
     fitted = compute_refit(_inputs(evidence_config))
     assert fitted.hyperparameters["lengthscales"] != [5.0] * 8
     # the evidence fit starts at the same values, so it can only gain evidence
