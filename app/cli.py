@@ -318,7 +318,7 @@ def bench_toy_cannon(
     plot: Annotated[Path | None, typer.Option(help="also draw the curves to this PNG")] = None,
 ) -> None:
     """The authors' toy task, every setting of their table plus the oracle and ours."""
-    from app.learning.toy_study import SETTINGS
+    from app.learning.toy_settings import SETTINGS
     from bench.toy_cannon import format_table, run_benchmark
 
     names = list(SETTINGS) if settings == "all" else [s.strip() for s in settings.split(",")]

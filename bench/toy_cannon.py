@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from app.learning import toy_study
+from app.learning import toy_settings, toy_study
 from app.learning.blas import single_threaded_blas
 
 # The paper's results at 190 evaluations: (mean, std) over 15 seeds (raw r, as plotted).
@@ -143,7 +143,7 @@ def run_benchmark(
     "wall_seconds"}. mean/std: the authors' evaluation at the last evaluation over seeds.
     """
     for name in settings:
-        toy_study.parse_setting(name)  # ValueError before any process starts
+        toy_settings.toy_setting(name)  # ValueError before any process starts
     if seeds < 1:
         raise ValueError(f"need at least 1 seed, got {seeds}")
     if workers < 1:

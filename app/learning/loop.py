@@ -10,8 +10,8 @@ re-exports them so `from app.learning.loop import X` and `loop.X` keep working:
 - `answers`: the raters' answers (`Score`, `Preference`, `PREFERENCE_CHOICES`) and
   `to_feedback`;
 - `query_choice`: `QueryChoice`, `choose_queries`;
-- `refit`: `RefitResult`, `fit_reward`, `reward_data`, `fit_reward_model`, `refit`,
-  `SampleScorer`;
+- `refit`: `RefitResult`, `fit_reward`, `reward_data`, `fit_reward_model`, `refit`;
+- `policy_update`: `SampleScorer`;
 - `study`: the headless study (`HandoverStudy`, `EvaluationConfig`, `BatchRecord`,
   `study_seed_sequence`, `study_records_as_dicts`).
 """
@@ -28,11 +28,11 @@ from app.learning.jobs import (
     plan_batch,
     policy_callable,
 )
+from app.learning.policy_update import SampleScorer
 from app.learning.protocol import SCORE_MODELS, FloatArray, ParameterSpace, ProtocolConfig
 from app.learning.query_choice import QueryChoice, choose_queries
 from app.learning.refit import (
     RefitResult,
-    SampleScorer,
     fit_reward,
     fit_reward_model,
     refit,

@@ -1,25 +1,42 @@
 """What to ask the rater about a new trial: which earlier trials to compare it with, and
 whether to ask for a score.
 
-`choose_queries` applies the protocol's `query_strategy` (`ProtocolConfig`) with the pair
-choices of `queries`: the paper's previous trial, random earlier ones, the ones of the
-nearest contexts, or the most informative one (BALD) / the one of the largest EUBO under a
-Laplace fit; a score is asked for on every `score_every`-th trial.
+`choose_queries` applies a query design (`QueryDesign`: the handover protocol's
+`ProtocolConfig`, or a toy-task setting) with the pair choices of `queries`: the paper's
+previous trial, random earlier ones, the ones of the nearest contexts, or the most
+informative one (BALD) / the one of the largest EUBO under a Laplace fit; a score is asked
+for on every `score_every`-th trial. Every study runs it: the headless handover study, the
+rating server (app/services/tasks.py) and the toy task.
 
 A module of its own rather than a part of `queries`: `ProtocolConfig` imports `queries` for
-the strategy names it accepts, and this step needs `ProtocolConfig`.
+the strategy names it accepts.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from app.learning import queries
-from app.learning.protocol import ProtocolConfig
 from app.learning.reward import LaplaceFit
+
+
+class QueryDesign(Protocol):
+    """What `choose_queries` reads of a protocol: the strategy (a `queries.STRATEGIES` name,
+    or None for no comparisons: scores only), how many earlier trials "random" and
+    "nearest" compare with, and the score period (None: no scores)."""
+
+    @property
+    def query_strategy(self) -> str | None: ...
+
+    @property
+    def comparisons_per_trial(self) -> int: ...
+
+    @property
+    def score_every(self) -> int | None: ...
 
 
 @dataclass(frozen=True)
@@ -33,7 +50,7 @@ class QueryChoice:
 
 def choose_queries(
     new: int,
-    config: ProtocolConfig,
+    config: QueryDesign,
     rng: np.random.Generator,
     *,
     fit: LaplaceFit | None = None,
@@ -49,10 +66,11 @@ def choose_queries(
     / the largest EUBO (`queries.best_eubo_pair`) under `fit`, a Laplace fit
     over at least the first new + 1 trials (the new one known through the prior only);
     without a fit (no feedback yet: nothing tells the trials apart, the server's case) the
-    previous trial. A score is asked for when new mod score_every = 0.
+    previous trial. No strategy (None): no comparisons. A score is asked for when
+    new mod score_every = 0 (never when score_every is None).
     """
-    ask = new % config.score_every == 0
-    if new < 1:
+    ask = config.score_every is not None and new % config.score_every == 0
+    if new < 1 or config.query_strategy is None:
         return QueryChoice([], ask)
     if config.query_strategy == "consecutive":
         return QueryChoice([queries.consecutive_pair(new)[1]], ask)

@@ -5,14 +5,14 @@
 log-normal prior on ℓ) or holds them; `fit_reward` is the Laplace MAP at fixed
 hyperparameters. `refit`: evidence fit, Laplace MAP, per-trial latent reward mean and std,
 then C-REPS (ε = 0.5, 500 artificial samples, Kupcsik et al. 2015, Sec. 3.2) with a
-covariance floor; a failed update keeps the policy. The rating server calls the same
-functions with trials and feedback read from its database. Pure numpy/scipy.
+covariance floor (`policy_update`); a failed update keeps the policy. The rating server
+calls the same functions with trials and feedback read from its database. Pure numpy/scipy.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +20,7 @@ import numpy.typing as npt
 
 from app.learning import creps
 from app.learning.answers import Preference, Score, to_feedback
+from app.learning.policy_update import SampleScorer, improve_policy
 from app.learning.protocol import ParameterSpace, ProtocolConfig
 from app.learning.reward import (
     Feedback,
@@ -31,7 +32,6 @@ from app.learning.reward import (
 )
 
 FloatArray = npt.NDArray[np.float64]
-SampleScorer = Callable[[FloatArray, FloatArray], FloatArray]
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,12 +151,13 @@ def refit(
 
     1. σ_f, ℓ maximise the Laplace evidence −S(f̂) − ½ log|I + K W| (`fit_hyperparameters`;
        plus the log prior of ℓ with `config.lengthscale_prior`), or are held at the
-       config's initial values when `config.learn_hyperparameters` is False.
+       config's initial values when `config.reward_hyperparameters` is "fixed".
     2. Latent rewards: f̂ and sqrt(diag((K⁻¹ + W)⁻¹)) at the trials.
     3. C-REPS: N = n_artificial contexts from the config's mixture, ω ~ π(ω | s) clipped to
        the box, R = the posterior mean of f at [ω, s] (the paper); maximise E_d[R] subject
        to KL(d ‖ uniform) ≤ ε (Kupcsik et al. 2013, eqs. 6-8) with the covariance floor
-       `config.min_std(space)`. A failed update keeps `policy`.
+       `config.min_std(space)` (`policy_update.improve_policy`, the step every study runs).
+       A failed update keeps `policy`.
        score_samples(s (N,), ω (N, d)) -> R (N,), when given, scores the artificial samples
        instead of the GP (an oracle study: the rater's true utility of simulated outcomes,
        the ceiling for any reward model); the GP is still fitted for the latent report.
@@ -190,26 +191,22 @@ def refit(
     latent_std[keep] = std
     offset = float(np.mean(fit.f_map[n_kept:])) if len(fit.f_map) > n_kept else 0.0
 
-    art_s = config.draw_contexts(config.n_artificial, rng)
-    art_omega = policy.sample(art_s, rng, space.low, space.high)
-    model_r, _ = fit.predict(space.gp_inputs(art_omega, art_s))
-    if score_samples is None:
-        art_r = model_r
-    else:
-        art_r = np.asarray(score_samples(art_s, art_omega), dtype=np.float64).reshape(-1)
-        if art_r.shape != (len(art_s),) or not np.all(np.isfinite(art_r)):
-            raise ValueError(
-                f"score_samples must return {len(art_s)} finite rewards, got shape {art_r.shape}"
-            )
-    update = creps.update(
+    def model_mean(s: FloatArray, omega: FloatArray) -> FloatArray:
+        return fit.predict(space.gp_inputs(omega, s))[0]
+
+    step = improve_policy(
         policy,
-        art_s,
-        art_omega,
-        art_r,
-        epsilon=config.kl_bound,
+        config.draw_contexts(config.n_artificial, rng),
+        rng,
+        space.low,
+        space.high,
+        model_mean if score_samples is None else score_samples,
+        kl_bound=config.kl_bound,
         ridge=config.ridge,
         min_std=config.min_std(space),
     )
+    update = step.result
+    model_r = step.rewards if score_samples is None else model_mean(step.contexts, step.omega)
     return RefitResult(
         hyp=fitted.hyp,
         fit=fit,
@@ -222,9 +219,9 @@ def refit(
         ess=update.ess,
         success=update.success,
         reason=update.reason,
-        artificial_contexts=art_s,
-        artificial_omega=art_omega,
-        artificial_rewards=art_r,
+        artificial_contexts=step.contexts,
+        artificial_omega=step.omega,
+        artificial_rewards=step.rewards,
         model_rewards=model_r,
         seconds=time.perf_counter() - start,
     )

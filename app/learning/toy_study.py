@@ -1,10 +1,15 @@
-"""The authors' study loop on the toy cannon task (docs/sources.md).
+"""The authors' toy cannon task, driven by the protocol's own steps (docs/learning.md).
 
 Kupcsik, Hsu, Lee (ISRR 2015) learn the cannon's launch-angle policy from simulated
 preferences and scores: a GP latent reward over x = [ω, s] is fitted to the feedback, the
-policy is improved by contextual REPS on artificial samples scored by one sample of the GP's
-posterior, new trials are run with the new policy and get feedback in turn. This module runs
-that loop exactly as the authors' code runs it (docs/sources.md):
+policy is improved by contextual REPS on artificial samples scored by the reward model, new
+trials are run with the new policy and get feedback in turn. This module is the toy task:
+its trials (`toy_cannon`), its simulated rater, its schedule and its evaluation. What to ask
+about each trial is the protocol's query choice (`query_choice.choose_queries`, the
+setting being its `QueryDesign`), the reward fit is the reward package's evidence search
+(`reward.fit_hyperparameters`) and the policy update is the step every study runs
+(`policy_update.improve_policy`). A setting is a row of data (`toy_settings.ToySetting`).
+As the authors' code runs it (docs/sources.md):
 
 - *policy*: π(ω | s) = N(a + A s, σ²), a = π/4, A = 0, σ = 0.2 (`toy_cannon`); every sample
   clipped to the launch box [1°, 89°].
@@ -14,28 +19,19 @@ that loop exactly as the authors' code runs it (docs/sources.md):
   contexts with one noisy shot each (`evaluate_authors`) and noise-free on a dense grid
   (`evaluate_dense`), recorded at the trial counts 40, 45, ..., 190.
 - *feedback*: a preference compares r_i + N(0, 0.1²) with r_j + N(0, 0.1²) (the trials'
-  observed rewards), new trial i against trial i − 1 ("consecutive"), against 1 or 3 random
-  earlier trials ("random1", "random3") or against the most informative earlier trial
-  ("info", ours); absolute feedback r + N(0, 0.1²) on every k-th trial (global trial index
-  i with i mod k = 0). The initial trials get feedback by the same design as they come in.
+  observed rewards); a score is r + offset + N(0, 0.1²). The initial trials get feedback by
+  the same design as they come in.
 - *reward model*: GP over x normalised with the box ω ∈ [1°, 89°], s ∈ [0, 12]; σ_a = 0.1
   fixed, jitter 1e-4; σ_f, the lengthscales and σ_p re-optimised on the Laplace evidence at
   every update (3 restarts, warm start from the previous update's fit for σ_f and ℓ; σ_p
-  starts every update from the authors' value, `authors_preference_noise_start`: the
-  scores' interquartile range / √2, or 2 without scores).
-- *policy update*: 500 artificial (s, ω), s ~ N(5, 1.5), ω from the current policy (clipped),
-  scored by ONE joint sample of the GP posterior at the 500 points
-  (`joint_posterior_sample`; "oracle": by the true `expected_reward` instead), then C-REPS
-  with ε = 0.75 and a covariance floor of 0.01 rad; a failed update keeps the policy
-  (our "+floor2" / "+floor2eps1.5" settings change the floor and ε, see below).
+  starts every update from the authors' value, `authors_preference_noise_start`).
+  Ours ("+ours"): σ_p fixed at the simulated comparison noise 0.1.
+- *policy update*: 500 artificial (s, ω), s ~ N(5, 1.5), ω from the current policy
+  (clipped), scored by ONE joint sample of the GP posterior at the 500 points (the
+  authors'), the posterior mean ("+ours") or the true `expected_reward` ("oracle"), then
+  C-REPS with ε = 0.75 and a covariance floor of 0.01 rad; a failed update keeps the policy.
 
-Our reward model, the settings ending in "+ours" (e.g. "consecutive+abs5+ours"): σ_p fixed
-at the simulated comparison noise 0.1 (`StudyConfig.preference_noise_std`, the true value,
-which the authors did not give their model) and the artificial samples scored by the
-posterior mean instead of a sample. Everything else is as in the authors' rows, with the same
-random numbers (`Design.stream_key`).
-
-Where the notes are silent, our choices (each marked "ours" where it is made):
+Where the authors' notes are silent, our choices:
 - Order inside one update: fit the reward model on all trials so far, update the policy, run
   the 5 new trials with the new policy, give their feedback, evaluate the new policy. So the
   evaluation at 40 + 5k trials is of the policy learned from 40 + 5(k − 1) trials.
@@ -43,40 +39,14 @@ Where the notes are silent, our choices (each marked "ours" where it is made):
   `AUTHORS_REWARD_OFFSET`); this matters only because the GP prior mean is 0. Evaluations
   are raw r. `StudyConfig.score_offset` sets it.
 - Every random number comes from generators spawned from a `numpy.random.SeedSequence` keyed
-  by (setting name, seed), one stream per purpose; the 30 evaluation contexts come from the
-  seed alone, so every setting is evaluated on the same contexts for a given seed. A setting
-  with "+ours" or a policy-update suffix (below) is keyed by its base name: same initial
-  trials, same noise, so the suffix's effect is seen seed by seed. The joint posterior
-  sample has a stream of its own, so it changes no other number.
+  by (the setting's `stream_key`, seed), one stream per purpose; the 30 evaluation contexts
+  come from the seed alone, so every setting is evaluated on the same contexts for a given
+  seed. The joint posterior sample has a stream of its own, so it changes no other number.
 
-Policy-update settings (ours, measured with our reward model "+ours"). On the 15 seeds the
-spread of those GP-driven settings came from two failures of the update, not of the feedback
-designs:
-- exploration collapse: the policy std reaches the 0.01 rad floor (below the cannon's 1°
-  angle noise) while the slope A is still wrong. Samples that close together differ in
-  expected reward by less than the shot and comparison noise, so the GP cannot rank them
-  (rank correlation with the true reward fell from 0.95 to 0.55-0.85) and the mean stops
-  moving; the evaluation over s ∈ [2, 10] punishes the wrong slope that the update contexts
-  s ~ N(5, 1.5) hardly see. "+floor2" floors the std at `EXPLORATION_FLOOR_RAD`, twice the
-  execution noise. The evaluation uses the policy mean, so the floor costs it nothing.
-- a policy straddling both solutions of the task (low shots a ≈ 0.05, A ≈ 0.055; lobs a ≈ 1.6,
-  A ≈ −0.063): with ε = 0.75 the weights stay spread over both, the Gaussian M-step averages
-  them into a mean between the branches and the std grows to 0.5 rad for tens of updates.
-  "+floor2eps1.5" also widens the KL bound to `WIDE_KL_BOUND`, so the weights commit to one
-  branch sooner; the floor keeps the faster-shrinking std from collapsing (the authors'
-  oracle with ε = 1.5 and the 0.01 floor stalled on some seeds). Measured on 15 seeds it
-  rescues the straddling info+abs5+ours seed but is not robust: with preferences alone one seed
-  stepped to a ≈ −1.2, where most samples are clipped to 1° and the GP extrapolates. The
-  floor alone ("+floor2") is the change that holds up
-  (docs/results/2026-12-17-toy-cannon.md).
-
-The loop shape (`ToyStudy.initial_trials`, then `ToyStudy.update` repeatedly) is the one the
-real study will drive; its parts (`run_trials`, `fit_reward_model`, `improve_policy`,
-`evaluate`) are callable one at a time. Pure numpy/scipy.
-
-Why about 660 lines: this is the toy task's own study framework, which issue 14 replaces by
-the toy task plugged into the one protocol engine; it is kept whole, as the recorded toy
-results were made with it, until that replacement reproduces them.
+Why our policy-update settings ("+floor2", "+floor2eps1.5") exist, and what they did on 15
+seeds, is in docs/results/2026-12-17-toy-cannon.md. The loop (`ToyStudy.initial_trials`,
+then `ToyStudy.update` repeatedly) has parts callable one at a time (`run_trials`,
+`fit_reward_model`, `improve_policy`, `evaluate`). Pure numpy/scipy.
 """
 
 from __future__ import annotations
@@ -90,62 +60,21 @@ import numpy.typing as npt
 
 from app.learning import creps, kernels, queries
 from app.learning import toy_cannon as tc
+from app.learning.policy_update import SampleScorer, improve_policy
+from app.learning.query_choice import choose_queries
 from app.learning.reward import (
     Feedback,
     HyperparameterFit,
     Hyperparameters,
     LaplaceFit,
+    authors_preference_noise_start,
     fit_hyperparameters,
     fit_map,
+    joint_posterior_sample,
 )
+from app.learning.toy_settings import ToySetting, toy_setting
 
 FloatArray = npt.NDArray[np.float64]
-
-PREFERENCE_DESIGNS = ("consecutive", "random1", "random3", "info")
-PAPER_SETTINGS: tuple[str, ...] = (
-    "consecutive+abs5",
-    "random1+abs5",
-    "random3+abs5",
-    "consecutive",
-    "random1",
-    "random3",
-    "abs-only-1",
-    "abs-only-3",
-    "abs-only-5",
-)
-"""The nine rows of the paper's table; they run the authors' reward model (`Design`)."""
-OURS_SUFFIX = "+ours"
-SETTINGS: tuple[str, ...] = (
-    *PAPER_SETTINGS,
-    "oracle",
-    "info+abs5",
-    *(name + OURS_SUFFIX for name in PAPER_SETTINGS),
-    "info+abs5+ours",
-    "random3+abs5+ours+floor2",
-    "random3+abs5+ours+floor2eps1.5",
-    "info+abs5+ours+floor2eps1.5",
-    "random3+ours+floor2eps1.5",
-    "info+abs5+ours+floor2",
-    "random3+ours+floor2",
-)
-"""Every setting name `ToyStudy` and `run` accept (protocol: feedback designs, oracle).
-
-A name is `<feedback design>[+ours][<policy-update suffix>]`. Without "+ours" the reward
-model is the authors' (σ_p learned, one joint posterior sample scores the artificial
-samples); "+ours" (module docstring) fixes σ_p at the true comparison noise and scores them
-with the posterior mean. Suffixes of ours change only the policy update: "+floor2" raises
-the C-REPS covariance floor from 0.01 rad to `EXPLORATION_FLOOR_RAD` (2°, twice the
-cannon's angle noise); "+floor2eps1.5" also sets the KL bound ε to `WIDE_KL_BOUND`."""
-
-EXPLORATION_FLOOR_RAD = 2.0 * tc.ANGLE_NOISE_STD_RAD
-"""Policy std floor of the "+floor2" settings (ours): twice the 1° execution noise."""
-WIDE_KL_BOUND = 1.5
-"""C-REPS KL bound of the "+floor2eps1.5" settings (ours; the protocol's is 0.75)."""
-# suffix -> (covariance floor, ε); the longest suffix is matched first
-_POLICY_SUFFIXES: dict[str, tuple[float, float | None]] = {
-    "+floor2eps1.5": (EXPLORATION_FLOOR_RAD, WIDE_KL_BOUND),
-    "+floor2": (EXPLORATION_FLOOR_RAD, None),
-}
 
 # GP input box (protocol: reward model): ω ∈ [1°, 89°] (rad), s ∈ [0, 12] (terrain extent).
 INPUT_LOW: FloatArray = np.array([tc.ANGLE_MIN_RAD, tc.X_MIN])
@@ -155,74 +84,6 @@ SCORE_RANGE = (-20.0, 10.0)
 # one stream per purpose; a new one goes last (spawned children keep their index)
 _STREAMS = ("trials", "feedback", "hyperparameters", "artificial", "evaluation", "posterior")
 _EVAL_CONTEXT_TAG = 0x70C0  # keys the evaluation contexts' seed apart from other streams
-
-
-@dataclass(frozen=True)
-class Design:
-    """A setting decoded: preference design (or None), score period k (or None), oracle,
-    the reward model (the authors' unless `ours_model`) and our policy-update changes."""
-
-    name: str
-    preference: str | None
-    score_every: int | None
-    oracle: bool = False
-    ours_model: bool = False  # "+ours": σ_p fixed at the true noise, posterior mean
-    min_std_rad: float | None = None  # None: the config's floor; else this one (ours)
-    kl_bound: float | None = None  # None: the config's KL bound; else this one (ours)
-
-    @property
-    def learn_preference_noise(self) -> bool:
-        """σ_p learned on the evidence (the authors' model), not fixed (ours)."""
-        return not self.oracle and not self.ours_model
-
-    @property
-    def posterior_sample(self) -> bool:
-        """The artificial samples are scored by one joint posterior sample (the authors'
-        model), not by the posterior mean (ours)."""
-        return not self.oracle and not self.ours_model
-
-    @property
-    def stream_key(self) -> str:
-        """The name that keys the run's random numbers: the setting without "+ours" and
-        without a policy-update suffix (`_POLICY_SUFFIXES`), so that every variant of a
-        feedback design shares its streams (a paired comparison seed by seed)."""
-        return _split_suffixes(self.name)[0]
-
-    @property
-    def comparisons_per_trial(self) -> int:
-        """Earlier trials each new trial is compared with (0 without preferences)."""
-        return {"consecutive": 1, "random1": 1, "random3": 3, "info": 1}.get(
-            self.preference or "", 0
-        )
-
-
-def _split_suffixes(name: str) -> tuple[str, bool, str | None]:
-    """(feedback design, "+ours" present, policy-update suffix or None) of a name."""
-    policy = next((suffix for suffix in _POLICY_SUFFIXES if name.endswith(suffix)), None)
-    base = name.removesuffix(policy) if policy else name
-    ours = base.endswith(OURS_SUFFIX)
-    return base.removesuffix(OURS_SUFFIX), ours, policy
-
-
-def parse_setting(name: str) -> Design:
-    """Decode a setting name (`SETTINGS`); ValueError naming the known ones otherwise."""
-    if name not in SETTINGS:
-        raise ValueError(f"unknown setting {name!r}; known settings: {', '.join(SETTINGS)}")
-    if name == "oracle":
-        return Design(name, None, None, oracle=True)
-    base, ours, policy = _split_suffixes(name)
-    floor, kl_bound = _POLICY_SUFFIXES[policy] if policy else (None, None)
-    if base.startswith("abs-only-"):
-        return Design(name, None, int(base.removeprefix("abs-only-")), ours_model=ours)
-    pref, _, score = base.partition("+")
-    return Design(
-        name,
-        pref,
-        int(score.removeprefix("abs")) if score else None,
-        ours_model=ours,
-        min_std_rad=floor,
-        kl_bound=kl_bound,
-    )
 
 
 @dataclass(frozen=True)
@@ -277,50 +138,6 @@ class StudyResult:
     phase_seconds: dict[str, float] = field(default_factory=dict)
 
 
-def authors_preference_noise_start(
-    score_values: npt.ArrayLike, without_scores: float = 2.0
-) -> float:
-    """The authors' starting σ_p for the evidence search (their toy-task code): the
-    interquartile range of the scores divided by √2, σ_p⁰ = (q₀.₇₅ − q₀.₂₅)/√2, or
-    `without_scores` when there are no scores (or they have no spread).
-
-    score_values (q,). Quartiles as MATLAB's `quantile` computes them (the "hazen" rule,
-    plotting positions (k − ½)/q).
-    """
-    values = np.asarray(score_values, dtype=np.float64).reshape(-1)
-    if len(values) == 0:
-        return without_scores
-    q25, q75 = np.quantile(values, [0.25, 0.75], method="hazen")
-    start = float(q75 - q25) / math.sqrt(2.0)
-    return start if start > 0.0 else without_scores
-
-
-def joint_posterior_sample(
-    fit: LaplaceFit, x: FloatArray, rng: np.random.Generator, max_jitter_steps: int = 6
-) -> FloatArray:
-    """One draw f* ~ N(μ*, Σ*) of the latent rewards at x (m, D), jointly over the m points
-    (the authors' scores of the artificial samples).
-
-    μ*, Σ* (m,), (m, m): `LaplaceFit.predict_joint`. f* = μ* + L z with z ~ N(0, I_m) and
-    L the Cholesky factor of Σ* + δ I; δ starts at the GP's jitter and grows tenfold while
-    the factorisation fails (Σ* is PSD only up to rounding). After `max_jitter_steps`
-    failures the factor comes from the eigendecomposition with negative eigenvalues set
-    to 0. Exactly m standard normals are drawn from rng either way.
-    """
-    mean, cov = fit.predict_joint(x)
-    z = rng.standard_normal(len(mean))
-    jitter = fit.hyp.jitter
-    for _ in range(max_jitter_steps):
-        try:
-            chol = np.linalg.cholesky(cov + jitter * np.eye(len(mean)))
-        except np.linalg.LinAlgError:
-            jitter *= 10.0
-            continue
-        return np.asarray(mean + chol @ z)
-    eigenvalues, eigenvectors = np.linalg.eigh(cov)
-    return np.asarray(mean + eigenvectors @ (np.sqrt(np.maximum(eigenvalues, 0.0)) * z))
-
-
 def study_seed_sequence(setting: str, seed: int) -> np.random.SeedSequence:
     """The root SeedSequence of a (setting, seed) run: same key, same numbers in any process."""
     if seed < 0:
@@ -343,13 +160,15 @@ class ToyStudy:
     kept as omega (n,), contexts (n,), observed rewards (n,) and the feedback as index lists.
     """
 
-    def __init__(self, setting: str, seed: int, config: StudyConfig | None = None) -> None:
-        self.design = parse_setting(setting)
+    def __init__(
+        self, setting: str | ToySetting, seed: int, config: StudyConfig | None = None
+    ) -> None:
+        self.setting = toy_setting(setting)
         self.seed = seed
         self.config = config or StudyConfig()
         # a suffixed setting of ours draws the same numbers as its base setting, so the two
         # differ only by the policy update (a paired comparison seed by seed)
-        streams = study_seed_sequence(self.design.stream_key, seed).spawn(len(_STREAMS))
+        streams = study_seed_sequence(self.setting.stream_key, seed).spawn(len(_STREAMS))
         self._rng = {
             name: np.random.default_rng(ss) for name, ss in zip(_STREAMS, streams, strict=True)
         }
@@ -453,38 +272,29 @@ class ToyStudy:
             self._give_feedback(self.n_trials - 1)
             self._tick("feedback", start)
 
-    def _comparison_partners(self, new: int) -> list[int]:
-        """Earlier trials the new trial is compared with (protocol: preference designs)."""
-        design = self.design.preference
-        if design is None or new < 1:
-            return []
-        if design == "consecutive":
-            return [queries.consecutive_pair(new)[1]]
-        if design in ("random1", "random3"):
-            k = self.design.comparisons_per_trial
-            return [j for _, j in queries.random_earlier_pairs(new, k, self._rng["feedback"])]
-        # "info" (ours): the most informative (new, j) under the current hyperparameters,
-        # with the new trial in the fit (its latent reward known only through the prior).
-        fit = fit_map(self.gp_inputs(self._omega, self._contexts), self.feedback(new + 1), self.hyp)
-        (_, j), _ = queries.most_informative_pair(fit, [(new, j) for j in range(new)])
-        return [j]
-
     def _give_feedback(self, new: int) -> None:
         """Simulated feedback on trial `new` (protocol: feedback).
 
-        Preference: r_new + N(0, σ²) against r_j + N(0, σ²), fresh noise per comparison;
-        score: r_new + offset + N(0, σ²) when new mod k = 0.
+        What to ask comes from the protocol's query choice (`choose_queries` with the
+        setting as its design; the information strategy with the new trial in a fit at the
+        current hyperparameters, its latent reward known only through the prior). A
+        preference compares r_new + N(0, σ²) with r_j + N(0, σ²), fresh noise per
+        comparison; a score is r_new + offset + N(0, σ²).
         """
         rng = self._rng["feedback"]
+        fit = None
+        if self.setting.query_strategy in queries.PAIR_CRITERIA and new > 0:
+            inputs = self.gp_inputs(self._omega, self._contexts)
+            fit = fit_map(inputs, self.feedback(new + 1), self.hyp)
+        choice = choose_queries(new, self.setting, rng, fit=fit, contexts_m_per_s=self._contexts)
         noise = self.config.comparison_noise_std
-        for j in self._comparison_partners(new):
+        for j in choice.partners:
             mine = self._rewards[new] + noise * rng.standard_normal()
             theirs = self._rewards[j] + noise * rng.standard_normal()
             winner, loser = (new, j) if mine > theirs else (j, new)
             self._preferred.append(winner)
             self._other.append(loser)
-        k = self.design.score_every
-        if k is not None and new % k == 0:
+        if choice.ask_score:
             value = (
                 self._rewards[new]
                 + self.config.score_offset
@@ -501,11 +311,11 @@ class ToyStudy:
         starting every update (in every start) from `authors_preference_noise_start` of the
         scores so far; "+ours" keeps σ_p fixed. σ_a and the jitter stay fixed.
         """
-        if self.design.oracle:
+        if self.setting.oracle:
             raise RuntimeError("the oracle setting has no reward model")
         start = time.perf_counter()
         initial = self.hyp
-        if self.design.learn_preference_noise:
+        if self.setting.learn_preference_noise:
             initial = replace(
                 initial,
                 preference_noise_std=authors_preference_noise_start(
@@ -518,61 +328,71 @@ class ToyStudy:
             initial,
             rng=self._rng["hyperparameters"],
             restarts=self.config.restarts,
-            learn_preference_noise=self.design.learn_preference_noise,
+            learn_preference_noise=self.setting.learn_preference_noise,
         )
         self.hyp, self.fit = result.hyp, result.fit
         self._tick("hyperparameters", start)
         return result
 
-    def artificial_samples(self) -> tuple[FloatArray, FloatArray]:
-        """(n_artificial,) contexts s ~ N(5, 1.5) and (n_artificial,) ω from the current
-        policy, clipped to [1°, 89°] (protocol: policy update)."""
+    def improve_policy(self) -> creps.UpdateResult:
+        """One C-REPS step on artificial samples (protocol: policy update), the step every
+        study runs (`policy_update.improve_policy`).
+
+        n_artificial contexts s ~ N(5, 1.5) and ω from the current policy, clipped to
+        [1°, 89°], both from the "artificial" stream. Rewards at the samples
+        (`fit_reward_model` must have run): one joint posterior sample
+        (`joint_posterior_sample`, the authors' model, its own stream) or the posterior
+        mean ("+ours"); for the oracle `expected_reward` (the cannon's angle noise
+        averaged). A failed update keeps the policy and is counted.
+        """
+        start = time.perf_counter()
         rng = self._rng["artificial"]
         sched = self.config.schedule
         s = rng.normal(
             sched.update_context_mean, math.sqrt(sched.update_context_var), self.config.n_artificial
         )
-        omega = self.policy.sample(s, rng, tc.ANGLE_MIN_RAD, tc.ANGLE_MAX_RAD)[:, 0]
-        return s, omega
+        scoring_seconds = 0.0
+        score = self._sample_scorer()
 
-    def improve_policy(self) -> creps.UpdateResult:
-        """One C-REPS step on artificial samples (protocol: policy update).
+        def timed_score(contexts: FloatArray, omega: FloatArray) -> FloatArray:
+            nonlocal scoring_seconds
+            begin = time.perf_counter()
+            rewards = score(contexts, omega)
+            scoring_seconds += time.perf_counter() - begin
+            return rewards
 
-        Rewards at the samples (`fit_reward_model` must have run): one joint posterior
-        sample (`joint_posterior_sample`, the authors' model) or the posterior mean
-        ("+ours"); for the oracle `expected_reward` (the cannon's angle noise averaged).
-        A failed update keeps the policy and is counted.
-        """
-        s, omega = self.artificial_samples()
-        start = time.perf_counter()
-        if self.design.oracle:
-            rewards = tc.expected_reward(omega, s)
-        else:
-            if self.fit is None:
-                raise RuntimeError("fit the reward model before improving the policy")
-            x = self.gp_inputs(omega, s)
-            if self.design.posterior_sample:
-                rewards = joint_posterior_sample(self.fit, x, self._rng["posterior"])
-            else:
-                rewards, _ = self.fit.predict(x)
-        self._tick("scoring", start)
-        start = time.perf_counter()
-        result = creps.update(
+        step = improve_policy(
             self.policy,
             s,
-            omega[:, None],
-            rewards,
-            epsilon=self.kl_bound,
+            rng,
+            tc.ANGLE_MIN_RAD,
+            tc.ANGLE_MAX_RAD,
+            timed_score,
+            kl_bound=self.kl_bound,
             ridge=self.config.ridge,
             min_std=self.min_std_rad,
         )
-        self._tick("creps", start)
+        self.phase_seconds["scoring"] = self.phase_seconds.get("scoring", 0.0) + scoring_seconds
+        self._tick("creps", start + scoring_seconds)
+        result = step.result
         self.policy = result.policy
         self.n_updates += 1
         if not result.success:
             self.n_failed_updates += 1
         self.update_reasons.append(result.reason)
         return result
+
+    def _sample_scorer(self) -> SampleScorer:
+        """g(s (N,), ω (N, 1)) -> R (N,) of the setting's reward model (`improve_policy`)."""
+        if self.setting.oracle:
+            return lambda s, omega: tc.expected_reward(omega[:, 0], s)
+        fit = self.fit
+        if fit is None:
+            raise RuntimeError("fit the reward model before improving the policy")
+        if self.setting.posterior_sample:
+            posterior = self._rng["posterior"]
+            return lambda s, omega: joint_posterior_sample(fit, self.gp_inputs(omega, s), posterior)
+        return lambda s, omega: fit.predict(self.gp_inputs(omega, s))[0]
 
     def evaluate(self) -> tuple[float, float]:
         """Evaluate the policy mean now, recorded at the current trial count (protocol:
@@ -591,15 +411,15 @@ class ToyStudy:
     def min_std_rad(self) -> float:
         """The C-REPS covariance floor of this run: the setting's own ("+floor2", ours) or
         the config's (protocol: policy update)."""
-        if self.design.min_std_rad is not None:
-            return self.design.min_std_rad
+        if self.setting.min_std_rad is not None:
+            return self.setting.min_std_rad
         return self.config.min_std_rad
 
     @property
     def kl_bound(self) -> float:
         """The C-REPS KL bound of this run: the setting's own ("+floor2eps1.5", ours) or the
         config's (protocol: policy update)."""
-        return self.design.kl_bound if self.design.kl_bound is not None else self.config.kl_bound
+        return self.setting.kl_bound if self.setting.kl_bound is not None else self.config.kl_bound
 
     def policy_mean_coefficients(self) -> tuple[float, float]:
         """(a, A) of the current policy mean a + A s."""
@@ -621,7 +441,7 @@ class ToyStudy:
         schedule; the order inside the update is ours, see the module docstring)."""
         if not self.n_trials:
             raise RuntimeError("run the initial trials first")
-        if not self.design.oracle:
+        if not self.setting.oracle:
             self.fit_reward_model()
         result = self.improve_policy()
         self.run_trials(self.config.schedule.update_contexts(self._rng["trials"]))
@@ -632,7 +452,7 @@ class ToyStudy:
         """The run so far as a `StudyResult`."""
         a, A = self.policy_mean_coefficients()
         return StudyResult(
-            setting=self.design.name,
+            setting=self.setting.name,
             seed=self.seed,
             evaluations=list(self.evaluations),
             authors_reward=list(self.authors_reward),

@@ -363,7 +363,7 @@ def test_an_oracle_update_weighs_the_scorers_rewards_not_the_model() -> None:
     for c in (0.25, 1.1):
         mean = result.policy.mean(np.array([c]))[0]
         assert mean[0] < SPACE.initial_mean[0] - 20.0, (c, mean)
-    with pytest.raises(ValueError, match="score_samples must return"):
+    with pytest.raises(ValueError, match="sample scorer must return"):
         loop.refit(
             study.omega,
             study.contexts,

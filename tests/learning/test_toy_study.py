@@ -16,8 +16,14 @@ import pytest
 
 from app.learning import creps, kernels
 from app.learning import toy_cannon as tc
+from app.learning import toy_settings as tset
 from app.learning import toy_study as ts
-from app.learning.reward import LaplaceFit, fit_map
+from app.learning.reward import (
+    LaplaceFit,
+    authors_preference_noise_start,
+    fit_map,
+    joint_posterior_sample,
+)
 from bench.toy_cannon import PAPER_RESULTS, format_table, run_benchmark
 
 INITIAL_DENSE = tc.evaluate_dense(tc.INITIAL_A_RAD, tc.INITIAL_A_SLOPE_RAD_PER_UNIT)
@@ -159,11 +165,13 @@ def test_unknown_setting_names_raise(name: str) -> None:
         run_benchmark([name], seeds=1, workers=1, max_updates=0)
 
 
-def test_every_known_setting_parses() -> None:
-    for name in ts.SETTINGS:
-        design = ts.parse_setting(name)
-        assert design.name == name
-        assert design.oracle == (name == "oracle")
+def test_every_known_setting_is_its_row() -> None:
+    for name in tset.SETTINGS:
+        setting = tset.toy_setting(name)
+        assert setting.name == name
+        assert tset.toy_setting(setting) is setting
+        assert setting.oracle == (name == "oracle")
+        assert setting.stream_key in tset.TOY_SETTINGS
 
 
 @pytest.mark.parametrize(
@@ -178,9 +186,10 @@ def test_every_known_setting_parses() -> None:
 def test_policy_update_suffixes_change_only_the_update(
     name: str, base: str, floor: float, kl_bound: float | None
 ) -> None:
-    design, plain = ts.parse_setting(name), ts.parse_setting(base)
-    assert (design.preference, design.score_every) == (plain.preference, plain.score_every)
-    assert design.ours_model and plain.ours_model
+    design, plain = tset.toy_setting(name), tset.toy_setting(base)
+    query = ("query_strategy", "comparisons_per_trial", "score_every")
+    assert [getattr(design, q) for q in query] == [getattr(plain, q) for q in query]
+    assert design.reward_model == plain.reward_model == "ours"
     assert design.stream_key == plain.stream_key == base.removesuffix("+ours")
     # the floor is twice the cannon's 1° angle noise
     assert design.min_std_rad == pytest.approx(floor * tc.ANGLE_NOISE_STD_RAD)
@@ -200,7 +209,7 @@ def test_policy_update_suffixes_change_only_the_update(
 def test_the_paper_settings_keep_the_protocol_update() -> None:
     for name in [*PAPER_RESULTS, "oracle", "info+abs5"]:
         study = ts.ToyStudy(name, 0)
-        assert study.design.stream_key == name
+        assert study.setting.stream_key == name
         assert study.min_std_rad == study.config.min_std_rad == 0.01
         assert study.kl_bound == study.config.kl_bound == 0.75
 
@@ -213,9 +222,9 @@ def test_wide_kl_update_meets_its_bound_and_the_floor() -> None:
         result = study.improve_policy()
         assert result.success
         # the dual's KL constraint is active at ε = 1.5 (within the solver's slack)
-        assert result.kl == pytest.approx(ts.WIDE_KL_BOUND, rel=1e-2)
+        assert result.kl == pytest.approx(tset.WIDE_KL_BOUND, rel=1e-2)
         std = math.sqrt(float(study.policy.Sigma[0, 0]))
-        assert std >= ts.EXPLORATION_FLOOR_RAD * (1.0 - 1e-9)
+        assert std >= tset.EXPLORATION_FLOOR_RAD * (1.0 - 1e-9)
         study.run_trials(study.config.schedule.update_contexts(study._rng["trials"]))
 
 
@@ -319,10 +328,7 @@ def test_joint_posterior_sample_has_the_predictive_mean_and_covariance(jitter_st
     rng = np.random.default_rng(7)
     n = 4000
     draws = np.array(
-        [
-            ts.joint_posterior_sample(fit, X_NEW, rng, max_jitter_steps=jitter_steps)
-            for _ in range(n)
-        ]
+        [joint_posterior_sample(fit, X_NEW, rng, max_jitter_steps=jitter_steps) for _ in range(n)]
     )
     sd = np.sqrt(np.diag(ref_cov) + fit.hyp.jitter)
     assert np.all(np.abs(draws.mean(axis=0) - ref_mean) < 5.0 * sd / math.sqrt(n))
@@ -337,20 +343,20 @@ def test_joint_posterior_sample_has_the_predictive_mean_and_covariance(jitter_st
 
 def test_joint_posterior_sample_is_seeded() -> None:
     _, fit = _small_fit()
-    first = ts.joint_posterior_sample(fit, X_NEW, np.random.default_rng(3))
-    again = ts.joint_posterior_sample(fit, X_NEW, np.random.default_rng(3))
-    other = ts.joint_posterior_sample(fit, X_NEW, np.random.default_rng(4))
+    first = joint_posterior_sample(fit, X_NEW, np.random.default_rng(3))
+    again = joint_posterior_sample(fit, X_NEW, np.random.default_rng(3))
+    other = joint_posterior_sample(fit, X_NEW, np.random.default_rng(4))
     np.testing.assert_array_equal(first, again)
     assert not np.allclose(first, other)
 
 
 def test_authors_preference_noise_start() -> None:
     # quartiles by MATLAB's rule on 1..8: positions (k − ½)/8 -> q25 = 2.5, q75 = 6.5
-    assert ts.authors_preference_noise_start(np.arange(1.0, 9.0)) == pytest.approx(
+    assert authors_preference_noise_start(np.arange(1.0, 9.0)) == pytest.approx(
         4.0 / math.sqrt(2.0)
     )
-    assert ts.authors_preference_noise_start([]) == 2.0  # no scores: the authors' 2
-    assert ts.authors_preference_noise_start([3.0, 3.0]) == 2.0  # no spread
+    assert authors_preference_noise_start([]) == 2.0  # no scores: the authors' 2
+    assert authors_preference_noise_start([3.0, 3.0]) == 2.0  # no spread
 
 
 @pytest.mark.parametrize("truth", [0.3, 3.0])
@@ -360,7 +366,7 @@ def test_preference_noise_is_learned_towards_the_simulated_noise(truth: float) -
     config = ts.StudyConfig(comparison_noise_std=truth)
     study = ts.ToyStudy("random3+abs5", 1, config)
     study.initial_trials()
-    start = ts.authors_preference_noise_start(study.feedback().score_value)
+    start = authors_preference_noise_start(study.feedback().score_value)
     assert 0.6 < start < 2.0  # between the two truths, so each must move its own way
     study.fit_reward_model()
     learned = study.hyp.preference_noise_std
@@ -374,7 +380,7 @@ def _captured_update_rewards(
     """One fit and one policy update; the rewards C-REPS got and the posterior mean and
     variance at the same artificial samples."""
     seen: dict[str, np.ndarray] = {}
-    update = ts.creps.update
+    update = creps.update
 
     def spy(
         policy: creps.LinearGaussianPolicy,
@@ -386,7 +392,7 @@ def _captured_update_rewards(
         seen.update(s=s, omega=omega[:, 0], rewards=rewards)
         return update(policy, s, omega, rewards, **kwargs)
 
-    monkeypatch.setattr(ts.creps, "update", spy)
+    monkeypatch.setattr(creps, "update", spy)
     study = ts.ToyStudy(setting, 2)
     study.initial_trials()
     study.fit_reward_model()
@@ -396,12 +402,14 @@ def _captured_update_rewards(
     return study, seen["rewards"], mean, var
 
 
-@pytest.mark.parametrize("name", ts.PAPER_SETTINGS)
+@pytest.mark.parametrize("name", tset.PAPER_SETTINGS)
 def test_paper_names_are_the_authors_model_and_ours_are_named(name: str) -> None:
-    paper, ours = ts.parse_setting(name), ts.parse_setting(name + "+ours")
-    assert paper.learn_preference_noise and paper.posterior_sample and not paper.ours_model
-    assert not ours.learn_preference_noise and not ours.posterior_sample and ours.ours_model
-    assert (ours.preference, ours.score_every) == (paper.preference, paper.score_every)
+    paper, ours = tset.toy_setting(name), tset.toy_setting(name + "+ours")
+    assert paper.learn_preference_noise and paper.posterior_sample
+    assert (paper.reward_model, ours.reward_model) == ("authors", "ours")
+    assert not ours.learn_preference_noise and not ours.posterior_sample
+    query = ("query_strategy", "comparisons_per_trial", "score_every")
+    assert [getattr(ours, q) for q in query] == [getattr(paper, q) for q in query]
     assert ours.stream_key == paper.stream_key == name
     assert name in PAPER_RESULTS and name + "+ours" not in PAPER_RESULTS
 
@@ -421,3 +429,24 @@ def test_the_ours_row_keeps_sigma_p_and_scores_with_the_posterior_mean(
     study, rewards, mean, _ = _captured_update_rewards("consecutive+abs5+ours", monkeypatch)
     assert study.hyp.preference_noise_std == study.config.preference_noise_std == 0.1
     np.testing.assert_array_equal(rewards, mean)
+
+
+def test_a_setting_of_ones_own_runs_a_strategy_the_table_never_had() -> None:
+    """A setting is data: a row not in the table, with the protocol's "nearest" strategy
+    (which no toy setting names), compares each new trial with the earlier trial of the
+    closest context and draws the trials of the setting whose streams it names."""
+    mine = tset.ToySetting("nearest+abs5", "nearest", 5, streams_of="consecutive+abs5")
+    study = ts.ToyStudy(mine, 4)
+    study.initial_trials()
+    reference = ts.ToyStudy("consecutive+abs5", 4)
+    reference.initial_trials()
+    np.testing.assert_array_equal(study.contexts, reference.contexts)
+    np.testing.assert_array_equal(study.rewards, reference.rewards)
+    s = study.contexts
+    pairs = [
+        frozenset(p) for p in zip(study.feedback().preferred, study.feedback().other, strict=True)
+    ]
+    nearest = [frozenset((i, int(np.argmin(np.abs(s[:i] - s[i]))))) for i in range(1, len(s))]
+    assert pairs == nearest
+    assert pairs != [frozenset((i, i - 1)) for i in range(1, len(s))]
+    np.testing.assert_array_equal(study.feedback().score_index, np.arange(0, len(s), 5))

@@ -17,7 +17,8 @@ ones name `Hyperparameters` as a type only):
   `LaplaceFit` (prediction, posterior covariance, log Z);
 - `evidence`: the analytic gradient of log Z in the hyperparameters;
 - `hyperparameters`: `Hyperparameters` and `fit_hyperparameters` (L-BFGS-B on the evidence,
-  with restarts and optional priors).
+  with restarts and optional priors), and the authors' σ_p start;
+- `posterior_sample`: one joint draw of the posterior's latent rewards at new inputs.
 
 The names below are the package's interface: import them from here.
 """
@@ -42,6 +43,7 @@ from app.learning.reward.hyperparameters import (
     LOG_BOUNDS_SIGNAL,
     HyperparameterFit,
     Hyperparameters,
+    authors_preference_noise_start,
     fit_hyperparameters,
 )
 from app.learning.reward.interval import IntervalPartials, interval_log_prob, interval_partials
@@ -61,6 +63,7 @@ from app.learning.reward.likelihood import (
     n_offsets,
     term_log_likelihoods,
 )
+from app.learning.reward.posterior_sample import joint_posterior_sample
 
 __all__ = [
     "BOUNDS_FIRST_CUTPOINT",
@@ -82,12 +85,14 @@ __all__ = [
     "Hyperparameters",
     "IntervalPartials",
     "LaplaceFit",
+    "authors_preference_noise_start",
     "cutpoint_params",
     "cutpoints_from_params",
     "fit_hyperparameters",
     "fit_map",
     "interval_log_prob",
     "interval_partials",
+    "joint_posterior_sample",
     "log_evidence_gradient",
     "n_offsets",
     "negative_log_posterior",

@@ -6,7 +6,8 @@
 log Z = −S(f̂) − ½ log|I + K W| (each score term's normaliser included) over σ_f and ℓ, and
 optionally the cutpoints, σ_p and σ_a, by L-BFGS-B with the analytic gradient
 (:func:`app.learning.reward.evidence.log_evidence_gradient`) and random restarts, optionally
-under priors on the lengthscales and the cutpoint gaps (type-II MAP). `_EvidenceObjective`
+under priors on the lengthscales and the cutpoint gaps (type-II MAP);
+`authors_preference_noise_start` is the authors' starting σ_p for that search. `_EvidenceObjective`
 is the function the optimiser calls, with what one evaluation leaves for the next (the MAP
 as Newton's warm start, the best fit seen).
 """
@@ -17,6 +18,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from app.learning.reward.evidence import _evidence_gradient
 from app.learning.reward.feedback import (
@@ -334,3 +336,19 @@ def fit_hyperparameters(
     hyp = objective.unpack(best[1])
     fit = objective.fit_at(best[1])
     return HyperparameterFit(hyp=hyp, fit=fit, restarts=restarts, log_evidence=fit.log_evidence)
+
+
+def authors_preference_noise_start(score_values: ArrayLike, without_scores: float = 2.0) -> float:
+    """The authors' starting σ_p for the evidence search (their toy-task code): the
+    interquartile range of the scores divided by √2, σ_p⁰ = (q₀.₇₅ − q₀.₂₅)/√2, or
+    `without_scores` when there are no scores (or they have no spread).
+
+    score_values (q,). Quartiles as MATLAB's `quantile` computes them (the "hazen" rule,
+    plotting positions (k − ½)/q).
+    """
+    values = np.asarray(score_values, dtype=np.float64).reshape(-1)
+    if len(values) == 0:
+        return without_scores
+    q25, q75 = np.quantile(values, [0.25, 0.75], method="hazen")
+    start = float(q75 - q25) / math.sqrt(2.0)
+    return start if start > 0.0 else without_scores
