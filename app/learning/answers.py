@@ -98,3 +98,18 @@ def to_feedback(
         score_rater=np.asarray([number[s.rater] for s in rated], dtype=np.int64),
     )
     return fb, rater_ids
+
+
+def feedback_before(
+    new: int, scores: Sequence[Score], preferences: Sequence[Preference]
+) -> tuple[list[Score], list[Preference]] | None:
+    """The feedback about trials before `new` only (scores of trials < new, comparisons of
+    two such trials), or None when it holds no informative answer (no score, and no
+    comparison other than "cant_tell"): what the information criteria ask with when they
+    choose trial new's partner. Without an informative answer nothing tells the trials
+    apart, and the choice falls back to the previous trial (`query_choice`)."""
+    before = [s for s in scores if s.trial < new]
+    compared = [p for p in preferences if p.a < new and p.b < new]
+    if not before and all(p.answer == "cant_tell" for p in compared):
+        return None
+    return before, compared

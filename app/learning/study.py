@@ -45,7 +45,7 @@ import numpy.typing as npt
 from scipy.stats import spearmanr
 
 from app.learning import queries, raters
-from app.learning.answers import Preference, Score
+from app.learning.answers import Preference, Score, feedback_before
 from app.learning.contexts import AUTHORS, ContextPreset
 from app.learning.jobs import (
     MapFn,
@@ -271,15 +271,11 @@ class HandoverStudy:
         """The synthetic rater's answers about trial `new` (protocol: queries).
         Returns (preferences, ties, scores) given."""
         fit = None
-        if self.config.query_strategy in queries.PAIR_CRITERIA and new > 0:
+        before = feedback_before(new, self.scores, self.preferences)
+        if self.config.query_strategy in queries.PAIR_CRITERIA and before is not None:
             hyp = self.hyp or self.config.initial_hyperparameters(self.space.n_params + 1)
             fit, _ = fit_reward(
-                self.omega[: new + 1],
-                self.contexts[: new + 1],
-                self.scores,
-                self.preferences,
-                hyp,
-                self.space,
+                self.omega[: new + 1], self.contexts[: new + 1], *before, hyp, self.space
             )
         choice = choose_queries(
             new,

@@ -8,9 +8,10 @@ made. For a trial t the items are, in order:
   the same function the headless study runs) under the session's `query_strategy`:
   "consecutive" (the paper: the previous trial; past a failed one, the one before),
   "random" (the same draw for every rater), "nearest" (the earlier trial of the closest
-  context), "information" (BALD) or "eubo", the last two under a Laplace fit over all done
-  trials at the newest fit's hyperparameters (the previous trial while there is no
-  feedback at all);
+  context), "information" (BALD) or "eubo", the last two under the fit the headless study
+  makes for t: the done trials up to t, the feedback about those before it, the newest
+  fit's hyperparameters (`app.services.query_fits`; the previous trial while the trials
+  before t have no feedback);
 - rate: a 1-10 score of t, if the session asks for scores, and always for the very first
   trial (it has nobody to be compared with).
 
@@ -52,7 +53,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
-import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -60,12 +60,11 @@ from app.db import models
 from app.learning.protocol import ProtocolConfig
 from app.learning.queries import PAIR_CRITERIA
 from app.learning.query_choice import choose_queries
-from app.learning.refit import fit_reward
-from app.learning.reward import LaplaceFit
 from app.services import refits
 from app.services.feedback_counts import NO_FEEDBACK, batch_feedback_counts
 from app.services.holds import HoldBook
-from app.services.protocol import parameter_space, protocol_config, session_rng
+from app.services.protocol import protocol_config, session_rng
+from app.services.query_fits import QueryFits
 from app.services.reads import current_batch
 from app.services.restoring import shown_state
 from app.services.session_config import SessionConfig
@@ -137,65 +136,29 @@ class _TrialRef:
     context_m_per_s: float
 
 
-@dataclass(frozen=True, eq=False)
-class _FitContext:
-    """The posterior the "information" and "eubo" strategies ask about: a Laplace fit over
-    the session's done trials (in their order) at the newest fit's hyperparameters;
-    `trial_ids` (n,) names its points."""
-
-    fit: LaplaceFit
-    trial_ids: list[int]
-
-
-def _fit_context(db: Session, session: models.LearningSession) -> _FitContext | None:
-    """The fit for information-based pairs, or None before there is any feedback.
-
-    Every done trial is a point of the fit, a new one known only through the prior and its
-    neighbours (Kupcsik et al. use the same GP to score artificial samples). The
-    hyperparameters are the newest stored fit's (the protocol's initial ones before the
-    first refit); one MAP, no evidence fit: tens of milliseconds for a study's size.
-    """
-    inputs = refits.gather_inputs(db, session, trigger="batch", batch_complete=False)
-    if inputs is None:
-        return None
-    config = SessionConfig.model_validate(session.config)
-    space = parameter_space()
-    hyp = (
-        protocol_config(config).initial_hyperparameters(space.n_params + 1)
-        if inputs.previous_hyperparameters is None
-        else refits.hyperparameters_from_json(inputs.previous_hyperparameters)
-    )
-    fit, _ = fit_reward(
-        np.asarray(inputs.omega),
-        np.asarray(inputs.contexts_m_per_s),
-        inputs.scores,
-        inputs.preferences,
-        hyp,
-        space,
-    )
-    return _FitContext(fit, list(inputs.trial_ids))
-
-
 def _partners(
     config: SessionConfig,
     protocol: ProtocolConfig,
     trial: _TrialRef,
     earlier: list[_TrialRef],
-    fitted: _FitContext | None,
+    fits: QueryFits | None,
 ) -> list[int]:
     """The earlier finished trials t is compared with: the protocol's own query choice
     (app.learning.query_choice.choose_queries, as in the headless study) with the session's
-    finished trials in their order as the trial indices, or the fit's points for the
-    information criteria. "random" draws from the study's generator of the trial ("queries",
-    its index), so the choice is stable across calls, the same for every rater (whose
-    answers then agree or not about one pair) and the headless study's."""
+    finished trials in their order as the trial indices; the information criteria ask the
+    fit the headless study would make for t (`QueryFits.fit_for`). "random" draws from the
+    study's generator of the trial ("queries", its index), so the choice is stable across
+    calls, the same for every rater (whose answers then agree or not about one pair) and
+    the headless study's."""
     if not earlier:
         return []
     rng = session_rng(config, "queries", trial.index_in_session)
-    if fitted is not None and trial.id in fitted.trial_ids:
-        new = fitted.trial_ids.index(trial.id)
-        choice = choose_queries(new, protocol, rng, fit=fitted.fit)
-        return [fitted.trial_ids[j] for j in choice.partners]
+    fit = None if fits is None else fits.fit_for(trial.id)
+    if fits is not None and fit is not None:
+        new = fits.index_of(trial.id)
+        assert new is not None  # a fit exists only for a trial among its points
+        choice = choose_queries(new, protocol, rng, fit=fit)
+        return [fits.trial_id(j) for j in choice.partners]
     contexts = [e.context_m_per_s for e in earlier] + [trial.context_m_per_s]
     choice = choose_queries(len(earlier), protocol, rng, contexts_m_per_s=contexts)
     return [earlier[j].id for j in choice.partners]
@@ -206,9 +169,9 @@ def _items_for(
     protocol: ProtocolConfig,
     trial: _TrialRef,
     earlier: list[_TrialRef],
-    fitted: _FitContext | None,
+    fits: QueryFits | None,
 ) -> list[Item]:
-    partners = _partners(config, protocol, trial, earlier, fitted)
+    partners = _partners(config, protocol, trial, earlier, fits)
     items = [Item("compare", trial.id, partner) for partner in partners]
     if config.ask_scores or not partners:
         items.append(Item("rate", trial.id))
@@ -331,7 +294,7 @@ def _open_items(
     counts = batch_feedback_counts(db, session.id, batch, rater.id)
     finished = [t for t in trials if t.state == "done"]
     protocol = protocol_config(config)
-    fitted = _fit_context(db, session) if protocol.query_strategy in PAIR_CRITERIA else None
+    fits = QueryFits.of(db, session) if protocol.query_strategy in PAIR_CRITERIA else None
     waiting_on_others = False
     items: list[Item] = []
     earlier: list[_TrialRef] = []  # the finished trials before `trial` (trials are in order)
@@ -354,7 +317,7 @@ def _open_items(
         if not config.overlap and trial.id in held_by_others:
             waiting_on_others = True
             continue
-        for item in _items_for(config, protocol, trial, earlier, fitted):
+        for item in _items_for(config, protocol, trial, earlier, fits):
             if (item.kind, item.trial_id, item.other_trial_id) in answered:
                 continue
             if enough and item.kind == "compare":

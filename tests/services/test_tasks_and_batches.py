@@ -342,3 +342,76 @@ def test_a_trial_finished_before_its_predecessor_waits_for_it(db: Session, holds
         ("rate", ids[2], None),
     ]
     assert batch_progress(db, session).complete
+
+
+@pytest.mark.parametrize("strategy", ["information", "eubo"])
+def test_a_trials_information_pair_stays_when_its_own_answers_come_in(
+    db: Session, holds: HoldBook, strategy: str
+) -> None:
+    """The pair is chosen under the fit the headless study makes for the trial: the
+    feedback about the trials before it only (app.services.query_fits). So the second rater
+    of a trial is asked about the pair the first one answered, though that answer and the
+    trial's score changed the posterior about it."""
+    session = _session(
+        db, query_strategy=strategy, n_initial_trials=5, max_trials=5, raters_per_trial=2
+    )
+    first, _ = sessions.add_rater(db, session=session, name="a")
+    second, _ = sessions.add_rater(db, session=session, name="b")
+    ids = _finish(db, session)
+    omegas = [
+        [0.8, 60.0, 120.0, 60.0, 0.6, 0.11, 0.32],
+        [4.8, 480.0, 780.0, 480.0, 4.8, 0.29, 0.78],
+        [2.75, 275.0, 450.0, 275.0, 2.75, 0.2, 0.55],
+        [1.5, 400.0, 300.0, 150.0, 3.5, 0.15, 0.7],
+        [3.0, 200.0, 600.0, 350.0, 1.5, 0.25, 0.4],
+    ]
+    for trial_id, omega, speed in zip(ids, omegas, (0.2, 0.5, 0.3, 0.45, 0.25), strict=True):
+        db.execute(
+            update(models.Trial)
+            .where(models.Trial.id == trial_id)
+            .values(params=omega, context_true_m_per_s=speed, context_estimated_m_per_s=speed)
+        )
+    db.commit()
+    scores = dict(zip(ids, (8, 3, 6, 5, 9), strict=True))
+    partner_first = None
+    for k in range(12):  # the first rater answers everything
+        item = _next(db, holds, session, first)
+        if isinstance(item, tasks.Wait):
+            break
+        if item.kind == "rate":
+            feedback.record_score(
+                db,
+                rater=first,
+                trial_id=item.trial_id,
+                score=scores[item.trial_id],
+                client_id=f"a{k}",
+            )
+            continue
+        assert item.other_trial_id is not None
+        if item.trial_id == ids[4]:
+            partner_first = item.other_trial_id
+        better = scores[item.other_trial_id] > scores[item.trial_id]
+        feedback.record_preference(
+            db,
+            rater=first,
+            trial_a=item.other_trial_id,
+            trial_b=item.trial_id,
+            choice="a" if better else "b",
+            client_id=f"a{k}",
+        )
+    assert partner_first is not None
+    partner_second = None
+    for k in range(12):  # the second skips (no feedback) until it reaches the last trial
+        item = _next(db, holds, session, second)
+        assert isinstance(item, tasks.Item)
+        if item.kind == "compare" and item.trial_id == ids[4]:
+            partner_second = item.other_trial_id
+            break
+        feedback.record_skip(
+            db,
+            rater=second,
+            trial_id=item.trial_id,
+            other_trial_id=item.other_trial_id,
+            client_id=f"b{k}",
+        )
+    assert partner_second == partner_first
