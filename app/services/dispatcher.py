@@ -16,7 +16,7 @@ from app.services import queue, restoring
 from app.services.db_work import RETRY_DELAY_S, DbWork
 from app.services.loop_tasks import LoopTasks
 from app.services.process_pools import WorkerPool
-from app.services.simulation import InfrastructureError, TrialJob, TrialOutput, run_job
+from app.services.simulation import InfrastructureError, SimulationJob, TrialOutput, run_job
 
 log = logging.getLogger("handover.orchestrator")
 STOP_TIMEOUT_S = 5.0
@@ -94,7 +94,9 @@ class TrialDispatcher:
         finally:
             waiter.cancel()
 
-    def _claim(self, db: Session, skip: frozenset[int]) -> tuple[int, int, TrialJob, bool] | None:
+    def _claim(
+        self, db: Session, skip: frozenset[int]
+    ) -> tuple[int, int, SimulationJob, bool] | None:
         """A queued trial to run, else a done one whose files to restore (not in `skip`:
         running, or not to be restored again in this process), else None; with its job and
         whether it is a restore."""
@@ -116,7 +118,7 @@ class TrialDispatcher:
             return None
 
     async def _run_trial(
-        self, trial_id: int, session_id: int, job: TrialJob, *, restore: bool = False
+        self, trial_id: int, session_id: int, job: SimulationJob, *, restore: bool = False
     ) -> None:
         pool = self._pool.executor
         assert pool is not None

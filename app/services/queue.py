@@ -21,7 +21,7 @@ from app.db import models
 from app.learning.jobs import policy_callable
 from app.services import files
 from app.services.protocol import parameter_space, policy_from_row
-from app.services.simulation import TrialJob, TrialOutput
+from app.services.simulation import SimulationJob, TrialOutput
 
 
 def utc_now() -> dt.datetime:
@@ -96,10 +96,10 @@ def claim_next(db: Session) -> models.Trial | None:
     return None
 
 
-def job_for(db: Session, trial: models.Trial, data_dir: Path) -> TrialJob:
+def job_for(db: Session, trial: models.Trial, data_dir: Path) -> SimulationJob:
     """The worker's job for a claimed trial, from its row and its policy version."""
     policy = policy_from_row(db.get_one(models.PolicyVersion, trial.policy_version_id))
-    return TrialJob(
+    return SimulationJob(
         trial_id=trial.id,
         context_true_m_per_s=trial.context_true_m_per_s,
         seed=trial.seed,

@@ -2,7 +2,7 @@
 
 This is the only place the server touches the simulator. It runs inside the trial process
 pool (`app.services.workers`), never on the event loop: PyBullet holds the GIL. Everything
-the worker needs comes in a picklable `TrialJob`; everything it produces goes back as a
+the worker needs comes in a picklable `SimulationJob`; everything it produces goes back as a
 `TrialOutput` of plain Python values, so no numpy array or ORM object crosses the boundary.
 What the worker prints goes to stderr (the server's terminal), not stdout; PyBullet's
 `argv[0]=` connect banner, once per trial, is dropped in `sim.world.connect`.
@@ -34,8 +34,10 @@ class InfrastructureError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class TrialJob:
-    """One trial to simulate: the true speed (m/s), the seed, the policy sample, a folder."""
+class SimulationJob:
+    """A worker's job: simulate one stored trial (its id, the true speed in m/s, the seed, the
+    policy sample) and write its files into a folder. The learning package's
+    `app.learning.jobs.TrialJob` is what the headless study plans; this is what a pool runs."""
 
     trial_id: int
     context_true_m_per_s: float
@@ -56,7 +58,7 @@ class TrialOutput:
     replay_path: str
 
 
-def run_job(job: TrialJob) -> TrialOutput:
+def run_job(job: SimulationJob) -> TrialOutput:
     """Simulate `job`, write `trajectory.npz/.json` and `replay.viser` into job.out_dir."""
     from sim import replay
     from sim.trial import run_trial
