@@ -28,7 +28,7 @@ Preferences are stored as the station asks them: A = the earlier trial, B = the 
 Nothing here imports the simulator: `simulate` comes in as a function argument
 (`jobs.Simulate`). Pure numpy/scipy.
 
-Why about 460 lines: the study's loop, its record and its evaluation are one protocol step
+Why about 470 lines: the study's loop, its record and its evaluation are one protocol step
 sequence; the evaluation (`HandoverStudy.evaluate`, also used by the through-server run) is
 the piece to move into a module of its own next.
 """

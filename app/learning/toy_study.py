@@ -47,6 +47,11 @@ Why our policy-update settings ("+floor2", "+floor2eps1.5") exist, and what they
 seeds, is in docs/results/2026-12-17-toy-cannon.md. The loop (`ToyStudy.initial_trials`,
 then `ToyStudy.update` repeatedly) has parts callable one at a time (`run_trials`,
 `fit_reward_model`, `improve_policy`, `evaluate`). Pure numpy/scipy.
+
+Why about 480 lines: the task's trials, its simulated rater, its schedule and its
+evaluation are read together against the authors' code, step by step; what every study
+shares (the query choice, the reward fit, the policy update, the settings' rows) lives in
+the modules named above.
 """
 
 from __future__ import annotations
