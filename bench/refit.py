@@ -1,4 +1,4 @@
-"""One refit of the learning loop at study size: evidence fit of the reward GP, MAP, and a
+"""One refit of the protocol at study size: evidence fit of the reward GP, MAP, and a
 C-REPS update on 500 artificial samples scored by the posterior mean.
 
 The data are synthetic but shaped like a session's: n trials with ω (7,) and a context,

@@ -13,31 +13,32 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.learning import loop, raters
+from app.learning import raters
+from app.learning.jobs import SimulatedTrial
+from app.learning.protocol import ProtocolConfig
+from app.learning.study import EvaluationConfig, HandoverStudy, study_records_as_dicts
 from bench.experiment import parameter_space, pool
 from bench.experiment_table import format_table
 
 SPACE = parameter_space()  # the handover's 7 parameters: the goals read them by name
-SMALL = loop.ProtocolConfig(n_initial_trials=12, batch_size=6, n_artificial=200, restarts=0)
-EVAL = loop.EvaluationConfig(seeds=(1,))
+SMALL = ProtocolConfig(n_initial_trials=12, batch_size=6, n_artificial=200, restarts=0)
+EVAL = EvaluationConfig(seeds=(1,))
 N_TRIALS = SMALL.n_initial_trials + 2 * SMALL.batch_size
 
 
-def _analytic(context_m_per_s: float, policy: Any, seed: int) -> loop.SimulatedTrial:
+def _analytic(context_m_per_s: float, policy: Any, seed: int) -> SimulatedTrial:
     """A stand-in for the simulator: u = 10 − 10‖ω' − 0.7‖² in box units, at the true s."""
     omega = policy(context_m_per_s)
     x = (omega - SPACE.low) / (SPACE.high - SPACE.low)
     u = 10.0 - 10.0 * float(np.sum((x - 0.7) ** 2)) - 0.5 * context_m_per_s
-    return loop.SimulatedTrial(
+    return SimulatedTrial(
         omega=omega, context_estimated_m_per_s=None, metrics={"success": True, "u": u}
     )
 
 
-def _study(seed: int) -> loop.HandoverStudy:
+def _study(seed: int) -> HandoverStudy:
     rater = raters.SyntheticRater(utility=lambda outcome: float(outcome["u"]))
-    return loop.HandoverStudy(
-        SPACE, _analytic, seed=seed, rater=rater, config=SMALL, evaluation=EVAL
-    )
+    return HandoverStudy(SPACE, _analytic, seed=seed, rater=rater, config=SMALL, evaluation=EVAL)
 
 
 def _result(seeds: list[int], **overrides: Any) -> dict[str, Any]:
@@ -46,7 +47,7 @@ def _result(seeds: list[int], **overrides: Any) -> dict[str, Any]:
     for seed in seeds:
         study = _study(seed)
         list(study.run(N_TRIALS))
-        per_seed.append(loop.study_records_as_dicts(study.records))
+        per_seed.append(study_records_as_dicts(study.records))
     result: dict[str, Any] = {
         "per_seed": per_seed,
         "study_seeds": seeds,

@@ -13,17 +13,19 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
-from app.learning import creps, loop, raters
+from app.learning import creps, raters
+from app.learning.jobs import SimulatedTrial
+from app.learning.protocol import ProtocolConfig
 from bench.experiment import parameter_space
 from bench.plots import reward_models_plot
 from bench.reward_models import format_table, rank_correlations, run_benchmark, within_context
 from tests.bench.test_plots import _png_size
 
 SPACE = parameter_space()
-SMALL = loop.ProtocolConfig(n_initial_trials=14, n_artificial=100, restarts=0)
+SMALL = ProtocolConfig(n_initial_trials=14, n_artificial=100, restarts=0)
 
 
-def _analytic(context_m_per_s: float, policy: Any, seed: int) -> loop.SimulatedTrial:
+def _analytic(context_m_per_s: float, policy: Any, seed: int) -> SimulatedTrial:
     """u = 10 − 10‖x − 0.7‖² − 2 s in box units x, plus N(0, 0.3²) for the person `seed`."""
     omega = policy(context_m_per_s)
     x = (omega - SPACE.low) / (SPACE.high - SPACE.low)
@@ -33,7 +35,7 @@ def _analytic(context_m_per_s: float, policy: Any, seed: int) -> loop.SimulatedT
         - 2.0 * context_m_per_s
         + 0.3 * float(np.random.default_rng(seed).normal())
     )
-    return loop.SimulatedTrial(
+    return SimulatedTrial(
         omega=omega, context_estimated_m_per_s=None, metrics={"success": True, "u": u}
     )
 

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.learning import loop
+from app.learning.jobs import plan_batch, policy_callable
+from app.learning.protocol import ProtocolConfig
 from bench.experiment import parameter_space, simulate_trial
 
 SPACE = parameter_space()
@@ -20,12 +21,10 @@ SPACE = parameter_space()
 
 def test_a_job_replays_identically_on_the_simulator() -> None:
     policy = SPACE.initial_policy()
-    job = loop.plan_batch(policy, 1, np.random.default_rng(11), loop.ProtocolConfig())[0]
-    fn = loop.policy_callable(policy, SPACE, job.z)
+    job = plan_batch(policy, 1, np.random.default_rng(11), ProtocolConfig())[0]
+    fn = policy_callable(policy, SPACE, job.z)
     first = simulate_trial(job.context_m_per_s, fn, job.seed)
-    again = simulate_trial(
-        job.context_m_per_s, loop.policy_callable(policy, SPACE, job.z), job.seed
-    )
+    again = simulate_trial(job.context_m_per_s, policy_callable(policy, SPACE, job.z), job.seed)
     assert first.metrics == again.metrics
     assert first.omega is not None and again.omega is not None
     np.testing.assert_array_equal(first.omega, again.omega)

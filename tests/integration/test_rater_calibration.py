@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
-from app.learning.loop import ProtocolConfig
+from app.learning.protocol import ProtocolConfig
 from app.learning.raters import handover_utility
 from sim.params import INITIAL_MEAN, INITIAL_STD, clip_to_box
 from sim.trial import run_trial

@@ -9,7 +9,8 @@ import pytest
 from pydantic import ValidationError
 
 from app.learning import contexts
-from app.learning.loop import EvaluationConfig, ProtocolConfig
+from app.learning.protocol import ProtocolConfig
+from app.learning.study import EvaluationConfig
 from app.services.session_config import ContextDistribution, PresetName, SessionConfig
 from sim import taker
 

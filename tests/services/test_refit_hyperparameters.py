@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from app.learning import loop
+from app.learning.answers import Preference, Score
 from app.services.protocol import parameter_space, protocol_config
 from app.services.refits import RefitInputs, compute_refit, policy_to_json
 from app.services.session_config import SessionConfig
@@ -21,10 +21,8 @@ def _inputs(config: dict[str, object]) -> RefitInputs:
     omega = space.clip(space.initial_mean + space.initial_std * rng.standard_normal((n, 7)))
     contexts = rng.uniform(0.2, 1.2, n)
     utility = 6.0 + (omega[:, 1] - space.initial_mean[1]) / 100.0 - contexts
-    prefs = [
-        loop.Preference(k, k - 1, "a" if utility[k] > utility[k - 1] else "b") for k in range(1, n)
-    ]
-    scores = [loop.Score(k, float(np.clip(np.rint(utility[k] + 2), 1, 10))) for k in (0, 5, 9)]
+    prefs = [Preference(k, k - 1, "a" if utility[k] > utility[k - 1] else "b") for k in range(1, n)]
+    scores = [Score(k, float(np.clip(np.rint(utility[k] + 2), 1, 10))) for k in (0, 5, 9)]
     return RefitInputs(
         session_id=1,
         config=SessionConfig.model_validate(config).model_dump(),

@@ -1,4 +1,5 @@
-"""The handover study's protocol steps (app/learning/loop.py) on analytic stand-ins.
+"""The handover study's protocol steps and the headless study (app/learning) on analytic
+stand-ins.
 
 The simulator is not under test here: `_analytic` is a pure function of ω and s whose best
 ω moves with the context, so learning has something to find; the rater's utility is that
@@ -17,17 +18,23 @@ import numpy as np
 import pytest
 from scipy.stats import rankdata
 
-from app.learning import creps, loop, queries, raters
+from app.learning import creps, queries, raters
+from app.learning.answers import Preference, Score, to_feedback
+from app.learning.jobs import SimulatedTrial, plan_batch, policy_callable
+from app.learning.protocol import ParameterSpace, ProtocolConfig
+from app.learning.query_choice import QueryChoice, choose_queries
+from app.learning.refit import fit_reward, refit
+from app.learning.study import EvaluationConfig, HandoverStudy, study_records_as_dicts
 
-SPACE = loop.ParameterSpace(
+SPACE = ParameterSpace(
     names=("stiffness_n_per_m", "slope_counts_per_n"),
     low=np.array([50.0, 0.5]),
     high=np.array([500.0, 5.0]),
     initial_mean=np.array([275.0, 2.75]),
     initial_std=np.array([112.0, 1.12]),
 )
-SMALL = loop.ProtocolConfig(n_initial_trials=12, batch_size=6, n_artificial=200, restarts=0)
-EVAL = loop.EvaluationConfig(
+SMALL = ProtocolConfig(n_initial_trials=12, batch_size=6, n_artificial=200, restarts=0)
+EVAL = EvaluationConfig(
     static_contexts_m_per_s=(0.25, 0.4), dynamic_contexts_m_per_s=(0.7, 1.1), seeds=(1, 2)
 )
 
@@ -39,13 +46,13 @@ def _best_normalised(s: float) -> np.ndarray:
 
 def _analytic(
     context_m_per_s: float, policy: Callable[[float], np.ndarray], seed: int
-) -> loop.SimulatedTrial:
+) -> SimulatedTrial:
     """A stand-in simulator: the estimate is s + N(0, 0.02²) (seeded), u = 10 − 25‖ω' − ω*‖²."""
     estimate = context_m_per_s + 0.02 * np.random.default_rng(seed).standard_normal()
     omega = policy(estimate)
     x = (omega - SPACE.low) / (SPACE.high - SPACE.low)
     u = 10.0 - 25.0 * float(np.sum((x - _best_normalised(context_m_per_s)) ** 2))
-    return loop.SimulatedTrial(
+    return SimulatedTrial(
         omega=omega, context_estimated_m_per_s=estimate, metrics={"success": True, "u": max(1.0, u)}
     )
 
@@ -57,10 +64,8 @@ def _utility(outcome: dict[str, Any]) -> float:
 RATER = raters.SyntheticRater(utility=_utility)
 
 
-def _study(seed: int, config: loop.ProtocolConfig = SMALL) -> loop.HandoverStudy:
-    return loop.HandoverStudy(
-        SPACE, _analytic, seed=seed, rater=RATER, config=config, evaluation=EVAL
-    )
+def _study(seed: int, config: ProtocolConfig = SMALL) -> HandoverStudy:
+    return HandoverStudy(SPACE, _analytic, seed=seed, rater=RATER, config=config, evaluation=EVAL)
 
 
 # --- jobs and the policy callable ----------------------------------------------------------
@@ -72,31 +77,31 @@ def test_jobs_replay_identically_from_context_seed_and_z() -> None:
         K=np.array([[-50.0], [1.0]]),
         Sigma=np.array([[900.0, 5.0], [5.0, 0.4]]),
     )
-    first = loop.plan_batch(policy, 5, np.random.default_rng(7), SMALL)
-    again = loop.plan_batch(policy, 5, np.random.default_rng(7), SMALL)
+    first = plan_batch(policy, 5, np.random.default_rng(7), SMALL)
+    again = plan_batch(policy, 5, np.random.default_rng(7), SMALL)
     for a, b in zip(first, again, strict=True):
         assert (a.context_m_per_s, a.seed) == (b.context_m_per_s, b.seed)
         np.testing.assert_array_equal(a.z, b.z)
-        ra = _analytic(a.context_m_per_s, loop.policy_callable(policy, SPACE, a.z), a.seed)
-        rb = _analytic(b.context_m_per_s, loop.policy_callable(policy, SPACE, b.z), b.seed)
+        ra = _analytic(a.context_m_per_s, policy_callable(policy, SPACE, a.z), a.seed)
+        rb = _analytic(b.context_m_per_s, policy_callable(policy, SPACE, b.z), b.seed)
         np.testing.assert_array_equal(ra.omega, rb.omega)
         assert ra.metrics == rb.metrics
     assert len({j.seed for j in first}) == 5
     # the callable is exactly a + K ŝ + L z (inside the box), L the Cholesky factor of Σ
     job = first[0]
     expected = policy.a + policy.K[:, 0] * 0.8 + np.linalg.cholesky(policy.Sigma) @ job.z
-    fn = loop.policy_callable(policy, SPACE, job.z)
+    fn = policy_callable(policy, SPACE, job.z)
     np.testing.assert_allclose(fn(0.8), np.clip(expected, SPACE.low, SPACE.high))
 
 
 def test_policy_callable_clips_to_the_box() -> None:
     policy = SPACE.initial_policy()
-    high = loop.policy_callable(policy, SPACE, np.array([50.0, -50.0]))(0.3)
+    high = policy_callable(policy, SPACE, np.array([50.0, -50.0]))(0.3)
     np.testing.assert_array_equal(high, [SPACE.high[0], SPACE.low[1]])
-    mean = loop.policy_callable(policy, SPACE)(1.0)
+    mean = policy_callable(policy, SPACE)(1.0)
     np.testing.assert_array_equal(mean, SPACE.initial_mean)
     with pytest.raises(ValueError, match="z must be 2"):
-        loop.policy_callable(policy, SPACE, np.zeros(3))
+        policy_callable(policy, SPACE, np.zeros(3))
 
 
 def test_contexts_follow_the_configured_mixture() -> None:
@@ -116,61 +121,61 @@ def test_contexts_follow_the_configured_mixture() -> None:
 
 def test_feedback_answers_map_to_terms_and_cant_tell_carries_nothing() -> None:
     prefs = [
-        loop.Preference(1, 0, "a"),
-        loop.Preference(2, 1, "b"),
-        loop.Preference(3, 2, "equal"),
-        loop.Preference(3, 0, "cant_tell"),
+        Preference(1, 0, "a"),
+        Preference(2, 1, "b"),
+        Preference(3, 2, "equal"),
+        Preference(3, 0, "cant_tell"),
     ]
-    scores = [loop.Score(0, 7.0, "ann"), loop.Score(2, 3.0, "bob"), loop.Score(3, 9.0, "ann")]
-    fb, ids = loop.to_feedback(4, scores, prefs)
+    scores = [Score(0, 7.0, "ann"), Score(2, 3.0, "bob"), Score(3, 9.0, "ann")]
+    fb, ids = to_feedback(4, scores, prefs)
     assert list(fb.preferred) == [1, 1] and list(fb.other) == [0, 2]
     assert list(fb.tie_a) == [3] and list(fb.tie_b) == [2]
     assert ids == ["ann", "bob"] and list(fb.score_rater) == [0, 1, 0]
     # dropping trial 1 removes every answer about it and renumbers the rest
-    dropped, _ = loop.to_feedback(4, scores, prefs, keep=[True, False, True, True])
+    dropped, _ = to_feedback(4, scores, prefs, keep=[True, False, True, True])
     assert dropped.n_points == 3 and len(dropped.preferred) == 0
     assert list(dropped.score_index) == [0, 1, 2] and list(dropped.tie_a) == [2]
     with pytest.raises(ValueError, match="trial 9"):
-        loop.to_feedback(4, [loop.Score(9, 5.0)], [])
+        to_feedback(4, [Score(9, 5.0)], [])
     # an answer that carries nothing is still checked, and so is one about a dropped trial
     with pytest.raises(ValueError, match="trial 9"):
-        loop.to_feedback(4, [], [loop.Preference(9, 0, "cant_tell")])
+        to_feedback(4, [], [Preference(9, 0, "cant_tell")])
     with pytest.raises(ValueError, match="refers to trial 9"):  # unknown before "itself"
-        loop.to_feedback(4, [], [loop.Preference(9, 9, "a")])
+        to_feedback(4, [], [Preference(9, 9, "a")])
     for answer in ("cant_tell", "a"):
         with pytest.raises(ValueError, match="trial 2 with itself"):
-            loop.to_feedback(4, [], [loop.Preference(2, 2, answer)], keep=[True, True, False, True])
+            to_feedback(4, [], [Preference(2, 2, answer)], keep=[True, True, False, True])
     with pytest.raises(ValueError, match="answer must be one of"):
-        loop.Preference(1, 0, "maybe")
+        Preference(1, 0, "maybe")
 
 
 def test_query_choice_by_strategy() -> None:
     rng = np.random.default_rng(0)
-    assert loop.choose_queries(0, SMALL, rng) == loop.QueryChoice([], True)
-    assert loop.choose_queries(5, SMALL, rng).partners == [4]
+    assert choose_queries(0, SMALL, rng) == QueryChoice([], True)
+    assert choose_queries(5, SMALL, rng).partners == [4]
     random3 = dataclasses.replace(
         SMALL, query_strategy="random", comparisons_per_trial=3, score_every=2
     )
-    choice = loop.choose_queries(5, random3, rng)
+    choice = choose_queries(5, random3, rng)
     assert len(set(choice.partners)) == 3 and all(0 <= j < 5 for j in choice.partners)
-    assert not choice.ask_score and loop.choose_queries(6, random3, rng).ask_score
+    assert not choice.ask_score and choose_queries(6, random3, rng).ask_score
     nearest2 = dataclasses.replace(SMALL, query_strategy="nearest", comparisons_per_trial=2)
     contexts = [0.3, 1.1, 0.33, 0.9, 1.05, 0.31]
-    assert loop.choose_queries(5, nearest2, rng, contexts_m_per_s=contexts).partners == [0, 2]
-    assert loop.choose_queries(4, nearest2, rng, contexts_m_per_s=contexts).partners == [1, 3]
+    assert choose_queries(5, nearest2, rng, contexts_m_per_s=contexts).partners == [0, 2]
+    assert choose_queries(4, nearest2, rng, contexts_m_per_s=contexts).partners == [1, 3]
     with pytest.raises(ValueError, match="needs the trials' contexts"):
-        loop.choose_queries(3, nearest2, rng)
+        choose_queries(3, nearest2, rng)
     info = dataclasses.replace(SMALL, query_strategy="information")
     # no fit yet (no feedback): nothing tells the trials apart, so the previous trial
-    assert loop.choose_queries(3, info, rng).partners == [2]
+    assert choose_queries(3, info, rng).partners == [2]
     study = _study(1, info)
     study.initial_trials()
     hyp = info.initial_hyperparameters(SPACE.n_params + 1)
-    small_fit, _ = loop.fit_reward(
+    small_fit, _ = fit_reward(
         study.omega[:3], study.contexts[:3], [], [], hyp, SPACE
     )  # trials 0-2: trial 3 is not in it
     with pytest.raises(ValueError, match="needs a fit that includes trial 3"):
-        loop.choose_queries(3, info, rng, fit=small_fit)
+        choose_queries(3, info, rng, fit=small_fit)
 
 
 def test_information_queries_run_in_the_study() -> None:
@@ -187,15 +192,13 @@ def test_eubo_queries_pick_the_partner_with_the_largest_expected_best_utility() 
     assert len(study.preferences) == config.n_initial_trials - 1
     new = study.n_trials - 1
     hyp = config.initial_hyperparameters(SPACE.n_params + 1)
-    fit, _ = loop.fit_reward(
-        study.omega, study.contexts, study.scores, study.preferences, hyp, SPACE
-    )
+    fit, _ = fit_reward(study.omega, study.contexts, study.scores, study.preferences, hyp, SPACE)
     mean, cov = fit.f_map, fit.posterior_covariance()
     eubo = [
         queries.pair_eubo(mean[new], mean[j], cov[new, new], cov[j, j], cov[new, j])
         for j in range(new)
     ]
-    choice = loop.choose_queries(new, config, np.random.default_rng(0), fit=fit)
+    choice = choose_queries(new, config, np.random.default_rng(0), fit=fit)
     assert choice.partners == [int(np.argmax(eubo))]
 
 
@@ -221,16 +224,16 @@ def test_held_hyperparameters_stay_put_and_a_lengthscale_prior_reaches_the_fit()
     held_config = dataclasses.replace(
         SMALL, reward_hyperparameters="fixed", reward_lengthscale=3.0, reward_signal_std=1.0
     )
-    held = loop.refit(*args, None, study.policy, SPACE, held_config, np.random.default_rng(0))
+    held = refit(*args, None, study.policy, SPACE, held_config, np.random.default_rng(0))
     np.testing.assert_array_equal(held.hyp.lengthscales, np.full(SPACE.n_params + 1, 3.0))
     assert held.hyp.signal_std == 1.0 and held.success
     learned_config = dataclasses.replace(held_config, reward_hyperparameters="evidence")
-    fitted = loop.refit(*args, None, study.policy, SPACE, learned_config, np.random.default_rng(0))
+    fitted = refit(*args, None, study.policy, SPACE, learned_config, np.random.default_rng(0))
     # the evidence fit starts at the held values, so it can only gain evidence
     assert fitted.log_evidence >= held.log_evidence - 1e-9
     assert not np.array_equal(fitted.hyp.lengthscales, held.hyp.lengthscales)
     per_input = dataclasses.replace(held_config, reward_lengthscales=(0.5, 2.0, 9.0))
-    held3 = loop.refit(*args, None, study.policy, SPACE, per_input, np.random.default_rng(0))
+    held3 = refit(*args, None, study.policy, SPACE, per_input, np.random.default_rng(0))
     np.testing.assert_array_equal(held3.hyp.lengthscales, [0.5, 2.0, 9.0])
     with pytest.raises(ValueError, match="2 values for 3 GP inputs"):
         dataclasses.replace(held_config, reward_lengthscales=(1.0, 2.0)).initial_hyperparameters(3)
@@ -238,7 +241,7 @@ def test_held_hyperparameters_stay_put_and_a_lengthscale_prior_reaches_the_fit()
     with pytest.raises(ValueError, match="lengthscale_prior needs reward_hyperparameters"):
         dataclasses.replace(held_config, lengthscale_prior=(3.0, 0.5)).validate()
     tight = dataclasses.replace(SMALL, lengthscale_prior=(3.0, 0.01))
-    pulled = loop.refit(*args, None, study.policy, SPACE, tight, np.random.default_rng(0))
+    pulled = refit(*args, None, study.policy, SPACE, tight, np.random.default_rng(0))
     np.testing.assert_allclose(pulled.hyp.lengthscales, 3.0, rtol=0.1)
 
 
@@ -263,7 +266,7 @@ def test_refit_respects_the_kl_bound_and_reports_latents() -> None:
     floor = SMALL.min_std(SPACE)
     assert np.all(np.sqrt(np.diag(result.policy.Sigma)) >= floor * (1 - 1e-9))
     # warm start: the next refit starts from these hyperparameters and stays finite
-    again = loop.refit(
+    again = refit(
         study.omega,
         study.contexts,
         study.success > 0.5,
@@ -284,7 +287,7 @@ def test_refit_drops_failed_trials_only_when_asked() -> None:
     ok = np.ones(study.n_trials, dtype=bool)
     ok[[2, 5]] = False
     cfg = dataclasses.replace(SMALL, drop_failed_trials=True)
-    result = loop.refit(
+    result = refit(
         study.omega,
         study.contexts,
         ok,
@@ -299,7 +302,7 @@ def test_refit_drops_failed_trials_only_when_asked() -> None:
     assert np.all(np.isnan(result.latent_mean[[2, 5]]))
     assert np.sum(np.isfinite(result.latent_mean)) == study.n_trials - 2
     with pytest.raises(ValueError, match="no feedback"):
-        loop.refit(
+        refit(
             study.omega,
             study.contexts,
             ok,
@@ -342,7 +345,7 @@ def test_an_oracle_update_weighs_the_scorers_rewards_not_the_model() -> None:
         seen.append((s, omega))
         return -omega[:, 0] / 100.0  # the lower the stiffness, the better, whatever s is
 
-    result = loop.refit(
+    result = refit(
         study.omega,
         study.contexts,
         study.success > 0.5,
@@ -364,7 +367,7 @@ def test_an_oracle_update_weighs_the_scorers_rewards_not_the_model() -> None:
         mean = result.policy.mean(np.array([c]))[0]
         assert mean[0] < SPACE.initial_mean[0] - 20.0, (c, mean)
     with pytest.raises(ValueError, match="sample scorer must return"):
-        loop.refit(
+        refit(
             study.omega,
             study.contexts,
             study.success > 0.5,
@@ -380,7 +383,7 @@ def test_an_oracle_update_weighs_the_scorers_rewards_not_the_model() -> None:
 
 
 def test_the_oracle_study_scores_simulated_samples_by_the_true_utility() -> None:
-    study = loop.HandoverStudy(
+    study = HandoverStudy(
         SPACE, _analytic, seed=8, rater=RATER, config=SMALL, evaluation=EVAL, oracle=True
     )
     study.initial_trials()
@@ -391,22 +394,22 @@ def test_the_oracle_study_scores_simulated_samples_by_the_true_utility() -> None
     best = np.array([_best_normalised(c) for c in result.artificial_contexts])
     truth = np.maximum(1.0, 10.0 - 25.0 * np.sum((x - best) ** 2, axis=1))
     np.testing.assert_allclose(result.artificial_rewards, truth)
-    fresh = loop.HandoverStudy(
+    fresh = HandoverStudy(
         SPACE, _analytic, seed=8, rater=RATER, config=SMALL, evaluation=EVAL, oracle=True
     )
     records = list(fresh.run(SMALL.n_initial_trials + 3 * SMALL.batch_size))
     assert records[-1].true_utility > records[0].true_utility + 1.0
     # each update reports how well the GP ranks the samples it did not weigh
-    again = loop.HandoverStudy(
+    again = HandoverStudy(
         SPACE, _analytic, seed=8, rater=RATER, config=SMALL, evaluation=EVAL, oracle=True
     )
     again.initial_trials()
     record = again.update()
-    refit = again.last_refit
-    assert refit is not None
-    model, _ = refit.fit.predict(SPACE.gp_inputs(refit.artificial_omega, refit.artificial_contexts))
-    np.testing.assert_allclose(refit.model_rewards, model)
-    ranks = [rankdata(v) for v in (model, refit.artificial_rewards)]  # ties: mean rank
+    last = again.last_refit
+    assert last is not None
+    model, _ = last.fit.predict(SPACE.gp_inputs(last.artificial_omega, last.artificial_contexts))
+    np.testing.assert_allclose(last.model_rewards, model)
+    ranks = [rankdata(v) for v in (model, last.artificial_rewards)]  # ties: mean rank
     assert record.model_rank_correlation == pytest.approx(np.corrcoef(*ranks)[0, 1])
     assert record.model_rank_correlation > 0.3  # the stand-in is easy to learn
     assert math.isnan(records[0].model_rank_correlation)  # the initial policy: no update
@@ -420,11 +423,11 @@ def test_same_seed_same_study_and_the_seed_matters() -> None:
     for s in (a, b, c):
         list(s.run(SMALL.n_initial_trials + SMALL.batch_size))
 
-    def comparable(study: loop.HandoverStudy) -> str:  # JSON text: NaN equals NaN there
+    def comparable(study: HandoverStudy) -> str:  # JSON text: NaN equals NaN there
         return json.dumps(
             [
                 {k: v for k, v in r.items() if k != "refit_seconds"}
-                for r in loop.study_records_as_dicts(study.records)
+                for r in study_records_as_dicts(study.records)
             ]
         )
 
@@ -469,11 +472,11 @@ def test_same_seed_same_study_and_the_seed_matters() -> None:
 )
 def test_bad_config_names_the_field(field: str, value: Any) -> None:
     with pytest.raises(ValueError, match=field):
-        dataclasses.replace(loop.ProtocolConfig(), **{field: value}).validate()
+        dataclasses.replace(ProtocolConfig(), **{field: value}).validate()
 
 
 def test_paper_defaults_and_bad_parameter_spaces() -> None:
-    cfg = loop.ProtocolConfig().validate()
+    cfg = ProtocolConfig().validate()
     assert (cfg.n_initial_trials, cfg.batch_size, cfg.kl_bound, cfg.n_artificial) == (
         40,
         10,
