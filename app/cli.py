@@ -18,7 +18,10 @@ from typing import Annotated, Any
 import typer
 
 from app.cli_server import register_server_commands
+from app.learning.protocol import ProtocolConfig
 from sim.world import stdout_to_stderr
+
+_PROTOCOL = ProtocolConfig()  # the protocol's defaults, which `experiment` offers as its own
 
 app = typer.Typer(
     add_completion=False,
@@ -368,23 +371,27 @@ def experiment(
     workers: Annotated[int, typer.Option(help="simulation worker processes")] = 2,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
     plot: Annotated[Path | None, typer.Option(help="also write a PNG plot here")] = None,
-    initial_trials: Annotated[int, typer.Option(help="initial trials (the paper: 40)")] = 40,
-    batch_size: Annotated[int, typer.Option(help="trials per update (the paper: 10)")] = 10,
+    initial_trials: Annotated[
+        int, typer.Option(help="initial trials (the paper: 40)")
+    ] = _PROTOCOL.n_initial_trials,
+    batch_size: Annotated[
+        int, typer.Option(help="trials per update (the paper: 10)")
+    ] = _PROTOCOL.batch_size,
     eval_seeds: Annotated[int, typer.Option(help="evaluation seeds per context")] = 3,
     score_model: Annotated[
         str, typer.Option(help="score likelihood: gaussian (the paper's) or ordinal")
-    ] = "gaussian",
+    ] = _PROTOCOL.score_model,
     query: Annotated[
         str,
         typer.Option(
             help="which pair to ask: consecutive (the paper's), random, nearest (the earlier "
             "trials of the closest contexts), information (BALD) or eubo"
         ),
-    ] = "consecutive",
+    ] = _PROTOCOL.query_strategy,
     comparisons: Annotated[
         int,
         typer.Option(help="earlier trials each new trial is compared with (random and nearest)"),
-    ] = 1,
+    ] = _PROTOCOL.comparisons_per_trial,
     reward_hyperparameters: Annotated[
         str,
         typer.Option(
@@ -392,20 +399,20 @@ def experiment(
             "on the evidence at every refit, from --reward-signal-std and "
             "--reward-lengthscale) or fixed (held at them)"
         ),
-    ] = "evidence",
+    ] = _PROTOCOL.reward_hyperparameters,
     reward_lengthscale: Annotated[
         float,
         typer.Option(help="the reward GP's (initial) lengthscale over the normalised inputs"),
-    ] = 0.5,
+    ] = _PROTOCOL.reward_lengthscale,
     reward_signal_std: Annotated[
         float, typer.Option(help="the reward GP's (initial) signal std on the score scale")
-    ] = 2.0,
+    ] = _PROTOCOL.reward_signal_std,
     kl_bound: Annotated[
         float, typer.Option(help="C-REPS KL bound per update (the paper: 0.5)")
-    ] = 0.5,
+    ] = _PROTOCOL.kl_bound,
     artificial: Annotated[
         int, typer.Option(help="artificial samples per policy update (the paper: 500)")
-    ] = 500,
+    ] = _PROTOCOL.n_artificial,
     oracle: Annotated[
         bool,
         typer.Option(
@@ -444,17 +451,25 @@ def experiment(
     from app.learning.contexts import preset
     from app.learning.presets import with_preset
     from app.learning.protocol import REWARD_HYPERPARAMETERS, ProtocolConfig
+    from app.learning.queries import STRATEGIES
+    from app.learning.reward import SCORE_MODELS
     from app.learning.study import EvaluationConfig
     from bench.experiment import run_benchmark
     from bench.experiment_server import run_through_server
     from bench.experiment_table import format_table, write_plot
 
+    def not_one_of(option: str, value: str, names: tuple[str, ...]) -> ValueError:
+        return ValueError(f"{option} must be one of {', '.join(names)}, got {value!r}")
+
     try:
         if reward_hyperparameters not in REWARD_HYPERPARAMETERS:
-            raise ValueError(
-                f"--reward-hyperparameters must be one of {', '.join(REWARD_HYPERPARAMETERS)}, "
-                f"got {reward_hyperparameters!r}"
+            raise not_one_of(
+                "--reward-hyperparameters", reward_hyperparameters, REWARD_HYPERPARAMETERS
             )
+        if score_model not in SCORE_MODELS:
+            raise not_one_of("--score-model", score_model, SCORE_MODELS)
+        if query not in STRATEGIES:
+            raise not_one_of("--query", query, STRATEGIES)
         for option, value in (
             ("--kl-bound", kl_bound),
             ("--reward-lengthscale", reward_lengthscale),

@@ -2,7 +2,7 @@
 
 The person's hand is a rigid body driven towards a moving target by a force-limited
 constraint (never teleported), so every force between the person and the robot comes out
-of the physics. Phases: APPROACH at the context speed s from at least 1.5 m, REACH (a
+of the physics. Phases: APPROACH at the context speed s from 1.6-2.0 m, REACH (a
 static taker stops walking and reaches out; a dynamic one keeps walking), GRASP (a grip
 constraint between hand and bottle whose force is capped at the person's grip strength),
 PULL (back towards the body when static, speeding up smoothly over PULL_RAMP_S; along the

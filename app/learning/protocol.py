@@ -22,20 +22,20 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
 
 from app.learning import creps, kernels, queries
 from app.learning.contexts import AUTHORS, ContextPreset
-from app.learning.reward import Hyperparameters
+from app.learning.reward import SCORE_MODELS, Hyperparameters, ScoreModel
 
 FloatArray = npt.NDArray[np.float64]
 
-SCORE_MODELS = ("gaussian", "ordinal")
-# How the reward GP gets σ_f and ℓ: fitted on the evidence, or held at the config's values.
-REWARD_HYPERPARAMETERS = ("evidence", "fixed")
+RewardHyperparameters = Literal["evidence", "fixed"]
+"""How the reward GP gets σ_f and ℓ: fitted on the evidence, or held at the config's values."""
+REWARD_HYPERPARAMETERS: tuple[RewardHyperparameters, ...] = get_args(RewardHyperparameters)
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,12 +139,12 @@ class ProtocolConfig:
     n_artificial: int = 500
     ridge: float = 1e-6
     min_std_fraction: float = 0.1
-    score_model: str = "gaussian"
-    query_strategy: str = "consecutive"
+    score_model: ScoreModel = "gaussian"
+    query_strategy: queries.QueryStrategy = "consecutive"
     comparisons_per_trial: int = 1
     score_every: int = 1
     restarts: int = 1
-    reward_hyperparameters: str = "evidence"
+    reward_hyperparameters: RewardHyperparameters = "evidence"
     lengthscale_prior: tuple[float, float] | None = None
     reward_signal_std: float = 2.0
     reward_lengthscale: float = 0.5

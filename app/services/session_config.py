@@ -15,7 +15,9 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, m
 from app.learning.contexts import AUTHORS, PRESETS
 from app.learning.presets import PROTOCOL_PRESETS
 from app.learning.presets import PresetName as ProtocolPresetName
+from app.learning.protocol import ProtocolConfig, RewardHyperparameters
 from app.learning.queries import QueryStrategy
+from app.learning.reward import ScoreModel
 from sim.taker import CONTEXT_MAX_M_PER_S as CONTEXT_HIGH_M_PER_S
 from sim.taker import CONTEXT_MIN_M_PER_S as CONTEXT_LOW_M_PER_S
 
@@ -24,6 +26,7 @@ Speed = Annotated[float, Field(ge=CONTEXT_LOW_M_PER_S, le=CONTEXT_HIGH_M_PER_S)]
 
 
 PresetName = Literal["authors", "runner"]
+_PROTOCOL = ProtocolConfig()  # the protocol's defaults: a session's unless it sets its own
 
 
 def _old_strategy_names(value: object) -> object:
@@ -133,21 +136,24 @@ class SessionConfig(BaseModel):
     robot: Literal["kuka-lbr-iiwa-3finger"] = "kuka-lbr-iiwa-3finger"
     object: Literal["bottle-1.5l"] = "bottle-1.5l"
     contexts: ContextDistribution = Field(default_factory=lambda: ContextDistribution())
-    n_initial_trials: StrictInt = Field(default=40, ge=2, le=1000)
-    batch_size: StrictInt = Field(default=10, ge=1, le=200)
+    n_initial_trials: StrictInt = Field(default=_PROTOCOL.n_initial_trials, ge=2, le=1000)
+    batch_size: StrictInt = Field(default=_PROTOCOL.batch_size, ge=1, le=200)
     max_trials: StrictInt = Field(default=150, ge=2, le=5000)
-    kl_bound: float = Field(default=0.5, gt=0.0, le=5.0)
-    score_model: Literal["gaussian", "ordinal"] = "gaussian"
+    kl_bound: float = Field(default=_PROTOCOL.kl_bound, gt=0.0, le=5.0)
+    score_model: ScoreModel = _PROTOCOL.score_model
     # the reward GP's signal std and lengthscale (over the normalised [ω, s]): fitted on the
     # evidence at every refit, the first from these values and each later one from the
     # previous fit (the paper), or held at these values
-    reward_hyperparameters: Literal["evidence", "fixed"] = "evidence"
-    reward_lengthscale: float = Field(default=0.5, gt=0.0, le=50.0)  # the evidence fit's bound
-    reward_signal_std: float = Field(default=2.0, gt=0.0, le=20.0)  # the evidence fit's bound
+    reward_hyperparameters: RewardHyperparameters = _PROTOCOL.reward_hyperparameters
+    # the upper bounds: the evidence fit's (app.learning.reward.LOG_BOUNDS_*)
+    reward_lengthscale: float = Field(default=_PROTOCOL.reward_lengthscale, gt=0.0, le=50.0)
+    reward_signal_std: float = Field(default=_PROTOCOL.reward_signal_std, gt=0.0, le=20.0)
     # which earlier trial a new one is compared with (app.learning.queries, the headless
     # study's names); "info", this field's name for "information" before both shared one,
     # is read as "information" (stored configs, old exports)
-    query_strategy: Annotated[QueryStrategy, BeforeValidator(_old_strategy_names)] = "consecutive"
+    query_strategy: Annotated[QueryStrategy, BeforeValidator(_old_strategy_names)] = (
+        _PROTOCOL.query_strategy
+    )
     ask_scores: bool = True
     raters_per_trial: StrictInt = Field(default=1, ge=1, le=50)
     # how many raters the join code makes (None: no cap); the admin may add more

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Literal, get_args
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -32,6 +33,11 @@ from app.learning.reward.feedback import (
 from app.learning.reward.laplace import LaplaceFit, _laplace, _predict_map, prior_covariance
 from app.learning.reward.likelihood import _Terms, _terms, _with_cutpoints, n_offsets
 
+ScoreModel = Literal["gaussian", "ordinal"]
+"""How a 1-10 score is modelled: the paper's Gaussian on the latent reward, or ordinal
+(the latent reward plus noise falls between two cutpoints)."""
+SCORE_MODELS: tuple[ScoreModel, ...] = get_args(ScoreModel)
+
 
 @dataclass(frozen=True)
 class Hyperparameters:
@@ -47,7 +53,7 @@ class Hyperparameters:
     score_noise_std: float = 1.0
     tie_margin: float = 0.5
     jitter: float = 1e-4
-    score_model: str = "gaussian"  # or "ordinal"
+    score_model: ScoreModel = "gaussian"
     cutpoints: Array = field(default_factory=lambda: DEFAULT_CUTPOINTS.copy())
     rater_offset_std: float | None = None  # None: no per-rater offsets
 
@@ -56,10 +62,8 @@ class Hyperparameters:
         object.__setattr__(self, "lengthscales", ls)
         cuts = np.asarray(self.cutpoints, dtype=np.float64).reshape(-1)
         object.__setattr__(self, "cutpoints", cuts)
-        if self.score_model not in ("gaussian", "ordinal"):
-            raise ValueError(
-                f"score_model must be 'gaussian' or 'ordinal', got {self.score_model!r}"
-            )
+        if self.score_model not in SCORE_MODELS:
+            raise ValueError(f"score_model must be one of {SCORE_MODELS}, got {self.score_model!r}")
         if (
             len(cuts) != N_SCORE_LEVELS - 1
             or not np.all(np.isfinite(cuts))
