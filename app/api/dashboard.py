@@ -23,7 +23,7 @@ from app.api.deps import (
 from app.api.responses import BY_ID, ROLE, errors
 from app.api.schemas import IdPath, Me
 from app.db import models
-from app.services import answer_counts, reads, session_config, watching
+from app.services import agreement, answer_counts, reads, session_config, watching
 
 router = APIRouter(prefix="/api", tags=["dashboard"])
 
@@ -70,6 +70,52 @@ class RaterActivity(BaseModel):
     )
     n_rapid: int = Field(description="live answers within 1 s of the rater's previous answer")
     median_served_to_answer_s: float | None
+
+
+class ComparisonAgreementOut(BaseModel):
+    n_pairs: int = Field(description="pairs of trials answered by two raters or more")
+    n_answers: int = Field(description='the live answers about them ("can\'t tell" left out)')
+    observed: float | None = Field(
+        description="the share of ordered pairs of answers about one pair that agree "
+        "(null without such a pair)"
+    )
+    alpha: float | None = Field(
+        description="Krippendorff's alpha (nominal) of the same answers: 1 agreement, 0 "
+        "chance, below 0 systematic disagreement (null when undefined)"
+    )
+
+
+class ScoreAgreementOut(BaseModel):
+    n_trials: int = Field(description="trials scored by two raters or more")
+    n_scores: int = Field(description="the live scores of them")
+    alpha: float | None = Field(
+        description="Krippendorff's alpha (ordinal, 1-10) of those scores (null when undefined)"
+    )
+
+
+class RaterAgreementOut(BaseModel):
+    rater_id: int
+    n_comparisons: int = Field(
+        description="the rater's answers about pairs on which the other raters agree"
+    )
+    comparison_match: float | None = Field(
+        description="the share of them that match the others' most frequent answer"
+    )
+    n_scores: int = Field(description="the rater's scores of trials the others scored too")
+    score_mean_abs_diff: float | None = Field(
+        description="mean |score - the others' mean score| over those trials"
+    )
+    score_rank_correlation: float | None = Field(
+        description="Spearman's rho with the others' mean score (3 trials or more)"
+    )
+
+
+class AgreementOut(BaseModel):
+    comparisons: ComparisonAgreementOut
+    scores: ScoreAgreementOut
+    raters: list[RaterAgreementOut] = Field(
+        description="each rater with live answers, against the consensus of the others"
+    )
 
 
 class ProtocolPresetOut(BaseModel):
@@ -216,3 +262,16 @@ def session_raters(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[Rat
             )
         )
     return out
+
+
+@router.get(
+    "/sessions/{session_id}/agreement",
+    response_model=AgreementOut,
+    responses=errors(*ROLE, *BY_ID),
+)
+def session_agreement(session_id: IdPath, db: DbDep, _: AdminDep) -> AgreementOut:
+    """Admin: how far the session's raters agree, from the live answers
+    (app.learning.agreement): on comparisons and on scores (Krippendorff's alpha), and each
+    rater against the consensus of the others."""
+    get_session_or_404(db, session_id)
+    return AgreementOut.model_validate(agreement.session_agreement(db, session_id))

@@ -5,8 +5,9 @@ It holds every row of the session — withdrawn feedback included, with rater id
 and client ids, and each answer's timing and flags (`app.services.watching`: how long after
 serving it came, how long its replay takes to watch, whether it could have been watched, and
 whether it came within a second of the rater's previous answer) — the policy versions, the
-reward fits with the ids of the feedback rows each used, and the latent rewards per fit.
-Tokens and file paths are never exported.
+reward fits with the ids of the feedback rows each used, the latent rewards per fit, and
+the raters' agreement as the live answers give it (`app.services.agreement`; derived, so an
+import recomputes it rather than reading it). Tokens and file paths are never exported.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.services import watching
+from app.services import agreement, watching
 from app.services.export_format import FIT_FIELDS, FORMAT, POLICY_FIELDS, TRIAL_FIELDS
 
 
@@ -171,4 +172,5 @@ def export_session(db: Session, session: models.LearningSession) -> dict[str, An
             {"reward_fit_id": r.reward_fit_id, "trial_id": r.trial_id, "mean": r.mean, "std": r.std}
             for r in latents
         ],
+        "agreement": agreement.session_agreement(db, sid),
     }

@@ -115,17 +115,18 @@ function showStatus(s) {
 
 async function refresh() {
   try {
-    const [s, rows, curve, policies, raters] = await Promise.all([
+    const [s, rows, curve, policies, raters, agreement] = await Promise.all([
       api(`/api/sessions/${sid}`, { caller }),
       api(`/api/sessions/${sid}/trials`, { caller }),
       api(`/api/sessions/${sid}/curve`, { caller }),
       api(`/api/sessions/${sid}/policies`, { caller }),
       api(`/api/sessions/${sid}/raters`, { caller }),
+      api(`/api/sessions/${sid}/agreement`, { caller }),
     ]);
     showError(errorBox, null);
     $("content").hidden = false;
     showStatus(s);
-    renderRaters(raters);
+    renderRaters(raters, agreement);
     trials = rows;
     renderTable();
     const key = JSON.stringify([curve, policies.map((p) => p.version), raters.map((r) => r.answered_at.length)]);
@@ -143,12 +144,28 @@ async function refresh() {
   }
 }
 
-function renderRaters(raters) {
-  $("rater-body").replaceChildren(...raters.map((r) => el("tr", { "data-rater": r.id },
-    el("td", { text: `${r.name}${r.is_synthetic ? " (synthetic)" : ""}` }),
-    ...[r.n_scores, r.n_preferences, r.n_skips, r.n_before_watched, r.n_not_served, r.n_rapid]
-      .map((v) => el("td", { class: "num", text: String(v) })),
-    el("td", { class: "num", text: fmt(r.median_served_to_answer_s, 1) }))));
+function share(value, n) {
+  return value === null || value === undefined ? "–" : `${Math.round(100 * value)} % of ${n}`;
+}
+
+function renderRaters(raters, agreement) {
+  const against = new Map(agreement.raters.map((a) => [a.rater_id, a]));
+  $("rater-body").replaceChildren(...raters.map((r) => {
+    const a = against.get(r.id) || {};
+    return el("tr", { "data-rater": r.id },
+      el("td", { text: `${r.name}${r.is_synthetic ? " (synthetic)" : ""}` }),
+      ...[r.n_scores, r.n_preferences, r.n_skips, r.n_before_watched, r.n_not_served, r.n_rapid]
+        .map((v) => el("td", { class: "num", text: String(v) })),
+      el("td", { class: "num", text: fmt(r.median_served_to_answer_s, 1) }),
+      el("td", { class: "num", "data-agreement": "comparisons", text: share(a.comparison_match, a.n_comparisons) }),
+      el("td", { class: "num", "data-agreement": "score-rho", text: fmt(a.score_rank_correlation) }),
+      el("td", { class: "num", "data-agreement": "score-diff", text: fmt(a.score_mean_abs_diff, 1) }));
+  }));
+  const c = agreement.comparisons, sc = agreement.scores;
+  const parts = [];
+  if (c.n_pairs) parts.push(`comparisons: ${Math.round(100 * c.observed)} % of answers agree on ${c.n_pairs} pair(s) answered by two raters or more, Krippendorff's α ${fmt(c.alpha)}`);
+  if (sc.n_trials) parts.push(`scores: Krippendorff's α (ordinal) ${fmt(sc.alpha)} over ${sc.n_trials} trial(s) scored by two raters or more`);
+  if (parts.length) $("agreement").textContent = `Agreement so far: ${parts.join("; ")}.`;
 }
 
 function plot(curve, policies, raters) {

@@ -111,3 +111,50 @@ def test_a_rater_sees_only_its_own_answers(server: Server) -> None:
     assert sorted((f["rater_name"], f["score"]) for f in everyone) == [("Ada", 3), ("Bob", 9)]
     assert len(c.get(f"/api/sessions/{sid}/raters", headers=ADMIN).json()) == 2
     c.post(f"/api/sessions/{sid}/state", json={"state": "paused"}, headers=ADMIN)
+
+
+def test_agreement_follows_the_live_answers_of_several_raters(server: Server) -> None:
+    """Two raters score the first trial and compare the next pair; the session's figures
+    and each rater's are those of app.learning.agreement on the live answers, an undone
+    answer left out; a rater cannot read them."""
+    c = server.client
+    session = server.create_session(max_trials=3, raters_per_trial=2)
+    sid = session["id"]
+    ada, bob = server.join(session, name="Ada"), server.join(session, name="Bob")
+    for rater, score, choice, tag in ((ada, 8, "b", "a"), (bob, 4, "a", "b")):
+        first = server.next_task(sid, rater)
+        assert first["kind"] == "rate"
+        trial = first["trial"]["id"]
+        body = {"score": score, "client_id": f"{tag}1"}
+        assert c.post(f"/api/trials/{trial}/scores", json=body, headers=rater).status_code == 201
+        task = server.next_task(sid, rater)
+        assert task["kind"] == "compare"
+        pair = {"trial_a": task["trial_a"]["id"], "trial_b": task["trial_b"]["id"]}
+        body = {**pair, "choice": choice, "client_id": f"{tag}2"}
+        assert (
+            c.post(f"/api/sessions/{sid}/preferences", json=body, headers=rater).status_code == 201
+        )
+    url = f"/api/sessions/{sid}/agreement"
+    assert c.get(url, headers=ada).status_code == 403
+    disagree = c.get(url, headers=ADMIN).json()
+    assert disagree["comparisons"]["n_pairs"] == 1
+    assert disagree["comparisons"]["observed"] == 0.0  # one chose A, the other B
+    assert disagree["scores"] == {"n_trials": 1, "n_scores": 2, "alpha": 0.0}
+    by_rater = {r["rater_id"]: r for r in disagree["raters"]}
+    assert len(by_rater) == 2
+    for row in by_rater.values():
+        assert (row["n_comparisons"], row["comparison_match"]) == (1, 0.0)
+        assert (row["n_scores"], row["score_mean_abs_diff"]) == (1, 4.0)
+        assert row["score_rank_correlation"] is None  # one trial: undefined
+    # Bob takes his comparison back and answers as Ada did: now they agree
+    assert (
+        c.post(f"/api/sessions/{sid}/undo", json={"client_id": "b3"}, headers=bob).status_code
+        == 200
+    )
+    body = {**pair, "choice": "b", "client_id": "b4"}
+    assert c.post(f"/api/sessions/{sid}/preferences", json=body, headers=bob).status_code == 201
+    agree = c.get(url, headers=ADMIN).json()
+    assert agree["comparisons"]["observed"] == 1.0
+    assert [r["comparison_match"] for r in agree["raters"]] == [1.0, 1.0]
+    exported = c.get(f"/api/sessions/{sid}/export", headers=ADMIN).json()
+    assert exported["agreement"] == agree
