@@ -52,7 +52,8 @@ def to_feedback(
     preferences: Sequence[Preference],
     keep: npt.ArrayLike | None = None,
 ) -> tuple[Feedback, list[Any]]:
-    """The GP's `Feedback` over n_trials points and the rater ids in offset order.
+    """The GP's `Feedback` over n_trials points and the rater ids in their numbering: the
+    raters who scored first, in offset order, then those who only compared.
 
     "a" makes a ≻ b, "b" makes b ≻ a, "equal" a tie term, "cant_tell" nothing. keep (n,)
     bool drops trials (and every answer about them) and renumbers the rest in order.
@@ -68,6 +69,7 @@ def to_feedback(
         return bool(kept[i])
 
     preferred, other, tie_a, tie_b = [], [], [], []
+    preference_by, tie_by = [], []
     for p in preferences:
         kept_pair = ok(p.a) & ok(p.b)  # raises for an unknown trial
         if p.a == p.b:
@@ -78,14 +80,18 @@ def to_feedback(
         if p.answer == "a":
             preferred.append(a)
             other.append(b)
+            preference_by.append(p.rater)
         elif p.answer == "b":
             preferred.append(b)
             other.append(a)
+            preference_by.append(p.rater)
         else:
             tie_a.append(a)
             tie_b.append(b)
+            tie_by.append(p.rater)
     rated = [s for s in scores if ok(s.trial)]
-    rater_ids = list(dict.fromkeys(s.rater for s in rated))
+    # raters who scored first (the offsets are theirs), then those who only compared
+    rater_ids = list(dict.fromkeys([s.rater for s in rated] + preference_by + tie_by))
     number = {r: i for i, r in enumerate(rater_ids)}
     fb = Feedback(
         n_points=int(kept.sum()),
@@ -96,6 +102,8 @@ def to_feedback(
         score_index=np.asarray([new_index[s.trial] for s in rated], dtype=np.int64),
         score_value=np.asarray([s.value for s in rated], dtype=np.float64),
         score_rater=np.asarray([number[s.rater] for s in rated], dtype=np.int64),
+        preference_rater=np.asarray([number[r] for r in preference_by], dtype=np.int64),
+        tie_rater=np.asarray([number[r] for r in tie_by], dtype=np.int64),
     )
     return fb, rater_ids
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import numpy as np
@@ -667,3 +668,132 @@ def test_map_predictor_is_first_order_in_the_kernel_parameters() -> None:
         assert np.max(np.abs(target - fit.f_map)) > 0.5 * size  # the MAP does move
         misses.append(np.max(np.abs(target - _predict_map(fit, step))))
     assert misses[1] < misses[0] / 50  # a tenth of the step, a hundredth of the miss
+
+
+# --- rater reliability: a noise scale per rater (ours) ---------------------------------
+
+
+@pytest.mark.parametrize(
+    "model, offsets, shared_noise",
+    [("gaussian", None, False), ("gaussian", 1.5, True), ("ordinal", 2.0, True)],
+)
+def test_evidence_gradient_in_the_raters_noise_scales_matches_finite_differences(
+    model: str, offsets: float | None, shared_noise: bool
+) -> None:
+    """Three raters (one only compares); each κ_r scales the noise of every answer of r."""
+    rng = np.random.default_rng(33)
+    n, dim = 11, 2
+    x = rng.uniform(size=(n, dim))
+    base = _mixed_feedback(n, rng)
+    fb = Feedback(
+        n_points=n,
+        preferred=base.preferred,
+        other=base.other,
+        tie_a=base.tie_a,
+        tie_b=base.tie_b,
+        score_index=base.score_index,
+        score_value=np.array([2.0, 4.0, 5.0, 7.0, 10.0]),
+        score_rater=np.array([0, 1, 0, 1, 0]),
+        preference_rater=np.array([0, 2, 1, 2, 0, 2])[: len(base.preferred)],
+        tie_rater=np.array([2, 1]),
+    )
+    assert fb.n_answering_raters == 3 and fb.n_raters == 2
+    kappa = np.array([0.7, 1.6, 2.3])
+    hyp = Hyperparameters(
+        signal_std=2.5,
+        lengthscales=np.array([0.5, 0.3]),
+        preference_noise_std=0.9,
+        score_noise_std=0.8,
+        score_model=model,
+        rater_offset_std=offsets,
+        rater_noise_scales=kappa,
+    )
+    flags = dict(preference_noise=shared_noise, score_noise=shared_noise)
+
+    def hyp_at(t: np.ndarray) -> Hyperparameters:
+        rest = list(t[1 + dim : len(t) - 3])
+        return dataclasses.replace(
+            hyp,
+            signal_std=float(np.exp(t[0])),
+            lengthscales=np.exp(t[1 : 1 + dim]),
+            preference_noise_std=float(np.exp(rest[0])) if shared_noise else 0.9,
+            score_noise_std=float(np.exp(rest[1])) if shared_noise else 0.8,
+            rater_noise_scales=np.exp(t[len(t) - 3 :]),
+        )
+
+    theta = np.concatenate(
+        [
+            [np.log(hyp.signal_std)],
+            np.log(hyp.lengthscales),
+            np.log([0.9, 0.8]) if shared_noise else [],
+            np.log(kappa),
+        ]
+    )
+    fit = reward.fit_map(x, fb, hyp, tol=1e-12)
+    analytic = reward.log_evidence_gradient(x, fb, hyp, fit, rater_noise=True, **flags)
+    assert analytic.shape == theta.shape
+    step = 1e-5
+
+    def evidence(t: np.ndarray) -> float:
+        return reward.fit_map(x, fb, hyp_at(t), tol=1e-12).log_evidence
+
+    numeric = np.array(
+        [
+            (evidence(theta + step * e) - evidence(theta - step * e)) / (2 * step)
+            for e in np.eye(len(theta))
+        ]
+    )
+    np.testing.assert_allclose(analytic, numeric, rtol=1e-4, atol=1e-6)
+
+
+def test_unit_noise_scales_are_the_model_without_them() -> None:
+    rng = np.random.default_rng(8)
+    x = rng.uniform(size=(9, 2))
+    fb = _mixed_feedback(9, rng)
+    plain = Hyperparameters(signal_std=2.0, lengthscales=np.array([0.4, 0.6]))
+    ones = dataclasses.replace(plain, rater_noise_scales=np.ones(1))
+    a, b = reward.fit_map(x, fb, plain, tol=1e-12), reward.fit_map(x, fb, ones, tol=1e-12)
+    np.testing.assert_allclose(a.f_map, b.f_map, rtol=1e-12, atol=1e-12)
+    assert a.log_evidence == pytest.approx(b.log_evidence, rel=1e-12)
+    with pytest.raises(ValueError, match="rater_noise_scales has 1 values for 2 raters"):
+        two = dataclasses.replace(fb, score_rater=np.array([0, 1, 0, 1, 0]))
+        reward.fit_map(x, two, ones)
+    with pytest.raises(ValueError, match="positive and finite"):
+        dataclasses.replace(plain, rater_noise_scales=np.array([1.0, -2.0]))
+
+
+def test_a_rater_who_answers_at_random_gets_a_noise_scale_three_times_an_attentive_ones() -> None:
+    """Issue 16's goal: within 60 answers each, a random clicker's κ is at least 3 times that
+    of a rater who compares by the true reward (with a little noise of its own)."""
+    rng = np.random.default_rng(16)
+    n = 40
+    x = rng.uniform(size=(n, 2))
+    truth = 3.0 * np.sin(3.0 * x[:, 0]) + 2.0 * x[:, 1]
+    pairs = np.array([rng.choice(n, size=2, replace=False) for _ in range(120)])
+    attentive = truth[pairs[:60, 0]] + rng.normal(0, 0.3, 60) > truth[pairs[:60, 1]] + rng.normal(
+        0, 0.3, 60
+    )
+    clicker = rng.uniform(size=60) < 0.5
+    first_wins = np.concatenate([attentive, clicker])
+    winner = np.where(first_wins, pairs[:, 0], pairs[:, 1])
+    loser = np.where(first_wins, pairs[:, 1], pairs[:, 0])
+    fb = Feedback(
+        n_points=n,
+        preferred=winner,
+        other=loser,
+        preference_rater=np.repeat([0, 1], 60),
+    )
+    start = Hyperparameters(
+        signal_std=2.0, lengthscales=np.array([0.5, 0.5]), preference_noise_std=0.5
+    )
+    result = reward.fit_hyperparameters(
+        x, fb, start, rng=np.random.default_rng(0), restarts=1, learn_rater_noise=True
+    )
+    kappa = result.hyp.rater_noise_scales
+    assert kappa is not None and kappa.shape == (2,)
+    assert kappa[1] >= 3.0 * kappa[0]
+    assert np.prod(kappa) == pytest.approx(1.0)  # relative scales
+    # the fit is a stationary point of log Z + log p in the centred log κ: the centred
+    # gradient equals log κ / τ² (τ = 1), the prior's pull
+    grad = reward.log_evidence_gradient(x, fb, result.hyp, result.fit, rater_noise=True)[-2:]
+    np.testing.assert_allclose(grad - grad.mean(), np.log(kappa), atol=2e-2)

@@ -121,16 +121,19 @@ def test_contexts_follow_the_configured_mixture() -> None:
 
 def test_feedback_answers_map_to_terms_and_cant_tell_carries_nothing() -> None:
     prefs = [
-        Preference(1, 0, "a"),
-        Preference(2, 1, "b"),
-        Preference(3, 2, "equal"),
-        Preference(3, 0, "cant_tell"),
+        Preference(1, 0, "a", "cid"),
+        Preference(2, 1, "b", "bob"),
+        Preference(3, 2, "equal", "cid"),
+        Preference(3, 0, "cant_tell", "ann"),
     ]
     scores = [Score(0, 7.0, "ann"), Score(2, 3.0, "bob"), Score(3, 9.0, "ann")]
     fb, ids = to_feedback(4, scores, prefs)
     assert list(fb.preferred) == [1, 1] and list(fb.other) == [0, 2]
     assert list(fb.tie_a) == [3] and list(fb.tie_b) == [2]
-    assert ids == ["ann", "bob"] and list(fb.score_rater) == [0, 1, 0]
+    # the raters who scored first (the offsets are theirs), then the one who only compared
+    assert ids == ["ann", "bob", "cid"] and list(fb.score_rater) == [0, 1, 0]
+    assert list(fb.preference_rater) == [2, 1] and list(fb.tie_rater) == [2]
+    assert (fb.n_raters, fb.n_answering_raters) == (2, 3)
     # dropping trial 1 removes every answer about it and renumbers the rest
     dropped, _ = to_feedback(4, scores, prefs, keep=[True, False, True, True])
     assert dropped.n_points == 3 and len(dropped.preferred) == 0

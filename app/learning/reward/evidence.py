@@ -7,7 +7,8 @@ The Laplace evidence (each score term's normaliser included), at the MAP f̂ of
 
 `log_evidence_gradient` is its analytic gradient (no finite differences) in
 θ = (log σ_f, log ℓ_1..D) (1 + D,), optionally followed by the cutpoint parameters β (9,),
-log σ_p and log σ_a; the hyperparameter search maximises log Z with it.
+log σ_p, log σ_a and the raters' log noise scales log κ (n_raters,); the hyperparameter
+search maximises log Z with it.
 """
 
 from __future__ import annotations
@@ -47,10 +48,14 @@ def log_evidence_gradient(
     cutpoints: bool = False,
     preference_noise: bool = False,
     score_noise: bool = False,
+    rater_noise: bool = False,
 ) -> Array:
     """∂ log Z / ∂θ of the Laplace evidence: θ = (log σ_f, log ℓ_1..D) (1 + D,), followed by
     the cutpoint parameters β (9,) of :func:`cutpoints_from_params` when `cutpoints`, then
-    log σ_p when `preference_noise`, then log σ_a when `score_noise` (each held otherwise).
+    log σ_p when `preference_noise`, then log σ_a when `score_noise`, then the raters' log
+    κ (n_answering_raters,) when `rater_noise` (each held otherwise). A rater's κ scales
+    the noise of each of its terms, so ∂/∂ log κ_r is the sum over r's terms of the terms'
+    derivatives in the log of their own noise.
 
     log Z = Σ ℓ_t(c_tᵀ f̂) − ½ f̂ᵀK⁻¹f̂ − ½ log|I + K W(f̂)|, Σ = (K⁻¹ + W)⁻¹, v_t = c_tᵀΣc_t,
     s = ½ Cᵀ (ℓ''' ⊙ v) = ∂ log Z/∂f̂ through W. Kernel parameters, with K_j = ∂K/∂θ_j
@@ -74,7 +79,13 @@ def log_evidence_gradient(
         max_iterations=100,
     )
     return _evidence_gradient(
-        fit, terms, cutpoints=cutpoints, preference_noise=preference_noise, score_noise=score_noise
+        fit,
+        terms,
+        cutpoints=cutpoints,
+        preference_noise=preference_noise,
+        score_noise=score_noise,
+        rater_noise=rater_noise,
+        n_raters=feedback.n_answering_raters,
     )
 
 
@@ -85,8 +96,11 @@ def _evidence_gradient(
     cutpoints: bool = False,
     preference_noise: bool = False,
     score_noise: bool = False,
+    rater_noise: bool = False,
+    n_raters: int = 0,
 ) -> Array:
-    """:func:`log_evidence_gradient` on a fit and its terms."""
+    """:func:`log_evidence_gradient` on a fit and its terms (n_raters: the raters' count,
+    for `rater_noise`)."""
     hyp = fit.hyp
     chol_k, chol_b = fit.factors()
     u = terms.apply(fit.f_map)
@@ -118,10 +132,10 @@ def _evidence_gradient(
     row = h.sum(axis=1)
     dist = 2.0 * (row @ xc**2 - np.sum(xc * (h @ xc), axis=0)) / hyp.lengthscales**2
     parts = [np.array([2.0 * float(h.sum())]), dist]
-    if cutpoints or preference_noise or score_noise:
+    if cutpoints or preference_noise or score_noise or rater_noise:
         w_vec = terms.apply(sigma_s)
-        lik = [
-            float(np.sum(p0 + 0.5 * v * p2 + w_vec * p1))
+        per_term = [
+            p0 + 0.5 * v * p2 + w_vec * p1
             for p0, p1, p2 in _likelihood_partials(
                 u,
                 terms,
@@ -129,11 +143,20 @@ def _evidence_gradient(
                 cutpoints=cutpoints,
                 preference_noise=preference_noise,
                 score_noise=score_noise,
+                rater_noise=rater_noise,
             )
         ]
+        by_rater = None
+        if rater_noise:
+            by_rater = np.bincount(
+                np.asarray(terms.rater), weights=per_term.pop(), minlength=n_raters
+            )
+        lik = [float(np.sum(t)) for t in per_term]
         if cutpoints:
             beta = cutpoint_params(hyp.cutpoints)
             parts.append(_cutpoint_jacobian(beta).T @ np.asarray(lik[: N_SCORE_LEVELS - 1]))
             lik = lik[N_SCORE_LEVELS - 1 :]
         parts.append(np.asarray(lik))
+        if by_rater is not None:
+            parts.append(by_rater)
     return np.concatenate(parts)

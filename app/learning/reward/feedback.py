@@ -39,6 +39,10 @@ class Feedback:
 
     preferred / other (m,): preferred[i] was judged better than other[i];
     tie_a / tie_b (t,): judged equal; score_index (q,) with score_value (q,) in [1, 10].
+    score_rater (q,), preference_rater (m,), tie_rater (t,): who gave each answer, raters
+    numbered 0, 1, ... with every rater who scored before any who only compared (None: one
+    rater, 0). The per-rater score offsets are over the raters who scored (`n_raters`); a
+    per-rater noise scale, over every rater (`n_answering_raters`).
     """
 
     n_points: int
@@ -49,22 +53,27 @@ class Feedback:
     score_index: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     score_value: Array = field(default_factory=lambda: np.zeros(0))
     score_rater: IntArray | None = None  # (q,) who gave each score; None: one rater
+    preference_rater: IntArray | None = None  # (m,) who gave each preference
+    tie_rater: IntArray | None = None  # (t,) who gave each "equal" answer
     # The scale absolute feedback lives on: people's 1-10 scores, or any other range (the
     # toy task scores its raw reward, −12 .. 0).
     score_range: tuple[float, float] = (SCORE_MIN, SCORE_MAX)
 
     def __post_init__(self) -> None:
-        raters = (
-            np.zeros(len(np.asarray(self.score_index).reshape(-1)), dtype=np.int64)
-            if self.score_rater is None
-            else np.asarray(self.score_rater)
-        )
-        if raters.size and (not np.issubdtype(raters.dtype, np.integer) or raters.min() < 0):
-            raise ValueError("score_rater must hold non-negative integer rater numbers")
-        raters = raters.astype(np.int64).reshape(-1)
-        object.__setattr__(self, "score_rater", raters)
-        if len(raters) != len(np.asarray(self.score_index).reshape(-1)):
-            raise ValueError("score_rater and score_index differ in length")
+        for name, answers in (
+            ("score_rater", "score_index"),
+            ("preference_rater", "preferred"),
+            ("tie_rater", "tie_a"),
+        ):
+            count = len(np.asarray(getattr(self, answers)).reshape(-1))
+            given = getattr(self, name)
+            raters = np.zeros(count, dtype=np.int64) if given is None else np.asarray(given)
+            if raters.size and (not np.issubdtype(raters.dtype, np.integer) or raters.min() < 0):
+                raise ValueError(f"{name} must hold non-negative integer rater numbers")
+            raters = raters.astype(np.int64).reshape(-1)
+            if len(raters) != count:
+                raise ValueError(f"{name} and {answers} differ in length")
+            object.__setattr__(self, name, raters)
         for name in ("preferred", "other", "tie_a", "tie_b", "score_index"):
             arr = np.asarray(getattr(self, name))
             if arr.size and not np.issubdtype(arr.dtype, np.integer):
@@ -99,8 +108,21 @@ class Feedback:
 
     @property
     def n_raters(self) -> int:
+        """The raters who scored (the per-rater offsets' count)."""
         raters = np.asarray(self.score_rater)
         return int(raters.max()) + 1 if raters.size else 0
+
+    @property
+    def n_answering_raters(self) -> int:
+        """Every rater with an answer here (the per-rater noise scales' count)."""
+        every = np.concatenate(
+            [
+                np.asarray(self.score_rater),
+                np.asarray(self.preference_rater),
+                np.asarray(self.tie_rater),
+            ]
+        )
+        return int(every.max()) + 1 if every.size else 0
 
 
 def score_levels(values: Array) -> IntArray:

@@ -44,7 +44,9 @@ class Hyperparameters:
     """σ_f, lengthscales ℓ (D,) over normalised inputs, σ_p, σ_a, tie margin τ, jitter.
 
     Defaults follow the paper where it gives them (σ_a = 1 on the raw 1-10 scale, jitter
-    1e-4); τ = 0.5 is ours.
+    1e-4); τ = 0.5 is ours. rater_noise_scales κ (n_answering_raters,) (ours): rater r's
+    answers see the noise κ_r σ_p (comparisons) and κ_r σ_a (scores), so a careless
+    rater's answers weigh less; None: κ = 1 for everybody (the paper's model).
     """
 
     signal_std: float
@@ -56,8 +58,14 @@ class Hyperparameters:
     score_model: ScoreModel = "gaussian"
     cutpoints: Array = field(default_factory=lambda: DEFAULT_CUTPOINTS.copy())
     rater_offset_std: float | None = None  # None: no per-rater offsets
+    rater_noise_scales: Array | None = None  # None: one noise for every rater
 
     def __post_init__(self) -> None:
+        if self.rater_noise_scales is not None:
+            kappa = np.asarray(self.rater_noise_scales, dtype=np.float64).reshape(-1)
+            if not (np.all(np.isfinite(kappa)) and np.all(kappa > 0)):
+                raise ValueError("rater_noise_scales must be positive and finite")
+            object.__setattr__(self, "rater_noise_scales", kappa)
         ls = np.asarray(self.lengthscales, dtype=np.float64).reshape(-1)
         object.__setattr__(self, "lengthscales", ls)
         cuts = np.asarray(self.cutpoints, dtype=np.float64).reshape(-1)
@@ -110,6 +118,8 @@ LOG_BOUNDS_LENGTHSCALE = (math.log(0.02), math.log(50.0))
 BOUNDS_FIRST_CUTPOINT = (-30.0, 30.0)
 LOG_BOUNDS_CUTPOINT_GAP = (math.log(0.05), math.log(20.0))
 LOG_BOUNDS_NOISE = (math.log(1e-3), math.log(50.0))
+# A rater's noise scale κ (ours): from a twentieth to 50 times the shared noise.
+LOG_BOUNDS_RATER_NOISE = (math.log(0.05), math.log(50.0))
 
 
 class _EvidenceObjective:
@@ -117,7 +127,11 @@ class _EvidenceObjective:
     (:meth:`negative`): the evidence log Z plus the log priors asked for, and its gradient.
 
     θ = (log σ_f, log ℓ_1..D) (1 + D,), then β (9,) with `learn_cutpoints`, log σ_p with
-    `learn_preference_noise` and log σ_a with `learn_score_noise`. Kept from one evaluation
+    `learn_preference_noise`, log σ_a with `learn_score_noise` and, with
+    `learn_rater_noise`, c (n_answering_raters,) with log κ = c − mean(c) (the raters' noise
+    relative to one another: the shared σ_p and σ_a carry the scale, which the latent
+    reward's own scale could otherwise trade against every κ at once), under the prior
+    c_r ~ N(0, τ_κ²) (`rater_noise_prior_std`). Kept from one evaluation
     to the next, across the restarts too: `f_start`, where the next Newton starts (the last
     MAP, or the caller's f0 before the first evaluation); `previous`, the last (θ, fit), from
     which the next MAP is also predicted; `best`, the (θ, fit, objective) at the highest
@@ -136,12 +150,17 @@ class _EvidenceObjective:
         cutpoint_gap_prior_std: float | None,
         lengthscale_prior: tuple[float, float] | None,
         f0: Array | None,
+        learn_rater_noise: bool = False,
+        rater_noise_prior_std: float = 1.0,
     ) -> None:
         self.x = x
         self.initial = initial
         self.learn_cutpoints = learn_cutpoints
         self.learn_preference_noise = learn_preference_noise
         self.learn_score_noise = learn_score_noise
+        self.n_raters = feedback.n_answering_raters
+        self.learn_rater_noise = learn_rater_noise and self.n_raters > 0
+        self.rater_noise_prior_std = rater_noise_prior_std
         self.cutpoint_gap_prior_std = cutpoint_gap_prior_std
         self.lengthscale_prior = lengthscale_prior
         self.dim = len(initial.lengthscales)
@@ -162,6 +181,10 @@ class _EvidenceObjective:
             rest = rest[N_SCORE_LEVELS - 1 :]
         sp = math.exp(rest.pop(0)) if self.learn_preference_noise else initial.preference_noise_std
         sa = math.exp(rest.pop(0)) if self.learn_score_noise else initial.score_noise_std
+        kappa = initial.rater_noise_scales
+        if self.learn_rater_noise:  # relative: the scales' geometric mean is 1
+            free = np.asarray(rest)
+            kappa = np.exp(free - free.mean())
         return replace(
             initial,
             signal_std=float(np.exp(theta[0])),
@@ -169,6 +192,7 @@ class _EvidenceObjective:
             preference_noise_std=sp,
             score_noise_std=sa,
             cutpoints=cuts,
+            rater_noise_scales=kappa,
         )
 
     def evaluate(self, theta: Array) -> tuple[LaplaceFit, _Terms]:
@@ -180,6 +204,9 @@ class _EvidenceObjective:
             if self.learn_cutpoints
             else self.base_terms
         )
+        if self.learn_rater_noise:  # each term's noise follows its rater's new κ
+            kappa = np.asarray(hyp.rater_noise_scales)
+            terms = replace(terms, scale=kappa[np.asarray(terms.rater)])
         k = prior_covariance(self.x, hyp, self.n_off)
         predicted = (
             _predict_map(self.previous[1], theta[: 1 + dim] - self.previous[0][: 1 + dim])
@@ -210,8 +237,17 @@ class _EvidenceObjective:
             cutpoints=self.learn_cutpoints,
             preference_noise=self.learn_preference_noise,
             score_noise=self.learn_score_noise,
+            rater_noise=self.learn_rater_noise,
+            n_raters=self.n_raters,
         )
         value = fit.log_evidence
+        if self.learn_rater_noise:
+            # θ's tail c (n_raters,) gives log κ = c − mean(c): the evidence's gradient in
+            # c is its gradient in log κ, centred; the prior is on c
+            tail = slice(len(theta) - self.n_raters, len(theta))
+            free = theta[tail]
+            value -= 0.5 * float(np.sum(free**2)) / self.rater_noise_prior_std**2
+            grad[tail] = grad[tail] - grad[tail].mean() - free / self.rater_noise_prior_std**2
         gap_std, lengthscale_prior = self.cutpoint_gap_prior_std, self.lengthscale_prior
         if self.learn_cutpoints and gap_std is not None:
             gaps = theta[self.gap_slice]
@@ -247,6 +283,8 @@ def fit_hyperparameters(
     cutpoint_gap_prior_std: float | None = None,
     lengthscale_prior: tuple[float, float] | None = None,
     f0: Array | None = None,
+    learn_rater_noise: bool = False,
+    rater_noise_prior_std: float = 1.0,
 ) -> HyperparameterFit:
     """Maximise the Laplace evidence by L-BFGS-B with the analytic gradient.
 
@@ -270,6 +308,14 @@ def fit_hyperparameters(
     dimensions the evidence alone tends to pick a few short lengthscales that fit the
     noise of individual trials (automatic relevance determination overfits); the prior
     keeps such a choice only where the evidence for it is strong. None: the evidence alone.
+
+    learn_rater_noise (ours): also over each rater's noise scale κ_r
+    (`Hyperparameters.rater_noise_scales`; every rater of `feedback.n_answering_raters`),
+    relative to the others' (their geometric mean is 1, so one rater alone keeps κ = 1),
+    under a N(0, rater_noise_prior_std²) prior on the log scales, so that a rater with few
+    answers keeps about the shared noise and one whose answers the others' do not explain
+    gets a larger κ and weighs less. Starts from `initial`'s scales (1 without them, or
+    when their count differs).
     """
     from scipy.optimize import minimize
 
@@ -304,6 +350,18 @@ def fit_hyperparameters(
     if learn_score_noise:
         bounds.append(LOG_BOUNDS_NOISE)
         start_lik.append(math.log(initial.score_noise_std))
+    n_raters = feedback.n_answering_raters if learn_rater_noise else 0
+    if n_raters:
+        if not (math.isfinite(rater_noise_prior_std) and rater_noise_prior_std > 0):
+            raise ValueError(
+                f"rater_noise_prior_std must be positive and finite, got {rater_noise_prior_std}"
+            )
+        given = initial.rater_noise_scales
+        start_kappa = np.ones(n_raters) if given is None or len(given) != n_raters else given
+        bounds += [LOG_BOUNDS_RATER_NOISE] * n_raters
+        start_lik += list(np.log(start_kappa))
+        if given is None or len(given) != n_raters:
+            initial = replace(initial, rater_noise_scales=np.ones(n_raters))
     low = np.array([b[0] for b in bounds])
     high = np.array([b[1] for b in bounds])
     objective = _EvidenceObjective(
@@ -316,6 +374,8 @@ def fit_hyperparameters(
         cutpoint_gap_prior_std=cutpoint_gap_prior_std,
         lengthscale_prior=lengthscale_prior,
         f0=f0,
+        learn_rater_noise=learn_rater_noise,
+        rater_noise_prior_std=rater_noise_prior_std,
     )
     starts = [
         np.concatenate([[math.log(initial.signal_std)], np.log(initial.lengthscales), start_lik])

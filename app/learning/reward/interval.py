@@ -45,7 +45,7 @@ def _density_ratios(z: Array, log_p: Array) -> tuple[Array, Array]:
 
 
 def _interval_log_p(
-    u: Array, lo: Array | float, hi: Array | float, s: float
+    u: Array, lo: Array | float, hi: Array | float, s: Array | float
 ) -> tuple[Array, Array, Array]:
     """(log P, a, b) of P = Φ(b) − Φ(a), a = (lo − u)/s, b = (hi − u)/s, in log space."""
     lo_arr = np.broadcast_to(np.asarray(lo, dtype=np.float64), u.shape)
@@ -61,7 +61,7 @@ def _interval_log_p(
 
 
 def interval_log_prob(
-    u: Array, lo: Array | float, hi: Array | float, s: float
+    u: Array, lo: Array | float, hi: Array | float, s: Array | float
 ) -> tuple[Array, Array, Array]:
     """log P(lo < u + ε < hi), ε ~ N(0, s²), and its first two derivatives in u.
 
@@ -99,7 +99,9 @@ class IntervalPartials:
     log_s2: Array
 
 
-def interval_partials(u: Array, lo: Array | float, hi: Array | float, s: float) -> IntervalPartials:
+def interval_partials(
+    u: Array, lo: Array | float, hi: Array | float, s: Array | float
+) -> IntervalPartials:
     """Third derivative in u and the derivatives in (lo, hi, log s) of ℓ, ℓ', ℓ''.
 
     With ψ_a = φ(a)/P, ψ_b = φ(b)/P (log space) the partials in (a, b) are

@@ -34,6 +34,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 from scipy import sparse
 from scipy.special import log_ndtr
 
@@ -77,10 +78,14 @@ class _Terms:
     level: IntArray | None = None  # ordinal level 1..10 of an ORDINAL term, 0 otherwise
     index: IntArray | None = None
     coef: Array | None = None
+    rater: IntArray | None = None  # who gave each term's answer (0 when not given)
+    scale: Array | None = None  # each term's rater noise scale κ (None: 1 for every term)
 
     def __post_init__(self) -> None:
         if self.level is None:
             object.__setattr__(self, "level", np.zeros(len(self.kind), dtype=np.int64))
+        if self.rater is None:
+            object.__setattr__(self, "rater", np.zeros(len(self.kind), dtype=np.int64))
         if self.index is not None and self.coef is not None:
             return
         coo = sparse.coo_matrix(self.c)
@@ -154,6 +159,17 @@ def _terms(fb: Feedback, hyp: Hyperparameters) -> _Terms:
     lo = np.full(rows, -np.inf)
     hi = np.full(rows, np.inf)
     level = np.zeros(rows, dtype=np.int64)
+    rater = np.concatenate(
+        [np.asarray(fb.preference_rater), np.asarray(fb.tie_rater), np.asarray(fb.score_rater)]
+    ).astype(np.int64)
+    scale = None
+    if hyp.rater_noise_scales is not None:
+        kappa = np.asarray(hyp.rater_noise_scales)
+        if len(kappa) < fb.n_answering_raters:
+            raise ValueError(
+                f"rater_noise_scales has {len(kappa)} values for {fb.n_answering_raters} raters"
+            )
+        scale = kappa[rater]
     r = 0
     for a, b, k in ((fb.preferred, fb.other, PREF), (fb.tie_a, fb.tie_b, TIE)):
         idx = np.arange(r, r + len(a))
@@ -178,7 +194,18 @@ def _terms(fb: Feedback, hyp: Hyperparameters) -> _Terms:
         lo[idx], hi[idx] = _level_edges(level[idx], hyp.cutpoints)
     used = coef != 0
     c = sparse.csr_matrix((coef[used], (np.nonzero(used)[0], index[used])), shape=(rows, n_latent))
-    return _Terms(c=c, kind=kind, target=target, lo=lo, hi=hi, level=level, index=index, coef=coef)
+    return _Terms(
+        c=c,
+        kind=kind,
+        target=target,
+        lo=lo,
+        hi=hi,
+        level=level,
+        index=index,
+        coef=coef,
+        rater=rater,
+        scale=scale,
+    )
 
 
 def _level_edges(level: IntArray, cutpoints: Array) -> tuple[Array, Array]:
@@ -204,14 +231,16 @@ def term_log_likelihoods(
     with λ = φ/Φ computed as exp(log φ − log Φ) (no overflow in the far tail).
     Ties: ℓ = log(Φ(h) − Φ(l)), h = (τ − u)/s, l = (−τ − u)/s, evaluated on the side of zero
     where both arguments are lower tails. Scores: ℓ = −(u − y)²/(2σ_a²) − log(σ_a √(2π)).
+    Each term's noise is scaled by its rater's κ (`_Terms.scale`): s = √2 σ_p κ, σ_a κ.
     """
-    s = SQRT2 * hyp.preference_noise_std
+    noise = _Noise(terms, hyp)
     ell = np.zeros_like(u)
     d1 = np.zeros_like(u)
     d2 = np.zeros_like(u)
 
     pref = terms.kind == PREF
     if pref.any():
+        s = noise.comparison_at(pref)
         z = u[pref] / s
         log_cdf = log_ndtr(z)
         lam = np.exp(_log_phi(z) - log_cdf)
@@ -221,42 +250,65 @@ def term_log_likelihoods(
 
     tie = terms.kind == TIE
     if tie.any():
-        ell[tie], d1[tie], d2[tie] = interval_log_prob(u[tie], -hyp.tie_margin, hyp.tie_margin, s)
+        ell[tie], d1[tie], d2[tie] = interval_log_prob(
+            u[tie], -hyp.tie_margin, hyp.tie_margin, noise.comparison_at(tie)
+        )
 
     ordinal = terms.kind == ORDINAL
     if ordinal.any():
         ell[ordinal], d1[ordinal], d2[ordinal] = interval_log_prob(
-            u[ordinal], terms.lo[ordinal], terms.hi[ordinal], hyp.score_noise_std
+            u[ordinal], terms.lo[ordinal], terms.hi[ordinal], noise.score_at(ordinal)
         )
 
     score = terms.kind == SCORE
     if score.any():
-        var = hyp.score_noise_std**2
+        sa = noise.score_at(score)
+        var = sa**2
         resid = u[score] - terms.target[score]
-        ell[score] = -0.5 * resid**2 / var - math.log(hyp.score_noise_std) - LOG_SQRT_2PI
+        log_sa = math.log(sa) if isinstance(sa, float) else np.log(sa)
+        ell[score] = -0.5 * resid**2 / var - log_sa - LOG_SQRT_2PI
         d1[score] = -resid / var
         d2[score] = -1.0 / var
     return ell, d1, d2
+
+
+class _Noise:
+    """Each term's comparison noise √2 σ_p κ and score noise σ_a κ: scalars when every κ is
+    1 (the paper's model, computed exactly as before the scales existed), else (n_terms,)."""
+
+    def __init__(self, terms: _Terms, hyp: Hyperparameters) -> None:
+        self.scale = terms.scale
+        self.comparison = SQRT2 * hyp.preference_noise_std
+        self.score = hyp.score_noise_std
+
+    def comparison_at(self, sel: npt.NDArray[np.bool_] | IntArray) -> Array | float:
+        return self.comparison if self.scale is None else self.comparison * self.scale[sel]
+
+    def score_at(self, sel: npt.NDArray[np.bool_] | IntArray) -> Array | float:
+        return self.score if self.scale is None else self.score * self.scale[sel]
 
 
 def _third_derivatives(u: Array, terms: _Terms, hyp: Hyperparameters) -> Array:
     """d³ℓ/du³ (n_terms,), analytic: preferences by λ' = −λ(z + λ), ties and ordinal scores
     by :func:`interval_partials`, 0 for Gaussian scores."""
     d3 = np.zeros_like(u)
-    s = SQRT2 * hyp.preference_noise_std
+    noise = _Noise(terms, hyp)
     pref = terms.kind == PREF
     if pref.any():
+        s = noise.comparison_at(pref)
         z = u[pref] / s
         lam = np.exp(_log_phi(z) - log_ndtr(z))
         dlam = -lam * (z + lam)
         d3[pref] = -(dlam * (z + 2.0 * lam) + lam) / s**3
     tie = terms.kind == TIE
     if tie.any():
-        d3[tie] = interval_partials(u[tie], -hyp.tie_margin, hyp.tie_margin, s).d3
+        d3[tie] = interval_partials(
+            u[tie], -hyp.tie_margin, hyp.tie_margin, noise.comparison_at(tie)
+        ).d3
     ordinal = terms.kind == ORDINAL
     if ordinal.any():
         d3[ordinal] = interval_partials(
-            u[ordinal], terms.lo[ordinal], terms.hi[ordinal], hyp.score_noise_std
+            u[ordinal], terms.lo[ordinal], terms.hi[ordinal], noise.score_at(ordinal)
         ).d3
     return d3
 
@@ -269,17 +321,21 @@ def _likelihood_partials(
     cutpoints: bool,
     preference_noise: bool,
     score_noise: bool,
+    rater_noise: bool = False,
 ) -> list[tuple[Array, Array, Array]]:
     """Per likelihood parameter, (∂ℓ, ∂ℓ', ∂ℓ'') over the terms, each (n_terms,), in the order
-    b_1..b_9 (the cutpoints themselves), log σ_p, log σ_a."""
+    b_1..b_9 (the cutpoints themselves), log σ_p, log σ_a, then (`rater_noise`) one triple
+    of every term's derivatives in the log of its own noise, log(κ_r σ): the caller sums it
+    over each rater's terms for ∂/∂ log κ_r."""
     m = len(u)
     out: list[tuple[Array, Array, Array]] = []
+    noise = _Noise(terms, hyp)
     ordinal = np.nonzero(terms.kind == ORDINAL)[0]
     if cutpoints:
         per = np.zeros((3, N_SCORE_LEVELS - 1, m))
         if len(ordinal):
             p = interval_partials(
-                u[ordinal], terms.lo[ordinal], terms.hi[ordinal], hyp.score_noise_std
+                u[ordinal], terms.lo[ordinal], terms.hi[ordinal], noise.score_at(ordinal)
             )
             level = np.asarray(terms.level)[ordinal]
             has_lo, has_hi = level > 1, level < N_SCORE_LEVELS
@@ -287,28 +343,45 @@ def _likelihood_partials(
                 per[row, level[has_lo] - 2, ordinal[has_lo]] = lo_v[has_lo]
                 per[row, level[has_hi] - 1, ordinal[has_hi]] = hi_v[has_hi]
         out.extend((per[0, k], per[1, k], per[2, k]) for k in range(N_SCORE_LEVELS - 1))
-    if preference_noise:
-        s = SQRT2 * hyp.preference_noise_std
-        parts = [np.zeros(m) for _ in range(3)]
+    pref_parts = [np.zeros(m) for _ in range(3)]
+    if preference_noise or rater_noise:
         for kind, lo, hi in ((PREF, 0.0, np.inf), (TIE, -hyp.tie_margin, hyp.tie_margin)):
             sel = terms.kind == kind
             if sel.any():
-                p = interval_partials(u[sel], lo, hi, s)
-                parts[0][sel], parts[1][sel], parts[2][sel] = p.log_s, p.log_s1, p.log_s2
-        out.append((parts[0], parts[1], parts[2]))
-    if score_noise:
-        parts = [np.zeros(m) for _ in range(3)]
+                p = interval_partials(u[sel], lo, hi, noise.comparison_at(sel))
+                pref_parts[0][sel], pref_parts[1][sel], pref_parts[2][sel] = (
+                    p.log_s,
+                    p.log_s1,
+                    p.log_s2,
+                )
+    if preference_noise:
+        out.append((pref_parts[0], pref_parts[1], pref_parts[2]))
+    score_parts = [np.zeros(m) for _ in range(3)]
+    if score_noise or rater_noise:
         if len(ordinal):
             p = interval_partials(
-                u[ordinal], terms.lo[ordinal], terms.hi[ordinal], hyp.score_noise_std
+                u[ordinal], terms.lo[ordinal], terms.hi[ordinal], noise.score_at(ordinal)
             )
-            parts[0][ordinal], parts[1][ordinal], parts[2][ordinal] = (p.log_s, p.log_s1, p.log_s2)
+            score_parts[0][ordinal], score_parts[1][ordinal], score_parts[2][ordinal] = (
+                p.log_s,
+                p.log_s1,
+                p.log_s2,
+            )
         score = terms.kind == SCORE
         if score.any():  # ℓ = −r²/(2σ²) − log σ − ½ log 2π, r = u − y
-            var = hyp.score_noise_std**2
+            var = noise.score_at(score) ** 2
             resid = u[score] - terms.target[score]
-            parts[0][score] = resid**2 / var - 1.0
-            parts[1][score] = 2.0 * resid / var
-            parts[2][score] = 2.0 / var
-        out.append((parts[0], parts[1], parts[2]))
+            score_parts[0][score] = resid**2 / var - 1.0
+            score_parts[1][score] = 2.0 * resid / var
+            score_parts[2][score] = 2.0 / var
+    if score_noise:
+        out.append((score_parts[0], score_parts[1], score_parts[2]))
+    if rater_noise:  # the two sets of terms are disjoint
+        out.append(
+            (
+                pref_parts[0] + score_parts[0],
+                pref_parts[1] + score_parts[1],
+                pref_parts[2] + score_parts[2],
+            )
+        )
     return out
