@@ -407,6 +407,13 @@ def experiment(
     reward_signal_std: Annotated[
         float, typer.Option(help="the reward GP's (initial) signal std on the score scale")
     ] = _PROTOCOL.reward_signal_std,
+    rater_noise: Annotated[
+        str,
+        typer.Option(
+            help="shared (the paper's: one comparison and score noise for every rater) or "
+            "per_rater (ours: a noise scale per rater fitted on the evidence)"
+        ),
+    ] = _PROTOCOL.rater_noise,
     kl_bound: Annotated[
         float, typer.Option(help="C-REPS KL bound per update (the paper: 0.5)")
     ] = _PROTOCOL.kl_bound,
@@ -450,7 +457,7 @@ def experiment(
     """The headless study: the paper's protocol on the simulator with a synthetic rater."""
     from app.learning.contexts import preset
     from app.learning.presets import with_preset
-    from app.learning.protocol import REWARD_HYPERPARAMETERS, ProtocolConfig
+    from app.learning.protocol import RATER_NOISE, REWARD_HYPERPARAMETERS, ProtocolConfig
     from app.learning.queries import STRATEGIES
     from app.learning.reward import SCORE_MODELS
     from app.learning.study import EvaluationConfig
@@ -470,6 +477,8 @@ def experiment(
             raise not_one_of("--score-model", score_model, SCORE_MODELS)
         if query not in STRATEGIES:
             raise not_one_of("--query", query, STRATEGIES)
+        if rater_noise not in RATER_NOISE:
+            raise not_one_of("--rater-noise", rater_noise, RATER_NOISE)
         for option, value in (
             ("--kl-bound", kl_bound),
             ("--reward-lengthscale", reward_lengthscale),
@@ -489,6 +498,7 @@ def experiment(
                 reward_hyperparameters=reward_hyperparameters,
                 reward_lengthscale=reward_lengthscale,
                 reward_signal_std=reward_signal_std,
+                rater_noise=rater_noise,
             )
             .with_contexts(preset(contexts))
             .validate()

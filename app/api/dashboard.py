@@ -108,6 +108,10 @@ class RaterAgreementOut(BaseModel):
     score_rank_correlation: float | None = Field(
         description="Spearman's rho with the others' mean score (3 trials or more)"
     )
+    noise_scale: float | None = Field(
+        description="the rater's noise scale in the newest reward fit, relative to the "
+        "others' (geometric mean 1; null unless the session's rater_noise is per_rater)"
+    )
 
 
 class AgreementOut(BaseModel):

@@ -36,6 +36,10 @@ FloatArray = npt.NDArray[np.float64]
 RewardHyperparameters = Literal["evidence", "fixed"]
 """How the reward GP gets σ_f and ℓ: fitted on the evidence, or held at the config's values."""
 REWARD_HYPERPARAMETERS: tuple[RewardHyperparameters, ...] = get_args(RewardHyperparameters)
+RaterNoise = Literal["shared", "per_rater"]
+"""One comparison and score noise for every rater (the paper), or a noise scale per rater
+fitted on the evidence beside σ_f and ℓ (ours: a careless rater's answers weigh less)."""
+RATER_NOISE: tuple[RaterNoise, ...] = get_args(RaterNoise)
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,6 +133,10 @@ class ProtocolConfig:
     (median, log-std) puts a log-normal prior on every lengthscale of the evidence fit
     (`reward.fit_hyperparameters`).
 
+    `rater_noise` "per_rater" (ours) fits each rater's noise scale κ_r on the evidence
+    with σ_f and ℓ (`reward.fit_hyperparameters(learn_rater_noise=True)`): relative to the
+    others' (geometric mean 1), under a N(0, 1) prior on log κ_r.
+
     Covariance floor (ours): every marginal std of Σ stays at least
     `min_std_fraction` · initial_std, so exploration never collapses.
     """
@@ -158,6 +166,7 @@ class ProtocolConfig:
     static_context_m_per_s: tuple[float, float] = AUTHORS.static_m_per_s
     dynamic_context_m_per_s: tuple[float, float] = AUTHORS.dynamic_m_per_s
     drop_failed_trials: bool = False  # the authors dropped failed trials; ours keeps them
+    rater_noise: RaterNoise = "shared"
 
     def validate(self) -> ProtocolConfig:
         """Raise ValueError naming the first bad field; return self when all are fine."""
@@ -215,6 +224,13 @@ class ProtocolConfig:
             raise ValueError(
                 f"reward_lengthscales must be a non-empty sequence of positive "
                 f"finite numbers, got {self.reward_lengthscales!r}"
+            )
+        if self.rater_noise not in RATER_NOISE:
+            raise ValueError(f"rater_noise must be one of {RATER_NOISE}, got {self.rater_noise!r}")
+        if self.rater_noise == "per_rater" and self.reward_hyperparameters != "evidence":
+            raise ValueError(
+                'rater_noise "per_rater" needs reward_hyperparameters "evidence" (the noise '
+                "scales are fitted on the evidence with σ_f and ℓ)"
             )
         if self.lengthscale_prior is not None and self.reward_hyperparameters != "evidence":
             raise ValueError(

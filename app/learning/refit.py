@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -46,7 +47,9 @@ class RefitResult:
     the C-REPS report; artificial_contexts (N,), artificial_omega (N, d),
     artificial_rewards (N,): the samples the update weighed and their rewards;
     model_rewards (N,): the GP's posterior mean at the same samples (the rewards themselves
-    unless `score_samples` scored them); seconds: wall time.
+    unless `score_samples` scored them); seconds: wall time; rater_ids: the raters in the
+    numbering of the fit's per-rater values (`to_feedback`: the offsets over the first
+    ones, `hyp.rater_noise_scales` over all).
     """
 
     hyp: Hyperparameters
@@ -65,6 +68,7 @@ class RefitResult:
     artificial_rewards: FloatArray
     model_rewards: FloatArray
     seconds: float
+    rater_ids: list[Any]
 
 
 def fit_reward(
@@ -122,6 +126,7 @@ def fit_reward_model(
             rng=rng,
             restarts=config.restarts,
             lengthscale_prior=config.lengthscale_prior,
+            learn_rater_noise=config.rater_noise == "per_rater",
         )
     fixed = config.initial_hyperparameters(x.shape[1])
     held = fit_map(x, feedback, fixed)
@@ -179,6 +184,7 @@ def refit(
     if keep.sum() < 2:
         raise ValueError("need at least 2 trials to refit")
     x, fb = reward_data(om, s, scores, preferences, space, keep=keep)
+    _, rater_ids = to_feedback(n, scores, preferences, keep)
     if fb.n_terms == 0:
         raise ValueError("no feedback to fit the reward model to")
     fitted = fit_reward_model(x, fb, previous_hyp, config, rng)
@@ -224,4 +230,5 @@ def refit(
         artificial_rewards=step.rewards,
         model_rewards=model_r,
         seconds=time.perf_counter() - start,
+        rater_ids=rater_ids,
     )

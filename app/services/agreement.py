@@ -1,8 +1,9 @@
 """A session's agreement figures, from its live answers (app.learning.agreement).
 
 Live: the answers as they stand, withdrawn and replaced ones left out. Raters are named by
-their ids. Synthetic raters count as raters: a demonstration session shows their
-agreement like anybody's.
+their ids. Beside each rater's agreement, its noise scale κ in the newest reward fit when
+the session fits one per rater (`rater_noise` "per_rater"). Synthetic raters count as
+raters: a demonstration session shows their agreement like anybody's.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from app.learning.agreement import (
     rater_agreement,
     score_alpha,
 )
+from app.services import reads
+from app.services.refits import NOISE_BY_RATER
 
 
 def _finite_or_none(value: Any) -> Any:
@@ -63,6 +66,8 @@ def session_agreement(db: Session, session_id: int) -> dict[str, Any]:
         )
     ]
     per_rater = {r.rater: r for r in rater_agreement(scores, comparisons)}
+    newest = reads.latest_fit(db, session_id)
+    noise = dict((newest.hyperparameters or {}).get(NOISE_BY_RATER) or {}) if newest else {}
     rater_ids = db.scalars(
         select(models.Rater.id)
         .where(models.Rater.session_id == session_id)
@@ -72,7 +77,11 @@ def session_agreement(db: Session, session_id: int) -> dict[str, Any]:
         "comparisons": _plain(comparison_agreement(comparisons)),
         "scores": _plain(score_alpha(scores)),
         "raters": [
-            {"rater_id": rid, **{k: v for k, v in _plain(per_rater[rid]).items() if k != "rater"}}
+            {
+                "rater_id": rid,
+                **{k: v for k, v in _plain(per_rater[rid]).items() if k != "rater"},
+                "noise_scale": noise.get(str(rid)),
+            }
             for rid in rater_ids
             if rid in per_rater
         ],

@@ -48,6 +48,7 @@ def protocol_config(config: SessionConfig) -> ProtocolConfig:
         reward_lengthscale=config.reward_lengthscale,
         reward_signal_std=config.reward_signal_std,
         query_strategy=config.query_strategy,
+        rater_noise=config.rater_noise,
         dynamic_fraction=c.dynamic_fraction,
         static_context_m_per_s=(c.static_low_m_per_s, c.static_high_m_per_s),
         dynamic_context_m_per_s=(c.dynamic_low_m_per_s, c.dynamic_high_m_per_s),

@@ -18,6 +18,7 @@ only when one of those changes.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import threading
 from collections import OrderedDict
@@ -27,7 +28,7 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.learning.answers import feedback_before
+from app.learning.answers import feedback_before, to_feedback
 from app.learning.refit import fit_reward
 from app.learning.reward import LaplaceFit
 from app.services import refits
@@ -107,11 +108,17 @@ class QueryFits:
             return cached
         space = parameter_space()
         config = protocol_config(SessionConfig.model_validate(inputs.config))
+        stored = inputs.previous_hyperparameters
         hyp = (
             config.initial_hyperparameters(space.n_params + 1)
-            if inputs.previous_hyperparameters is None
-            else refits.hyperparameters_from_json(inputs.previous_hyperparameters)
+            if stored is None
+            else refits.hyperparameters_from_json(stored)
         )
+        if stored is not None:  # the fit's κ by rater id, in this fit's numbering
+            _, rater_ids = to_feedback(k + 1, scores, preferences)
+            hyp = dataclasses.replace(
+                hyp, rater_noise_scales=refits.noise_scales_for(stored, rater_ids)
+            )
         fit, _ = fit_reward(
             np.asarray(inputs.omega[: k + 1]),
             np.asarray(inputs.contexts_m_per_s[: k + 1]),

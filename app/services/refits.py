@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -79,6 +80,20 @@ class RefitOutputs:
 
 
 # --------------------------------------------------------------------------- conversions
+
+
+NOISE_BY_RATER = "rater_noise_by_rater"
+"""The key of a stored fit's noise scale κ per rater id (str(id) -> κ), beside the
+hyperparameters: the positional `rater_noise_scales` follow the fit's own numbering."""
+
+
+def noise_scales_for(data: dict[str, Any], rater_ids: Sequence[Any]) -> np.ndarray | None:
+    """A stored fit's κ for raters in another numbering (a rater the fit did not see: 1),
+    or None when the fit has no per-rater noise."""
+    by_rater = data.get(NOISE_BY_RATER)
+    if not by_rater:
+        return None
+    return np.asarray([float(by_rater.get(str(r), 1.0)) for r in rater_ids], dtype=np.float64)
 
 
 def hyperparameters_to_json(hyp: Hyperparameters) -> dict[str, Any]:
@@ -225,6 +240,8 @@ def compute_refit(inputs: RefitInputs) -> RefitOutputs:
     )
     if previous is not None and previous.score_model != protocol.score_model:
         previous = None
+    if previous is not None:  # numbered by the last fit's raters: κ starts afresh at 1
+        previous = dataclasses.replace(previous, rater_noise_scales=None)
     result = refit(
         np.asarray(inputs.omega, dtype=np.float64),
         np.asarray(inputs.contexts_m_per_s, dtype=np.float64),
@@ -237,8 +254,14 @@ def compute_refit(inputs: RefitInputs) -> RefitOutputs:
         protocol,
         session_rng(config, "refit", inputs.fit_number),
     )
+    hyperparameters = hyperparameters_to_json(result.hyp)
+    if result.hyp.rater_noise_scales is not None:
+        hyperparameters[NOISE_BY_RATER] = {
+            str(rater): float(k)
+            for rater, k in zip(result.rater_ids, result.hyp.rater_noise_scales, strict=False)
+        }
     return RefitOutputs(
-        hyperparameters=hyperparameters_to_json(result.hyp),
+        hyperparameters=hyperparameters,
         log_evidence=float(result.log_evidence),
         latent_mean=[float(v) for v in result.latent_mean + result.score_offset],
         latent_std=[float(v) for v in result.latent_std],

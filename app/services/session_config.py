@@ -15,7 +15,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, m
 from app.learning.contexts import AUTHORS, PRESETS
 from app.learning.presets import PROTOCOL_PRESETS
 from app.learning.presets import PresetName as ProtocolPresetName
-from app.learning.protocol import ProtocolConfig, RewardHyperparameters
+from app.learning.protocol import ProtocolConfig, RaterNoise, RewardHyperparameters
 from app.learning.queries import QueryStrategy
 from app.learning.reward import ScoreModel
 from sim.taker import CONTEXT_MAX_M_PER_S as CONTEXT_HIGH_M_PER_S
@@ -154,6 +154,9 @@ class SessionConfig(BaseModel):
     query_strategy: Annotated[QueryStrategy, BeforeValidator(_old_strategy_names)] = (
         _PROTOCOL.query_strategy
     )
+    # one noise for every rater (the paper), or a noise scale per rater fitted on the
+    # evidence (ours; needs reward_hyperparameters "evidence"): a careless rater weighs less
+    rater_noise: RaterNoise = _PROTOCOL.rater_noise
     ask_scores: bool = True
     raters_per_trial: StrictInt = Field(default=1, ge=1, le=50)
     # how many raters the join code makes (None: no cap); the admin may add more
@@ -185,6 +188,11 @@ class SessionConfig(BaseModel):
             raise ValueError(
                 f"max_trials ({self.max_trials}) must be at least "
                 f"n_initial_trials ({self.n_initial_trials})"
+            )
+        if self.rater_noise == "per_rater" and self.reward_hyperparameters != "evidence":
+            raise ValueError(
+                'rater_noise "per_rater" needs reward_hyperparameters "evidence": the noise '
+                "scales are fitted on the evidence with the GP's signal std and lengthscales"
             )
         return self
 

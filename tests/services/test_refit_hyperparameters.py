@@ -3,13 +3,21 @@ default) or held at the values the session names."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pydantic import ValidationError
 
 from app.learning.answers import Preference, Score
 from app.services.protocol import parameter_space, protocol_config
-from app.services.refits import RefitInputs, compute_refit, policy_to_json
+from app.services.refits import (
+    NOISE_BY_RATER,
+    RefitInputs,
+    compute_refit,
+    noise_scales_for,
+    policy_to_json,
+)
 from app.services.session_config import SessionConfig
 
 
@@ -75,3 +83,61 @@ def test_held_hyperparameters_are_the_sessions_and_fitted_ones_move() -> None:
 def test_bad_reward_hyperparameters_are_refused_by_name(field: str, value: object) -> None:
     with pytest.raises(ValidationError, match=field):
         SessionConfig.model_validate({field: value})
+
+
+def _two_raters_inputs(config: dict[str, object]) -> RefitInputs:
+    """40 trials; rater 11 compares 60 pairs by a utility of ω (with a little noise), rater
+    22 clicks at random on 60 others; each scores nothing."""
+    space = parameter_space()
+    rng = np.random.default_rng(16)
+    n = 40
+    omega = space.clip(space.initial_mean + space.initial_std * rng.standard_normal((n, 7)))
+    contexts = rng.uniform(0.1, 0.6, n)
+    utility = (omega[:, 1] - space.initial_mean[1]) / space.initial_std[1] - 2.0 * (
+        omega[:, 5] - space.initial_mean[5]
+    ) / space.initial_std[5]
+    prefs = []
+    for k in range(120):
+        a, b = (int(v) for v in rng.choice(n, size=2, replace=False))
+        if k < 60:
+            better = utility[a] + rng.normal(0, 0.3) > utility[b] + rng.normal(0, 0.3)
+            prefs.append(Preference(a, b, "a" if better else "b", 11))
+        else:
+            prefs.append(Preference(a, b, "a" if rng.uniform() < 0.5 else "b", 22))
+    inputs = _inputs(config)
+    return dataclasses.replace(
+        inputs,
+        trial_ids=list(range(n)),
+        omega=omega.tolist(),
+        contexts_m_per_s=contexts.tolist(),
+        success=[True] * n,
+        scores=[],
+        preferences=prefs,
+        score_row_ids=[],
+        preference_row_ids=list(range(len(prefs))),
+    )
+
+
+def test_a_per_rater_noise_weighs_a_random_clicker_less_and_is_stored_by_rater_id() -> None:
+    per_rater = compute_refit(_two_raters_inputs({"rater_noise": "per_rater"}))
+    by_rater = per_rater.hyperparameters[NOISE_BY_RATER]
+    assert set(by_rater) == {"11", "22"}
+    assert by_rater["22"] >= 3.0 * by_rater["11"]
+    assert by_rater["11"] * by_rater["22"] == pytest.approx(1.0)  # relative to each other
+    shared = compute_refit(_two_raters_inputs({}))
+    assert NOISE_BY_RATER not in shared.hyperparameters
+    assert shared.hyperparameters["rater_noise_scales"] is None
+    # the stored scales, read back for another numbering of the raters (a new one: 1)
+    stored = per_rater.hyperparameters
+    np.testing.assert_allclose(
+        noise_scales_for(stored, [22, 33, 11]), [by_rater["22"], 1.0, by_rater["11"]]
+    )
+
+
+def test_a_per_rater_noise_needs_the_evidence_fit() -> None:
+    with pytest.raises(ValidationError, match='rater_noise "per_rater" needs reward_hyper'):
+        SessionConfig.model_validate(
+            {"rater_noise": "per_rater", "reward_hyperparameters": "fixed"}
+        )
+    with pytest.raises(ValidationError, match="rater_noise"):
+        SessionConfig.model_validate({"rater_noise": "everyone"})
