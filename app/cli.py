@@ -411,7 +411,8 @@ def experiment(
         str,
         typer.Option(
             help="shared (the paper's: one comparison and score noise for every rater) or "
-            "per_rater (ours: a noise scale per rater fitted on the evidence)"
+            "per_rater (ours: a noise scale per rater fitted on the evidence; the headless "
+            "study has one synthetic rater, whose scale is 1)"
         ),
     ] = _PROTOCOL.rater_noise,
     kl_bound: Annotated[

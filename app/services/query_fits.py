@@ -8,7 +8,9 @@ its neighbours. `QueryFits.fit_for(trial_id)` makes the same fit from the sessio
 trials (in their order) and its live feedback among the trials before that one. So a
 trial's pair does not change when its own answers come in (every rater is asked about the
 same pair), and a session run by synthetic raters chooses the pairs the headless study
-chooses for the same seed.
+chooses for the same seed. That fit still moves with every answer about an earlier trial
+(several raters answer in any order), so once a rater has answered a trial's comparison,
+that pair stays the trial's (`first_comparisons`, read by `tasks`).
 
 One MAP costs about 0.2 s at 150 trials on this machine, and `tasks.next_item` asks for
 every trial it lists, so fits are kept in a small least-recently-used cache keyed by what
@@ -25,6 +27,7 @@ from collections import OrderedDict
 from collections.abc import Hashable
 
 import numpy as np
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import models
@@ -129,3 +132,19 @@ class QueryFits:
         )
         _CACHE.put(key, fit)
         return fit
+
+
+def first_comparisons(db: Session, session_id: int) -> dict[int, int]:
+    """B trial id -> the A trial of its first live preference in the session: the pair the
+    trial was first answered about."""
+    first: dict[int, int] = {}
+    for a, b in db.execute(
+        select(models.Preference.trial_a_id, models.Preference.trial_b_id)
+        .where(
+            models.Preference.session_id == session_id,
+            models.Preference.withdrawn_at.is_(None),
+        )
+        .order_by(models.Preference.id)
+    ):
+        first.setdefault(b, a)
+    return first

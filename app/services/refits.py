@@ -258,7 +258,7 @@ def compute_refit(inputs: RefitInputs) -> RefitOutputs:
     if result.hyp.rater_noise_scales is not None:
         hyperparameters[NOISE_BY_RATER] = {
             str(rater): float(k)
-            for rater, k in zip(result.rater_ids, result.hyp.rater_noise_scales, strict=False)
+            for rater, k in zip(result.rater_ids, result.hyp.rater_noise_scales, strict=True)
         }
     return RefitOutputs(
         hyperparameters=hyperparameters,

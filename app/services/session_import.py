@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session
 from app.db import models
 from app.services import tokens
 from app.services.export_format import FORMAT, TRIAL_FIELDS, ExportFormatError
+from app.services.refits import NOISE_BY_RATER
 from app.services.session_config import SessionConfig
 from app.services.text import checked_text
 
@@ -88,9 +89,14 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
         raters[r["id"]] = row.id
     fits: dict[int, int] = {}
     for f in data["reward_fits"]:
+        hyperparameters = dict(f["hyperparameters"])
+        if hyperparameters.get(NOISE_BY_RATER):  # keyed by rater id: the new ids
+            hyperparameters[NOISE_BY_RATER] = {
+                str(raters[int(old)]): k for old, k in hyperparameters[NOISE_BY_RATER].items()
+            }
         fit = models.RewardFit(
             session_id=session.id,
-            hyperparameters=f["hyperparameters"],
+            hyperparameters=hyperparameters,
             log_evidence=f["log_evidence"],
             feedback_rows={},
             n_trials=f["n_trials"],

@@ -64,7 +64,7 @@ from app.services import refits
 from app.services.feedback_counts import NO_FEEDBACK, batch_feedback_counts
 from app.services.holds import HoldBook
 from app.services.protocol import protocol_config, session_rng
-from app.services.query_fits import QueryFits
+from app.services.query_fits import QueryFits, first_comparisons
 from app.services.reads import current_batch
 from app.services.restoring import shown_state
 from app.services.session_config import SessionConfig
@@ -142,6 +142,7 @@ def _partners(
     trial: _TrialRef,
     earlier: list[_TrialRef],
     fits: QueryFits | None,
+    answered_pairs: dict[int, int],
 ) -> list[int]:
     """The earlier finished trials t is compared with: the protocol's own query choice
     (app.learning.query_choice.choose_queries, as in the headless study) with the session's
@@ -149,9 +150,13 @@ def _partners(
     fit the headless study would make for t (`QueryFits.fit_for`). "random" draws from the
     study's generator of the trial ("queries", its index), so the choice is stable across
     calls, the same for every rater (whose answers then agree or not about one pair) and
-    the headless study's."""
+    the headless study's. The information criteria's fit moves with every answer about an
+    earlier trial, so once a rater has answered t's comparison (`answered_pairs`: t -> the
+    A of its first live one), that pair is t's for every other rater too."""
     if not earlier:
         return []
+    if fits is not None and trial.id in answered_pairs:
+        return [answered_pairs[trial.id]]
     rng = session_rng(config, "queries", trial.index_in_session)
     fit = None if fits is None else fits.fit_for(trial.id)
     if fits is not None and fit is not None:
@@ -170,8 +175,9 @@ def _items_for(
     trial: _TrialRef,
     earlier: list[_TrialRef],
     fits: QueryFits | None,
+    answered_pairs: dict[int, int],
 ) -> list[Item]:
-    partners = _partners(config, protocol, trial, earlier, fits)
+    partners = _partners(config, protocol, trial, earlier, fits, answered_pairs)
     items = [Item("compare", trial.id, partner) for partner in partners]
     if config.ask_scores or not partners:
         items.append(Item("rate", trial.id))
@@ -294,7 +300,10 @@ def _open_items(
     counts = batch_feedback_counts(db, session.id, batch, rater.id)
     finished = [t for t in trials if t.state == "done"]
     protocol = protocol_config(config)
-    fits = QueryFits.of(db, session) if protocol.query_strategy in PAIR_CRITERIA else None
+    fits = answered_pairs = None
+    if protocol.query_strategy in PAIR_CRITERIA:
+        fits = QueryFits.of(db, session)
+        answered_pairs = first_comparisons(db, session.id)
     waiting_on_others = False
     items: list[Item] = []
     earlier: list[_TrialRef] = []  # the finished trials before `trial` (trials are in order)
@@ -317,7 +326,7 @@ def _open_items(
         if not config.overlap and trial.id in held_by_others:
             waiting_on_others = True
             continue
-        for item in _items_for(config, protocol, trial, earlier, fits):
+        for item in _items_for(config, protocol, trial, earlier, fits, answered_pairs or {}):
             if (item.kind, item.trial_id, item.other_trial_id) in answered:
                 continue
             if enough and item.kind == "compare":

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 from sqlalchemy import Engine
+from sqlalchemy.orm import Session
 
-from app.db.engine import make_engine, upgrade_to_head
+from app.db.engine import make_engine, make_sessionmaker, upgrade_to_head
 
 
 @pytest.fixture(scope="session")
@@ -28,3 +29,10 @@ def engine(tmp_path: Path, template: Path) -> Iterator[Engine]:
     engine = make_engine(f"sqlite:///{path}")
     yield engine
     engine.dispose()
+
+
+@pytest.fixture
+def db(engine: Engine) -> Iterator[Session]:
+    """A database session on the test's fresh copy."""
+    with make_sessionmaker(engine)() as session:
+        yield session

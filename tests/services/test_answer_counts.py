@@ -3,23 +3,13 @@ example: three trials, comparisons 1-2 and 2-3 live, a comparison 1-3 withdrawn.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
-import pytest
-from sqlalchemy import Engine, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.db.engine import make_sessionmaker
 from app.services import answer_counts, feedback, sessions
 from app.services.session_config import SessionConfig
 from tests.factories import mark_done
-
-
-@pytest.fixture
-def db(engine: Engine) -> Iterator[Session]:
-    with make_sessionmaker(engine)() as session:
-        yield session
 
 
 def test_a_trial_counts_every_comparison_it_is_in_and_a_batch_each_comparison_once(

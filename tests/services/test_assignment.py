@@ -8,27 +8,18 @@ released as the server releases them after an answer's commit.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import numpy as np
 import pytest
-from sqlalchemy import Engine, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.db.engine import make_sessionmaker
 from app.services import feedback, sessions, tasks
 from app.services.batches import batch_progress
 from app.services.feedback_counts import FeedbackCount, batch_feedback_counts
 from app.services.holds import HoldBook
 from app.services.session_config import SessionConfig
 from tests.factories import mark_done
-
-
-@pytest.fixture
-def db(engine: Engine) -> Iterator[Session]:
-    with make_sessionmaker(engine)() as session:
-        yield session
 
 
 def _session_done(db: Session, **config: object) -> tuple[models.LearningSession, list[int]]:

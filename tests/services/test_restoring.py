@@ -3,25 +3,15 @@ that cannot be restored leaves its batch."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
-import pytest
-from sqlalchemy import Engine, select, update
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.db.engine import make_sessionmaker
 from app.services import feedback, restoring, sessions
 from app.services.batches import batch_progress
 from app.services.session_config import SessionConfig
 from app.services.simulation import TrialOutput
 from tests.factories import mark_done
-
-
-@pytest.fixture
-def db(engine: Engine) -> Iterator[Session]:
-    with make_sessionmaker(engine)() as session:
-        yield session
 
 
 def _output(trial: models.Trial, **metrics: object) -> TrialOutput:

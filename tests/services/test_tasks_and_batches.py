@@ -6,26 +6,17 @@ gets and when a batch counts as complete, not the simulator.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
-from sqlalchemy import Engine, select, update
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.db.engine import make_sessionmaker
 from app.services import feedback, sessions, tasks
 from app.services.batches import batch_progress
 from app.services.feedback_counts import FeedbackCount, batch_feedback_counts
 from app.services.holds import HoldBook
 from app.services.session_config import SessionConfig
 from tests.factories import mark_done
-
-
-@pytest.fixture
-def db(engine: Engine) -> Iterator[Session]:
-    with make_sessionmaker(engine)() as session:
-        yield session
 
 
 def _session(db: Session, **config: object) -> models.LearningSession:
@@ -344,14 +335,17 @@ def test_a_trial_finished_before_its_predecessor_waits_for_it(db: Session, holds
     assert batch_progress(db, session).complete
 
 
+@pytest.mark.parametrize("second_answers", [False, True])
 @pytest.mark.parametrize("strategy", ["information", "eubo"])
 def test_a_trials_information_pair_stays_when_its_own_answers_come_in(
-    db: Session, holds: HoldBook, strategy: str
+    db: Session, holds: HoldBook, strategy: str, second_answers: bool
 ) -> None:
     """The pair is chosen under the fit the headless study makes for the trial: the
-    feedback about the trials before it only (app.services.query_fits). So the second rater
-    of a trial is asked about the pair the first one answered, though that answer and the
-    trial's score changed the posterior about it."""
+    feedback about the trials before it only (app.services.query_fits), and once answered it
+    stays the trial's. So the second rater of a trial is asked about the pair the first one
+    answered, though that answer, the trial's score and (when the second rater answers the
+    earlier items rather than skipping them) its own answers about the earlier trials
+    changed the posterior."""
     session = _session(
         db, query_strategy=strategy, n_initial_trials=5, max_trials=5, raters_per_trial=2
     )
@@ -401,17 +395,38 @@ def test_a_trials_information_pair_stays_when_its_own_answers_come_in(
         )
     assert partner_first is not None
     partner_second = None
-    for k in range(12):  # the second skips (no feedback) until it reaches the last trial
+    own = dict(zip(ids, (2, 9, 4, 10, 1), strict=True))  # the second rater's own view
+    for k in range(12):  # the second answers or skips until it reaches the last trial
         item = _next(db, holds, session, second)
         assert isinstance(item, tasks.Item)
         if item.kind == "compare" and item.trial_id == ids[4]:
             partner_second = item.other_trial_id
             break
-        feedback.record_skip(
-            db,
-            rater=second,
-            trial_id=item.trial_id,
-            other_trial_id=item.other_trial_id,
-            client_id=f"b{k}",
-        )
+        if not second_answers:
+            feedback.record_skip(
+                db,
+                rater=second,
+                trial_id=item.trial_id,
+                other_trial_id=item.other_trial_id,
+                client_id=f"b{k}",
+            )
+        elif item.kind == "rate":
+            feedback.record_score(
+                db,
+                rater=second,
+                trial_id=item.trial_id,
+                score=own[item.trial_id],
+                client_id=f"b{k}",
+            )
+        else:
+            assert item.other_trial_id is not None
+            better = own[item.other_trial_id] > own[item.trial_id]
+            feedback.record_preference(
+                db,
+                rater=second,
+                trial_a=item.other_trial_id,
+                trial_b=item.trial_id,
+                choice="a" if better else "b",
+                client_id=f"b{k}",
+            )
     assert partner_second == partner_first

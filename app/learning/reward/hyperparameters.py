@@ -118,7 +118,8 @@ LOG_BOUNDS_LENGTHSCALE = (math.log(0.02), math.log(50.0))
 BOUNDS_FIRST_CUTPOINT = (-30.0, 30.0)
 LOG_BOUNDS_CUTPOINT_GAP = (math.log(0.05), math.log(20.0))
 LOG_BOUNDS_NOISE = (math.log(1e-3), math.log(50.0))
-# A rater's noise scale κ (ours): from a twentieth to 50 times the shared noise.
+# The free log scales c of the raters' noise (ours; log κ = c − mean(c)): each within
+# log(1/20) .. log(50), so κ stays within a few orders of magnitude of the shared noise.
 LOG_BOUNDS_RATER_NOISE = (math.log(0.05), math.log(50.0))
 
 

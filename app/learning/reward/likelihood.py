@@ -165,7 +165,7 @@ def _terms(fb: Feedback, hyp: Hyperparameters) -> _Terms:
     scale = None
     if hyp.rater_noise_scales is not None:
         kappa = np.asarray(hyp.rater_noise_scales)
-        if len(kappa) < fb.n_answering_raters:
+        if len(kappa) != fb.n_answering_raters:
             raise ValueError(
                 f"rater_noise_scales has {len(kappa)} values for {fb.n_answering_raters} raters"
             )
