@@ -70,6 +70,10 @@ class RaterActivity(BaseModel):
     )
     n_rapid: int = Field(description="live answers within 1 s of the rater's previous answer")
     median_served_to_answer_s: float | None
+    flags: list[str] = Field(
+        description="why the rater's timing looks careless (app.services.watching."
+        "timing_flags): many answers before their replay could have been watched"
+    )
 
 
 class ComparisonAgreementOut(BaseModel):
@@ -111,6 +115,11 @@ class RaterAgreementOut(BaseModel):
     noise_scale: float | None = Field(
         description="the rater's noise scale in the newest reward fit, relative to the "
         "others' (geometric mean 1; null unless the session's rater_noise is per_rater)"
+    )
+    flags: list[str] = Field(
+        description="why the rater's answers look careless (app.learning.agreement."
+        "rater_flags): comparisons that match the others' no better than chance, or a "
+        "large fitted noise scale; empty when none applies"
     )
 
 
@@ -250,6 +259,7 @@ def session_raters(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[Rat
         flags = watching.answer_flags(submissions[rater.id])
         judged = [s for s in submissions[rater.id] if s.id in live]
         delays = [s.served_to_answer_s for s in judged if s.served_to_answer_s is not None]
+        before_watched = sum(flags[s.id].could_have_watched is False for s in judged)
         out.append(
             RaterActivity(
                 id=rater.id,
@@ -259,10 +269,11 @@ def session_raters(session_id: IdPath, db: DbDep, caller: CallerDep) -> list[Rat
                 n_preferences=counts["preference"][rater.id],
                 n_skips=counts["skip"][rater.id],
                 answered_at=sorted(answered[rater.id]),
-                n_before_watched=sum(flags[s.id].could_have_watched is False for s in judged),
+                n_before_watched=before_watched,
                 n_not_served=sum(s.served_to_answer_s is None for s in judged),
                 n_rapid=sum(flags[s.id].rapid for s in judged),
                 median_served_to_answer_s=float(np.median(delays)) if delays else None,
+                flags=watching.timing_flags(before_watched, len(judged)),
             )
         )
     return out

@@ -26,6 +26,13 @@ a rater never agrees with itself):
   mean score, and (three trials or more) the Spearman correlation with it, which a rater
   who uses another part of the scale but orders the trials alike still gets high.
 
+Flags (`rater_flags`, ours): a rater whose comparisons match the others' consensus no more
+often than a coin would (one-sided binomial test of the matches against 1/2, p ≥ 0.05, from
+`MIN_ANSWERS_TO_FLAG` such answers on), or whose fitted noise scale is at least
+`NOISE_SCALE_TO_FLAG` times the others' (its answers then weigh a ninth or less). With two
+raters the consensus of "the others" is one rater, so a flag says that the two disagree,
+not which of them is careless.
+
 α comes from the `krippendorff` package (Castro 2017), not written here. Pure numpy/scipy.
 """
 
@@ -39,9 +46,13 @@ from typing import Literal
 
 import krippendorff
 import numpy as np
-from scipy.stats import spearmanr
+from scipy.stats import binomtest, spearmanr
 
 from app.learning.reward import SCORE_MAX, SCORE_MIN
+
+MIN_ANSWERS_TO_FLAG = 20  # comparisons against a consensus before a rater can be flagged
+CHANCE_P_VALUE = 0.05
+NOISE_SCALE_TO_FLAG = 3.0
 
 Rater = Hashable
 Outcome = int  # -1: the pair's first (lower-id) trial better, 0: equal, 1: the second better
@@ -240,3 +251,24 @@ def rater_agreement(
             )
         )
     return out
+
+
+def rater_flags(agreement: RaterAgreement, noise_scale: float | None = None) -> list[str]:
+    """Why a rater's answers look careless (module docstring), each reason a sentence;
+    empty when none applies. noise_scale: the rater's κ in the newest reward fit, if any."""
+    flags = []
+    n = agreement.n_comparisons
+    if n >= MIN_ANSWERS_TO_FLAG:
+        matches = round(agreement.comparison_match * n)
+        p_value = binomtest(matches, n, 0.5, alternative="greater").pvalue
+        if p_value >= CHANCE_P_VALUE:
+            flags.append(
+                f"its comparisons match the others' no more often than chance "
+                f"({matches} of {n}, p = {p_value:.2f})"
+            )
+    if noise_scale is not None and noise_scale >= NOISE_SCALE_TO_FLAG:
+        flags.append(
+            f"the reward model fits it {noise_scale:.1f} times the others' noise "
+            "(its answers weigh less)"
+        )
+    return flags

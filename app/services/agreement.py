@@ -21,6 +21,7 @@ from app.learning.agreement import (
     RatedScore,
     comparison_agreement,
     rater_agreement,
+    rater_flags,
     score_alpha,
 )
 from app.services import reads
@@ -81,6 +82,7 @@ def session_agreement(db: Session, session_id: int) -> dict[str, Any]:
                 "rater_id": rid,
                 **{k: v for k, v in _plain(per_rater[rid]).items() if k != "rater"},
                 "noise_scale": noise.get(str(rid)),
+                "flags": rater_flags(per_rater[rid], noise.get(str(rid))),
             }
             for rid in rater_ids
             if rid in per_rater

@@ -159,3 +159,23 @@ def answer_flags(submissions: Sequence[models.Submission]) -> dict[int, AnswerFl
         flags[s.id] = AnswerFlags(watched, gap, gap is not None and gap < RAPID_AFTER_PREVIOUS_S)
         previous[s.rater_id] = s
     return flags
+
+
+# A rater is flagged for answering faster than the replay (ours) when at least this share of
+# its live answers came before they could have been watched, from this many answers on.
+BEFORE_WATCHED_SHARE_TO_FLAG = 0.25
+MIN_ANSWERS_TO_FLAG = 10
+
+
+def timing_flags(n_before_watched: int, n_answers: int) -> list[str]:
+    """Why a rater's timing looks careless, each reason a sentence; empty when none applies.
+    n_before_watched of its n_answers live scores and preferences came sooner after serving
+    than their replay takes to watch."""
+    if n_answers >= MIN_ANSWERS_TO_FLAG and n_before_watched >= BEFORE_WATCHED_SHARE_TO_FLAG * (
+        n_answers
+    ):
+        return [
+            f"{n_before_watched} of its {n_answers} answers came before their replay could "
+            "have been watched"
+        ]
+    return []

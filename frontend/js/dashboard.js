@@ -160,7 +160,8 @@ function renderRaters(raters, agreement) {
       el("td", { class: "num", "data-agreement": "comparisons", text: share(a.comparison_match, a.n_comparisons) }),
       el("td", { class: "num", "data-agreement": "score-rho", text: fmt(a.score_rank_correlation) }),
       el("td", { class: "num", "data-agreement": "score-diff", text: fmt(a.score_mean_abs_diff, 1) }),
-      el("td", { class: "num", "data-agreement": "noise-scale", text: fmt(a.noise_scale) }));
+      el("td", { class: "num", "data-agreement": "noise-scale", text: fmt(a.noise_scale) }),
+      el("td", { "data-agreement": "flags", text: [...r.flags, ...(a.flags || [])].join("; ") }));
   }));
   const c = agreement.comparisons, sc = agreement.scores;
   const parts = [];

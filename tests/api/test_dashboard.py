@@ -147,6 +147,7 @@ def test_agreement_follows_the_live_answers_of_several_raters(server: Server) ->
         assert (row["n_scores"], row["score_mean_abs_diff"]) == (1, 4.0)
         assert row["score_rank_correlation"] is None  # one trial: undefined
         assert row["noise_scale"] is None  # the session's raters share one noise
+        assert row["flags"] == []  # one comparison each: too few to judge
     # Bob takes his comparison back and answers as Ada did: now they agree
     assert (
         c.post(f"/api/sessions/{sid}/undo", json={"client_id": "b3"}, headers=bob).status_code

@@ -70,4 +70,5 @@ def test_the_dashboard_shows_agreement_per_session_and_per_rater(live: Live, new
         assert row.locator("[data-agreement=score-diff]").text_content() == "5"
         assert row.locator("[data-agreement=score-rho]").text_content() == "–"
         assert row.locator("[data-agreement=noise-scale]").text_content() == "–"  # shared
+        assert row.locator("[data-agreement=flags]").text_content() == ""  # too few answers
     shot(board, "dashboard-agreement")

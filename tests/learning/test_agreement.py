@@ -9,9 +9,11 @@ import pytest
 from app.learning.agreement import (
     RatedComparison,
     RatedScore,
+    RaterAgreement,
     comparison_agreement,
     pair_outcome,
     rater_agreement,
+    rater_flags,
     score_alpha,
 )
 
@@ -138,3 +140,22 @@ def test_a_rater_alone_has_no_consensus_to_meet() -> None:
     only = rater_agreement([RatedScore("x", 1, 5.0)], [RatedComparison("x", 1, 2, "a")])
     assert len(only) == 1 and only[0].n_comparisons == 0 and only[0].n_scores == 0
     assert math.isnan(only[0].comparison_match) and math.isnan(only[0].score_mean_abs_diff)
+
+
+def _agreeing(n: int, match: float) -> RaterAgreement:
+    return RaterAgreement("x", n, match, 0, math.nan, math.nan)
+
+
+def test_a_rater_is_flagged_when_its_comparisons_match_the_others_no_better_than_chance() -> None:
+    """One-sided binomial tests against 1/2: 20 of 40 matches, p = P(X ≥ 20) = 0.56, is
+    chance; 30 of 40, p = 0.0011, is not; 10 of 19 is too few to judge."""
+    (reason,) = rater_flags(_agreeing(40, 0.5))
+    assert "20 of 40" in reason and "p = 0.56" in reason
+    assert rater_flags(_agreeing(40, 0.75)) == []
+    assert rater_flags(_agreeing(19, 10 / 19)) == []
+
+
+def test_a_rater_is_flagged_when_the_reward_model_fits_it_a_large_noise() -> None:
+    (reason,) = rater_flags(_agreeing(5, 1.0), noise_scale=3.2)
+    assert "3.2 times" in reason
+    assert rater_flags(_agreeing(5, 1.0), noise_scale=2.9) == []

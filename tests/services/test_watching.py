@@ -9,7 +9,7 @@ import pytest
 from app.db import models
 from app.services.errors import ConflictError
 from app.services.holds import HoldBook
-from app.services.watching import ReplayTimes, answer_flags, answer_timing, watch_s
+from app.services.watching import ReplayTimes, answer_flags, answer_timing, timing_flags, watch_s
 
 
 def test_watch_time_is_the_later_trial_through_its_release_within_the_recording() -> None:
@@ -70,3 +70,10 @@ def test_flags_say_could_not_have_watched_unmeasured_and_rapid_per_rater() -> No
     assert flags[2].after_previous_s == pytest.approx(0.6) and flags[2].rapid
     assert flags[4].after_previous_s == pytest.approx(4.4) and not flags[4].rapid
     assert not flags[3].rapid  # another rater's answer 0.1 s later is not this rater's
+
+
+def test_a_rater_is_flagged_when_a_quarter_of_its_answers_came_before_the_replay() -> None:
+    (reason,) = timing_flags(3, 10)
+    assert reason.startswith("3 of its 10 answers came before")
+    assert timing_flags(2, 10) == []
+    assert timing_flags(5, 9) == []  # too few answers to judge

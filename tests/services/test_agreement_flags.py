@@ -1,0 +1,69 @@
+"""The session's agreement figures flag a careless rater, with the reasons
+(app.services.agreement, app.learning.agreement.rater_flags)."""
+
+from __future__ import annotations
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.db import models
+from app.services import feedback, sessions
+from app.services.agreement import session_agreement
+from app.services.refits import NOISE_BY_RATER
+from app.services.session_config import SessionConfig
+from tests.factories import mark_done
+
+
+def test_a_rater_who_contradicts_two_agreeing_raters_is_flagged_with_both_reasons(
+    db: Session,
+) -> None:
+    config = SessionConfig.model_validate(
+        {"n_initial_trials": 24, "batch_size": 4, "max_trials": 24, "raters_per_trial": 3}
+    )
+    session = sessions.create_session(db, name="flags", config=config)
+    raters = [sessions.add_rater(db, session=session, name=n)[0] for n in ("a", "b", "c")]
+    ids = list(
+        db.scalars(
+            select(models.Trial.id)
+            .where(models.Trial.session_id == session.id)
+            .order_by(models.Trial.index_in_session)
+        )
+    )
+    mark_done(db, ids)
+    for k in range(1, len(ids)):
+        agreed = "a" if k % 3 else "b"
+        for rater, choice in zip(
+            raters, (agreed, agreed, "b" if agreed == "a" else "a"), strict=True
+        ):
+            feedback.record_preference(
+                db,
+                rater=rater,
+                trial_a=ids[k - 1],
+                trial_b=ids[k],
+                choice=choice,
+                client_id=f"{rater.name}{k}",
+            )
+    a, b, c = raters
+    db.add(
+        models.RewardFit(
+            session_id=session.id,
+            hyperparameters={NOISE_BY_RATER: {str(a.id): 0.5, str(b.id): 0.5, str(c.id): 4.0}},
+            log_evidence=-10.0,
+            feedback_rows={},
+            n_trials=len(ids),
+            seconds=0.1,
+            trigger="batch",
+        )
+    )
+    db.commit()
+    result = session_agreement(db, session.id)
+    assert result["comparisons"]["n_pairs"] == len(ids) - 1
+    rows = {r["rater_id"]: r for r in result["raters"]}
+    # a's and b's "others" split (one agrees, one contradicts): no consensus to judge them by
+    assert rows[a.id]["n_comparisons"] == rows[b.id]["n_comparisons"] == 0
+    assert rows[a.id]["flags"] == rows[b.id]["flags"] == []
+    assert rows[c.id]["n_comparisons"] == 23 and rows[c.id]["comparison_match"] == 0.0
+    chance, noise = rows[c.id]["flags"]
+    assert "0 of 23" in chance and "no more often than chance" in chance
+    assert "4.0 times the others' noise" in noise
+    assert rows[c.id]["noise_scale"] == 4.0
