@@ -16,6 +16,12 @@ raw 1-10 scores a flat fit predicts the mean of the other ratings, which under
 leave-one-out is exactly anti-monotone in the held-out score (rank correlation −1).
 Beside the GP the table shows a baseline: the mean rating of the 5 nearest rated trials in
 parameter space.
+
+Settings chosen on people they never saw (`held_out_selection`, leave one subject out): for
+each person, the setting (`SETTINGS`: the score model and, for learned cutpoints, the width
+of the prior on their gaps) with the best mean rank correlation over the other six people,
+and that person's figures under it. The per-setting rows above it are in-sample for
+whoever chose among them; the held-out selection is the figure to report.
 """
 
 from __future__ import annotations
@@ -39,6 +45,15 @@ on the log gaps between cutpoints (N(0, 1²): without it the gaps of levels a pe
 used collapse or run to their bounds, and the mean rank correlation here fell from 0.63 to
 0.59; with σ = 0.25 / 0.5 / 1 it was 0.61 / 0.64 / 0.65, one run each)."""
 CUTPOINT_GAP_PRIOR_STD = 1.0
+SETTINGS: dict[str, tuple[str, float | None]] = {
+    "gaussian": ("gaussian", None),
+    "ordinal": ("ordinal", None),
+    "ordinal-learned": ("ordinal-learned", CUTPOINT_GAP_PRIOR_STD),
+    "ordinal-learned-gap0.5": ("ordinal-learned", 0.5),
+    "ordinal-learned-gap0.25": ("ordinal-learned", 0.25),
+}
+"""Every setting the held-out selection chooses among: name -> (score model, prior std of
+the learned cutpoints' log gaps, or None)."""
 
 
 @dataclass(frozen=True)
@@ -91,14 +106,16 @@ def nearest_neighbour_prediction(subject: Subject, held: int, keep: np.ndarray) 
 
 
 def leave_one_out(
-    subject: Subject, score_model: str, *, fold_every: int = 1, restarts: int = 0, seed: int = 0
+    subject: Subject, setting: str, *, fold_every: int = 1, restarts: int = 0, seed: int = 0
 ) -> dict[str, Any]:
-    """Rank correlation and held-out direct-pair accuracy for one subject and score model.
+    """Rank correlation and held-out direct-pair accuracy for one subject and setting
+    (`SETTINGS`: a score model, or learned cutpoints with a prior width).
 
     fold_every > 1 holds out only every k-th rated trial (a quicker estimate).
     """
-    if score_model not in SCORE_MODELS:
-        raise ValueError(f"score_model must be one of {SCORE_MODELS}, got {score_model!r}")
+    if setting not in SETTINGS:
+        raise ValueError(f"setting must be one of {tuple(SETTINGS)}, got {setting!r}")
+    score_model, gap_prior_std = SETTINGS[setting]
     single_threaded_blas()
     rng = np.random.default_rng(seed)
     scores = (
@@ -125,9 +142,7 @@ def leave_one_out(
             rng=rng,
             restarts=restarts,
             learn_cutpoints=score_model == "ordinal-learned",
-            cutpoint_gap_prior_std=CUTPOINT_GAP_PRIOR_STD
-            if score_model == "ordinal-learned"
-            else None,
+            cutpoint_gap_prior_std=gap_prior_std,
         )
         mean, _ = fitted.fit.predict(subject.x)
         predictions.append(float(mean[held]))
@@ -142,6 +157,7 @@ def leave_one_out(
 
     return {
         "subject": subject.name,
+        "setting": setting,
         "score_model": score_model,
         "folds": len(predictions),
         "rank_correlation": rank(predictions),
@@ -164,40 +180,100 @@ def run_benchmark(
     files = sorted(data_dir.glob("*.json"))
     if not files:
         raise ValueError(f"no subject files (*.json) in {data_dir}")
-    jobs = [(str(f), model, fold_every, restarts) for f in files for model in SCORE_MODELS]
+    jobs = [(str(f), setting, fold_every, restarts) for f in files for setting in SETTINGS]
     with ProcessPoolExecutor(max_workers=workers, initializer=single_threaded_blas) as pool:
         rows = list(pool.map(_job, jobs))
     summary = {}
-    for model in SCORE_MODELS:
-        mine = [r for r in rows if r["score_model"] == model]
+    for setting in SETTINGS:
+        mine = [r for r in rows if r["setting"] == setting]
         accs = [r["direct_pair_accuracy"] for r in mine if r["direct_pair_accuracy"] is not None]
-        summary[model] = {
+        summary[setting] = {
             "mean_rank_correlation": float(np.nanmean([r["rank_correlation"] for r in mine])),
             "mean_neighbour_rank_correlation": float(
                 np.nanmean([r["neighbour_rank_correlation"] for r in mine])
             ),
             "mean_direct_pair_accuracy": float(np.mean(accs)) if accs else None,
         }
-    return {"rows": rows, "summary": summary, "fold_every": fold_every}
+    return {
+        "rows": rows,
+        "summary": summary,
+        "held_out_selection": held_out_selection(rows),
+        "fold_every": fold_every,
+    }
+
+
+def held_out_selection(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Leave one subject out: per subject, the setting with the best mean rank correlation
+    over the other subjects (ties: the first in `SETTINGS`), and the subject's own figures
+    under it; then their means. rows: `leave_one_out` results, one per subject and setting.
+    """
+    subjects = list(dict.fromkeys(r["subject"] for r in rows))
+    if len(subjects) < 2:
+        raise ValueError("choosing a setting without a subject needs two subjects or more")
+    by = {(r["subject"], r["setting"]): r for r in rows}
+    settings = [s for s in SETTINGS if any(r["setting"] == s for r in rows)]
+    chosen_rows = []
+    for subject in subjects:
+
+        def score_without(setting: str, held: str = subject) -> float:
+            values = [by[(o, setting)]["rank_correlation"] for o in subjects if o != held]
+            finite = [v for v in values if np.isfinite(v)]
+            return float(np.mean(finite)) if finite else -np.inf
+
+        best = max(settings, key=score_without)  # max keeps the first of equal ones
+        row = by[(subject, best)]
+        chosen_rows.append(
+            {
+                "subject": subject,
+                "setting": best,
+                "rank_correlation": row["rank_correlation"],
+                "neighbour_rank_correlation": row["neighbour_rank_correlation"],
+                "direct_pair_accuracy": row["direct_pair_accuracy"],
+            }
+        )
+    accs = [r["direct_pair_accuracy"] for r in chosen_rows if r["direct_pair_accuracy"] is not None]
+    return {
+        "rows": chosen_rows,
+        "mean_rank_correlation": float(np.nanmean([r["rank_correlation"] for r in chosen_rows])),
+        "mean_neighbour_rank_correlation": float(
+            np.nanmean([r["neighbour_rank_correlation"] for r in chosen_rows])
+        ),
+        "mean_direct_pair_accuracy": float(np.mean(accs)) if accs else None,
+    }
 
 
 def format_table(result: dict[str, Any]) -> str:
     lines = [
-        f"{'subject':<10}{'model':<16}{'folds':>6}{'rank corr':>11}{'5-NN':>7}"
+        f"{'subject':<10}{'setting':<24}{'folds':>6}{'rank corr':>11}{'5-NN':>7}"
         f"{'pairs':>7}{'pair acc':>10}"
     ]
     for r in result["rows"]:
         acc = r["direct_pair_accuracy"]
         lines.append(
-            f"{r['subject']:<10}{r['score_model']:<16}{r['folds']:>6}"
+            f"{r['subject']:<10}{r['setting']:<24}{r['folds']:>6}"
             f"{r['rank_correlation']:>11.2f}{r['neighbour_rank_correlation']:>7.2f}"
             f"{r['direct_pairs_held_out']:>7}{'-' if acc is None else f'{acc:.2f}':>10}"
         )
-    for model, s in result["summary"].items():
+    for setting, s in result["summary"].items():
         acc = s["mean_direct_pair_accuracy"]
         lines.append(
-            f"mean {model:<16} rank correlation {s['mean_rank_correlation']:.2f} "
+            f"mean {setting:<24} rank correlation {s['mean_rank_correlation']:.2f} "
             f"(5-NN {s['mean_neighbour_rank_correlation']:.2f}), direct-pair accuracy "
-            f"{'-' if acc is None else f'{acc:.2f}'} (chance 0.5)"
+            f"{'-' if acc is None else f'{acc:.2f}'} (chance 0.5) [in-sample for a choice]"
         )
+    held = result["held_out_selection"]
+    lines.append("")
+    lines.append("chosen without the subject (best mean rank correlation over the others):")
+    for r in held["rows"]:
+        acc = r["direct_pair_accuracy"]
+        lines.append(
+            f"{r['subject']:<10}{r['setting']:<24}{r['rank_correlation']:>11.2f}"
+            f"{'-' if acc is None else f'{acc:.2f}':>10}"
+        )
+    acc = held["mean_direct_pair_accuracy"]
+    lines.append(
+        f"mean held out: rank correlation {held['mean_rank_correlation']:.2f} "
+        f"(5-NN {held['mean_neighbour_rank_correlation']:.2f}), direct-pair accuracy "
+        f"{'-' if acc is None else f'{acc:.2f}'}"
+    )
     return "\n".join(lines)

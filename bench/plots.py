@@ -70,7 +70,7 @@ def human_feedback_plot(result: dict[str, Any], path: Path) -> None:
     plt = _pyplot()
     rows = result["rows"]
     subjects = list(dict.fromkeys(r["subject"] for r in rows))
-    models = list(dict.fromkeys(r["score_model"] for r in rows))
+    models = list(dict.fromkeys(r["setting"] for r in rows))
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     width = 0.8 / (len(models) + 1)
     x = np.arange(len(subjects))
@@ -79,7 +79,7 @@ def human_feedback_plot(result: dict[str, Any], path: Path) -> None:
         (axes[1], "direct_pair_accuracy", "held-out direct-pair accuracy"),
     ):
         for k, model in enumerate(models):
-            by_subject = {r["subject"]: r for r in rows if r["score_model"] == model}
+            by_subject = {r["subject"]: r for r in rows if r["setting"] == model}
             values = [
                 by_subject[s][key] if by_subject[s][key] is not None else np.nan for s in subjects
             ]

@@ -37,7 +37,7 @@ def test_human_feedback_plot(tmp_path: Path) -> None:
     rows = [
         {
             "subject": s,
-            "score_model": m,
+            "setting": m,
             "rank_correlation": 0.5,
             "neighbour_rank_correlation": 0.4,
             "direct_pair_accuracy": None if s == "b" else 0.7,
