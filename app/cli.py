@@ -446,6 +446,15 @@ def experiment(
             "--kl-bound",
         ),
     ] = None,
+    panel: Annotated[
+        str | None,
+        typer.Option(
+            "--raters",
+            help="a panel of synthetic raters who answer in turn, as a JSON list (or a file "
+            'of one) of {"name", "compare_noise", "score_noise", "tie_threshold", '
+            '"score_offset", "scale": [low, high], "random"} (app/learning/rater_panel.py)',
+        ),
+    ] = None,
     through_server: Annotated[
         bool,
         typer.Option(
@@ -460,6 +469,7 @@ def experiment(
     from app.learning.presets import with_preset
     from app.learning.protocol import RATER_NOISE, REWARD_HYPERPARAMETERS, ProtocolConfig
     from app.learning.queries import STRATEGIES
+    from app.learning.rater_panel import parse_panel
     from app.learning.reward import SCORE_MODELS
     from app.learning.study import EvaluationConfig
     from bench.experiment import run_benchmark
@@ -511,10 +521,11 @@ def experiment(
         evaluation = EvaluationConfig.for_preset(
             preset(contexts), seeds=tuple(910_001 + i for i in range(eval_seeds))
         )
-        if through_server and (utility is not None or oracle):
+        if through_server and (utility is not None or oracle or panel is not None):
             raise ValueError(
-                "--through-server runs the server's own rater: no --utility or --oracle"
+                "--through-server runs the server's own rater: no --utility, --oracle or --raters"
             )
+        raters_panel = None if panel is None else parse_panel(panel)
         with stdout_to_stderr():
             if through_server:
                 result = run_through_server(
@@ -535,6 +546,7 @@ def experiment(
                     evaluation=evaluation,
                     oracle=oracle,
                     first_seed=first_seed,
+                    panel=raters_panel,
                 )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc

@@ -12,6 +12,7 @@ replays) is printed beside ours: compare it with the *exploring* policy's true u
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -24,6 +25,7 @@ from app.learning import raters
 from app.learning.blas import single_threaded_blas
 from app.learning.jobs import MapFn, SimulatedTrial
 from app.learning.protocol import ParameterSpace, ProtocolConfig
+from app.learning.rater_panel import PanelRater
 from app.learning.study import EvaluationConfig, HandoverStudy, study_records_as_dicts
 from sim import params as sim_params
 from sim.trial import run_trial
@@ -181,9 +183,12 @@ def run_benchmark(
     progress: bool = True,
     oracle: bool = False,
     first_seed: int = 0,
+    panel: list[PanelRater] | None = None,
 ) -> dict[str, Any]:
     """Run the study for seeds first_seed .. first_seed + seeds − 1 up to `trials` trials
-    each; JSON-able figures.
+    each; JSON-able figures. With a `panel` (app/learning/rater_panel.py) its raters give
+    the feedback in turn, and "panel" reports each one's settings and its fitted noise
+    scale after the last refit, per seed ("noise_scale", None without per-rater noise).
 
     Keys: "trials", "<series>_mean" / "<series>_std" for every name in SERIES (with
     "true_utility_mean", "true_utility_std", "latent_reward_mean"), "success_rate" (the
@@ -216,6 +221,7 @@ def run_benchmark(
     single_threaded_blas()
     study_seeds = list(range(first_seed, first_seed + seeds))
     per_seed: list[list[dict[str, Any]]] = []
+    fitted: list[dict[str, float | None]] = []  # per seed: rater name -> its last κ
     with (
         worker_map(workers) as map_fn,
         tqdm(total=seeds * n_records, unit="batch", disable=not progress, desc="experiment") as bar,
@@ -230,10 +236,17 @@ def run_benchmark(
                 evaluation=ev,
                 map_fn=map_fn,
                 oracle=oracle,
+                panel=panel,
             )
             for _ in study.run(trials):
                 bar.update(1)
             per_seed.append(study_records_as_dicts(study.records))
+            kappa = study.hyp.rater_noise_scales if study.hyp is not None else None
+            fitted.append(
+                {}
+                if kappa is None
+                else {str(r): float(k) for r, k in zip(study.last_refit_raters, kappa, strict=True)}
+            )
     return study_result(
         per_seed,
         space,
@@ -243,6 +256,11 @@ def run_benchmark(
         workers=workers,
         utility=utility or "default",
         oracle=oracle,
+        panel=None
+        if panel is None
+        else [
+            {**dataclasses.asdict(r), "noise_scale": [f.get(r.name) for f in fitted]} for r in panel
+        ],
     )
 
 

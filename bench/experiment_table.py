@@ -132,7 +132,26 @@ def format_table(result: dict[str, Any]) -> str:
         f"x stiffness lower when dynamic: {g['x_stiffness_lower_when_dynamic']}; "
         f"finger firmer when dynamic: {g['finger_firmer_when_dynamic']}"
     )
+    lines.extend(_panel_lines(result.get("panel")))
     return "\n".join(lines)
+
+
+def _panel_lines(panel: list[dict[str, Any]] | None) -> list[str]:
+    """The panel's raters, how each answers, and its fitted noise scale after the last
+    refit (mean over seeds; "-" without per-rater noise)."""
+    if not panel:
+        return []
+    lines = ["", "raters (in turn)          compare noise  score noise  offset  scale  fitted κ"]
+    for r in panel:
+        kappa = [k for k in r["noise_scale"] if k is not None]
+        how = "random" if r["random"] else f"{r['compare_noise']:.2f}"
+        scale = f"{r['scale'][0]}-{r['scale'][1]}"
+        lines.append(
+            f"{r['name']:<26}{how:>13}{r['score_noise']:>13.2f}{r['score_offset']:>8.1f}"
+            f"{scale:>7}"
+            f"{(f'{sum(kappa) / len(kappa):.2f}' if kappa else '-'):>10}"
+        )
+    return lines
 
 
 def write_plot(result: dict[str, Any], path: Path) -> None:

@@ -28,13 +28,14 @@ Preferences are stored as the station asks them: A = the earlier trial, B = the 
 Nothing here imports the simulator: `simulate` comes in as a function argument
 (`jobs.Simulate`). Pure numpy/scipy.
 
-Why about 470 lines: the study's loop, its record and its evaluation are one protocol step
+Why about 490 lines: the study's loop, its record and its evaluation are one protocol step
 sequence; the evaluation (`HandoverStudy.evaluate`, also used by the through-server run) is
 the piece to move into a module of its own next.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -45,7 +46,7 @@ import numpy.typing as npt
 from scipy.stats import spearmanr
 
 from app.learning import queries, raters
-from app.learning.answers import Preference, Score, feedback_before
+from app.learning.answers import Preference, Score, feedback_before, to_feedback
 from app.learning.contexts import AUTHORS, ContextPreset
 from app.learning.jobs import (
     MapFn,
@@ -58,6 +59,7 @@ from app.learning.jobs import (
 )
 from app.learning.protocol import ParameterSpace, ProtocolConfig
 from app.learning.query_choice import choose_queries
+from app.learning.rater_panel import PanelRater, rater_of
 from app.learning.refit import RefitResult, fit_reward, refit
 from app.learning.reward import Hyperparameters
 from app.learning.streams import protocol_rng
@@ -191,11 +193,14 @@ class HandoverStudy:
         evaluation: EvaluationConfig | None = None,
         map_fn: MapFn | None = None,
         oracle: bool = False,
+        panel: Sequence[PanelRater] | None = None,
     ) -> None:
         self.space = space
         self.simulate = simulate
         self.seed = seed
         self.rater = rater or raters.SyntheticRater()
+        # None: `rater` answers everything (answers of rater 0); else panel raters in turn
+        self.panel = list(panel) if panel else None
         self.config = (config or ProtocolConfig()).validate()
         self.evaluation = evaluation or EvaluationConfig()
         self.map_fn: MapFn = map_fn or map
@@ -206,6 +211,7 @@ class HandoverStudy:
         self.policy = space.initial_policy()
         self.hyp: Hyperparameters | None = None
         self.last_refit: RefitResult | None = None
+        self.last_refit_raters: list[Any] = []  # the last refit's rater numbering
         self.jobs: list[TrialJob] = []
         self._omega: list[FloatArray] = []
         self._contexts: list[float] = []
@@ -268,12 +274,18 @@ class HandoverStudy:
         return counts[0], counts[1], counts[2], rate
 
     def give_feedback(self, new: int) -> tuple[int, int, int]:
-        """The synthetic rater's answers about trial `new` (protocol: queries).
-        Returns (preferences, ties, scores) given."""
+        """The synthetic rater's answers about trial `new` (protocol: queries); with a
+        panel, its rater's (`rater_panel.rater_of`). Returns (preferences, ties, scores)
+        given."""
         fit = None
         before = feedback_before(new, self.scores, self.preferences)
         if self.config.query_strategy in queries.PAIR_CRITERIA and before is not None:
             hyp = self.hyp or self.config.initial_hyperparameters(self.space.n_params + 1)
+            if hyp.rater_noise_scales is not None:  # the last refit's κ, by rater name
+                _, names = to_feedback(new + 1, *before)
+                known = dict(zip(self.last_refit_raters, hyp.rater_noise_scales, strict=True))
+                kappa = np.asarray([known.get(r, 1.0) for r in names])
+                hyp = dataclasses.replace(hyp, rater_noise_scales=kappa)
             fit, _ = fit_reward(
                 self.omega[: new + 1], self.contexts[: new + 1], *before, hyp, self.space
             )
@@ -285,17 +297,27 @@ class HandoverStudy:
             contexts_m_per_s=self.contexts,
         )
         n_pref = n_tie = n_score = 0
+        who = None if self.panel is None else rater_of(self.panel, new)
+        name: Any = 0 if who is None else who.name
         for j in choice.partners:
             rng = protocol_rng(self.seed, "compare", j, new, RATER_SEED)
-            answer = self.rater.compare(self.outcomes[j], self.outcomes[new], rng)
-            self.preferences.append(Preference(j, new, answer))  # A earlier, B new
+            a, b = self.outcomes[j], self.outcomes[new]
+            answer = (
+                self.rater.compare(a, b, rng) if who is None else who.compare(self.rater, a, b, rng)
+            )
+            self.preferences.append(Preference(j, new, answer, name))  # A earlier, B new
             n_tie += answer == "equal"
             n_pref += answer != "equal"
         if choice.ask_score:
             rng = protocol_rng(self.seed, "score", new, RATER_SEED)
-            value = self.rater.score(self.outcomes[new], rng)
+            outcome = self.outcomes[new]
+            value = (
+                self.rater.score(outcome, rng)
+                if who is None
+                else who.score(self.rater, outcome, rng)
+            )
             if value is not None:
-                self.scores.append(Score(new, float(value)))
+                self.scores.append(Score(new, float(value), name))
                 n_score += 1
         return n_pref, n_tie, n_score
 
@@ -323,13 +345,16 @@ class HandoverStudy:
 
     def refit(self) -> RefitResult:
         """`refit` on everything so far; adopts the new hyperparameters and policy."""
+        previous = self.hyp  # its κ (if any) number the last refit's raters: start afresh
+        if previous is not None and previous.rater_noise_scales is not None:
+            previous = dataclasses.replace(previous, rater_noise_scales=None)
         result = refit(
             self.omega,
             self.contexts,
             self.success > 0.5,
             self.scores,
             self.preferences,
-            self.hyp,
+            previous,
             self.policy,
             self.space,
             self.config,
@@ -337,6 +362,7 @@ class HandoverStudy:
             score_samples=self.oracle_rewards if self.oracle else None,
         )
         self._n_refits += 1
+        self.last_refit_raters = list(result.rater_ids)
         self.hyp = result.hyp
         self.policy = result.policy
         self.last_refit = result

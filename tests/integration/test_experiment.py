@@ -136,6 +136,8 @@ def test_experiment_cli_writes_the_figures(tmp_path: Path) -> None:
     [
         ("--reward-lengthscale", "0", "--reward-lengthscale must be positive"),
         ("--reward-hyperparameters", "guess", "--reward-hyperparameters must be one of"),
+        ("--rater-noise", "everyone", "--rater-noise must be one of"),
+        ("--raters", '[{"name": "a", "noise": 1}]', "unknown field"),
     ],
 )
 def test_experiment_cli_refuses_a_bad_option_by_name(option: str, value: str, message: str) -> None:

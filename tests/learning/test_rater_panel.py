@@ -1,0 +1,94 @@
+"""A panel of synthetic raters (app/learning/rater_panel.py), alone and in the study."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.learning import raters
+from app.learning.jobs import SimulatedTrial
+from app.learning.protocol import ProtocolConfig
+from app.learning.rater_panel import PanelRater, parse_panel, rater_of
+from app.learning.study import EvaluationConfig, HandoverStudy
+from bench.experiment import parameter_space
+
+TRUTH = raters.SyntheticRater(utility=lambda outcome: float(outcome["u"]), always_score=True)
+
+
+def test_a_panel_is_read_from_json_and_bad_ones_are_refused_by_name(tmp_path: Any) -> None:
+    spec = '[{"name": "ann"}, {"name": "kim", "compare_noise": 1.5, "scale": [5, 8]}]'
+    ann, kim = parse_panel(spec)
+    assert (ann.compare_noise, kim.compare_noise, kim.scale) == (0.4, 1.5, (5, 8))
+    path = tmp_path / "panel.json"
+    path.write_text(json.dumps([{"name": "bo", "random": True}]))
+    assert parse_panel(str(path)) == [PanelRater("bo", random=True)]
+    for bad, reason in (
+        ("not json", "JSON list"),
+        ("[]", "non-empty"),
+        ('[{"name": "a", "noise": 1}]', "unknown field"),
+        ('[{"name": "a"}, {"name": "a"}]', "must differ"),
+        ('[{"name": "a", "scale": [8, 5]}]', "scale must be"),
+        ('[{"name": "a", "compare_noise": -1}]', "compare_noise must be"),
+    ):
+        with pytest.raises(ValueError, match=reason):
+            parse_panel(bad)
+
+
+def test_scale_use_and_offset_map_the_truthful_score() -> None:
+    """A rater who uses 5-8 maps 1 → 5 and 10 → 8 (linearly, rounded); an offset of +1
+    moves its scores up within its scale."""
+    exact = dataclasses.replace(TRUTH, score_noise=0.0)
+    narrow = PanelRater("n", score_noise=0.0, scale=(5, 8))
+    lifted = PanelRater("l", score_noise=0.0, score_offset=1.0)
+    rng = np.random.default_rng(0)
+    scores = [narrow.score(exact, {"u": u}, rng) for u in (1.0, 4.0, 7.0, 10.0)]
+    assert scores == [5, 6, 7, 8]
+    assert [lifted.score(exact, {"u": u}, rng) for u in (3.0, 10.0)] == [4, 10]
+
+
+def test_a_random_clicker_ignores_what_it_was_shown() -> None:
+    clicker = PanelRater("c", random=True)
+    rng = np.random.default_rng(1)
+    answers = [clicker.compare(TRUTH, {"u": 9.0}, {"u": 1.0}, rng) for _ in range(400)]
+    assert set(answers) == {"a", "b"}
+    assert 0.42 < answers.count("a") / 400 < 0.58  # a fair coin, though a is far better
+    assert {clicker.score(TRUTH, {"u": 9.0}, rng) for _ in range(200)} == set(range(1, 11))
+    panel = [PanelRater("x"), clicker]
+    assert [rater_of(panel, i).name for i in range(4)] == ["x", "c", "x", "c"]
+
+
+def test_in_the_study_a_clicker_in_the_panel_gets_the_larger_noise_scale() -> None:
+    """Two raters in turn, one attentive and one clicking at random, with a noise scale per
+    rater: every answer names its rater, and the last refit fits the clicker the larger κ."""
+    space = parameter_space()
+
+    def analytic(context_m_per_s: float, policy: Any, seed: int) -> SimulatedTrial:
+        omega = policy(context_m_per_s)
+        x = (omega - space.low) / (space.high - space.low)
+        u = 10.0 - 10.0 * float(np.sum((x - 0.7) ** 2))
+        return SimulatedTrial(
+            omega=omega, context_estimated_m_per_s=None, metrics={"success": True, "u": u}
+        )
+
+    config = ProtocolConfig(
+        n_initial_trials=40, batch_size=10, n_artificial=100, restarts=0, rater_noise="per_rater"
+    )
+    study = HandoverStudy(
+        space,
+        analytic,
+        seed=3,
+        rater=TRUTH,
+        config=config,
+        evaluation=EvaluationConfig(seeds=(1,)),
+        panel=[PanelRater("attentive", compare_noise=0.2), PanelRater("clicker", random=True)],
+    )
+    list(study.run(50))
+    assert {p.rater for p in study.preferences} == {"attentive", "clicker"}
+    assert all(p.rater == ("attentive" if p.b % 2 == 0 else "clicker") for p in study.preferences)
+    assert study.hyp is not None and study.hyp.rater_noise_scales is not None
+    kappa = dict(zip(study.last_refit_raters, study.hyp.rater_noise_scales, strict=True))
+    assert kappa["clicker"] >= 3.0 * kappa["attentive"]
