@@ -88,8 +88,15 @@ class PanelRater:
 def parse_panel(spec: str) -> list[PanelRater]:
     """A panel from JSON: a list of objects with `PanelRater`'s fields (`name` required),
     given inline or as the path of a file holding it. ValueError naming what is wrong."""
-    path = Path(spec)
-    text = path.read_text() if not spec.lstrip().startswith("[") and path.is_file() else spec
+    text = spec
+    if not spec.lstrip().startswith("["):
+        try:
+            text = Path(spec).read_text()
+        except OSError as exc:
+            raise ValueError(
+                f"--raters must be a JSON list of raters or a file of one: cannot read "
+                f"{spec[:80]!r} ({exc.strerror})"
+            ) from exc
     try:
         items = json.loads(text)
     except json.JSONDecodeError as exc:

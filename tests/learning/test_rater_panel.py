@@ -27,7 +27,9 @@ def test_a_panel_is_read_from_json_and_bad_ones_are_refused_by_name(tmp_path: An
     path.write_text(json.dumps([{"name": "bo", "random": True}]))
     assert parse_panel(str(path)) == [PanelRater("bo", random=True)]
     for bad, reason in (
-        ("not json", "JSON list"),
+        ("not json", "cannot read 'not json'"),
+        ("x" * 400, "cannot read"),
+        ("[not json", "JSON list"),
         ("[]", "non-empty"),
         ('[{"name": "a", "noise": 1}]', "unknown field"),
         ('[{"name": "a"}, {"name": "a"}]', "must differ"),
