@@ -241,11 +241,9 @@ def run_benchmark(
             for _ in study.run(trials):
                 bar.update(1)
             per_seed.append(study_records_as_dicts(study.records))
-            kappa = study.hyp.rater_noise_scales if study.hyp is not None else None
+            last = study.last_refit
             fitted.append(
-                {}
-                if kappa is None
-                else {str(r): float(k) for r, k in zip(study.last_refit_raters, kappa, strict=True)}
+                {} if last is None else {str(r): k for r, k in last.noise_by_rater.items()}
             )
     return study_result(
         per_seed,

@@ -126,7 +126,7 @@ def split_half_ceiling(utilities: np.ndarray, contexts_m_per_s: np.ndarray) -> t
 
 def _fit(study: HandoverStudy, config: ProtocolConfig) -> LaplaceFit:
     keep = study.success > 0.5 if config.drop_failed_trials else None
-    x, feedback = reward_data(
+    x, feedback, _ = reward_data(
         study.omega, study.contexts, study.scores, study.preferences, study.space, keep=keep
     )
     return fit_reward_model(x, feedback, None, config, np.random.default_rng(0)).fit

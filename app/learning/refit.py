@@ -12,8 +12,8 @@ calls the same functions with trials and feedback read from its database. Pure n
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -70,6 +70,22 @@ class RefitResult:
     seconds: float
     rater_ids: list[Any]
 
+    @property
+    def noise_by_rater(self) -> dict[Any, float]:
+        """Each rater's fitted noise scale κ by rater id (empty without per-rater noise)."""
+        kappa = self.hyp.rater_noise_scales
+        if kappa is None:
+            return {}
+        return {r: float(k) for r, k in zip(self.rater_ids, kappa, strict=True)}
+
+
+def noise_scales_for(by_rater: Mapping[Any, float], rater_ids: Sequence[Any]) -> FloatArray | None:
+    """κ (len(rater_ids),) for raters in a fit's own numbering from κ by rater id (a rater
+    it does not name: 1), or None for an empty mapping (one noise for everybody)."""
+    if not by_rater:
+        return None
+    return np.asarray([float(by_rater.get(r, 1.0)) for r in rater_ids], dtype=np.float64)
+
 
 def fit_reward(
     omega: npt.ArrayLike,
@@ -80,9 +96,14 @@ def fit_reward(
     space: ParameterSpace,
     *,
     keep: npt.ArrayLike | None = None,
+    noise_by_rater: Mapping[Any, float] | None = None,
 ) -> tuple[LaplaceFit, Feedback]:
-    """The Laplace fit at fixed hyperparameters over the kept trials (no evidence fit)."""
-    x, fb = reward_data(omega, contexts_m_per_s, scores, preferences, space, keep=keep)
+    """The Laplace fit at fixed hyperparameters over the kept trials (no evidence fit).
+    noise_by_rater (a refit's `RefitResult.noise_by_rater`), when given, sets hyp's κ for
+    this fit's own numbering of the raters (`noise_scales_for`)."""
+    x, fb, rater_ids = reward_data(omega, contexts_m_per_s, scores, preferences, space, keep=keep)
+    if noise_by_rater is not None:
+        hyp = replace(hyp, rater_noise_scales=noise_scales_for(noise_by_rater, rater_ids))
     return fit_map(x, fb, hyp), fb
 
 
@@ -94,13 +115,15 @@ def reward_data(
     space: ParameterSpace,
     *,
     keep: npt.ArrayLike | None = None,
-) -> tuple[FloatArray, Feedback]:
-    """The GP's inputs x (n_kept, d + 1) of the kept trials (keep (n,) bool; None: all) and
-    their feedback, renumbered over the kept trials (`to_feedback`)."""
+) -> tuple[FloatArray, Feedback, list[Any]]:
+    """The GP's inputs x (n_kept, d + 1) of the kept trials (keep (n,) bool; None: all),
+    their feedback, renumbered over the kept trials, and the rater ids in its numbering
+    (`to_feedback`)."""
     om = np.asarray(omega, dtype=np.float64).reshape(-1, space.n_params)
-    fb, _ = to_feedback(len(om), scores, preferences, keep)
+    fb, rater_ids = to_feedback(len(om), scores, preferences, keep)
     kept = np.ones(len(om), dtype=bool) if keep is None else np.asarray(keep, dtype=bool)
-    return space.gp_inputs(om[kept], np.asarray(contexts_m_per_s, dtype=np.float64)[kept]), fb
+    x = space.gp_inputs(om[kept], np.asarray(contexts_m_per_s, dtype=np.float64)[kept])
+    return x, fb, rater_ids
 
 
 def fit_reward_model(
@@ -183,8 +206,7 @@ def refit(
     keep = ok if config.drop_failed_trials else np.ones(n, dtype=bool)
     if keep.sum() < 2:
         raise ValueError("need at least 2 trials to refit")
-    x, fb = reward_data(om, s, scores, preferences, space, keep=keep)
-    _, rater_ids = to_feedback(n, scores, preferences, keep)
+    x, fb, rater_ids = reward_data(om, s, scores, preferences, space, keep=keep)
     if fb.n_terms == 0:
         raise ValueError("no feedback to fit the reward model to")
     fitted = fit_reward_model(x, fb, previous_hyp, config, rng)

@@ -46,7 +46,7 @@ import numpy.typing as npt
 from scipy.stats import spearmanr
 
 from app.learning import queries, raters
-from app.learning.answers import Preference, Score, feedback_before, to_feedback
+from app.learning.answers import Preference, Score, feedback_before
 from app.learning.contexts import AUTHORS, ContextPreset
 from app.learning.jobs import (
     MapFn,
@@ -211,7 +211,6 @@ class HandoverStudy:
         self.policy = space.initial_policy()
         self.hyp: Hyperparameters | None = None
         self.last_refit: RefitResult | None = None
-        self.last_refit_raters: list[Any] = []  # the last refit's rater numbering
         self.jobs: list[TrialJob] = []
         self._omega: list[FloatArray] = []
         self._contexts: list[float] = []
@@ -281,13 +280,13 @@ class HandoverStudy:
         before = feedback_before(new, self.scores, self.preferences)
         if self.config.query_strategy in queries.PAIR_CRITERIA and before is not None:
             hyp = self.hyp or self.config.initial_hyperparameters(self.space.n_params + 1)
-            if hyp.rater_noise_scales is not None:  # the last refit's κ, by rater name
-                _, names = to_feedback(new + 1, *before)
-                known = dict(zip(self.last_refit_raters, hyp.rater_noise_scales, strict=True))
-                kappa = np.asarray([known.get(r, 1.0) for r in names])
-                hyp = dataclasses.replace(hyp, rater_noise_scales=kappa)
-            fit, _ = fit_reward(
-                self.omega[: new + 1], self.contexts[: new + 1], *before, hyp, self.space
+            fit, _ = fit_reward(  # the last refit's κ by rater: this fit numbers them anew
+                self.omega[: new + 1],
+                self.contexts[: new + 1],
+                *before,
+                hyp,
+                self.space,
+                noise_by_rater=None if self.last_refit is None else self.last_refit.noise_by_rater,
             )
         choice = choose_queries(
             new,
@@ -362,7 +361,6 @@ class HandoverStudy:
             score_samples=self.oracle_rewards if self.oracle else None,
         )
         self._n_refits += 1
-        self.last_refit_raters = list(result.rater_ids)
         self.hyp = result.hyp
         self.policy = result.policy
         self.last_refit = result

@@ -25,7 +25,7 @@ from app.learning.agreement import (
     score_alpha,
 )
 from app.services import reads
-from app.services.refits import NOISE_BY_RATER
+from app.services.refits import noise_by_rater
 
 
 def _finite_or_none(value: Any) -> Any:
@@ -68,7 +68,7 @@ def session_agreement(db: Session, session_id: int) -> dict[str, Any]:
     ]
     per_rater = {r.rater: r for r in rater_agreement(scores, comparisons)}
     newest = reads.latest_fit(db, session_id)
-    noise = dict((newest.hyperparameters or {}).get(NOISE_BY_RATER) or {}) if newest else {}
+    noise = noise_by_rater(newest.hyperparameters or {}) if newest else {}
     rater_ids = db.scalars(
         select(models.Rater.id)
         .where(models.Rater.session_id == session_id)
@@ -81,8 +81,8 @@ def session_agreement(db: Session, session_id: int) -> dict[str, Any]:
             {
                 "rater_id": rid,
                 **{k: v for k, v in _plain(per_rater[rid]).items() if k != "rater"},
-                "noise_scale": noise.get(str(rid)),
-                "flags": rater_flags(per_rater[rid], noise.get(str(rid))),
+                "noise_scale": noise.get(rid),
+                "flags": rater_flags(per_rater[rid], noise.get(rid)),
             }
             for rid in rater_ids
             if rid in per_rater

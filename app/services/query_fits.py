@@ -20,7 +20,6 @@ only when one of those changes.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import threading
 from collections import OrderedDict
@@ -31,7 +30,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.learning.answers import feedback_before, to_feedback
+from app.learning.answers import feedback_before
 from app.learning.refit import fit_reward
 from app.learning.reward import LaplaceFit
 from app.services import refits
@@ -117,18 +116,14 @@ class QueryFits:
             if stored is None
             else refits.hyperparameters_from_json(stored)
         )
-        if stored is not None:  # the fit's κ by rater id, in this fit's numbering
-            _, rater_ids = to_feedback(k + 1, scores, preferences)
-            hyp = dataclasses.replace(
-                hyp, rater_noise_scales=refits.noise_scales_for(stored, rater_ids)
-            )
-        fit, _ = fit_reward(
+        fit, _ = fit_reward(  # the stored κ by rater id: this fit numbers the raters anew
             np.asarray(inputs.omega[: k + 1]),
             np.asarray(inputs.contexts_m_per_s[: k + 1]),
             scores,
             preferences,
             hyp,
             space,
+            noise_by_rater=None if stored is None else refits.noise_by_rater(stored),
         )
         _CACHE.put(key, fit)
         return fit

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -87,13 +86,9 @@ NOISE_BY_RATER = "rater_noise_by_rater"
 hyperparameters: the positional `rater_noise_scales` follow the fit's own numbering."""
 
 
-def noise_scales_for(data: dict[str, Any], rater_ids: Sequence[Any]) -> np.ndarray | None:
-    """A stored fit's κ for raters in another numbering (a rater the fit did not see: 1),
-    or None when the fit has no per-rater noise."""
-    by_rater = data.get(NOISE_BY_RATER)
-    if not by_rater:
-        return None
-    return np.asarray([float(by_rater.get(str(r), 1.0)) for r in rater_ids], dtype=np.float64)
+def noise_by_rater(data: dict[str, Any]) -> dict[int, float]:
+    """A stored fit's κ by rater id (`NOISE_BY_RATER`; empty without per-rater noise)."""
+    return {int(r): float(k) for r, k in (data.get(NOISE_BY_RATER) or {}).items()}
 
 
 def hyperparameters_to_json(hyp: Hyperparameters) -> dict[str, Any]:
@@ -255,11 +250,8 @@ def compute_refit(inputs: RefitInputs) -> RefitOutputs:
         session_rng(config, "refit", inputs.fit_number),
     )
     hyperparameters = hyperparameters_to_json(result.hyp)
-    if result.hyp.rater_noise_scales is not None:
-        hyperparameters[NOISE_BY_RATER] = {
-            str(rater): float(k)
-            for rater, k in zip(result.rater_ids, result.hyp.rater_noise_scales, strict=True)
-        }
+    if result.noise_by_rater:
+        hyperparameters[NOISE_BY_RATER] = {str(r): k for r, k in result.noise_by_rater.items()}
     return RefitOutputs(
         hyperparameters=hyperparameters,
         log_evidence=float(result.log_evidence),

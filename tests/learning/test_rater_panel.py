@@ -91,6 +91,6 @@ def test_in_the_study_a_clicker_in_the_panel_gets_the_larger_noise_scale() -> No
     list(study.run(50))
     assert {p.rater for p in study.preferences} == {"attentive", "clicker"}
     assert all(p.rater == ("attentive" if p.b % 2 == 0 else "clicker") for p in study.preferences)
-    assert study.hyp is not None and study.hyp.rater_noise_scales is not None
-    kappa = dict(zip(study.last_refit_raters, study.hyp.rater_noise_scales, strict=True))
+    assert study.last_refit is not None
+    kappa = study.last_refit.noise_by_rater
     assert kappa["clicker"] >= 3.0 * kappa["attentive"]

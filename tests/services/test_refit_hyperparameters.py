@@ -10,12 +10,13 @@ import pytest
 from pydantic import ValidationError
 
 from app.learning.answers import Preference, Score
+from app.learning.refit import noise_scales_for
 from app.services.protocol import parameter_space, protocol_config
 from app.services.refits import (
     NOISE_BY_RATER,
     RefitInputs,
     compute_refit,
-    noise_scales_for,
+    noise_by_rater,
     policy_to_json,
 )
 from app.services.session_config import SessionConfig
@@ -130,7 +131,8 @@ def test_a_per_rater_noise_weighs_a_random_clicker_less_and_is_stored_by_rater_i
     # the stored scales, read back for another numbering of the raters (a new one: 1)
     stored = per_rater.hyperparameters
     np.testing.assert_allclose(
-        noise_scales_for(stored, [22, 33, 11]), [by_rater["22"], 1.0, by_rater["11"]]
+        noise_scales_for(noise_by_rater(stored), [22, 33, 11]),
+        [by_rater["22"], 1.0, by_rater["11"]],
     )
 
 

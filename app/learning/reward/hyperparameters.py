@@ -357,12 +357,10 @@ def fit_hyperparameters(
             raise ValueError(
                 f"rater_noise_prior_std must be positive and finite, got {rater_noise_prior_std}"
             )
-        given = initial.rater_noise_scales
-        start_kappa = np.ones(n_raters) if given is None or len(given) != n_raters else given
-        bounds += [LOG_BOUNDS_RATER_NOISE] * n_raters
-        start_lik += list(np.log(start_kappa))
-        if given is None or len(given) != n_raters:
+        if initial.rater_noise_scales is None or len(initial.rater_noise_scales) != n_raters:
             initial = replace(initial, rater_noise_scales=np.ones(n_raters))
+        bounds += [LOG_BOUNDS_RATER_NOISE] * n_raters
+        start_lik += list(np.log(np.asarray(initial.rater_noise_scales)))
     low = np.array([b[0] for b in bounds])
     high = np.array([b[1] for b in bounds])
     objective = _EvidenceObjective(
