@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from collections.abc import Sequence
 
-from sqlalchemy import update
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from app.db import models
@@ -29,3 +29,14 @@ def mark_done(db: Session, trial_ids: Sequence[int]) -> None:
             )
         )
     db.commit()
+
+
+def trial_ids(db: Session, session_id: int) -> list[int]:
+    """The session's trial ids in their order."""
+    return list(
+        db.scalars(
+            select(models.Trial.id)
+            .where(models.Trial.session_id == session_id)
+            .order_by(models.Trial.index_in_session)
+        )
+    )

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import models
@@ -11,7 +10,7 @@ from app.services import feedback, sessions
 from app.services.agreement import session_agreement
 from app.services.refits import NOISE_BY_RATER
 from app.services.session_config import SessionConfig
-from tests.factories import mark_done
+from tests.factories import mark_done, trial_ids
 
 
 def test_a_rater_who_contradicts_two_agreeing_raters_is_flagged_with_both_reasons(
@@ -22,13 +21,7 @@ def test_a_rater_who_contradicts_two_agreeing_raters_is_flagged_with_both_reason
     )
     session = sessions.create_session(db, name="flags", config=config)
     raters = [sessions.add_rater(db, session=session, name=n)[0] for n in ("a", "b", "c")]
-    ids = list(
-        db.scalars(
-            select(models.Trial.id)
-            .where(models.Trial.session_id == session.id)
-            .order_by(models.Trial.index_in_session)
-        )
-    )
+    ids = trial_ids(db, session.id)
     mark_done(db, ids)
     for k in range(1, len(ids)):
         agreed = "a" if k % 3 else "b"

@@ -3,13 +3,11 @@ example: three trials, comparisons 1-2 and 2-3 live, a comparison 1-3 withdrawn.
 
 from __future__ import annotations
 
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.db import models
 from app.services import answer_counts, feedback, sessions
 from app.services.session_config import SessionConfig
-from tests.factories import mark_done
+from tests.factories import mark_done, trial_ids
 
 
 def test_a_trial_counts_every_comparison_it_is_in_and_a_batch_each_comparison_once(
@@ -19,11 +17,7 @@ def test_a_trial_counts_every_comparison_it_is_in_and_a_batch_each_comparison_on
         {"n_initial_trials": 3, "batch_size": 2, "max_trials": 5, "watch_gate": False}
     )
     session = sessions.create_session(db, name="counts", config=config)
-    t1, t2, t3 = db.scalars(
-        select(models.Trial.id)
-        .where(models.Trial.session_id == session.id)
-        .order_by(models.Trial.index_in_session)
-    )
+    t1, t2, t3 = trial_ids(db, session.id)
     mark_done(db, [t1, t2, t3])
     ann, _ = sessions.add_rater(db, session=session, name="ann")
     bob, _ = sessions.add_rater(db, session=session, name="bob")

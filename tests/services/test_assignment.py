@@ -19,7 +19,7 @@ from app.services.batches import batch_progress
 from app.services.feedback_counts import FeedbackCount, batch_feedback_counts
 from app.services.holds import HoldBook
 from app.services.session_config import SessionConfig
-from tests.factories import mark_done
+from tests.factories import mark_done, trial_ids
 
 
 def _session_done(db: Session, **config: object) -> tuple[models.LearningSession, list[int]]:
@@ -28,13 +28,7 @@ def _session_done(db: Session, **config: object) -> tuple[models.LearningSession
         {"n_initial_trials": 6, "batch_size": 2, "max_trials": 8, "overlap": False, **config}
     )
     session = sessions.create_session(db, name="assign", config=cfg)
-    ids = list(
-        db.scalars(
-            select(models.Trial.id)
-            .where(models.Trial.session_id == session.id)
-            .order_by(models.Trial.index_in_session)
-        )
-    )[:6]
+    ids = trial_ids(db, session.id)[:6]
     mark_done(db, ids)
     return session, ids
 

@@ -11,7 +11,7 @@ from app.services import feedback, restoring, sessions
 from app.services.batches import batch_progress
 from app.services.session_config import SessionConfig
 from app.services.simulation import TrialOutput
-from tests.factories import mark_done
+from tests.factories import mark_done, trial_ids
 
 
 def _output(trial: models.Trial, **metrics: object) -> TrialOutput:
@@ -63,13 +63,7 @@ def test_a_trial_that_cannot_be_restored_counts_as_failed_so_its_batch_completes
             {"n_initial_trials": 3, "batch_size": 2, "max_trials": 5}
         ),
     )
-    ids = list(
-        db.scalars(
-            select(models.Trial.id)
-            .where(models.Trial.session_id == session.id)
-            .order_by(models.Trial.index_in_session)
-        )
-    )
+    ids = trial_ids(db, session.id)
     mark_done(db, ids)
     rater, _ = sessions.add_rater(db, session=session, name="a")
     for k, trial_id in enumerate(ids[:2]):

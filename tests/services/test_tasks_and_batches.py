@@ -7,7 +7,7 @@ gets and when a batch counts as complete, not the simulator.
 from __future__ import annotations
 
 import pytest
-from sqlalchemy import select, update
+from sqlalchemy import update
 from sqlalchemy.orm import Session
 
 from app.db import models
@@ -16,7 +16,7 @@ from app.services.batches import batch_progress
 from app.services.feedback_counts import FeedbackCount, batch_feedback_counts
 from app.services.holds import HoldBook
 from app.services.session_config import SessionConfig
-from tests.factories import mark_done
+from tests.factories import mark_done, trial_ids
 
 
 def _session(db: Session, **config: object) -> models.LearningSession:
@@ -28,13 +28,7 @@ def _session(db: Session, **config: object) -> models.LearningSession:
 
 def _finish(db: Session, session: models.LearningSession, n: int | None = None) -> list[int]:
     """Mark the first n queued trials of the session done; return all trial ids in order."""
-    ids = list(
-        db.scalars(
-            select(models.Trial.id)
-            .where(models.Trial.session_id == session.id)
-            .order_by(models.Trial.index_in_session)
-        )
-    )
+    ids = trial_ids(db, session.id)
     mark_done(db, ids[:n])
     return ids
 
@@ -295,13 +289,7 @@ def test_a_trial_finished_before_its_predecessor_waits_for_it(db: Session, holds
     when its own score is skipped, and the batch can complete."""
     session = _session(db, n_initial_trials=3, max_trials=3)
     rater, _ = sessions.add_rater(db, session=session, name="a")
-    ids = list(
-        db.scalars(
-            select(models.Trial.id)
-            .where(models.Trial.session_id == session.id)
-            .order_by(models.Trial.index_in_session)
-        )
-    )
+    ids = trial_ids(db, session.id)
     mark_done(db, [ids[1]])  # the second trial finished first
     waiting = _next(db, holds, session, rater)
     assert isinstance(waiting, tasks.Wait) and waiting.reason == "simulating"
