@@ -3,7 +3,7 @@
 stdout carries only each command's result (JSON or the benchmark table); PyBullet's and
 viser's banners and all logs go to stderr.
 
-Why about 560 lines: one typer command per function, each a thin adapter (parse the
+Why about 600 lines: one typer command per function, each a thin adapter (parse the
 options, call the benchmark or the app, print); the server's commands already live in
 app/cli_server.py, and the benchmark commands are the split to make next.
 """
