@@ -97,7 +97,24 @@ class ScoreAgreementOut(BaseModel):
     )
 
 
-class RaterAgreementOut(BaseModel):
+class RepeatConsistencyOut(BaseModel):
+    n_repeated_comparisons: int = Field(
+        description='blinded repeats of comparisons, answered both times (not "can\'t tell")'
+    )
+    repeated_comparison_same: float | None = Field(
+        description="the share of them answered the same way both times"
+    )
+    n_repeated_scores: int = Field(description="blinded repeats of scores")
+    repeated_score_mean_abs_diff: float | None = Field(
+        description="mean |first score - repeated score|"
+    )
+    repeated_score_alpha: float | None = Field(
+        description="Krippendorff's alpha (ordinal) of the first and repeated scores "
+        "(test-retest; null when undefined)"
+    )
+
+
+class RaterAgreementOut(RepeatConsistencyOut):
     rater_id: int
     n_comparisons: int = Field(
         description="the rater's answers about pairs on which the other raters agree"
@@ -118,14 +135,19 @@ class RaterAgreementOut(BaseModel):
     )
     flags: list[str] = Field(
         description="why the rater's answers look careless (app.learning.agreement."
-        "rater_flags): comparisons that match the others' no better than chance, or a "
-        "large fitted noise scale; empty when none applies"
+        "rater_flags): comparisons that match the others' no better than chance, repeats "
+        "that match its own first answers no better than chance, or a large fitted noise "
+        "scale; empty when none applies"
     )
 
 
 class AgreementOut(BaseModel):
     comparisons: ComparisonAgreementOut
     scores: ScoreAgreementOut
+    repeats: RepeatConsistencyOut = Field(
+        description="every rater's blinded repeats pooled: how consistently the session's "
+        "raters answer the same item twice"
+    )
     raters: list[RaterAgreementOut] = Field(
         description="each rater with live answers, against the consensus of the others"
     )
@@ -178,7 +200,7 @@ def session_trials(session_id: IdPath, db: DbDep, _: AdminDep) -> list[TrialRow]
     scores: dict[int, list[int]] = {t: [] for t in ids}
     for trial_id, score in db.execute(
         select(models.Score.trial_id, models.Score.score).where(
-            models.Score.trial_id.in_(ids), models.Score.withdrawn_at.is_(None)
+            models.Score.trial_id.in_(ids), models.live_answer(models.Score)
         )
     ):
         scores[trial_id].append(score)

@@ -90,6 +90,12 @@ def _timing(served: tuple[float, Hold] | None, trial_ids: tuple[int, ...]) -> Ti
     return watching.answer_timing(served, trial_ids)
 
 
+def _is_repeat(served: tuple[float, Hold] | None) -> bool:
+    """Whether the rater's hold on the answered item is a blinded repeat
+    (app.services.repeats): its answer is then stored as a repeat."""
+    return served is not None and served[1].repeat
+
+
 def _own_session(db: Session, rater: models.Rater, session_id: int) -> None:
     """404 for an unknown session, 403 for another session than the rater's."""
     if db.get(models.LearningSession, session_id) is None:
@@ -117,7 +123,8 @@ async def post_score(
 
     409 when the session's watch gate is on and the score came sooner after the trial was
     served to the rater than its replay takes to watch (app.services.watching)."""
-    timing = _timing(holds.served(rater.id, "rate", trial_id, None), (trial_id,))
+    served = holds.served(rater.id, "rate", trial_id, None)
+    timing = _timing(served, (trial_id,))
 
     def write(db: Session) -> Stored:
         return feedback.record_score(
@@ -128,6 +135,7 @@ async def post_score(
             client_id=body.client_id,
             commit=False,
             timing=timing,
+            repeat=_is_repeat(served),
         )
 
     return _out(await _record(answers, holds, rater, orchestrator, write), response)
@@ -150,9 +158,8 @@ async def post_preference(
 ) -> schemas.FeedbackOut:
     """A (trial_a) or B (trial_b), equal, or can't tell (409 before the pair's replay
     could have been watched, as for scores)."""
-    timing = _timing(
-        holds.served(rater.id, "compare", body.trial_b, body.trial_a), (body.trial_a, body.trial_b)
-    )
+    served = holds.served(rater.id, "compare", body.trial_b, body.trial_a)
+    timing = _timing(served, (body.trial_a, body.trial_b))
 
     def write(db: Session) -> Stored:
         _own_session(db, rater, session_id)
@@ -165,6 +172,7 @@ async def post_preference(
             client_id=body.client_id,
             commit=False,
             timing=timing,
+            repeat=_is_repeat(served),
         )
 
     return _out(await _record(answers, holds, rater, orchestrator, write), response)
@@ -249,7 +257,13 @@ async def post_undo(
     stored = await _record(answers, holds, rater, orchestrator, write, is_answer=False)
     item = _item_of(stored)
     if item is not None:  # the undone item is back with its rater, served again now
-        holds.hold(rater.session_id, rater.id, *item, settings.hold_seconds)
+        holds.hold(
+            rater.session_id,
+            rater.id,
+            *item,
+            settings.hold_seconds,
+            repeat=stored.repeat_of is not None,  # an undone repeat is asked again as one
+        )
         if watch:
             holds.set_watch(rater.id, *item, *watch[0])
     out = _out(stored, response)

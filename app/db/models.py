@@ -1,8 +1,9 @@
 """The database tables (SQLAlchemy 2 declarative). No business logic lives here.
 
 The constraints that keep feedback honest are in the database itself, not only in code:
-one live score per rater per trial, one live preference per rater per ordered pair, a
-client-made submission id unique per rater. A row is never deleted: undoing or replacing
+one live score per rater per trial, one live preference per rater per ordered pair (each
+besides at most one live blinded repeat of it, ``repeat_of_id``), a client-made submission
+id unique per rater. A row is never deleted: undoing or replacing
 an answer sets its ``withdrawn_at`` (and ``replaced_by_id``) and adds a new row.
 
 Alembic (``migrations/``) is the schema's authority; ``tests/migrations`` checks that these
@@ -20,6 +21,7 @@ from typing import Any, ClassVar, Literal, get_args
 from sqlalchemy import (
     JSON,
     CheckConstraint,
+    ColumnElement,
     Float,
     ForeignKey,
     Index,
@@ -27,6 +29,7 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
+    and_,
     false,
     func,
     text,
@@ -47,6 +50,10 @@ FIT_TRIGGERS = ("batch", "admin")
 SUBMISSION_KINDS = (*get_args(AnswerKind), "undo")
 UNDO_TARGET_KINDS: tuple[str, ...] = get_args(AnswerKind)
 SCORE_MIN, SCORE_MAX = 1, 10
+# A rater's live answer to an item (at most one), and a live blinded repeat of one (at
+# most one per answer): the conditions of the partial unique indexes below.
+LIVE_ANSWER = "withdrawn_at IS NULL AND repeat_of_id IS NULL"
+LIVE_REPEAT = "withdrawn_at IS NULL AND repeat_of_id IS NOT NULL"
 
 # Named constraints, so that Alembic's batch mode on SQLite can find them again.
 NAMING_CONVENTION = {
@@ -221,8 +228,15 @@ class Score(Base):
             "rater_id",
             "trial_id",
             unique=True,
-            sqlite_where=text("withdrawn_at IS NULL"),
-            postgresql_where=text("withdrawn_at IS NULL"),
+            sqlite_where=text(LIVE_ANSWER),
+            postgresql_where=text(LIVE_ANSWER),
+        ),
+        Index(
+            "uq_scores_live_repeat_of_id",
+            "repeat_of_id",
+            unique=True,
+            sqlite_where=text(LIVE_REPEAT),
+            postgresql_where=text(LIVE_REPEAT),
         ),
     )
 
@@ -235,6 +249,10 @@ class Score(Base):
     withdrawn_at: Mapped[dt.datetime | None]
     """When the score was undone or replaced; a withdrawn score is kept, never deleted."""
     replaced_by_id: Mapped[int | None] = mapped_column(ForeignKey("scores.id"))
+    repeat_of_id: Mapped[int | None] = mapped_column(ForeignKey("scores.id"))
+    """The score this one repeats: the same rater asked again, blinded, about the same
+    trial (app.services.repeats). A repeat measures the rater's consistency and never
+    counts as feedback a second time; null for an ordinary score."""
 
 
 class Preference(Base):
@@ -250,8 +268,15 @@ class Preference(Base):
             "trial_a_id",
             "trial_b_id",
             unique=True,
-            sqlite_where=text("withdrawn_at IS NULL"),
-            postgresql_where=text("withdrawn_at IS NULL"),
+            sqlite_where=text(LIVE_ANSWER),
+            postgresql_where=text(LIVE_ANSWER),
+        ),
+        Index(
+            "uq_preferences_live_repeat_of_id",
+            "repeat_of_id",
+            unique=True,
+            sqlite_where=text(LIVE_REPEAT),
+            postgresql_where=text(LIVE_REPEAT),
         ),
     )
 
@@ -265,6 +290,8 @@ class Preference(Base):
     created_at: Mapped[dt.datetime] = created_at_column()
     withdrawn_at: Mapped[dt.datetime | None]
     replaced_by_id: Mapped[int | None] = mapped_column(ForeignKey("preferences.id"))
+    repeat_of_id: Mapped[int | None] = mapped_column(ForeignKey("preferences.id"))
+    """The preference this one repeats (as for scores); null for an ordinary one."""
 
 
 class Skip(Base):
@@ -317,3 +344,15 @@ class AdminCredential(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     token_hash: Mapped[str] = mapped_column(String(128), unique=True)
     created_at: Mapped[dt.datetime] = created_at_column()
+
+
+def live_answer(table: type[Score] | type[Preference]) -> ColumnElement[bool]:
+    """The rows of `table` that are feedback: live, and not a blinded repeat of another
+    row (`LIVE_ANSWER`, the condition of the table's one-live-answer index). Every count
+    of feedback and every fit reads answers through this, so a repeat never counts twice."""
+    return and_(table.withdrawn_at.is_(None), table.repeat_of_id.is_(None))
+
+
+def live_repeat(table: type[Score] | type[Preference]) -> ColumnElement[bool]:
+    """The rows of `table` that are live blinded repeats (`LIVE_REPEAT`)."""
+    return and_(table.withdrawn_at.is_(None), table.repeat_of_id.is_not(None))

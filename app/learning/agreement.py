@@ -26,10 +26,17 @@ a rater never agrees with itself):
   mean score, and (three trials or more) the Spearman correlation with it, which a rater
   who uses another part of the scale but orders the trials alike still gets high.
 
+Per rater against itself (`self_consistency`), on blinded repeats (an item asked of the
+rater again later, app.services.repeats): the share of repeated comparisons given the same
+outcome both times, and for repeated scores the mean |first − repeat| and Krippendorff's α
+(ordinal) with the first and the repeated answers as two coders (test-retest reliability).
+
 Flags (`rater_flags`, ours): a rater whose comparisons match the others' consensus no more
 often than a coin would (one-sided binomial test of the matches against 1/2, p ≥ 0.05, from
-`MIN_ANSWERS_TO_FLAG` such answers on), or whose fitted noise scale is at least
-`NOISE_SCALE_TO_FLAG` times the others' (its answers then weigh a ninth or less). With two
+`MIN_ANSWERS_TO_FLAG` such answers on); whose repeated comparisons repeat its own first
+outcome no more often than a coin would (the same test, from `MIN_REPEATS_TO_FLAG` repeats);
+or whose fitted noise scale is at least `NOISE_SCALE_TO_FLAG` times the others' (its
+answers then weigh a ninth or less). With two
 raters the consensus of "the others" is one rater, so a flag says that the two disagree,
 not which of them is careless.
 
@@ -51,6 +58,7 @@ from scipy.stats import binomtest, spearmanr
 from app.learning.reward import SCORE_MAX, SCORE_MIN
 
 MIN_ANSWERS_TO_FLAG = 20  # comparisons against a consensus before a rater can be flagged
+MIN_REPEATS_TO_FLAG = 8  # repeated comparisons before a rater can be flagged as inconsistent
 CHANCE_P_VALUE = 0.05
 NOISE_SCALE_TO_FLAG = 3.0
 
@@ -116,6 +124,24 @@ class RaterAgreement:
     n_scores: int
     score_mean_abs_diff: float
     score_rank_correlation: float
+
+
+@dataclass(frozen=True)
+class SelfConsistency:
+    """One rater's blinded repeats against its own first answers (module docstring).
+
+    n_comparisons: repeated comparisons with an outcome both times ("can't tell" either
+    time is left out); comparison_same: the share repeated with the same outcome (NaN
+    without any); n_scores: repeated scores; score_mean_abs_diff: the mean |first −
+    repeat| (NaN without any); score_alpha: Krippendorff's α (ordinal) of the (first,
+    repeat) pairs (NaN when undefined)."""
+
+    rater: Rater
+    n_comparisons: int
+    comparison_same: float
+    n_scores: int
+    score_mean_abs_diff: float
+    score_alpha: float
 
 
 def pair_outcome(comparison: RatedComparison) -> tuple[tuple[int, int], Outcome] | None:
@@ -253,18 +279,81 @@ def rater_agreement(
     return out
 
 
-def rater_flags(agreement: RaterAgreement, noise_scale: float | None = None) -> list[str]:
+def self_consistency(
+    scores: Sequence[tuple[RatedScore, RatedScore]],
+    comparisons: Sequence[tuple[RatedComparison, RatedComparison]],
+) -> list[SelfConsistency]:
+    """Each rater with a repeat: its (first answer, repeat) pairs compared (module
+    docstring), in the order the raters first appear in scores, then comparisons.
+    ValueError for a pair whose two answers are of different raters or items."""
+    for first, again in scores:
+        if (first.rater, first.trial) != (again.rater, again.trial):
+            raise ValueError(f"a repeat of another score: {first} and {again}")
+    for first_c, again_c in comparisons:
+        if first_c.rater != again_c.rater or {first_c.a, first_c.b} != {again_c.a, again_c.b}:
+            raise ValueError(f"a repeat of another comparison: {first_c} and {again_c}")
+    raters = list(dict.fromkeys([f.rater for f, _ in scores] + [f.rater for f, _ in comparisons]))
+    levels = [float(v) for v in range(int(SCORE_MIN), int(SCORE_MAX) + 1)]
+    out = []
+    for rater in raters:
+        same = []
+        for first_c, again_c in comparisons:
+            read_first, read_again = pair_outcome(first_c), pair_outcome(again_c)
+            if first_c.rater == rater and read_first is not None and read_again is not None:
+                same.append(read_first[1] == read_again[1])
+        pairs = [(f.value, a.value) for f, a in scores if f.rater == rater]
+        for value in (v for pair in pairs for v in pair):
+            if not (math.isfinite(value) and SCORE_MIN <= value <= SCORE_MAX):
+                raise ValueError(f"a score must lie in {SCORE_MIN}-{SCORE_MAX}, got {value!r}")
+        units: list[dict[Rater, float]] = [{"first": f, "repeat": a} for f, a in pairs]
+        out.append(
+            SelfConsistency(
+                rater=rater,
+                n_comparisons=len(same),
+                comparison_same=float(np.mean(same)) if same else math.nan,
+                n_scores=len(pairs),
+                score_mean_abs_diff=(
+                    float(np.mean([abs(f - a) for f, a in pairs])) if pairs else math.nan
+                ),
+                score_alpha=_alpha(units, "ordinal", levels),
+            )
+        )
+    return out
+
+
+def _no_better_than_chance(share: float, n: int) -> tuple[int, float] | None:
+    """(k, p) when k = share·n successes of n are no more than a fair coin gives
+    (one-sided binomial test against 1/2, p ≥ CHANCE_P_VALUE), else None."""
+    k = round(share * n)
+    p_value = float(binomtest(k, n, 0.5, alternative="greater").pvalue)
+    return (k, p_value) if p_value >= CHANCE_P_VALUE else None
+
+
+def rater_flags(
+    agreement: RaterAgreement,
+    noise_scale: float | None = None,
+    consistency: SelfConsistency | None = None,
+) -> list[str]:
     """Why a rater's answers look careless (module docstring), each reason a sentence;
-    empty when none applies. noise_scale: the rater's κ in the newest reward fit, if any."""
+    empty when none applies. noise_scale: the rater's κ in the newest reward fit, if any;
+    consistency: its blinded repeats, if any."""
     flags = []
     n = agreement.n_comparisons
+    chance = None
     if n >= MIN_ANSWERS_TO_FLAG:
-        matches = round(agreement.comparison_match * n)
-        p_value = binomtest(matches, n, 0.5, alternative="greater").pvalue
-        if p_value >= CHANCE_P_VALUE:
+        chance = _no_better_than_chance(agreement.comparison_match, n)
+    if chance is not None:
+        flags.append(
+            f"its comparisons match the others' no more often than chance "
+            f"({chance[0]} of {n}, p = {chance[1]:.2f})"
+        )
+    n_repeats = 0 if consistency is None else consistency.n_comparisons
+    if consistency is not None and n_repeats >= MIN_REPEATS_TO_FLAG:
+        chance = _no_better_than_chance(consistency.comparison_same, n_repeats)
+        if chance is not None:
             flags.append(
-                f"its comparisons match the others' no more often than chance "
-                f"({matches} of {n}, p = {p_value:.2f})"
+                f"asked again, it repeats its own comparisons no more often than chance "
+                f"({chance[0]} of {n_repeats}, p = {chance[1]:.2f})"
             )
     if noise_scale is not None and noise_scale >= NOISE_SCALE_TO_FLAG:
         flags.append(

@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session
 
 from app.db import models
 
-_LIVE_PREFERENCE = models.Preference.withdrawn_at.is_(None)
+_LIVE_PREFERENCE = models.live_answer(models.Preference)
 
 
 def comparisons_of_trials(db: Session, session_id: int) -> dict[int, int]:
@@ -53,7 +53,7 @@ def live_scores_for(db: Session, trial_ids: Sequence[int]) -> int:
     return int(
         db.scalar(
             select(func.count(models.Score.id)).where(
-                models.Score.trial_id.in_(trial_ids), models.Score.withdrawn_at.is_(None)
+                models.Score.trial_id.in_(trial_ids), models.live_answer(models.Score)
             )
         )
         or 0

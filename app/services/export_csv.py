@@ -91,6 +91,7 @@ def export_csv_zip(data: dict[str, Any]) -> bytes:
         "target_id",
         "withdrawn_at",
         "replaced_by_id",
+        "repeat_of_id",
         "served_to_answer_s",
         "watch_s",
         "could_have_watched",

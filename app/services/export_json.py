@@ -126,6 +126,7 @@ def export_session(db: Session, session: models.LearningSession) -> dict[str, An
                 "created_at": _value(s.created_at),
                 "withdrawn_at": _value(s.withdrawn_at),
                 "replaced_by_id": s.replaced_by_id,
+                "repeat_of_id": s.repeat_of_id,
                 **sub(s),
             }
             for s in scores
@@ -140,6 +141,7 @@ def export_session(db: Session, session: models.LearningSession) -> dict[str, An
                 "created_at": _value(p.created_at),
                 "withdrawn_at": _value(p.withdrawn_at),
                 "replaced_by_id": p.replaced_by_id,
+                "repeat_of_id": p.repeat_of_id,
                 **sub(p),
             }
             for p in prefs

@@ -41,7 +41,7 @@ def _batch_feedback_statement() -> Select[int, int, int]:
         .where(trial.session_id == bindparam("session_id"), trial.batch_index == bindparam("batch"))
         .scalar_subquery()
     )
-    live = (pref.withdrawn_at.is_(None), pref.choice != "cant_tell")
+    live = (models.live_answer(pref), pref.choice != "cant_tell")
     # the preference's rater declined A's own items: skipped one, or could not tell A's
     # comparison with its predecessor
     own = aliased(models.Preference)
@@ -54,13 +54,13 @@ def _batch_feedback_statement() -> Select[int, int, int]:
         exists().where(
             own.trial_b_id == pref.trial_a_id,
             own.rater_id == pref.rater_id,
-            own.withdrawn_at.is_(None),
+            models.live_answer(own),
             own.choice == "cant_tell",
         ),
     )
     feedback = union_all(
         select(score.trial_id.label("trial_id"), score.rater_id.label("rater_id")).where(
-            score.trial_id.in_(in_batch), score.withdrawn_at.is_(None)
+            score.trial_id.in_(in_batch), models.live_answer(score)
         ),
         select(pref.trial_b_id, pref.rater_id).where(pref.trial_b_id.in_(in_batch), *live),
         select(pref.trial_a_id, pref.rater_id).where(

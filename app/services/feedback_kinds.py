@@ -44,6 +44,8 @@ class Stored:
     score: int | None = None
     choice: str | None = None
     submitted_at: dt.datetime | None = None
+    repeat_of: int | None = None
+    """The answer this one repeats (a blinded repeat, app.services.repeats), else None."""
 
 
 AnswerRow = models.Score | models.Preference | models.Skip
@@ -81,11 +83,20 @@ class Kind:
 KINDS: dict[str, Kind] = {
     kind.name: kind
     for kind in (
-        Kind("score", models.Score, {"trial_id": "trial_id", "score": "score"}),
+        Kind(
+            "score",
+            models.Score,
+            {"trial_id": "trial_id", "score": "score", "repeat_of": "repeat_of_id"},
+        ),
         Kind(
             "preference",
             models.Preference,
-            {"trial_id": "trial_a_id", "other_trial_id": "trial_b_id", "choice": "choice"},
+            {
+                "trial_id": "trial_a_id",
+                "other_trial_id": "trial_b_id",
+                "choice": "choice",
+                "repeat_of": "repeat_of_id",
+            },
         ),
         Kind("skip", models.Skip, {"trial_id": "trial_id", "other_trial_id": "other_trial_id"}),
         # An undo's `Stored` names the kind it took back as its choice.

@@ -5,7 +5,10 @@ feedback row, committed in one transaction before the caller acknowledges it. A 
 the same client id returns the stored answer and stores nothing new; the same client id for
 a different answer is a conflict. A new score for a trial the rater already scored (an
 edit) withdraws the old row and points it at the new one; likewise a new preference for
-the same ordered pair. Nothing is ever deleted.
+the same ordered pair. The answer to a blinded repeat (`repeat=True`: the rater's hold
+says it is one, app.services.repeats) is a row of its own that names the live answer it
+repeats (`repeat_of_id`) and withdraws nothing but an earlier answer to the same repeat.
+Nothing is ever deleted.
 
 `record_idempotently` (also undo's, app.services.feedback_undo) runs an answer's checks
 and writes inside a SAVEPOINT and, by default, commits. With `commit=False` it leaves the
@@ -73,7 +76,7 @@ _SCORE_LOOKUP = select(
     .where(
         _SC.rater_id == bindparam("rater_id"),
         _SC.trial_id == bindparam("trial_id"),
-        _SC.withdrawn_at.is_(None),
+        models.live_answer(_SC),
     )
     .scalar_subquery(),
 )
@@ -81,9 +84,15 @@ _LIVE_PREFERENCE = select(_P.id).where(
     _P.rater_id == bindparam("rater_id"),
     _P.trial_a_id == bindparam("trial_a"),
     _P.trial_b_id == bindparam("trial_b"),
-    _P.withdrawn_at.is_(None),
+    models.live_answer(_P),
 )
 _INSERT_SUBMISSION = insert(_S)
+_LIVE_REPEAT_OF = {
+    kind: select(table.id).where(
+        table.repeat_of_id == bindparam("original_id"), table.withdrawn_at.is_(None)
+    )
+    for kind, table in (("score", _SC), ("preference", _P))
+}
 # Per kind: the answer row's INSERT; for the kinds a new answer replaces (an edit), the
 # UPDATEs that withdraw the live row and point it at its replacement.
 _INSERT: dict[str, Any] = {kind: insert(table) for kind, table in ANSWER_TABLES.items()}
@@ -248,6 +257,22 @@ def _insert_answer(
     return dataclasses.replace(answer, id=row_id, created=True, submitted_at=at)
 
 
+def _insert_repeat(
+    c: Connection,
+    rater: models.Rater,
+    client_id: str,
+    answer: Stored,
+    original_id: int,
+    timing: Timing,
+    **extra: Any,
+) -> Stored:
+    """Store `answer` as a blinded repeat of the live answer `original_id`, replacing an
+    earlier live answer to the same repeat if there is one (an edit of the repeat)."""
+    live_repeat = c.execute(_LIVE_REPEAT_OF[answer.kind], {"original_id": original_id}).scalar()
+    repeat = dataclasses.replace(answer, repeat_of=original_id)
+    return _insert_answer(c, rater, client_id, repeat, live_repeat, timing, **extra)
+
+
 def record_score(
     db: Session,
     *,
@@ -257,9 +282,12 @@ def record_score(
     client_id: str,
     commit: bool = True,
     timing: Timing = (None, None),
+    repeat: bool = False,
 ) -> Stored:
     """Store a 1-10 score (an edit if the rater scored this trial before), with its
-    `timing` (served_to_answer_s, watch_s) on the submission row."""
+    `timing` (served_to_answer_s, watch_s) on the submission row; with `repeat`, as the
+    answer to a blinded repeat of the rater's live score of the trial (an ordinary score
+    if it has none)."""
     check_client_id(client_id)
     check_score(score)
     expected = Stored("score", 0, False, trial_id=trial_id, score=score)
@@ -271,6 +299,8 @@ def record_score(
         if previous_id is not None:
             return replay_or_conflict(db, db.get_one(models.Submission, previous_id), expected)
         _check_trial(None if session_id is None else (session_id, state), rater, trial_id, "trial")
+        if repeat and live_id is not None:
+            return _insert_repeat(c, rater, client_id, expected, live_id, timing)
         return _insert_answer(c, rater, client_id, expected, live_id, timing)
 
     return record_idempotently(db, rater, client_id, expected, stage, commit=commit)
@@ -286,9 +316,11 @@ def record_preference(
     client_id: str,
     commit: bool = True,
     timing: Timing = (None, None),
+    repeat: bool = False,
 ) -> Stored:
     """Store A / B / equal / can't tell for the ordered pair (trial_a, trial_b), with its
-    `timing` (served_to_answer_s, watch_s) on the submission row."""
+    `timing` (served_to_answer_s, watch_s) on the submission row; `repeat` as for
+    `record_score`."""
     check_client_id(client_id)
     check_preference(trial_a, trial_b, choice)
     expected = Stored(
@@ -304,6 +336,10 @@ def record_preference(
         live_id = c.execute(
             _LIVE_PREFERENCE, {"rater_id": rater.id, "trial_a": trial_a, "trial_b": trial_b}
         ).scalar()
+        if repeat and live_id is not None:
+            return _insert_repeat(
+                c, rater, client_id, expected, live_id, timing, session_id=rater.session_id
+            )
         return _insert_answer(
             c, rater, client_id, expected, live_id, timing, session_id=rater.session_id
         )

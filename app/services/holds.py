@@ -40,6 +40,9 @@ class Hold:
     """Seconds its replay takes to watch (app.services.watching), once the server knows."""
     watch_gate: bool = False
     """Whether the session refuses an answer sooner than watch_s after serving."""
+    repeat: bool = False
+    """A blinded repeat of an item the rater answered before (app.services.repeats): its
+    answer is stored as a repeat. It keeps the trial from nobody else."""
 
     def is_item(self, kind: str, trial_id: int, other_trial_id: int | None) -> bool:
         return (self.kind, self.trial_id, self.other_trial_id) == (kind, trial_id, other_trial_id)
@@ -66,13 +69,14 @@ class HoldBook:
             return self._by_rater.get(rater_id)
 
     def trials_held_by_others(self, session_id: int, rater_id: int) -> set[int]:
-        """Trial ids that other raters of the session hold now (the B trial of a pair)."""
+        """Trial ids that other raters of the session hold now (the B trial of a pair;
+        not those of blinded repeats, which need nobody else to wait)."""
         with self._lock:
             self._expire()
             return {
                 h.trial_id
                 for h in self._by_rater.values()
-                if h.session_id == session_id and h.rater_id != rater_id
+                if h.session_id == session_id and h.rater_id != rater_id and not h.repeat
             }
 
     def hold(
@@ -83,8 +87,11 @@ class HoldBook:
         trial_id: int,
         other_trial_id: int | None,
         seconds: float,
+        *,
+        repeat: bool = False,
     ) -> Hold:
-        """Hold the item for the rater for `seconds` (replacing its earlier hold)."""
+        """Hold the item for the rater for `seconds` (replacing its earlier hold); `repeat`:
+        it is a blinded repeat (`Hold.repeat`)."""
         if seconds <= 0:
             raise ValueError(f"seconds must be positive, got {seconds}")
         now = self._clock()
@@ -97,10 +104,17 @@ class HoldBook:
                 and old.is_item(kind, trial_id, other_trial_id)
             )
             if keep and old is not None:
-                held = replace(old, expires_at_s=now + seconds)
+                held = replace(old, expires_at_s=now + seconds, repeat=repeat)
             else:
                 held = Hold(
-                    session_id, rater_id, kind, trial_id, other_trial_id, now + seconds, now
+                    session_id,
+                    rater_id,
+                    kind,
+                    trial_id,
+                    other_trial_id,
+                    now + seconds,
+                    now,
+                    repeat=repeat,
                 )
             self._by_rater[rater_id] = held
         return held

@@ -137,7 +137,7 @@ def first_comparisons(db: Session, session_id: int) -> dict[int, int]:
         select(models.Preference.trial_a_id, models.Preference.trial_b_id)
         .where(
             models.Preference.session_id == session_id,
-            models.Preference.withdrawn_at.is_(None),
+            models.live_answer(models.Preference),
         )
         .order_by(models.Preference.id)
     ):

@@ -152,12 +152,12 @@ def gather_inputs(
     scores = db.scalars(
         select(models.Score)
         .join(models.Trial, models.Trial.id == models.Score.trial_id)
-        .where(models.Trial.session_id == session.id, models.Score.withdrawn_at.is_(None))
+        .where(models.Trial.session_id == session.id, models.live_answer(models.Score))
         .order_by(models.Score.id)
     ).all()
     prefs = db.scalars(
         select(models.Preference)
-        .where(models.Preference.session_id == session.id, models.Preference.withdrawn_at.is_(None))
+        .where(models.Preference.session_id == session.id, models.live_answer(models.Preference))
         .order_by(models.Preference.id)
     ).all()
     used_scores = [s for s in scores if s.trial_id in position]

@@ -162,6 +162,10 @@ class SessionConfig(BaseModel):
     # how many raters the join code makes (None: no cap); the admin may add more
     max_raters: StrictInt | None = Field(default=None, ge=1, le=10_000)
     overlap: bool = False
+    # the share of a rater's items that are blinded repeats: an item it answered at least
+    # REPEAT_AFTER_ANSWERS answers before, asked again to measure its consistency, never
+    # counted twice in the fit (app.services.repeats); 0: none (the paper asked none)
+    repeat_fraction: float = Field(default=0.0, ge=0.0, le=0.5)
     # answers wait for the replay: the station's answer keys stay disabled until the replay
     # (both trials of a pair) has played through release + 0.3 s once, and the server
     # refuses an answer that arrives sooner after the item was served than that replay

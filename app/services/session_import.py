@@ -170,6 +170,12 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
         db.flush()
         new_ids[(kind, old_id)] = row.id
 
+    def repeat_of(kind: str, row: dict[str, Any]) -> int | None:
+        """The new id of the answer a blinded repeat repeats (exported before it: ids grow
+        with time); None for an ordinary answer or an export from before repeats."""
+        old = row.get("repeat_of_id")
+        return None if old is None else new_ids[(kind, old)]
+
     for s in data["scores"]:
         sub = submission("score", s)
         score_row = models.Score(
@@ -179,6 +185,7 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
             score=s["score"],
             created_at=_time(s["created_at"]),
             withdrawn_at=_time(s["withdrawn_at"]),
+            repeat_of_id=repeat_of("score", s),
         )
         keep("score", s["id"], score_row)
     for p in data["preferences"]:
@@ -192,6 +199,7 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
             choice=p["choice"],
             created_at=_time(p["created_at"]),
             withdrawn_at=_time(p["withdrawn_at"]),
+            repeat_of_id=repeat_of("preference", p),
         )
         keep("preference", p["id"], pref_row)
     for k in data["skips"]:

@@ -180,20 +180,21 @@ class SessionStatus:
 
 
 def feedback_counts(db: Session, session_id: int) -> dict[str, int]:
-    """Live scores, live preferences (by choice), skips and undos of the session."""
+    """Live scores, live preferences (by choice), skips of the session, and its live
+    blinded repeats ("repeats", scores and preferences: not counted among them)."""
     scores = (
         db.scalar(
             select(func.count())
             .select_from(models.Score)
             .join(models.Trial, models.Trial.id == models.Score.trial_id)
-            .where(models.Trial.session_id == session_id, models.Score.withdrawn_at.is_(None))
+            .where(models.Trial.session_id == session_id, models.live_answer(models.Score))
         )
         or 0
     )
     out: dict[str, Any] = {"scores": int(scores)}
     for choice, n in db.execute(
         select(models.Preference.choice, func.count())
-        .where(models.Preference.session_id == session_id, models.Preference.withdrawn_at.is_(None))
+        .where(models.Preference.session_id == session_id, models.live_answer(models.Preference))
         .group_by(models.Preference.choice)
     ):
         out[f"preferences_{choice}"] = int(n)
@@ -206,6 +207,28 @@ def feedback_counts(db: Session, session_id: int) -> dict[str, int]:
             .where(models.Trial.session_id == session_id, models.Skip.withdrawn_at.is_(None))
         )
         or 0
+    )
+    out["repeats"] = int(
+        (
+            db.scalar(
+                select(func.count())
+                .select_from(models.Score)
+                .join(models.Trial, models.Trial.id == models.Score.trial_id)
+                .where(models.Trial.session_id == session_id, models.live_repeat(models.Score))
+            )
+            or 0
+        )
+        + (
+            db.scalar(
+                select(func.count())
+                .select_from(models.Preference)
+                .where(
+                    models.Preference.session_id == session_id,
+                    models.live_repeat(models.Preference),
+                )
+            )
+            or 0
+        )
     )
     return out
 

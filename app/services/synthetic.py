@@ -109,7 +109,11 @@ def _answer_one(
     )
     if isinstance(item, tasks.Wait):
         return f"wait:{item.reason}"
-    kind = _answer(db, item, rater, person, seeds, client_id=f"synthetic-{uuid.uuid4().hex}")
+    served = holds.served(rater.id, item.kind, item.trial_id, item.other_trial_id)
+    repeat = served is not None and served[1].repeat
+    kind = _answer(
+        db, item, rater, person, seeds, client_id=f"synthetic-{uuid.uuid4().hex}", repeat=repeat
+    )
     holds.release(rater.id, item.trial_id)
     return kind
 
@@ -121,16 +125,24 @@ def _answer(
     person: SyntheticRater,
     seeds: tuple[int, int],
     client_id: str,
+    repeat: bool = False,
 ) -> str:
     """Judge the item as `person` and store (commit) the answer; return its kind. `seeds`:
-    the session's seed and the run's (module docstring)."""
+    the session's seed and the run's (module docstring). A blinded repeat (`repeat`) is
+    judged afresh, from a stream of its own: the person's noise, not a memory, decides
+    whether it answers as before."""
     session_seed, run_seed = seeds
+    again = " repeat" if repeat else ""
     trial = db.get_one(models.Trial, item.trial_id)
     if item.kind == "compare":
         assert item.other_trial_id is not None
         earlier = db.get_one(models.Trial, item.other_trial_id)
         rng = protocol_rng(
-            session_seed, "compare", earlier.index_in_session, trial.index_in_session, run_seed
+            session_seed,
+            f"compare{again}",
+            earlier.index_in_session,
+            trial.index_in_session,
+            run_seed,
         )
         choice = person.compare(earlier.metrics or {}, trial.metrics or {}, rng)
         feedback.record_preference(
@@ -140,14 +152,17 @@ def _answer(
             trial_b=trial.id,
             choice=choice,
             client_id=client_id,
+            repeat=repeat,
         )
         return "preference"
-    rng = protocol_rng(session_seed, "score", trial.index_in_session, run_seed)
+    rng = protocol_rng(session_seed, f"score{again}", trial.index_in_session, run_seed)
     score = person.score(trial.metrics or {}, rng)
     if score is None:
         feedback.record_skip(
             db, rater=rater, trial_id=trial.id, other_trial_id=None, client_id=client_id
         )
         return "skip"
-    feedback.record_score(db, rater=rater, trial_id=trial.id, score=score, client_id=client_id)
+    feedback.record_score(
+        db, rater=rater, trial_id=trial.id, score=score, client_id=client_id, repeat=repeat
+    )
     return "score"

@@ -22,7 +22,9 @@ finished so far, as this server once did, let a trial finished before its predec
 scored without its comparison; when the first trial's score was then skipped, nobody ever
 judged it, and the batch waited forever.)
 
-A rater never gets an item it has answered (a live answer) or skipped; an item is held for
+A rater never gets an item it has answered (a live answer) or skipped, except as a blinded
+repeat: with the session's `repeat_fraction`, an item answered some answers before comes
+back in place of the next item, unannounced (app.services.repeats); an item is held for
 the rater it was shown to for `hold_seconds` (in the server's `HoldBook`, in memory:
 app.services.holds) so that two raters do not get the same trial
 unless the session asks for overlap; a trial stops being offered once it has feedback from
@@ -60,7 +62,7 @@ from app.db import models
 from app.learning.protocol import ProtocolConfig
 from app.learning.queries import PAIR_CRITERIA
 from app.learning.query_choice import choose_queries
-from app.services import refits
+from app.services import refits, repeats
 from app.services.feedback_counts import NO_FEEDBACK, batch_feedback_counts
 from app.services.holds import HoldBook
 from app.services.protocol import protocol_config, session_rng
@@ -98,13 +100,13 @@ def _answered_by(db: Session, rater_id: int, session_id: int) -> set[tuple[str, 
     done: set[tuple[str, int, int | None]] = set()
     for (trial_id,) in db.execute(
         select(models.Score.trial_id).where(
-            models.Score.rater_id == rater_id, models.Score.withdrawn_at.is_(None)
+            models.Score.rater_id == rater_id, models.live_answer(models.Score)
         )
     ):
         done.add(("rate", trial_id, None))
     for a, b in db.execute(
         select(models.Preference.trial_a_id, models.Preference.trial_b_id).where(
-            models.Preference.rater_id == rater_id, models.Preference.withdrawn_at.is_(None)
+            models.Preference.rater_id == rater_id, models.live_answer(models.Preference)
         )
     ):
         done.add(("compare", b, a))
@@ -232,15 +234,34 @@ def _next_item(
     )
     if mine is not None and mine.session_id == session.id:
         held = Item(mine.kind, mine.trial_id, mine.other_trial_id)
-        if (held.kind, held.trial_id, held.other_trial_id) not in answered:
+        # a blinded repeat is of an answered item (its answer releases the hold)
+        if ((held.kind, held.trial_id, held.other_trial_id) in answered) == mine.repeat:
             # still on it: the hold lasts another hold_seconds, served when it first was
             holds.hold(
-                session.id, rater.id, held.kind, held.trial_id, held.other_trial_id, hold_seconds
+                session.id,
+                rater.id,
+                held.kind,
+                held.trial_id,
+                held.other_trial_id,
+                hold_seconds,
+                repeat=mine.repeat,
             )
             following = [i for i in items if i != held]
             return replace(held, upcoming=following[0] if following else None)
         holds.drop(rater.id)
     if items:
+        repeat = repeats.repeat_for(db, config, session.id, rater.id)
+        if repeat is not None:  # instead of the next item, which comes after it
+            holds.hold(
+                session.id,
+                rater.id,
+                repeat.kind,
+                repeat.trial_id,
+                repeat.other_trial_id,
+                hold_seconds,
+                repeat=True,
+            )
+            return Item(repeat.kind, repeat.trial_id, repeat.other_trial_id, upcoming=items[0])
         item = items[0]
         holds.hold(
             session.id, rater.id, item.kind, item.trial_id, item.other_trial_id, hold_seconds

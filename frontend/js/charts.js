@@ -164,3 +164,38 @@ export function paramPlot(container, title, unit, versions, staticValues, dynami
   }, [versions, staticValues, dynamicValues], container);
   return resizing(plot, container, height);
 }
+
+/**
+ * How far each rater agrees (GET /api/sessions/{id}/agreement): per rater, the share of its
+ * comparisons that match the others' consensus, the share of its blinded repeats answered
+ * as the first time (both in %; 50 % is a coin), and its fitted noise scale (right axis).
+ * names: rater id -> name.
+ */
+export function agreementPlot(container, agreement, names, height = 240) {
+  container.replaceChildren();
+  const raters = agreement.raters;
+  const x = raters.map((_, i) => i + 1);
+  const pct = (v) => (v === null || v === undefined ? null : 100 * v);
+  const dots = (label, stroke, scale) => ({
+    label, stroke, fill: stroke, scale, paths: () => null, points: { size: 10, fill: stroke },
+  });
+  const plot = new uPlot({
+    width: widthOf(container), height,
+    title: "Agreement per rater",
+    legend: { live: false },
+    scales: { x: { time: false, range: [0.5, raters.length + 0.5] }, pct: { range: [0, 100] }, kappa: { distr: 3 } },
+    axes: [
+      { label: "rater", incrs: [1], values: (u, ticks) => ticks.map((t) => names.get(raters[t - 1]?.rater_id) ?? "") },
+      { scale: "pct", label: "matching (%)" },
+      { scale: "kappa", side: 1, label: "noise scale", grid: { show: false } },
+    ],
+    series: [
+      { label: "rater" },
+      dots("comparisons as the others answered", "#1a5fd0", "pct"),
+      dots("repeats answered as the first time", "#1e7a3a", "pct"),
+      dots("noise scale (newest fit)", "#c2410c", "kappa"),
+    ],
+  }, [x, raters.map((a) => pct(a.comparison_match)), raters.map((a) => pct(a.repeated_comparison_same)),
+    raters.map((a) => a.noise_scale ?? null)], container);
+  return resizing(plot, container, height);
+}

@@ -1,7 +1,7 @@
 // Session dashboard (researcher): status, plots, trial table, export, admin actions.
 import { api, download, param, showError, el, fmt } from "./api.js";
 import { store, upgradeStoredTokens } from "./store.js";
-import { curvePlot, ratersPlot, paramPlot } from "./charts.js";
+import { agreementPlot, curvePlot, ratersPlot, paramPlot } from "./charts.js";
 import { UNITS, unitOf } from "./units.js";
 
 const $ = (id) => document.getElementById(id);
@@ -129,10 +129,10 @@ async function refresh() {
     renderRaters(raters, agreement);
     trials = rows;
     renderTable();
-    const key = JSON.stringify([curve, policies.map((p) => p.version), raters.map((r) => r.answered_at.length)]);
+    const key = JSON.stringify([curve, policies.map((p) => p.version), raters.map((r) => r.answered_at.length), agreement]);
     if (key !== lastPlotted) {
       lastPlotted = key;
-      plot(curve, policies, raters);
+      plot(curve, policies, raters, agreement);
     }
   } catch (err) {
     if (err.status === 401) {  // the admin cookie expired (12 h): log in again
@@ -160,6 +160,8 @@ function renderRaters(raters, agreement) {
       el("td", { class: "num", "data-agreement": "comparisons", text: share(a.comparison_match, a.n_comparisons) }),
       el("td", { class: "num", "data-agreement": "score-rho", text: fmt(a.score_rank_correlation) }),
       el("td", { class: "num", "data-agreement": "score-diff", text: fmt(a.score_mean_abs_diff, 1) }),
+      el("td", { class: "num", "data-agreement": "repeats", text: share(a.repeated_comparison_same, a.n_repeated_comparisons) }),
+      el("td", { class: "num", "data-agreement": "repeat-diff", text: fmt(a.repeated_score_mean_abs_diff, 1) }),
       el("td", { class: "num", "data-agreement": "noise-scale", text: fmt(a.noise_scale) }),
       el("td", { "data-agreement": "flags", text: [...r.flags, ...(a.flags || [])].join("; ") }));
   }));
@@ -167,14 +169,19 @@ function renderRaters(raters, agreement) {
   const parts = [];
   if (c.n_pairs) parts.push(`comparisons: ${Math.round(100 * c.observed)} % of answers agree on ${c.n_pairs} pair(s) answered by two raters or more, Krippendorff's α ${fmt(c.alpha)}`);
   if (sc.n_trials) parts.push(`scores: Krippendorff's α (ordinal) ${fmt(sc.alpha)} over ${sc.n_trials} trial(s) scored by two raters or more`);
+  const rep = agreement.repeats;
+  if (rep.n_repeated_comparisons) parts.push(`blinded repeats: ${Math.round(100 * rep.repeated_comparison_same)} % of ${rep.n_repeated_comparisons} repeated comparison(s) answered as the first time`);
+  if (rep.n_repeated_scores) parts.push(`repeated scores: mean |difference| ${fmt(rep.repeated_score_mean_abs_diff, 1)} over ${rep.n_repeated_scores}`);
   if (parts.length) $("agreement").textContent = `Agreement so far: ${parts.join("; ")}.`;
 }
 
-function plot(curve, policies, raters) {
+function plot(curve, policies, raters, agreement) {
   curvePlot($("curve"), curve);
   $("curve").dataset.points = String(curve.length);
   ratersPlot($("raters"), raters);
   $("raters").dataset.raters = String(raters.length);
+  agreementPlot($("agreement-plot"), agreement, new Map(raters.map((r) => [r.id, r.name])));
+  $("agreement-plot").dataset.raters = String(agreement.raters.length);
   const grid = $("params");
   grid.replaceChildren();
   if (!policies.length) return;

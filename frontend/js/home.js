@@ -85,7 +85,7 @@ async function create(event) {
     n_initial_trials: numberOf("c-initial"), batch_size: numberOf("c-batch"), max_trials: numberOf("c-max"),
     kl_bound: numberOf("c-kl"), query_strategy: $("c-query").value, ask_scores: $("c-scores").value === "true",
     score_model: $("c-model").value, raters_per_trial: numberOf("c-raters"), seed: numberOf("c-seed"),
-    rater_noise: $("c-noise").value,
+    rater_noise: $("c-noise").value, repeat_fraction: numberOf("c-repeats"),
     watch_gate: $("c-watch").value === "true",
     contexts: { preset: $("c-speeds").value, dynamic_fraction: numberOf("c-dyn") },
     ...($("c-reward").value === "smooth"

@@ -71,4 +71,10 @@ def test_the_dashboard_shows_agreement_per_session_and_per_rater(live: Live, new
         assert row.locator("[data-agreement=score-rho]").text_content() == "–"
         assert row.locator("[data-agreement=noise-scale]").text_content() == "–"  # shared
         assert row.locator("[data-agreement=flags]").text_content() == ""  # too few answers
+        assert row.locator("[data-agreement=repeats]").text_content() == "–"  # none asked
+    # the agreement plot: one point per rater, drawn on a canvas
+    board.wait_for_function(
+        "() => document.getElementById('agreement-plot').dataset.raters === '2'"
+    )
+    assert board.locator("#agreement-plot canvas").count() == 1
     shot(board, "dashboard-agreement")

@@ -10,11 +10,13 @@ from app.learning.agreement import (
     RatedComparison,
     RatedScore,
     RaterAgreement,
+    SelfConsistency,
     comparison_agreement,
     pair_outcome,
     rater_agreement,
     rater_flags,
     score_alpha,
+    self_consistency,
 )
 
 # Krippendorff (2011), "Computing Krippendorff's Alpha-Reliability", the example with
@@ -159,3 +161,47 @@ def test_a_rater_is_flagged_when_the_reward_model_fits_it_a_large_noise() -> Non
     (reason,) = rater_flags(_agreeing(5, 1.0), noise_scale=3.2)
     assert "3.2 times" in reason
     assert rater_flags(_agreeing(5, 1.0), noise_scale=2.9) == []
+
+
+def test_self_consistency_of_repeats_worked_by_hand() -> None:
+    """Scores (first, repeat) = (1,1), (1,1), (2,2), (2,1): the coincidence matrix has
+    o_11 = 4, o_22 = 2, o_12 = o_21 = 1, so n_1 = 5, n_2 = 3, n = 8; D_o = 2/8 and
+    D_e = 2 n_1 n_2 / (n (n − 1)) = 30/56, α = 1 − D_o / D_e = 8/15 (with two adjacent
+    values the ordinal metric is a constant and cancels: the nominal α)."""
+    first = [RatedScore("r", t, v) for t, v in enumerate((1.0, 1.0, 2.0, 2.0))]
+    again = [RatedScore("r", t, v) for t, v in enumerate((1.0, 1.0, 2.0, 1.0))]
+    comparisons = [
+        # the same trial better, shown in the other order: the same outcome
+        (RatedComparison("r", 1, 2, "a"), RatedComparison("r", 2, 1, "b")),
+        (RatedComparison("r", 3, 4, "a"), RatedComparison("r", 3, 4, "equal")),
+        (RatedComparison("r", 5, 6, "cant_tell"), RatedComparison("r", 5, 6, "a")),  # left out
+        (RatedComparison("q", 1, 2, "b"), RatedComparison("q", 1, 2, "b")),
+    ]
+    mine, other = self_consistency(list(zip(first, again, strict=True)), comparisons)
+    assert mine.rater == "r" and other.rater == "q"
+    assert mine.n_scores == 4 and mine.score_mean_abs_diff == pytest.approx(0.25)
+    assert mine.score_alpha == pytest.approx(8 / 15)
+    assert (mine.n_comparisons, mine.comparison_same) == (2, 0.5)
+    assert (other.n_comparisons, other.comparison_same, other.n_scores) == (1, 1.0, 0)
+    assert math.isnan(other.score_mean_abs_diff) and math.isnan(other.score_alpha)
+
+
+def test_a_repeat_must_be_of_the_same_rater_and_item() -> None:
+    with pytest.raises(ValueError, match="repeat of another score"):
+        self_consistency([(RatedScore("r", 1, 5.0), RatedScore("r", 2, 5.0))], [])
+    with pytest.raises(ValueError, match="repeat of another comparison"):
+        self_consistency([], [(RatedComparison("r", 1, 2, "a"), RatedComparison("q", 1, 2, "a"))])
+
+
+def _consistency(n: int, same: int) -> SelfConsistency:
+    return SelfConsistency("r", n, same / n, 0, math.nan, math.nan)
+
+
+def test_a_rater_is_flagged_when_its_repeats_match_its_first_answers_no_better_than_chance() -> (
+    None
+):
+    nobody_else = RaterAgreement("r", 0, math.nan, 0, math.nan, math.nan)
+    (flag,) = rater_flags(nobody_else, consistency=_consistency(8, 5))  # p = 0.36
+    assert "repeats its own comparisons no more often than chance (5 of 8" in flag
+    assert rater_flags(nobody_else, consistency=_consistency(8, 8)) == []  # p = 0.004
+    assert rater_flags(nobody_else, consistency=_consistency(7, 0)) == []  # too few repeats

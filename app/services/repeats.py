@@ -1,0 +1,128 @@
+"""Blinded repeats: an item a rater answered, asked of it again later, to measure how
+consistently it answers (its self-consistency, app.learning.agreement).
+
+With the session's `repeat_fraction` p > 0, each time a rater is about to be given an
+item, it is given a repeat instead with probability p: one of its own live answers (a
+score or a preference) given at least `REPEAT_AFTER_ANSWERS` answers earlier, never
+repeated before, about trials still shown as done. The draw is the session generator's
+("repeats", rater id, the rater's live answers so far), so asking again without answering
+gets the same item, and each answer moves the draw on. A repeat is served like any other
+item: nothing in /next says that it is one (blinded). Its answer is stored as a row of its
+own kind with `repeat_of_id` naming the answer it repeats (app.services.feedback_record);
+it is never feedback (`models.live_answer`), so a repeat never counts twice in the fit, in
+a trial's raters or in agreement between raters.
+
+Whether an answer is a repeat is known from the rater's hold (`Hold.repeat`): a restart
+forgets holds, so an answer to a repeat served before a restart is stored as an edit of
+the original answer (the original is kept, withdrawn: nothing is lost, and the item still
+counts once).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.db import models
+from app.services.protocol import session_rng
+from app.services.restoring import shown_state
+from app.services.session_config import SessionConfig
+
+REPEAT_AFTER_ANSWERS = 5
+"""A repeat asks about an answer at least this many of the rater's answers old, so that
+the rater is not simply remembering the answer it just gave (our choice; test-retest
+designs space repeats out for the same reason)."""
+
+
+@dataclass(frozen=True)
+class RepeatItem:
+    """A repeat of answer `original_id`: the item (kind "rate" or "compare", trial_id =
+    B, other_trial_id = A) as /next serves it."""
+
+    kind: str
+    trial_id: int
+    other_trial_id: int | None
+    original_id: int
+
+
+def _shown_done(db: Session, session_id: int) -> set[int]:
+    """The session's trials shown to raters as done (state done, files present)."""
+    return {
+        row.id
+        for row in db.execute(
+            select(
+                models.Trial.id,
+                models.Trial.state,
+                models.Trial.trajectory_path.is_not(None).label("has_files"),
+                models.Trial.error,
+            ).where(models.Trial.session_id == session_id)
+        )
+        if shown_state(row.state, row.has_files, row.error) == "done"
+    }
+
+
+def _answers(db: Session, rater_id: int) -> tuple[list[RepeatItem], set[tuple[str, int]], int]:
+    """The rater's live answers in the order given, as the items that would repeat them;
+    the answers repeated before (live or not), as (item kind, answer id); and the number
+    of its live answers and live repeats (the draw's counter)."""
+    given: list[tuple[int, RepeatItem]] = []  # (submission id, item)
+    repeated: set[tuple[str, int]] = set()
+    n_live = 0
+    score, pref = models.Score, models.Preference
+    for row in db.execute(
+        select(
+            score.id, score.submission_id, score.trial_id, score.repeat_of_id, score.withdrawn_at
+        ).where(score.rater_id == rater_id)
+    ):
+        if row.repeat_of_id is not None:
+            repeated.add(("rate", row.repeat_of_id))
+        elif row.withdrawn_at is None:
+            given.append((row.submission_id, RepeatItem("rate", row.trial_id, None, row.id)))
+        n_live += row.withdrawn_at is None
+    for pref_row in db.execute(
+        select(
+            pref.id,
+            pref.submission_id,
+            pref.trial_a_id,
+            pref.trial_b_id,
+            pref.repeat_of_id,
+            pref.withdrawn_at,
+        ).where(pref.rater_id == rater_id)
+    ):
+        if pref_row.repeat_of_id is not None:
+            repeated.add(("compare", pref_row.repeat_of_id))
+        elif pref_row.withdrawn_at is None:
+            item = RepeatItem("compare", pref_row.trial_b_id, pref_row.trial_a_id, pref_row.id)
+            given.append((pref_row.submission_id, item))
+        n_live += pref_row.withdrawn_at is None
+    given.sort(key=lambda entry: entry[0])
+    return [item for _, item in given], repeated, n_live
+
+
+def repeat_for(
+    db: Session, config: SessionConfig, session_id: int, rater_id: int
+) -> RepeatItem | None:
+    """The repeat to give the rater now instead of its next item, or None (module
+    docstring). `original_id` is the score's id for "rate", the preference's for
+    "compare"."""
+    if config.repeat_fraction <= 0.0:
+        return None
+    answers, repeated, n_live = _answers(db, rater_id)
+    rng = session_rng(config, "repeats", rater_id, n_live)
+    if rng.random() >= config.repeat_fraction:
+        return None
+    # old enough: at least REPEAT_AFTER_ANSWERS of the rater's answers came after it
+    old_enough = answers[: max(0, len(answers) - REPEAT_AFTER_ANSWERS)]
+    candidates = [a for a in old_enough if (a.kind, a.original_id) not in repeated]
+    if candidates:
+        done = _shown_done(db, session_id)
+        candidates = [
+            a
+            for a in candidates
+            if a.trial_id in done and (a.other_trial_id is None or a.other_trial_id in done)
+        ]
+    if not candidates:
+        return None
+    return candidates[int(rng.integers(len(candidates)))]
