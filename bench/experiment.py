@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from app.learning import raters
+from app.learning.agreement import NOISE_SCALE_TO_FLAG
 from app.learning.blas import single_threaded_blas
 from app.learning.jobs import MapFn, SimulatedTrial
 from app.learning.protocol import ParameterSpace, ProtocolConfig
@@ -187,8 +188,10 @@ def run_benchmark(
 ) -> dict[str, Any]:
     """Run the study for seeds first_seed .. first_seed + seeds − 1 up to `trials` trials
     each; JSON-able figures. With a `panel` (app/learning/rater_panel.py) its raters give
-    the feedback in turn, and "panel" reports each one's settings and its fitted noise
-    scale after the last refit, per seed ("noise_scale", None without per-rater noise).
+    the feedback in turn, and "panel" reports each one's settings, its fitted noise scale
+    after the last refit, per seed ("noise_scale", None without per-rater noise), and per
+    seed the answers it had given at the first refit that fitted it a noise scale of
+    NOISE_SCALE_TO_FLAG or more, the dashboard's flag ("flagged_at_answers", None: never).
 
     Keys: "trials", "<series>_mean" / "<series>_std" for every name in SERIES (with
     "true_utility_mean", "true_utility_std", "latent_reward_mean"), "success_rate" (the
@@ -257,9 +260,24 @@ def run_benchmark(
         panel=None
         if panel is None
         else [
-            {**dataclasses.asdict(r), "noise_scale": [f.get(r.name) for f in fitted]} for r in panel
+            {
+                **dataclasses.asdict(r),
+                "noise_scale": [f.get(r.name) for f in fitted],
+                "flagged_at_answers": [flagged_at(records, r.name) for records in per_seed],
+            }
+            for r in panel
         ],
     )
+
+
+def flagged_at(records: list[dict[str, Any]], name: str) -> int | None:
+    """The answers rater `name` had given at the first refit whose noise scale for it
+    reaches the dashboard's flag (app.learning.agreement.NOISE_SCALE_TO_FLAG), or None."""
+    for record in records:
+        kappa = record.get("rater_noise_scales", {}).get(name)
+        if kappa is not None and kappa >= NOISE_SCALE_TO_FLAG:
+            return int(record["rater_answers"][name])
+    return None
 
 
 def study_result(

@@ -180,7 +180,7 @@ def session_records(
             K=np.asarray(version["gains"], dtype=np.float64),
             Sigma=np.asarray(version["covariance"], dtype=np.float64),
         )
-        figures = evaluator.evaluate()
+        figures: dict[str, Any] = dict(evaluator.evaluate())
         for key in ("latent_reward", "latent_reward_static", "latent_reward_dynamic"):
             figures[key] = math.nan  # the server keeps no fit object to predict with
         batch = [t for t in rows if t["batch_index"] == k]

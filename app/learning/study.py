@@ -38,7 +38,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -130,7 +130,10 @@ class BatchRecord:
     reason: the C-REPS report of the update that made this policy (None for the initial);
     model_rank_correlation: in an oracle study, Spearman's ρ between the GP's posterior mean
     and the true utility on that update's artificial samples (how well the reward model
-    ranks what C-REPS weighs; NaN otherwise).
+    ranks what C-REPS weighs; NaN otherwise); rater_noise_scales, rater_answers: with a
+    panel, each panel rater's noise scale κ in the refit that made this policy (empty
+    without per-rater noise) and the answers (scores and comparisons, ties included) it had
+    given by then, by rater name (empty without a panel and for the initial policy).
     """
 
     trials: int
@@ -157,6 +160,8 @@ class BatchRecord:
     reason: str = ""
     refit_seconds: float = 0.0
     model_rank_correlation: float = math.nan
+    rater_noise_scales: dict[str, float] = field(default_factory=dict)
+    rater_answers: dict[str, int] = field(default_factory=dict)
 
 
 def study_seed_sequence(seed: int) -> np.random.SeedSequence:
@@ -426,6 +431,7 @@ class HandoverStudy:
         batch: tuple[int, int, int, float],
         result: RefitResult | None,
         figures: dict[str, float],
+        answers_at_refit: dict[str, int] | None = None,
     ) -> BatchRecord:
         n_pref, n_tie, n_score, rate = batch
         record = BatchRecord(
@@ -450,6 +456,12 @@ class HandoverStudy:
                 if result is not None and self.oracle
                 else math.nan
             ),
+            rater_noise_scales=(
+                {}
+                if result is None or self.panel is None
+                else {str(r): float(k) for r, k in result.noise_by_rater.items()}
+            ),
+            rater_answers=answers_at_refit or {},
             **figures,
         )
         self.records.append(record)
@@ -472,9 +484,20 @@ class HandoverStudy:
         if not self.n_trials:
             raise RuntimeError("run the initial trials first")
         result = self.refit()
+        answers = self._answers_by_rater()
         figures = self.evaluate()
         batch = self.run_batch(self.config.batch_size)
-        return self._record(batch, result, figures)
+        return self._record(batch, result, figures, answers)
+
+    def _answers_by_rater(self) -> dict[str, int]:
+        """With a panel, the answers (scores and comparisons) each panel rater has given so
+        far, by name; empty without a panel."""
+        if self.panel is None:
+            return {}
+        given = {r.name: 0 for r in self.panel}
+        for rater in [s.rater for s in self.scores] + [p.rater for p in self.preferences]:
+            given[str(rater)] += 1
+        return given
 
     def run(self, n_trials: int) -> Iterator[BatchRecord]:
         """Initial trials, then updates while fewer than n_trials have run; yields records."""

@@ -13,8 +13,8 @@ from app.learning import raters
 from app.learning.jobs import SimulatedTrial
 from app.learning.protocol import ProtocolConfig
 from app.learning.rater_panel import PanelRater, parse_panel, rater_of
-from app.learning.study import EvaluationConfig, HandoverStudy
-from bench.experiment import parameter_space
+from app.learning.study import EvaluationConfig, HandoverStudy, study_records_as_dicts
+from bench.experiment import flagged_at, parameter_space
 
 TRUTH = raters.SyntheticRater(utility=lambda outcome: float(outcome["u"]), always_score=True)
 
@@ -94,3 +94,16 @@ def test_in_the_study_a_clicker_in_the_panel_gets_the_larger_noise_scale() -> No
     assert study.last_refit is not None
     kappa = study.last_refit.noise_by_rater
     assert kappa["clicker"] >= 3.0 * kappa["attentive"]
+    # the update's record: the refit's κ by name, and the answers each had given by then
+    # (the initial 40 trials' feedback); the initial record has neither
+    first, update = study.records
+    assert first.rater_noise_scales == {} and first.rater_answers == {}
+    assert update.rater_noise_scales == {str(r): k for r, k in kappa.items()}
+    for name in ("attentive", "clicker"):
+        given = sum(p.rater == name and p.b < 40 for p in study.preferences) + sum(
+            s.rater == name and s.trial < 40 for s in study.scores
+        )
+        assert update.rater_answers[name] == given > 0
+    records = study_records_as_dicts(study.records)
+    assert flagged_at(records, "clicker") == update.rater_answers["clicker"]  # κ ≥ 3 here
+    assert flagged_at(records, "attentive") is None
