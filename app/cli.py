@@ -411,8 +411,9 @@ def experiment(
         str,
         typer.Option(
             help="shared (the paper's: one comparison and score noise for every rater) or "
-            "per_rater (ours: a noise scale per rater fitted on the evidence; the headless "
-            "study has one synthetic rater, whose scale is 1)"
+            "per_rater (ours: a noise scale per rater fitted on the evidence, with the GP's "
+            "hyperparameters or alone when they are fixed; one rater alone keeps scale 1: "
+            "give a panel with --raters)"
         ),
     ] = _PROTOCOL.rater_noise,
     kl_bound: Annotated[

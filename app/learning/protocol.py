@@ -134,8 +134,9 @@ class ProtocolConfig:
     (`reward.fit_hyperparameters`).
 
     `rater_noise` "per_rater" (ours) fits each rater's noise scale κ_r on the evidence
-    with σ_f and ℓ (`reward.fit_hyperparameters(learn_rater_noise=True)`): relative to the
-    others' (geometric mean 1), under a N(0, 1) prior on log κ_r.
+    (`reward.fit_hyperparameters(learn_rater_noise=True)`), with σ_f and ℓ or, when they are
+    "fixed", alone: relative to the others' (geometric mean 1), under a N(0, 1) prior on
+    log κ_r.
 
     Covariance floor (ours): every marginal std of Σ stays at least
     `min_std_fraction` · initial_std, so exploration never collapses.
@@ -227,11 +228,6 @@ class ProtocolConfig:
             )
         if self.rater_noise not in RATER_NOISE:
             raise ValueError(f"rater_noise must be one of {RATER_NOISE}, got {self.rater_noise!r}")
-        if self.rater_noise == "per_rater" and self.reward_hyperparameters != "evidence":
-            raise ValueError(
-                'rater_noise "per_rater" needs reward_hyperparameters "evidence" (the noise '
-                "scales are fitted on the evidence with σ_f and ℓ)"
-            )
         if self.lengthscale_prior is not None and self.reward_hyperparameters != "evidence":
             raise ValueError(
                 'lengthscale_prior needs reward_hyperparameters "evidence" (held '

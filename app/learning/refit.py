@@ -138,7 +138,9 @@ def fit_reward_model(
     σ_f, ℓ maximise the Laplace evidence from previous_hyp (None: the config's initial
     values) and `config.restarts` random starts, plus the log prior of ℓ when
     `config.lengthscale_prior` is set; with `config.reward_hyperparameters` "fixed" they are
-    held at the config's initial values and only the MAP is found.
+    held at the config's initial values and only the MAP is found, or with
+    `config.rater_noise` "per_rater" only the raters' noise scales are fitted on the
+    evidence.
     """
     if config.reward_hyperparameters == "evidence":
         start = previous_hyp or config.initial_hyperparameters(x.shape[1])
@@ -152,6 +154,10 @@ def fit_reward_model(
             learn_rater_noise=config.rater_noise == "per_rater",
         )
     fixed = config.initial_hyperparameters(x.shape[1])
+    if config.rater_noise == "per_rater":
+        return fit_hyperparameters(
+            x, feedback, fixed, rng=rng, learn_rater_noise=True, learn_kernel=False
+        )
     held = fit_map(x, feedback, fixed)
     return HyperparameterFit(hyp=fixed, fit=held, restarts=0, log_evidence=held.log_evidence)
 

@@ -155,7 +155,8 @@ class SessionConfig(BaseModel):
         _PROTOCOL.query_strategy
     )
     # one noise for every rater (the paper), or a noise scale per rater fitted on the
-    # evidence (ours; needs reward_hyperparameters "evidence"): a careless rater weighs less
+    # evidence (ours; with the GP's signal std and lengthscale, or alone when they are
+    # "fixed"): a careless rater weighs less
     rater_noise: RaterNoise = _PROTOCOL.rater_noise
     ask_scores: bool = True
     raters_per_trial: StrictInt = Field(default=1, ge=1, le=50)
@@ -192,11 +193,6 @@ class SessionConfig(BaseModel):
             raise ValueError(
                 f"max_trials ({self.max_trials}) must be at least "
                 f"n_initial_trials ({self.n_initial_trials})"
-            )
-        if self.rater_noise == "per_rater" and self.reward_hyperparameters != "evidence":
-            raise ValueError(
-                'rater_noise "per_rater" needs reward_hyperparameters "evidence": the noise '
-                "scales are fitted on the evidence with the GP's signal std and lengthscales"
             )
         return self
 

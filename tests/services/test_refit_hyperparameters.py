@@ -136,10 +136,24 @@ def test_a_per_rater_noise_weighs_a_random_clicker_less_and_is_stored_by_rater_i
     )
 
 
-def test_a_per_rater_noise_needs_the_evidence_fit() -> None:
-    with pytest.raises(ValidationError, match='rater_noise "per_rater" needs reward_hyper'):
-        SessionConfig.model_validate(
-            {"rater_noise": "per_rater", "reward_hyperparameters": "fixed"}
-        )
+def test_with_held_hyperparameters_a_per_rater_noise_fits_the_scales_alone() -> None:
+    held = {
+        "reward_hyperparameters": "fixed",
+        "reward_lengthscale": 5.0,
+        "reward_signal_std": 1.0,
+    }
+    out = compute_refit(_two_raters_inputs({**held, "rater_noise": "per_rater"}))
+    assert out.hyperparameters["signal_std"] == 1.0
+    assert out.hyperparameters["lengthscales"] == [5.0] * len(out.hyperparameters["lengthscales"])
+    by_rater = out.hyperparameters[NOISE_BY_RATER]
+    assert by_rater["22"] >= 3.0 * by_rater["11"]
+    shared = compute_refit(_two_raters_inputs(held))
+    assert out.log_evidence is not None and shared.log_evidence is not None
+    # the scales maximise log Z + log p(κ); at κ = 1 (the shared fit) the prior is at its
+    # peak, so the evidence alone must rise by more than the prior's cost
+    assert out.log_evidence > shared.log_evidence
+
+
+def test_a_rater_noise_setting_is_one_of_the_two() -> None:
     with pytest.raises(ValidationError, match="rater_noise"):
         SessionConfig.model_validate({"rater_noise": "everyone"})

@@ -153,8 +153,10 @@ class _EvidenceObjective:
         f0: Array | None,
         learn_rater_noise: bool = False,
         rater_noise_prior_std: float = 1.0,
+        learn_kernel: bool = True,
     ) -> None:
         self.x = x
+        self.learn_kernel = learn_kernel  # False: θ's kernel part is held (equal bounds)
         self.initial = initial
         self.learn_cutpoints = learn_cutpoints
         self.learn_preference_noise = learn_preference_noise
@@ -186,10 +188,11 @@ class _EvidenceObjective:
         if self.learn_rater_noise:  # relative: the scales' geometric mean is 1
             free = np.asarray(rest)
             kappa = np.exp(free - free.mean())
+        held = not self.learn_kernel  # exactly initial's (exp(log v) may differ from v)
         return replace(
             initial,
-            signal_std=float(np.exp(theta[0])),
-            lengthscales=np.exp(theta[1 : 1 + dim]),
+            signal_std=initial.signal_std if held else float(np.exp(theta[0])),
+            lengthscales=initial.lengthscales if held else np.exp(theta[1 : 1 + dim]),
             preference_noise_std=sp,
             score_noise_std=sa,
             cutpoints=cuts,
@@ -286,11 +289,14 @@ def fit_hyperparameters(
     f0: Array | None = None,
     learn_rater_noise: bool = False,
     rater_noise_prior_std: float = 1.0,
+    learn_kernel: bool = True,
 ) -> HyperparameterFit:
     """Maximise the Laplace evidence by L-BFGS-B with the analytic gradient.
 
-    Always over (log σ_f, log ℓ); with `learn_cutpoints` also over the ordinal cutpoints
-    (ordered by construction, :func:`cutpoints_from_params`; needs score_model "ordinal"),
+    Over (log σ_f, log ℓ) unless `learn_kernel` is False (they are then held at
+    `initial`'s, as equal lower and upper bounds, and there are no random starts); with
+    `learn_cutpoints` also over the ordinal cutpoints (ordered by construction,
+    :func:`cutpoints_from_params`; needs score_model "ordinal"),
     with `learn_preference_noise` over log σ_p, with `learn_score_noise` over log σ_a (the
     evidence then includes each score term's normaliser, as it always does here). Starts
     from `initial` (the warm start: pass the previous fit) and `restarts` random starts of
@@ -340,6 +346,10 @@ def fit_hyperparameters(
             )
     dim = len(initial.lengthscales)
     bounds = [LOG_BOUNDS_SIGNAL] + [LOG_BOUNDS_LENGTHSCALE] * dim
+    if not learn_kernel:
+        held = [math.log(initial.signal_std), *np.log(initial.lengthscales)]
+        bounds = [(float(v), float(v)) for v in held]
+        restarts = 0
     start_lik: list[float] = []
     if learn_cutpoints:
         beta0 = cutpoint_params(initial.cutpoints)
@@ -375,6 +385,7 @@ def fit_hyperparameters(
         f0=f0,
         learn_rater_noise=learn_rater_noise,
         rater_noise_prior_std=rater_noise_prior_std,
+        learn_kernel=learn_kernel,
     )
     starts = [
         np.concatenate([[math.log(initial.signal_std)], np.log(initial.lengthscales), start_lik])
