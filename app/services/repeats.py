@@ -20,6 +20,7 @@ counts once).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from sqlalchemy import select
@@ -101,15 +102,30 @@ def _answers(db: Session, rater_id: int) -> tuple[list[RepeatItem], set[tuple[st
     return [item for _, item in given], repeated, n_live
 
 
-def repeat_for(
-    db: Session, config: SessionConfig, session_id: int, rater_id: int
+@dataclass(frozen=True)
+class RepeatPlan:
+    """What /next serves with repeats on: `now`, the repeat to give the rater instead of
+    its next item (None: the item itself); `after`, the repeat that comes once the rater
+    answers what it is served now (None: the item after it), for the `upcoming` hint, so
+    that the station shows a repeat as smoothly as any item (a hint that turned out wrong
+    would swap items on screen and give a repeat away)."""
+
+    now: RepeatItem | None
+    after: RepeatItem | None
+
+
+NO_REPEATS = RepeatPlan(None, None)
+
+
+def _draw(
+    config: SessionConfig,
+    rater_id: int,
+    answers: list[RepeatItem],
+    repeated: set[tuple[str, int]],
+    n_live: int,
+    done: Callable[[], set[int]],
 ) -> RepeatItem | None:
-    """The repeat to give the rater now instead of its next item, or None (module
-    docstring). `original_id` is the score's id for "rate", the preference's for
-    "compare"."""
-    if config.repeat_fraction <= 0.0:
-        return None
-    answers, repeated, n_live = _answers(db, rater_id)
+    """The repeat drawn at the rater's `n_live`-th answer (module docstring), or None."""
     rng = session_rng(config, "repeats", rater_id, n_live)
     if rng.random() >= config.repeat_fraction:
         return None
@@ -117,12 +133,62 @@ def repeat_for(
     old_enough = answers[: max(0, len(answers) - REPEAT_AFTER_ANSWERS)]
     candidates = [a for a in old_enough if (a.kind, a.original_id) not in repeated]
     if candidates:
-        done = _shown_done(db, session_id)
+        shown = done()
         candidates = [
             a
             for a in candidates
-            if a.trial_id in done and (a.other_trial_id is None or a.other_trial_id in done)
+            if a.trial_id in shown and (a.other_trial_id is None or a.other_trial_id in shown)
         ]
     if not candidates:
         return None
     return candidates[int(rng.integers(len(candidates)))]
+
+
+def plan(
+    db: Session,
+    config: SessionConfig,
+    session_id: int,
+    rater_id: int,
+    *,
+    serving: tuple[str, int, int | None] | None = None,
+    serving_repeat: bool = False,
+) -> RepeatPlan:
+    """The repeats of the rater's next two items (`RepeatPlan`). `serving`: the item the
+    rater already holds and is served again (kind, trial_id, other_trial_id), a repeat if
+    `serving_repeat`; `now` is then None. `original_id` is the score's id for "rate", the
+    preference's for "compare"."""
+    if config.repeat_fraction <= 0.0:
+        return NO_REPEATS
+    answers, repeated, n_live = _answers(db, rater_id)
+    cached: list[set[int]] = []
+
+    def done() -> set[int]:
+        if not cached:
+            cached.append(_shown_done(db, session_id))
+        return cached[0]
+
+    now = None if serving is not None else _draw(config, rater_id, answers, repeated, n_live, done)
+    current = now
+    if serving is not None and serving_repeat:
+        kind, trial_id, other = serving
+        current = next(
+            (
+                a
+                for a in answers
+                if (a.kind, a.trial_id, a.other_trial_id) == (kind, trial_id, other)
+            ),
+            None,
+        )
+    if current is not None:  # answering a repeat: its original is repeated from then on
+        after = _draw(
+            config,
+            rater_id,
+            answers,
+            repeated | {(current.kind, current.original_id)},
+            n_live + 1,
+            done,
+        )
+    else:  # answering an ordinary item: one answer more, the newest (not yet old enough)
+        newest = RepeatItem("rate", -1, None, -1)  # a placeholder: never a candidate
+        after = _draw(config, rater_id, [*answers, newest], repeated, n_live + 1, done)
+    return RepeatPlan(now, after)

@@ -247,11 +247,20 @@ def _next_item(
                 repeat=mine.repeat,
             )
             following = [i for i in items if i != held]
-            return replace(held, upcoming=following[0] if following else None)
+            planned = repeats.plan(
+                db,
+                config,
+                session.id,
+                rater.id,
+                serving=(held.kind, held.trial_id, held.other_trial_id),
+                serving_repeat=mine.repeat,
+            )
+            return replace(held, upcoming=_upcoming(planned.after, following))
         holds.drop(rater.id)
     if items:
-        repeat = repeats.repeat_for(db, config, session.id, rater.id)
-        if repeat is not None:  # instead of the next item, which comes after it
+        planned = repeats.plan(db, config, session.id, rater.id)
+        if planned.now is not None:  # instead of the next item, which comes after it
+            repeat = planned.now
             holds.hold(
                 session.id,
                 rater.id,
@@ -261,12 +270,17 @@ def _next_item(
                 hold_seconds,
                 repeat=True,
             )
-            return Item(repeat.kind, repeat.trial_id, repeat.other_trial_id, upcoming=items[0])
+            return Item(
+                repeat.kind,
+                repeat.trial_id,
+                repeat.other_trial_id,
+                upcoming=_upcoming(planned.after, items),
+            )
         item = items[0]
         holds.hold(
             session.id, rater.id, item.kind, item.trial_id, item.other_trial_id, hold_seconds
         )
-        return replace(item, upcoming=items[1] if len(items) > 1 else None)
+        return replace(item, upcoming=_upcoming(planned.after, items[1:]))
     if refitting:
         return Wait(
             "refitting", "Learning from the last batch: the next trials come in a few seconds.", 2.0
@@ -280,6 +294,16 @@ def _next_item(
         "Everything in this batch has your answer; waiting for the other raters or the next batch.",
         5.0,
     )
+
+
+def _upcoming(repeat: repeats.RepeatItem | None, following: list[Item]) -> Item | None:
+    """The hint of the item after the one served: the repeat planned to come next, if one
+    is (it replaces an item, so only while one follows), else the next open item."""
+    if not following:
+        return None
+    if repeat is not None:
+        return Item(repeat.kind, repeat.trial_id, repeat.other_trial_id)
+    return following[0]
 
 
 def _open_items(

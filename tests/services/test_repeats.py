@@ -133,6 +133,17 @@ def test_a_repeat_asks_an_answer_at_least_five_answers_old_once_and_stores_it_be
         assert (pref.trial_a_id, pref.trial_b_id) == (first_pref.trial_a_id, first_pref.trial_b_id)
 
 
+def test_the_upcoming_hint_names_the_next_item_repeats_included(db: Session) -> None:
+    """The station shows the hinted item the moment an answer is given; a repeat that the
+    hint did not name would swap items on screen and give itself away."""
+    run = _run(db, 0.3)
+    assert any(repeat for _, repeat in run.served)
+    for (item, _), (following, _) in zip(run.served, run.served[1:], strict=False):
+        assert item.upcoming is not None
+        assert _key(item.upcoming) == _key(following)
+    assert run.served[-1][0].upcoming is None
+
+
 def test_without_a_repeat_fraction_no_item_comes_back(db: Session) -> None:
     run = _run(db, 0.0)
     assert not any(repeat for _, repeat in run.served)
