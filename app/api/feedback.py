@@ -18,7 +18,7 @@ from app.api.deps import AnswersDep, HoldsDep, OrchestratorDep, RaterDep, Settin
 from app.api.responses import BODY, BY_ID, ROLE, Responses, errors
 from app.api.schemas import IdPath
 from app.db import models
-from app.services import feedback, watching
+from app.services import feedback, repeats, watching
 from app.services.errors import ForbiddenError, NotFoundError
 from app.services.feedback import Choice, Stored, Timing
 from app.services.holds import Hold, HoldBook
@@ -239,11 +239,18 @@ async def post_undo(
     and holds its item for the rater again, served now: answering it again waits for its
     replay as on first serving (the watch gate)."""
     watch: list[tuple[float | None, bool]] = []
+    again_as_repeat: list[bool] = []
 
     def write(db: Session) -> Stored:
         _own_session(db, rater, session_id)
         stored = feedback.undo_last(db, rater=rater, client_id=body.client_id, commit=False)
         item = _item_of(stored)
+        # an undone repeat, or an undone skip of one (the item has a live answer), is asked
+        # again as a repeat: its answer must not edit the original
+        again_as_repeat.append(
+            stored.repeat_of is not None
+            or (item is not None and repeats.has_live_answer(db, rater.id, *item))
+        )
         if item is not None:
             shown = (item[1],) if item[2] is None else (item[2], item[1])
             watch.append(
@@ -262,7 +269,7 @@ async def post_undo(
             rater.id,
             *item,
             settings.hold_seconds,
-            repeat=stored.repeat_of is not None,  # an undone repeat is asked again as one
+            repeat=again_as_repeat[0],
         )
         if watch:
             holds.set_watch(rater.id, *item, *watch[0])

@@ -309,6 +309,11 @@ class FeedbackRow(BaseModel):
     trial_b: int | None = None
     created_at: dt.datetime
     withdrawn_at: dt.datetime | None
+    repeat_of: int | None = Field(
+        default=None,
+        description="the answer this blinded repeat asks again (app.services.repeats); shown "
+        "to the admin only, so that a rater never learns which of its items were repeats",
+    )
 
 
 class TrialOut(BaseModel):

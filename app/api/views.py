@@ -147,7 +147,7 @@ def feedback_rows(
     db: Session, trial_id: int, *, only_rater: int | None = None
 ) -> list[schemas.FeedbackRow]:
     """Every score and preference about a trial, live or withdrawn, oldest first; only the
-    rater `only_rater`'s when given."""
+    rater `only_rater`'s when given (and then without saying which were repeats)."""
     rows: list[schemas.FeedbackRow] = []
     trial = db.get_one(models.Trial, trial_id)
     names: dict[int, str] = {
@@ -175,6 +175,7 @@ def feedback_rows(
                 score=s.score,
                 created_at=s.created_at,
                 withdrawn_at=s.withdrawn_at,
+                repeat_of=s.repeat_of_id if only_rater is None else None,
             )
         )
     for p in db.scalars(prefs):
@@ -189,6 +190,7 @@ def feedback_rows(
                 trial_b=p.trial_b_id,
                 created_at=p.created_at,
                 withdrawn_at=p.withdrawn_at,
+                repeat_of=p.repeat_of_id if only_rater is None else None,
             )
         )
     return sorted(rows, key=lambda r: r.created_at)

@@ -42,7 +42,9 @@ class Hold:
     """Whether the session refuses an answer sooner than watch_s after serving."""
     repeat: bool = False
     """A blinded repeat of an item the rater answered before (app.services.repeats): its
-    answer is stored as a repeat. It keeps the trial from nobody else."""
+    answer is stored as a repeat. It keeps the trial from nobody else, so it never expires
+    (only a new hold of the rater replaces it): an answer after a long look, or after a
+    break, is still stored as a repeat, never as an edit of the original."""
 
     def is_item(self, kind: str, trial_id: int, other_trial_id: int | None) -> bool:
         return (self.kind, self.trial_id, self.other_trial_id) == (kind, trial_id, other_trial_id)
@@ -59,7 +61,9 @@ class HoldBook:
 
     def _expire(self) -> None:
         now = self._clock()
-        for rater_id in [r for r, h in self._by_rater.items() if h.expires_at_s < now]:
+        for rater_id in [
+            r for r, h in self._by_rater.items() if h.expires_at_s < now and not h.repeat
+        ]:
             del self._by_rater[rater_id]
 
     def held_by(self, rater_id: int) -> Hold | None:
@@ -146,7 +150,7 @@ class HoldBook:
             now = self._clock()
             if (
                 held is None
-                or held.expires_at_s < now
+                or (held.expires_at_s < now and not held.repeat)
                 or not held.is_item(kind, trial_id, other_trial_id)
             ):
                 return None

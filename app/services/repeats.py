@@ -5,17 +5,21 @@ With the session's `repeat_fraction` p > 0, each time a rater is about to be giv
 item, it is given a repeat instead with probability p: one of its own live answers (a
 score or a preference) given at least `REPEAT_AFTER_ANSWERS` answers earlier, never
 repeated before, about trials still shown as done. The draw is the session generator's
-("repeats", rater id, the rater's live answers so far), so asking again without answering
-gets the same item, and each answer moves the draw on. A repeat is served like any other
+("repeats", rater id, the rater's live answers, repeats and skips so far), so asking again
+without answering gets the same item, and each answer or skip moves the draw on; a skipped
+repeat is not asked again. A repeat is served like any other
 item: nothing in /next says that it is one (blinded). Its answer is stored as a row of its
 own kind with `repeat_of_id` naming the answer it repeats (app.services.feedback_record);
 it is never feedback (`models.live_answer`), so a repeat never counts twice in the fit, in
 a trial's raters or in agreement between raters.
 
-Whether an answer is a repeat is known from the rater's hold (`Hold.repeat`): a restart
-forgets holds, so an answer to a repeat served before a restart is stored as an edit of
-the original answer (the original is kept, withdrawn: nothing is lost, and the item still
-counts once).
+Whether an answer is a repeat is known from the rater's hold (`Hold.repeat`, which never
+expires: it blocks nobody), and undo asks an undone repeat (or an undone skip of one)
+again as a repeat. A restart forgets holds, so an answer to a repeat served before a
+restart is stored as an edit of the original answer (the original is kept, withdrawn:
+nothing is lost, and the item still counts once). The station names no trial by its
+number, so nothing on screen tells a repeat from a new item. Self-consistency compares a
+live repeat with the live answer it repeats: one that was edited since drops out.
 """
 
 from __future__ import annotations
@@ -64,10 +68,31 @@ def _shown_done(db: Session, session_id: int) -> set[int]:
     }
 
 
+def has_live_answer(
+    db: Session, rater_id: int, kind: str, trial_id: int, other_trial_id: int | None
+) -> bool:
+    """Whether the rater has a live answer (not a repeat) to the item (kind "rate": a
+    score of trial_id; "compare": a preference with A = other_trial_id, B = trial_id)."""
+    score, pref = models.Score, models.Preference
+    if kind == "rate":
+        query = select(score.id).where(
+            score.rater_id == rater_id, score.trial_id == trial_id, models.live_answer(score)
+        )
+    else:
+        query = select(pref.id).where(
+            pref.rater_id == rater_id,
+            pref.trial_a_id == other_trial_id,
+            pref.trial_b_id == trial_id,
+            models.live_answer(pref),
+        )
+    return db.scalar(query.limit(1)) is not None
+
+
 def _answers(db: Session, rater_id: int) -> tuple[list[RepeatItem], set[tuple[str, int]], int]:
     """The rater's live answers in the order given, as the items that would repeat them;
-    the answers repeated before (live or not), as (item kind, answer id); and the number
-    of its live answers and live repeats (the draw's counter)."""
+    the answers repeated before (live or not, or skipped when asked again: a live skip of
+    an answered item), as (item kind, answer id); and the number of its live answers, live
+    repeats and live skips (the draw's counter, which every answer and skip moves on)."""
     given: list[tuple[int, RepeatItem]] = []  # (submission id, item)
     repeated: set[tuple[str, int]] = set()
     n_live = 0
@@ -99,7 +124,20 @@ def _answers(db: Session, rater_id: int) -> tuple[list[RepeatItem], set[tuple[st
             given.append((pref_row.submission_id, item))
         n_live += pref_row.withdrawn_at is None
     given.sort(key=lambda entry: entry[0])
-    return [item for _, item in given], repeated, n_live
+    answers = [item for _, item in given]
+    by_item = {(a.kind, a.trial_id, a.other_trial_id): a for a in answers}
+    for trial_id, other in db.execute(
+        select(models.Skip.trial_id, models.Skip.other_trial_id).where(
+            models.Skip.rater_id == rater_id, models.Skip.withdrawn_at.is_(None)
+        )
+    ):
+        n_live += 1
+        skipped = by_item.get(
+            ("rate", trial_id, None) if other is None else ("compare", trial_id, other)
+        )
+        if skipped is not None:  # a skipped repeat: not asked again
+            repeated.add((skipped.kind, skipped.original_id))
+    return answers, repeated, n_live
 
 
 @dataclass(frozen=True)

@@ -118,14 +118,11 @@ function brief(id) {
     force_url: `/api/trials/${id}/force` };
 }
 
-function trialName(trial) {
-  return trial.index_in_session === null || trial.index_in_session === undefined
-    ? `trial id ${trial.id}` : `trial ${trial.index_in_session + 1}`;
-}
-
+// The station names no trial by its number: a rater who saw "trial 31" would know the
+// robot had been learning for a while (and a blinded repeat, "trial 2" late in a session,
+// would give itself away), so items are "this handover" and "this pair".
 function describe(item) {
-  return item.kind === "rate" ? trialName(item.trial)
-    : `A = ${trialName(item.trial_a)} vs B = ${trialName(item.trial_b)}`;
+  return item.kind === "rate" ? "this handover" : "this pair";
 }
 
 function showWait(data) {
@@ -200,8 +197,8 @@ function describeTask(item) {
   $("task-title").textContent = compare
     ? "Which handover was better: A (left) or B (right)?" : "How good was this handover?";
   $("task-help").textContent = compare
-    ? `Both play on one clock: A = ${trialName(item.trial_a)}, B = ${trialName(item.trial_b)}.`
-    : `${trialName(item.trial)}: score it from 1 (very bad) to 10 (perfect), keys 1-9 and 0 for 10.`;
+    ? "Both play on one clock: A on the left, B on the right."
+    : "Score it from 1 (very bad) to 10 (perfect), keys 1-9 and 0 for 10.";
 }
 
 /**
@@ -521,7 +518,7 @@ function score(value) {
   markPicked(`#score-buttons button[data-score="${value}"]`);
   submit({ path: `/api/trials/${current.trial.id}/scores`,
     body: { score: value, client_id: current.clientId },
-    summary: `score ${value} for ${trialName(current.trial)}`, counts: true });
+    summary: `score ${value} for ${describe(current)}`, counts: true });
 }
 
 function prefer(choice) {

@@ -58,7 +58,22 @@ def test_a_repeat_is_served_answered_undone_and_exported_as_a_repeat(server: Ser
         answered[key] = r.json()["id"]
     assert repeat is not None, "a share of 0.5 gives a repeat within the batch's 15 items"
     assert set(repeat) == shapes[repeat["kind"]], "a repeat looks like any other item"
-    r = _answer(server, sid, rater, repeat, 100, 3)
+    # skipped, then the skip undone: the item comes back as the repeat it was
+    compare = repeat["kind"] == "compare"
+    skip = server.client.post(
+        f"/api/trials/{repeat['trial_b' if compare else 'trial']['id']}/skips",
+        json={
+            "client_id": "skip-1",
+            "other_trial_id": repeat["trial_a"]["id"] if compare else None,
+        },
+        headers=rater,
+    )
+    assert skip.status_code == 201, skip.text
+    undone_skip = server.client.post(
+        f"/api/sessions/{sid}/undo", json={"client_id": "undo-0"}, headers=rater
+    )
+    assert undone_skip.status_code == 200 and undone_skip.json()["kind"] == "skip"
+    r = _answer(server, sid, rater, repeat, 100, 3)  # at once, as the station does
     assert r.status_code == 201, r.text
     first_answer = r.json()
 

@@ -72,3 +72,19 @@ def test_served_time_survives_asking_again_and_is_reset_by_another_item() -> Non
     assert book.served_s_ago(7, "rate", 12, None) is None
     book.hold(1, 7, "rate", 12, None, 30.0)  # an expired hold's time is not kept
     assert book.served_s_ago(7, "rate", 12, None) == pytest.approx(0.0)
+
+
+def test_a_repeats_hold_outlasts_its_seconds_blocks_nobody_and_yields_to_a_new_hold() -> None:
+    """A blinded repeat's answer after a long look must still be stored as a repeat (an
+    expired hold would make it an edit of the original answer)."""
+    book, clock = _book()
+    book.hold(1, 7, "rate", 11, None, 30.0, repeat=True)
+    book.hold(1, 8, "rate", 12, None, 30.0)
+    clock[0] += 600.0
+    served = book.served(7, "rate", 11, None)
+    assert served is not None and served[1].repeat and served[0] == pytest.approx(600.0)
+    assert book.held_by(8) is None  # an ordinary hold expires
+    assert book.trials_held_by_others(1, 9) == set()  # nobody waits for a repeat's trial
+    book.hold(1, 7, "compare", 13, 12, 30.0)
+    held = book.held_by(7)
+    assert held is not None and not held.repeat and held.trial_id == 13

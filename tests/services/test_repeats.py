@@ -40,7 +40,9 @@ def _value(item: tasks.Item, index: dict[int, int], repeat: bool) -> int:
     return (k % 7) + 1 + (3 if repeat and k % 3 == 0 else 0)
 
 
-def _run(db: Session, repeat_fraction: float, name: str = "r") -> Run:
+def _run(
+    db: Session, repeat_fraction: float, name: str = "r", *, skip_repeats: bool = False
+) -> Run:
     config = SessionConfig.model_validate(
         {
             "n_initial_trials": N_TRIALS,
@@ -68,7 +70,15 @@ def _run(db: Session, repeat_fraction: float, name: str = "r") -> Run:
         repeat = held is not None and held[1].repeat
         served.append((item, repeat))
         value = _value(item, index, repeat)
-        if item.kind == "rate":
+        if repeat and skip_repeats:
+            feedback.record_skip(
+                db,
+                rater=rater,
+                trial_id=item.trial_id,
+                other_trial_id=item.other_trial_id,
+                client_id=f"{n}",
+            )
+        elif item.kind == "rate":
             feedback.record_score(
                 db,
                 rater=rater,
@@ -142,6 +152,14 @@ def test_the_upcoming_hint_names_the_next_item_repeats_included(db: Session) -> 
         assert item.upcoming is not None
         assert _key(item.upcoming) == _key(following)
     assert run.served[-1][0].upcoming is None
+
+
+def test_a_skipped_repeat_is_not_asked_again(db: Session) -> None:
+    run = _run(db, 0.3, skip_repeats=True)
+    repeated = [_key(item) for item, repeat in run.served if repeat]
+    assert len(repeated) >= 3 and len(set(repeated)) == len(repeated)
+    ordinary = [_key(item) for item, repeat in run.served if not repeat]
+    assert len(ordinary) == len(set(ordinary)) == 2 * N_TRIALS - 1  # and the rater got through
 
 
 def test_without_a_repeat_fraction_no_item_comes_back(db: Session) -> None:
