@@ -51,13 +51,13 @@ openapi: $(STAMP)
 # requirements/*.txt from pyproject.toml's ranges and requirements/constraints.txt, keeping
 # every version already locked that still fits (`uv pip compile --upgrade` moves them on).
 # app.txt: what the image installs; build.txt: what building the wheel needs; dev.txt: both,
-# the benchmarks' extra and the dev tools, in one resolution.
+# the benchmarks' and Ray's extras and the dev tools, in one resolution.
 LOCK := $(BIN)/uv pip compile --universal --python-version 3.11 --generate-hashes --quiet \
 	-c requirements/constraints.txt --custom-compile-command 'make lock'
 lock: $(STAMP)
 	$(LOCK) pyproject.toml --extra postgresql -o requirements/app.txt
 	$(LOCK) requirements/build.in -o requirements/build.txt
-	$(LOCK) pyproject.toml requirements/build.in --extra postgresql --extra bench \
+	$(LOCK) pyproject.toml requirements/build.in --extra postgresql --extra bench --extra ray \
 		--group pyproject.toml:dev -o requirements/dev.txt
 
 # The image's locked wheels, for an offline `docker build` / `podman build` (docs/deployment.md).

@@ -464,6 +464,23 @@ def experiment(
             "same table, from what the server ships (bench/experiment_server.py)"
         ),
     ] = False,
+    on_ray: Annotated[
+        bool,
+        typer.Option(
+            "--ray",
+            help="run on Ray (pip install '.[ray]'): a local Ray of this machine's cores, or "
+            "the cluster --ray-address names. Seeds run in parallel, every simulation a Ray "
+            "task; the figures are the local run's (bench/ray_engine.py; the cluster's CPUs "
+            "replace --workers)",
+        ),
+    ] = False,
+    ray_address: Annotated[
+        str | None,
+        typer.Option(
+            help="the Ray cluster to join (implies --ray): 'auto' (the cluster this machine "
+            "belongs to) or ray://host:port (Ray Client)"
+        ),
+    ] = None,
 ) -> None:
     """The headless study: the paper's protocol on the simulator with a synthetic rater."""
     from app.learning.contexts import preset
@@ -526,6 +543,12 @@ def experiment(
             raise ValueError(
                 "--through-server runs the server's own rater: no --utility, --oracle or --raters"
             )
+        if ray_address is not None or on_ray:
+            from bench.ray_engine import LOCAL
+
+            ray_address = ray_address or LOCAL
+        if through_server and ray_address is not None:
+            raise ValueError("--through-server runs an in-process server: no --ray")
         raters_panel = None if panel is None else parse_panel(panel)
         with stdout_to_stderr():
             if through_server:
@@ -548,6 +571,7 @@ def experiment(
                     oracle=oracle,
                     first_seed=first_seed,
                     panel=raters_panel,
+                    ray_address=ray_address,
                 )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc

@@ -17,6 +17,7 @@ import math
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -185,6 +186,7 @@ def run_benchmark(
     oracle: bool = False,
     first_seed: int = 0,
     panel: list[PanelRater] | None = None,
+    ray_address: str | None = None,
 ) -> dict[str, Any]:
     """Run the study for seeds first_seed .. first_seed + seeds − 1 up to `trials` trials
     each; JSON-able figures. With a `panel` (app/learning/rater_panel.py) its raters give
@@ -199,6 +201,11 @@ def run_benchmark(
     "policy_mean_dynamic" ({name: [per record]}), "per_seed" (every record), "goals",
     "config", "seeds", "workers", "oracle" (the artificial samples scored by the true
     utility of simulated handovers instead of the GP: `HandoverStudy`'s oracle).
+
+    ray_address: run on Ray instead of a local process pool (bench/ray_engine.py): "local"
+    starts a Ray of this machine's cores, "auto" or "ray://host:port" joins a cluster;
+    the seeds run in parallel, each study's simulations as Ray tasks, with the same
+    figures as the local run of the same seeds.
     """
     from tqdm import tqdm
 
@@ -223,31 +230,24 @@ def run_benchmark(
     n_records = 1 + math.ceil((trials - cfg.n_initial_trials) / cfg.batch_size)
     single_threaded_blas()
     study_seeds = list(range(first_seed, first_seed + seeds))
-    per_seed: list[list[dict[str, Any]]] = []
-    fitted: list[dict[str, float | None]] = []  # per seed: rater name -> its last κ
-    with (
-        worker_map(workers) as map_fn,
-        tqdm(total=seeds * n_records, unit="batch", disable=not progress, desc="experiment") as bar,
-    ):
-        for seed in study_seeds:
-            study = HandoverStudy(
-                space,
-                simulate_trial,
-                seed=seed,
-                rater=rater,
-                config=cfg,
-                evaluation=ev,
-                map_fn=map_fn,
-                oracle=oracle,
-                panel=panel,
-            )
-            for _ in study.run(trials):
-                bar.update(1)
-            per_seed.append(study_records_as_dicts(study.records))
-            last = study.last_refit
-            fitted.append(
-                {} if last is None else {str(r): k for r, k in last.noise_by_rater.items()}
-            )
+    study = SeedStudy(trials, rater, cfg, ev, oracle, panel)
+    outcomes: list[SeedOutcome]
+    if ray_address is not None:
+        from bench.ray_engine import run_seeds_on_ray
+
+        outcomes, workers = run_seeds_on_ray(study, study_seeds, ray_address, progress=progress)
+    else:
+        outcomes = []
+        with (
+            worker_map(workers) as map_fn,
+            tqdm(
+                total=seeds * n_records, unit="batch", disable=not progress, desc="experiment"
+            ) as bar,
+        ):
+            for seed in study_seeds:
+                outcomes.append(study.run(seed, map_fn, lambda: bar.update(1)))
+    per_seed = [o.records for o in outcomes]
+    fitted = [o.noise_by_rater for o in outcomes]
     return study_result(
         per_seed,
         space,
@@ -278,6 +278,49 @@ def flagged_at(records: list[dict[str, Any]], name: str) -> int | None:
         if kappa is not None and kappa >= NOISE_SCALE_TO_FLAG:
             return int(record["rater_answers"][name])
     return None
+
+
+@dataclass(frozen=True)
+class SeedOutcome:
+    """One seed's study: its records (`study_records_as_dicts`) and the last refit's noise
+    scale by rater name (empty without one)."""
+
+    records: list[dict[str, Any]]
+    noise_by_rater: dict[str, float | None]
+
+
+@dataclass(frozen=True)
+class SeedStudy:
+    """What every seed of a run shares; `run` runs one seed (here, or in a Ray task)."""
+
+    trials: int
+    rater: raters.SyntheticRater
+    config: ProtocolConfig
+    evaluation: EvaluationConfig
+    oracle: bool
+    panel: list[PanelRater] | None
+
+    def run(self, seed: int, map_fn: MapFn, on_record: Callable[[], None]) -> SeedOutcome:
+        """The study of `seed`, its simulations through `map_fn`; `on_record()` after each
+        record (the initial trials, then every update)."""
+        study = HandoverStudy(
+            parameter_space(),
+            simulate_trial,
+            seed=seed,
+            rater=self.rater,
+            config=self.config,
+            evaluation=self.evaluation,
+            map_fn=map_fn,
+            oracle=self.oracle,
+            panel=self.panel,
+        )
+        for _ in study.run(self.trials):
+            on_record()
+        last = study.last_refit
+        return SeedOutcome(
+            study_records_as_dicts(study.records),
+            {} if last is None else {str(r): k for r, k in last.noise_by_rater.items()},
+        )
 
 
 def study_result(

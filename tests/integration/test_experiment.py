@@ -149,3 +149,16 @@ def test_experiment_cli_refuses_a_bad_option_by_name(option: str, value: str, me
         check=False,
     )
     assert proc.returncode == 2 and message in proc.stderr
+
+
+def test_experiment_cli_takes_ray_without_an_address_and_refuses_it_through_the_server() -> None:
+    """`--ray` alone is a local Ray (its value "local"); the in-process server cannot run
+    on Ray, and says so by name."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "app.cli", "experiment", "--through-server", "--ray"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 2 and "no --ray" in proc.stderr
