@@ -22,6 +22,33 @@ from app.learning.protocol import ProtocolConfig
 from sim.world import stdout_to_stderr
 
 _PROTOCOL = ProtocolConfig()  # the protocol's defaults, which `experiment` offers as its own
+# Ray for the headless studies and the benchmarks that run many simulations (issue 17)
+RayFlag = Annotated[
+    bool,
+    typer.Option(
+        "--ray",
+        help="run on Ray (pip install '.[ray]'): a local Ray of this machine's cores, or the "
+        "cluster --ray-address names; every job a Ray task, the figures the local run's "
+        "(bench/ray_engine.py; the cluster's CPUs replace --workers)",
+    ),
+]
+RayAddress = Annotated[
+    str | None,
+    typer.Option(
+        help="the Ray cluster to join (implies --ray): 'auto' (the cluster this machine "
+        "belongs to) or ray://host:port (Ray Client)"
+    ),
+]
+
+
+def _ray_of(on_ray: bool, address: str | None) -> str | None:
+    """The Ray address `--ray` / `--ray-address` ask for ("local" for --ray alone), or None."""
+    if address is None and not on_ray:
+        return None
+    from bench.ray_engine import LOCAL
+
+    return address or LOCAL
+
 
 app = typer.Typer(
     add_completion=False,
@@ -191,6 +218,8 @@ def bench_sweep(
     ] = None,
     workers: Annotated[int, typer.Option(help="simulation worker processes")] = 2,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+    on_ray: RayFlag = False,
+    ray_address: RayAddress = None,
 ) -> None:
     """One parameter swept at the initial mean: the rater's true utility per context."""
     from bench.sweep import format_sweep, run_sweep
@@ -202,7 +231,15 @@ def bench_sweep(
         raise typer.BadParameter(f"values and contexts are comma-separated numbers: {exc}") from exc
     try:
         with stdout_to_stderr():
-            figures = run_sweep(param, numbers, speeds, seeds, utility=utility, workers=workers)
+            figures = run_sweep(
+                param,
+                numbers,
+                speeds,
+                seeds,
+                utility=utility,
+                workers=workers,
+                ray_address=_ray_of(on_ray, ray_address),
+            )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     _report(format_sweep(figures), figures, json_out)
@@ -271,6 +308,8 @@ def bench_reward_models(
     workers: Annotated[int, typer.Option(help="simulation worker processes")] = 2,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
     plot: Annotated[Path | None, typer.Option(help="also draw the per-seed figures here")] = None,
+    on_ray: RayFlag = False,
+    ray_address: RayAddress = None,
 ) -> None:
     """Which reward model ranks the policy's samples best (the handover simulator)."""
     from bench.reward_models import format_table, run_benchmark
@@ -279,7 +318,12 @@ def bench_reward_models(
     try:
         with stdout_to_stderr():
             figures = run_benchmark(
-                seeds, held_out=held_out, people=people, variants=names, workers=workers
+                seeds,
+                held_out=held_out,
+                people=people,
+                variants=names,
+                workers=workers,
+                ray_address=_ray_of(on_ray, ray_address),
             )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
@@ -319,6 +363,8 @@ def bench_toy_cannon(
     workers: Annotated[int, typer.Option(help="worker processes")] = 2,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
     plot: Annotated[Path | None, typer.Option(help="also draw the curves to this PNG")] = None,
+    on_ray: RayFlag = False,
+    ray_address: RayAddress = None,
 ) -> None:
     """The authors' toy task, every setting of their table plus the oracle and ours."""
     from app.learning.toy_settings import SETTINGS
@@ -326,7 +372,9 @@ def bench_toy_cannon(
 
     names = list(SETTINGS) if settings == "all" else [s.strip() for s in settings.split(",")]
     try:
-        result = run_benchmark(names, seeds=seeds, workers=workers)
+        result = run_benchmark(
+            names, seeds=seeds, workers=workers, ray_address=_ray_of(on_ray, ray_address)
+        )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     _report(format_table(result), result, json_out)
@@ -464,23 +512,8 @@ def experiment(
             "same table, from what the server ships (bench/experiment_server.py)"
         ),
     ] = False,
-    on_ray: Annotated[
-        bool,
-        typer.Option(
-            "--ray",
-            help="run on Ray (pip install '.[ray]'): a local Ray of this machine's cores, or "
-            "the cluster --ray-address names. Seeds run in parallel, every simulation a Ray "
-            "task; the figures are the local run's (bench/ray_engine.py; the cluster's CPUs "
-            "replace --workers)",
-        ),
-    ] = False,
-    ray_address: Annotated[
-        str | None,
-        typer.Option(
-            help="the Ray cluster to join (implies --ray): 'auto' (the cluster this machine "
-            "belongs to) or ray://host:port (Ray Client)"
-        ),
-    ] = None,
+    on_ray: RayFlag = False,
+    ray_address: RayAddress = None,
 ) -> None:
     """The headless study: the paper's protocol on the simulator with a synthetic rater."""
     from app.learning.contexts import preset
@@ -543,10 +576,7 @@ def experiment(
             raise ValueError(
                 "--through-server runs the server's own rater: no --utility, --oracle or --raters"
             )
-        if ray_address is not None or on_ray:
-            from bench.ray_engine import LOCAL
-
-            ray_address = ray_address or LOCAL
+        ray_address = _ray_of(on_ray, ray_address)
         if through_server and ray_address is not None:
             raise ValueError("--through-server runs an in-process server: no --ray")
         raters_panel = None if panel is None else parse_panel(panel)

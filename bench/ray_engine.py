@@ -3,9 +3,11 @@ Ray task, on a local Ray of this machine's cores or on a cluster.
 
 `ray_session(address)` connects: "local" starts a Ray on this machine (loopback only, the
 machine's cores, no dashboard), "auto" joins the cluster this machine belongs to, and
-"ray://host:port" joins one through Ray Client. Ray is the `ray` package (the project's
-optional extra `.[ray]`), imported only here and only when asked for, so that the local
-process pool, the default, never loads it.
+"ray://host:port" joins one through Ray Client; a Ray this process is already connected
+to is used as it is (and left running). `engine_map(workers, address)` is the one map the
+benchmarks take: a local process pool, or Ray tasks when an address is given. Ray is the
+`ray` package (the project's optional extra `.[ray]`), imported only here and only when
+asked for, so that the local process pool, the default, never loads it.
 
 `run_seeds_on_ray` runs each seed's study (`bench.experiment.SeedStudy.run`) as a Ray task;
 inside it, the study's map over a batch (`RayMap`) submits each simulation as a task of its
@@ -21,11 +23,11 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
 from app.learning.blas import single_threaded_blas
-from app.learning.jobs import SimulatedTrial
 
 if TYPE_CHECKING:
     from bench.experiment import SeedOutcome, SeedStudy
@@ -40,6 +42,9 @@ def ray_session(address: str) -> Iterator[int]:
     cluster's CPUs. A local Ray binds loopback only and is shut down after the block."""
     import ray
 
+    if ray.is_initialized():  # the caller's Ray: use it, leave it running
+        yield int(ray.cluster_resources().get("CPU", 1))
+        return
     if address == LOCAL:
         ray.init(
             num_cpus=os.cpu_count() or 1,
@@ -55,37 +60,56 @@ def ray_session(address: str) -> Iterator[int]:
         ray.shutdown()
 
 
-def _remote_simulate(fn: Callable[..., SimulatedTrial]) -> Any:
+def _as_task(fn: Callable[..., Any]) -> Any:
     import ray
 
     @ray.remote(num_cpus=1)
-    def simulate(*args: Any) -> SimulatedTrial:
+    def task(*args: Any) -> Any:
         single_threaded_blas()
         return fn(*args)
 
-    return simulate
+    return task
 
 
 class RayMap:
-    """A `MapFn` whose jobs run as Ray tasks: map(fn, *iterables) submits fn(*args) for each
-    job and returns the results in the jobs' order, reporting them to `progress`."""
+    """A map whose jobs run as Ray tasks: map(fn, *iterables) submits fn(*args) for each job
+    (fn a module-level function) and returns the results in the jobs' order, reporting
+    their number to the `progress` actor, if any."""
 
-    def __init__(self, progress: Any) -> None:
+    def __init__(self, progress: Any = None) -> None:
         self.progress = progress
-        self._remote: dict[Callable[..., SimulatedTrial], Any] = {}
+        self._tasks: dict[Callable[..., Any], Any] = {}
 
-    def __call__(
-        self, fn: Callable[..., SimulatedTrial], *iterables: Iterable[Any]
-    ) -> list[SimulatedTrial]:
+    def __call__(self, fn: Callable[..., Any], *iterables: Iterable[Any]) -> list[Any]:
         import ray
 
-        remote = self._remote.get(fn)
-        if remote is None:
-            remote = self._remote[fn] = _remote_simulate(fn)
-        refs = [remote.remote(*args) for args in zip(*iterables, strict=True)]
-        results: list[SimulatedTrial] = ray.get(refs)
-        self.progress.add.remote(len(results))
+        task = self._tasks.get(fn)
+        if task is None:
+            task = self._tasks[fn] = _as_task(fn)
+        refs = [task.remote(*args) for args in zip(*iterables, strict=True)]
+        results: list[Any] = ray.get(refs)
+        if self.progress is not None:
+            self.progress.add.remote(len(results))
         return results
+
+
+Mapper = Callable[..., list[Any]]
+
+
+@contextmanager
+def engine_map(workers: int, ray_address: str | None) -> Iterator[tuple[Mapper, int]]:
+    """A map over `workers` local processes (one BLAS thread each; the builtin map for 1),
+    or, with `ray_address`, over Ray tasks on that Ray (`ray_session`); yields it with the
+    number of workers it has."""
+    if ray_address is not None:
+        with ray_session(ray_address) as cpus:
+            yield RayMap(), cpus
+        return
+    if workers <= 1:
+        yield (lambda fn, *iterables: list(map(fn, *iterables))), 1
+        return
+    with ProcessPoolExecutor(max_workers=workers, initializer=single_threaded_blas) as pool:
+        yield (lambda fn, *iterables: list(pool.map(fn, *iterables))), workers
 
 
 class Progress:

@@ -145,6 +145,7 @@ def run_benchmark(
     config: ProtocolConfig | None = None,
     map_fn: Callable[..., Any] | None = None,
     progress: bool = True,
+    ray_address: str | None = None,
 ) -> dict[str, Any]:
     """The bake-off (module docstring); JSON-able figures.
 
@@ -153,11 +154,13 @@ def run_benchmark(
     "rho_within"}, "held_out_contexts_m_per_s" (held_out,), "held_out_utilities" (people,
     held_out), "seeds", "held_out", "people", "n_initial_trials", "inputs" (the GP's input
     names). simulate, space, rater and map_fn default to the handover simulator, its 7
-    parameters, the default rater and a pool of `workers` processes.
+    parameters, the default rater and a pool of `workers` processes (or, with
+    `ray_address`, Ray tasks: bench/ray_engine.py).
     """
     from tqdm import tqdm
 
-    from bench.experiment import parameter_space, simulate_trial, worker_map
+    from bench.experiment import parameter_space, simulate_trial
+    from bench.ray_engine import engine_map
 
     names = list(VARIANTS) if variants is None else variants
     unknown = [n for n in names if n not in VARIANTS]
@@ -183,7 +186,10 @@ def run_benchmark(
     scores: dict[str, list[tuple[float, float]]] = {n: [] for n in names}
     lengthscales: dict[str, list[list[float]]] = {n: [] for n in names}
     with (
-        worker_map(workers) if map_fn is None else nullcontext(map_fn) as mapper,
+        engine_map(workers, ray_address) if map_fn is None else nullcontext((map_fn, 0)) as (
+            mapper,
+            _,
+        ),
         tqdm(total=seeds + people, unit="step", disable=not progress, desc="reward models") as bar,
     ):
         rng = np.random.default_rng(HELD_OUT_SEED)

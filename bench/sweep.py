@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import math
 import statistics
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 from app.learning.raters import Utility, handover_utility, load_utility
+from bench.ray_engine import engine_map
 from sim.params import INITIAL_MEAN, PARAM_NAMES, PARAMS, validate
 from sim.trial import run_trial
 
@@ -37,8 +37,11 @@ def run_sweep(
     *,
     utility: str | None = None,
     workers: int = 2,
+    ray_address: str | None = None,
 ) -> dict[str, Any]:
-    """The sweep's figures (module docstring); ValueError names a bad argument."""
+    """The sweep's figures (module docstring); ValueError names a bad argument. Its trials
+    run in `workers` processes, or as Ray tasks on the Ray `ray_address` names
+    (bench/ray_engine.py)."""
     if param not in PARAM_NAMES:
         raise ValueError(f"param must be one of {', '.join(PARAM_NAMES)}, got {param!r}")
     if seeds < 1:
@@ -60,8 +63,8 @@ def run_sweep(
         for value in values
         for seed in range(seeds)
     ]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        results = list(pool.map(_metrics, jobs))
+    with engine_map(workers, ray_address) as (mapper, _):
+        results = mapper(_metrics, jobs)
     rows = []
     for k in range(0, len(jobs), seeds):
         _, value, context, _ = jobs[k]

@@ -12,13 +12,13 @@ beside the paper's numbers at 190 evaluations.
 from __future__ import annotations
 
 import time
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
 
 from app.learning import toy_settings, toy_study
 from app.learning.blas import single_threaded_blas
+from bench.ray_engine import engine_map
 
 # The paper's results at 190 evaluations: (mean, std) over 15 seeds (raw r, as plotted).
 PAPER_RESULTS: dict[str, tuple[float, float]] = {
@@ -131,9 +131,15 @@ def _summary(name: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def run_benchmark(
-    settings: list[str], seeds: int, workers: int = 2, max_updates: int | None = None
+    settings: list[str],
+    seeds: int,
+    workers: int = 2,
+    max_updates: int | None = None,
+    ray_address: str | None = None,
 ) -> dict[str, Any]:
-    """Run every (setting, seed) for seeds 0..seeds−1 with `workers` processes.
+    """Run every (setting, seed) for seeds 0..seeds−1 with `workers` processes, or each as
+    a Ray task on the Ray `ray_address` names (bench/ray_engine.py; "workers" is then the
+    cluster's CPUs).
 
     Returns a JSON-able dict {"settings": [{"name", "evaluations", "mean", "std",
     "dense_mean", "dense_std", "curve_mean", "first_reaching_target", "dense_curve_mean",
@@ -151,13 +157,8 @@ def run_benchmark(
     jobs = [(name, seed, max_updates) for name in settings for seed in range(seeds)]
     single_threaded_blas()  # threaded OpenBLAS is many times slower on these small matrices
     start = time.perf_counter()
-    if workers == 1:
-        runs = [_job(job) for job in jobs]
-    else:
-        with ProcessPoolExecutor(
-            max_workers=min(workers, len(jobs)), initializer=single_threaded_blas
-        ) as pool:
-            runs = list(pool.map(_job, jobs))
+    with engine_map(min(workers, len(jobs)), ray_address) as (mapper, workers):
+        runs = mapper(_job, jobs)
     wall = time.perf_counter() - start
     by_name = {
         name: sorted((r for r in runs if r["setting"] == name), key=lambda r: r["seed"])
