@@ -250,6 +250,25 @@ def bench_human_feedback(
         human_feedback_plot(result, plot)
 
 
+@bench_app.command("scale")
+def bench_scale(
+    trials: Annotated[int, typer.Option(help="trials per seed of the study")] = 60,
+    seeds: Annotated[int, typer.Option(help="seeds of the study")] = 4,
+    eval_seeds: Annotated[int, typer.Option(help="evaluation seeds per context")] = 1,
+    tasks: Annotated[int, typer.Option(help="simulations timed for Ray's cost per task")] = 40,
+    json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+) -> None:
+    """The headless study on local Rays of 1 and 2 CPUs, and Ray's cost per task."""
+    from bench.scale import format_scale, run_scale
+
+    try:
+        with stdout_to_stderr():
+            figures = run_scale(trials, seeds, eval_seeds=eval_seeds, tasks=tasks)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    report(format_scale(figures), figures, json_out)
+
+
 @bench_app.command("toy-cannon")
 def bench_toy_cannon(
     seeds: Annotated[int, typer.Option(help="seeds per setting (the authors used 15)")] = 15,

@@ -37,9 +37,10 @@ POLL_S = 0.5  # how often the driver reads the progress actor
 
 
 @contextmanager
-def ray_session(address: str) -> Iterator[int]:
+def ray_session(address: str, *, cpus: int | None = None) -> Iterator[int]:
     """Ray started ("local") or joined ("auto", "ray://host:port") for the block; yields the
-    cluster's CPUs. A local Ray binds loopback only and is shut down after the block."""
+    cluster's CPUs. A local Ray binds loopback only, has `cpus` CPUs (None: the machine's
+    cores) and is shut down after the block."""
     import ray
 
     if ray.is_initialized():  # the caller's Ray: use it, leave it running
@@ -47,7 +48,7 @@ def ray_session(address: str) -> Iterator[int]:
         return
     if address == LOCAL:
         ray.init(
-            num_cpus=os.cpu_count() or 1,
+            num_cpus=cpus or os.cpu_count() or 1,
             include_dashboard=False,
             _node_ip_address="127.0.0.1",
             log_to_driver=False,

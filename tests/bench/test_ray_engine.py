@@ -44,7 +44,9 @@ def _same(a: dict[str, Any], b: dict[str, Any], keys: set[str]) -> bool:
 def test_a_study_on_ray_gives_the_local_runs_figures_for_the_same_seeds(local_ray: int) -> None:
     settings: dict[str, Any] = {
         "config": SMALL,
-        "evaluation": EvaluationConfig(seeds=(1,)),
+        "evaluation": EvaluationConfig(
+            static_contexts_m_per_s=(0.2,), dynamic_contexts_m_per_s=(0.5,), seeds=(1,)
+        ),
         "progress": False,
         "first_seed": 3,
     }

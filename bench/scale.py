@@ -1,0 +1,146 @@
+"""`handover bench scale` (issue 17): how the headless study scales on Ray, and what Ray
+costs per task, measured in one run on local Rays of 1 and of 2 CPUs (loopback only).
+
+- The study: `bench.experiment.run_benchmark` on Ray (`trials`, `seeds`, the evaluation's
+  `eval_seeds`), its wall time on each Ray and its simulations per second; the speed-up is
+  the ratio of the 1-CPU wall time to the 2-CPU one.
+- Ray's cost per task, on the 1-CPU Ray: `tasks` simulations of the initial policy as Ray
+  tasks, each timing its own simulation inside the task; (wall time − the tasks' own
+  seconds) / tasks is what Ray adds per task (scheduling, argument and result transfer),
+  beside the median simulation, and `tasks` empty tasks give the round trip of a task that
+  does nothing.
+
+Not measured yet: a server session's trial throughput (the server does not run its trials
+on Ray yet; issue 17, item 2).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from typing import Any
+
+from app.learning.jobs import policy_callable
+from app.learning.protocol import ProtocolConfig
+from app.learning.study import EvaluationConfig
+from bench.experiment import parameter_space, run_benchmark, simulate_trial
+from bench.ray_engine import LOCAL, RayMap, ray_session
+
+CPU_COUNTS = (1, 2)
+CONTEXTS_M_PER_S = (0.2, 0.5)  # a static and a dynamic approach, in turn
+
+
+def timed_simulation(context_m_per_s: float, seed: int) -> float:
+    """Seconds one simulation of the initial policy mean takes, measured where it runs."""
+    space = parameter_space()
+    policy = policy_callable(space.initial_policy(), space)
+    start = time.perf_counter()
+    simulate_trial(context_m_per_s, policy, seed)
+    return time.perf_counter() - start
+
+
+def nothing(_: int) -> int:
+    """A task that does nothing: its round trip is Ray's alone."""
+    return 0
+
+
+def _simulations(trials: int, seeds: int, config: ProtocolConfig, ev: EvaluationConfig) -> int:
+    """The simulations a study of `trials` trials runs per seed, times the seeds: its
+    trials (the initial ones, then whole batches until `trials` have run), and the
+    evaluation set (twice with the exploring policy) at every record."""
+    updates = math.ceil((trials - config.n_initial_trials) / config.batch_size)
+    run = config.n_initial_trials + updates * config.batch_size
+    per_record = len(ev.jobs()) * (2 if ev.explore else 1)
+    return seeds * (run + (1 + updates) * per_record)
+
+
+def run_scale(
+    trials: int = 60,
+    seeds: int = 4,
+    *,
+    eval_seeds: int = 1,
+    tasks: int = 40,
+    config: ProtocolConfig | None = None,
+    evaluation: EvaluationConfig | None = None,
+) -> dict[str, Any]:
+    """The figures of the module docstring, JSON-able: "study" {cpus: {"wall_s",
+    "simulations_per_s"}}, "speedup" (1-CPU wall / 2-CPU wall), "tasks" {"n",
+    "median_simulation_s", "overhead_per_task_s", "overhead_share", "empty_task_s"}.
+    `evaluation`, when given, replaces the evaluation set of `eval_seeds` seeds."""
+    if trials < 1 or seeds < 1 or tasks < 1 or eval_seeds < 1:
+        raise ValueError(
+            f"trials, seeds, eval_seeds and tasks must be at least 1, got "
+            f"{trials}, {seeds}, {eval_seeds}, {tasks}"
+        )
+    cfg = (config or ProtocolConfig()).validate()
+    ev = evaluation or EvaluationConfig(seeds=tuple(910_001 + i for i in range(eval_seeds)))
+    n_simulations = _simulations(trials, seeds, cfg, ev)
+    study: dict[int, dict[str, float]] = {}
+    per_task: dict[str, float] = {}
+    for cpus in CPU_COUNTS:
+        with ray_session(LOCAL, cpus=cpus) as got:
+            if got != cpus:
+                raise RuntimeError(f"asked Ray for {cpus} CPUs, got {got}")
+            start = time.perf_counter()
+            run_benchmark(
+                trials, seeds, config=cfg, evaluation=ev, progress=False, ray_address=LOCAL
+            )
+            wall = time.perf_counter() - start
+            study[cpus] = {"wall_s": wall, "simulations_per_s": n_simulations / wall}
+            if cpus == 1:
+                per_task = _task_costs(tasks)
+    return {
+        "trials": trials,
+        "seeds": seeds,
+        "eval_seeds": eval_seeds,
+        "simulations": n_simulations,
+        "study": study,
+        "speedup": study[1]["wall_s"] / study[2]["wall_s"],
+        "tasks": per_task,
+    }
+
+
+def _task_costs(tasks: int) -> dict[str, float]:
+    """Ray's cost per task on the Ray connected to (module docstring)."""
+    ray_map = RayMap()
+    ray_map(nothing, [0])  # the first task starts a worker: not a task's cost
+    start = time.perf_counter()
+    ray_map(nothing, range(tasks))
+    empty = (time.perf_counter() - start) / tasks
+    contexts = [CONTEXTS_M_PER_S[k % len(CONTEXTS_M_PER_S)] for k in range(tasks)]
+    start = time.perf_counter()
+    inside = ray_map(timed_simulation, contexts, range(tasks))
+    wall = time.perf_counter() - start
+    overhead = (wall - sum(inside)) / tasks
+    median = statistics.median(inside)
+    return {
+        "n": float(tasks),
+        "median_simulation_s": median,
+        "overhead_per_task_s": overhead,
+        "overhead_share": overhead / median,
+        "empty_task_s": empty,
+    }
+
+
+def format_scale(figures: dict[str, Any]) -> str:
+    study, costs = figures["study"], figures["tasks"]
+    lines = [
+        f"headless study on a local Ray: {figures['trials']} trials x {figures['seeds']} "
+        f"seeds, {figures['eval_seeds']} evaluation seed(s): {figures['simulations']} "
+        "simulations",
+        "CPUs  wall (s)  simulations/s",
+    ]
+    for cpus in CPU_COUNTS:
+        row = study[cpus]
+        lines.append(f"{cpus:>4}  {row['wall_s']:>8.1f}  {row['simulations_per_s']:>13.2f}")
+    lines += [
+        f"speed-up on 2 CPUs: {figures['speedup']:.2f}x (goal 1.8x)",
+        "",
+        f"Ray's cost per task (1 CPU, {int(costs['n'])} tasks): "
+        f"{1000 * costs['overhead_per_task_s']:.1f} ms beside a median simulation of "
+        f"{costs['median_simulation_s']:.3f} s = {100 * costs['overhead_share']:.1f} % "
+        f"(goal < 5 %); an empty task's round trip {1000 * costs['empty_task_s']:.1f} ms",
+        "not measured yet: a server session's trial throughput (its trials are not on Ray)",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,47 @@
+"""`handover bench scale` (bench/scale.py): its count of a study's simulations is what the
+study runs, and its figures hang together (no timing is asserted: they are measurements)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from app.learning.protocol import ProtocolConfig
+from app.learning.study import EvaluationConfig
+from bench.experiment import SeedStudy
+from bench.scale import _simulations, run_scale
+
+SMALL = ProtocolConfig(n_initial_trials=4, batch_size=2, n_artificial=50, restarts=0)
+TWO_CONTEXTS = EvaluationConfig(
+    static_contexts_m_per_s=(0.2,), dynamic_contexts_m_per_s=(0.5,), seeds=(1,)
+)
+
+
+def test_the_count_of_simulations_is_what_a_study_runs() -> None:
+    from app.learning import raters
+
+    calls: list[int] = []
+
+    def counting_map(fn: Any, *iterables: Any) -> list[Any]:
+        jobs = list(zip(*iterables, strict=True))
+        calls.append(len(jobs))
+        return [fn(*args) for args in jobs]
+
+    study = SeedStudy(5, raters.SyntheticRater(), SMALL, TWO_CONTEXTS, False, None)
+    study.run(0, counting_map, lambda: None)  # 4 initial, then a whole batch of 2: 6 trials
+    assert sum(calls) == _simulations(5, 1, SMALL, TWO_CONTEXTS) == 6 + 2 * 4
+
+
+def test_bench_scale_measures_both_rays_and_the_cost_per_task() -> None:
+    figures = run_scale(6, 2, tasks=4, config=SMALL, evaluation=TWO_CONTEXTS)
+    study, costs = figures["study"], figures["tasks"]
+    assert set(study) == {1, 2}
+    for row in study.values():
+        assert row["wall_s"] > 0
+        assert row["simulations_per_s"] == pytest.approx(figures["simulations"] / row["wall_s"])
+    assert figures["speedup"] == pytest.approx(study[1]["wall_s"] / study[2]["wall_s"])
+    assert costs["n"] == 4 and costs["median_simulation_s"] > 0
+    assert costs["overhead_share"] == pytest.approx(
+        costs["overhead_per_task_s"] / costs["median_simulation_s"]
+    )
