@@ -54,7 +54,10 @@ def ray_session(address: str, *, cpus: int | None = None) -> Iterator[int]:
             log_to_driver=False,
         )
     else:
-        ray.init(address=address, log_to_driver=False)
+        try:
+            ray.init(address=address, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise ValueError(f"cannot join the Ray cluster at {address!r}: {exc}") from exc
     try:
         yield int(ray.cluster_resources().get("CPU", 1))
     finally:

@@ -6,6 +6,7 @@ runs join it as a Ray already connected to."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -79,3 +80,15 @@ def test_without_ray_nothing_imports_it() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_a_cluster_that_is_not_there_is_named_in_the_error() -> None:
+    command = ["bench", "toy-cannon", "--seeds", "1", "--settings", "consecutive"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "app.cli", *command, "--ray-address", "auto"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "RAY_ADDRESS": ""},
+    )
+    assert proc.returncode == 2 and "cannot join the Ray cluster at 'auto'" in proc.stderr
