@@ -15,7 +15,7 @@ RayFlag = Annotated[
     bool,
     typer.Option(
         "--ray",
-        help="run on Ray (pip install '.[ray]'): a local Ray of this machine's cores, or the "
+        help="run on Ray (pip install '.\\[ray]'): a local Ray of this machine's cores, or the "
         "cluster --ray-address names; every job a Ray task, the figures the local run's "
         "(bench/ray_engine.py; the cluster's CPUs replace --workers)",
     ),
@@ -24,7 +24,7 @@ RayAddress = Annotated[
     str | None,
     typer.Option(
         help="the Ray cluster to join (implies --ray): 'auto' (the cluster this machine "
-        "belongs to) or ray://host:port (Ray Client)"
+        "belongs to) or ray://host:port (Ray Client: pip install 'ray\\[client]')"
     ),
 ]
 

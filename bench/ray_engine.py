@@ -15,8 +15,10 @@ own and gathers the results in order. A task blocked on its simulations gives it
 to Ray while it waits (Ray's rule for `ray.get` inside a task), so seeds and simulations
 share the cluster's cores. The figures are the local run's for the same seeds: each study
 draws from its own seeded generators, and a map's results come back in the order of its
-jobs whatever node ran them. A progress bar counts simulations finished across the cluster
-(each `RayMap` reports them to one `Progress` actor, which the driver polls).
+jobs whatever node ran them. A progress bar counts the simulations finished across the
+cluster, a batch or an evaluation at a time (each `RayMap` reports them to one `Progress`
+actor, which the driver polls). The workers of a cluster import the project's modules by
+name: each needs the same commit installed (`pip install '.[ray]'`).
 """
 
 from __future__ import annotations
@@ -39,16 +41,29 @@ POLL_S = 0.5  # how often the driver reads the progress actor
 @contextmanager
 def ray_session(address: str, *, cpus: int | None = None) -> Iterator[int]:
     """Ray started ("local") or joined ("auto", "ray://host:port") for the block; yields the
-    cluster's CPUs. A local Ray binds loopback only, has `cpus` CPUs (None: the machine's
-    cores) and is shut down after the block."""
-    import ray
+    cluster's CPUs. A local Ray is a new one (never a cluster RAY_ADDRESS names), binds
+    loopback only, and is shut down after the block; with `cpus` it has that many CPUs
+    and its processes are pinned to that many of the machine's cores (they inherit this
+    process's CPU affinity, restored after the block), so that a task blocked in `ray.get`,
+    whose CPU Ray lends to other tasks, cannot make it use more cores than it has.
+    ValueError without the `ray` package, or for a cluster it cannot join."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise ValueError("--ray needs the ray package: pip install '.[ray]'") from exc
 
     if ray.is_initialized():  # the caller's Ray: use it, leave it running
         yield int(ray.cluster_resources().get("CPU", 1))
         return
+    affinity = os.sched_getaffinity(0)
     if address == LOCAL:
+        if cpus is not None:
+            if cpus > len(affinity):
+                raise ValueError(f"asked for {cpus} CPUs; this process may use {len(affinity)}")
+            os.sched_setaffinity(0, sorted(affinity)[:cpus])
         ray.init(
-            num_cpus=cpus or os.cpu_count() or 1,
+            address="local",
+            num_cpus=cpus or len(affinity),
             include_dashboard=False,
             _node_ip_address="127.0.0.1",
             log_to_driver=False,
@@ -57,11 +72,13 @@ def ray_session(address: str, *, cpus: int | None = None) -> Iterator[int]:
         try:
             ray.init(address=address, log_to_driver=False)
         except (ConnectionError, RuntimeError, ValueError) as exc:
+            os.sched_setaffinity(0, affinity)
             raise ValueError(f"cannot join the Ray cluster at {address!r}: {exc}") from exc
     try:
         yield int(ray.cluster_resources().get("CPU", 1))
     finally:
         ray.shutdown()
+        os.sched_setaffinity(0, affinity)
 
 
 def _as_task(fn: Callable[..., Any]) -> Any:

@@ -7,8 +7,12 @@ costs per task, measured in one run on local Rays of 1 and of 2 CPUs (loopback o
 - Ray's cost per task, on the 1-CPU Ray: `tasks` simulations of the initial policy as Ray
   tasks, each timing its own simulation inside the task; (wall time − the tasks' own
   seconds) / tasks is what Ray adds per task (scheduling, argument and result transfer),
-  beside the median simulation, and `tasks` empty tasks give the round trip of a task that
-  does nothing.
+  beside the median simulation; and `tasks` empty tasks, submitted at once, give the cost
+  per task of a task that does nothing.
+
+Each Ray is pinned to its number of cores (`ray_session(cpus=...)`) and warmed up with one
+simulation before the clock starts (its workers started, the simulator imported). The count
+of simulations covers the study's trials and evaluations (no oracle: `scale` runs none).
 
 Not measured yet: a server session's trial throughput (the server does not run its trials
 on Ray yet; issue 17, item 2).
@@ -82,6 +86,7 @@ def run_scale(
         with ray_session(LOCAL, cpus=cpus) as got:
             if got != cpus:
                 raise RuntimeError(f"asked Ray for {cpus} CPUs, got {got}")
+            RayMap()(timed_simulation, [CONTEXTS_M_PER_S[0]], [0])  # warm-up, not timed
             start = time.perf_counter()
             run_benchmark(
                 trials, seeds, config=cfg, evaluation=ev, progress=False, ray_address=LOCAL
@@ -140,7 +145,7 @@ def format_scale(figures: dict[str, Any]) -> str:
         f"Ray's cost per task (1 CPU, {int(costs['n'])} tasks): "
         f"{1000 * costs['overhead_per_task_s']:.1f} ms beside a median simulation of "
         f"{costs['median_simulation_s']:.3f} s = {100 * costs['overhead_share']:.1f} % "
-        f"(goal < 5 %); an empty task's round trip {1000 * costs['empty_task_s']:.1f} ms",
+        f"(goal < 5 %); an empty task {1000 * costs['empty_task_s']:.1f} ms",
         "not measured yet: a server session's trial throughput (its trials are not on Ray)",
     ]
     return "\n".join(lines)

@@ -83,12 +83,15 @@ def test_without_ray_nothing_imports_it() -> None:
 
 
 def test_a_cluster_that_is_not_there_is_named_in_the_error() -> None:
+    """Not "auto": another test's local Ray on this machine would be found by it."""
     command = ["bench", "toy-cannon", "--seeds", "1", "--settings", "consecutive"]
     proc = subprocess.run(
-        [sys.executable, "-m", "app.cli", *command, "--ray-address", "auto"],
+        [sys.executable, "-m", "app.cli", *command, "--ray-address", "ray://127.0.0.1:1"],
         capture_output=True,
         text=True,
         timeout=120,
         env={**os.environ, "RAY_ADDRESS": ""},
     )
-    assert proc.returncode == 2 and "cannot join the Ray cluster at 'auto'" in proc.stderr
+    message = " ".join(line.strip("│ ") for line in proc.stderr.splitlines())
+    assert proc.returncode == 2
+    assert "cannot join the Ray cluster at 'ray://127.0.0.1:1'" in message
