@@ -256,14 +256,20 @@ def bench_scale(
     seeds: Annotated[int, typer.Option(help="seeds of the study")] = 4,
     eval_seeds: Annotated[int, typer.Option(help="evaluation seeds per context")] = 1,
     tasks: Annotated[int, typer.Option(help="simulations timed for Ray's cost per task")] = 40,
+    server_trials: Annotated[
+        int, typer.Option(help="trials of the server's session, on each pool")
+    ] = 24,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
 ) -> None:
-    """The headless study on local Rays of 1 and 2 CPUs, and Ray's cost per task."""
+    """The headless study and a server session on local Rays of 1 and 2 CPUs, and Ray's
+    cost per task and per trial."""
     from bench.scale import format_scale, run_scale
 
     try:
         with stdout_to_stderr():
-            figures = run_scale(trials, seeds, eval_seeds=eval_seeds, tasks=tasks)
+            figures = run_scale(
+                trials, seeds, eval_seeds=eval_seeds, tasks=tasks, server_trials=server_trials
+            )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     report(format_scale(figures), figures, json_out)

@@ -58,7 +58,14 @@ def serve(
         from app.main import create_app
 
         app = create_app(settings, demo=demo, lock=lock)
-        config = uvicorn.Config(app, host=bind_host, port=bind_port, log_level="info", workers=1)
+        config = uvicorn.Config(
+            app,
+            host=bind_host,
+            port=bind_port,
+            log_level="info",
+            log_config=log_config(),
+            workers=1,
+        )
 
         class AnnouncingServer(uvicorn.Server):
             async def startup(self, sockets: list[socket.socket] | None = None) -> None:
@@ -77,6 +84,19 @@ def serve(
         AnnouncingServer(config).run()
     finally:
         lock.release()
+
+
+def log_config() -> dict[str, Any]:
+    """uvicorn's logging, and the server's own loggers (`handover.*`: trials stored,
+    requeued, refits) at INFO on the same stderr handler, so an operator sees what the
+    server did with each trial."""
+    import copy
+
+    from uvicorn.config import LOGGING_CONFIG
+
+    config: dict[str, Any] = copy.deepcopy(LOGGING_CONFIG)
+    config["loggers"]["handover"] = {"handlers": ["default"], "level": "INFO", "propagate": False}
+    return config
 
 
 def bound_url(addresses: list[Any]) -> str:

@@ -4,6 +4,7 @@ viser's client, and the lifespan that migrates the database and runs the orchest
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import logging
 import secrets
@@ -40,6 +41,7 @@ from app.services import server_lock, tokens
 from app.services.errors import DomainError
 from app.services.holds import HoldBook
 from app.services.orchestrator import Orchestrator
+from app.services.ray_pool import RayExecutor
 from app.services.server_lock import ServerAlreadyRunningError, ServerLock
 from app.services.session_config import SessionConfig
 from app.services.sessions import create_session
@@ -229,6 +231,12 @@ def create_app(
             workers=settings.worker_processes,
             max_attempts=settings.max_trial_attempts,
             make_read_db=make_read_db,
+            trial_pool_factory=(
+                None
+                if settings.ray_address is None
+                else functools.partial(RayExecutor, settings.ray_address)
+            ),
+            lease_s=settings.trial_lease_s,
         )
         app.state.make_db = make_db
         app.state.make_read_db = make_read_db

@@ -43,6 +43,21 @@ class Settings(BaseSettings):
         "printed once and stored hashed.",
     )
     worker_processes: int = Field(default=2, ge=1, description="Simulation processes in the pool.")
+    ray_address: str | None = Field(
+        default=None,
+        description="Run trial simulations and pair replays as Ray tasks (the `ray` extra): "
+        "`local` (a Ray of `worker_processes` CPUs on this machine, loopback only), `auto` "
+        "(the cluster this machine belongs to), `host:port` (a head node) or "
+        "`ray://host:port` (Ray Client). Unset: a local process pool, and Ray is not "
+        "imported.",
+    )
+    trial_lease_s: float = Field(
+        default=15.0,
+        gt=0,
+        description="How long a running trial's claim lasts unless its server renews it "
+        "(every third of this): a trial left running by a server that died is run again "
+        "once its lease lapses.",
+    )
     max_trial_attempts: int = Field(
         default=3, ge=1, description="How often a trial is tried before it stays failed."
     )
@@ -102,6 +117,15 @@ class Settings(BaseSettings):
         description="A request that takes longer than this (seconds) is logged once, at "
         "WARNING (`app.api.timing`).",
     )
+
+    @field_validator("ray_address")
+    @classmethod
+    def _ray_address_has_a_form(cls, value: str | None) -> str | None:
+        if value is None:
+            return None
+        from app.ray_cluster import check_address
+
+        return check_address(value.strip())
 
     @field_validator("public_url")
     @classmethod

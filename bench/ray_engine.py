@@ -1,24 +1,25 @@
-"""Headless studies on Ray (issue 17): the seeds of a run in parallel, every simulation a
-Ray task, on a local Ray of this machine's cores or on a cluster.
+"""Headless studies on Ray (issue 17): the seeds of a run in parallel, every simulation a Ray task,
+on a local Ray of this machine's cores or on a cluster.
 
-`ray_session(address)` connects: "local" starts a Ray on this machine (loopback only, the
-machine's cores, no dashboard), "auto" joins the cluster this machine belongs to, and
-"ray://host:port" joins one through Ray Client; a Ray this process is already connected
-to is used as it is (and left running). `engine_map(workers, address)` is the one map the
-benchmarks take: a local process pool, or Ray tasks when an address is given. Ray is the
-`ray` package (the project's optional extra `.[ray]`), imported only here and only when
-asked for, so that the local process pool, the default, never loads it.
+`ray_session(address)` connects (`app.ray_cluster`): "local" starts a Ray on this machine
+(loopback only, the machine's cores, no dashboard), "auto" joins the cluster this machine
+belongs to, "host:port" a head node and "ray://host:port" one through Ray Client; a Ray
+this process is already connected to is used as it is (and left running).
+`engine_map(workers, address)` is the one map the benchmarks take: a local process pool,
+or Ray tasks when an address is given. Ray is the `ray` package (the project's optional
+extra `.[ray]`), imported only here and only when asked for, so that the local process
+pool, the default, never loads it.
 
-`run_seeds_on_ray` runs each seed's study (`bench.experiment.SeedStudy.run`) as a Ray task;
-inside it, the study's map over a batch (`RayMap`) submits each simulation as a task of its
-own and gathers the results in order. A task blocked on its simulations gives its CPU back
-to Ray while it waits (Ray's rule for `ray.get` inside a task), so seeds and simulations
-share the cluster's cores. The figures are the local run's for the same seeds: each study
-draws from its own seeded generators, and a map's results come back in the order of its
-jobs whatever node ran them. A progress bar counts the simulations finished across the
-cluster, a batch or an evaluation at a time (each `RayMap` reports them to one `Progress`
-actor, which the driver polls). The workers of a cluster import the project's modules by
-name: each needs the same commit installed (`pip install '.[ray]'`).
+`run_seeds_on_ray` runs each seed's study (`bench.experiment.SeedStudy.run`) as a Ray
+task; inside it, the study's map over a batch (`RayMap`) submits each simulation as a task
+of its own and gathers the results in order. A task blocked on its simulations gives its
+CPU back to Ray while it waits (Ray's rule for `ray.get` inside a task), so seeds and
+simulations share the cluster's cores. The figures are the local run's for the same seeds:
+each study draws from its own seeded generators, and a map's results come back in the
+order of its jobs whatever node ran them. A progress bar counts the simulations finished
+across the cluster, a batch or an evaluation at a time (each `RayMap` reports them to one
+`Progress` actor, which the driver polls). The workers of a cluster import the project's
+modules by name: each needs the same commit installed (`pip install '.[ray]'`).
 """
 
 from __future__ import annotations
@@ -29,55 +30,42 @@ from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
+from app import ray_cluster
 from app.learning.blas import single_threaded_blas
+from app.ray_cluster import LOCAL
 
 if TYPE_CHECKING:
     from bench.experiment import SeedOutcome, SeedStudy
 
-LOCAL = "local"
 POLL_S = 0.5  # how often the driver reads the progress actor
 
 
 @contextmanager
 def ray_session(address: str, *, cpus: int | None = None) -> Iterator[int]:
-    """Ray started ("local") or joined ("auto", "ray://host:port") for the block; yields the
-    cluster's CPUs. A local Ray is a new one (never a cluster RAY_ADDRESS names), binds
-    loopback only, and is shut down after the block; with `cpus` it has that many CPUs
-    and its processes are pinned to that many of the machine's cores (they inherit this
-    process's CPU affinity, restored after the block), so that a task blocked in `ray.get`,
-    whose CPU Ray lends to other tasks, cannot make it use more cores than it has.
-    ValueError without the `ray` package, or for a cluster it cannot join."""
-    try:
-        import ray
-    except ImportError as exc:
-        raise ValueError("--ray needs the ray package: pip install '.[ray]'") from exc
-
-    if ray.is_initialized():  # the caller's Ray: use it, leave it running
-        yield int(ray.cluster_resources().get("CPU", 1))
-        return
+    """Ray started ("local") or joined ("auto", "host:port", "ray://host:port") for the
+    block (`app.ray_cluster.connect`); yields the cluster's CPUs. A local Ray is a new one
+    (never a cluster RAY_ADDRESS names), on loopback only, and is shut down after the
+    block; with `cpus` it has that many CPUs and its processes are pinned to that many of
+    the machine's cores (they inherit this process's CPU affinity, restored after the
+    block), so that a task blocked in `ray.get`, whose CPU Ray lends to other tasks,
+    cannot make it use more cores than it has. A Ray this process is connected to already
+    is used as it is and left running. ValueError without the `ray` package, or for a
+    cluster it cannot join."""
     affinity = os.sched_getaffinity(0)
-    if address == LOCAL:
-        if cpus is not None:
-            if cpus > len(affinity):
-                raise ValueError(f"asked for {cpus} CPUs; this process may use {len(affinity)}")
-            os.sched_setaffinity(0, sorted(affinity)[:cpus])
-        ray.init(
-            address="local",
-            num_cpus=cpus or len(affinity),
-            include_dashboard=False,
-            _node_ip_address="127.0.0.1",
-            log_to_driver=False,
-        )
-    else:
-        try:
-            ray.init(address=address, log_to_driver=False)
-        except (ConnectionError, RuntimeError, ValueError) as exc:
-            os.sched_setaffinity(0, affinity)
-            raise ValueError(f"cannot join the Ray cluster at {address!r}: {exc}") from exc
+    if address == LOCAL and cpus is not None:
+        if cpus > len(affinity):
+            raise ValueError(f"asked for {cpus} CPUs; this process may use {len(affinity)}")
+        os.sched_setaffinity(0, sorted(affinity)[:cpus])
     try:
-        yield int(ray.cluster_resources().get("CPU", 1))
+        connected = ray_cluster.connect(address, cpus=cpus)
+    except ValueError:
+        os.sched_setaffinity(0, affinity)
+        raise
+    try:
+        yield ray_cluster.cluster_cpus()
     finally:
-        ray.shutdown()
+        if connected:
+            ray_cluster.disconnect()
         os.sched_setaffinity(0, affinity)
 
 

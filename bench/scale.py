@@ -14,21 +14,31 @@ Each Ray is pinned to its number of cores (`ray_session(cpus=...)`) and warmed u
 simulation before the clock starts (its workers started, the simulator imported). The count
 of simulations covers the study's trials and evaluations (no oracle: `scale` runs none).
 
-Not measured yet: a server session's trial throughput (the server does not run its trials
-on Ray yet; issue 17, item 2).
+- The server: a real `handover serve` (`bench.live_server`) runs one session's
+  `server_trials` initial trials, with its trial pool as a local process pool and as a
+  local Ray (`HANDOVER_RAY_ADDRESS=local`), each of 1 and 2 workers; trials per second
+  from the session's creation to its last stored trial, after a warm-up session that
+  starts the workers. Ray's cost per trial in the server is the 1-worker Ray's seconds per
+  trial less the 1-process pool's; a trial's seconds are its simulation, its replay, the
+  bytes sent back, the files written and its row stored.
 """
 
 from __future__ import annotations
 
 import math
 import statistics
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
+
+import httpx
 
 from app.learning.jobs import policy_callable
 from app.learning.protocol import ProtocolConfig
 from app.learning.study import EvaluationConfig
 from bench.experiment import parameter_space, run_benchmark, simulate_trial
+from bench.live_server import ADMIN, LiveServer
 from bench.ray_engine import LOCAL, RayMap, ray_session
 
 CPU_COUNTS = (1, 2)
@@ -65,6 +75,7 @@ def run_scale(
     *,
     eval_seeds: int = 1,
     tasks: int = 40,
+    server_trials: int = 24,
     config: ProtocolConfig | None = None,
     evaluation: EvaluationConfig | None = None,
 ) -> dict[str, Any]:
@@ -72,10 +83,11 @@ def run_scale(
     "simulations_per_s"}}, "speedup" (1-CPU wall / 2-CPU wall), "tasks" {"n",
     "median_simulation_s", "overhead_per_task_s", "overhead_share", "empty_task_s"}.
     `evaluation`, when given, replaces the evaluation set of `eval_seeds` seeds."""
-    if trials < 1 or seeds < 1 or tasks < 1 or eval_seeds < 1:
+    if min(trials, seeds, tasks, eval_seeds) < 1 or server_trials < 2:
         raise ValueError(
-            f"trials, seeds, eval_seeds and tasks must be at least 1, got "
-            f"{trials}, {seeds}, {eval_seeds}, {tasks}"
+            f"trials, seeds, eval_seeds and tasks must be at least 1 and server_trials at "
+            f"least 2 (a session's fewest), got {trials}, {seeds}, {eval_seeds}, {tasks}, "
+            f"{server_trials}"
         )
     cfg = (config or ProtocolConfig()).validate()
     ev = evaluation or EvaluationConfig(seeds=tuple(910_001 + i for i in range(eval_seeds)))
@@ -95,6 +107,12 @@ def run_scale(
             study[cpus] = {"wall_s": wall, "simulations_per_s": n_simulations / wall}
             if cpus == 1:
                 per_task = _task_costs(tasks)
+    server = {
+        f"{engine}-{workers}": server_throughput(server_trials, workers, ray=engine == "ray")
+        for engine in ("local", "ray")
+        for workers in CPU_COUNTS
+    }
+    per_trial = {k: 1.0 / v["trials_per_s"] for k, v in server.items()}
     return {
         "trials": trials,
         "seeds": seeds,
@@ -103,6 +121,50 @@ def run_scale(
         "study": study,
         "speedup": study[1]["wall_s"] / study[2]["wall_s"],
         "tasks": per_task,
+        "server": server,
+        "server_speedup": server["ray-2"]["trials_per_s"] / server["ray-1"]["trials_per_s"],
+        "server_ray_cost_per_trial_s": per_trial["ray-1"] - per_trial["local-1"],
+        "server_ray_cost_share": per_trial["ray-1"] / per_trial["local-1"] - 1.0,
+    }
+
+
+def _session_seconds(client: httpx.Client, url: str, trials: int) -> float:
+    """Seconds from creating a session of `trials` initial trials to its last one stored."""
+    config = {"n_initial_trials": trials, "batch_size": 1, "max_trials": trials}
+    start = time.perf_counter()
+    created = client.post(
+        f"{url}/api/sessions", headers=ADMIN, json={"name": "scale", "config": config}
+    )
+    created.raise_for_status()
+    sid = created.json()["id"]
+    while True:
+        counts = client.get(f"{url}/api/sessions/{sid}", headers=ADMIN).json()["trial_counts"]
+        if counts["failed"]:
+            raise RuntimeError(f"a trial failed in the server: {counts}")
+        if counts["done"] == trials:
+            return time.perf_counter() - start
+        time.sleep(0.05)
+
+
+def server_throughput(trials: int, workers: int, *, ray: bool) -> dict[str, float]:
+    """A real server's trials per second with `workers` trial workers: a local process
+    pool, or (`ray`) a local Ray of that many CPUs; after a warm-up session of 2 trials per
+    worker."""
+    settings = {"RAY_ADDRESS": LOCAL} if ray else {}
+    with tempfile.TemporaryDirectory(prefix="scale") as root:
+        server = LiveServer(Path(root), workers=workers, settings=settings)
+        server.start()
+        try:
+            with httpx.Client(timeout=60) as client:
+                _session_seconds(client, server.url, 2 * workers)  # starts the workers
+                wall = _session_seconds(client, server.url, trials)
+        finally:
+            server.stop()
+    return {
+        "workers": float(workers),
+        "trials": float(trials),
+        "wall_s": wall,
+        "trials_per_s": trials / wall,
     }
 
 
@@ -146,6 +208,20 @@ def format_scale(figures: dict[str, Any]) -> str:
         f"{1000 * costs['overhead_per_task_s']:.1f} ms beside a median simulation of "
         f"{costs['median_simulation_s']:.3f} s = {100 * costs['overhead_share']:.1f} % "
         f"(goal < 5 %); an empty task {1000 * costs['empty_task_s']:.1f} ms",
-        "not measured yet: a server session's trial throughput (its trials are not on Ray)",
+        "",
+        f"the server: one session of {int(figures['server']['ray-1']['trials'])} trials",
+        "pool         workers  wall (s)  trials/s",
+    ]
+    for key, row in figures["server"].items():
+        engine = "Ray" if key.startswith("ray") else "processes"
+        lines.append(
+            f"{engine:<11}  {int(row['workers']):>7}  {row['wall_s']:>8.1f}  "
+            f"{row['trials_per_s']:>8.2f}"
+        )
+    lines += [
+        f"speed-up on 2 Ray CPUs: {figures['server_speedup']:.2f}x (goal 1.8x)",
+        f"Ray's cost per trial: {1000 * figures['server_ray_cost_per_trial_s']:.1f} ms = "
+        f"{100 * figures['server_ray_cost_share']:.1f} % of a trial in the 1-process pool "
+        "(goal < 5 %)",
     ]
     return "\n".join(lines)

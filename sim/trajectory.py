@@ -123,9 +123,14 @@ class Trajectory:
 
 def load(npz_path: Path) -> Trajectory:
     """Read a trajectory written by :meth:`Trajectory.save` (the sidecar sits beside it)."""
-    side = npz_path.with_suffix(".json")
-    meta = json.loads(side.read_text())
-    with np.load(npz_path, allow_pickle=False) as data:
+    return from_bytes(npz_path.read_bytes(), npz_path.with_suffix(".json").read_bytes())
+
+
+def from_bytes(npz: bytes, sidecar: bytes) -> Trajectory:
+    """The trajectory of :meth:`Trajectory.npz_bytes` and :meth:`Trajectory.sidecar_bytes`
+    (what a trial's worker sends back, or the two files read whole)."""
+    meta = json.loads(sidecar)
+    with np.load(io.BytesIO(npz), allow_pickle=False) as data:
         arrays = {n: data[n] for n in ARRAY_NAMES}
     meta = {
         k: v for k, v in meta.items() if k not in ("format_version", "array_shapes", "array_dtypes")

@@ -25,6 +25,7 @@ from app.api.schemas import IdPath
 from app.db import models
 from app.services import files, replays
 from app.services.protocol import named_params
+from app.services.simulation import InfrastructureError
 from app.settings import Settings
 
 router = APIRouter(prefix="/api", tags=["trials"])
@@ -194,7 +195,7 @@ async def pair_replay(
             await orchestrator.build_pair(
                 _file(settings, a, "trajectory"), _file(settings, b, "trajectory"), str(path)
             )
-        except OSError as exc:
+        except (OSError, InfrastructureError) as exc:
             raise HTTPException(503, f"could not build the pair replay: {exc}") from exc
     return FileResponse(path, media_type=VISER_MEDIA_TYPE, headers=REPLAY_HEADERS)
 

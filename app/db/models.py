@@ -174,6 +174,10 @@ class Trial(Base):
     created_at: Mapped[dt.datetime] = created_at_column()
     started_at: Mapped[dt.datetime | None]
     finished_at: Mapped[dt.datetime | None]
+    # The claim on a running trial (app.services.leases): the server process that runs it,
+    # and when the claim lapses unless that process renews it.
+    lease_owner: Mapped[str | None] = mapped_column(String(200))
+    lease_expires_at: Mapped[dt.datetime | None]
 
     policy_version: Mapped[PolicyVersion] = relationship()
 

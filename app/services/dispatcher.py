@@ -1,6 +1,8 @@
 """Which trials go to the trial pool, and what becomes of them: queued trials first, else
 a done trial's files to restore; the ids running or not to be restored again; their
-results stored (done, requeued, failed, restored)."""
+results stored (done, requeued, failed, restored) under this process's leases
+(app.services.leases), which a task of its own renews while they run; the files the
+workers send back written under the data root (app.services.trial_files)."""
 
 from __future__ import annotations
 
@@ -8,11 +10,12 @@ import asyncio
 import logging
 from collections.abc import Callable
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from pathlib import Path
 
 from sqlalchemy.orm import Session
 
-from app.services import queue, restoring
+from app.services import leases, queue, restoring, trial_files
 from app.services.db_work import RETRY_DELAY_S, DbWork
 from app.services.loop_tasks import LoopTasks
 from app.services.process_pools import WorkerPool
@@ -22,9 +25,22 @@ log = logging.getLogger("handover.orchestrator")
 STOP_TIMEOUT_S = 5.0
 
 
+@dataclass(frozen=True)
+class Claimed:
+    """A trial to run: its job, its session, the folder its files go to, and whether it is
+    a restore (a done trial's files made again) rather than a new trial."""
+
+    trial_id: int
+    session_id: int
+    job: SimulationJob
+    folder: Path
+    restore: bool
+
+
 class TrialDispatcher:
     """The dispatch task of one server process; `on_finished(session_id)` is called after
-    each new trial (not a restore) ends."""
+    each new trial (not a restore) ends. Its trials run under `owner`'s leases of
+    `lease_s` seconds."""
 
     def __init__(
         self,
@@ -35,7 +51,10 @@ class TrialDispatcher:
         data_dir: Path,
         max_attempts: int,
         on_finished: Callable[[int], None],
+        lease_s: float = leases.DEFAULT_LEASE_S,
     ) -> None:
+        self.owner = leases.owner_id()
+        self.lease_s = lease_s
         self._db = db
         self._pool = pool
         self._loop_tasks = loop_tasks
@@ -45,17 +64,54 @@ class TrialDispatcher:
         self._wake = asyncio.Event()
         self._running: set[int] = set()
         self._not_restored: set[int] = set()  # their restore met a pool or disk error
-        self._task: asyncio.Task[None] | None = None
+        self._tasks: list[asyncio.Task[None]] = []
 
     def start(self) -> None:
-        self._task = asyncio.create_task(self._dispatch_forever())
+        self._tasks = [
+            asyncio.create_task(self._dispatch_forever()),
+            asyncio.create_task(self._keep_leases_forever()),
+        ]
 
     async def stop(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            done, _ = await asyncio.wait({self._task}, timeout=STOP_TIMEOUT_S)
-            if not done:
+        """Stop dispatching; the trials still running are queued again (their leases
+        released), so the next start runs them at once."""
+        for task in self._tasks:
+            task.cancel()
+        if self._tasks:
+            done, _ = await asyncio.wait(set(self._tasks), timeout=STOP_TIMEOUT_S)
+            if len(done) < len(self._tasks):
                 log.warning("the trial dispatcher did not stop within %.0f s", STOP_TIMEOUT_S)
+        try:
+            released = await asyncio.to_thread(
+                self._db.with_writer, lambda db: leases.release(db, self.owner)
+            )
+        except Exception:  # the leases lapse by themselves
+            log.exception("releasing the running trials' leases failed")
+        else:
+            if released:
+                log.info("queued %d running trial(s) again for the next start", released)
+
+    async def _keep_leases_forever(self) -> None:
+        """Every lease_s / 3: renew this process's leases, and queue again the trials
+        whose leases lapsed (a server that died), waking the dispatch if there were any."""
+        while True:
+            try:
+                requeued = await asyncio.to_thread(self._db.with_writer, self._keep_leases)
+            except Exception:
+                log.exception("renewing the trials' leases failed; retrying")
+            else:
+                if requeued:
+                    log.warning(
+                        "queued again %d trial(s) whose leases lapsed: %s",
+                        len(requeued),
+                        ", ".join(str(t) for t in requeued),
+                    )
+                    self.wake()
+            await asyncio.sleep(self.lease_s / 3)
+
+    def _keep_leases(self, db: Session) -> list[int]:
+        leases.renew(db, self.owner, self.lease_s)
+        return leases.requeue_expired(db)
 
     def wake(self) -> None:
         """Tell the dispatcher that trials may have been queued (from any thread)."""
@@ -73,11 +129,8 @@ class TrialDispatcher:
                     )
                     if claimed is None:
                         break
-                    trial_id, session_id, job, restore = claimed
-                    self._running.add(trial_id)
-                    self._loop_tasks.spawn(
-                        self._run_trial(trial_id, session_id, job, restore=restore)
-                    )
+                    self._running.add(claimed.trial_id)
+                    self._loop_tasks.spawn(self._run_trial(claimed))
             except Exception:  # e.g. the database locked by another process: try again soon
                 log.exception("dispatching trials failed; retrying in %.0f s", RETRY_DELAY_S)
                 await asyncio.sleep(RETRY_DELAY_S)
@@ -94,38 +147,47 @@ class TrialDispatcher:
         finally:
             waiter.cancel()
 
-    def _claim(
-        self, db: Session, skip: frozenset[int]
-    ) -> tuple[int, int, SimulationJob, bool] | None:
-        """A queued trial to run, else a done one whose files to restore (not in `skip`:
-        running, or not to be restored again in this process), else None; with its job and
-        whether it is a restore."""
-        trial = queue.claim_next(db)
+    def _claim(self, db: Session, skip: frozenset[int]) -> Claimed | None:
+        """A queued trial to run (claimed under this process's lease), else a done one
+        whose files to restore (not in `skip`: running, or not to be restored again in this
+        process), else None."""
+        trial = queue.claim_next(db, self.owner, self.lease_s)
         restore = trial is None
         if trial is None:
             trial = restoring.next_to_restore(db, skip)
             if trial is None:
                 return None
+        folder = trial_files.trial_dir(self._data_dir, trial.session_id, trial.index_in_session)
         try:
-            return (trial.id, trial.session_id, queue.job_for(db, trial, self._data_dir), restore)
+            return Claimed(trial.id, trial.session_id, queue.job_for(db, trial), folder, restore)
         except Exception as exc:  # the row cannot make a job (a bad policy row): fail it
             error = f"cannot build the job: {type(exc).__name__}: {exc}"
             if restore:
                 restoring.mark_unrestorable(db, trial.id, error)
             else:
-                queue.mark_error(db, trial.id, error, retry=False, max_attempts=self._max_attempts)
+                queue.mark_error(
+                    db,
+                    trial.id,
+                    error,
+                    retry=False,
+                    max_attempts=self._max_attempts,
+                    owner=self.owner,
+                )
             log.exception("trial %d failed before it ran", trial.id)
             return None
 
-    async def _run_trial(
-        self, trial_id: int, session_id: int, job: SimulationJob, *, restore: bool = False
-    ) -> None:
+    async def _run_trial(self, claimed: Claimed) -> None:
+        trial_id, restore = claimed.trial_id, claimed.restore
         pool = self._pool.executor
         assert pool is not None
         loop = asyncio.get_running_loop()
         try:
             try:
-                output: TrialOutput = await loop.run_in_executor(pool, run_job, job)
+                output: TrialOutput = await loop.run_in_executor(pool, run_job, claimed.job)
+                if not restore:
+                    paths = await asyncio.to_thread(
+                        trial_files.write_trial_files, claimed.folder, output.files
+                    )
             except (InfrastructureError, BrokenProcessPool, OSError) as exc:
                 if isinstance(exc, BrokenProcessPool):
                     self._pool.replace(pool)
@@ -145,21 +207,31 @@ class TrialDispatcher:
                     await self._record_error(trial_id, error, retry=False)
             else:
                 if restore:
-                    await self._store_restored(trial_id, output)
+                    await self._store_restored(claimed, output)
                 else:
-                    await self._db.store(lambda db: queue.mark_done(db, output, self._data_dir))
+                    await self._store_done(output, *paths)
         finally:
             self._running.discard(trial_id)
             self.wake()
         if not restore:
-            self._on_finished(session_id)
+            self._on_finished(claimed.session_id)
 
-    async def _store_restored(self, trial_id: int, output: TrialOutput) -> None:
+    async def _store_done(self, output: TrialOutput, trajectory: Path, replay: Path) -> None:
+        stored = await self._db.store(
+            lambda db: queue.mark_done(db, output, self.owner, self._data_dir, trajectory, replay)
+        )
+        if stored:
+            log.info("trial %d stored", output.trial_id)
+        else:  # its lease lapsed and another claim runs it: that one stores it
+            log.warning("trial %d: its lease was lost; its outcome is not stored", output.trial_id)
+
+    async def _store_restored(self, claimed: Claimed, output: TrialOutput) -> None:
         """Store a restore's files, or note why not; a restore whose outcome cannot be
         stored at all is not tried again in this process (no endless re-simulation)."""
+        trial_id = claimed.trial_id
         try:
             if not await self._db.store(
-                lambda db: restoring.mark_restored(db, output, self._data_dir)
+                lambda db: restoring.mark_restored(db, output, claimed.folder, self._data_dir)
             ):
                 log.warning("trial %d: its re-simulation did not reproduce it", trial_id)
         except Exception:
@@ -169,7 +241,15 @@ class TrialDispatcher:
     async def _record_error(self, trial_id: int, error: str, *, retry: bool) -> None:
         state = await self._db.store(
             lambda db: queue.mark_error(
-                db, trial_id, error, retry=retry, max_attempts=self._max_attempts
+                db,
+                trial_id,
+                error,
+                retry=retry,
+                max_attempts=self._max_attempts,
+                owner=self.owner,
             )
         )
-        log.warning("trial %d: %s (now %s)", trial_id, error, state)
+        if state is None:
+            log.warning("trial %d: %s (its lease was lost: not stored)", trial_id, error)
+        else:
+            log.warning("trial %d: %s (now %s)", trial_id, error, state)

@@ -1,19 +1,23 @@
 """The loop's engine inside the server: trials in a process pool, refits off the event loop.
 
 - Dispatch: a task on the event loop claims queued trials (one conditional UPDATE each, see
-  `queue.claim_next`) while the pool has room, and runs `simulation.run_job` in a
-  `ProcessPoolExecutor` (PyBullet holds the GIL; the web process never simulates). Database
-  work runs in threads, each with its own SQLAlchemy session.
-- Results: done → the row gets metrics and paths; `InfrastructureError` or a broken pool →
-  requeued until `max_trial_attempts`; any other exception → failed with its text.
+  `queue.claim_next`, under this process's lease: `leases`) while the pool has room, and
+  runs `simulation.run_job` in a `ProcessPoolExecutor`, or as Ray tasks with a Ray address
+  (`ray_pool`); PyBullet holds the GIL, so the web process never simulates. Database work
+  runs in threads, each with its own SQLAlchemy session.
+- Results: done → the files the worker sent back are written under the data root
+  (`trial_files`) and the row gets metrics and paths; `InfrastructureError` or a broken
+  pool → requeued until `max_trial_attempts`; any other exception → failed with its text.
 - Refit: after every answer and every finished trial the session's newest batch is checked
   (`batches.batch_progress`); once complete, one refit (reward model + C-REPS,
   `refits.compute_refit`) runs in a separate one-process pool, its results are stored
   (`refits.store_refit`) and the next batch is queued at once. One refit per session at a
   time; an admin may force one.
-- Start-up: rows left "running" by a crash are requeued (`queue.requeue_running`), stored
-  absolute paths become relative to the data root (`files.relativize_paths`), and any
-  batch that completed while the server was down is refitted.
+- Start-up: rows left "running" by a crash are requeued once their leases lapse
+  (`leases.requeue_expired`, then again at every lease renewal), stored absolute paths
+  become relative to the data root (`files.relativize_paths`), and any batch that
+  completed while the server was down is refitted. A clean stop releases the leases of the
+  trials still running, so the next start runs them at once.
 - Restores: when no trial is queued, a done trial without files (an imported one) is
   re-simulated from its seed by the same worker job (`restoring`), keeping its state.
 
@@ -36,7 +40,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import models
-from app.services import files, queue
+from app.services import files, leases
 from app.services.db_work import DbWork
 from app.services.dispatcher import TrialDispatcher
 from app.services.loop_tasks import LoopTasks
@@ -63,12 +67,16 @@ class Orchestrator:
         workers: int,
         max_attempts: int,
         pool_factory: Callable[[int], Executor] = spawn_pool,
+        trial_pool_factory: Callable[[int], Executor] | None = None,
         make_read_db: sessionmaker[Session] | None = None,
+        lease_s: float = leases.DEFAULT_LEASE_S,
     ) -> None:
+        """`pool_factory` makes the refit pool, and the trial pool unless
+        `trial_pool_factory` is given (a Ray executor)."""
         self._data_dir = data_dir
         self._db = DbWork(make_db, make_read_db or make_db)
         self._loop_tasks = LoopTasks()
-        self._trial_pool = WorkerPool(pool_factory, workers)
+        self._trial_pool = WorkerPool(trial_pool_factory or pool_factory, workers)
         self._refit_pool = WorkerPool(pool_factory, 1)
         self._dispatcher = TrialDispatcher(
             self._db,
@@ -77,6 +85,7 @@ class Orchestrator:
             data_dir=data_dir,
             max_attempts=max_attempts,
             on_finished=self.check_session,
+            lease_s=lease_s,
         )
         self._refits = RefitScheduler(self._db, self._refit_pool, self._loop_tasks, wake=self.wake)
         self._pair_builds = PairBuilds(self._trial_pool)
@@ -88,9 +97,9 @@ class Orchestrator:
         self._loop_tasks.loop = asyncio.get_running_loop()
         self._trial_pool.start()
         self._refit_pool.start()
-        requeued = await asyncio.to_thread(self._db.with_writer, queue.requeue_running)
+        requeued = await asyncio.to_thread(self._db.with_writer, leases.requeue_expired)
         if requeued:
-            log.warning("requeued %d trial(s) left running by an earlier crash", requeued)
+            log.warning("requeued %d trial(s) left running by an earlier crash", len(requeued))
         moved, outside = await asyncio.to_thread(
             self._db.with_writer, lambda db: files.relativize_paths(db, self._data_dir)
         )

@@ -1,12 +1,16 @@
 """A|B replays built in the trial pool, one build per output file: concurrent asks for the
-same file share it."""
+same file share it. The server reads the two trajectories, a worker (a local process or a
+Ray task) turns their bytes into the replay's (`simulation.pair_replay`), and the server
+writes the file (`trial_files.write_whole`): no worker needs the server's disk."""
 
 from __future__ import annotations
 
 import asyncio
+from pathlib import Path
 
-from app.services import replays
+from app.services import trial_files
 from app.services.process_pools import WorkerPool
+from app.services.simulation import pair_replay
 
 
 class PairBuilds:
@@ -15,15 +19,28 @@ class PairBuilds:
         self._pending: dict[str, asyncio.Future[str]] = {}
 
     async def build(self, trajectory_a: str, trajectory_b: str, out: str) -> str:
-        """Build an A|B replay in the trial pool; concurrent asks for one file share a build."""
+        """Build an A|B replay at `out` in the trial pool, unless it is there; concurrent
+        asks for one file share a build. OSError when a file cannot be read or written,
+        InfrastructureError when the pool could not build it."""
         pending = self._pending.get(out)
         if pending is None:
-            executor = self._pool.executor
-            assert executor is not None
-            loop = asyncio.get_running_loop()
-            pending = asyncio.ensure_future(
-                loop.run_in_executor(executor, replays.build_pair, trajectory_a, trajectory_b, out)
-            )
+            pending = asyncio.ensure_future(self._build(trajectory_a, trajectory_b, out))
             self._pending[out] = pending
             pending.add_done_callback(lambda _: self._pending.pop(out, None))
         return await asyncio.shield(pending)
+
+    async def _build(self, trajectory_a: str, trajectory_b: str, out: str) -> str:
+        target = Path(out)
+        if target.is_file():
+            return out
+        a, b = await asyncio.to_thread(
+            lambda: (
+                trial_files.read_trajectory(Path(trajectory_a)),
+                trial_files.read_trajectory(Path(trajectory_b)),
+            )
+        )
+        executor = self._pool.executor
+        assert executor is not None
+        data = await asyncio.get_running_loop().run_in_executor(executor, pair_replay, a, b)
+        await asyncio.to_thread(trial_files.write_whole, target, data)
+        return out

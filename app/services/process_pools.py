@@ -2,7 +2,9 @@
 without waiting for the work they run.
 
 The trial pool (simulations, pair replays) and the one-process refit pool are both a
-`WorkerPool`; `app.services.orchestrator` starts and stops them.
+`WorkerPool`; `app.services.orchestrator` starts and stops them. The trial pool's executor
+is a local process pool, or Ray tasks when the server is given a Ray address
+(`app.services.ray_pool.RayExecutor`, whose `max_workers` is the cluster's CPUs).
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ def spawn_pool(workers: int) -> ProcessPoolExecutor:
 
 class WorkerPool:
     """One executor of `workers` processes, made by `factory` at `start()`; `executor` is
-    None until then."""
+    None until then. An executor that says how many calls it runs at once (`max_workers`,
+    a Ray cluster's CPUs) sets `workers` when it starts."""
 
     def __init__(self, factory: Callable[[int], Executor], workers: int) -> None:
         self._factory = factory
@@ -35,6 +38,7 @@ class WorkerPool:
 
     def start(self) -> None:
         self.executor = self._factory(self.workers)
+        self.workers = int(getattr(self.executor, "max_workers", self.workers))
 
     def replace(self, broken: Executor) -> None:
         """A new pool for a broken one, once: later reports of the same break reuse it."""

@@ -1,15 +1,16 @@
 """Trial rows as the queue: queued → running → done | failed, the database row is the truth.
 
-A trial is claimed by one conditional UPDATE (queued → running), so two dispatchers can
-never run the same trial. At start-up, rows left "running" by a crash go back to "queued".
-Failures: an `InfrastructureError` (the worker could not write its files, the pool broke)
+A trial is claimed by one conditional UPDATE (queued → running) that also takes its lease
+(app.services.leases: this server process, until when), so two dispatchers can never run
+the same trial, and its outcome is stored only under that lease. Failures: an
+`InfrastructureError` (the worker could not do its job, the pool broke, a Ray worker died)
 requeues the trial until it has been attempted `max_attempts` times; any other error from
-the simulation fails the trial at once with its error text, and the session goes on.
+the simulation fails the trial at once with its error text, and the session goes on. Rows
+left "running" by a server that died are queued again once their leases lapse.
 """
 
 from __future__ import annotations
 
-import datetime as dt
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -18,19 +19,11 @@ from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from app.db import models
+from app.db.types import utc_now
 from app.learning.jobs import policy_callable
-from app.services import files
+from app.services import files, leases
 from app.services.protocol import parameter_space, policy_from_row
 from app.services.simulation import SimulationJob, TrialOutput
-
-
-def utc_now() -> dt.datetime:
-    return dt.datetime.now(dt.UTC)
-
-
-def trial_dir(data_dir: Path, session_id: int, index_in_session: int) -> Path:
-    """Where a trial's trajectory and replay live: <data_dir>/sessions/<id>/trials/<index>."""
-    return data_dir / "sessions" / str(session_id) / "trials" / f"{index_in_session:05d}"
 
 
 def add_trials(
@@ -64,19 +57,9 @@ def add_trials(
     return rows
 
 
-def requeue_running(db: Session) -> int:
-    """Crash recovery: every trial left "running" goes back to "queued". Returns the count."""
-    result = db.execute(
-        update(models.Trial)
-        .where(models.Trial.state == "running")
-        .values(state="queued", started_at=None)
-    )
-    db.commit()
-    return int(result.rowcount or 0)  # type: ignore[attr-defined]
-
-
-def claim_next(db: Session) -> models.Trial | None:
-    """Take the oldest queued trial of an active session: queued → running, attempts + 1."""
+def claim_next(db: Session, owner: str, lease_s: float) -> models.Trial | None:
+    """Take the oldest queued trial of an active session: queued → running, attempts + 1,
+    under `owner`'s lease for `lease_s` seconds."""
     candidates = db.scalars(
         select(models.Trial.id)
         .join(models.LearningSession, models.LearningSession.id == models.Trial.session_id)
@@ -88,7 +71,13 @@ def claim_next(db: Session) -> models.Trial | None:
         claimed = db.execute(
             update(models.Trial)
             .where(models.Trial.id == trial_id, models.Trial.state == "queued")
-            .values(state="running", started_at=utc_now(), attempts=models.Trial.attempts + 1)
+            .values(
+                state="running",
+                started_at=utc_now(),
+                attempts=models.Trial.attempts + 1,
+                lease_owner=owner,
+                lease_expires_at=leases.expiry(lease_s),
+            )
         )
         db.commit()
         if claimed.rowcount:  # type: ignore[attr-defined]
@@ -96,7 +85,7 @@ def claim_next(db: Session) -> models.Trial | None:
     return None
 
 
-def job_for(db: Session, trial: models.Trial, data_dir: Path) -> SimulationJob:
+def job_for(db: Session, trial: models.Trial) -> SimulationJob:
     """The worker's job for a claimed trial, from its row and its policy version."""
     policy = policy_from_row(db.get_one(models.PolicyVersion, trial.policy_version_id))
     return SimulationJob(
@@ -104,41 +93,51 @@ def job_for(db: Session, trial: models.Trial, data_dir: Path) -> SimulationJob:
         context_true_m_per_s=trial.context_true_m_per_s,
         seed=trial.seed,
         policy=policy_callable(policy, parameter_space(), trial.policy_noise),
-        out_dir=str(trial_dir(data_dir, trial.session_id, trial.index_in_session)),
     )
 
 
-def mark_done(db: Session, output: TrialOutput, data_dir: Path) -> None:
-    """Store a finished simulation on its row (running → done), its file paths relative to
-    the data root (`app.services.files`)."""
-    db.execute(
+def mark_done(
+    db: Session, output: TrialOutput, owner: str, data_dir: Path, trajectory: Path, replay: Path
+) -> bool:
+    """Store a finished simulation on its row (running → done) if `owner` still holds its
+    lease, its files (written at `trajectory` and `replay`) as paths relative to the data
+    root (`app.services.files`). Returns whether it was stored."""
+    result = db.execute(
         update(models.Trial)
-        .where(models.Trial.id == output.trial_id)
+        .where(models.Trial.id == output.trial_id, leases.held_by(owner))
         .values(
             state="done",
             params=output.params,
             context_estimated_m_per_s=output.context_estimated_m_per_s,
             metrics=output.metrics,
-            trajectory_path=files.stored_path(data_dir, output.trajectory_path),
-            replay_path=files.stored_path(data_dir, output.replay_path),
+            trajectory_path=files.stored_path(data_dir, trajectory),
+            replay_path=files.stored_path(data_dir, replay),
             error=None,
             finished_at=utc_now(),
+            lease_owner=None,
+            lease_expires_at=None,
         )
     )
     db.commit()
+    return bool(result.rowcount)  # type: ignore[attr-defined]
 
 
-def mark_error(db: Session, trial_id: int, error: str, *, retry: bool, max_attempts: int) -> str:
-    """Record a failed attempt: back to queued if `retry` and attempts remain, else failed.
-
-    Returns the new state.
-    """
-    trial = db.get_one(models.Trial, trial_id)
+def mark_error(
+    db: Session, trial_id: int, error: str, *, retry: bool, max_attempts: int, owner: str
+) -> str | None:
+    """Record a failed attempt under `owner`'s lease: back to queued if `retry` and attempts
+    remain, else failed. Returns the new state, or None when `owner` no longer holds the
+    lease (nothing is stored)."""
+    trial = db.get_one(models.Trial, trial_id, with_for_update=True)
+    if trial.state != "running" or trial.lease_owner != owner:
+        db.rollback()
+        return None
     state: models.TrialState = "queued" if retry and trial.attempts < max_attempts else "failed"
     trial.state = state
     trial.error = error
     trial.started_at = None if state == "queued" else trial.started_at
     trial.finished_at = utc_now() if state == "failed" else None
+    trial.lease_owner = trial.lease_expires_at = None
     db.commit()
     return state
 

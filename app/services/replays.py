@@ -1,10 +1,11 @@
-"""Replay files: a trial's own (written by its worker) and A|B pairs, built once and cached;
-and each replay's view (camera, events and watch time for the page, `sim.replay.replay_view`).
+"""Replay files: a trial's own (sent back by its worker) and A|B pairs, built once and cached; and
+each replay's view (camera, events and watch time for the page, `sim.replay.replay_view`).
 
 A pair replay is ONE recording with both trials side by side on one clock (A left, B
-right, `sim.replay.pair_replay`), written to <data_dir>/pairs/<a>_<b>.viser the first
-time it is asked for (in the trial process pool, never on the event loop) and served from
-the file afterwards. The force curve under the replay comes from the trajectory file.
+right, `sim.replay.pair_replay`), written to <data_dir>/pairs/<a>_<b>.viser the first time
+it is asked for (built in the trial pool, never on the event loop:
+`app.services.pair_builds`) and served from the file afterwards. The force curve under the
+replay comes from the trajectory file.
 
 A view is pure numpy over the recorded arrays (about 80 ms): it is computed in the
 request's thread the first time it is asked for and kept in <data_dir>/views/ as JSON.
@@ -18,31 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from sim.world import stdout_to_stderr
+from app.services.trial_files import write_whole
 
 FORCE_CURVE_HZ = 30.0
 
 
 def pair_path(data_dir: Path, trial_a: int, trial_b: int) -> Path:
     return data_dir / "pairs" / f"{trial_a}_{trial_b}.viser"
-
-
-def build_pair(trajectory_a: str, trajectory_b: str, out: str) -> str:
-    """Write the A|B replay of two saved trajectories to `out` (atomically); return it."""
-    from sim import replay, trajectory
-
-    target = Path(out)
-    if target.is_file():
-        return out
-    with stdout_to_stderr():
-        data = replay.pair_replay(
-            trajectory.load(Path(trajectory_a)), trajectory.load(Path(trajectory_b))
-        )
-    target.parent.mkdir(parents=True, exist_ok=True)
-    partial = target.with_suffix(f".{np.random.default_rng().integers(1 << 30)}.part")
-    partial.write_bytes(data)
-    partial.replace(target)
-    return out
 
 
 def force_curve(trajectory_npz: str) -> dict[str, Any]:
@@ -88,8 +71,5 @@ def replay_view(trajectories_npz: list[str], out: Path) -> dict[str, Any]:
     from sim import replay, trajectory
 
     view = replay.replay_view([trajectory.load(Path(p)) for p in trajectories_npz])
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_suffix(f".{np.random.default_rng().integers(1 << 30)}.part")
-    partial.write_text(json.dumps(view))
-    partial.replace(out)
+    write_whole(out, json.dumps(view).encode())
     return view

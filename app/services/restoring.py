@@ -22,7 +22,7 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.services import files
+from app.services import files, trial_files
 from app.services.simulation import TrialOutput
 
 # Metrics are compared to this relative tolerance: the stored values went through JSON.
@@ -88,9 +88,10 @@ def differences(trial: models.Trial, output: TrialOutput) -> list[str]:
     return [name for name in stored if not _same(stored[name], again[name])]
 
 
-def mark_restored(db: Session, output: TrialOutput, data_dir: Path) -> bool:
-    """Store the re-simulated files if they reproduce the trial's stored outcome, else note
-    the difference in its error. Returns whether the files were stored."""
+def mark_restored(db: Session, output: TrialOutput, folder: Path, data_dir: Path) -> bool:
+    """Write the re-simulated files into `folder` and store their paths if they reproduce
+    the trial's stored outcome, else note the difference in its error. Returns whether the
+    files were stored."""
     trial = db.get_one(models.Trial, output.trial_id)
     differ = differences(trial, output)
     if differ:
@@ -100,8 +101,9 @@ def mark_restored(db: Session, output: TrialOutput, data_dir: Path) -> bool:
             "it has no replay"
         )
     else:
-        trial.trajectory_path = files.stored_path(data_dir, output.trajectory_path)
-        trial.replay_path = files.stored_path(data_dir, output.replay_path)
+        trajectory, replay = trial_files.write_trial_files(folder, output.files)
+        trial.trajectory_path = files.stored_path(data_dir, trajectory)
+        trial.replay_path = files.stored_path(data_dir, replay)
     db.commit()
     return not differ
 

@@ -1,9 +1,13 @@
-"""Run one queued trial in a worker process: simulate, write trajectory and replay, report.
+"""What a trial worker runs: simulate one queued trial, or build an A|B replay, and send
+the files back as bytes.
 
-This is the only place the server touches the simulator. It runs inside the trial process
-pool (`app.services.workers`), never on the event loop: PyBullet holds the GIL. Everything
-the worker needs comes in a picklable `SimulationJob`; everything it produces goes back as a
-`TrialOutput` of plain Python values, so no numpy array or ORM object crosses the boundary.
+This is the only place the server touches the simulator. It runs in the trial pool (a
+local process pool, or Ray tasks on a cluster: `app.services.process_pools`,
+`app.services.ray_pool`), never on the event loop: PyBullet holds the GIL. Everything the
+worker needs comes in a picklable `SimulationJob`; everything it produces goes back as a
+`TrialOutput` of plain Python values and bytes, so no numpy array or ORM object crosses the
+boundary, and no worker needs the server's disk: the server writes the files under its
+data root (`app.services.trial_files`).
 What the worker prints goes to stderr (the server's terminal), not stdout; PyBullet's
 `argv[0]=` connect banner, once per trial, is dropped in `sim.world.connect`.
 
@@ -18,7 +22,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from app.learning.jobs import PolicyCallable
@@ -36,47 +39,48 @@ class InfrastructureError(RuntimeError):
 @dataclass(frozen=True)
 class SimulationJob:
     """A worker's job: simulate one stored trial (its id, the true speed in m/s, the seed, the
-    policy sample) and write its files into a folder. The learning package's
-    `app.learning.jobs.TrialJob` is what the headless study plans; this is what a pool runs."""
+    policy sample). The learning package's `app.learning.jobs.TrialJob` is what the headless
+    study plans; this is what a pool runs."""
 
     trial_id: int
     context_true_m_per_s: float
     seed: int
     policy: PolicyCallable
-    out_dir: str
+
+
+@dataclass(frozen=True)
+class TrialFiles:
+    """A trial's files as bytes: the trajectory (`sim.trajectory`: `.npz` arrays and `.json`
+    sidecar) and its replay (`sim.replay`, a `.viser` recording)."""
+
+    trajectory_npz: bytes
+    trajectory_json: bytes
+    replay_viser: bytes
 
 
 @dataclass(frozen=True)
 class TrialOutput:
-    """What a finished simulation reports back (plain values, JSON-ready)."""
+    """What a finished simulation reports back (plain values, JSON-ready, and the files)."""
 
     trial_id: int
     params: list[float] | None
     context_estimated_m_per_s: float | None
     metrics: dict[str, Any]
-    trajectory_path: str
-    replay_path: str
+    files: TrialFiles
 
 
 def run_job(job: SimulationJob) -> TrialOutput:
-    """Simulate `job`, write `trajectory.npz/.json` and `replay.viser` into job.out_dir."""
+    """Simulate `job`; its trajectory and replay come back as bytes."""
     from sim import replay
     from sim.trial import run_trial
 
-    out = Path(job.out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InfrastructureError(f"cannot create the trial folder {out}: {exc}") from exc
     with stdout_to_stderr():
         result = run_trial(job.context_true_m_per_s, job.policy, job.seed)
-        try:
-            npz_path, _ = result.trajectory.save(out)
-            replay_path = replay.write_replay(
-                replay.single_replay(result.trajectory), out / "replay.viser"
-            )
-        except OSError as exc:
-            raise InfrastructureError(f"cannot write the trial's files: {exc}") from exc
+        files = TrialFiles(
+            trajectory_npz=result.trajectory.npz_bytes(),
+            trajectory_json=result.trajectory.sidecar_bytes(),
+            replay_viser=replay.single_replay(result.trajectory),
+        )
     estimated = result.context_estimated_m_per_s
     return TrialOutput(
         trial_id=job.trial_id,
@@ -85,6 +89,14 @@ def run_job(job: SimulationJob) -> TrialOutput:
             None if estimated is None or not math.isfinite(estimated) else float(estimated)
         ),
         metrics=result.metrics.as_dict(),
-        trajectory_path=str(npz_path),
-        replay_path=str(replay_path),
+        files=files,
     )
+
+
+def pair_replay(a: tuple[bytes, bytes], b: tuple[bytes, bytes]) -> bytes:
+    """The A|B replay (`sim.replay.pair_replay`) of two trajectories, each given as its
+    (`.npz`, `.json`) bytes."""
+    from sim import replay, trajectory
+
+    with stdout_to_stderr():
+        return replay.pair_replay(trajectory.from_bytes(*a), trajectory.from_bytes(*b))

@@ -33,8 +33,8 @@ def test_the_count_of_simulations_is_what_a_study_runs() -> None:
     assert sum(calls) == _simulations(5, 1, SMALL, TWO_CONTEXTS) == 6 + 2 * 4
 
 
-def test_bench_scale_measures_both_rays_and_the_cost_per_task() -> None:
-    figures = run_scale(6, 2, tasks=4, config=SMALL, evaluation=TWO_CONTEXTS)
+def test_bench_scale_measures_both_rays_the_server_and_the_cost_per_task() -> None:
+    figures = run_scale(6, 2, tasks=4, server_trials=2, config=SMALL, evaluation=TWO_CONTEXTS)
     study, costs = figures["study"], figures["tasks"]
     assert set(study) == {1, 2}
     for row in study.values():
@@ -44,4 +44,14 @@ def test_bench_scale_measures_both_rays_and_the_cost_per_task() -> None:
     assert costs["n"] == 4 and costs["median_simulation_s"] > 0
     assert costs["overhead_share"] == pytest.approx(
         costs["overhead_per_task_s"] / costs["median_simulation_s"]
+    )
+    server = figures["server"]
+    assert set(server) == {"local-1", "local-2", "ray-1", "ray-2"}
+    for row in server.values():
+        assert row["trials"] == 2 and row["trials_per_s"] == pytest.approx(2 / row["wall_s"])
+    assert figures["server_speedup"] == pytest.approx(
+        server["ray-2"]["trials_per_s"] / server["ray-1"]["trials_per_s"]
+    )
+    assert figures["server_ray_cost_per_trial_s"] == pytest.approx(
+        server["ray-1"]["wall_s"] / 2 - server["local-1"]["wall_s"] / 2
     )

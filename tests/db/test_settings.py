@@ -30,6 +30,17 @@ def test_defaults() -> None:
     assert settings.max_body_bytes == 65536
     assert settings.raters_per_trial == 1
     assert (settings.host, settings.port) == ("127.0.0.1", 8000)
+    assert (settings.ray_address, settings.trial_lease_s) == (None, 15.0)
+
+
+@pytest.mark.parametrize(
+    "address", ["local", "auto", "10.0.0.5:6379", "ray://head.example.org:10001", "[::1]:6379"]
+)
+def test_every_form_of_a_ray_address_is_taken(
+    monkeypatch: pytest.MonkeyPatch, address: str
+) -> None:
+    monkeypatch.setenv("HANDOVER_RAY_ADDRESS", address)
+    assert get_settings().ray_address == address
 
 
 def test_environment_variables_override_the_defaults(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -64,6 +75,9 @@ def test_settings_are_read_once(monkeypatch: pytest.MonkeyPatch) -> None:
         ("HANDOVER_PORT", "70000"),
         ("HANDOVER_HOLD_SECONDS", "-1"),
         ("HANDOVER_RATERS_PER_TRIAL", "0"),
+        ("HANDOVER_RAY_ADDRESS", "head.example.org"),  # no port
+        ("HANDOVER_RAY_ADDRESS", "ray://head:99999"),
+        ("HANDOVER_TRIAL_LEASE_S", "0"),
     ],
 )
 def test_a_bad_value_names_the_field(
@@ -76,3 +90,11 @@ def test_a_bad_value_names_the_field(
     errors = raised.value.errors()
     assert [error["loc"] for error in errors] == [(field,)]
     assert field in str(raised.value)
+
+
+def test_a_loopback_ray_address_is_told_from_a_cluster_of_several_machines() -> None:
+    from app.ray_cluster import on_loopback
+
+    assert on_loopback("127.0.0.1:6379") and on_loopback("ray://localhost:10001")
+    assert on_loopback("[::1]:6379")
+    assert not on_loopback("10.0.0.5:6379") and not on_loopback("ray://head.example.org:1")

@@ -10,7 +10,7 @@ from app.db import models
 from app.services import feedback, restoring, sessions
 from app.services.batches import batch_progress
 from app.services.session_config import SessionConfig
-from app.services.simulation import TrialOutput
+from app.services.simulation import TrialFiles, TrialOutput
 from tests.factories import mark_done, trial_ids
 
 
@@ -20,8 +20,7 @@ def _output(trial: models.Trial, **metrics: object) -> TrialOutput:
         params=list(trial.params or []),
         context_estimated_m_per_s=trial.context_estimated_m_per_s,
         metrics={**(trial.metrics or {}), **metrics},
-        trajectory_path="t.npz",
-        replay_path="r.viser",
+        files=TrialFiles(b"npz", b"{}", b"viser"),
     )
 
 

@@ -40,6 +40,9 @@ def test_save_load_round_trip_with_sidecar(tmp_path: Path, pair: tuple) -> None:
     for name in trajectory.ARRAY_NAMES:
         np.testing.assert_array_equal(loaded.arrays[name], traj.arrays[name])
     assert loaded.npz_bytes() == traj.npz_bytes()
+    # what a worker sends back reads as the files do
+    sent = trajectory.from_bytes(traj.npz_bytes(), traj.sidecar_bytes())
+    assert sent.npz_bytes() == traj.npz_bytes() and sent.meta == loaded.meta
 
 
 def test_recording_rates(pair: tuple) -> None:

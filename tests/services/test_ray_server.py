@@ -1,0 +1,193 @@
+"""The server's trials on a real Ray cluster (issue 17, item 2): a `ray start` head of 2 CPUs
+on loopback that the module starts and stops, and real `handover serve` processes with
+`HANDOVER_RAY_ADDRESS` set. Trials and pair replays run as Ray tasks and come back as
+bytes; the outcomes are the local pool's; a server killed while its Ray tasks run, and a
+Ray worker killed mid-trial, leave every trial stored exactly once."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import time
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from bench.live_server import ADMIN, LiveServer
+from tests.ray_head import LOOPBACK, RayHead, listening_addresses, process_titles
+
+N_TRIALS = 6
+CONFIG = {
+    "n_initial_trials": N_TRIALS,
+    "batch_size": 2,
+    "max_trials": N_TRIALS,
+    "watch_gate": False,
+    "seed": 11,
+}
+STORED = re.compile(r"trial (\d+) stored")
+
+
+@pytest.fixture(scope="module")
+def ray_head(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RayHead]:
+    head = RayHead(tmp_path_factory.mktemp("ray-head") / "ray.log")
+    head.start()
+    try:
+        yield head
+    finally:
+        head.stop()
+
+
+def _server(root: Path, head: RayHead, **settings: str) -> LiveServer:
+    return LiveServer(root, settings={"RAY_ADDRESS": head.address, **settings})
+
+
+def _create(client: httpx.Client, url: str) -> dict[str, Any]:
+    response = client.post(
+        f"{url}/api/sessions", headers=ADMIN, json={"name": "on ray", "config": CONFIG}
+    )
+    assert response.status_code == 201, response.text
+    return dict(response.json())
+
+
+def _wait_done(client: httpx.Client, url: str, sid: int, timeout_s: float = 180) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        counts = client.get(f"{url}/api/sessions/{sid}", headers=ADMIN).json()["trial_counts"]
+        if counts["done"] + counts["failed"] == N_TRIALS:
+            assert counts["failed"] == 0, counts
+            return
+        time.sleep(0.3)
+    raise AssertionError(f"the trials did not finish: {counts}")
+
+
+def _trials(client: httpx.Client, url: str, sid: int) -> list[dict[str, Any]]:
+    exported = client.get(f"{url}/api/sessions/{sid}/export", headers=ADMIN).json()
+    return sorted(exported["trials"], key=lambda t: t["index_in_session"])
+
+
+def _stored_counts(server: LiveServer) -> Counter[int]:
+    return Counter(int(m) for m in STORED.findall((server.root / "server.log").read_text()))
+
+
+def test_trials_and_pair_replays_run_on_ray_with_the_local_pools_outcomes(
+    ray_head: RayHead, tmp_path: Path
+) -> None:
+    outcomes = []
+    for name, settings in (("ray", {"RAY_ADDRESS": ray_head.address}), ("local", {})):
+        root = tmp_path / name
+        root.mkdir()
+        server = LiveServer(root, settings=settings)
+        try:
+            server.start()
+            with httpx.Client(timeout=60) as c:
+                session = _create(c, server.url)
+                sid = session["id"]
+                _wait_done(c, server.url, sid)
+                trials = _trials(c, server.url, sid)
+                outcomes.append([(t["params"], t["metrics"]) for t in trials])
+                if name == "ray":
+                    # the files came back as bytes and were written under the data root
+                    for t in trials:
+                        replay = c.get(
+                            f"{server.url}/api/trials/{t['id']}/replay.viser", headers=ADMIN
+                        )
+                        assert replay.status_code == 200 and len(replay.content) > 1000
+                    # a pair replay, built as a Ray task, for a rater's comparison
+                    token = c.post(
+                        f"{server.url}/api/sessions/{sid}/raters",
+                        json={"name": "ann", "join_code": session["join_code"]},
+                    ).json()["token"]
+                    rater = {"Authorization": f"Bearer {token}"}
+                    first = c.get(f"{server.url}/api/sessions/{sid}/next", headers=rater).json()
+                    c.post(
+                        f"{server.url}/api/trials/{first['trial']['id']}/scores",
+                        headers=rater,
+                        json={"score": 6, "client_id": "s1"},
+                    ).raise_for_status()
+                    task = c.get(f"{server.url}/api/sessions/{sid}/next", headers=rater).json()
+                    assert task["kind"] == "compare", task
+                    pair = c.get(f"{server.url}{task['replay_url']}")
+                    assert pair.status_code == 200 and len(pair.content) > 1000
+                    assert _stored_counts(server) == Counter(t["id"] for t in trials)
+                    stored = list((root / "data" / "sessions").rglob("*.part"))
+                    assert stored == []  # every file written whole
+        finally:
+            server.stop()
+    on_ray, local = outcomes
+    assert on_ray == local  # same seeds, same bytes: the engine changes nothing
+
+
+def test_ray_binds_loopback_only(ray_head: RayHead) -> None:
+    listening = listening_addresses(ray_head.pids())
+    assert listening  # the head's GCS and raylet listen somewhere
+    assert set(listening) <= LOOPBACK, listening
+
+
+def _running_trials(client: httpx.Client, url: str, sid: int) -> int:
+    return int(
+        client.get(f"{url}/api/sessions/{sid}", headers=ADMIN).json()["trial_counts"]["running"]
+    )
+
+
+def test_a_server_killed_while_its_ray_tasks_run_stores_each_trial_once(
+    ray_head: RayHead, tmp_path: Path
+) -> None:
+    server = _server(tmp_path, ray_head, TRIAL_LEASE_S="3")
+    try:
+        server.start()
+        with httpx.Client(timeout=60) as c:
+            sid = _create(c, server.url)["id"]
+            deadline = time.monotonic() + 60
+            while _running_trials(c, server.url, sid) == 0 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert _running_trials(c, server.url, sid) > 0
+            server.kill()  # its Ray tasks are running: they die with their driver
+            server.start()
+            _wait_done(c, server.url, sid)
+            trials = _trials(c, server.url, sid)
+        # every trial stored once across both servers; the killed ones were run again
+        assert _stored_counts(server) == Counter(t["id"] for t in trials)
+        assert {t["state"] for t in trials} == {"done"}
+        assert max(t["attempts"] for t in trials) == 2
+        log = (tmp_path / "server.log").read_text()
+        assert "lease was lost" not in log
+    finally:
+        server.stop()
+
+
+def _ray_workers_running(head: RayHead, task: str) -> list[int]:
+    return [pid for pid, title in process_titles(head.pids()).items() if title == f"ray::{task}"]
+
+
+def test_a_ray_worker_killed_mid_trial_is_run_again_once_and_stored_once(
+    ray_head: RayHead, tmp_path: Path
+) -> None:
+    server = _server(tmp_path, ray_head)
+    try:
+        server.start()
+        with httpx.Client(timeout=60) as c:
+            sid = _create(c, server.url)["id"]
+            deadline = time.monotonic() + 60
+            killed: list[int] = []
+            while not killed and time.monotonic() < deadline:
+                workers = _ray_workers_running(ray_head, "run_job")
+                if workers:
+                    os.kill(workers[0], signal.SIGKILL)
+                    killed.append(workers[0])
+                time.sleep(0.01)
+            assert killed, "no Ray worker was seen running a trial"
+            _wait_done(c, server.url, sid)
+            trials = _trials(c, server.url, sid)
+        again = [t for t in trials if t["attempts"] == 2]
+        assert len(again) == 1  # the killed worker's trial, and only it, ran twice
+        assert all(t["attempts"] == 1 for t in trials if t not in again)
+        assert _stored_counts(server) == Counter(t["id"] for t in trials)
+        log = (tmp_path / "server.log").read_text()
+        assert f"trial {again[0]['id']}: InfrastructureError: the Ray task run_job was lost" in log
+    finally:
+        server.stop()
