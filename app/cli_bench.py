@@ -258,7 +258,8 @@ def bench_scale(
     tasks: Annotated[int, typer.Option(help="simulations timed for Ray's cost per task")] = 40,
     server_trials: Annotated[
         int, typer.Option(help="trials of the server's session, on each pool")
-    ] = 24,
+    ] = 16,
+    server_rounds: Annotated[int, typer.Option(help="rounds of the four servers")] = 3,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
 ) -> None:
     """The headless study and a server session on local Rays of 1 and 2 CPUs, and Ray's
@@ -268,7 +269,12 @@ def bench_scale(
     try:
         with stdout_to_stderr():
             figures = run_scale(
-                trials, seeds, eval_seeds=eval_seeds, tasks=tasks, server_trials=server_trials
+                trials,
+                seeds,
+                eval_seeds=eval_seeds,
+                tasks=tasks,
+                server_trials=server_trials,
+                server_rounds=server_rounds,
             )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc

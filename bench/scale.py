@@ -18,9 +18,11 @@ of simulations covers the study's trials and evaluations (no oracle: `scale` run
   `server_trials` initial trials, with its trial pool as a local process pool and as a
   local Ray (`HANDOVER_RAY_ADDRESS=local`), each of 1 and 2 workers; trials per second
   from the session's creation to its last stored trial, after a warm-up session that
-  starts the workers. Ray's cost per trial in the server is the 1-worker Ray's seconds per
-  trial less the 1-process pool's; a trial's seconds are its simulation, its replay, the
-  bytes sent back, the files written and its row stored.
+  starts the workers. The four servers run in turn, `server_rounds` times (this machine's
+  speed drifts by tens of per cent from one minute to the next), and each figure is the
+  median of its rounds. Ray's cost per trial in the server is the 1-worker Ray's median
+  seconds per trial less the 1-process pool's; a trial's seconds are its simulation, its
+  replay, the bytes sent back, the files written and its row stored.
 """
 
 from __future__ import annotations
@@ -75,7 +77,8 @@ def run_scale(
     *,
     eval_seeds: int = 1,
     tasks: int = 40,
-    server_trials: int = 24,
+    server_trials: int = 16,
+    server_rounds: int = 3,
     config: ProtocolConfig | None = None,
     evaluation: EvaluationConfig | None = None,
 ) -> dict[str, Any]:
@@ -83,11 +86,11 @@ def run_scale(
     "simulations_per_s"}}, "speedup" (1-CPU wall / 2-CPU wall), "tasks" {"n",
     "median_simulation_s", "overhead_per_task_s", "overhead_share", "empty_task_s"}.
     `evaluation`, when given, replaces the evaluation set of `eval_seeds` seeds."""
-    if min(trials, seeds, tasks, eval_seeds) < 1 or server_trials < 2:
+    if min(trials, seeds, tasks, eval_seeds, server_rounds) < 1 or server_trials < 2:
         raise ValueError(
-            f"trials, seeds, eval_seeds and tasks must be at least 1 and server_trials at "
-            f"least 2 (a session's fewest), got {trials}, {seeds}, {eval_seeds}, {tasks}, "
-            f"{server_trials}"
+            f"trials, seeds, eval_seeds, tasks and server_rounds must be at least 1 and "
+            f"server_trials at least 2 (a session's fewest), got {trials}, {seeds}, "
+            f"{eval_seeds}, {tasks}, {server_rounds}, {server_trials}"
         )
     cfg = (config or ProtocolConfig()).validate()
     ev = evaluation or EvaluationConfig(seeds=tuple(910_001 + i for i in range(eval_seeds)))
@@ -107,12 +110,25 @@ def run_scale(
             study[cpus] = {"wall_s": wall, "simulations_per_s": n_simulations / wall}
             if cpus == 1:
                 per_task = _task_costs(tasks)
-    server = {
-        f"{engine}-{workers}": server_throughput(server_trials, workers, ray=engine == "ray")
-        for engine in ("local", "ray")
-        for workers in CPU_COUNTS
+    pools = [(engine, workers) for engine in ("local", "ray") for workers in CPU_COUNTS]
+    walls: dict[str, list[float]] = {f"{e}-{w}": [] for e, w in pools}
+    for _ in range(server_rounds):
+        for engine, workers in pools:
+            walls[f"{engine}-{workers}"].append(
+                server_wall_s(server_trials, workers, ray=engine == "ray")
+            )
+    server: dict[str, dict[str, Any]] = {
+        key: {
+            "workers": float(key.split("-")[1]),
+            "trials": float(server_trials),
+            "rounds": float(server_rounds),
+            "wall_s": statistics.median(v),
+            "wall_s_rounds": v,
+            "trials_per_s": server_trials / statistics.median(v),
+        }
+        for key, v in walls.items()
     }
-    per_trial = {k: 1.0 / v["trials_per_s"] for k, v in server.items()}
+    per_trial = {k: statistics.median(v) / server_trials for k, v in walls.items()}
     return {
         "trials": trials,
         "seeds": seeds,
@@ -122,7 +138,7 @@ def run_scale(
         "speedup": study[1]["wall_s"] / study[2]["wall_s"],
         "tasks": per_task,
         "server": server,
-        "server_speedup": server["ray-2"]["trials_per_s"] / server["ray-1"]["trials_per_s"],
+        "server_speedup": per_trial["ray-1"] / per_trial["ray-2"],
         "server_ray_cost_per_trial_s": per_trial["ray-1"] - per_trial["local-1"],
         "server_ray_cost_share": per_trial["ray-1"] / per_trial["local-1"] - 1.0,
     }
@@ -143,13 +159,13 @@ def _session_seconds(client: httpx.Client, url: str, trials: int) -> float:
             raise RuntimeError(f"a trial failed in the server: {counts}")
         if counts["done"] == trials:
             return time.perf_counter() - start
-        time.sleep(0.05)
+        time.sleep(0.2)  # asking often costs the server CPU the trials need
 
 
-def server_throughput(trials: int, workers: int, *, ray: bool) -> dict[str, float]:
-    """A real server's trials per second with `workers` trial workers: a local process
-    pool, or (`ray`) a local Ray of that many CPUs; after a warm-up session of 2 trials per
-    worker."""
+def server_wall_s(trials: int, workers: int, *, ray: bool) -> float:
+    """A real server's seconds for a session of `trials` trials with `workers` trial
+    workers: a local process pool, or (`ray`) a local Ray of that many CPUs; after a
+    warm-up session of 2 trials per worker."""
     settings = {"RAY_ADDRESS": LOCAL} if ray else {}
     with tempfile.TemporaryDirectory(prefix="scale") as root:
         server = LiveServer(Path(root), workers=workers, settings=settings)
@@ -160,12 +176,7 @@ def server_throughput(trials: int, workers: int, *, ray: bool) -> dict[str, floa
                 wall = _session_seconds(client, server.url, trials)
         finally:
             server.stop()
-    return {
-        "workers": float(workers),
-        "trials": float(trials),
-        "wall_s": wall,
-        "trials_per_s": trials / wall,
-    }
+    return wall
 
 
 def _task_costs(tasks: int) -> dict[str, float]:
@@ -209,14 +220,15 @@ def format_scale(figures: dict[str, Any]) -> str:
         f"{costs['median_simulation_s']:.3f} s = {100 * costs['overhead_share']:.1f} % "
         f"(goal < 5 %); an empty task {1000 * costs['empty_task_s']:.1f} ms",
         "",
-        f"the server: one session of {int(figures['server']['ray-1']['trials'])} trials",
-        "pool         workers  wall (s)  trials/s",
+        f"the server: one session of {int(figures['server']['ray-1']['trials'])} trials, "
+        f"median of {int(figures['server']['ray-1']['rounds'])} rounds",
+        "pool         workers  wall (s)  trials/s  rounds (s)",
     ]
     for key, row in figures["server"].items():
         engine = "Ray" if key.startswith("ray") else "processes"
         lines.append(
             f"{engine:<11}  {int(row['workers']):>7}  {row['wall_s']:>8.1f}  "
-            f"{row['trials_per_s']:>8.2f}"
+            f"{row['trials_per_s']:>8.2f}  " + " ".join(f"{w:.1f}" for w in row["wall_s_rounds"])
         )
     lines += [
         f"speed-up on 2 Ray CPUs: {figures['server_speedup']:.2f}x (goal 1.8x)",

@@ -6,6 +6,7 @@ and which of them run a given task."""
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -70,21 +71,7 @@ class RayHead:
         """The cluster's processes: `ray start` and its descendants (Ray's workers run in
         sessions of their own, children of the raylet)."""
         assert self.process is not None
-        children: dict[int, list[int]] = {}
-        for entry in Path("/proc").iterdir():
-            if entry.name.isdigit():
-                try:
-                    stat = (entry / "stat").read_text()
-                except OSError:
-                    continue
-                parent = int(stat.rsplit(")", 1)[1].split()[1])  # after "(comm)": state ppid
-                children.setdefault(parent, []).append(int(entry.name))
-        found, todo = [], [self.process.pid]
-        while todo:
-            pid = todo.pop()
-            found.append(pid)
-            todo.extend(children.get(pid, []))
-        return found
+        return process_tree(self.process.pid)
 
     def stop(self) -> None:
         """SIGTERM to `ray start` (it stops the cluster's processes), then SIGKILL to any of
@@ -104,6 +91,26 @@ class RayHead:
         except subprocess.TimeoutExpired:
             self.process.kill()
             self.process.wait(timeout=10)
+        shutil.rmtree(self.temp_dir, ignore_errors=True)
+
+
+def process_tree(root: int) -> list[int]:
+    """`root` and its descendants, `root` first (from each process's parent in /proc)."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            parent = int(stat.rsplit(")", 1)[1].split()[1])  # after "(comm)": state, ppid
+            children.setdefault(parent, []).append(int(entry.name))
+    found, todo = [], [root]
+    while todo:
+        pid = todo.pop(0)
+        found.append(pid)
+        todo.extend(children.get(pid, []))
+    return found
 
 
 def _alive(pid: int) -> bool:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 from collections.abc import Callable
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -23,18 +24,24 @@ from app.services.simulation import InfrastructureError, SimulationJob, TrialOut
 
 log = logging.getLogger("handover.orchestrator")
 STOP_TIMEOUT_S = 5.0
+MAX_PAUSE_S = 30.0
 
 
 @dataclass(frozen=True)
 class Claimed:
-    """A trial to run: its job, its session, the folder its files go to, and whether it is
-    a restore (a done trial's files made again) rather than a new trial."""
+    """A trial to run: its job, its session, the folder its files go to, and its claim
+    (`leases.Claim`), or None for a restore (a done trial's files made again, which takes
+    no lease) rather than a new trial."""
 
     trial_id: int
     session_id: int
     job: SimulationJob
     folder: Path
-    restore: bool
+    claim: leases.Claim | None
+
+    @property
+    def restore(self) -> bool:
+        return self.claim is None
 
 
 class TrialDispatcher:
@@ -63,8 +70,14 @@ class TrialDispatcher:
         self._on_finished = on_finished
         self._wake = asyncio.Event()
         self._running: set[int] = set()
+        self._leased: set[int] = set()  # the running new trials, whose leases are renewed
         self._not_restored: set[int] = set()  # their restore met a pool or disk error
         self._tasks: list[asyncio.Task[None]] = []
+        self._stopping = False
+        # after infrastructure errors in a row (a lost cluster), claims wait: a trial's
+        # attempts are not all used up in a second
+        self._infrastructure_errors = 0
+        self._paused_until = 0.0
 
     def start(self) -> None:
         self._tasks = [
@@ -73,14 +86,19 @@ class TrialDispatcher:
         ]
 
     async def stop(self) -> None:
-        """Stop dispatching; the trials still running are queued again (their leases
-        released), so the next start runs them at once."""
+        """Stop claiming and renewing (`release_leases` then queues the trials still
+        running again, once nothing can store them any more)."""
+        self._stopping = True
         for task in self._tasks:
             task.cancel()
         if self._tasks:
             done, _ = await asyncio.wait(set(self._tasks), timeout=STOP_TIMEOUT_S)
             if len(done) < len(self._tasks):
                 log.warning("the trial dispatcher did not stop within %.0f s", STOP_TIMEOUT_S)
+
+    async def release_leases(self) -> None:
+        """Queue this process's running trials again, so the next start runs them at once
+        (after `stop`, and after the runs are cancelled and the pool stopped)."""
         try:
             released = await asyncio.to_thread(
                 self._db.with_writer, lambda db: leases.release(db, self.owner)
@@ -96,7 +114,10 @@ class TrialDispatcher:
         whose leases lapsed (a server that died), waking the dispatch if there were any."""
         while True:
             try:
-                requeued = await asyncio.to_thread(self._db.with_writer, self._keep_leases)
+                leased = frozenset(self._leased)  # read on the loop, where it changes
+                requeued = await asyncio.to_thread(
+                    self._db.with_writer, lambda db, leased=leased: self._keep_leases(db, leased)
+                )
             except Exception:
                 log.exception("renewing the trials' leases failed; retrying")
             else:
@@ -109,8 +130,8 @@ class TrialDispatcher:
                     self.wake()
             await asyncio.sleep(self.lease_s / 3)
 
-    def _keep_leases(self, db: Session) -> list[int]:
-        leases.renew(db, self.owner, self.lease_s)
+    def _keep_leases(self, db: Session, leased: frozenset[int]) -> list[int]:
+        leases.renew(db, self.owner, self.lease_s, leased)
         return leases.requeue_expired(db)
 
     def wake(self) -> None:
@@ -121,7 +142,10 @@ class TrialDispatcher:
         """Claim and start trials while the pool has room; never dies of one error."""
         while True:
             try:
-                while len(self._running) < self._pool.workers:
+                while (
+                    len(self._running) < self._pool.workers
+                    and time.monotonic() >= self._paused_until
+                ):
                     # read on the loop, where the sets change: the claim runs in a thread
                     skip = frozenset(self._running | self._not_restored)
                     claimed = await asyncio.to_thread(
@@ -130,6 +154,8 @@ class TrialDispatcher:
                     if claimed is None:
                         break
                     self._running.add(claimed.trial_id)
+                    if not claimed.restore:
+                        self._leased.add(claimed.trial_id)
                     self._loop_tasks.spawn(self._run_trial(claimed))
             except Exception:  # e.g. the database locked by another process: try again soon
                 log.exception("dispatching trials failed; retrying in %.0f s", RETRY_DELAY_S)
@@ -151,102 +177,122 @@ class TrialDispatcher:
         """A queued trial to run (claimed under this process's lease), else a done one
         whose files to restore (not in `skip`: running, or not to be restored again in this
         process), else None."""
-        trial = queue.claim_next(db, self.owner, self.lease_s)
+        if self._stopping:  # a claim now would be left to lapse
+            return None
+        trial = queue.claim_next(db, self.owner, self.lease_s, skip)
         restore = trial is None
         if trial is None:
             trial = restoring.next_to_restore(db, skip)
             if trial is None:
                 return None
         folder = trial_files.trial_dir(self._data_dir, trial.session_id, trial.index_in_session)
+        claim = None if restore else leases.Claim(self.owner, trial.attempts)
         try:
-            return Claimed(trial.id, trial.session_id, queue.job_for(db, trial), folder, restore)
+            return Claimed(trial.id, trial.session_id, queue.job_for(db, trial), folder, claim)
         except Exception as exc:  # the row cannot make a job (a bad policy row): fail it
             error = f"cannot build the job: {type(exc).__name__}: {exc}"
             if restore:
                 restoring.mark_unrestorable(db, trial.id, error)
             else:
+                assert claim is not None
                 queue.mark_error(
-                    db,
-                    trial.id,
-                    error,
-                    retry=False,
-                    max_attempts=self._max_attempts,
-                    owner=self.owner,
+                    db, trial.id, error, retry=False, max_attempts=self._max_attempts, claim=claim
                 )
             log.exception("trial %d failed before it ran", trial.id)
             return None
 
     async def _run_trial(self, claimed: Claimed) -> None:
-        trial_id, restore = claimed.trial_id, claimed.restore
+        trial_id, claim = claimed.trial_id, claimed.claim
         pool = self._pool.executor
         assert pool is not None
         loop = asyncio.get_running_loop()
         try:
             try:
                 output: TrialOutput = await loop.run_in_executor(pool, run_job, claimed.job)
-                if not restore:
+                if claim is not None:
                     paths = await asyncio.to_thread(
                         trial_files.write_trial_files, claimed.folder, output.files
                     )
             except (InfrastructureError, BrokenProcessPool, OSError) as exc:
                 if isinstance(exc, BrokenProcessPool):
                     self._pool.replace(pool)
-                if restore:  # not again in this process; the next start tries it again
+                if claim is None:  # not again in this process; the next start tries it again
                     self._not_restored.add(trial_id)
                     log.warning("trial %d: its files were not restored: %s", trial_id, exc)
                 else:
-                    await self._record_error(trial_id, f"{type(exc).__name__}: {exc}", retry=True)
+                    self._pause_after_infrastructure_error()
+                    error = f"{type(exc).__name__}: {exc}"
+                    await self._record_error(trial_id, claim, error, retry=True)
             except Exception as exc:  # the simulation raised: the trial fails, the session goes on
                 error = f"{type(exc).__name__}: {exc}"
-                if restore:
+                if claim is None:
                     self._not_restored.add(trial_id)  # even if noting why fails below
                     await self._db.store(
                         lambda db: restoring.mark_unrestorable(db, trial_id, error)
                     )
                 else:
-                    await self._record_error(trial_id, error, retry=False)
+                    await self._record_error(trial_id, claim, error, retry=False)
             else:
-                if restore:
+                self._infrastructure_errors = 0
+                if claim is None:
                     await self._store_restored(claimed, output)
                 else:
-                    await self._store_done(output, *paths)
+                    await self._store_done(output, claim, *paths)
         finally:
             self._running.discard(trial_id)
+            self._leased.discard(trial_id)  # a lease left on its row lapses
             self.wake()
-        if not restore:
+        if claim is not None:
             self._on_finished(claimed.session_id)
 
-    async def _store_done(self, output: TrialOutput, trajectory: Path, replay: Path) -> None:
+    def _pause_after_infrastructure_error(self) -> None:
+        """Claims wait RETRY_DELAY_S, doubling with each infrastructure error in a row, up
+        to MAX_PAUSE_S: a lost cluster or disk does not use up the trials' attempts."""
+        self._infrastructure_errors += 1
+        pause = min(MAX_PAUSE_S, RETRY_DELAY_S * 2 ** (self._infrastructure_errors - 1))
+        self._paused_until = max(self._paused_until, time.monotonic() + pause)
+
+    async def _store_done(
+        self, output: TrialOutput, claim: leases.Claim, trajectory: Path, replay: Path
+    ) -> None:
         stored = await self._db.store(
-            lambda db: queue.mark_done(db, output, self.owner, self._data_dir, trajectory, replay)
+            lambda db: queue.mark_done(db, output, claim, self._data_dir, trajectory, replay)
         )
         if stored:
-            log.info("trial %d stored", output.trial_id)
-        else:  # its lease lapsed and another claim runs it: that one stores it
+            log.info("trial %d stored (attempt %d)", output.trial_id, claim.attempt)
+        else:  # its lease lapsed, or the server is stopping: the next claim stores it
             log.warning("trial %d: its lease was lost; its outcome is not stored", output.trial_id)
 
     async def _store_restored(self, claimed: Claimed, output: TrialOutput) -> None:
-        """Store a restore's files, or note why not; a restore whose outcome cannot be
-        stored at all is not tried again in this process (no endless re-simulation)."""
+        """Store a restore's files if the re-simulation reproduces the trial (checked first,
+        the files written outside the database's write gate), or note why not; a restore
+        whose outcome cannot be stored at all is not tried again in this process (no
+        endless re-simulation)."""
         trial_id = claimed.trial_id
         try:
-            if not await self._db.store(
-                lambda db: restoring.mark_restored(db, output, claimed.folder, self._data_dir)
-            ):
+            differ = await asyncio.to_thread(
+                self._db.with_reader, lambda db: restoring.reproduces(db, output)
+            )
+            if differ:
+                await self._db.store(lambda db: restoring.mark_unreproduced(db, trial_id, differ))
                 log.warning("trial %d: its re-simulation did not reproduce it", trial_id)
+                return
+            paths = await asyncio.to_thread(
+                trial_files.write_trial_files, claimed.folder, output.files
+            )
+            await self._db.store(
+                lambda db: restoring.mark_restored(db, trial_id, self._data_dir, *paths)
+            )
         except Exception:
             self._not_restored.add(trial_id)
             log.exception("trial %d: its restored files could not be stored", trial_id)
 
-    async def _record_error(self, trial_id: int, error: str, *, retry: bool) -> None:
+    async def _record_error(
+        self, trial_id: int, claim: leases.Claim, error: str, *, retry: bool
+    ) -> None:
         state = await self._db.store(
             lambda db: queue.mark_error(
-                db,
-                trial_id,
-                error,
-                retry=retry,
-                max_attempts=self._max_attempts,
-                owner=self.owner,
+                db, trial_id, error, retry=retry, max_attempts=self._max_attempts, claim=claim
             )
         )
         if state is None:

@@ -25,6 +25,8 @@ import datetime as dt
 import os
 import secrets
 import socket
+from collections.abc import Collection
+from dataclasses import dataclass
 
 from sqlalchemy import ColumnElement, and_, or_, update
 from sqlalchemy.orm import Session
@@ -46,9 +48,24 @@ def expiry(lease_s: float, now: dt.datetime | None = None) -> dt.datetime:
     return (now or utc_now()) + dt.timedelta(seconds=lease_s)
 
 
+@dataclass(frozen=True)
+class Claim:
+    """One claim of a trial: the server process that made it and the attempt it started
+    (`Trial.attempts` after the claim). A store names the claim it is the outcome of, so
+    the outcome of an earlier claim of the same process never lands on a later one."""
+
+    owner: str
+    attempt: int
+
+
 def held_by(owner: str) -> ColumnElement[bool]:
-    """The trial is running under `owner`'s lease (the condition of every store)."""
+    """The trial is running under `owner`'s lease."""
     return and_(models.Trial.state == "running", models.Trial.lease_owner == owner)
+
+
+def held_under(claim: Claim) -> ColumnElement[bool]:
+    """The trial is running under this very claim (the condition of every store)."""
+    return and_(held_by(claim.owner), models.Trial.attempts == claim.attempt)
 
 
 def _lapsed(now: dt.datetime) -> ColumnElement[bool]:
@@ -66,10 +83,16 @@ _QUEUED_AGAIN = {
 }
 
 
-def renew(db: Session, owner: str, lease_s: float) -> int:
-    """Extend every lease `owner` holds by `lease_s` from now; returns how many."""
+def renew(db: Session, owner: str, lease_s: float, trial_ids: Collection[int]) -> int:
+    """Extend by `lease_s` from now the leases `owner` holds on `trial_ids` (the trials it
+    is running: a lease it holds on a trial it no longer runs is left to lapse); returns
+    how many."""
+    if not trial_ids:
+        return 0
     result = db.execute(
-        update(models.Trial).where(held_by(owner)).values(lease_expires_at=expiry(lease_s))
+        update(models.Trial)
+        .where(held_by(owner), models.Trial.id.in_(list(trial_ids)))
+        .values(lease_expires_at=expiry(lease_s))
     )
     db.commit()
     return int(result.rowcount or 0)  # type: ignore[attr-defined]

@@ -117,10 +117,13 @@ class Orchestrator:
             self.check_session(session_id)
 
     async def stop(self) -> None:
+        """Stop claiming, cancel the runs, stop the pools, then queue the trials that were
+        running again (nothing can store them any more, so none is stored twice)."""
         await self._dispatcher.stop()
         self._loop_tasks.cancel_all()
         self._trial_pool.stop()
         self._refit_pool.stop()
+        await self._dispatcher.release_leases()
 
     # ------------------------------------------------------------------ the public calls
 

@@ -54,8 +54,9 @@ class WorkerPool:
 
 
 def shut_down(pool: Executor) -> None:
-    """Stop a pool without waiting for the trial it runs: its row stays "running" and is
-    requeued at the next start. A process pool's workers are terminated (through the
+    """Stop a pool without waiting for the trial it runs: its row stays "running" until the
+    dispatcher releases its lease (a clean stop) or the lease lapses (a crash), and it is
+    requeued (app.services.leases). A process pool's workers are terminated (through the
     executor's private process table; Python 3.11 has no public call for it), so that
     stopping the server never waits for a simulation."""
     processes = list((getattr(pool, "_processes", None) or {}).values())  # shutdown clears it

@@ -11,7 +11,7 @@ left "running" by a server that died are queued again once their leases lapse.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -57,16 +57,22 @@ def add_trials(
     return rows
 
 
-def claim_next(db: Session, owner: str, lease_s: float) -> models.Trial | None:
-    """Take the oldest queued trial of an active session: queued → running, attempts + 1,
-    under `owner`'s lease for `lease_s` seconds."""
-    candidates = db.scalars(
+def claim_next(
+    db: Session, owner: str, lease_s: float, skip: Collection[int] = ()
+) -> models.Trial | None:
+    """Take the oldest queued trial of an active session, not in `skip` (trials this
+    process still runs): queued → running, attempts + 1, under `owner`'s lease for
+    `lease_s` seconds."""
+    query = (
         select(models.Trial.id)
         .join(models.LearningSession, models.LearningSession.id == models.Trial.session_id)
         .where(models.Trial.state == "queued", models.LearningSession.state == "active")
         .order_by(models.Trial.session_id, models.Trial.index_in_session)
         .limit(8)
-    ).all()
+    )
+    if skip:
+        query = query.where(models.Trial.id.not_in(list(skip)))
+    candidates = db.scalars(query).all()
     for trial_id in candidates:
         claimed = db.execute(
             update(models.Trial)
@@ -97,14 +103,19 @@ def job_for(db: Session, trial: models.Trial) -> SimulationJob:
 
 
 def mark_done(
-    db: Session, output: TrialOutput, owner: str, data_dir: Path, trajectory: Path, replay: Path
+    db: Session,
+    output: TrialOutput,
+    claim: leases.Claim,
+    data_dir: Path,
+    trajectory: Path,
+    replay: Path,
 ) -> bool:
-    """Store a finished simulation on its row (running → done) if `owner` still holds its
-    lease, its files (written at `trajectory` and `replay`) as paths relative to the data
+    """Store a finished simulation on its row (running → done) if it still runs under
+    `claim`, its files (written at `trajectory` and `replay`) as paths relative to the data
     root (`app.services.files`). Returns whether it was stored."""
     result = db.execute(
         update(models.Trial)
-        .where(models.Trial.id == output.trial_id, leases.held_by(owner))
+        .where(models.Trial.id == output.trial_id, leases.held_under(claim))
         .values(
             state="done",
             params=output.params,
@@ -123,13 +134,23 @@ def mark_done(
 
 
 def mark_error(
-    db: Session, trial_id: int, error: str, *, retry: bool, max_attempts: int, owner: str
+    db: Session,
+    trial_id: int,
+    error: str,
+    *,
+    retry: bool,
+    max_attempts: int,
+    claim: leases.Claim,
 ) -> str | None:
-    """Record a failed attempt under `owner`'s lease: back to queued if `retry` and attempts
-    remain, else failed. Returns the new state, or None when `owner` no longer holds the
-    lease (nothing is stored)."""
+    """Record a failed attempt under `claim`: back to queued if `retry` and attempts
+    remain, else failed. Returns the new state, or None when the trial no longer runs
+    under that claim (nothing is stored)."""
     trial = db.get_one(models.Trial, trial_id, with_for_update=True)
-    if trial.state != "running" or trial.lease_owner != owner:
+    if (
+        trial.state != "running"
+        or trial.lease_owner != claim.owner
+        or trial.attempts != claim.attempt
+    ):
         db.rollback()
         return None
     state: models.TrialState = "queued" if retry and trial.attempts < max_attempts else "failed"

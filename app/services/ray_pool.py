@@ -62,8 +62,13 @@ class RayExecutor(Executor):
             raise TypeError("RayExecutor.submit takes positional arguments only")
         with self._lock:
             if self._shut:
-                raise RuntimeError("cannot submit a task after shutdown")
-            ref = self._task.options(name=fn.__name__).remote(fn, *args)
+                raise InfrastructureError("cannot submit a Ray task after shutdown")
+            try:
+                ref = self._task.options(name=fn.__name__).remote(fn, *args)
+            except Exception as exc:  # Ray itself refused: the cluster is gone
+                raise InfrastructureError(
+                    f"cannot submit the Ray task {fn.__name__}: {type(exc).__name__}: {exc}"
+                ) from exc
             out: Future[T] = Future()
             self._running[id(out)] = ref
         out.set_running_or_notify_cancel()

@@ -22,7 +22,7 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.services import files, trial_files
+from app.services import files
 from app.services.simulation import TrialOutput
 
 # Metrics are compared to this relative tolerance: the stored values went through JSON.
@@ -88,24 +88,31 @@ def differences(trial: models.Trial, output: TrialOutput) -> list[str]:
     return [name for name in stored if not _same(stored[name], again[name])]
 
 
-def mark_restored(db: Session, output: TrialOutput, folder: Path, data_dir: Path) -> bool:
-    """Write the re-simulated files into `folder` and store their paths if they reproduce
-    the trial's stored outcome, else note the difference in its error. Returns whether the
-    files were stored."""
-    trial = db.get_one(models.Trial, output.trial_id)
-    differ = differences(trial, output)
-    if differ:
-        trial.error = (
-            "re-simulated from its seed, this trial did not reproduce its stored "
-            f"{', '.join(differ)} (an export from another simulator version?): "
-            "it has no replay"
-        )
-    else:
-        trajectory, replay = trial_files.write_trial_files(folder, output.files)
-        trial.trajectory_path = files.stored_path(data_dir, trajectory)
-        trial.replay_path = files.stored_path(data_dir, replay)
+def reproduces(db: Session, output: TrialOutput) -> list[str]:
+    """The stored outcome fields of `output`'s trial that the re-simulation does not
+    reproduce (empty: its files may be stored)."""
+    return differences(db.get_one(models.Trial, output.trial_id), output)
+
+
+def mark_restored(
+    db: Session, trial_id: int, data_dir: Path, trajectory: Path, replay: Path
+) -> None:
+    """Store the paths of a reproducing re-simulation's files (written by the caller)."""
+    trial = db.get_one(models.Trial, trial_id)
+    trial.trajectory_path = files.stored_path(data_dir, trajectory)
+    trial.replay_path = files.stored_path(data_dir, replay)
     db.commit()
-    return not differ
+
+
+def mark_unreproduced(db: Session, trial_id: int, differ: list[str]) -> None:
+    """The re-simulation differs from the stored outcome in `differ`: no files, and why."""
+    trial = db.get_one(models.Trial, trial_id)
+    trial.error = (
+        "re-simulated from its seed, this trial did not reproduce its stored "
+        f"{', '.join(differ)} (an export from another simulator version?): "
+        "it has no replay"
+    )
+    db.commit()
 
 
 def mark_unrestorable(db: Session, trial_id: int, error: str) -> None:

@@ -2,11 +2,11 @@
 
 Why: the server assumes it is alone on its database. Held items, the next-item lock, the
 refit guard and the write gate live in its process (app.services.holds, .orchestrator,
-.writing), and at start-up it requeues every trial left "running", which are the trials of
-a live server when one is running. A second server on the same database would corrupt the
-first one's state at its start-up, before it even tried to bind its port. Taking this lock
-is the first thing a server does; a second one is refused at once, naming the server that
-holds it, and changes nothing.
+.writing), and it requeues the trials left "running" whose leases lapsed: a live server
+renews its own, but a second server would claim the first one's queued trials as its own.
+A second server on the same database would corrupt the first one's state at its start-up,
+before it even tried to bind its port. Taking this lock is the first thing a server does;
+a second one is refused at once, naming the server that holds it, and changes nothing.
 
 The lock dies with its process, so a crashed or SIGKILLed server never leaves a stale lock:
 

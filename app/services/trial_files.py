@@ -1,7 +1,10 @@
 """Where the server writes what its workers send back: a trial's trajectory and replay, and
 A|B pair replays, under the data root (`Settings.data_dir`), each file written whole or not
-at all (a `.part` file renamed into place), so a reader never sees half a file and a crash
-leaves none.
+at all (a `.part` file renamed into place), so a reader never sees half a file; a crash
+mid-write leaves at most a stray `.part` file. The files are not fsynced: like the server's
+trial rows (written with SQLite's synchronous=NORMAL), they survive a crash of the server,
+not a power cut; a trial whose files were lost is re-simulated from its seed like an
+imported one (app.services.restoring) only if its paths are cleared.
 
 Workers return bytes (`app.services.simulation`), so a worker on another machine (a Ray
 node, `app.services.ray_pool`) never needs this machine's disk; the database stores the

@@ -34,7 +34,9 @@ def test_the_count_of_simulations_is_what_a_study_runs() -> None:
 
 
 def test_bench_scale_measures_both_rays_the_server_and_the_cost_per_task() -> None:
-    figures = run_scale(6, 2, tasks=4, server_trials=2, config=SMALL, evaluation=TWO_CONTEXTS)
+    figures = run_scale(
+        6, 2, tasks=4, server_trials=2, server_rounds=1, config=SMALL, evaluation=TWO_CONTEXTS
+    )
     study, costs = figures["study"], figures["tasks"]
     assert set(study) == {1, 2}
     for row in study.values():
@@ -49,6 +51,7 @@ def test_bench_scale_measures_both_rays_the_server_and_the_cost_per_task() -> No
     assert set(server) == {"local-1", "local-2", "ray-1", "ray-2"}
     for row in server.values():
         assert row["trials"] == 2 and row["trials_per_s"] == pytest.approx(2 / row["wall_s"])
+        assert row["wall_s_rounds"] == [row["wall_s"]]  # one round: its median is itself
     assert figures["server_speedup"] == pytest.approx(
         server["ray-2"]["trials_per_s"] / server["ray-1"]["trials_per_s"]
     )

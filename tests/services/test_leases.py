@@ -37,10 +37,10 @@ def _output(trial_id: int) -> TrialOutput:
     )
 
 
-def _store(db: Session, trial_id: int, owner: str, data_dir: Path) -> bool:
+def _store(db: Session, trial_id: int, claim: leases.Claim, data_dir: Path) -> bool:
     folder = data_dir / "t"
     return queue.mark_done(
-        db, _output(trial_id), owner, data_dir, folder / "trajectory.npz", folder / "replay.viser"
+        db, _output(trial_id), claim, data_dir, folder / "trajectory.npz", folder / "replay.viser"
     )
 
 
@@ -56,20 +56,48 @@ def test_a_claim_takes_a_lease_for_its_owner_that_lasts_lease_s(db: Session) -> 
     assert LEASE_S - 1 < lasts < LEASE_S + 1
 
 
-def test_only_the_leases_owner_stores_the_outcome(db: Session, tmp_path: Path) -> None:
+def test_only_the_claim_that_runs_a_trial_stores_its_outcome(db: Session, tmp_path: Path) -> None:
     ids = _session(db)
     trial = queue.claim_next(db, "server-a", LEASE_S)
     assert trial is not None
-    assert not _store(db, trial.id, "server-b", tmp_path)  # not b's: nothing stored
-    assert queue.mark_error(db, trial.id, "x", retry=True, max_attempts=3, owner="b") is None
+    mine = leases.Claim("server-a", 1)
+    assert not _store(db, trial.id, leases.Claim("server-b", 1), tmp_path)  # not b's
+    assert not _store(db, trial.id, leases.Claim("server-a", 2), tmp_path)  # not this claim
+    assert (
+        queue.mark_error(
+            db, trial.id, "x", retry=True, max_attempts=3, claim=leases.Claim("server-b", 1)
+        )
+        is None
+    )
     db.expire_all()
     row = db.get_one(models.Trial, ids[0])
     assert (row.state, row.metrics, row.error) == ("running", None, None)
-    assert _store(db, trial.id, "server-a", tmp_path)
+    assert _store(db, trial.id, mine, tmp_path)
     db.expire_all()
     row = db.get_one(models.Trial, ids[0])
     assert (row.state, row.trajectory_path, row.lease_owner) == ("done", "t/trajectory.npz", None)
-    assert not _store(db, trial.id, "server-a", tmp_path)  # stored once: it is no longer running
+    assert not _store(db, trial.id, mine, tmp_path)  # stored once: it is no longer running
+
+
+def test_an_earlier_claim_of_the_same_server_cannot_store_on_a_later_one(
+    db: Session, tmp_path: Path
+) -> None:
+    ids = _session(db, 2)
+    first = queue.claim_next(db, "server-a", LEASE_S)
+    assert first is not None and first.id == ids[0]
+    assert (
+        queue.mark_error(
+            db, ids[0], "lost", retry=True, max_attempts=3, claim=leases.Claim("server-a", 1)
+        )
+        == "queued"
+    )
+    # the trial this process still runs is skipped; once it is not, it is claimed again
+    other = queue.claim_next(db, "server-a", LEASE_S, skip={ids[0]})
+    assert other is not None and other.id == ids[1]
+    again = queue.claim_next(db, "server-a", LEASE_S)
+    assert again is not None and again.id == ids[0] and again.attempts == 2
+    assert not _store(db, ids[0], leases.Claim("server-a", 1), tmp_path)  # the stale run
+    assert _store(db, ids[0], leases.Claim("server-a", 2), tmp_path)
 
 
 def test_only_lapsed_leases_are_queued_again_and_renewal_keeps_a_lease(db: Session) -> None:
@@ -80,8 +108,10 @@ def test_only_lapsed_leases_are_queued_again_and_renewal_keeps_a_lease(db: Sessi
     later = utc_now() + dt.timedelta(seconds=LEASE_S / 2)
     assert leases.requeue_expired(db, later) == []  # neither has lapsed yet
     lapsed = utc_now() + dt.timedelta(seconds=LEASE_S + 1)
-    # a renews its lease (as its server does every lease_s / 3) from a moment later on
-    assert leases.renew(db, "server-a", 2 * LEASE_S) == 1
+    # a renews its lease (as its server does every lease_s / 3) from a moment later on;
+    # a lease on a trial its owner no longer runs is not renewed
+    assert leases.renew(db, "server-a", 2 * LEASE_S, set()) == 0
+    assert leases.renew(db, "server-a", 2 * LEASE_S, {a.id, b.id}) == 1
     assert leases.requeue_expired(db, lapsed) == [b.id]
     db.expire_all()
     assert [db.get_one(models.Trial, t).state for t in ids] == ["running", "queued", "queued"]
