@@ -24,7 +24,8 @@ RayAddress = Annotated[
     str | None,
     typer.Option(
         help="the Ray cluster to join (implies --ray): 'auto' (the cluster this machine "
-        "belongs to) or ray://host:port (Ray Client: pip install 'ray\\[client]')"
+        "belongs to), host:port (a head node) or ray://host:port (Ray Client: pip install "
+        "'ray\\[client]')"
     ),
 ]
 

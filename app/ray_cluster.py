@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import ipaddress
 import os
+import socket
 import sys
 
 LOCAL = "local"
@@ -34,6 +35,7 @@ AUTO = "auto"
 CLIENT_SCHEME = "ray://"
 LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 EXTRA_HINT = "pip install '.[ray]'"
+CONNECT_TIMEOUT_S = 5.0
 
 
 def check_address(address: str) -> str:
@@ -67,6 +69,8 @@ def connect(address: str, *, cpus: int | None = None) -> bool:
     must leave that Ray running). ValueError without the `ray` package, or for a Ray that
     cannot be joined, naming the address."""
     check_address(address)
+    if address not in (LOCAL, AUTO):
+        _check_listening(address)
     if (address == LOCAL or on_loopback(address)) and "ray" not in sys.modules:
         for name, value in LOOPBACK_ENV.items():  # read by Ray when it is imported
             os.environ[name] = value
@@ -89,6 +93,20 @@ def connect(address: str, *, cpus: int | None = None) -> bool:
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise ValueError(f"cannot join the Ray cluster at {address!r}: {exc}") from exc
     return True
+
+
+def _check_listening(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """ValueError naming `address` unless something accepts a TCP connection there (Ray
+    itself retries a head that is not there for a minute or more before it gives up)."""
+    host, _, port = address.removeprefix(CLIENT_SCHEME).rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise ValueError(
+            f"cannot join the Ray cluster at {address!r}: nothing answers there ({exc}); "
+            "is `ray start --head` running on that machine?"
+        ) from exc
 
 
 def cluster_cpus() -> int:

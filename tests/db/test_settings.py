@@ -98,3 +98,19 @@ def test_a_loopback_ray_address_is_told_from_a_cluster_of_several_machines() -> 
     assert on_loopback("127.0.0.1:6379") and on_loopback("ray://localhost:10001")
     assert on_loopback("[::1]:6379")
     assert not on_loopback("10.0.0.5:6379") and not on_loopback("ray://head.example.org:1")
+
+
+def test_a_ray_head_that_is_not_there_is_named_at_once() -> None:
+    """Ray retries a missing head for a minute or more; connect asks the port first."""
+    import socket
+    import time
+
+    from app import ray_cluster
+
+    with socket.socket() as s:  # a port nobody listens on: bound, never listening
+        s.bind(("127.0.0.1", 0))
+        address = f"127.0.0.1:{s.getsockname()[1]}"
+        start = time.monotonic()
+        with pytest.raises(ValueError, match=f"cannot join the Ray cluster at '{address}'"):
+            ray_cluster.connect(address)
+    assert time.monotonic() - start < ray_cluster.CONNECT_TIMEOUT_S + 5

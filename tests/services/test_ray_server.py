@@ -230,9 +230,9 @@ def test_a_ray_worker_killed_mid_trial_is_run_again_once_and_stored_once(
 
 
 def test_a_lease_shorter_than_a_trial_is_renewed_so_no_trial_runs_twice(tmp_path: Path) -> None:
-    """A 0.5 s lease, renewed every 0.17 s, and trials of 0.5-0.9 s in the local pool: no
-    trial's lease lapses while it runs, so each runs once."""
-    server = LiveServer(tmp_path, settings={"TRIAL_LEASE_S": "0.5"})
+    """A 1 s lease, renewed every 0.33 s, and trials of 1.3-3 s in the local pool (the
+    simulation and its replay): no trial's lease lapses while it runs, so each runs once."""
+    server = LiveServer(tmp_path, settings={"TRIAL_LEASE_S": "1"})
     try:
         server.start()
         with httpx.Client(timeout=60) as c:
@@ -242,7 +242,7 @@ def test_a_lease_shorter_than_a_trial_is_renewed_so_no_trial_runs_twice(tmp_path
     finally:
         server.stop()
     longest = max(_seconds(t["finished_at"]) - _seconds(t["started_at"]) for t in trials)
-    assert longest > 0.5  # some trial ran past its first lease: only renewal kept it
+    assert longest > 1.0  # some trial ran past its first lease: only renewal kept it
     assert [t["attempts"] for t in trials] == [1, 1, 1, 1]
     assert "leases lapsed" not in (tmp_path / "server.log").read_text()
 
@@ -262,7 +262,7 @@ def test_a_restart_waits_out_a_live_lease_of_another_server(tmp_path: Path) -> N
             _wait_done(c, server.url, sid, 3)
         server.stop()  # a clean stop: nothing left running
         first = _trials_in_db(server)[0]
-        lapses = dt.datetime.now(dt.UTC) + dt.timedelta(seconds=12)
+        lapses = dt.datetime.now(dt.UTC) + dt.timedelta(seconds=20)
         with sqlite3.connect(server.root / "h.db") as db:  # as the other server left it
             db.execute(
                 "UPDATE trials SET state = 'running', lease_owner = 'elsewhere:1:ab', "
