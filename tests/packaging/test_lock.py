@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import re
+import sysconfig
 import tomllib
 from pathlib import Path
 
@@ -104,9 +105,14 @@ def test_the_environment_is_the_locked_one() -> None:
         for name, (version, marker) in lock_pins("dev.txt").items()
         if marker is None or Requirement(f"x; {marker}").marker.evaluate(environment)  # type: ignore[union-attr]
     }
+    # what pip installed into this environment: a package's vendored copies (Ray puts its
+    # `thirdparty_files` on sys.path once imported, as another test may have done in this
+    # process) are its own, not the environment's
+    site = {Path(sysconfig.get_paths()[k]).resolve() for k in ("purelib", "platlib")}
     installed = {
         canonicalize_name(dist.metadata["Name"]): dist.version
         for dist in importlib.metadata.distributions()
+        if Path(str(dist.locate_file(""))).resolve() in site
     }
     wrong = {n: (v, installed.get(n)) for n, v in wanted.items() if installed.get(n) != v}
     assert not wrong, f"locked -> installed versions that differ (run `make`): {wrong}"
