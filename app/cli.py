@@ -203,12 +203,12 @@ def experiment(
 ) -> None:
     """The headless study: the paper's protocol on the simulator with a synthetic rater."""
     from app.learning.contexts import preset
+    from app.learning.evaluation import EvaluationConfig
     from app.learning.presets import with_preset
     from app.learning.protocol import RATER_NOISE, REWARD_HYPERPARAMETERS, ProtocolConfig
     from app.learning.queries import STRATEGIES
     from app.learning.rater_panel import parse_panel
     from app.learning.reward import SCORE_MODELS
-    from app.learning.study import EvaluationConfig
     from bench.experiment import run_benchmark
     from bench.experiment_server import run_through_server
     from bench.experiment_table import format_table, write_plot

@@ -25,10 +25,12 @@ import numpy as np
 from app.learning import raters
 from app.learning.agreement import NOISE_SCALE_TO_FLAG
 from app.learning.blas import single_threaded_blas
+from app.learning.evaluation import EvaluationConfig
 from app.learning.jobs import MapFn, SimulatedTrial
 from app.learning.protocol import ParameterSpace, ProtocolConfig
 from app.learning.rater_panel import PanelRater
-from app.learning.study import EvaluationConfig, HandoverStudy, study_records_as_dicts
+from app.learning.study import HandoverStudy
+from app.learning.study_record import study_records_as_dicts
 from sim import params as sim_params
 from sim.trial import run_trial
 from sim.world import stdout_to_stderr

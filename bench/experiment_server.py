@@ -37,13 +37,10 @@ import numpy as np
 from app.learning import raters
 from app.learning.blas import single_threaded_blas
 from app.learning.creps import LinearGaussianPolicy
+from app.learning.evaluation import EvaluationConfig
 from app.learning.protocol import ProtocolConfig
-from app.learning.study import (
-    BatchRecord,
-    EvaluationConfig,
-    HandoverStudy,
-    study_records_as_dicts,
-)
+from app.learning.study import HandoverStudy
+from app.learning.study_record import BatchRecord, study_records_as_dicts
 from bench.experiment import parameter_space, simulate_trial, study_result, worker_map
 from bench.live_server import ADMIN, LiveServer
 

@@ -34,11 +34,12 @@ from scipy.stats import spearmanr
 
 from app.learning import creps, raters
 from app.learning.blas import single_threaded_blas
+from app.learning.evaluation import EvaluationConfig
 from app.learning.jobs import Simulate
 from app.learning.protocol import ParameterSpace, ProtocolConfig
 from app.learning.refit import fit_reward_model, reward_data
 from app.learning.reward import LaplaceFit
-from app.learning.study import EvaluationConfig, HandoverStudy
+from app.learning.study import HandoverStudy
 
 # The authors' evidence-fitted handover hyperparameters (docs/sources.md): lengthscales
 # (0.88, 328, 5866, 235, 5.74, 191 mm, 293 mm, 18.8) for (ω1..ω7, s) in their units, here

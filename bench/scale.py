@@ -36,9 +36,9 @@ from typing import Any
 
 import httpx
 
+from app.learning.evaluation import EvaluationConfig
 from app.learning.jobs import policy_callable
 from app.learning.protocol import ProtocolConfig
-from app.learning.study import EvaluationConfig
 from bench.experiment import parameter_space, run_benchmark, simulate_trial
 from bench.live_server import ADMIN, LiveServer
 from bench.ray_engine import LOCAL, RayMap, ray_session

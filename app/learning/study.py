@@ -28,9 +28,8 @@ Preferences are stored as the station asks them: A = the earlier trial, B = the 
 Nothing here imports the simulator: `simulate` comes in as a function argument
 (`jobs.Simulate`). Pure numpy/scipy.
 
-Why about 490 lines: the study's loop, its record and its evaluation are one protocol step
-sequence; the evaluation (`HandoverStudy.evaluate`, also used by the through-server run) is
-the piece to move into a module of its own next.
+The evaluation set is `app.learning.evaluation.EvaluationConfig` and the record of each
+step `app.learning.study_record.BatchRecord`.
 """
 
 from __future__ import annotations
@@ -38,7 +37,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -47,7 +45,7 @@ from scipy.stats import spearmanr
 
 from app.learning import queries, raters
 from app.learning.answers import Preference, Score, feedback_before
-from app.learning.contexts import AUTHORS, ContextPreset
+from app.learning.evaluation import EvaluationConfig
 from app.learning.jobs import (
     MapFn,
     PolicyCallable,
@@ -63,105 +61,13 @@ from app.learning.rater_panel import PanelRater, rater_of
 from app.learning.refit import RefitResult, fit_reward, refit
 from app.learning.reward import Hyperparameters
 from app.learning.streams import protocol_rng
+from app.learning.study_record import BatchRecord
 
 FloatArray = npt.NDArray[np.float64]
 
 # The synthetic rater's own seed, the last index of its keys (the server's synthetic rater
 # takes one per run; 0 answers as this study's rater does).
 RATER_SEED = 0
-
-
-@dataclass(frozen=True)
-class EvaluationConfig:
-    """Fixed evaluation set: each context × each seed (the same for every study seed, so
-    curves of different seeds are paired), static and dynamic contexts (the `authors`
-    preset's by default, `for_preset` for another), and the two contexts of the policy-mean
-    report.
-
-    The policy MEAN is evaluated on every (context, seed). With `explore` the policy WITH
-    its exploration noise is evaluated too, on the same (context, seed) pairs with one fixed
-    z (d,) each (`exploration_z`, the same z at every evaluation: common random numbers):
-    that is the expected utility of newly drawn trials, the quantity of the authors' curve
-    (docs/sources.md: "the mean latent reward of newly drawn trials").
-    """
-
-    static_contexts_m_per_s: tuple[float, ...] = AUTHORS.eval_static_m_per_s
-    dynamic_contexts_m_per_s: tuple[float, ...] = AUTHORS.eval_dynamic_m_per_s
-    seeds: tuple[int, ...] = (910_001, 910_002, 910_003)
-    report_static_m_per_s: float = AUTHORS.report_static_m_per_s
-    report_dynamic_m_per_s: float = AUTHORS.report_dynamic_m_per_s
-    explore: bool = True
-
-    @classmethod
-    def for_preset(cls, preset: ContextPreset, **fields: Any) -> EvaluationConfig:
-        """The evaluation at `preset`'s contexts (other fields as given)."""
-        return cls(
-            static_contexts_m_per_s=preset.eval_static_m_per_s,
-            dynamic_contexts_m_per_s=preset.eval_dynamic_m_per_s,
-            report_static_m_per_s=preset.report_static_m_per_s,
-            report_dynamic_m_per_s=preset.report_dynamic_m_per_s,
-            **fields,
-        )
-
-    def exploration_z(self, n_params: int) -> FloatArray:
-        """(n_jobs, d) fixed standard normals, one row per evaluation job."""
-        rng = np.random.default_rng(np.random.SeedSequence([0xE7A1, *self.seeds]))
-        return rng.standard_normal((len(self.jobs()), n_params))
-
-    def jobs(self) -> list[tuple[float, int, bool]]:
-        """(context, seed, dynamic) of every evaluation trial, static ones first."""
-        out = [(c, s, False) for c in self.static_contexts_m_per_s for s in self.seeds]
-        return out + [(c, s, True) for c in self.dynamic_contexts_m_per_s for s in self.seeds]
-
-
-@dataclass
-class BatchRecord:
-    """The study's state after the initial trials or one update (JSON-able fields).
-
-    trials: trials run when this policy's batch is done (40, 50, ...); true_utility*:
-    the rater's ground truth of the policy mean's evaluation trials (1-10; all, static,
-    dynamic); latent_reward*: the model's posterior mean of the same trials' latent reward
-    on the score scale (NaN before the first fit); eval_success_rate: success of the mean's
-    evaluation trials; true_utility_exploring*, eval_success_rate_exploring: the same for
-    the policy with its exploration noise (NaN unless `EvaluationConfig.explore`);
-    batch_success_rate: success of the batch's (exploring) trials;
-    n_preferences, n_ties, n_scores: feedback given in the batch; policy_mean_static /
-    _dynamic: the policy mean ω (d,) at the two report contexts; kl, ess, update_success,
-    reason: the C-REPS report of the update that made this policy (None for the initial);
-    model_rank_correlation: in an oracle study, Spearman's ρ between the GP's posterior mean
-    and the true utility on that update's artificial samples (how well the reward model
-    ranks what C-REPS weighs; NaN otherwise); rater_noise_scales, rater_answers: with a
-    panel, each panel rater's noise scale κ in the refit that made this policy (empty
-    without per-rater noise) and the answers (scores and comparisons, ties included) it had
-    given by then, by rater name (empty without a panel and for the initial policy).
-    """
-
-    trials: int
-    true_utility: float
-    true_utility_static: float
-    true_utility_dynamic: float
-    latent_reward: float
-    latent_reward_static: float
-    latent_reward_dynamic: float
-    eval_success_rate: float
-    true_utility_exploring: float
-    true_utility_exploring_static: float
-    true_utility_exploring_dynamic: float
-    eval_success_rate_exploring: float
-    batch_success_rate: float
-    n_preferences: int
-    n_ties: int
-    n_scores: int
-    policy_mean_static: list[float]
-    policy_mean_dynamic: list[float]
-    kl: float | None = None
-    ess: float | None = None
-    update_success: bool | None = None
-    reason: str = ""
-    refit_seconds: float = 0.0
-    model_rank_correlation: float = math.nan
-    rater_noise_scales: dict[str, float] = field(default_factory=dict)
-    rater_answers: dict[str, int] = field(default_factory=dict)
 
 
 def study_seed_sequence(seed: int) -> np.random.SeedSequence:
@@ -508,8 +414,3 @@ class HandoverStudy:
         yield self.initial_trials()
         while self.n_trials < n_trials:
             yield self.update()
-
-
-def study_records_as_dicts(records: Sequence[BatchRecord]) -> list[dict[str, Any]]:
-    """Records as plain dicts (JSON-able)."""
-    return [dict(vars(r)) for r in records]

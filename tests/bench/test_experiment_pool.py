@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 
 from app.learning import raters
+from app.learning.evaluation import EvaluationConfig
 from app.learning.jobs import SimulatedTrial
 from app.learning.protocol import ProtocolConfig
-from app.learning.study import EvaluationConfig, HandoverStudy, study_records_as_dicts
+from app.learning.study import HandoverStudy
+from app.learning.study_record import study_records_as_dicts
 from bench.experiment import parameter_space, pool
 from bench.experiment_table import format_table
 

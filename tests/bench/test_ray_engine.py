@@ -14,8 +14,8 @@ from typing import Any
 
 import pytest
 
+from app.learning.evaluation import EvaluationConfig
 from app.learning.protocol import ProtocolConfig
-from app.learning.study import EvaluationConfig
 from bench import experiment, sweep, toy_cannon
 from bench.ray_engine import LOCAL, ray_session
 

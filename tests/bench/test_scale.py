@@ -7,8 +7,8 @@ from typing import Any
 
 import pytest
 
+from app.learning.evaluation import EvaluationConfig
 from app.learning.protocol import ProtocolConfig
-from app.learning.study import EvaluationConfig
 from bench.experiment import SeedStudy
 from bench.scale import _simulations, run_scale
 

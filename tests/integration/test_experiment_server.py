@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from app.learning.evaluation import EvaluationConfig
 from app.learning.protocol import ProtocolConfig
-from app.learning.study import EvaluationConfig
 from bench.experiment import run_benchmark
 from bench.experiment_server import run_through_server, session_config_for
 

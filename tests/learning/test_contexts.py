@@ -9,8 +9,8 @@ import pytest
 from pydantic import ValidationError
 
 from app.learning import contexts
+from app.learning.evaluation import EvaluationConfig
 from app.learning.protocol import ProtocolConfig
-from app.learning.study import EvaluationConfig
 from app.services.session_config import ContextDistribution, PresetName, SessionConfig
 from sim import taker
 

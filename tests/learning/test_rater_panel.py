@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 
 from app.learning import raters
+from app.learning.evaluation import EvaluationConfig
 from app.learning.jobs import SimulatedTrial
 from app.learning.protocol import ProtocolConfig
 from app.learning.rater_panel import PanelRater, parse_panel, rater_of
-from app.learning.study import EvaluationConfig, HandoverStudy, study_records_as_dicts
+from app.learning.study import HandoverStudy
+from app.learning.study_record import study_records_as_dicts
 from bench.experiment import flagged_at, parameter_space
 
 TRUTH = raters.SyntheticRater(utility=lambda outcome: float(outcome["u"]), always_score=True)

@@ -20,11 +20,13 @@ from scipy.stats import rankdata
 
 from app.learning import creps, queries, raters
 from app.learning.answers import Preference, Score, to_feedback
+from app.learning.evaluation import EvaluationConfig
 from app.learning.jobs import SimulatedTrial, plan_batch, policy_callable
 from app.learning.protocol import ParameterSpace, ProtocolConfig
 from app.learning.query_choice import QueryChoice, choose_queries
 from app.learning.refit import fit_reward, refit
-from app.learning.study import EvaluationConfig, HandoverStudy, study_records_as_dicts
+from app.learning.study import HandoverStudy
+from app.learning.study_record import study_records_as_dicts
 
 SPACE = ParameterSpace(
     names=("stiffness_n_per_m", "slope_counts_per_n"),
