@@ -29,6 +29,12 @@ import ipaddress
 import os
 import socket
 import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from app.learning.blas import single_threaded_blas
+
+T = TypeVar("T")
 
 LOCAL = "local"
 AUTO = "auto"
@@ -107,6 +113,13 @@ def _check_listening(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None
             f"cannot join the Ray cluster at {address!r}: nothing answers there ({exc}); "
             "is `ray start --head` running on that machine?"
         ) from exc
+
+
+def in_worker(fn: Callable[..., T], *args: Any) -> T:
+    """`fn(*args)` with one BLAS thread: the body of every Ray task of the project (the
+    study's simulations, the server's trials), which each get one CPU."""
+    single_threaded_blas()
+    return fn(*args)
 
 
 def cluster_cpus() -> int:

@@ -17,7 +17,8 @@ ADMIN_TOKEN = "live-server-admin"
 ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port on loopback that nothing listens on now."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
@@ -38,7 +39,7 @@ class LiveServer:
         self.workers = workers
         self.demo = demo
         self.settings = settings or {}  # more HANDOVER_ settings, e.g. {"HOLD_SECONDS": "60"}
-        self.port = _free_port()
+        self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.process: subprocess.Popen[bytes] | None = None
 

@@ -69,17 +69,6 @@ def ray_session(address: str, *, cpus: int | None = None) -> Iterator[int]:
         os.sched_setaffinity(0, affinity)
 
 
-def _as_task(fn: Callable[..., Any]) -> Any:
-    import ray
-
-    @ray.remote(num_cpus=1)
-    def task(*args: Any) -> Any:
-        single_threaded_blas()
-        return fn(*args)
-
-    return task
-
-
 class RayMap:
     """A map whose jobs run as Ray tasks: map(fn, *iterables) submits fn(*args) for each job
     (fn a module-level function) and returns the results in the jobs' order, reporting
@@ -87,15 +76,15 @@ class RayMap:
 
     def __init__(self, progress: Any = None) -> None:
         self.progress = progress
-        self._tasks: dict[Callable[..., Any], Any] = {}
+        self._task: Any = None  # the one remote function, made at the first call
 
     def __call__(self, fn: Callable[..., Any], *iterables: Iterable[Any]) -> list[Any]:
         import ray
 
-        task = self._tasks.get(fn)
-        if task is None:
-            task = self._tasks[fn] = _as_task(fn)
-        refs = [task.remote(*args) for args in zip(*iterables, strict=True)]
+        if self._task is None:
+            self._task = ray.remote(num_cpus=1)(ray_cluster.in_worker)
+        task = self._task.options(name=fn.__name__)
+        refs = [task.remote(fn, *args) for args in zip(*iterables, strict=True)]
         results: list[Any] = ray.get(refs)
         if self.progress is not None:
             self.progress.add.remote(len(results))

@@ -16,21 +16,16 @@ import time
 from pathlib import Path
 
 from app.ray_cluster import LOOPBACK_ENV
+from bench.live_server import free_port
 
 START_TIMEOUT_S = 60.0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class RayHead:
     """A head node with `cpus` CPUs; `address` is its GCS address (host:port)."""
 
     def __init__(self, log: Path, cpus: int = 2) -> None:
-        self.port = _free_port()
+        self.port = free_port()
         self.address = f"127.0.0.1:{self.port}"
         self.cpus = cpus
         self.log = log

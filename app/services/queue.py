@@ -145,12 +145,12 @@ def mark_error(
     """Record a failed attempt under `claim`: back to queued if `retry` and attempts
     remain, else failed. Returns the new state, or None when the trial no longer runs
     under that claim (nothing is stored)."""
-    trial = db.get_one(models.Trial, trial_id, with_for_update=True)
-    if (
-        trial.state != "running"
-        or trial.lease_owner != claim.owner
-        or trial.attempts != claim.attempt
-    ):
+    trial = db.scalar(
+        select(models.Trial)
+        .where(models.Trial.id == trial_id, leases.held_under(claim))
+        .with_for_update()
+    )
+    if trial is None:
         db.rollback()
         return None
     state: models.TrialState = "queued" if retry and trial.attempts < max_attempts else "failed"

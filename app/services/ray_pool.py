@@ -30,15 +30,9 @@ from concurrent.futures import Executor, Future
 from typing import Any, TypeVar
 
 from app import ray_cluster
-from app.learning.blas import single_threaded_blas
 from app.services.simulation import InfrastructureError
 
 T = TypeVar("T")
-
-
-def _in_worker(fn: Callable[..., T], *args: Any) -> T:
-    single_threaded_blas()
-    return fn(*args)
 
 
 class RayExecutor(Executor):
@@ -52,7 +46,7 @@ class RayExecutor(Executor):
         import ray
 
         self._ray = ray
-        self._task = ray.remote(num_cpus=1, max_retries=0)(_in_worker)
+        self._task = ray.remote(num_cpus=1, max_retries=0)(ray_cluster.in_worker)
         self._running: dict[int, Any] = {}  # id(future) -> its task's ObjectRef
         self._lock = threading.Lock()
         self._shut = False

@@ -17,7 +17,7 @@ import httpx
 import pytest
 
 from app.cli_server import announcement, bound_url
-from bench.live_server import ADMIN, _free_port
+from bench.live_server import ADMIN, free_port
 
 JOIN = "handover: raters join the demo session at "
 STATION = "handover: rating station at "
@@ -31,7 +31,7 @@ class Serve:
     def __init__(self, root: Path, *args: str, **env: str) -> None:
         root.mkdir(parents=True, exist_ok=True)
         self.log = root / "serve.log"
-        self.port = _free_port()
+        self.port = free_port()
         environment = {k: v for k, v in os.environ.items() if not k.startswith("HANDOVER_")}
         environment.update(
             {

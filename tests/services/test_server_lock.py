@@ -27,7 +27,7 @@ from app.services import server_lock
 from app.services.errors import ConflictError
 from app.services.server_lock import ServerAlreadyRunningError
 from app.settings import Settings
-from bench.live_server import ADMIN, LiveServer, _free_port
+from bench.live_server import ADMIN, LiveServer, free_port
 from tests.databases import BACKENDS, database_url, fresh_postgresql_database, postgresql_base_url
 
 HOLDER = "handover serve pid 4242 on http://127.0.0.1:8765"
@@ -306,7 +306,7 @@ def test_a_second_handover_serve_is_refused_at_once_and_changes_nothing(tmp_path
         )
         started = time.monotonic()
         second = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--port", str(_free_port()), "--no-demo"],
+            [sys.executable, "-m", "app.cli", "serve", "--port", str(free_port()), "--no-demo"],
             cwd=tmp_path,
             env=env,
             stdout=subprocess.PIPE,
