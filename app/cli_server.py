@@ -39,6 +39,7 @@ def serve(
     that server and exits with status 1, having changed nothing.
     """
     from app.services import server_lock
+    from app.services.storage import Storage
     from app.settings import get_settings
 
     settings = get_settings()
@@ -47,7 +48,7 @@ def serve(
         lock = server_lock.acquire(
             settings.database_url,
             server_lock.holder_description("handover serve", bound_url([(bind_host, bind_port)])),
-            settings.data_dir,
+            Storage(settings.storage_location()).local_root,
         )
     except server_lock.ServerAlreadyRunningError as exc:
         print(f"handover: {exc.message}; not starting", file=sys.stderr, flush=True)

@@ -45,6 +45,7 @@ from app.services.ray_pool import RayExecutor
 from app.services.server_lock import ServerAlreadyRunningError, ServerLock
 from app.services.session_config import SessionConfig
 from app.services.sessions import create_session
+from app.services.storage import Storage
 from app.services.writing import GroupWriter, writing
 from app.settings import Settings, get_settings
 
@@ -182,6 +183,7 @@ def create_app(
     caller keeps it and releases it. Apps without the orchestrator (tests, on shared
     databases) take no lock."""
     settings = settings or get_settings()
+    store = Storage(settings.storage_location())
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -190,7 +192,7 @@ def create_app(
             base = settings.public_url or f"http://{settings.host}:{settings.port}"
             description = server_lock.holder_description("handover server", base)
             try:
-                held = server_lock.acquire(settings.database_url, description, settings.data_dir)
+                held = server_lock.acquire(settings.database_url, description, store.local_root)
             except ServerAlreadyRunningError as exc:
                 log.error("%s; this server changed nothing and does not start", exc.message)
                 raise
@@ -222,12 +224,13 @@ def create_app(
             )
         )
         make_db = make_sessionmaker(engine)
-        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        if store.local_root is not None:
+            store.local_root.mkdir(parents=True, exist_ok=True)
         app.state.demo_join_path = _bootstrap(settings, make_db, demo=demo)
         make_read_db = make_sessionmaker(read_engine)
         orchestrator = Orchestrator(
             make_db,
-            data_dir=settings.data_dir.resolve(),
+            store=store,
             workers=settings.worker_processes,
             max_attempts=settings.max_trial_attempts,
             make_read_db=make_read_db,
@@ -244,6 +247,7 @@ def create_app(
         app.state.holds = HoldBook()  # items held for raters, in this process's memory
         app.state.pair_secret = secrets.token_bytes(32)  # signs pair replay URLs
         app.state.settings = settings
+        app.state.storage = store
         app.state.orchestrator = orchestrator
         answer_writer = GroupWriter(make_sessionmaker(answer_engine), expected=(DomainError,))
         app.state.answer_writer = answer_writer  # raters' answers, committed in groups

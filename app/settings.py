@@ -34,7 +34,16 @@ class Settings(BaseSettings):
     )
     data_dir: Path = Field(
         default=Path("handover-data"),
-        description="Where trajectories and replays are written.",
+        description="Where trajectories, replays and views are written, unless "
+        "`storage_url` names another place.",
+    )
+    storage_url: str | None = Field(
+        default=None,
+        description="Keep the trials' files (trajectories, replays, views) at this fsspec "
+        "URL instead of `data_dir`: `file:///srv/handover` (a folder, e.g. one shared by "
+        "several machines), `memory://name` (this process's memory: tests only), or another "
+        "fsspec protocol whose package is installed (`s3://bucket/prefix` with s3fs). The "
+        "database stores keys relative to it. Unset: `data_dir`.",
     )
     admin_token: str | None = Field(
         default=None,
@@ -126,6 +135,28 @@ class Settings(BaseSettings):
         from app.ray_cluster import check_address
 
         return check_address(value.strip())
+
+    @field_validator("storage_url")
+    @classmethod
+    def _storage_url_is_known(cls, value: str | None) -> str | None:
+        """A URL with a protocol fsspec knows and can load (its package installed)."""
+        if value is None:
+            return None
+        value = value.strip()
+        if "://" not in value:
+            raise ValueError(f"must be a URL with a protocol (file:///path), got {value!r}")
+        import fsspec
+
+        protocol = value.split("://", 1)[0]
+        try:
+            fsspec.get_filesystem_class(protocol)
+        except (ValueError, ImportError) as exc:
+            raise ValueError(f"{value!r}: {exc}") from exc
+        return value
+
+    def storage_location(self) -> str:
+        """The URL of the trials' files: `storage_url`, else `data_dir` as a file:// URL."""
+        return self.storage_url or self.data_dir.resolve().as_uri()
 
     @field_validator("public_url")
     @classmethod

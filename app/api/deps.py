@@ -33,6 +33,7 @@ from app.services import tokens
 from app.services.holds import HoldBook
 from app.services.orchestrator import Orchestrator
 from app.services.sessions import Bounds
+from app.services.storage import Storage
 from app.services.writing import GroupWriter, writing
 from app.settings import Settings
 
@@ -77,6 +78,12 @@ async def get_settings_dep(request: Request) -> Settings:
     return settings
 
 
+async def get_storage(request: Request) -> Storage:
+    """Where the trials' files are kept (app.services.storage)."""
+    store: Storage = request.app.state.storage
+    return store
+
+
 async def get_orchestrator(request: Request) -> Orchestrator:
     orchestrator: Orchestrator = request.app.state.orchestrator
     return orchestrator
@@ -88,6 +95,7 @@ AnswersDep = Annotated[GroupWriter, Depends(get_answer_writer)]
 HoldsDep = Annotated[HoldBook, Depends(get_holds)]
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
 OrchestratorDep = Annotated[Orchestrator, Depends(get_orchestrator)]
+StorageDep = Annotated[Storage, Depends(get_storage)]
 
 
 @dataclass(frozen=True)

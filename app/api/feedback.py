@@ -14,7 +14,14 @@ from fastapi import APIRouter, Request, Response
 from sqlalchemy.orm import Session
 
 from app.api import schemas, views
-from app.api.deps import AnswersDep, HoldsDep, OrchestratorDep, RaterDep, SettingsDep
+from app.api.deps import (
+    AnswersDep,
+    HoldsDep,
+    OrchestratorDep,
+    RaterDep,
+    SettingsDep,
+    StorageDep,
+)
 from app.api.responses import BODY, BY_ID, ROLE, Responses, errors
 from app.api.schemas import IdPath
 from app.db import models
@@ -233,6 +240,7 @@ async def post_undo(
     rater: RaterDep,
     orchestrator: OrchestratorDep,
     settings: SettingsDep,
+    store: StorageDep,
     response: Response,
 ) -> schemas.FeedbackOut:
     """Withdraw the rater's last live answer (it is kept, marked withdrawn). Returns it,
@@ -255,7 +263,7 @@ async def post_undo(
             shown = (item[1],) if item[2] is None else (item[2], item[1])
             watch.append(
                 (
-                    watching.watch_s_of(db, settings.data_dir, shown),
+                    watching.watch_s_of(db, store, shown),
                     watching.gate_of(db, session_id),
                 )
             )

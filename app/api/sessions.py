@@ -16,6 +16,7 @@ from app.api.deps import (
     OptionalCallerDep,
     OrchestratorDep,
     SettingsDep,
+    StorageDep,
     WriterDep,
     check_session_access,
     get_session_or_404,
@@ -180,6 +181,7 @@ def next_item(
     holds: HoldsDep,
     caller: CallerDep,
     settings: SettingsDep,
+    store: StorageDep,
     orchestrator: OrchestratorDep,
     response: Response,
 ) -> schemas.NextRate | schemas.NextCompare | schemas.NextWait:
@@ -215,7 +217,7 @@ def next_item(
     shown = (
         (item.trial_id,) if item.other_trial_id is None else (item.other_trial_id, item.trial_id)
     )
-    watch = watching.watch_s_of(db, settings.data_dir, shown)
+    watch = watching.watch_s_of(db, store, shown)
     # the answer routes read the watch time and the gate from the hold (no database work)
     holds.set_watch(caller.rater.id, item.kind, item.trial_id, item.other_trial_id, watch, gate)
     if item.kind == "rate":

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
 import hmac
-from pathlib import Path
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Request
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, Response
 from sqlalchemy import select
 
 from app.api import schemas, views
@@ -16,17 +16,17 @@ from app.api.deps import (
     CallerDep,
     DbDep,
     OrchestratorDep,
-    SettingsDep,
+    StorageDep,
     check_session_access,
     get_trial_or_404,
 )
 from app.api.responses import BY_ID, ROLE, binary, errors
 from app.api.schemas import IdPath
 from app.db import models
-from app.services import files, replays
+from app.services import replays
 from app.services.protocol import named_params
 from app.services.simulation import InfrastructureError
-from app.settings import Settings
+from app.services.storage import Storage
 
 router = APIRouter(prefix="/api", tags=["trials"])
 
@@ -108,13 +108,12 @@ def _done_trial(db: DbDep, trial_id: int, caller: Caller | None = None) -> model
     return trial
 
 
-def _file(settings: Settings, trial: models.Trial, kind: Literal["trajectory", "replay"]) -> str:
-    """The trial's own trajectory or replay file, resolved under the data root
-    (`app.services.files`): a stored path outside it is answered as a missing file."""
+def _file(store: Storage, trial: models.Trial, kind: Literal["trajectory", "replay"]) -> str:
+    """The storage key of the trial's own trajectory or replay, there in `store`
+    (`app.services.storage`): a stored key outside the root is answered as a missing file."""
     stored = trial.trajectory_path if kind == "trajectory" else trial.replay_path
-    path = files.resolve(settings.data_dir, stored)
-    if path is not None:
-        return str(path)
+    if stored is not None and store.is_file(stored):
+        return stored
     if stored is None and trial.error:
         raise HTTPException(409, f"trial {trial.id} has no replay: {trial.error}")
     if stored is None:
@@ -127,41 +126,54 @@ def _file(settings: Settings, trial: models.Trial, kind: Literal["trajectory", "
     raise HTTPException(404, f"the {kind} file of trial {trial.id} is missing")
 
 
+def _replay_response(store: Storage, key: str) -> Response:
+    """A stored replay: from a local folder as a file (ETag, ranges), from any other store
+    as its bytes (replays never change, so both are cached for a year)."""
+    path = store.local_file(key)
+    if path is not None:
+        return FileResponse(path, media_type=VISER_MEDIA_TYPE, headers=REPLAY_HEADERS)
+    try:
+        data = store.read(key)
+    except FileNotFoundError as exc:
+        raise HTTPException(404, f"the replay {key} is missing") from exc
+    except OSError as exc:
+        raise HTTPException(503, f"could not read the replay {key}: {exc}") from exc
+    return Response(data, media_type=VISER_MEDIA_TYPE, headers=REPLAY_HEADERS)
+
+
 @router.get(
     "/trials/{trial_id}/force",
     response_model=schemas.ForceOut,
     responses=errors(*ROLE, *_FILES, why=_FILES_WHY),
 )
 def trial_force(
-    trial_id: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
+    trial_id: IdPath, db: DbDep, caller: CallerDep, store: StorageDep
 ) -> schemas.ForceOut:
     """The person's pull on the bottle over time (30 Hz) with contact and release marked."""
     trial = _done_trial(db, trial_id, caller)
     try:
-        return schemas.ForceOut(**replays.force_curve(_file(settings, trial, "trajectory")))
+        return schemas.ForceOut(**replays.force_curve(store, _file(store, trial, "trajectory")))
     except (OSError, KeyError, ValueError) as exc:
         raise HTTPException(503, f"could not read the force of trial {trial_id}: {exc}") from exc
 
 
 @router.get(
     "/trials/{trial_id}/replay.viser",
-    response_class=FileResponse,
+    response_class=Response,
     responses={
         **binary(VISER_MEDIA_TYPE, "the replay, for viser's client"),
         **errors(*_FILES, why=_FILES_WHY),
     },
 )
-def trial_replay(trial_id: IdPath, db: DbDep, settings: SettingsDep) -> FileResponse:
+def trial_replay(trial_id: IdPath, db: DbDep, store: StorageDep) -> Response:
     """The trial's 3D replay for viser's client (no token: the client fetches it itself)."""
     trial = _done_trial(db, trial_id)
-    return FileResponse(
-        _file(settings, trial, "replay"), media_type=VISER_MEDIA_TYPE, headers=REPLAY_HEADERS
-    )
+    return _replay_response(store, _file(store, trial, "replay"))
 
 
 @router.get(
     "/pairs/{trial_a}/{trial_b}/replay.viser",
-    response_class=FileResponse,
+    response_class=Response,
     responses={
         **binary(VISER_MEDIA_TYPE, "the A|B replay, for viser's client"),
         **errors(403, *_FILES, why={**_PAIR_WHY, 403: "sig is not the server's for this pair"}),
@@ -172,10 +184,10 @@ async def pair_replay(
     trial_b: IdPath,
     request: Request,
     db: DbDep,
-    settings: SettingsDep,
+    store: StorageDep,
     orchestrator: OrchestratorDep,
     sig: str = "",
-) -> FileResponse:
+) -> Response:
     """A (left) and B (right) side by side on one clock; built once, then cached. The URL
     comes signed from `/next` (viser's client cannot send a token)."""
     if trial_a == trial_b:
@@ -189,22 +201,23 @@ async def pair_replay(
     a, b = _done_trial(db, trial_a), _done_trial(db, trial_b)
     if a.session_id != b.session_id:
         raise HTTPException(422, "the two trials belong to different sessions")
-    path = replays.pair_path(settings.data_dir, trial_a, trial_b)
-    if not path.is_file():
+    key = replays.pair_key(trial_a, trial_b)
+    if not await asyncio.to_thread(store.is_file, key):
         try:
-            await orchestrator.build_pair(
-                _file(settings, a, "trajectory"), _file(settings, b, "trajectory"), str(path)
+            sources = await asyncio.to_thread(
+                lambda: (_file(store, a, "trajectory"), _file(store, b, "trajectory"))
             )
+            await orchestrator.build_pair(*sources, key)
         except (OSError, InfrastructureError) as exc:
             raise HTTPException(503, f"could not build the pair replay: {exc}") from exc
-    return FileResponse(path, media_type=VISER_MEDIA_TYPE, headers=REPLAY_HEADERS)
+    return await asyncio.to_thread(_replay_response, store, key)
 
 
-def _view_out(trajectories: list[str], out: Path) -> schemas.ReplayViewOut:
-    """The view, computed or read from `out`; a missing or unreadable trajectory is a 503
-    naming the file, not a 500."""
+def _view_out(store: Storage, trajectories: list[str], out: str) -> schemas.ReplayViewOut:
+    """The view, computed or read from the key `out`; a missing or unreadable trajectory is
+    a 503 naming the file, not a 500."""
     try:
-        return schemas.ReplayViewOut.model_validate(replays.replay_view(trajectories, out))
+        return schemas.ReplayViewOut.model_validate(replays.replay_view(store, trajectories, out))
     except (OSError, KeyError, ValueError) as exc:
         raise HTTPException(503, f"could not compute the replay's view: {exc}") from exc
 
@@ -215,13 +228,11 @@ def _view_out(trajectories: list[str], out: Path) -> schemas.ReplayViewOut:
     responses=errors(*ROLE, *_FILES, why=_FILES_WHY),
 )
 def trial_view(
-    trial_id: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
+    trial_id: IdPath, db: DbDep, caller: CallerDep, store: StorageDep
 ) -> schemas.ReplayViewOut:
     """How to show the trial's replay: camera, events on its clock, the watch time."""
     trial = _done_trial(db, trial_id, caller)
-    return _view_out(
-        [_file(settings, trial, "trajectory")], replays.view_path(settings.data_dir, trial_id)
-    )
+    return _view_out(store, [_file(store, trial, "trajectory")], replays.view_key(trial_id))
 
 
 @router.get(
@@ -230,7 +241,7 @@ def trial_view(
     responses=errors(*ROLE, *_FILES, why=_PAIR_WHY),
 )
 def pair_view(
-    trial_a: IdPath, trial_b: IdPath, db: DbDep, caller: CallerDep, settings: SettingsDep
+    trial_a: IdPath, trial_b: IdPath, db: DbDep, caller: CallerDep, store: StorageDep
 ) -> schemas.ReplayViewOut:
     """How to show the A|B replay of two trials of one session (A first)."""
     if trial_a == trial_b:
@@ -239,6 +250,7 @@ def pair_view(
     if a.session_id != b.session_id:
         raise HTTPException(422, "the two trials belong to different sessions")
     return _view_out(
-        [_file(settings, a, "trajectory"), _file(settings, b, "trajectory")],
-        replays.view_path(settings.data_dir, trial_a, trial_b),
+        store,
+        [_file(store, a, "trajectory"), _file(store, b, "trajectory")],
+        replays.view_key(trial_a, trial_b),
     )

@@ -2,7 +2,7 @@
 a done trial's files to restore; the ids running or not to be restored again; their
 results stored (done, requeued, failed, restored) under this process's leases
 (app.services.leases), which a task of its own renews while they run; the files the
-workers send back written under the data root (app.services.trial_files)."""
+workers send back written to the server's storage (app.services.trial_files)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ import time
 from collections.abc import Callable
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from pathlib import Path
 
 from sqlalchemy.orm import Session
 
@@ -21,6 +20,7 @@ from app.services.db_work import RETRY_DELAY_S, DbWork
 from app.services.loop_tasks import LoopTasks
 from app.services.process_pools import WorkerPool
 from app.services.simulation import InfrastructureError, SimulationJob, TrialOutput, run_job
+from app.services.storage import Storage
 
 log = logging.getLogger("handover.orchestrator")
 STOP_TIMEOUT_S = 5.0
@@ -29,14 +29,14 @@ MAX_PAUSE_S = 30.0
 
 @dataclass(frozen=True)
 class Claimed:
-    """A trial to run: its job, its session, the folder its files go to, and its claim
+    """A trial to run: its job, its session, the key folder its files go to, and its claim
     (`leases.Claim`), or None for a restore (a done trial's files made again, which takes
     no lease) rather than a new trial."""
 
     trial_id: int
     session_id: int
     job: SimulationJob
-    folder: Path
+    folder: str
     claim: leases.Claim | None
 
     @property
@@ -55,7 +55,7 @@ class TrialDispatcher:
         pool: WorkerPool,
         loop_tasks: LoopTasks,
         *,
-        data_dir: Path,
+        store: Storage,
         max_attempts: int,
         on_finished: Callable[[int], None],
         lease_s: float = leases.DEFAULT_LEASE_S,
@@ -65,7 +65,7 @@ class TrialDispatcher:
         self._db = db
         self._pool = pool
         self._loop_tasks = loop_tasks
-        self._data_dir = data_dir
+        self._store = store
         self._max_attempts = max_attempts
         self._on_finished = on_finished
         self._wake = asyncio.Event()
@@ -185,7 +185,7 @@ class TrialDispatcher:
             trial = restoring.next_to_restore(db, skip)
             if trial is None:
                 return None
-        folder = trial_files.trial_dir(self._data_dir, trial.session_id, trial.index_in_session)
+        folder = trial_files.trial_dir(trial.session_id, trial.index_in_session)
         claim = None if restore else leases.Claim(self.owner, trial.attempts)
         try:
             return Claimed(trial.id, trial.session_id, queue.job_for(db, trial), folder, claim)
@@ -210,8 +210,8 @@ class TrialDispatcher:
             try:
                 output: TrialOutput = await loop.run_in_executor(pool, run_job, claimed.job)
                 if claim is not None:
-                    paths = await asyncio.to_thread(
-                        trial_files.write_trial_files, claimed.folder, output.files
+                    keys = await asyncio.to_thread(
+                        trial_files.write_trial_files, self._store, claimed.folder, output.files
                     )
             except (InfrastructureError, BrokenProcessPool, OSError) as exc:
                 if isinstance(exc, BrokenProcessPool):
@@ -237,7 +237,7 @@ class TrialDispatcher:
                 if claim is None:
                     await self._store_restored(claimed, output)
                 else:
-                    await self._store_done(output, claim, *paths)
+                    await self._store_done(output, claim, *keys)
         finally:
             self._running.discard(trial_id)
             self._leased.discard(trial_id)  # a lease left on its row lapses
@@ -253,10 +253,10 @@ class TrialDispatcher:
         self._paused_until = max(self._paused_until, time.monotonic() + pause)
 
     async def _store_done(
-        self, output: TrialOutput, claim: leases.Claim, trajectory: Path, replay: Path
+        self, output: TrialOutput, claim: leases.Claim, trajectory: str, replay: str
     ) -> None:
         stored = await self._db.store(
-            lambda db: queue.mark_done(db, output, claim, self._data_dir, trajectory, replay)
+            lambda db: queue.mark_done(db, output, claim, trajectory, replay)
         )
         if stored:
             log.info("trial %d stored (attempt %d)", output.trial_id, claim.attempt)
@@ -277,12 +277,10 @@ class TrialDispatcher:
                 await self._db.store(lambda db: restoring.mark_unreproduced(db, trial_id, differ))
                 log.warning("trial %d: its re-simulation did not reproduce it", trial_id)
                 return
-            paths = await asyncio.to_thread(
-                trial_files.write_trial_files, claimed.folder, output.files
+            keys = await asyncio.to_thread(
+                trial_files.write_trial_files, self._store, claimed.folder, output.files
             )
-            await self._db.store(
-                lambda db: restoring.mark_restored(db, trial_id, self._data_dir, *paths)
-            )
+            await self._db.store(lambda db: restoring.mark_restored(db, trial_id, *keys))
         except Exception:
             self._not_restored.add(trial_id)
             log.exception("trial %d: its restored files could not be stored", trial_id)

@@ -5,9 +5,10 @@
   runs `simulation.run_job` in a `ProcessPoolExecutor`, or as Ray tasks with a Ray address
   (`ray_pool`); PyBullet holds the GIL, so the web process never simulates. Database work
   runs in threads, each with its own SQLAlchemy session.
-- Results: done → the files the worker sent back are written under the data root
-  (`trial_files`) and the row gets metrics and paths; `InfrastructureError` or a broken
-  pool → requeued until `max_trial_attempts`; any other exception → failed with its text.
+- Results: done → the files the worker sent back are written to the server's storage
+  (`trial_files`, `storage`) and the row gets metrics and their keys;
+  `InfrastructureError` or a broken pool → requeued until `max_trial_attempts`; any other
+  exception → failed with its text.
 - Refit: after every answer and every finished trial the session's newest batch is checked
   (`batches.batch_progress`); once complete, one refit (reward model + C-REPS,
   `refits.compute_refit`) runs in a separate one-process pool, its results are stored
@@ -15,7 +16,7 @@
   time; an admin may force one.
 - Start-up: rows left "running" by a crash are requeued once their leases lapse
   (`leases.requeue_expired`, then again at every lease renewal), stored absolute paths
-  become relative to the data root (`files.relativize_paths`), and any batch that
+  become keys relative to a local storage root (`files.relativize_paths`), and any batch that
   completed while the server was down is refitted. A clean stop releases the leases of the
   trials still running, so the next start runs them at once.
 - Restores: when no trial is queued, a done trial without files (an imported one) is
@@ -34,7 +35,6 @@ import asyncio
 import logging
 from collections.abc import Callable
 from concurrent.futures import Executor
-from pathlib import Path
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
@@ -47,6 +47,7 @@ from app.services.loop_tasks import LoopTasks
 from app.services.pair_builds import PairBuilds
 from app.services.process_pools import WorkerPool, spawn_pool
 from app.services.refit_scheduler import BATCH_CHECK_DELAY_S, RefitScheduler
+from app.services.storage import Storage
 
 __all__ = ["BATCH_CHECK_DELAY_S", "CHECK_WAIT_S", "Orchestrator"]
 
@@ -63,7 +64,7 @@ class Orchestrator:
         self,
         make_db: sessionmaker[Session],
         *,
-        data_dir: Path,
+        store: Storage,
         workers: int,
         max_attempts: int,
         pool_factory: Callable[[int], Executor] = spawn_pool,
@@ -72,8 +73,8 @@ class Orchestrator:
         lease_s: float = leases.DEFAULT_LEASE_S,
     ) -> None:
         """`pool_factory` makes the refit pool, and the trial pool unless
-        `trial_pool_factory` is given (a Ray executor)."""
-        self._data_dir = data_dir
+        `trial_pool_factory` is given (a Ray executor). `store` keeps the trials' files."""
+        self._store = store
         self._db = DbWork(make_db, make_read_db or make_db)
         self._loop_tasks = LoopTasks()
         self._trial_pool = WorkerPool(trial_pool_factory or pool_factory, workers)
@@ -82,13 +83,13 @@ class Orchestrator:
             self._db,
             self._trial_pool,
             self._loop_tasks,
-            data_dir=data_dir,
+            store=store,
             max_attempts=max_attempts,
             on_finished=self.check_session,
             lease_s=lease_s,
         )
         self._refits = RefitScheduler(self._db, self._refit_pool, self._loop_tasks, wake=self.wake)
-        self._pair_builds = PairBuilds(self._trial_pool)
+        self._pair_builds = PairBuilds(self._trial_pool, store)
         self.last_refit_error: dict[int, str] = self._refits.last_refit_error
 
     # ------------------------------------------------------------------ life cycle
@@ -100,18 +101,20 @@ class Orchestrator:
         requeued = await asyncio.to_thread(self._db.with_writer, leases.requeue_expired)
         if requeued:
             log.warning("requeued %d trial(s) left running by an earlier crash", len(requeued))
-        moved, outside = await asyncio.to_thread(
-            self._db.with_writer, lambda db: files.relativize_paths(db, self._data_dir)
-        )
-        if moved:
-            log.info("stored %d trial file path(s) relative to the data root", moved)
-        if outside:
-            log.warning(
-                "%d trial file path(s) lie outside the data root %s and are not "
-                "served (is HANDOVER_DATA_DIR the one they were written under?)",
-                outside,
-                self._data_dir,
+        root = self._store.local_root
+        if root is not None:
+            moved, outside = await asyncio.to_thread(
+                self._db.with_writer, lambda db: files.relativize_paths(db, root)
             )
+            if moved:
+                log.info("stored %d trial file path(s) relative to the storage root", moved)
+            if outside:
+                log.warning(
+                    "%d trial file path(s) lie outside the storage root %s and are not "
+                    "served (is HANDOVER_DATA_DIR the one they were written under?)",
+                    outside,
+                    root,
+                )
         self._dispatcher.start()
         for session_id in await asyncio.to_thread(self._db.with_writer, _active_session_ids):
             self.check_session(session_id)
@@ -147,7 +150,8 @@ class Orchestrator:
         return session_id in self._refits.refitting
 
     async def build_pair(self, trajectory_a: str, trajectory_b: str, out: str) -> str:
-        """Build an A|B replay in the trial pool; concurrent asks for one file share a build."""
+        """Build the A|B replay of two stored trajectories (keys) as the key `out` in the
+        trial pool; concurrent asks for one key share a build."""
         return await self._pair_builds.build(trajectory_a, trajectory_b, out)
 
 

@@ -12,7 +12,6 @@ left "running" by a server that died are queued again once their leases lapse.
 from __future__ import annotations
 
 from collections.abc import Collection, Sequence
-from pathlib import Path
 
 import numpy as np
 from sqlalchemy import func, select, update
@@ -21,7 +20,7 @@ from sqlalchemy.orm import Session
 from app.db import models
 from app.db.types import utc_now
 from app.learning.jobs import policy_callable
-from app.services import files, leases
+from app.services import leases
 from app.services.protocol import parameter_space, policy_from_row
 from app.services.simulation import SimulationJob, TrialOutput
 
@@ -106,13 +105,12 @@ def mark_done(
     db: Session,
     output: TrialOutput,
     claim: leases.Claim,
-    data_dir: Path,
-    trajectory: Path,
-    replay: Path,
+    trajectory: str,
+    replay: str,
 ) -> bool:
     """Store a finished simulation on its row (running → done) if it still runs under
-    `claim`, its files (written at `trajectory` and `replay`) as paths relative to the data
-    root (`app.services.files`). Returns whether it was stored."""
+    `claim`, with the storage keys of its files (written first: `app.services.trial_files`).
+    Returns whether it was stored."""
     result = db.execute(
         update(models.Trial)
         .where(models.Trial.id == output.trial_id, leases.held_under(claim))
@@ -121,8 +119,8 @@ def mark_done(
             params=output.params,
             context_estimated_m_per_s=output.context_estimated_m_per_s,
             metrics=output.metrics,
-            trajectory_path=files.stored_path(data_dir, trajectory),
-            replay_path=files.stored_path(data_dir, replay),
+            trajectory_path=trajectory,
+            replay_path=replay,
             error=None,
             finished_at=utc_now(),
             lease_owner=None,

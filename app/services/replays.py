@@ -1,44 +1,52 @@
-"""Replay files: a trial's own (sent back by its worker) and A|B pairs, built once and cached; and
-each replay's view (camera, events and watch time for the page, `sim.replay.replay_view`).
+"""Replay files: a trial's own (sent back by its worker) and A|B pairs, built once and kept;
+and each replay's view (camera, events and watch time for the page, `sim.replay.replay_view`),
+all read and written through the server's storage (`app.services.storage`).
 
 A pair replay is ONE recording with both trials side by side on one clock (A left, B
-right, `sim.replay.pair_replay`), written to <data_dir>/pairs/<a>_<b>.viser the first time
-it is asked for (built in the trial pool, never on the event loop:
-`app.services.pair_builds`) and served from the file afterwards. The force curve under the
-replay comes from the trajectory file.
+right, `sim.replay.pair_replay`), kept as pairs/<a>_<b>.viser once it was asked for (built
+in the trial pool, never on the event loop: `app.services.pair_builds`) and served from
+there afterwards. The force curve under the replay comes from the trajectory file.
 
 A view is pure numpy over the recorded arrays (about 80 ms): it is computed in the
-request's thread the first time it is asked for and kept in <data_dir>/views/ as JSON.
+request's thread the first time it is asked for and kept as views/<ids>.json.
 """
 
 from __future__ import annotations
 
+import io
 import json
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from app.services.trial_files import write_whole
+from app.services import storage, trial_files
+from app.services.storage import Storage
 
 FORCE_CURVE_HZ = 30.0
 
 
-def pair_path(data_dir: Path, trial_a: int, trial_b: int) -> Path:
-    return data_dir / "pairs" / f"{trial_a}_{trial_b}.viser"
+def pair_key(trial_a: int, trial_b: int) -> str:
+    """The key of the A|B replay of two trials (A first)."""
+    return storage.join("pairs", f"{trial_a}_{trial_b}.viser")
 
 
-def force_curve(trajectory_npz: str) -> dict[str, Any]:
-    """‖F_human‖ (N) over time, resampled at 30 Hz, with contact and release times (s).
+def view_key(*trial_ids: int) -> str:
+    """The key of the view of the replay of `trial_ids` (one trial, or A then B)."""
+    return storage.join("views", f"{'_'.join(str(t) for t in trial_ids)}.json")
+
+
+def force_curve(store: Storage, trajectory_npz: str) -> dict[str, Any]:
+    """‖F_human‖ (N) over time, resampled at 30 Hz, with contact and release times (s), from
+    the stored trajectory `trajectory_npz` (a key).
 
     replay_start_s: the trial time at which the replay's clock starts (sim.replay), so a
     page can draw the replay's playhead on the curve.
     """
     from sim.replay import replay_start_s
 
-    path = Path(trajectory_npz)
-    meta = json.loads(path.with_suffix(".json").read_text())
-    with np.load(path, allow_pickle=False) as data:
+    npz, sidecar = trial_files.read_trajectory(store, trajectory_npz)
+    meta = json.loads(sidecar)
+    with np.load(io.BytesIO(npz), allow_pickle=False) as data:
         t = np.asarray(data["step_time_s"], dtype=np.float64)
         force = np.asarray(data["human_force_n"], dtype=np.float64)
     magnitude = np.linalg.norm(force, axis=1) if force.ndim == 2 else np.abs(force)
@@ -53,23 +61,20 @@ def force_curve(trajectory_npz: str) -> dict[str, Any]:
     }
 
 
-def view_path(data_dir: Path, *trial_ids: int) -> Path:
-    """Where the view of the replay of `trial_ids` (one trial, or A then B) is kept."""
-    return data_dir / "views" / f"{'_'.join(str(t) for t in trial_ids)}.json"
-
-
-def replay_view(trajectories_npz: list[str], out: Path) -> dict[str, Any]:
-    """The view of the replay of these trajectories (one, or A then B), from `out` if it was
-    computed before, else computed (`sim.replay.replay_view`) and written there atomically.
-    """
-    if out.is_file():
+def replay_view(store: Storage, trajectories_npz: list[str], out: str) -> dict[str, Any]:
+    """The view of the replay of these stored trajectories (keys: one, or A then B), read
+    from the key `out` if it was computed before, else computed (`sim.replay.replay_view`)
+    and written there whole."""
+    if store.is_file(out):
         try:
-            cached: dict[str, Any] = json.loads(out.read_text())
+            cached: dict[str, Any] = json.loads(store.read(out))
             return cached
         except (OSError, ValueError):
             pass  # a torn or unreadable file: compute it again
     from sim import replay, trajectory
 
-    view = replay.replay_view([trajectory.load(Path(p)) for p in trajectories_npz])
-    write_whole(out, json.dumps(view).encode())
+    view = replay.replay_view(
+        [trajectory.from_bytes(*trial_files.read_trajectory(store, p)) for p in trajectories_npz]
+    )
+    store.write(out, json.dumps(view).encode())
     return view

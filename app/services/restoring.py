@@ -15,14 +15,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Collection
-from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.services import files
 from app.services.simulation import TrialOutput
 
 # Metrics are compared to this relative tolerance: the stored values went through JSON.
@@ -94,13 +92,12 @@ def reproduces(db: Session, output: TrialOutput) -> list[str]:
     return differences(db.get_one(models.Trial, output.trial_id), output)
 
 
-def mark_restored(
-    db: Session, trial_id: int, data_dir: Path, trajectory: Path, replay: Path
-) -> None:
-    """Store the paths of a reproducing re-simulation's files (written by the caller)."""
+def mark_restored(db: Session, trial_id: int, trajectory: str, replay: str) -> None:
+    """Store the storage keys of a reproducing re-simulation's files (written by the
+    caller)."""
     trial = db.get_one(models.Trial, trial_id)
-    trial.trajectory_path = files.stored_path(data_dir, trajectory)
-    trial.replay_path = files.stored_path(data_dir, replay)
+    trial.trajectory_path = trajectory
+    trial.replay_path = replay
     db.commit()
 
 

@@ -21,18 +21,18 @@ import functools
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import models
-from app.services import files
+from app.services import storage
 from app.services.errors import ConflictError
 from app.services.feedback import Timing
 from app.services.holds import Hold
 from app.services.session_config import SessionConfig
+from app.services.storage import Storage, checked_key
 
 
 @dataclass(frozen=True)
@@ -69,25 +69,25 @@ def watch_s(trials: Sequence[ReplayTimes]) -> float:
 
 
 @functools.lru_cache(maxsize=4096)
-def _times_of_sidecar(path: str) -> ReplayTimes:
-    return replay_times(json.loads(Path(path).read_text()))
+def _times_of_sidecar(store: Storage, key: str) -> ReplayTimes:
+    """The replay times in a stored sidecar (trial files never change once written)."""
+    return replay_times(json.loads(store.read(key)))
 
 
-def watch_s_of(db: Session, data_dir: Path, trial_ids: Sequence[int]) -> float | None:
+def watch_s_of(db: Session, store: Storage, trial_ids: Sequence[int]) -> float | None:
     """`watch_s` of the replay showing `trial_ids` (one trial, or A then B on one clock);
-    None when a trial is unknown, has no trajectory (inside the data root, `files.resolve`)
-    yet, or its sidecar cannot be read."""
+    None when a trial is unknown, has no trajectory yet, or its sidecar cannot be read from
+    `store`."""
     rows = db.execute(
         select(models.Trial.id, models.Trial.trajectory_path).where(models.Trial.id.in_(trial_ids))
     ).all()
-    paths = {row.id: files.resolve(data_dir, row.trajectory_path) for row in rows}
-    found = [paths.get(t) for t in trial_ids]
-    if any(p is None for p in found):
+    keys = {row.id: checked_key(row.trajectory_path) for row in rows}
+    found = [keys.get(t) for t in trial_ids]
+    sidecars = [storage.sibling(key, ".json") for key in found if key is not None]
+    if len(sidecars) < len(trial_ids):
         return None
     try:
-        return watch_s(
-            [_times_of_sidecar(str(p.with_suffix(".json"))) for p in found if p is not None]
-        )
+        return watch_s([_times_of_sidecar(store, key) for key in sidecars])
     except (OSError, ValueError):
         return None
 

@@ -31,6 +31,16 @@ def test_defaults() -> None:
     assert settings.raters_per_trial == 1
     assert (settings.host, settings.port) == ("127.0.0.1", 8000)
     assert (settings.ray_address, settings.trial_lease_s) == (None, 15.0)
+    assert settings.storage_url is None
+    assert settings.storage_location() == Path("handover-data").resolve().as_uri()
+
+
+@pytest.mark.parametrize("url", ["file:///srv/handover", "memory://handover"])
+def test_a_storage_url_of_a_known_protocol_is_where_the_files_go(
+    monkeypatch: pytest.MonkeyPatch, url: str
+) -> None:
+    monkeypatch.setenv("HANDOVER_STORAGE_URL", url)
+    assert get_settings().storage_location() == url
 
 
 @pytest.mark.parametrize(
@@ -78,6 +88,9 @@ def test_settings_are_read_once(monkeypatch: pytest.MonkeyPatch) -> None:
         ("HANDOVER_RAY_ADDRESS", "head.example.org"),  # no port
         ("HANDOVER_RAY_ADDRESS", "ray://head:99999"),
         ("HANDOVER_TRIAL_LEASE_S", "0"),
+        ("HANDOVER_STORAGE_URL", "/srv/handover"),  # a path, not a URL
+        ("HANDOVER_STORAGE_URL", "nosuch://bucket"),  # no such protocol
+        ("HANDOVER_STORAGE_URL", "s3://bucket/prefix"),  # its package, s3fs, not installed
     ],
 )
 def test_a_bad_value_names_the_field(

@@ -1,4 +1,5 @@
-"""Stored paths are relative to the data root, and nothing outside it resolves."""
+"""Trial rows of older servers, with absolute paths, get keys relative to the storage root;
+paths outside it stay as they were, and are never served."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from app.db import models
 from app.db.engine import make_sessionmaker
 from app.services import files, sessions
 from app.services.session_config import SessionConfig
+from app.services.storage import Storage
 
 
 @pytest.fixture
@@ -19,30 +21,6 @@ def root(tmp_path: Path) -> Path:
     (tmp_path / "data" / "sessions" / "replay.viser").write_bytes(b"ours")
     (tmp_path / "secret.txt").write_bytes(b"not ours")
     return tmp_path / "data"
-
-
-def test_only_files_inside_the_root_resolve(root: Path) -> None:
-    inside = root / "sessions" / "replay.viser"
-    assert files.resolve(root, "sessions/replay.viser") == inside.resolve()
-    assert files.resolve(root, str(inside)) == inside.resolve()  # an older absolute row
-    (root / "sessions" / "out.viser").symlink_to(root.parent / "secret.txt")
-    for stored in (
-        str(root.parent / "secret.txt"),
-        "../secret.txt",
-        "sessions/../../secret.txt",
-        "sessions/out.viser",
-        "sessions/none.viser",
-        "sessions",
-        "",
-        None,
-    ):
-        assert files.resolve(root, stored) is None, stored
-
-
-def test_a_stored_path_is_relative_and_a_path_outside_is_refused(root: Path) -> None:
-    assert files.stored_path(root, root / "sessions" / "replay.viser") == "sessions/replay.viser"
-    with pytest.raises(ValueError, match="outside the data root"):
-        files.stored_path(root, root.parent / "secret.txt")
 
 
 def test_older_absolute_rows_become_relative_and_foreign_ones_stay_unserved(
@@ -85,4 +63,4 @@ def test_older_absolute_rows_become_relative_and_foreign_ones_stay_unserved(
         }
     assert rows[a] == ("sessions/t.npz", "sessions/replay.viser")
     assert rows[b] == (str(root.parent / "secret.txt"), "sessions/replay.viser")
-    assert files.resolve(root, rows[b][0]) is None  # kept, and never served
+    assert not Storage.folder(root).is_file(rows[b][0])  # kept, and never served

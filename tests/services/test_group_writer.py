@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import threading
 from collections.abc import Awaitable, Callable, Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -25,6 +24,7 @@ from app.services.errors import ConflictError, DomainError, NotFoundError
 from app.services.feedback import Stored
 from app.services.orchestrator import Orchestrator
 from app.services.session_config import SessionConfig
+from app.services.storage import Storage
 from app.services.writing import GroupWriter, _Job
 from tests.asyncs import run as run_async
 from tests.factories import mark_done
@@ -240,7 +240,7 @@ def test_answers_arriving_together_share_one_batch_check(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     reads: list[int] = []
-    orch = Orchestrator(make_db, data_dir=Path("."), workers=1, max_attempts=1)
+    orch = Orchestrator(make_db, store=Storage("memory://group-writer"), workers=1, max_attempts=1)
     monkeypatch.setattr(
         orch._refits, "refit_inputs", lambda db, session_id, forced: reads.append(session_id)
     )

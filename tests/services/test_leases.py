@@ -4,7 +4,6 @@ the outcome, only lapsed ones are queued again, and a clean stop releases its ow
 from __future__ import annotations
 
 import datetime as dt
-from pathlib import Path
 
 from sqlalchemy.orm import Session
 
@@ -37,11 +36,8 @@ def _output(trial_id: int) -> TrialOutput:
     )
 
 
-def _store(db: Session, trial_id: int, claim: leases.Claim, data_dir: Path) -> bool:
-    folder = data_dir / "t"
-    return queue.mark_done(
-        db, _output(trial_id), claim, data_dir, folder / "trajectory.npz", folder / "replay.viser"
-    )
+def _store(db: Session, trial_id: int, claim: leases.Claim) -> bool:
+    return queue.mark_done(db, _output(trial_id), claim, "t/trajectory.npz", "t/replay.viser")
 
 
 def test_a_claim_takes_a_lease_for_its_owner_that_lasts_lease_s(db: Session) -> None:
@@ -56,13 +52,13 @@ def test_a_claim_takes_a_lease_for_its_owner_that_lasts_lease_s(db: Session) -> 
     assert LEASE_S - 1 < lasts < LEASE_S + 1
 
 
-def test_only_the_claim_that_runs_a_trial_stores_its_outcome(db: Session, tmp_path: Path) -> None:
+def test_only_the_claim_that_runs_a_trial_stores_its_outcome(db: Session) -> None:
     ids = _session(db)
     trial = queue.claim_next(db, "server-a", LEASE_S)
     assert trial is not None
     mine = leases.Claim("server-a", 1)
-    assert not _store(db, trial.id, leases.Claim("server-b", 1), tmp_path)  # not b's
-    assert not _store(db, trial.id, leases.Claim("server-a", 2), tmp_path)  # not this claim
+    assert not _store(db, trial.id, leases.Claim("server-b", 1))  # not b's
+    assert not _store(db, trial.id, leases.Claim("server-a", 2))  # not this claim
     assert (
         queue.mark_error(
             db, trial.id, "x", retry=True, max_attempts=3, claim=leases.Claim("server-b", 1)
@@ -72,16 +68,14 @@ def test_only_the_claim_that_runs_a_trial_stores_its_outcome(db: Session, tmp_pa
     db.expire_all()
     row = db.get_one(models.Trial, ids[0])
     assert (row.state, row.metrics, row.error) == ("running", None, None)
-    assert _store(db, trial.id, mine, tmp_path)
+    assert _store(db, trial.id, mine)
     db.expire_all()
     row = db.get_one(models.Trial, ids[0])
     assert (row.state, row.trajectory_path, row.lease_owner) == ("done", "t/trajectory.npz", None)
-    assert not _store(db, trial.id, mine, tmp_path)  # stored once: it is no longer running
+    assert not _store(db, trial.id, mine)  # stored once: it is no longer running
 
 
-def test_an_earlier_claim_of_the_same_server_cannot_store_on_a_later_one(
-    db: Session, tmp_path: Path
-) -> None:
+def test_an_earlier_claim_of_the_same_server_cannot_store_on_a_later_one(db: Session) -> None:
     ids = _session(db, 2)
     first = queue.claim_next(db, "server-a", LEASE_S)
     assert first is not None and first.id == ids[0]
@@ -96,8 +90,8 @@ def test_an_earlier_claim_of_the_same_server_cannot_store_on_a_later_one(
     assert other is not None and other.id == ids[1]
     again = queue.claim_next(db, "server-a", LEASE_S)
     assert again is not None and again.id == ids[0] and again.attempts == 2
-    assert not _store(db, ids[0], leases.Claim("server-a", 1), tmp_path)  # the stale run
-    assert _store(db, ids[0], leases.Claim("server-a", 2), tmp_path)
+    assert not _store(db, ids[0], leases.Claim("server-a", 1))  # the stale run
+    assert _store(db, ids[0], leases.Claim("server-a", 2))
 
 
 def test_only_lapsed_leases_are_queued_again_and_renewal_keeps_a_lease(db: Session) -> None:

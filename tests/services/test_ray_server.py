@@ -89,7 +89,9 @@ def test_trials_and_pair_replays_run_on_ray_with_the_local_pools_outcomes(
     ray_head: RayHead, tmp_path: Path
 ) -> None:
     outcomes = []
-    for name, settings in (("ray", {"RAY_ADDRESS": ray_head.address}), ("local", {})):
+    shared = tmp_path / "shared"  # a storage URL: a folder other machines could mount
+    on_ray = {"RAY_ADDRESS": ray_head.address, "STORAGE_URL": shared.as_uri()}
+    for name, settings in (("ray", on_ray), ("local", {})):
         root = tmp_path / name
         root.mkdir()
         server = LiveServer(root, settings=settings)
@@ -102,7 +104,7 @@ def test_trials_and_pair_replays_run_on_ray_with_the_local_pools_outcomes(
                 trials = _trials(c, server.url, sid)
                 outcomes.append([(t["params"], t["metrics"]) for t in trials])
                 if name == "ray":
-                    # the files came back as bytes and were written under the data root
+                    # the files came back as bytes and were stored by the server
                     for t in trials:
                         replay = c.get(
                             f"{server.url}/api/trials/{t['id']}/replay.viser", headers=ADMIN
@@ -125,8 +127,11 @@ def test_trials_and_pair_replays_run_on_ray_with_the_local_pools_outcomes(
                     pair = c.get(f"{server.url}{task['replay_url']}")
                     assert pair.status_code == 200 and len(pair.content) > 1000
                     assert _stored_counts(server) == Counter(t["id"] for t in trials)
-                    stored = list((root / "data" / "sessions").rglob("*.part"))
-                    assert stored == []  # every file written whole
+                    # at the storage URL, whole, and none in the data folder
+                    assert list(shared.rglob("*.part")) == []
+                    assert len(list(shared.glob("sessions/*/trials/*/replay.viser"))) == N_TRIALS
+                    assert len(list(shared.glob("pairs/*.viser"))) == 1
+                    assert not (root / "data" / "sessions").exists()
         finally:
             server.stop()
     on_ray, local = outcomes
