@@ -20,9 +20,13 @@ of simulations covers the study's trials and evaluations (no oracle: `scale` run
   from the session's creation to its last stored trial, after a warm-up session that
   starts the workers. The four servers run in turn, `server_rounds` times (this machine's
   speed drifts by tens of per cent from one minute to the next), and each figure is the
-  median of its rounds. Ray's cost per trial in the server is the 1-worker Ray's median
-  seconds per trial less the 1-process pool's; a trial's seconds are its simulation, its
-  replay, the bytes sent back, the files written and its row stored.
+  median of its rounds.
+- The pool's cost per trial in the server: each trial times itself inside its worker
+  (`TrialOutput.worker_s`: simulation, replay, bytes) and the server times it from submit
+  to result; both are in the server's log (`dispatcher.STORED_LOG`). Their difference is
+  what the pool added: a process pool's pipes, or Ray's scheduling and transfer, with the
+  event loop's latency in either. Figures are medians over every measured trial of every
+  round; Ray's cost per trial is the 1-worker Ray's, as a share of its median trial.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ import httpx
 from app.learning.evaluation import EvaluationConfig
 from app.learning.jobs import policy_callable
 from app.learning.protocol import ProtocolConfig
+from app.services.dispatcher import STORED_PATTERN
 from bench.experiment import parameter_space, run_benchmark, simulate_trial
 from bench.live_server import ADMIN, LiveServer
 from bench.ray_engine import LOCAL, RayMap, ray_session
@@ -112,11 +117,12 @@ def run_scale(
                 per_task = _task_costs(tasks)
     pools = [(engine, workers) for engine in ("local", "ray") for workers in CPU_COUNTS]
     walls: dict[str, list[float]] = {f"{e}-{w}": [] for e, w in pools}
+    timings: dict[str, list[TrialTiming]] = {key: [] for key in walls}
     for _ in range(server_rounds):
         for engine, workers in pools:
-            walls[f"{engine}-{workers}"].append(
-                server_wall_s(server_trials, workers, ray=engine == "ray")
-            )
+            wall, timed = server_session(server_trials, workers, ray=engine == "ray")
+            walls[f"{engine}-{workers}"].append(wall)
+            timings[f"{engine}-{workers}"] += timed
     server: dict[str, dict[str, Any]] = {
         key: {
             "workers": float(key.split("-")[1]),
@@ -125,6 +131,7 @@ def run_scale(
             "wall_s": statistics.median(v),
             "wall_s_rounds": v,
             "trials_per_s": server_trials / statistics.median(v),
+            **pool_costs(timings[key]),
         }
         for key, v in walls.items()
     }
@@ -139,13 +146,39 @@ def run_scale(
         "tasks": per_task,
         "server": server,
         "server_speedup": per_trial["ray-1"] / per_trial["ray-2"],
-        "server_ray_cost_per_trial_s": per_trial["ray-1"] - per_trial["local-1"],
-        "server_ray_cost_share": per_trial["ray-1"] / per_trial["local-1"] - 1.0,
+        "server_ray_cost_per_trial_s": server["ray-1"]["pool_cost_s"],
+        "server_ray_cost_share": server["ray-1"]["pool_cost_share"],
     }
 
 
-def _session_seconds(client: httpx.Client, url: str, trials: int) -> float:
-    """Seconds from creating a session of `trials` initial trials to its last one stored."""
+# (seconds in the worker, seconds from submit to result) of one trial in the server
+TrialTiming = tuple[float, float]
+
+
+def stored_timings(log_text: str, trial_ids: set[int]) -> list[TrialTiming]:
+    """The timings the server logged for these trials as it stored them (the last
+    attempt of each)."""
+    found: dict[int, TrialTiming] = {}
+    for match in STORED_PATTERN.finditer(log_text):
+        trial_id = int(match.group(1))
+        if trial_id in trial_ids:
+            found[trial_id] = (float(match.group(3)), float(match.group(4)))
+    if set(found) != trial_ids:
+        raise RuntimeError(f"the server logged no timing for trials {trial_ids - set(found)}")
+    return [found[t] for t in sorted(found)]
+
+
+def pool_costs(timings: list[TrialTiming]) -> dict[str, float]:
+    """Median seconds in the worker, median seconds the pool added (submit to result less
+    the worker's), and the second as a share of the first."""
+    worker = statistics.median(w for w, _ in timings)
+    cost = statistics.median(r - w for w, r in timings)
+    return {"worker_s": worker, "pool_cost_s": cost, "pool_cost_share": cost / worker}
+
+
+def _session_seconds(client: httpx.Client, url: str, trials: int) -> tuple[float, set[int]]:
+    """Seconds from creating a session of `trials` initial trials to its last one stored,
+    and the ids of its trials."""
     config = {"n_initial_trials": trials, "batch_size": 1, "max_trials": trials}
     start = time.perf_counter()
     created = client.post(
@@ -158,14 +191,16 @@ def _session_seconds(client: httpx.Client, url: str, trials: int) -> float:
         if counts["failed"]:
             raise RuntimeError(f"a trial failed in the server: {counts}")
         if counts["done"] == trials:
-            return time.perf_counter() - start
+            wall = time.perf_counter() - start
+            exported = client.get(f"{url}/api/sessions/{sid}/export", headers=ADMIN).json()
+            return wall, {int(t["id"]) for t in exported["trials"]}
         time.sleep(0.2)  # asking often costs the server CPU the trials need
 
 
-def server_wall_s(trials: int, workers: int, *, ray: bool) -> float:
+def server_session(trials: int, workers: int, *, ray: bool) -> tuple[float, list[TrialTiming]]:
     """A real server's seconds for a session of `trials` trials with `workers` trial
-    workers: a local process pool, or (`ray`) a local Ray of that many CPUs; after a
-    warm-up session of 2 trials per worker."""
+    workers (a local process pool, or, `ray`, a local Ray of that many CPUs) after a
+    warm-up session of 2 trials per worker; and the timings of that session's trials."""
     settings = {"RAY_ADDRESS": LOCAL} if ray else {}
     with tempfile.TemporaryDirectory(prefix="scale") as root:
         server = LiveServer(Path(root), workers=workers, settings=settings)
@@ -173,10 +208,11 @@ def server_wall_s(trials: int, workers: int, *, ray: bool) -> float:
         try:
             with httpx.Client(timeout=60) as client:
                 _session_seconds(client, server.url, 2 * workers)  # starts the workers
-                wall = _session_seconds(client, server.url, trials)
+                wall, trial_ids = _session_seconds(client, server.url, trials)
         finally:
             server.stop()
-    return wall
+        timed = stored_timings((Path(root) / "server.log").read_text(), trial_ids)
+    return wall, timed
 
 
 def _task_costs(tasks: int) -> dict[str, float]:
@@ -222,18 +258,20 @@ def format_scale(figures: dict[str, Any]) -> str:
         "",
         f"the server: one session of {int(figures['server']['ray-1']['trials'])} trials, "
         f"median of {int(figures['server']['ray-1']['rounds'])} rounds",
-        "pool         workers  wall (s)  trials/s  rounds (s)",
+        "pool         workers  wall (s)  trials/s  in worker (s)  pool's cost (ms, %)  rounds (s)",
     ]
     for key, row in figures["server"].items():
         engine = "Ray" if key.startswith("ray") else "processes"
         lines.append(
             f"{engine:<11}  {int(row['workers']):>7}  {row['wall_s']:>8.1f}  "
-            f"{row['trials_per_s']:>8.2f}  " + " ".join(f"{w:.1f}" for w in row["wall_s_rounds"])
+            f"{row['trials_per_s']:>8.2f}  {row['worker_s']:>13.3f}  "
+            f"{1000 * row['pool_cost_s']:>9.1f} {100 * row['pool_cost_share']:>8.1f} %  "
+            + " ".join(f"{w:.1f}" for w in row["wall_s_rounds"])
         )
     lines += [
         f"speed-up on 2 Ray CPUs: {figures['server_speedup']:.2f}x (goal 1.8x)",
-        f"Ray's cost per trial: {1000 * figures['server_ray_cost_per_trial_s']:.1f} ms = "
-        f"{100 * figures['server_ray_cost_share']:.1f} % of a trial in the 1-process pool "
-        "(goal < 5 %)",
+        f"Ray's cost per trial (1 Ray CPU, median of every trial's submit-to-result less "
+        f"its seconds in the worker): {1000 * figures['server_ray_cost_per_trial_s']:.1f} "
+        f"ms = {100 * figures['server_ray_cost_share']:.1f} % of a trial (goal < 5 %)",
     ]
     return "\n".join(lines)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import re
 import time
 from collections.abc import Callable
 from concurrent.futures.process import BrokenProcessPool
@@ -25,6 +26,13 @@ from app.services.storage import Storage
 log = logging.getLogger("handover.orchestrator")
 STOP_TIMEOUT_S = 5.0
 MAX_PAUSE_S = 30.0
+# a new trial's outcome stored, with its seconds in the worker and from submit to result;
+# `handover bench scale` reads them back from the server's log with STORED_PATTERN
+STORED_LOG = "trial %d stored (attempt %d): %.4f s in its worker, %.4f s from submit to result"
+STORED_PATTERN = re.compile(
+    r"trial (\d+) stored \(attempt (\d+)\): ([\d.]+) s in its worker, ([\d.]+) s from "
+    r"submit to result"
+)
 
 
 @dataclass(frozen=True)
@@ -208,7 +216,9 @@ class TrialDispatcher:
         loop = asyncio.get_running_loop()
         try:
             try:
+                submitted = time.perf_counter()
                 output: TrialOutput = await loop.run_in_executor(pool, run_job, claimed.job)
+                round_trip_s = time.perf_counter() - submitted
                 if claim is not None:
                     keys = await asyncio.to_thread(
                         trial_files.write_trial_files, self._store, claimed.folder, output.files
@@ -237,7 +247,7 @@ class TrialDispatcher:
                 if claim is None:
                     await self._store_restored(claimed, output)
                 else:
-                    await self._store_done(output, claim, *keys)
+                    await self._store_done(output, claim, round_trip_s, *keys)
         finally:
             self._running.discard(trial_id)
             self._leased.discard(trial_id)  # a lease left on its row lapses
@@ -253,13 +263,26 @@ class TrialDispatcher:
         self._paused_until = max(self._paused_until, time.monotonic() + pause)
 
     async def _store_done(
-        self, output: TrialOutput, claim: leases.Claim, trajectory: str, replay: str
+        self,
+        output: TrialOutput,
+        claim: leases.Claim,
+        round_trip_s: float,
+        trajectory: str,
+        replay: str,
     ) -> None:
+        """Store a new trial's outcome under its claim; log it with its seconds in the
+        worker and from submit to result (their difference is the pool's cost)."""
         stored = await self._db.store(
             lambda db: queue.mark_done(db, output, claim, trajectory, replay)
         )
         if stored:
-            log.info("trial %d stored (attempt %d)", output.trial_id, claim.attempt)
+            log.info(
+                STORED_LOG,
+                output.trial_id,
+                claim.attempt,
+                output.worker_s,
+                round_trip_s,
+            )
         else:  # its lease lapsed, or the server is stopping: the next claim stores it
             log.warning("trial %d: its lease was lost; its outcome is not stored", output.trial_id)
 

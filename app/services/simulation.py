@@ -21,6 +21,7 @@ trial exactly.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -67,10 +68,15 @@ class TrialOutput:
     context_estimated_m_per_s: float | None
     metrics: dict[str, Any]
     files: TrialFiles
+    worker_s: float
+    """Seconds the job took inside its worker (simulation, replay, bytes), as its worker's
+    clock measured them: the server's time from submit to result less this is what the
+    pool (a process pool's pipes, or Ray) added (`handover bench scale`)."""
 
 
 def run_job(job: SimulationJob) -> TrialOutput:
     """Simulate `job`; its trajectory and replay come back as bytes."""
+    start = time.perf_counter()
     from sim import replay
     from sim.trial import run_trial
 
@@ -90,6 +96,7 @@ def run_job(job: SimulationJob) -> TrialOutput:
         ),
         metrics=result.metrics.as_dict(),
         files=files,
+        worker_s=time.perf_counter() - start,
     )
 
 

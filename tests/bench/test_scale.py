@@ -9,8 +9,9 @@ import pytest
 
 from app.learning.evaluation import EvaluationConfig
 from app.learning.protocol import ProtocolConfig
+from app.services.dispatcher import STORED_LOG
 from bench.experiment import SeedStudy
-from bench.scale import _simulations, run_scale
+from bench.scale import _simulations, pool_costs, run_scale, stored_timings
 
 SMALL = ProtocolConfig(n_initial_trials=4, batch_size=2, n_artificial=50, restarts=0)
 TWO_CONTEXTS = EvaluationConfig(
@@ -55,6 +56,28 @@ def test_bench_scale_measures_both_rays_the_server_and_the_cost_per_task() -> No
     assert figures["server_speedup"] == pytest.approx(
         server["ray-2"]["trials_per_s"] / server["ray-1"]["trials_per_s"]
     )
-    assert figures["server_ray_cost_per_trial_s"] == pytest.approx(
-        server["ray-1"]["wall_s"] / 2 - server["local-1"]["wall_s"] / 2
+    for row in server.values():
+        # a trial's result arrives after its worker finished it: the pool adds, never saves
+        assert 0 < row["pool_cost_s"] < row["wall_s"] and row["worker_s"] > 0
+        assert row["pool_cost_share"] == pytest.approx(row["pool_cost_s"] / row["worker_s"])
+    assert figures["server_ray_cost_per_trial_s"] == server["ray-1"]["pool_cost_s"]
+
+
+def test_the_timings_are_read_back_from_the_servers_log_lines() -> None:
+    log = "\n".join(
+        [
+            "INFO handover.orchestrator " + STORED_LOG % (3, 1, 1.25, 1.5),
+            "INFO handover.orchestrator " + STORED_LOG % (4, 1, 2.0, 9.0),  # its first attempt
+            "INFO handover.orchestrator " + STORED_LOG % (4, 2, 1.0, 1.25),
+            "INFO handover.orchestrator " + STORED_LOG % (5, 1, 7.0, 8.0),  # not asked for
+        ]
     )
+    timings = stored_timings(log, {3, 4})
+    assert timings == [(1.25, 1.5), (1.0, 1.25)]
+    assert pool_costs(timings) == {
+        "worker_s": 1.125,
+        "pool_cost_s": 0.25,
+        "pool_cost_share": pytest.approx(0.25 / 1.125),
+    }
+    with pytest.raises(RuntimeError, match=r"no timing for trials \{6\}"):
+        stored_timings(log, {3, 6})

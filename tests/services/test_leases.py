@@ -33,6 +33,7 @@ def _output(trial_id: int) -> TrialOutput:
         context_estimated_m_per_s=0.3,
         metrics={"success": True},
         files=TrialFiles(b"npz", b"{}", b"viser"),
+        worker_s=1.0,
     )
 
 

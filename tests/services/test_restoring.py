@@ -21,6 +21,7 @@ def _output(trial: models.Trial, **metrics: object) -> TrialOutput:
         context_estimated_m_per_s=trial.context_estimated_m_per_s,
         metrics={**(trial.metrics or {}), **metrics},
         files=TrialFiles(b"npz", b"{}", b"viser"),
+        worker_s=1.0,
     )
 
 
