@@ -43,7 +43,8 @@ class Settings(BaseSettings):
         "URL instead of `data_dir`: `file:///srv/handover` (a folder, e.g. one shared by "
         "several machines), `memory://name` (this process's memory: tests only), or another "
         "fsspec protocol whose package is installed (`s3://bucket/prefix` with s3fs). The "
-        "database stores keys relative to it. Unset: `data_dir`.",
+        "database stores keys relative to it. A file:// URL is taken as written (spaces "
+        "as they are, not %20). Unset: `data_dir`.",
     )
     admin_token: str | None = Field(
         default=None,
@@ -155,8 +156,10 @@ class Settings(BaseSettings):
         return value
 
     def storage_location(self) -> str:
-        """The URL of the trials' files: `storage_url`, else `data_dir` as a file:// URL."""
-        return self.storage_url or self.data_dir.resolve().as_uri()
+        """Where the trials' files are: `storage_url`, else `data_dir` as an absolute path
+        (not a file:// URL, whose percent-encoding of spaces and other characters fsspec
+        would not undo)."""
+        return self.storage_url or str(self.data_dir.resolve())
 
     @field_validator("public_url")
     @classmethod

@@ -112,7 +112,12 @@ def _file(store: Storage, trial: models.Trial, kind: Literal["trajectory", "repl
     """The storage key of the trial's own trajectory or replay, there in `store`
     (`app.services.storage`): a stored key outside the root is answered as a missing file."""
     stored = trial.trajectory_path if kind == "trajectory" else trial.replay_path
-    if stored is not None and store.is_file(stored):
+    try:
+        there = stored is not None and store.is_file(stored)
+    except OSError as exc:  # a store that cannot be reached
+        raise HTTPException(503, f"could not read the {kind} of trial {trial.id}: {exc}") from exc
+    if there:
+        assert stored is not None
         return stored
     if stored is None and trial.error:
         raise HTTPException(409, f"trial {trial.id} has no replay: {trial.error}")

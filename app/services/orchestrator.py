@@ -111,7 +111,8 @@ class Orchestrator:
             if outside:
                 log.warning(
                     "%d trial file path(s) lie outside the storage root %s and are not "
-                    "served (is HANDOVER_DATA_DIR the one they were written under?)",
+                    "served (are HANDOVER_DATA_DIR and HANDOVER_STORAGE_URL the ones they "
+                    "were written under?)",
                     outside,
                     root,
                 )

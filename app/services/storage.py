@@ -55,9 +55,10 @@ class Storage:
 
     @classmethod
     def folder(cls, path: Path) -> Storage:
-        """A local folder (created if missing)."""
+        """A local folder (created if missing), named by its plain path: fsspec does not
+        undo a file:// URL's percent-encoding."""
         path.mkdir(parents=True, exist_ok=True)
-        return cls(path.resolve().as_uri())
+        return cls(str(path.resolve()))
 
     # ------------------------------------------------------------------ reading
 
@@ -96,13 +97,16 @@ class Storage:
 
     def write(self, key: str, data: bytes) -> str:
         """Write `data` as `key`, whole or not at all; return the key. ValueError for a key
-        that names no file under the root; OSError when the store refuses."""
+        that names no file under the root; OSError when the store refuses, or when a local
+        folder on the way is a symlink out of the root."""
         checked = checked_key(key)
         if checked is None:
             raise ValueError(f"{key!r} is not a relative POSIX path under the storage root")
         if self.local_root is not None:
             path = self.local_root / checked
             path.parent.mkdir(parents=True, exist_ok=True)
+            if not path.parent.resolve().is_relative_to(self.local_root):
+                raise OSError(f"{key!r} would be written outside the storage root {self.url}")
             partial = path.with_name(f"{path.name}.{secrets.token_hex(4)}.part")
             try:
                 partial.write_bytes(data)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -32,7 +33,7 @@ def test_defaults() -> None:
     assert (settings.host, settings.port) == ("127.0.0.1", 8000)
     assert (settings.ray_address, settings.trial_lease_s) == (None, 15.0)
     assert settings.storage_url is None
-    assert settings.storage_location() == Path("handover-data").resolve().as_uri()
+    assert settings.storage_location() == str(Path("handover-data").resolve())
 
 
 @pytest.mark.parametrize("url", ["file:///srv/handover", "memory://handover"])
@@ -90,7 +91,6 @@ def test_settings_are_read_once(monkeypatch: pytest.MonkeyPatch) -> None:
         ("HANDOVER_TRIAL_LEASE_S", "0"),
         ("HANDOVER_STORAGE_URL", "/srv/handover"),  # a path, not a URL
         ("HANDOVER_STORAGE_URL", "nosuch://bucket"),  # no such protocol
-        ("HANDOVER_STORAGE_URL", "s3://bucket/prefix"),  # its package, s3fs, not installed
     ],
 )
 def test_a_bad_value_names_the_field(
@@ -103,6 +103,13 @@ def test_a_bad_value_names_the_field(
     errors = raised.value.errors()
     assert [error["loc"] for error in errors] == [(field,)]
     assert field in str(raised.value)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("s3fs") is not None, reason="s3fs is installed")
+def test_a_storage_url_whose_package_is_missing_names_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("HANDOVER_STORAGE_URL", "s3://bucket/prefix")
+    with pytest.raises(ValidationError, match="Install s3fs"):
+        get_settings()
 
 
 def test_a_loopback_ray_address_is_told_from_a_cluster_of_several_machines() -> None:

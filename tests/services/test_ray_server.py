@@ -90,7 +90,7 @@ def test_trials_and_pair_replays_run_on_ray_with_the_local_pools_outcomes(
 ) -> None:
     outcomes = []
     shared = tmp_path / "shared"  # a storage URL: a folder other machines could mount
-    on_ray = {"RAY_ADDRESS": ray_head.address, "STORAGE_URL": shared.as_uri()}
+    on_ray = {"RAY_ADDRESS": ray_head.address, "STORAGE_URL": f"file://{shared}"}
     for name, settings in (("ray", on_ray), ("local", {})):
         root = tmp_path / name
         root.mkdir()

@@ -15,6 +15,7 @@ import pytest
 from app.services import trial_files
 from app.services.simulation import InfrastructureError, TrialFiles
 from app.services.storage import Storage, checked_key
+from app.settings import Settings
 
 FILES = TrialFiles(trajectory_npz=b"arrays", trajectory_json=b"{}", replay_viser=b"replay")
 OUTSIDE = ("../secret.txt", "sessions/../../secret.txt", "/secret.txt", "a//b", "./a", "a\\b")
@@ -25,7 +26,7 @@ def store(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Storage]:
     """A store whose root has a secret.txt beside it (outside it)."""
     if request.param == "file":
         (tmp_path / "secret.txt").write_bytes(b"not ours")
-        yield Storage((tmp_path / "data").as_uri())
+        yield Storage(f"file://{tmp_path / 'data'}")
         return
     memory, base = fsspec.filesystem("memory"), f"/test-{uuid.uuid4().hex}"
     memory.pipe_file(f"{base}/secret.txt", b"not ours")
@@ -74,9 +75,31 @@ def test_a_local_symlink_out_of_the_root_is_not_followed(tmp_path: Path) -> None
 
 
 def test_only_a_folder_has_a_local_root(tmp_path: Path) -> None:
-    assert Storage((tmp_path / "d").as_uri()).local_root == (tmp_path / "d").resolve()
+    assert Storage(f"file://{tmp_path / 'd'}").local_root == (tmp_path / "d").resolve()
     assert Storage("memory://x").local_root is None
     assert Storage("memory://x").local_file("a") is None
+
+
+def test_a_data_folder_with_spaces_and_accents_is_the_root_itself(tmp_path: Path) -> None:
+    """The default store is the data folder's own path (a file:// URL's %20 would be taken
+    literally by fsspec and name another folder)."""
+    folder = tmp_path / "Handover Lab" / "données #1"
+    store = Storage(Settings(data_dir=folder).storage_location())
+    assert store.local_root == folder.resolve()
+    store.write("sessions/a.bin", b"ours")
+    assert (folder / "sessions" / "a.bin").read_bytes() == b"ours"
+    assert Storage.folder(folder).read("sessions/a.bin") == b"ours"
+
+
+def test_a_local_folder_that_is_a_symlink_out_of_the_root_is_never_written(
+    tmp_path: Path,
+) -> None:
+    store = Storage.folder(tmp_path / "data")
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "data" / "sessions").symlink_to(tmp_path / "elsewhere")
+    with pytest.raises(OSError, match="outside the storage root"):
+        store.write("sessions/1/a.bin", b"x")
+    assert not any((tmp_path / "elsewhere").rglob("*.bin"))
 
 
 def test_an_unknown_protocol_is_refused_naming_the_url() -> None:
