@@ -147,7 +147,8 @@ def experiment(
             help="shared (the paper's: one comparison and score noise for every rater) or "
             "per_rater (ours: a noise scale per rater fitted on the evidence, with the GP's "
             "hyperparameters or alone when they are fixed; one rater alone keeps scale 1: "
-            "give a panel with --raters)"
+            "give a panel with --raters) or per_rater_and_kind (ours: two per rater, one "
+            "for its comparisons and one for its scores)"
         ),
     ] = _PROTOCOL.rater_noise,
     kl_bound: Annotated[

@@ -250,6 +250,7 @@ def run_benchmark(
                 outcomes.append(study.run(seed, map_fn, lambda: bar.update(1)))
     per_seed = [o.records for o in outcomes]
     fitted = [o.noise_by_rater for o in outcomes]
+    fitted_scores = [o.score_noise_by_rater for o in outcomes]
     return study_result(
         per_seed,
         space,
@@ -265,6 +266,7 @@ def run_benchmark(
             {
                 **dataclasses.asdict(r),
                 "noise_scale": [f.get(r.name) for f in fitted],
+                "score_noise_scale": [f.get(r.name) for f in fitted_scores],
                 "flagged_at_answers": [flagged_at(records, r.name) for records in per_seed],
             }
             for r in panel
@@ -273,11 +275,15 @@ def run_benchmark(
 
 
 def flagged_at(records: list[dict[str, Any]], name: str) -> int | None:
-    """The answers rater `name` had given at the first refit whose noise scale for it
-    reaches the dashboard's flag (app.learning.agreement.NOISE_SCALE_TO_FLAG), or None."""
+    """The answers rater `name` had given at the first refit whose noise scale for it (any
+    of its kinds' when the fit has one per kind) reaches the dashboard's flag
+    (app.learning.agreement.NOISE_SCALE_TO_FLAG), or None."""
     for record in records:
-        kappa = record.get("rater_noise_scales", {}).get(name)
-        if kappa is not None and kappa >= NOISE_SCALE_TO_FLAG:
+        kappas = [
+            record.get(key, {}).get(name)
+            for key in ("rater_noise_scales", "rater_score_noise_scales")
+        ]
+        if any(k is not None and k >= NOISE_SCALE_TO_FLAG for k in kappas):
             return int(record["rater_answers"][name])
     return None
 
@@ -285,10 +291,11 @@ def flagged_at(records: list[dict[str, Any]], name: str) -> int | None:
 @dataclass(frozen=True)
 class SeedOutcome:
     """One seed's study: its records (`study_records_as_dicts`) and the last refit's noise
-    scale by rater name (empty without one)."""
+    scale by rater name (empty without one), its scores' too when it fitted one per kind."""
 
     records: list[dict[str, Any]]
     noise_by_rater: dict[str, float | None]
+    score_noise_by_rater: dict[str, float | None]
 
 
 @dataclass(frozen=True)
@@ -322,6 +329,7 @@ class SeedStudy:
         return SeedOutcome(
             study_records_as_dicts(study.records),
             {} if last is None else {str(r): k for r, k in last.noise_by_rater.items()},
+            {} if last is None else {str(r): k for r, k in last.score_noise_by_rater.items()},
         )
 
 

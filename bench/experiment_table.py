@@ -138,24 +138,28 @@ def format_table(result: dict[str, Any]) -> str:
 
 def _panel_lines(panel: list[dict[str, Any]] | None) -> list[str]:
     """The panel's raters, how each answers, its fitted noise scale after the last refit
-    (mean over seeds; "-" without per-rater noise), and per seed its answers when the
-    reward model first fitted it a noise scale of 3 or more (the dashboard's flag; "-":
-    never)."""
+    (mean over seeds; "-" without per-rater noise; with one per kind, its comparisons' and
+    its scores'), and per seed its answers when the reward model first fitted it a noise
+    scale of 3 or more (the dashboard's flag; "-": never)."""
     if not panel:
         return []
     lines = [
         "",
         "raters (in turn)          compare noise  score noise  offset  scale  fitted κ"
-        "  flagged at (answers, per seed)",
+        "  (scores')  flagged at (answers, per seed)",
     ]
+
+    def mean_of(values: list[float | None]) -> str:
+        known = [k for k in values if k is not None]
+        return f"{sum(known) / len(known):.2f}" if known else "-"
+
     for r in panel:
-        kappa = [k for k in r["noise_scale"] if k is not None]
         how = "random" if r["random"] else f"{r['compare_noise']:.2f}"
         scale = f"{r['scale'][0]}-{r['scale'][1]}"
         lines.append(
             f"{r['name']:<26}{how:>13}{r['score_noise']:>13.2f}{r['score_offset']:>8.1f}"
             f"{scale:>7}"
-            f"{(f'{sum(kappa) / len(kappa):.2f}' if kappa else '-'):>10}"
+            f"{mean_of(r['noise_scale']):>10}{mean_of(r.get('score_noise_scale', [])):>11}"
             f"  {', '.join('-' if n is None else str(n) for n in r.get('flagged_at_answers', []))}"
         )
     return lines

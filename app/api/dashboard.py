@@ -131,7 +131,13 @@ class RaterAgreementOut(RepeatConsistencyOut):
     )
     noise_scale: float | None = Field(
         description="the rater's noise scale in the newest reward fit, relative to the "
-        "others' (geometric mean 1; null unless the session's rater_noise is per_rater)"
+        "others' (geometric mean 1; null unless the session's rater_noise is per_rater, or "
+        "its comparisons' with per_rater_and_kind)"
+    )
+    score_noise_scale: float | None = Field(
+        description="the noise scale of the rater's scores in the newest reward fit, "
+        "relative to the others' (null unless the session's rater_noise is "
+        "per_rater_and_kind)"
     )
     flags: list[str] = Field(
         description="why the rater's answers look careless (app.learning.agreement."

@@ -333,10 +333,13 @@ def rater_flags(
     agreement: RaterAgreement,
     noise_scale: float | None = None,
     consistency: SelfConsistency | None = None,
+    *,
+    score_noise_scale: float | None = None,
 ) -> list[str]:
     """Why a rater's answers look careless (module docstring), each reason a sentence;
-    empty when none applies. noise_scale: the rater's κ in the newest reward fit, if any;
-    consistency: its blinded repeats, if any."""
+    empty when none applies. noise_scale: the rater's κ in the newest reward fit, if any
+    (its comparisons' when the fit has one per kind); consistency: its blinded repeats, if
+    any; score_noise_scale: its scores' κ when the fit has one per kind."""
     flags = []
     n = agreement.n_comparisons
     chance = None
@@ -355,9 +358,17 @@ def rater_flags(
                 f"asked again, it repeats its own comparisons no more often than chance "
                 f"({chance[0]} of {n_repeats}, p = {chance[1]:.2f})"
             )
-    if noise_scale is not None and noise_scale >= NOISE_SCALE_TO_FLAG:
-        flags.append(
-            f"the reward model fits it {noise_scale:.1f} times the others' noise "
-            "(its answers weigh less)"
-        )
+    if score_noise_scale is None:  # one κ for all its answers
+        kinds = [(noise_scale, "it", "its answers")]
+    else:
+        kinds = [
+            (noise_scale, "its comparisons", "they"),
+            (score_noise_scale, "its scores", "they"),
+        ]
+    for kappa, whom, they in kinds:
+        if kappa is not None and kappa >= NOISE_SCALE_TO_FLAG:
+            flags.append(
+                f"the reward model fits {whom} {kappa:.1f} times the others' noise "
+                f"({they} weigh less)"
+            )
     return flags

@@ -36,9 +36,11 @@ FloatArray = npt.NDArray[np.float64]
 RewardHyperparameters = Literal["evidence", "fixed"]
 """How the reward GP gets σ_f and ℓ: fitted on the evidence, or held at the config's values."""
 REWARD_HYPERPARAMETERS: tuple[RewardHyperparameters, ...] = get_args(RewardHyperparameters)
-RaterNoise = Literal["shared", "per_rater"]
-"""One comparison and score noise for every rater (the paper), or a noise scale per rater
-fitted on the evidence beside σ_f and ℓ (ours: a careless rater's answers weigh less)."""
+RaterNoise = Literal["shared", "per_rater", "per_rater_and_kind"]
+"""One comparison and score noise for every rater (the paper), a noise scale per rater
+fitted on the evidence beside σ_f and ℓ (ours: a careless rater's answers weigh less), or
+two per rater, one for its comparisons and one for its scores (ours: a rater careless in
+one kind of answer weighs less in that kind)."""
 RATER_NOISE: tuple[RaterNoise, ...] = get_args(RaterNoise)
 
 
@@ -136,7 +138,8 @@ class ProtocolConfig:
     `rater_noise` "per_rater" (ours) fits each rater's noise scale κ_r on the evidence
     (`reward.fit_hyperparameters(learn_rater_noise=True)`), with σ_f and ℓ or, when they are
     "fixed", alone: relative to the others' (geometric mean 1), under a N(0, 1) prior on
-    log κ_r.
+    log κ_r; "per_rater_and_kind" fits two per rater, its comparisons' and its scores'
+    (`Hyperparameters.rater_noise_by_kind`), each kind relative to the others'.
 
     Covariance floor (ours): every marginal std of Σ stays at least
     `min_std_fraction` · initial_std, so exploration never collapses.
@@ -277,6 +280,7 @@ class ProtocolConfig:
             jitter=self.jitter,
             score_model=self.score_model,
             rater_offset_std=self.rater_offset_std,
+            rater_noise_by_kind=self.rater_noise == "per_rater_and_kind",
         )
 
     def _lengthscales_for(self, n_inputs: int) -> FloatArray:

@@ -49,7 +49,7 @@ class RefitResult:
     model_rewards (N,): the GP's posterior mean at the same samples (the rewards themselves
     unless `score_samples` scored them); seconds: wall time; rater_ids: the raters in the
     numbering of the fit's per-rater values (`to_feedback`: the offsets over the first
-    ones, `hyp.rater_noise_scales` over all).
+    ones, `hyp.rater_noise_scales` over all, twice with `hyp.rater_noise_by_kind`).
     """
 
     hyp: Hyperparameters
@@ -72,19 +72,39 @@ class RefitResult:
 
     @property
     def noise_by_rater(self) -> dict[Any, float]:
-        """Each rater's fitted noise scale κ by rater id (empty without per-rater noise)."""
+        """Each rater's fitted noise scale κ by rater id: its one κ, or by kind its
+        comparisons' (empty without per-rater noise)."""
         kappa = self.hyp.rater_noise_scales
         if kappa is None:
             return {}
-        return {r: float(k) for r, k in zip(self.rater_ids, kappa, strict=True)}
+        ones = kappa[: len(self.rater_ids)]  # by kind, the comparisons' come first
+        return {r: float(k) for r, k in zip(self.rater_ids, ones, strict=True)}
+
+    @property
+    def score_noise_by_rater(self) -> dict[Any, float]:
+        """Each rater's fitted noise scale of its scores by rater id, when the fit has one
+        per kind (`Hyperparameters.rater_noise_by_kind`); empty otherwise."""
+        kappa = self.hyp.rater_noise_scales
+        if kappa is None or not self.hyp.rater_noise_by_kind:
+            return {}
+        scores = kappa[len(self.rater_ids) :]
+        return {r: float(k) for r, k in zip(self.rater_ids, scores, strict=True)}
 
 
-def noise_scales_for(by_rater: Mapping[Any, float], rater_ids: Sequence[Any]) -> FloatArray | None:
-    """κ (len(rater_ids),) for raters in a fit's own numbering from κ by rater id (a rater
-    it does not name: 1), or None for an empty mapping (one noise for everybody)."""
+def noise_scales_for(
+    by_rater: Mapping[Any, float],
+    rater_ids: Sequence[Any],
+    score_by_rater: Mapping[Any, float] | None = None,
+) -> FloatArray | None:
+    """κ for raters in a fit's own numbering from κ by rater id (a rater it does not name:
+    1): (len(rater_ids),), or with `score_by_rater` (by kind) the comparisons' then the
+    scores' (2 len(rater_ids),); None for an empty mapping (one noise for everybody)."""
     if not by_rater:
         return None
-    return np.asarray([float(by_rater.get(r, 1.0)) for r in rater_ids], dtype=np.float64)
+    kinds = [by_rater] if not score_by_rater else [by_rater, score_by_rater]
+    return np.asarray(
+        [float(kind.get(r, 1.0)) for kind in kinds for r in rater_ids], dtype=np.float64
+    )
 
 
 def fit_reward(
@@ -97,13 +117,19 @@ def fit_reward(
     *,
     keep: npt.ArrayLike | None = None,
     noise_by_rater: Mapping[Any, float] | None = None,
+    score_noise_by_rater: Mapping[Any, float] | None = None,
 ) -> tuple[LaplaceFit, Feedback]:
     """The Laplace fit at fixed hyperparameters over the kept trials (no evidence fit).
-    noise_by_rater (a refit's `RefitResult.noise_by_rater`), when given, sets hyp's κ for
-    this fit's own numbering of the raters (`noise_scales_for`)."""
+    noise_by_rater (a refit's `RefitResult.noise_by_rater`, with its
+    `score_noise_by_rater` when it fitted one per kind), when given, sets hyp's κ for this
+    fit's own numbering of the raters (`noise_scales_for`)."""
     x, fb, rater_ids = reward_data(omega, contexts_m_per_s, scores, preferences, space, keep=keep)
     if noise_by_rater is not None:
-        hyp = replace(hyp, rater_noise_scales=noise_scales_for(noise_by_rater, rater_ids))
+        hyp = replace(
+            hyp,
+            rater_noise_scales=noise_scales_for(noise_by_rater, rater_ids, score_noise_by_rater),
+            rater_noise_by_kind=bool(noise_by_rater and score_noise_by_rater),
+        )
     return fit_map(x, fb, hyp), fb
 
 
@@ -143,7 +169,10 @@ def fit_reward_model(
     evidence.
     """
     if config.reward_hyperparameters == "evidence":
-        start = previous_hyp or config.initial_hyperparameters(x.shape[1])
+        start = replace(  # the config says how many noise scales, whatever the last fit had
+            previous_hyp or config.initial_hyperparameters(x.shape[1]),
+            rater_noise_by_kind=config.rater_noise == "per_rater_and_kind",
+        )
         return fit_hyperparameters(
             x,
             feedback,
@@ -151,10 +180,10 @@ def fit_reward_model(
             rng=rng,
             restarts=config.restarts,
             lengthscale_prior=config.lengthscale_prior,
-            learn_rater_noise=config.rater_noise == "per_rater",
+            learn_rater_noise=config.rater_noise != "shared",
         )
     fixed = config.initial_hyperparameters(x.shape[1])
-    if config.rater_noise == "per_rater":
+    if config.rater_noise != "shared":
         return fit_hyperparameters(
             x, feedback, fixed, rng=rng, learn_rater_noise=True, learn_kernel=False
         )

@@ -198,6 +198,9 @@ class HandoverStudy:
                 hyp,
                 self.space,
                 noise_by_rater=None if self.last_refit is None else self.last_refit.noise_by_rater,
+                score_noise_by_rater=(
+                    None if self.last_refit is None else self.last_refit.score_noise_by_rater
+                ),
             )
         choice = choose_queries(
             new,
@@ -366,6 +369,11 @@ class HandoverStudy:
                 {}
                 if result is None or self.panel is None
                 else {str(r): float(k) for r, k in result.noise_by_rater.items()}
+            ),
+            rater_score_noise_scales=(
+                {}
+                if result is None or self.panel is None
+                else {str(r): float(k) for r, k in result.score_noise_by_rater.items()}
             ),
             rater_answers=answers_at_refit or {},
             **figures,

@@ -26,9 +26,11 @@ class BatchRecord:
     model_rank_correlation: in an oracle study, Spearman's ρ between the GP's posterior mean
     and the true utility on that update's artificial samples (how well the reward model
     ranks what C-REPS weighs; NaN otherwise); rater_noise_scales, rater_answers: with a
-    panel, each panel rater's noise scale κ in the refit that made this policy (empty
-    without per-rater noise) and the answers (scores and comparisons, ties included) it had
-    given by then, by rater name (empty without a panel and for the initial policy).
+    panel, each panel rater's noise scale κ in the refit that made this policy (its
+    comparisons' when the fit has one per kind; empty without per-rater noise), its
+    scores' κ in rater_score_noise_scales (empty unless one per kind), and the answers
+    (scores and comparisons, ties included) it had given by then, by rater name (empty
+    without a panel and for the initial policy).
     """
 
     trials: int
@@ -56,6 +58,7 @@ class BatchRecord:
     refit_seconds: float = 0.0
     model_rank_correlation: float = math.nan
     rater_noise_scales: dict[str, float] = field(default_factory=dict)
+    rater_score_noise_scales: dict[str, float] = field(default_factory=dict)
     rater_answers: dict[str, int] = field(default_factory=dict)
 
 

@@ -30,7 +30,7 @@ from app.learning.agreement import (
     self_consistency,
 )
 from app.services import reads
-from app.services.refits import noise_by_rater
+from app.services.refits import SCORE_NOISE_BY_RATER, noise_by_rater
 
 
 def _finite_or_none(value: Any) -> Any:
@@ -136,7 +136,9 @@ def session_agreement(db: Session, session_id: int) -> dict[str, Any]:
         [(replace(f, rater=0), replace(a, rater=0)) for f, a in repeated_comparisons],
     )
     newest = reads.latest_fit(db, session_id)
-    noise = noise_by_rater(newest.hyperparameters or {}) if newest else {}
+    stored = (newest.hyperparameters or {}) if newest else {}
+    noise = noise_by_rater(stored)
+    score_noise = noise_by_rater(stored, SCORE_NOISE_BY_RATER)
     rater_ids = db.scalars(
         select(models.Rater.id)
         .where(models.Rater.session_id == session_id)
@@ -152,7 +154,13 @@ def session_agreement(db: Session, session_id: int) -> dict[str, Any]:
                 **{k: v for k, v in _plain(per_rater[rid]).items() if k != "rater"},
                 **_consistency_of(consistency.get(rid)),
                 "noise_scale": noise.get(rid),
-                "flags": rater_flags(per_rater[rid], noise.get(rid), consistency.get(rid)),
+                "score_noise_scale": score_noise.get(rid),
+                "flags": rater_flags(
+                    per_rater[rid],
+                    noise.get(rid),
+                    consistency.get(rid),
+                    score_noise_scale=score_noise.get(rid),
+                ),
             }
             for rid in rater_ids
             if rid in per_rater

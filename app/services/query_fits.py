@@ -124,6 +124,11 @@ class QueryFits:
             hyp,
             space,
             noise_by_rater=None if stored is None else refits.noise_by_rater(stored),
+            score_noise_by_rater=(
+                None
+                if stored is None
+                else refits.noise_by_rater(stored, refits.SCORE_NOISE_BY_RATER)
+            ),
         )
         _CACHE.put(key, fit)
         return fit

@@ -86,9 +86,15 @@ NOISE_BY_RATER = "rater_noise_by_rater"
 hyperparameters: the positional `rater_noise_scales` follow the fit's own numbering."""
 
 
-def noise_by_rater(data: dict[str, Any]) -> dict[int, float]:
-    """A stored fit's κ by rater id (`NOISE_BY_RATER`; empty without per-rater noise)."""
-    return {int(r): float(k) for r, k in (data.get(NOISE_BY_RATER) or {}).items()}
+SCORE_NOISE_BY_RATER = "rater_score_noise_by_rater"
+"""The key of a stored fit's noise scale of the scores per rater id, when it fitted one per
+kind (`rater_noise` "per_rater_and_kind"; `NOISE_BY_RATER` then holds the comparisons')."""
+
+
+def noise_by_rater(data: dict[str, Any], key: str = NOISE_BY_RATER) -> dict[int, float]:
+    """A stored fit's κ by rater id (`NOISE_BY_RATER`, or the scores' with
+    `SCORE_NOISE_BY_RATER`; empty without them)."""
+    return {int(r): float(k) for r, k in (data.get(key) or {}).items()}
 
 
 def hyperparameters_to_json(hyp: Hyperparameters) -> dict[str, Any]:
@@ -250,8 +256,12 @@ def compute_refit(inputs: RefitInputs) -> RefitOutputs:
         session_rng(config, "refit", inputs.fit_number),
     )
     hyperparameters = hyperparameters_to_json(result.hyp)
-    if result.noise_by_rater:
-        hyperparameters[NOISE_BY_RATER] = {str(r): k for r, k in result.noise_by_rater.items()}
+    for key, by_rater in (
+        (NOISE_BY_RATER, result.noise_by_rater),
+        (SCORE_NOISE_BY_RATER, result.score_noise_by_rater),
+    ):
+        if by_rater:
+            hyperparameters[key] = {str(r): k for r, k in by_rater.items()}
     return RefitOutputs(
         hyperparameters=hyperparameters,
         log_evidence=float(result.log_evidence),

@@ -193,9 +193,10 @@ export function agreementPlot(container, agreement, names, height = 240) {
       { label: "rater" },
       dots("comparisons as the others answered", "#1a5fd0", "pct"),
       dots("repeats answered as the first time", "#1e7a3a", "pct"),
-      dots("noise scale (newest fit)", "#c2410c", "kappa"),
+      dots("noise scale (newest fit; its comparisons' with one per kind)", "#c2410c", "kappa"),
+      dots("noise scale of its scores (one per kind)", "#7c3aed", "kappa"),
     ],
   }, [x, raters.map((a) => pct(a.comparison_match)), raters.map((a) => pct(a.repeated_comparison_same)),
-    raters.map((a) => a.noise_scale ?? null)], container);
+    raters.map((a) => a.noise_scale ?? null), raters.map((a) => a.score_noise_scale ?? null)], container);
   return resizing(plot, container, height);
 }

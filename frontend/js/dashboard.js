@@ -162,7 +162,8 @@ function renderRaters(raters, agreement) {
       el("td", { class: "num", "data-agreement": "score-diff", text: fmt(a.score_mean_abs_diff, 1) }),
       el("td", { class: "num", "data-agreement": "repeats", text: share(a.repeated_comparison_same, a.n_repeated_comparisons) }),
       el("td", { class: "num", "data-agreement": "repeat-diff", text: fmt(a.repeated_score_mean_abs_diff, 1) }),
-      el("td", { class: "num", "data-agreement": "noise-scale", text: fmt(a.noise_scale) }),
+      el("td", { class: "num", "data-agreement": "noise-scale",
+        text: a.score_noise_scale == null ? fmt(a.noise_scale) : `${fmt(a.noise_scale)} / ${fmt(a.score_noise_scale)}` }),
       el("td", { "data-agreement": "flags", text: [...r.flags, ...(a.flags || [])].join("; ") }));
   }));
   const c = agreement.comparisons, sc = agreement.scores;

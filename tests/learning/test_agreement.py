@@ -163,6 +163,16 @@ def test_a_rater_is_flagged_when_the_reward_model_fits_it_a_large_noise() -> Non
     assert rater_flags(_agreeing(5, 1.0), noise_scale=2.9) == []
 
 
+def test_with_a_noise_scale_per_kind_the_flag_names_the_careless_kind() -> None:
+    (reason,) = rater_flags(_agreeing(5, 1.0), noise_scale=0.8, score_noise_scale=4.5)
+    assert reason.startswith("the reward model fits its scores 4.5 times the others' noise")
+    (reason,) = rater_flags(_agreeing(5, 1.0), noise_scale=3.5, score_noise_scale=1.0)
+    assert "its comparisons 3.5 times" in reason
+    both = rater_flags(_agreeing(5, 1.0), noise_scale=3.0, score_noise_scale=3.0)
+    assert len(both) == 2
+    assert rater_flags(_agreeing(5, 1.0), noise_scale=2.9, score_noise_scale=2.9) == []
+
+
 def test_self_consistency_of_repeats_worked_by_hand() -> None:
     """Scores (first, repeat) = (1,1), (1,1), (2,2), (2,1): the coincidence matrix has
     o_11 = 4, o_22 = 2, o_12 = o_21 = 1, so n_1 = 5, n_2 = 3, n = 8; D_o = 2/8 and

@@ -109,3 +109,51 @@ def test_in_the_study_a_clicker_in_the_panel_gets_the_larger_noise_scale() -> No
     records = study_records_as_dicts(study.records)
     assert flagged_at(records, "clicker") == update.rater_answers["clicker"]  # κ ≥ 3 here
     assert flagged_at(records, "attentive") is None
+
+
+def test_in_the_study_a_noise_scale_per_kind_is_fitted_recorded_and_flagged() -> None:
+    """The same panel with two noise scales per rater: the last refit fits the clicker's
+    scores at least 3 times the attentive rater's κ (consecutive comparisons, of nearly
+    equal trials, tell the two apart far less: their κ are left unasserted); the update's
+    record keeps both kinds by name, and the clicker is flagged, by its scores, at the
+    answers it had given by then."""
+    space = parameter_space()
+
+    def analytic(context_m_per_s: float, policy: Any, seed: int) -> SimulatedTrial:
+        omega = policy(context_m_per_s)
+        x = (omega - space.low) / (space.high - space.low)
+        u = 10.0 - 10.0 * float(np.sum((x - 0.7) ** 2))
+        return SimulatedTrial(
+            omega=omega, context_estimated_m_per_s=None, metrics={"success": True, "u": u}
+        )
+
+    config = ProtocolConfig(
+        n_initial_trials=40,
+        batch_size=10,
+        n_artificial=100,
+        restarts=0,
+        rater_noise="per_rater_and_kind",
+    )
+    study = HandoverStudy(
+        space,
+        analytic,
+        seed=3,
+        rater=TRUTH,
+        config=config,
+        evaluation=EvaluationConfig(seeds=(1,)),
+        panel=[PanelRater("attentive", compare_noise=0.2), PanelRater("clicker", random=True)],
+    )
+    list(study.run(50))
+    last = study.last_refit
+    assert last is not None and last.hyp.rater_noise_by_kind
+    compare, score = last.noise_by_rater, last.score_noise_by_rater
+    assert set(compare) == set(score) == {"attentive", "clicker"}
+    assert score["clicker"] >= 3.0 * score["attentive"] and score["clicker"] >= 3.0
+    for kind in (compare, score):  # each kind relative to the others': geometric mean 1
+        assert kind["clicker"] * kind["attentive"] == pytest.approx(1.0)
+    update = study.records[1]
+    assert update.rater_noise_scales == {str(r): k for r, k in compare.items()}
+    assert update.rater_score_noise_scales == {str(r): k for r, k in score.items()}
+    records = study_records_as_dicts(study.records)
+    assert flagged_at(records, "clicker") == update.rater_answers["clicker"]
+    assert flagged_at(records, "attentive") is None

@@ -674,13 +674,20 @@ def test_map_predictor_is_first_order_in_the_kernel_parameters() -> None:
 
 
 @pytest.mark.parametrize(
-    "model, offsets, shared_noise",
-    [("gaussian", None, False), ("gaussian", 1.5, True), ("ordinal", 2.0, True)],
+    "model, offsets, shared_noise, by_kind",
+    [
+        ("gaussian", None, False, False),
+        ("gaussian", 1.5, True, False),
+        ("ordinal", 2.0, True, False),
+        ("gaussian", 1.5, True, True),
+        ("ordinal", None, False, True),
+    ],
 )
 def test_evidence_gradient_in_the_raters_noise_scales_matches_finite_differences(
-    model: str, offsets: float | None, shared_noise: bool
+    model: str, offsets: float | None, shared_noise: bool, by_kind: bool
 ) -> None:
-    """Three raters (one only compares); each κ_r scales the noise of every answer of r."""
+    """Three raters (one only compares); each κ_r scales the noise of every answer of r,
+    or by kind κ_r its comparisons' and κ_{3+r} its scores'."""
     rng = np.random.default_rng(33)
     n, dim = 11, 2
     x = rng.uniform(size=(n, dim))
@@ -698,7 +705,8 @@ def test_evidence_gradient_in_the_raters_noise_scales_matches_finite_differences
         tie_rater=np.array([2, 1]),
     )
     assert fb.n_answering_raters == 3 and fb.n_raters == 2
-    kappa = np.array([0.7, 1.6, 2.3])
+    kappa = np.array([0.7, 1.6, 2.3, 1.3, 0.5, 0.9] if by_kind else [0.7, 1.6, 2.3])
+    n_kappa = len(kappa)
     hyp = Hyperparameters(
         signal_std=2.5,
         lengthscales=np.array([0.5, 0.3]),
@@ -707,18 +715,19 @@ def test_evidence_gradient_in_the_raters_noise_scales_matches_finite_differences
         score_model=model,
         rater_offset_std=offsets,
         rater_noise_scales=kappa,
+        rater_noise_by_kind=by_kind,
     )
     flags = dict(preference_noise=shared_noise, score_noise=shared_noise)
 
     def hyp_at(t: np.ndarray) -> Hyperparameters:
-        rest = list(t[1 + dim : len(t) - 3])
+        rest = list(t[1 + dim : len(t) - n_kappa])
         return dataclasses.replace(
             hyp,
             signal_std=float(np.exp(t[0])),
             lengthscales=np.exp(t[1 : 1 + dim]),
             preference_noise_std=float(np.exp(rest[0])) if shared_noise else 0.9,
             score_noise_std=float(np.exp(rest[1])) if shared_noise else 0.8,
-            rater_noise_scales=np.exp(t[len(t) - 3 :]),
+            rater_noise_scales=np.exp(t[len(t) - n_kappa :]),
         )
 
     theta = np.concatenate(
@@ -760,6 +769,52 @@ def test_unit_noise_scales_are_the_model_without_them() -> None:
         reward.fit_map(x, two, ones)
     with pytest.raises(ValueError, match="positive and finite"):
         dataclasses.replace(plain, rater_noise_scales=np.array([1.0, -2.0]))
+    by_kind = dataclasses.replace(plain, rater_noise_scales=np.ones(2), rater_noise_by_kind=True)
+    c = reward.fit_map(x, fb, by_kind, tol=1e-12)
+    np.testing.assert_allclose(a.f_map, c.f_map, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match=r"1 values for 1 raters \(by kind"):
+        reward.fit_map(x, fb, dataclasses.replace(by_kind, rater_noise_scales=np.ones(1)))
+
+
+def test_by_kind_a_rater_who_scores_at_random_weighs_less_in_its_scores_only() -> None:
+    """Three raters compare by the true reward and score it; the third scores at random.
+    Fitted one κ per kind, its scores' κ is at least 3 times the others' and its
+    comparisons' stays within 1.5 times theirs; each kind's scales have geometric mean 1."""
+    rng = np.random.default_rng(5)
+    n = 40
+    x = rng.uniform(size=(n, 2))
+    truth = 3.0 * np.sin(3.0 * x[:, 0]) + 2.0 * x[:, 1]
+    pairs = np.array([rng.choice(n, size=2, replace=False) for _ in range(90)])
+    noisy = truth[:, None] + rng.normal(0, 0.3, size=(n, 1))
+    first_wins = noisy[pairs[:, 0], 0] > noisy[pairs[:, 1], 0]
+    scored = rng.choice(n, size=60)
+    values = np.clip(np.round(5.5 + truth[scored] + rng.normal(0, 0.5, 60)), 1, 10)
+    values[40:] = rng.integers(1, 11, size=20)  # the third rater's 20 scores: at random
+    fb = Feedback(
+        n_points=n,
+        preferred=np.where(first_wins, pairs[:, 0], pairs[:, 1]),
+        other=np.where(first_wins, pairs[:, 1], pairs[:, 0]),
+        preference_rater=np.repeat([0, 1, 2], 30),
+        score_index=scored,
+        score_value=values,
+        score_rater=np.repeat([0, 1, 2], 20),
+    )
+    start = Hyperparameters(
+        signal_std=2.0,
+        lengthscales=np.array([0.5, 0.5]),
+        preference_noise_std=0.5,
+        score_noise_std=0.7,
+        rater_noise_by_kind=True,
+    )
+    result = reward.fit_hyperparameters(
+        x, fb, start, rng=np.random.default_rng(0), restarts=0, learn_rater_noise=True
+    )
+    kappa = result.hyp.rater_noise_scales
+    assert kappa is not None and kappa.shape == (6,)
+    comparisons, scores = kappa[:3], kappa[3:]
+    assert scores[2] >= 3.0 * max(scores[0], scores[1])
+    assert comparisons[2] <= 1.5 * min(comparisons[0], comparisons[1])
+    assert np.prod(comparisons) == pytest.approx(1.0) and np.prod(scores) == pytest.approx(1.0)
 
 
 def test_a_rater_who_answers_at_random_gets_a_noise_scale_three_times_an_attentive_ones() -> None:

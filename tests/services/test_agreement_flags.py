@@ -8,7 +8,7 @@ from sqlalchemy.orm import Session
 from app.db import models
 from app.services import feedback, sessions
 from app.services.agreement import session_agreement
-from app.services.refits import NOISE_BY_RATER
+from app.services.refits import NOISE_BY_RATER, SCORE_NOISE_BY_RATER
 from app.services.session_config import SessionConfig
 from tests.factories import mark_done, trial_ids
 
@@ -60,3 +60,45 @@ def test_a_rater_who_contradicts_two_agreeing_raters_is_flagged_with_both_reason
     assert "0 of 23" in chance and "no more often than chance" in chance
     assert "4.0 times the others' noise" in noise
     assert rows[c.id]["noise_scale"] == 4.0
+
+
+def test_a_fit_with_a_noise_scale_per_kind_shows_and_flags_the_scores_own(db: Session) -> None:
+    config = SessionConfig.model_validate(
+        {
+            "n_initial_trials": 4,
+            "batch_size": 2,
+            "max_trials": 4,
+            "rater_noise": "per_rater_and_kind",
+        }
+    )
+    session = sessions.create_session(db, name="by kind", config=config)
+    a, b = (sessions.add_rater(db, session=session, name=n)[0] for n in ("a", "b"))
+    ids = trial_ids(db, session.id)
+    mark_done(db, ids)
+    for rater in (a, b):
+        for k, trial in enumerate(ids):
+            feedback.record_score(
+                db, rater=rater, trial_id=trial, score=3 + k, client_id=f"{rater.name}{k}"
+            )
+    db.add(
+        models.RewardFit(
+            session_id=session.id,
+            hyperparameters={
+                NOISE_BY_RATER: {str(a.id): 1.1, str(b.id): 0.9},
+                SCORE_NOISE_BY_RATER: {str(a.id): 0.4, str(b.id): 5.0},
+            },
+            log_evidence=-10.0,
+            feedback_rows={},
+            n_trials=len(ids),
+            seconds=0.1,
+            trigger="batch",
+        )
+    )
+    db.commit()
+    rows = {r["rater_id"]: r for r in session_agreement(db, session.id)["raters"]}
+    assert (rows[a.id]["noise_scale"], rows[a.id]["score_noise_scale"]) == (1.1, 0.4)
+    assert (rows[b.id]["noise_scale"], rows[b.id]["score_noise_scale"]) == (0.9, 5.0)
+    assert rows[a.id]["flags"] == []
+    assert rows[b.id]["flags"] == [
+        "the reward model fits its scores 5.0 times the others' noise (they weigh less)"
+    ]

@@ -7,7 +7,7 @@ The Laplace evidence (each score term's normaliser included), at the MAP f̂ of
 
 `log_evidence_gradient` is its analytic gradient (no finite differences) in
 θ = (log σ_f, log ℓ_1..D) (1 + D,), optionally followed by the cutpoint parameters β (9,),
-log σ_p, log σ_a and the raters' log noise scales log κ (n_raters,); the hyperparameter
+log σ_p, log σ_a and the raters' log noise scales log κ (`n_noise_scales`,); the hyperparameter
 search maximises log Z with it.
 """
 
@@ -31,6 +31,7 @@ from app.learning.reward.likelihood import (
     _Terms,
     _terms,
     _third_derivatives,
+    n_noise_scales,
     n_offsets,
     term_log_likelihoods,
 )
@@ -53,8 +54,9 @@ def log_evidence_gradient(
     """∂ log Z / ∂θ of the Laplace evidence: θ = (log σ_f, log ℓ_1..D) (1 + D,), followed by
     the cutpoint parameters β (9,) of :func:`cutpoints_from_params` when `cutpoints`, then
     log σ_p when `preference_noise`, then log σ_a when `score_noise`, then the raters' log
-    κ (n_answering_raters,) when `rater_noise` (each held otherwise). A rater's κ scales
-    the noise of each of its terms, so ∂/∂ log κ_r is the sum over r's terms of the terms'
+    κ (`n_noise_scales`: one per answering rater, or two with `hyp.rater_noise_by_kind`)
+    when `rater_noise` (each held otherwise). A κ scales the noise of each of its terms
+    (`likelihood.noise_groups`), so ∂/∂ log κ_g is the sum over g's terms of the terms'
     derivatives in the log of their own noise.
 
     log Z = Σ ℓ_t(c_tᵀ f̂) − ½ f̂ᵀK⁻¹f̂ − ½ log|I + K W(f̂)|, Σ = (K⁻¹ + W)⁻¹, v_t = c_tᵀΣc_t,
@@ -85,7 +87,7 @@ def log_evidence_gradient(
         preference_noise=preference_noise,
         score_noise=score_noise,
         rater_noise=rater_noise,
-        n_raters=feedback.n_answering_raters,
+        n_noise=n_noise_scales(feedback, hyp),
     )
 
 
@@ -97,10 +99,10 @@ def _evidence_gradient(
     preference_noise: bool = False,
     score_noise: bool = False,
     rater_noise: bool = False,
-    n_raters: int = 0,
+    n_noise: int = 0,
 ) -> Array:
-    """:func:`log_evidence_gradient` on a fit and its terms (n_raters: the raters' count,
-    for `rater_noise`)."""
+    """:func:`log_evidence_gradient` on a fit and its terms (n_noise: the count of noise
+    scales κ, for `rater_noise`)."""
     hyp = fit.hyp
     chol_k, chol_b = fit.factors()
     u = terms.apply(fit.f_map)
@@ -146,10 +148,10 @@ def _evidence_gradient(
                 rater_noise=rater_noise,
             )
         ]
-        by_rater = None
+        by_group = None
         if rater_noise:
-            by_rater = np.bincount(
-                np.asarray(terms.rater), weights=per_term.pop(), minlength=n_raters
+            by_group = np.bincount(
+                np.asarray(terms.noise_group), weights=per_term.pop(), minlength=n_noise
             )
         lik = [float(np.sum(t)) for t in per_term]
         if cutpoints:
@@ -157,6 +159,6 @@ def _evidence_gradient(
             parts.append(_cutpoint_jacobian(beta).T @ np.asarray(lik[: N_SCORE_LEVELS - 1]))
             lik = lik[N_SCORE_LEVELS - 1 :]
         parts.append(np.asarray(lik))
-        if by_rater is not None:
-            parts.append(by_rater)
+        if by_group is not None:
+            parts.append(by_group)
     return np.concatenate(parts)

@@ -31,7 +31,13 @@ from app.learning.reward.feedback import (
     cutpoints_from_params,
 )
 from app.learning.reward.laplace import LaplaceFit, _laplace, _predict_map, prior_covariance
-from app.learning.reward.likelihood import _Terms, _terms, _with_cutpoints, n_offsets
+from app.learning.reward.likelihood import (
+    _Terms,
+    _terms,
+    _with_cutpoints,
+    n_noise_scales,
+    n_offsets,
+)
 
 ScoreModel = Literal["gaussian", "ordinal"]
 """How a 1-10 score is modelled: the paper's Gaussian on the latent reward, or ordinal
@@ -46,7 +52,10 @@ class Hyperparameters:
     Defaults follow the paper where it gives them (σ_a = 1 on the raw 1-10 scale, jitter
     1e-4); τ = 0.5 is ours. rater_noise_scales κ (n_answering_raters,) (ours): rater r's
     answers see the noise κ_r σ_p (comparisons) and κ_r σ_a (scores), so a careless
-    rater's answers weigh less; None: κ = 1 for everybody (the paper's model).
+    rater's answers weigh less; None: κ = 1 for everybody (the paper's model). With
+    rater_noise_by_kind (ours) κ is (2 n_answering_raters,): κ_r for r's comparisons, then
+    κ_{n+r} for r's scores, so a rater careless in one kind of answer only weighs less in
+    that kind.
     """
 
     signal_std: float
@@ -59,6 +68,7 @@ class Hyperparameters:
     cutpoints: Array = field(default_factory=lambda: DEFAULT_CUTPOINTS.copy())
     rater_offset_std: float | None = None  # None: no per-rater offsets
     rater_noise_scales: Array | None = None  # None: one noise for every rater
+    rater_noise_by_kind: bool = False  # κ: comparisons' then scores' (2 per rater)
 
     def __post_init__(self) -> None:
         if self.rater_noise_scales is not None:
@@ -129,10 +139,11 @@ class _EvidenceObjective:
 
     θ = (log σ_f, log ℓ_1..D) (1 + D,), then β (9,) with `learn_cutpoints`, log σ_p with
     `learn_preference_noise`, log σ_a with `learn_score_noise` and, with
-    `learn_rater_noise`, c (n_answering_raters,) with log κ = c − mean(c) (the raters' noise
+    `learn_rater_noise`, c (`n_noise_scales`,) with log κ = c − mean(c) (the raters' noise
     relative to one another: the shared σ_p and σ_a carry the scale, which the latent
-    reward's own scale could otherwise trade against every κ at once), under the prior
-    c_r ~ N(0, τ_κ²) (`rater_noise_prior_std`). Kept from one evaluation
+    reward's own scale could otherwise trade against every κ at once; by kind, each kind's
+    c is centred on its own, as σ_p carries the comparisons' scale and σ_a the scores'),
+    under the prior c_g ~ N(0, τ_κ²) (`rater_noise_prior_std`). Kept from one evaluation
     to the next, across the restarts too: `f_start`, where the next Newton starts (the last
     MAP, or the caller's f0 before the first evaluation); `previous`, the last (θ, fit), from
     which the next MAP is also predicted; `best`, the (θ, fit, objective) at the highest
@@ -161,8 +172,13 @@ class _EvidenceObjective:
         self.learn_cutpoints = learn_cutpoints
         self.learn_preference_noise = learn_preference_noise
         self.learn_score_noise = learn_score_noise
-        self.n_raters = feedback.n_answering_raters
-        self.learn_rater_noise = learn_rater_noise and self.n_raters > 0
+        self.n_noise = n_noise_scales(feedback, initial)
+        self.learn_rater_noise = learn_rater_noise and self.n_noise > 0
+        # the blocks of c centred on their own: one, or by kind the comparisons' and scores'
+        n_raters = feedback.n_answering_raters
+        self.noise_blocks = [
+            slice(start, start + n_raters) for start in range(0, self.n_noise, max(n_raters, 1))
+        ]
         self.rater_noise_prior_std = rater_noise_prior_std
         self.cutpoint_gap_prior_std = cutpoint_gap_prior_std
         self.lengthscale_prior = lengthscale_prior
@@ -185,9 +201,9 @@ class _EvidenceObjective:
         sp = math.exp(rest.pop(0)) if self.learn_preference_noise else initial.preference_noise_std
         sa = math.exp(rest.pop(0)) if self.learn_score_noise else initial.score_noise_std
         kappa = initial.rater_noise_scales
-        if self.learn_rater_noise:  # relative: the scales' geometric mean is 1
+        if self.learn_rater_noise:  # relative: each block's geometric mean is 1
             free = np.asarray(rest)
-            kappa = np.exp(free - free.mean())
+            kappa = np.exp(np.concatenate([free[b] - free[b].mean() for b in self.noise_blocks]))
         held = not self.learn_kernel  # exactly initial's (exp(log v) may differ from v)
         return replace(
             initial,
@@ -208,9 +224,9 @@ class _EvidenceObjective:
             if self.learn_cutpoints
             else self.base_terms
         )
-        if self.learn_rater_noise:  # each term's noise follows its rater's new κ
+        if self.learn_rater_noise:  # each term's noise follows its group's new κ
             kappa = np.asarray(hyp.rater_noise_scales)
-            terms = replace(terms, scale=kappa[np.asarray(terms.rater)])
+            terms = replace(terms, scale=kappa[np.asarray(terms.noise_group)])
         k = prior_covariance(self.x, hyp, self.n_off)
         predicted = (
             _predict_map(self.previous[1], theta[: 1 + dim] - self.previous[0][: 1 + dim])
@@ -242,16 +258,19 @@ class _EvidenceObjective:
             preference_noise=self.learn_preference_noise,
             score_noise=self.learn_score_noise,
             rater_noise=self.learn_rater_noise,
-            n_raters=self.n_raters,
+            n_noise=self.n_noise,
         )
         value = fit.log_evidence
         if self.learn_rater_noise:
-            # θ's tail c (n_raters,) gives log κ = c − mean(c): the evidence's gradient in
-            # c is its gradient in log κ, centred; the prior is on c
-            tail = slice(len(theta) - self.n_raters, len(theta))
-            free = theta[tail]
+            # θ's tail c (n_noise,) gives log κ = c − mean(c) per block: the evidence's
+            # gradient in c is its gradient in log κ, centred per block; the prior is on c
+            start = len(theta) - self.n_noise
+            free = theta[start:]
             value -= 0.5 * float(np.sum(free**2)) / self.rater_noise_prior_std**2
-            grad[tail] = grad[tail] - grad[tail].mean() - free / self.rater_noise_prior_std**2
+            tail = grad[start:]
+            for block in self.noise_blocks:
+                tail[block] -= tail[block].mean()
+            grad[start:] = tail - free / self.rater_noise_prior_std**2
         gap_std, lengthscale_prior = self.cutpoint_gap_prior_std, self.lengthscale_prior
         if self.learn_cutpoints and gap_std is not None:
             gaps = theta[self.gap_slice]
@@ -317,8 +336,10 @@ def fit_hyperparameters(
     keeps such a choice only where the evidence for it is strong. None: the evidence alone.
 
     learn_rater_noise (ours): also over each rater's noise scale κ_r
-    (`Hyperparameters.rater_noise_scales`; every rater of `feedback.n_answering_raters`),
-    relative to the others' (their geometric mean is 1, so one rater alone keeps κ = 1),
+    (`Hyperparameters.rater_noise_scales`; every rater of `feedback.n_answering_raters`,
+    or each rater's two, comparisons' and scores', with `initial.rater_noise_by_kind`),
+    relative to the others' (their geometric mean is 1 in each kind, so one rater alone
+    keeps κ = 1),
     under a N(0, rater_noise_prior_std²) prior on the log scales, so that a rater with few
     answers keeps about the shared noise and one whose answers the others' do not explain
     gets a larger κ and weighs less. Starts from `initial`'s scales (1 without them, or
@@ -361,15 +382,15 @@ def fit_hyperparameters(
     if learn_score_noise:
         bounds.append(LOG_BOUNDS_NOISE)
         start_lik.append(math.log(initial.score_noise_std))
-    n_raters = feedback.n_answering_raters if learn_rater_noise else 0
-    if n_raters:
+    n_noise = n_noise_scales(feedback, initial) if learn_rater_noise else 0
+    if n_noise:
         if not (math.isfinite(rater_noise_prior_std) and rater_noise_prior_std > 0):
             raise ValueError(
                 f"rater_noise_prior_std must be positive and finite, got {rater_noise_prior_std}"
             )
-        if initial.rater_noise_scales is None or len(initial.rater_noise_scales) != n_raters:
-            initial = replace(initial, rater_noise_scales=np.ones(n_raters))
-        bounds += [LOG_BOUNDS_RATER_NOISE] * n_raters
+        if initial.rater_noise_scales is None or len(initial.rater_noise_scales) != n_noise:
+            initial = replace(initial, rater_noise_scales=np.ones(n_noise))
+        bounds += [LOG_BOUNDS_RATER_NOISE] * n_noise
         start_lik += list(np.log(np.asarray(initial.rater_noise_scales)))
     low = np.array([b[0] for b in bounds])
     high = np.array([b[1] for b in bounds])

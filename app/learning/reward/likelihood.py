@@ -80,12 +80,16 @@ class _Terms:
     coef: Array | None = None
     rater: IntArray | None = None  # who gave each term's answer (0 when not given)
     scale: Array | None = None  # each term's rater noise scale κ (None: 1 for every term)
+    # which of the fit's κ each term's noise takes (`noise_groups`); its rater by default
+    noise_group: IntArray | None = None
 
     def __post_init__(self) -> None:
         if self.level is None:
             object.__setattr__(self, "level", np.zeros(len(self.kind), dtype=np.int64))
         if self.rater is None:
             object.__setattr__(self, "rater", np.zeros(len(self.kind), dtype=np.int64))
+        if self.noise_group is None:
+            object.__setattr__(self, "noise_group", np.asarray(self.rater))
         if self.index is not None and self.coef is not None:
             return
         coo = sparse.coo_matrix(self.c)
@@ -146,6 +150,24 @@ def n_offsets(fb: Feedback, hyp: Hyperparameters) -> int:
     return fb.n_raters if hyp.rater_offset_std is not None else 0
 
 
+def n_noise_scales(fb: Feedback, hyp: Hyperparameters) -> int:
+    """How many noise scales κ the raters' terms take: one per answering rater, or two
+    (`hyp.rater_noise_by_kind`: its comparisons', then its scores')."""
+    return fb.n_answering_raters * (2 if hyp.rater_noise_by_kind else 1)
+
+
+def noise_groups(fb: Feedback, hyp: Hyperparameters) -> IntArray:
+    """Which κ each term's noise takes (n_terms,), terms in `_terms`' order (preferences,
+    ties, scores): its rater r, or with `hyp.rater_noise_by_kind` r for a comparison and
+    n_answering_raters + r for a score."""
+    rater = np.concatenate(
+        [np.asarray(fb.preference_rater), np.asarray(fb.tie_rater), np.asarray(fb.score_rater)]
+    ).astype(np.int64)
+    if hyp.rater_noise_by_kind:
+        rater[len(rater) - len(fb.score_index) :] += fb.n_answering_raters
+    return rater
+
+
 def _terms(fb: Feedback, hyp: Hyperparameters) -> _Terms:
     """One row per likelihood term. A rater's score sees f_k + o_r when offsets are on:
     the offsets o (n_raters,) are extra latent variables with prior N(0, σ_o² I)."""
@@ -162,14 +184,17 @@ def _terms(fb: Feedback, hyp: Hyperparameters) -> _Terms:
     rater = np.concatenate(
         [np.asarray(fb.preference_rater), np.asarray(fb.tie_rater), np.asarray(fb.score_rater)]
     ).astype(np.int64)
+    group = noise_groups(fb, hyp)
     scale = None
     if hyp.rater_noise_scales is not None:
         kappa = np.asarray(hyp.rater_noise_scales)
-        if len(kappa) != fb.n_answering_raters:
+        if len(kappa) != n_noise_scales(fb, hyp):
+            per = " (by kind: comparisons', then scores')" if hyp.rater_noise_by_kind else ""
             raise ValueError(
-                f"rater_noise_scales has {len(kappa)} values for {fb.n_answering_raters} raters"
+                f"rater_noise_scales has {len(kappa)} values for {fb.n_answering_raters} "
+                f"raters{per}"
             )
-        scale = kappa[rater]
+        scale = kappa[group]
     r = 0
     for a, b, k in ((fb.preferred, fb.other, PREF), (fb.tie_a, fb.tie_b, TIE)):
         idx = np.arange(r, r + len(a))
@@ -205,6 +230,7 @@ def _terms(fb: Feedback, hyp: Hyperparameters) -> _Terms:
         coef=coef,
         rater=rater,
         scale=scale,
+        noise_group=group,
     )
 
 
@@ -325,8 +351,8 @@ def _likelihood_partials(
 ) -> list[tuple[Array, Array, Array]]:
     """Per likelihood parameter, (∂ℓ, ∂ℓ', ∂ℓ'') over the terms, each (n_terms,), in the order
     b_1..b_9 (the cutpoints themselves), log σ_p, log σ_a, then (`rater_noise`) one triple
-    of every term's derivatives in the log of its own noise, log(κ_r σ): the caller sums it
-    over each rater's terms for ∂/∂ log κ_r."""
+    of every term's derivatives in the log of its own noise, log(κ_g σ): the caller sums it
+    over each noise group's terms (`_Terms.noise_group`) for ∂/∂ log κ_g."""
     m = len(u)
     out: list[tuple[Array, Array, Array]] = []
     noise = _Noise(terms, hyp)
