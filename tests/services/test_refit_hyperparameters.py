@@ -14,6 +14,7 @@ from app.learning.refit import noise_scales_for
 from app.services.protocol import parameter_space, protocol_config
 from app.services.refits import (
     NOISE_BY_RATER,
+    SCORE_NOISE_BY_RATER,
     RefitInputs,
     compute_refit,
     noise_by_rater,
@@ -154,6 +155,44 @@ def test_with_held_hyperparameters_a_per_rater_noise_fits_the_scales_alone() -> 
     assert out.log_evidence > shared.log_evidence
 
 
-def test_a_rater_noise_setting_is_one_of_the_two() -> None:
+def test_by_kind_a_rater_who_scores_at_random_is_stored_with_its_scores_own_scale() -> None:
+    """Both raters compare alike; rater 22 also scores at random, rater 11 by the utility.
+    With one noise scale per kind, 22's scores' κ is at least 3 times 11's, both kinds are
+    stored by rater id, and they read back as one vector, comparisons' then scores'."""
+    inputs = _two_raters_inputs({"rater_noise": "per_rater_and_kind"})
+    rng = np.random.default_rng(4)
+    n = len(inputs.trial_ids)
+    attentive = [p for p in inputs.preferences if p.rater == 11]
+    prefs = attentive + [dataclasses.replace(p, rater=22) for p in attentive[::2]]
+    space = parameter_space()
+    omega = np.asarray(inputs.omega)
+    utility = (omega[:, 1] - space.initial_mean[1]) / space.initial_std[1]
+    scores = [
+        Score(t, float(np.clip(round(5.5 + 2.0 * utility[t] + rng.normal(0, 0.5)), 1, 10)), 11)
+        for t in range(n)
+    ] + [Score(t, float(rng.integers(1, 11)), 22) for t in range(n)]
+    out = compute_refit(
+        dataclasses.replace(
+            inputs,
+            scores=scores,
+            preferences=prefs,
+            score_row_ids=list(range(len(scores))),
+            preference_row_ids=list(range(len(prefs))),
+        )
+    )
+    stored = out.hyperparameters
+    assert stored["rater_noise_by_kind"] is True and len(stored["rater_noise_scales"]) == 4
+    compare, score = noise_by_rater(stored), noise_by_rater(stored, SCORE_NOISE_BY_RATER)
+    assert set(compare) == set(score) == {11, 22}
+    assert score[22] >= 3.0 * score[11]
+    assert score[11] * score[22] == pytest.approx(1.0)
+    assert compare[11] * compare[22] == pytest.approx(1.0)
+    np.testing.assert_allclose(
+        noise_scales_for(compare, [22, 11], score),
+        [compare[22], compare[11], score[22], score[11]],
+    )
+
+
+def test_a_rater_noise_setting_is_one_of_those_named() -> None:
     with pytest.raises(ValidationError, match="rater_noise"):
         SessionConfig.model_validate({"rater_noise": "everyone"})
