@@ -25,7 +25,8 @@ of simulations covers the study's trials and evaluations (no oracle: `scale` run
   (`TrialOutput.worker_s`: simulation, replay, bytes) and the server times it from submit
   to result; both are in the server's log (`dispatcher.STORED_LOG`). Their difference is
   what the pool added: a process pool's pipes, or Ray's scheduling and transfer, with the
-  event loop's latency in either. Figures are medians over every measured trial of every
+  event loop's latency in either (and, in a server with raters, the wait behind a pair
+  replay's build, which shares the pool: `bench scale`'s sessions have no raters). Figures are medians over every measured trial of every
   round; Ray's cost per trial is the 1-worker Ray's, as a share of its median trial.
 """
 

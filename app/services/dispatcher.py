@@ -26,8 +26,9 @@ from app.services.storage import Storage
 log = logging.getLogger("handover.orchestrator")
 STOP_TIMEOUT_S = 5.0
 MAX_PAUSE_S = 30.0
-# a new trial's outcome stored, with its seconds in the worker and from submit to result;
-# `handover bench scale` reads them back from the server's log with STORED_PATTERN
+# a new trial's outcome stored, with its seconds in the worker and from submit to result
+# (which includes any wait behind a pair replay's build in the same pool); `handover bench
+# scale` reads them back from the server's log with STORED_PATTERN
 STORED_LOG = "trial %d stored (attempt %d): %.4f s in its worker, %.4f s from submit to result"
 STORED_PATTERN = re.compile(
     r"trial (\d+) stored \(attempt (\d+)\): ([\d.]+) s in its worker, ([\d.]+) s from "
