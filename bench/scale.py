@@ -23,16 +23,18 @@ of simulations covers the study's trials and evaluations (no oracle: `scale` run
   median of its rounds.
 - The pool's cost per trial in the server: each trial times itself inside its worker
   (`TrialOutput.worker_s`: simulation, replay, bytes) and the server times it from submit
-  to result; both are in the server's log (`dispatcher.STORED_LOG`). Their difference is
-  what the pool added: a process pool's pipes, or Ray's scheduling and transfer, with the
-  event loop's latency in either (and, in a server with raters, the wait behind a pair
-  replay's build, which shares the pool: `bench scale`'s sessions have no raters). Figures are medians over every measured trial of every
-  round; Ray's cost per trial is the 1-worker Ray's, as a share of its median trial.
+  to result; both are in the server's log (`app.services.dispatcher.STORED_LOG`). Their
+  difference is what the pool added: a process pool's pipes, or Ray's scheduling and
+  transfer, with the event loop's latency in either (and, in a server with raters, the
+  wait behind a pair replay's build, which shares the pool: `bench scale`'s sessions have
+  no raters). Figures are medians over every measured trial of every round; Ray's cost per
+  trial is the 1-worker Ray's, as a share of its median trial.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import statistics
 import tempfile
 import time
@@ -44,12 +46,17 @@ import httpx
 from app.learning.evaluation import EvaluationConfig
 from app.learning.jobs import policy_callable
 from app.learning.protocol import ProtocolConfig
-from app.services.dispatcher import STORED_PATTERN
 from bench.experiment import parameter_space, run_benchmark, simulate_trial
 from bench.live_server import ADMIN, LiveServer
 from bench.ray_engine import LOCAL, RayMap, ray_session
 
 CPU_COUNTS = (1, 2)
+# The server's log line of a trial it stored (app.services.dispatcher.STORED_LOG, which a
+# benchmark may not import: it reads the server's log as any reader of it would)
+STORED_PATTERN = re.compile(
+    r"trial (\d+) stored \(attempt (\d+)\): ([\d.]+) s in its worker, ([\d.]+) s from "
+    r"submit to result"
+)
 CONTEXTS_M_PER_S = (0.2, 0.5)  # a static and a dynamic approach, in turn
 
 

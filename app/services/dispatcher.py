@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import re
 import time
 from collections.abc import Callable
 from concurrent.futures.process import BrokenProcessPool
@@ -28,12 +27,9 @@ STOP_TIMEOUT_S = 5.0
 MAX_PAUSE_S = 30.0
 # a new trial's outcome stored, with its seconds in the worker and from submit to result
 # (which includes any wait behind a pair replay's build in the same pool); `handover bench
-# scale` reads them back from the server's log with STORED_PATTERN
+# scale` reads them back from the server's log (bench.scale.STORED_PATTERN, tested against
+# this format in tests/bench/test_scale.py)
 STORED_LOG = "trial %d stored (attempt %d): %.4f s in its worker, %.4f s from submit to result"
-STORED_PATTERN = re.compile(
-    r"trial (\d+) stored \(attempt (\d+)\): ([\d.]+) s in its worker, ([\d.]+) s from "
-    r"submit to result"
-)
 
 
 @dataclass(frozen=True)
