@@ -78,3 +78,37 @@ def test_the_dashboard_shows_agreement_per_session_and_per_rater(live: Live, new
     )
     assert board.locator("#agreement-plot canvas").count() == 1
     shot(board, "dashboard-agreement")
+
+
+def _answer(live: Live, session: dict[str, Any], rater: dict[str, str], k: int) -> None:
+    """Answer the rater's next item: a score of 7, or A in a comparison."""
+    item = _next(live, session, rater)
+    if item["kind"] == "rate":
+        path, body = f"/api/trials/{item['trial']['id']}/scores", {"score": 7}
+    else:
+        path = f"/api/sessions/{session['id']}/preferences"
+        body = {"trial_a": item["trial_a"]["id"], "trial_b": item["trial_b"]["id"], "choice": "a"}
+    r = live.http.post(path, json={**body, "client_id": f"k{k}"}, headers=rater)
+    assert r.status_code == 201, r.text
+
+
+def test_with_a_noise_scale_per_kind_the_dashboard_shows_both(live: Live, new_page: Any) -> None:
+    """A session that fits two noise scales per rater: once its first batch is refitted,
+    the rater's row shows its comparisons' / its scores' (one rater alone: 1 and 1)."""
+    session = live.create_session(
+        "Per kind", max_trials=5, watch_gate=False, rater_noise="per_rater_and_kind"
+    )
+    rater = _join(live, session, "Ada")
+    path = f"/api/sessions/{session['id']}/agreement"
+    k = 0
+    while live.get(path)["raters"] == [] or live.get(path)["raters"][0]["noise_scale"] is None:
+        _answer(live, session, rater, k)
+        k += 1
+        assert k < 20, "no refit after 20 answers"
+    row = live.get(path)["raters"][0]
+    assert (row["noise_scale"], row["score_noise_scale"]) == (1.0, 1.0)
+    board = new_page(admin_at=live.url)
+    board.goto(f"{live.url}/ui/dashboard.html?session={session['id']}")
+    cell = board.locator("#rater-body tr [data-agreement=noise-scale]")
+    cell.wait_for()
+    assert cell.text_content() == "1 / 1"
