@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session
 from app.db import models
 from app.services import tokens
 from app.services.export_format import FORMAT, TRIAL_FIELDS, ExportFormatError
-from app.services.refits import NOISE_BY_RATER
+from app.services.refits import NOISE_BY_RATER, SCORE_NOISE_BY_RATER
 from app.services.session_config import SessionConfig
 from app.services.text import checked_text
 
@@ -90,10 +90,11 @@ def _import(db: Session, data: dict[str, Any]) -> tuple[models.LearningSession, 
     fits: dict[int, int] = {}
     for f in data["reward_fits"]:
         hyperparameters = dict(f["hyperparameters"])
-        if hyperparameters.get(NOISE_BY_RATER):  # keyed by rater id: the new ids
-            hyperparameters[NOISE_BY_RATER] = {
-                str(raters[int(old)]): k for old, k in hyperparameters[NOISE_BY_RATER].items()
-            }
+        for key in (NOISE_BY_RATER, SCORE_NOISE_BY_RATER):  # keyed by rater id: the new ids
+            if hyperparameters.get(key):
+                hyperparameters[key] = {
+                    str(raters[int(old)]): k for old, k in hyperparameters[key].items()
+                }
         fit = models.RewardFit(
             session_id=session.id,
             hyperparameters=hyperparameters,

@@ -159,7 +159,7 @@ def test_a_rater_is_flagged_when_its_comparisons_match_the_others_no_better_than
 
 def test_a_rater_is_flagged_when_the_reward_model_fits_it_a_large_noise() -> None:
     (reason,) = rater_flags(_agreeing(5, 1.0), noise_scale=3.2)
-    assert "3.2 times" in reason
+    assert reason == "the reward model fits it 3.2 times the others' noise (its answers weigh less)"
     assert rater_flags(_agreeing(5, 1.0), noise_scale=2.9) == []
 
 

@@ -154,6 +154,7 @@ def test_in_the_study_a_noise_scale_per_kind_is_fitted_recorded_and_flagged() ->
     update = study.records[1]
     assert update.rater_noise_scales == {str(r): k for r, k in compare.items()}
     assert update.rater_score_noise_scales == {str(r): k for r, k in score.items()}
+    assert update.rater_score_noise_scales["clicker"] >= 3.0  # the kind that flags it
     records = study_records_as_dicts(study.records)
     assert flagged_at(records, "clicker") == update.rater_answers["clicker"]
     assert flagged_at(records, "attentive") is None

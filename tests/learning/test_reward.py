@@ -852,3 +852,75 @@ def test_a_rater_who_answers_at_random_gets_a_noise_scale_three_times_an_attenti
     # gradient equals log κ / τ² (τ = 1), the prior's pull
     grad = reward.log_evidence_gradient(x, fb, result.hyp, result.fit, rater_noise=True)[-2:]
     np.testing.assert_allclose(grad - grad.mean(), np.log(kappa), atol=2e-2)
+
+
+def _one_compares_both_score(n: int, rng: np.random.Generator) -> tuple[np.ndarray, Feedback]:
+    """Two raters score 10 trials each; only rater 0 compares (8 pairs)."""
+    x = rng.uniform(size=(n, 2))
+    truth = 2.0 * np.sin(3.0 * x[:, 0])
+    pairs = np.array([rng.choice(n, size=2, replace=False) for _ in range(8)])
+    first = truth[pairs[:, 0]] > truth[pairs[:, 1]]
+    scored = np.concatenate([np.arange(10), np.arange(10)]) % n
+    fb = Feedback(
+        n_points=n,
+        preferred=np.where(first, pairs[:, 0], pairs[:, 1]),
+        other=np.where(first, pairs[:, 1], pairs[:, 0]),
+        preference_rater=np.zeros(8, dtype=np.int64),
+        score_index=scored,
+        score_value=np.clip(np.round(5.5 + truth[scored] + rng.normal(0, 1, 20)), 1, 10),
+        score_rater=np.repeat([0, 1], 10),
+    )
+    return x, fb
+
+
+def test_by_kind_a_scale_no_answer_takes_stays_one_and_leaves_the_others_alone() -> None:
+    """Rater 1 never compares: its comparisons' κ is held at 1 and out of the block's mean,
+    so rater 0, the only one who compares, keeps κ = 1 for its comparisons too (else the
+    two could drift apart like a new σ_p and its reciprocal)."""
+    x, fb = _one_compares_both_score(12, np.random.default_rng(2))
+    start = Hyperparameters(
+        signal_std=1.0, lengthscales=np.array([5.0, 5.0]), rater_noise_by_kind=True
+    )
+    result = reward.fit_hyperparameters(
+        x, fb, start, rng=np.random.default_rng(0), learn_rater_noise=True, learn_kernel=False
+    )
+    kappa = result.hyp.rater_noise_scales
+    assert kappa is not None
+    np.testing.assert_array_equal(kappa[:2], [1.0, 1.0])
+    assert kappa[2] * kappa[3] == pytest.approx(1.0) and kappa[2] != pytest.approx(1.0)
+
+
+def test_the_searchs_gradient_in_the_centred_log_scales_matches_finite_differences() -> None:
+    """The objective L-BFGS-B sees (`_EvidenceObjective.negative`): log Z + log p(c) in the
+    free c of each kind, centred per kind over the answered scales (one held at 0)."""
+    from app.learning.reward.hyperparameters import _EvidenceObjective
+
+    x, fb = _one_compares_both_score(12, np.random.default_rng(7))
+    initial = Hyperparameters(
+        signal_std=1.5, lengthscales=np.array([0.6, 0.9]), rater_noise_by_kind=True
+    )
+    objective = _EvidenceObjective(
+        x,
+        fb,
+        initial,
+        learn_cutpoints=False,
+        learn_preference_noise=False,
+        learn_score_noise=False,
+        cutpoint_gap_prior_std=None,
+        lengthscale_prior=None,
+        f0=None,
+        learn_rater_noise=True,
+    )
+    theta = np.concatenate([[np.log(1.5)], np.log([0.6, 0.9]), [0.3, 0.0, -0.4, 0.5]])
+    _, grad = objective.negative(theta)
+    assert grad[-3] == 0.0  # rater 1's comparisons' c: nothing depends on it
+
+    def at(t: np.ndarray) -> float:
+        objective.f_start = None  # each evaluation's MAP from the same start
+        return objective.negative(t)[0]
+
+    step = 1e-5
+    numeric = np.array(
+        [(at(theta + step * e) - at(theta - step * e)) / (2 * step) for e in np.eye(len(theta))]
+    )
+    np.testing.assert_allclose(grad, numeric, rtol=1e-4, atol=1e-6)

@@ -58,7 +58,7 @@ def test_a_rater_who_contradicts_two_agreeing_raters_is_flagged_with_both_reason
     assert rows[c.id]["n_comparisons"] == 23 and rows[c.id]["comparison_match"] == 0.0
     chance, noise = rows[c.id]["flags"]
     assert "0 of 23" in chance and "no more often than chance" in chance
-    assert "4.0 times the others' noise" in noise
+    assert noise == "the reward model fits it 4.0 times the others' noise (its answers weigh less)"
     assert rows[c.id]["noise_scale"] == 4.0
 
 

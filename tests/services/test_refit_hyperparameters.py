@@ -10,13 +10,14 @@ import pytest
 from pydantic import ValidationError
 
 from app.learning.answers import Preference, Score
-from app.learning.refit import noise_scales_for
+from app.learning.refit import fit_reward, noise_scales_for, reward_data
 from app.services.protocol import parameter_space, protocol_config
 from app.services.refits import (
     NOISE_BY_RATER,
     SCORE_NOISE_BY_RATER,
     RefitInputs,
     compute_refit,
+    hyperparameters_from_json,
     noise_by_rater,
     policy_to_json,
 )
@@ -185,11 +186,30 @@ def test_by_kind_a_rater_who_scores_at_random_is_stored_with_its_scores_own_scal
     compare, score = noise_by_rater(stored), noise_by_rater(stored, SCORE_NOISE_BY_RATER)
     assert set(compare) == set(score) == {11, 22}
     assert score[22] >= 3.0 * score[11]
+    assert compare[22] <= 1.5 * compare[11]  # its comparisons are as good as 11's
     assert score[11] * score[22] == pytest.approx(1.0)
     assert compare[11] * compare[22] == pytest.approx(1.0)
     np.testing.assert_allclose(
         noise_scales_for(compare, [22, 11], score),
         [compare[22], compare[11], score[22], score[11]],
+    )
+    # a later fit at these scales (a query fit's, app.services.query_fits) numbers the raters
+    # in its own order and takes both kinds' in it
+    hyp = hyperparameters_from_json(stored)
+    fit, _ = fit_reward(
+        omega,
+        inputs.contexts_m_per_s,
+        scores[::-1],  # rater 22's scores first: 22 is the fit's rater 0
+        prefs,
+        hyp,
+        space,
+        noise_by_rater=compare,
+        score_noise_by_rater=score,
+    )
+    _, _, rater_ids = reward_data(omega, inputs.contexts_m_per_s, scores[::-1], prefs, space)
+    assert fit.hyp.rater_noise_by_kind and rater_ids == [22, 11]
+    np.testing.assert_allclose(
+        fit.hyp.rater_noise_scales, [compare[22], compare[11], score[22], score[11]]
     )
 
 

@@ -7,14 +7,20 @@ from sqlalchemy.orm import Session
 from app.db import models
 from app.services import sessions
 from app.services.export_json import export_session
-from app.services.refits import NOISE_BY_RATER
+from app.services.refits import NOISE_BY_RATER, SCORE_NOISE_BY_RATER
 from app.services.session_config import SessionConfig
 from app.services.session_import import import_session
 
 
 def test_the_fits_noise_scales_follow_the_raters_new_ids(db: Session) -> None:
+    """Both kinds' (a fit with a noise scale per kind)."""
     config = SessionConfig.model_validate(
-        {"n_initial_trials": 2, "batch_size": 2, "max_trials": 4, "rater_noise": "per_rater"}
+        {
+            "n_initial_trials": 2,
+            "batch_size": 2,
+            "max_trials": 4,
+            "rater_noise": "per_rater_and_kind",
+        }
     )
     session = sessions.create_session(db, name="noisy", config=config)
     ada, _ = sessions.add_rater(db, session=session, name="Ada")
@@ -23,7 +29,11 @@ def test_the_fits_noise_scales_follow_the_raters_new_ids(db: Session) -> None:
     db.add(
         models.RewardFit(
             session_id=session.id,
-            hyperparameters={"signal_std": 1.0, NOISE_BY_RATER: kappa},
+            hyperparameters={
+                "signal_std": 1.0,
+                NOISE_BY_RATER: kappa,
+                SCORE_NOISE_BY_RATER: {str(ada.id): 3.0, str(bob.id): 1 / 3.0},
+            },
             log_evidence=-3.0,
             feedback_rows={},
             n_trials=2,
@@ -38,3 +48,4 @@ def test_the_fits_noise_scales_follow_the_raters_new_ids(db: Session) -> None:
     assert set(names) == {"Ada", "Bob"} and names["Ada"] != ada.id
     stored = db.query(models.RewardFit).filter_by(session_id=copy.id).one().hyperparameters
     assert stored[NOISE_BY_RATER] == {str(names["Ada"]): 0.4, str(names["Bob"]): 2.5}
+    assert stored[SCORE_NOISE_BY_RATER] == {str(names["Ada"]): 3.0, str(names["Bob"]): 1 / 3.0}

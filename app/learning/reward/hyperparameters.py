@@ -35,6 +35,7 @@ from app.learning.reward.likelihood import (
     _Terms,
     _terms,
     _with_cutpoints,
+    answered_noise_groups,
     n_noise_scales,
     n_offsets,
 )
@@ -143,7 +144,10 @@ class _EvidenceObjective:
     relative to one another: the shared σ_p and σ_a carry the scale, which the latent
     reward's own scale could otherwise trade against every κ at once; by kind, each kind's
     c is centred on its own, as σ_p carries the comparisons' scale and σ_a the scores'),
-    under the prior c_g ~ N(0, τ_κ²) (`rater_noise_prior_std`). Kept from one evaluation
+    under the prior c_g ~ N(0, τ_κ²) (`rater_noise_prior_std`). A κ no term takes (a rater
+    who gave only scores has no comparisons' κ) is held at 1, its c at 0 (equal bounds),
+    and left out of its block's mean: otherwise the others of its kind could shift
+    together, like a new σ_p, and leave it the reciprocal. Kept from one evaluation
     to the next, across the restarts too: `f_start`, where the next Newton starts (the last
     MAP, or the caller's f0 before the first evaluation); `previous`, the last (θ, fit), from
     which the next MAP is also predicted; `best`, the (θ, fit, objective) at the highest
@@ -174,10 +178,13 @@ class _EvidenceObjective:
         self.learn_score_noise = learn_score_noise
         self.n_noise = n_noise_scales(feedback, initial)
         self.learn_rater_noise = learn_rater_noise and self.n_noise > 0
-        # the blocks of c centred on their own: one, or by kind the comparisons' and scores'
-        n_raters = feedback.n_answering_raters
+        # the blocks of c centred on their own (one, or by kind the comparisons' and the
+        # scores'), each over its answered κ only (`answered_noise_groups`)
+        n_raters = max(feedback.n_answering_raters, 1)
+        answered = answered_noise_groups(feedback, initial)
         self.noise_blocks = [
-            slice(start, start + n_raters) for start in range(0, self.n_noise, max(n_raters, 1))
+            answered[(answered >= start) & (answered < start + n_raters)]
+            for start in range(0, self.n_noise, n_raters)
         ]
         self.rater_noise_prior_std = rater_noise_prior_std
         self.cutpoint_gap_prior_std = cutpoint_gap_prior_std
@@ -203,7 +210,11 @@ class _EvidenceObjective:
         kappa = initial.rater_noise_scales
         if self.learn_rater_noise:  # relative: each block's geometric mean is 1
             free = np.asarray(rest)
-            kappa = np.exp(np.concatenate([free[b] - free[b].mean() for b in self.noise_blocks]))
+            logs = np.zeros(self.n_noise)  # κ = 1 where no term takes it
+            for block in self.noise_blocks:
+                if len(block):
+                    logs[block] = free[block] - free[block].mean()
+            kappa = np.exp(logs)
         held = not self.learn_kernel  # exactly initial's (exp(log v) may differ from v)
         return replace(
             initial,
@@ -269,7 +280,8 @@ class _EvidenceObjective:
             value -= 0.5 * float(np.sum(free**2)) / self.rater_noise_prior_std**2
             tail = grad[start:]
             for block in self.noise_blocks:
-                tail[block] -= tail[block].mean()
+                if len(block):
+                    tail[block] -= tail[block].mean()
             grad[start:] = tail - free / self.rater_noise_prior_std**2
         gap_std, lengthscale_prior = self.cutpoint_gap_prior_std, self.lengthscale_prior
         if self.learn_cutpoints and gap_std is not None:
@@ -390,7 +402,8 @@ def fit_hyperparameters(
             )
         if initial.rater_noise_scales is None or len(initial.rater_noise_scales) != n_noise:
             initial = replace(initial, rater_noise_scales=np.ones(n_noise))
-        bounds += [LOG_BOUNDS_RATER_NOISE] * n_noise
+        answered = set(answered_noise_groups(feedback, initial).tolist())
+        bounds += [LOG_BOUNDS_RATER_NOISE if g in answered else (0.0, 0.0) for g in range(n_noise)]
         start_lik += list(np.log(np.asarray(initial.rater_noise_scales)))
     low = np.array([b[0] for b in bounds])
     high = np.array([b[1] for b in bounds])

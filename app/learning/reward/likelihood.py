@@ -156,6 +156,13 @@ def n_noise_scales(fb: Feedback, hyp: Hyperparameters) -> int:
     return fb.n_answering_raters * (2 if hyp.rater_noise_by_kind else 1)
 
 
+def answered_noise_groups(fb: Feedback, hyp: Hyperparameters) -> IntArray:
+    """The noise scales some term takes, in order (a rater who gave only scores has no
+    comparisons' κ to fit: by kind, it is held at 1)."""
+    counts = np.bincount(noise_groups(fb, hyp), minlength=n_noise_scales(fb, hyp))
+    return np.nonzero(counts)[0]
+
+
 def noise_groups(fb: Feedback, hyp: Hyperparameters) -> IntArray:
     """Which κ each term's noise takes (n_terms,), terms in `_terms`' order (preferences,
     ties, scores): its rater r, or with `hyp.rater_noise_by_kind` r for a comparison and
