@@ -98,13 +98,44 @@ def wxyz_z_onto(direction: Vec) -> Vec:
 
 
 @dataclass
-class _FigureTrack:
-    """The figure's per-frame node poses, rounded so that unchanged poses send nothing."""
+class _PoseTrack:
+    """Scene nodes' per-frame poses, rounded, so that a frame sends only the poses that
+    changed since the frame shown before. viser compares each pose it is given with the
+    node's own (`np.allclose`) and sends nothing for an equal one, so skipping the equal
+    ones here leaves the recording byte for byte the same, and saves viser's check: its
+    pose setters were most of a replay's build (cProfile, 2026-12-18)."""
 
     nodes: list[viser.SceneNodeHandle]
     position: Vec  # (n_frames, n_nodes, 3)
-    wxyz: Vec  # (n_frames, n_turning, 4) for the first n_turning nodes (torso and limbs)
+    wxyz: Vec  # (n_frames, n_turning, 4) for the first n_turning nodes
     shown_frame: int | None = None  # the frame whose poses the nodes hold
+    # each node's position then its orientation (the bodies' order), or every position
+    # and then every orientation (the figure's): the recording's message order
+    node_by_node: bool = False
+
+    def show(self, frame: int) -> None:
+        """Give the nodes frame `frame`'s poses, those that changed only."""
+        if self.shown_frame == frame:
+            return
+        n_turning = self.wxyz.shape[1]
+        if self.shown_frame is None:
+            moved = np.ones(len(self.nodes), dtype=bool)
+            turned = np.ones(n_turning, dtype=bool)
+        else:
+            moved = np.any(self.position[frame] != self.position[self.shown_frame], axis=1)
+            turned = np.any(self.wxyz[frame] != self.wxyz[self.shown_frame], axis=1)
+        if self.node_by_node:
+            for i, node in enumerate(self.nodes):
+                if moved[i]:
+                    node.position = tuple(self.position[frame, i])
+                if i < n_turning and turned[i]:
+                    node.wxyz = tuple(self.wxyz[frame, i])
+        else:
+            for i in np.flatnonzero(moved).tolist():
+                self.nodes[i].position = tuple(self.position[frame, i])
+            for i in np.flatnonzero(turned).tolist():
+                self.nodes[i].wxyz = tuple(self.wxyz[frame, i])
+        self.shown_frame = frame
 
 
 def _wxyz_yaw_pitch(yaw_rad: Vec, pitch_rad: Vec) -> Vec:
@@ -116,7 +147,7 @@ def _wxyz_yaw_pitch(yaw_rad: Vec, pitch_rad: Vec) -> Vec:
 
 def _add_figure(
     server: viser.ViserServer, prefix: str, fig: FigureFrames, offset: Vec
-) -> _FigureTrack:
+) -> _PoseTrack:
     """The torso box, cylinders between joints and spheres on them (clothing FIGURE_RGB,
     skin head and left hand; the right hand is the simulated hand's own node)."""
     scene = server.scene
@@ -155,7 +186,7 @@ def _add_figure(
             )
         )
         positions.append(fig.joint(joint) + offset)
-    return _FigureTrack(
+    return _PoseTrack(
         nodes=nodes,
         position=np.round(np.stack(positions, axis=1), 3).astype(np.float64),
         wxyz=np.round(np.stack(quats, axis=1), 3).astype(np.float64),
@@ -169,8 +200,8 @@ class _Placed:
     traj: Trajectory
     prefix: str
     offset: Vec
-    nodes: list[viser.SceneNodeHandle]
-    figure: _FigureTrack
+    bodies: _PoseTrack
+    figure: _PoseTrack
     arrow_name: str
     arrow_shown: bool
     start_s: float
@@ -225,11 +256,18 @@ def _place(server: viser.ViserServer, traj: Trajectory, prefix: str, offset: Vec
                 receive_shadow=False,
             )
             halos.append((float(when), halo))
+    quat = np.asarray(traj.arrays["body_quat_xyzw"], dtype=np.float64)
+    bodies = _PoseTrack(  # the rounding each pose was sent with before: the same bytes
+        nodes=nodes,
+        position=np.round(np.asarray(traj.arrays["body_pos_world"]) + offset, 4),
+        wxyz=np.round(quat[..., [3, 0, 1, 2]], 4),
+        node_by_node=True,
+    )
     return _Placed(
         traj=traj,
         prefix=prefix,
         offset=offset,
-        nodes=nodes,
+        bodies=bodies,
         figure=figure,
         arrow_name=f"{prefix}/force",
         arrow_shown=False,
@@ -251,24 +289,8 @@ def _update(server: viser.ViserServer, placed: _Placed, t_s: float) -> None:
     arrays = placed.traj.arrays
     frame = _index_at(arrays["frame_time_s"], t_s)
     pos = arrays["body_pos_world"][frame]
-    quat = arrays["body_quat_xyzw"][frame]
-    for i, node in enumerate(placed.nodes):
-        node.position = tuple(np.round(pos[i] + placed.offset, 4))
-        node.wxyz = tuple(np.round(wxyz_from_xyzw(quat[i]), 4))
-    fig = placed.figure
-    if fig.shown_frame != frame:  # only the nodes whose rounded pose changed
-        n_turning = fig.wxyz.shape[1]
-        if fig.shown_frame is None:
-            moved = np.ones(len(fig.nodes), dtype=bool)
-            turned = np.ones(n_turning, dtype=bool)
-        else:
-            moved = np.any(fig.position[frame] != fig.position[fig.shown_frame], axis=1)
-            turned = np.any(fig.wxyz[frame] != fig.wxyz[fig.shown_frame], axis=1)
-        for i in np.flatnonzero(moved).tolist():
-            fig.nodes[i].position = tuple(fig.position[frame, i])
-        for i in np.flatnonzero(turned).tolist():
-            fig.nodes[i].wxyz = tuple(fig.wxyz[frame, i])
-        fig.shown_frame = frame
+    placed.bodies.show(frame)
+    placed.figure.show(frame)
     bottle_idx = placed.traj.body_names.index("bottle")
     bottle = pos[bottle_idx] + placed.offset
     for when, halo in placed.halos:

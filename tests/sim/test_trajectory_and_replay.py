@@ -94,6 +94,48 @@ def test_single_and_pair_replays_are_viser_recordings(pair: tuple) -> None:
     assert b"/a/label" not in both
 
 
+class _Node:
+    """A scene node that keeps what it was given, in order (a viser handle's pose props)."""
+
+    def __init__(self, log: list[tuple[int, str, tuple]], k: int) -> None:
+        self.__dict__.update(_log=log, _k=k, position=None, wxyz=None)
+
+    def __setattr__(self, name: str, value: tuple) -> None:
+        self._log.append((self._k, name, tuple(float(v) for v in value)))
+        self.__dict__[name] = value
+
+
+def test_a_pose_track_sends_a_frame_s_changed_poses_only_and_ends_on_the_frame() -> None:
+    """Frames A, A, B, A: all of A, nothing, B's changed poses, A's again; each node ends
+    holding the shown frame's pose; node by node, a node's position comes before its turn."""
+    from sim.replay_scene import _PoseTrack
+
+    a_pos, b_pos = np.zeros((2, 3)), np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    a_turn, b_turn = np.array([[1.0, 0, 0, 0]]), np.array([[0.0, 1.0, 0, 0]])
+    log: list[tuple[int, str, tuple]] = []
+    nodes = [_Node(log, k) for k in range(2)]
+    track = _PoseTrack(
+        nodes=nodes,  # type: ignore[arg-type]
+        position=np.stack([a_pos, a_pos, b_pos, a_pos]),
+        wxyz=np.stack([a_turn, a_turn, b_turn, a_turn]),  # node 0 turns, node 1 does not
+        node_by_node=True,
+    )
+    sent = []
+    for frame in range(4):
+        track.show(frame)
+        sent.append([(k, name) for k, name, _ in log])
+        log.clear()
+        for k, node in enumerate(nodes):
+            assert node.position == tuple(track.position[frame, k])
+        assert nodes[0].wxyz == tuple(track.wxyz[frame, 0])
+    assert sent == [
+        [(0, "position"), (0, "wxyz"), (1, "position")],
+        [],
+        [(0, "wxyz"), (1, "position")],
+        [(0, "wxyz"), (1, "position")],
+    ]
+
+
 def test_a_replay_is_bit_reproducible(pair: tuple) -> None:
     assert replay.single_replay(pair[0]) == replay.single_replay(pair[0])
 
