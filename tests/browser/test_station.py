@@ -250,11 +250,21 @@ def test_a_rater_scores_compares_undoes_and_the_batch_refits(live: Live, new_pag
     wait_until(lambda: page.text_content("#progress") != progress_before, 10, "progress")
     assert int(page.get_attribute("#progress", "data-need") or -1) < need_before
 
-    # undo: the comparison is withdrawn and back on screen; answer it again
+    # undo: the comparison is withdrawn and back on screen; answer it again. While the
+    # station still fetches the next item it asks the rater to wait and undoes nothing
+    # (its /next would replace the undone item): press again once it is idle, as a rater
+    # would. Under load the fetch can outlast the first press.
+    undone = "() => Number(document.getElementById('status').dataset.undone || 0) >= 1"
+
+    def undo_taken() -> bool:
+        if page.evaluate(undone):
+            return True
+        if "Wait until your answer is saved" in (page.text_content("#status") or ""):
+            page.keyboard.press("u")
+        return False
+
     page.keyboard.press("u")
-    page.wait_for_function(
-        "() => Number(document.getElementById('status').dataset.undone || 0) >= 1"
-    )
+    wait_until(undo_taken, 120, "the undo")
     assert "Undone" in page.text_content("#status")
     _task(page, "compare")
     assert page.get_attribute("#task", "data-item") == pair
