@@ -893,7 +893,7 @@ def test_by_kind_a_scale_no_answer_takes_stays_one_and_leaves_the_others_alone()
 def test_the_searchs_gradient_in_the_centred_log_scales_matches_finite_differences() -> None:
     """The objective L-BFGS-B sees (`_EvidenceObjective.negative`): log Z + log p(c) in the
     free c of each kind, centred per kind over the answered scales (one held at 0)."""
-    from app.learning.reward.hyperparameters import _EvidenceObjective
+    from app.learning.reward.evidence_search import _EvidenceObjective
 
     x, fb = _one_compares_both_score(12, np.random.default_rng(7))
     initial = Hyperparameters(

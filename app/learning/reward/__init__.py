@@ -16,6 +16,8 @@ ones name `Hyperparameters` as a type only):
 - `laplace`: the prior covariance, the damped-Newton MAP of S(f) = −Σ ℓ_t + ½ fᵀK⁻¹f and
   `LaplaceFit` (prediction, posterior covariance, log Z);
 - `evidence`: the analytic gradient of log Z in the hyperparameters;
+- `evidence_search`: the objective the hyperparameter search calls (log Z and the log
+  priors, their gradient in the searched parameters, the warm starts);
 - `hyperparameters`: `Hyperparameters` and `fit_hyperparameters` (L-BFGS-B on the evidence,
   with restarts and optional priors), and the authors' σ_p start;
 - `posterior_sample`: one joint draw of the posterior's latent rewards at new inputs.
