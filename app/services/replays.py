@@ -65,12 +65,11 @@ def replay_view(store: Storage, trajectories_npz: list[str], out: str) -> dict[s
     """The view of the replay of these stored trajectories (keys: one, or A then B), read
     from the key `out` if it was computed before, else computed (`sim.replay.replay_view`)
     and written there whole."""
-    if store.is_file(out):
-        try:
-            cached: dict[str, Any] = json.loads(store.read(out))
-            return cached
-        except (OSError, ValueError):
-            pass  # a torn or unreadable file: compute it again
+    try:  # one read, not a check and then a read (a round trip each in an object store)
+        cached: dict[str, Any] = json.loads(store.read(out))
+        return cached
+    except (OSError, ValueError):
+        pass  # not computed yet, or a torn or unreadable file: compute it
     from sim import replay, trajectory
 
     view = replay.replay_view(
