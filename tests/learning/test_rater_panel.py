@@ -12,7 +12,7 @@ import pytest
 from app.learning import raters
 from app.learning.evaluation import EvaluationConfig
 from app.learning.jobs import SimulatedTrial
-from app.learning.protocol import ProtocolConfig
+from app.learning.protocol import ProtocolConfig, RaterNoise
 from app.learning.rater_panel import PanelRater, parse_panel, rater_of
 from app.learning.study import HandoverStudy
 from app.learning.study_record import study_records_as_dicts
@@ -65,9 +65,9 @@ def test_a_random_clicker_ignores_what_it_was_shown() -> None:
     assert [rater_of(panel, i).name for i in range(4)] == ["x", "c", "x", "c"]
 
 
-def test_in_the_study_a_clicker_in_the_panel_gets_the_larger_noise_scale() -> None:
-    """Two raters in turn, one attentive and one clicking at random, with a noise scale per
-    rater: every answer names its rater, and the last refit fits the clicker the larger κ."""
+def _attentive_and_clicker(trials: int, rater_noise: RaterNoise) -> HandoverStudy:
+    """A study of `trials` trials (40 initial, batches of 10) on an analytic utility of ω,
+    answered in turn by an attentive rater and a random clicker, with `rater_noise`."""
     space = parameter_space()
 
     def analytic(context_m_per_s: float, policy: Any, seed: int) -> SimulatedTrial:
@@ -79,7 +79,7 @@ def test_in_the_study_a_clicker_in_the_panel_gets_the_larger_noise_scale() -> No
         )
 
     config = ProtocolConfig(
-        n_initial_trials=40, batch_size=10, n_artificial=100, restarts=0, rater_noise="per_rater"
+        n_initial_trials=40, batch_size=10, n_artificial=100, restarts=0, rater_noise=rater_noise
     )
     study = HandoverStudy(
         space,
@@ -90,7 +90,14 @@ def test_in_the_study_a_clicker_in_the_panel_gets_the_larger_noise_scale() -> No
         evaluation=EvaluationConfig(seeds=(1,)),
         panel=[PanelRater("attentive", compare_noise=0.2), PanelRater("clicker", random=True)],
     )
-    list(study.run(50))
+    list(study.run(trials))
+    return study
+
+
+def test_in_the_study_a_clicker_in_the_panel_gets_the_larger_noise_scale() -> None:
+    """Two raters in turn, one attentive and one clicking at random, with a noise scale per
+    rater: every answer names its rater, and the last refit fits the clicker the larger κ."""
+    study = _attentive_and_clicker(50, "per_rater")
     assert {p.rater for p in study.preferences} == {"attentive", "clicker"}
     assert all(p.rater == ("attentive" if p.b % 2 == 0 else "clicker") for p in study.preferences)
     assert study.last_refit is not None
@@ -117,33 +124,7 @@ def test_in_the_study_a_noise_scale_per_kind_is_fitted_recorded_and_flagged() ->
     equal trials, tell the two apart far less: their κ are left unasserted); the update's
     record keeps both kinds by name, and the clicker is flagged, by its scores, at the
     answers it had given by then."""
-    space = parameter_space()
-
-    def analytic(context_m_per_s: float, policy: Any, seed: int) -> SimulatedTrial:
-        omega = policy(context_m_per_s)
-        x = (omega - space.low) / (space.high - space.low)
-        u = 10.0 - 10.0 * float(np.sum((x - 0.7) ** 2))
-        return SimulatedTrial(
-            omega=omega, context_estimated_m_per_s=None, metrics={"success": True, "u": u}
-        )
-
-    config = ProtocolConfig(
-        n_initial_trials=40,
-        batch_size=10,
-        n_artificial=100,
-        restarts=0,
-        rater_noise="per_rater_and_kind",
-    )
-    study = HandoverStudy(
-        space,
-        analytic,
-        seed=3,
-        rater=TRUTH,
-        config=config,
-        evaluation=EvaluationConfig(seeds=(1,)),
-        panel=[PanelRater("attentive", compare_noise=0.2), PanelRater("clicker", random=True)],
-    )
-    list(study.run(50))
+    study = _attentive_and_clicker(50, "per_rater_and_kind")
     last = study.last_refit
     assert last is not None and last.hyp.rater_noise_by_kind
     compare, score = last.noise_by_rater, last.score_noise_by_rater

@@ -13,6 +13,22 @@ from app.services.session_config import SessionConfig
 from tests.factories import mark_done, trial_ids
 
 
+def _store_fit(db: Session, session_id: int, n_trials: int, hyperparameters: dict) -> None:
+    """A reward fit of the session with these stored hyperparameters (its noise scales)."""
+    db.add(
+        models.RewardFit(
+            session_id=session_id,
+            hyperparameters=hyperparameters,
+            log_evidence=-10.0,
+            feedback_rows={},
+            n_trials=n_trials,
+            seconds=0.1,
+            trigger="batch",
+        )
+    )
+    db.commit()
+
+
 def test_a_rater_who_contradicts_two_agreeing_raters_is_flagged_with_both_reasons(
     db: Session,
 ) -> None:
@@ -37,18 +53,9 @@ def test_a_rater_who_contradicts_two_agreeing_raters_is_flagged_with_both_reason
                 client_id=f"{rater.name}{k}",
             )
     a, b, c = raters
-    db.add(
-        models.RewardFit(
-            session_id=session.id,
-            hyperparameters={NOISE_BY_RATER: {str(a.id): 0.5, str(b.id): 0.5, str(c.id): 4.0}},
-            log_evidence=-10.0,
-            feedback_rows={},
-            n_trials=len(ids),
-            seconds=0.1,
-            trigger="batch",
-        )
+    _store_fit(
+        db, session.id, len(ids), {NOISE_BY_RATER: {str(a.id): 0.5, str(b.id): 0.5, str(c.id): 4.0}}
     )
-    db.commit()
     result = session_agreement(db, session.id)
     assert result["comparisons"]["n_pairs"] == len(ids) - 1
     rows = {r["rater_id"]: r for r in result["raters"]}
@@ -80,21 +87,15 @@ def test_a_fit_with_a_noise_scale_per_kind_shows_and_flags_the_scores_own(db: Se
             feedback.record_score(
                 db, rater=rater, trial_id=trial, score=3 + k, client_id=f"{rater.name}{k}"
             )
-    db.add(
-        models.RewardFit(
-            session_id=session.id,
-            hyperparameters={
-                NOISE_BY_RATER: {str(a.id): 1.1, str(b.id): 0.9},
-                SCORE_NOISE_BY_RATER: {str(a.id): 0.4, str(b.id): 5.0},
-            },
-            log_evidence=-10.0,
-            feedback_rows={},
-            n_trials=len(ids),
-            seconds=0.1,
-            trigger="batch",
-        )
+    _store_fit(
+        db,
+        session.id,
+        len(ids),
+        {
+            NOISE_BY_RATER: {str(a.id): 1.1, str(b.id): 0.9},
+            SCORE_NOISE_BY_RATER: {str(a.id): 0.4, str(b.id): 5.0},
+        },
     )
-    db.commit()
     rows = {r["rater_id"]: r for r in session_agreement(db, session.id)["raters"]}
     assert (rows[a.id]["noise_scale"], rows[a.id]["score_noise_scale"]) == (1.1, 0.4)
     assert (rows[b.id]["noise_scale"], rows[b.id]["score_noise_scale"]) == (0.9, 5.0)
