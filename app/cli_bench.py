@@ -65,6 +65,13 @@ def bench_fidelity(
     workers: Annotated[int, typer.Option(help="simulation worker processes")] = 2,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
     finger_gear: FingerGearOption = False,
+    refit_rater: Annotated[
+        bool,
+        typer.Option(
+            "--refit-rater",
+            help="score with the synthetic rater refitted on this world first (bench rater-fit)",
+        ),
+    ] = False,
 ) -> None:
     """The simulated world beside the paper: contact times, the disliked static controller,
     x stiffness and finger slope swept at a static and a dynamic context."""
@@ -72,7 +79,13 @@ def bench_fidelity(
 
     try:
         with stdout_to_stderr():
-            figures = run_fidelity(seeds, workers=workers, oracle=oracle, finger_gear=finger_gear)
+            figures = run_fidelity(
+                seeds,
+                workers=workers,
+                oracle=oracle,
+                finger_gear=finger_gear,
+                refit_rater=refit_rater,
+            )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     report(format_fidelity(figures), figures, json_out)

@@ -10,16 +10,22 @@ simulated person, every parameter not named at the initial policy mean:
 2. the controller the paper's people disliked in static handovers: low translational
    stiffness (every axis at its lower bound) with a stiff finger (slope 0.5): it released
    late, taking 1-2 s, which counted as a failure;
-3. one-parameter sweeps of x stiffness (50 → 500 N/m) and finger slope (0.5 → 5 counts/N)
-   at a static and a dynamic context: each outcome's change, and the synthetic rater's
+3. one-parameter sweeps of x stiffness (50, 275, 500 N/m) and finger slope (0.5, 2.75, 5
+   counts/N; the middle values are the initial mean's) at a static and a dynamic context:
+   each outcome's change from the lowest value to the highest, and the synthetic rater's
    utility change (the paper: in dynamic handovers lower x stiffness and a firmer finger,
    i.e. a smaller slope, were preferred; in static ones compliance mattered less);
 4. with `--oracle F`, the adaptation an `handover experiment --oracle --json F` study
    learned: its final policy mean at the dynamic report context minus the static one.
+
+The utility is the synthetic rater's with the weights in the code, or, with
+`refit_rater`, with weights refitted on the same world first (`handover bench rater-fit`),
+as a change of world asks (docs/world.md#the-synthetic-rater).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import statistics
 from concurrent.futures import ProcessPoolExecutor
@@ -29,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from app.learning.contexts import AUTHORS
-from app.learning.raters import handover_utility
+from app.learning.raters import WEIGHTS, UtilityWeights, handover_utility
 from sim.params import INITIAL_MEAN, LOW, PARAM_NAMES
 from sim.trial import TrialConfig, run_trial
 
@@ -69,7 +75,10 @@ DISLIKED = {
     "trans_stiffness_z_n_per_m": float(LOW[3]),
     "finger_slope_counts_per_n": 0.5,
 }
-SWEEPS = {"trans_stiffness_x_n_per_m": (50.0, 500.0), "finger_slope_counts_per_n": (0.5, 5.0)}
+SWEEPS = {
+    "trans_stiffness_x_n_per_m": (50.0, 275.0, 500.0),
+    "finger_slope_counts_per_n": (0.5, 2.75, 5.0),
+}
 PAPER_DIRECTION = {  # sign of d(utility)/d(value) the paper's people showed when dynamic
     "trans_stiffness_x_n_per_m": "lower preferred",
     "finger_slope_counts_per_n": "smaller (firmer) preferred",
@@ -91,14 +100,14 @@ def _run(job: tuple[float, tuple[float, ...], int, bool]) -> dict[str, Any]:
     ).metrics.as_dict()
 
 
-def _summary(trials: list[dict[str, Any]]) -> dict[str, Any]:
+def _summary(trials: list[dict[str, Any]], weights: UtilityWeights) -> dict[str, Any]:
     """Success, failure kinds, the true utility's mean, and each outcome's median (successes)."""
     done = [t for t in trials if t["success"]]
     out: dict[str, Any] = {
         "n": len(trials),
         "success_rate": len(done) / len(trials),
         "failures": sorted(str(t["failure_kind"]) for t in trials if not t["success"]),
-        "true_utility": statistics.fmean(handover_utility(t) for t in trials),
+        "true_utility": statistics.fmean(handover_utility(t, weights) for t in trials),
     }
     for key in OUTCOMES:
         values = [t[key] for t in done if t.get(key) is not None]
@@ -107,11 +116,17 @@ def _summary(trials: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def run_fidelity(
-    seeds: int, *, workers: int = 2, oracle: Path | None = None, finger_gear: bool = False
+    seeds: int,
+    *,
+    workers: int = 2,
+    oracle: Path | None = None,
+    finger_gear: bool = False,
+    refit_rater: bool = False,
 ) -> dict[str, Any]:
     """The figures of the module docstring; ValueError names a bad argument.
 
-    `finger_gear` runs every trial with fingers a pull cannot push open (TrialConfig)."""
+    `finger_gear` runs every trial with fingers a pull cannot push open (TrialConfig);
+    `refit_rater` scores them with the rater refitted on that world."""
     if seeds < 1:
         raise ValueError(f"seeds must be at least 1, got {seeds}")
     static, dynamic = AUTHORS.report_static_m_per_s, AUTHORS.report_dynamic_m_per_s
@@ -121,9 +136,9 @@ def run_fidelity(
         "disliked static": ([static], omega_with(**DISLIKED)),
         "initial runner 1.2 m/s": ([RUNNER_M_PER_S], omega_with()),
     }
-    for name, (low, high) in SWEEPS.items():
+    for name, values in SWEEPS.items():
         for label, context in (("static", static), ("dynamic", dynamic)):
-            for value in (low, high):
+            for value in values:
                 groups[f"{name}={value:g} {label}"] = ([context], omega_with(**{name: value}))
     jobs = [
         (c, tuple(omega), seed, finger_gear)
@@ -131,16 +146,28 @@ def run_fidelity(
         for c in contexts
         for seed in range(seeds)
     ]
+    weights, rater_fit = WEIGHTS, None
+    if refit_rater:
+        from bench.rater_fit import run_rater_fit
+
+        rater_fit = run_rater_fit(workers=workers, finger_gear=finger_gear)
+        weights = UtilityWeights(**rater_fit["fitted"])
     with ProcessPoolExecutor(max_workers=workers) as pool:
         results = list(pool.map(_run, jobs))
-    figures: dict[str, Any] = {"seeds": seeds, "finger_gear": finger_gear, "groups": {}}
+    figures: dict[str, Any] = {
+        "seeds": seeds,
+        "finger_gear": finger_gear,
+        "weights": dataclasses.asdict(weights),
+        "rater_fit": rater_fit,
+        "groups": {},
+    }
     k = 0
     for name, (contexts, omega) in groups.items():
         n = len(contexts) * seeds
         figures["groups"][name] = {
             "contexts_m_per_s": contexts,
             "omega": omega,
-            **_summary(results[k : k + n]),
+            **_summary(results[k : k + n], weights),
         }
         k += n
     if oracle is not None:
@@ -186,10 +213,23 @@ def format_fidelity(figures: dict[str, Any]) -> str:
             + (f"  failures: {', '.join(r['failures'])}" if r["failures"] else "")
         )
 
+    refit = figures.get("rater_fit") is not None
     lines = [
         f"Seeds 0-{figures['seeds'] - 1} per context; medians over successful trials; "
-        "utility: the synthetic rater's mean (app/learning/raters.py)"
+        "utility: the synthetic rater's mean ("
+        + ("refitted on this world first, --refit-rater" if refit else "app/learning/raters.py")
+        + ")"
         + ("; fingers a pull cannot open (--finger-gear)" if figures.get("finger_gear") else ""),
+    ]
+    if refit:
+        fitted = ", ".join(f"{k} {v:.3g}" for k, v in figures["weights"].items())
+        check = figures["rater_fit"]["check_with_fitted"]
+        lines.append(
+            f"refitted weights: {fitted}; on the check trials mean {check['mean']:.2f}, "
+            "rank correlations with force, time, jerk "
+            + ", ".join(f"{check[k]:.2f}" for k in figures["rater_fit"]["people"])
+        )
+    lines += [
         "",
         "1. The initial policy mean (contact time: static "
         f"{PAPER_CONTACT_S['static']}, dynamic {PAPER_CONTACT_S['dynamic']})",
@@ -205,15 +245,17 @@ def format_fidelity(figures: dict[str, Any]) -> str:
         "",
         "3. One parameter at a time",
     ]
-    for name, (low, high) in SWEEPS.items():
+    for name, values in SWEEPS.items():
+        low, high = values[0], values[-1]
         lines += [
             "",
-            f"{name}: {low:g} -> {high:g} (paper, dynamic: {PAPER_DIRECTION[name]})",
+            f"{name}: {' -> '.join(f'{v:g}' for v in values)} (paper, dynamic: "
+            f"{PAPER_DIRECTION[name]})",
             head,
         ]
         for label in ("static", "dynamic"):
             a, b = g[f"{name}={low:g} {label}"], g[f"{name}={high:g} {label}"]
-            lines += [row(f"{name}={low:g} {label}"), row(f"{name}={high:g} {label}")]
+            lines += [row(f"{name}={v:g} {label}") for v in values]
             lines.append(
                 f"{'  change ' + label:<40}{'':>8}"
                 f"{b['true_utility'] - a['true_utility']:>+9.2f}"

@@ -68,64 +68,55 @@ def finger_motor_targets(p_counts: float, q_fingers_rad: Vec) -> tuple[Vec, Vec]
 
 
 FINGER_CAP_SMOOTHING = 0.2  # per step: a low-pass with a time constant of about 17 ms
-# The fingers cannot be pushed open (ours: the gripper taken as self-locking, as the paper's
-# controller assumes when it sets the grip through finger position alone): a phalanx the
-# object drives open faster than BRAKE_RAD_PER_S, while its command would close it, is held
-# where it then is by a stiff motor (GEAR_TORQUE_NM, position gain GEAR_POSITION_GAIN), and
-# only the command opens it further; it is let go once it closes GEAR_SLACK_RAD past there,
-# which a held finger rarely can (known faults of this first cut: docs/world.md).
-BRAKE_RAD_PER_S = 0.2
-GEAR_SLACK_RAD = 0.01
-GEAR_TORQUE_NM = np.array([20.0, 10.0, 5.0] * len(assets.FINGERS))
-GEAR_POSITION_GAIN = 1.0
-SPRING_POSITION_GAIN = 0.1  # PyBullet's default for a position motor
 
 
 class FingerDrive:
-    """Finger motor commands: a torque-limited spring that squeezes, and a gear that holds.
+    """Finger motor commands: a torque-limited spring that squeezes.
 
-    Squeeze: the caps follow low-passed joint angles. With caps from the raw angles, the
-    caps and the angles chase each other at 120 Hz and the grasp's contact forces chatter by
+    The caps follow low-passed joint angles. With caps from the raw angles, the caps and
+    the angles chase each other at 120 Hz and the grasp's contact forces chatter by
     ±1.4 N; low-passing the angles that set the caps (q_s ← q_s + 0.2 (q − q_s) each step)
     removes it without PyBullet's friction anchors, which cost a third of every physics step.
-
-    Hold (when joint velocities are given): a phalanx j pushed open, q̇_j < −BRAKE_RAD_PER_S
-    while its target q_t,j > q_j, is held at h_j = q_j; each step after, h_j ← min(h_j, q_t,j)
-    (the command alone opens it) until q_j > h_j + GEAR_SLACK_RAD. So a pull frees the bottle
-    only once the finger law has opened the hand far enough: the release is the command's.
+    Fingers a pull cannot push open add sim/finger_lock.py's stops to this drive.
     """
 
     def __init__(self) -> None:
         self.q_smooth_rad: Vec | None = None
-        self.holding = np.zeros(len(FINGER_OPEN_RAD), dtype=bool)
-        self.hold_rad = np.zeros(len(FINGER_OPEN_RAD))
 
-    def command(
-        self, p_counts: float, q_fingers_rad: Vec, qd_fingers_rad_per_s: Vec | None = None
-    ) -> tuple[Vec, Vec]:
-        """Joint targets (9,) and force caps (9,) for finger command p (counts).
-
-        Without `qd_fingers_rad_per_s` (9,) the gear never holds (a hand held still).
-        """
+    def command(self, p_counts: float, q_fingers_rad: Vec) -> tuple[Vec, Vec]:
+        """Joint targets (9,) and force caps (9,) for finger command p (counts)."""
         if self.q_smooth_rad is None:
             self.q_smooth_rad = q_fingers_rad.copy()
         else:
             self.q_smooth_rad += FINGER_CAP_SMOOTHING * (q_fingers_rad - self.q_smooth_rad)
-        target, caps = finger_motor_targets(p_counts, self.q_smooth_rad)
-        if qd_fingers_rad_per_s is None:
-            return target, caps
-        q = q_fingers_rad
-        pushed = (~self.holding) & (qd_fingers_rad_per_s < -BRAKE_RAD_PER_S) & (target > q)
-        self.hold_rad = np.where(pushed, q, np.minimum(self.hold_rad, target))
-        self.holding = (self.holding | pushed) & (q <= self.hold_rad + GEAR_SLACK_RAD)
-        return (
-            np.where(self.holding, self.hold_rad, target),
-            np.where(self.holding, GEAR_TORQUE_NM, caps),
-        )
+        return finger_motor_targets(p_counts, self.q_smooth_rad)
 
-    def position_gains(self) -> list[float]:
-        """PyBullet position gains (9,) for the last command: stiff where the gear holds."""
-        return np.where(self.holding, GEAR_POSITION_GAIN, SPRING_POSITION_GAIN).tolist()
+
+# The authors' robot low-passes its finger command once a control cycle, p ← 0.9 p + 0.1 p_law
+# (their Java test code, docs/sources.md); their cycle taken as 10 ms (ours: the code does
+# not say), a time constant of −10 ms / ln 0.9 ≈ 95 ms.
+AUTHORS_FILTER_KEEP = 0.9
+AUTHORS_CYCLE_S = 0.01
+
+
+class FingerCommandFilter:
+    """The authors' low-pass of the finger command, stepped at the physics rate.
+
+    p_k = κ p_{k−1} + (1 − κ) p_law,k with κ = 0.9^(dt/0.01): the same decay per second as
+    theirs, 0.9 every 10 ms. The first input sets p.
+    """
+
+    def __init__(self, dt_s: float) -> None:
+        self.keep = AUTHORS_FILTER_KEEP ** (dt_s / AUTHORS_CYCLE_S)
+        self.p_counts: float | None = None
+
+    def update(self, p_law_counts: float) -> float:
+        """Feed the finger law's p (counts); return the filtered command (counts)."""
+        if self.p_counts is None:
+            self.p_counts = p_law_counts
+        else:
+            self.p_counts = self.keep * self.p_counts + (1.0 - self.keep) * p_law_counts
+        return self.p_counts
 
 
 @dataclass

@@ -83,8 +83,8 @@ class TrialConfig:
     p_min_counts: float = P_MIN_COUNTS
     # Holding command before ω is known (the initial policy's slope).
     pre_context_slope_counts_per_n: float = 2.75
-    # Fingers a pull cannot push open, so the finger law alone decides the release
-    # (sim/control.py FingerDrive; off by default until the rest of that world is in,
+    # Fingers a pull cannot push open, so the finger law alone decides the release, with
+    # the authors' low-pass of the command (sim/finger_lock.py; off by default,
     # docs/world.md#fingers-a-pull-cannot-open).
     finger_gear: bool = False
 

@@ -22,6 +22,7 @@ import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
 from sim import control, world
+from sim.finger_lock import FingerLock
 from sim.params import ControllerParams
 from sim.trial_sensors import G_BOTTLE_N, RobotReading
 
@@ -65,7 +66,6 @@ class Controller:
         )  # inactive until ω is known
         self.slope_counts_per_n = slope_counts_per_n
         self.p_min_counts = p_min_counts
-        self.finger_gear = finger_gear
         self.payload_up_n = G_BOTTLE_N
         self.p_cmd_counts = control.finger_command_counts(
             0.0, slope_counts_per_n, p_min_counts, G_BOTTLE_N
@@ -73,6 +73,11 @@ class Controller:
         self.model: control.TaskModel | None = None
         self.model_stiffness = self.stiffness
         self.fingers = control.FingerDrive()
+        self.lock = FingerLock(w.client, w.robot, w.finger_joints) if finger_gear else None
+        # The authors' low-pass of the command comes with their fingers.
+        self.command_filter = (
+            control.FingerCommandFilter(world.TIME_STEP_S) if finger_gear else None
+        )
 
     def adopt(self, params: ControllerParams) -> None:
         """Act with ω from now on: stiffness, finger slope and the tracking band."""
@@ -109,25 +114,27 @@ class Controller:
     def command_fingers(
         self, client: BulletClient, w: world.World, f_human_n: float, reading: RobotReading
     ) -> tuple[float, Vec]:
-        """Send the finger law's command for F_human (N); return p (counts) and q_fingers (9,)."""
+        """Send the finger law's command for F_human (N); return p (counts) and q_fingers (9,).
+
+        With the fingers a pull cannot open (sim/finger_lock.py) p is the authors'
+        low-passed command, and the lock's stops follow the drive.
+        """
         p_cmd = control.finger_command_counts(
             f_human_n, self.slope_counts_per_n, self.p_min_counts, G_BOTTLE_N
         )
+        if self.command_filter is not None:
+            p_cmd = self.command_filter.update(p_cmd)
         self.p_cmd_counts = p_cmd
-        q = reading.q_rad
-        qd = reading.qd_rad_per_s
-        finger_cols = self.finger_cols
-        q_fingers = q[finger_cols]
-        q_target, caps = self.fingers.command(
-            p_cmd, q_fingers, qd[finger_cols] if self.finger_gear else None
-        )
+        q_fingers = reading.q_rad[self.finger_cols]
+        q_target, caps = self.fingers.command(p_cmd, q_fingers)
+        if self.lock is not None:
+            self.lock.update(q_target, q_fingers)
         client.setJointMotorControlArray(
             w.robot,
             w.finger_joints,
             pybullet.POSITION_CONTROL,
             targetPositions=q_target.tolist(),
             forces=caps.tolist(),
-            positionGains=self.fingers.position_gains(),
         )
         return p_cmd, q_fingers
 

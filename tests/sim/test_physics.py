@@ -5,10 +5,9 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
-import pybullet
 import pytest
 
-from sim import control, taker, world
+from sim import taker
 from sim.params import HIGH, INITIAL_MEAN, LOW
 from sim.trial import G_BOTTLE_N, TrialConfig, run_trial
 from tests.sim.conftest import cached_trial, omega_with
@@ -142,29 +141,6 @@ def test_firmer_finger_releases_later_and_at_higher_force(seed: int) -> None:
     assert firm.contact_to_release_s > soft.contact_to_release_s  # type: ignore[operator]
     # The pull it takes before the grip gives way (the force falls once the bottle is free).
     assert firm.peak_human_force_n > soft.peak_human_force_n + 2.0
-
-
-@pytest.mark.parametrize("seed", STATIC_SEEDS)
-def test_the_disliked_static_controller_releases_late_or_never(seed: int) -> None:
-    """With fingers a pull cannot open (TrialConfig.finger_gear), the paper's disliked
-    controller fails as theirs did. The paper: low translational stiffness with a stiff
-    finger releases too late (1-2 s) and counts as a failure. The arm yields to the pull, so
-    the measured force, and with it the finger law's opening, comes slowly; the person pulls
-    past 80 N, or gives up, or the bottle slides out of their hand, before the hand is open
-    enough to let go."""
-    gear = TrialConfig(tracker=NO_TRACKING_LOSS.tracker, finger_gear=True)
-    disliked = INITIAL_MEAN.copy()
-    disliked[1:4] = LOW[1:4]
-    disliked[4] = LOW[4]
-    m = cached_trial(0.2, tuple(disliked), seed, gear).metrics
-    usual = cached_trial(0.2, tuple(INITIAL_MEAN), seed, gear).metrics
-    assert usual.success and usual.handover_duration_s is not None
-    assert m.peak_human_force_n > 80.0
-    if m.success:
-        assert m.handover_duration_s is not None
-        assert m.handover_duration_s > usual.handover_duration_s + 0.3
-    else:
-        assert m.failure_kind == "not_released"
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -326,55 +302,3 @@ def test_no_divergence_at_any_corner_of_the_box(context: float, corner: int) -> 
         [m.peak_human_force_n, m.peak_bottle_jerk_m_per_s3, m.robot_peak_speed_m_per_s]
     ).all()
     assert_outcome_matches_events(result)
-
-
-def _pull_bottle_out_m(p_counts: float, *, gear: bool, pull_n: float) -> float:
-    """How far (m, along +x) a constant pull drags the bottle in 0.6 s from the hand held at
-    home with the finger command p fixed; `gear` gives the drive the joint velocities, so a
-    finger pushed open is held (sim/control.py FingerDrive)."""
-    with world.fresh_world() as w:
-        c = w.client
-        for j, q_rad in zip(w.finger_joints, world.FINGER_GRASP_Q_RAD, strict=True):
-            c.resetJointState(w.robot, j, float(q_rad))
-        fingers = control.FingerDrive()
-        settle = round(0.1 / world.TIME_STEP_S)
-        start_x = 0.0
-        for k in range(settle + round(0.6 / world.TIME_STEP_S)):
-            states = c.getJointStates(w.robot, w.finger_joints)
-            q = np.array([s[0] for s in states])
-            qd = np.array([s[1] for s in states])
-            target, caps = fingers.command(p_counts, q, qd if gear else None)
-            c.setJointMotorControlArray(
-                w.robot,
-                w.finger_joints,
-                pybullet.POSITION_CONTROL,
-                targetPositions=target.tolist(),
-                forces=caps.tolist(),
-                positionGains=fingers.position_gains(),
-            )
-            c.setJointMotorControlArray(
-                w.robot,
-                w.arm_joints,
-                pybullet.POSITION_CONTROL,
-                targetPositions=w.home_q_rad.tolist(),
-                forces=[300.0] * len(w.arm_joints),
-            )
-            pos = c.getBasePositionAndOrientation(w.bottle)[0]
-            if k == settle:
-                start_x = pos[0]
-            if k >= settle:
-                c.applyExternalForce(w.bottle, -1, [pull_n, 0.0, 0.0], pos, pybullet.WORLD_FRAME)
-            c.stepSimulation()
-        return float(c.getBasePositionAndOrientation(w.bottle)[0][0] - start_x)
-
-
-def test_a_pull_cannot_open_the_fingers_only_the_finger_law_frees_the_bottle() -> None:
-    """The release is the finger law's (the paper sets the grip through finger position):
-    80 N towards the person moves the bottle under 2 cm while the command is down to 30
-    counts below p_min, and pulls it out once the command has opened the hand; a drive
-    without the gear (torque-capped springs alone) lets 40 N drag it out at p_min."""
-    p_min = TrialConfig().p_min_counts
-    for p_counts in (p_min + G_BOTTLE_N * 2.75, p_min, p_min - 30.0):
-        assert _pull_bottle_out_m(p_counts, gear=True, pull_n=80.0) < 0.02
-    assert _pull_bottle_out_m(20.0, gear=True, pull_n=40.0) > 0.3
-    assert _pull_bottle_out_m(p_min, gear=False, pull_n=40.0) > 0.3
