@@ -21,13 +21,23 @@ bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print measur
 def bench_sim(
     trials: Annotated[int, typer.Option(help="trials per measurement")] = 6,
     json_out: Annotated[Path | None, typer.Option("--json", help="also write JSON here")] = None,
+    profile: Annotated[
+        bool,
+        typer.Option(
+            "--profile",
+            help="where a trial's time goes, section by section, beside the physics floor",
+        ),
+    ] = False,
 ) -> None:
     """Wall seconds per simulated second on one core; trials/s with 1 and 2 processes."""
-    from bench.sim_speed import format_table, run_benchmark
+    from bench.sim_speed import format_profile, format_table, run_benchmark, run_profile
 
-    with stdout_to_stderr():
-        figures = run_benchmark(trials)
-    report(format_table(figures), figures, json_out)
+    try:
+        with stdout_to_stderr():
+            figures = run_profile(trials) if profile else run_benchmark(trials)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    report((format_profile if profile else format_table)(figures), figures, json_out)
 
 
 @bench_app.command("outcomes")

@@ -1,4 +1,5 @@
-"""Simulator speed: real-time factor on one core and throughput with 1 and 2 processes.
+"""Simulator speed: real-time factor on one core and throughput with 1 and 2 processes;
+with `--profile`, where a trial's time goes beside the physics-only floor.
 
 The batch is the initial policy's mean at contexts spread over the paper's range (static and
 dynamic), one seed each. Figures are medians over the batch; the process-pool figures time
@@ -12,8 +13,12 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
+import pybullet
+
+from sim import control, replay, world
 from sim.params import INITIAL_MEAN
-from sim.trial import TrialConfig, run_trial
+from sim.step_clock import SECTIONS, StepClock
+from sim.trial import G_BOTTLE_N, P_MIN_COUNTS, TrialConfig, run_trial
 
 CONTEXTS_M_PER_S = (0.2, 0.4, 0.7, 1.0, 1.3, 1.6)
 
@@ -74,3 +79,105 @@ def format_table(figures: dict[str, Any]) -> str:
     ]
     width = max(len(name) for name, _ in rows)
     return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+FLOOR_STEPS = 720  # 3 s at 240 Hz, the length of a trial
+
+
+def physics_floor_s_per_step(steps: int = FLOOR_STEPS) -> float:
+    """Wall seconds per `stepSimulation` of the trial's world with nothing else done.
+
+    The same world as a trial's (sim/world.py), the fingers closed on the bottle at the
+    holding command, the arm held at home by PyBullet's position motors and the person's
+    hand held where it waits by a constraint, all set once: the engine's own cost per step,
+    with the bottle in the hand and the F/T sensor on.
+    """
+    with world.fresh_world() as w:
+        c = w.client
+        for j, q_rad in zip(w.finger_joints, world.FINGER_GRASP_Q_RAD, strict=True):
+            c.resetJointState(w.robot, j, float(q_rad))
+        target, caps = control.FingerDrive().command(
+            P_MIN_COUNTS + 2.75 * G_BOTTLE_N, world.FINGER_GRASP_Q_RAD
+        )
+        c.setJointMotorControlArray(
+            w.robot,
+            w.finger_joints,
+            pybullet.POSITION_CONTROL,
+            targetPositions=target.tolist(),
+            forces=caps.tolist(),
+        )
+        c.setJointMotorControlArray(
+            w.robot,
+            w.arm_joints,
+            pybullet.POSITION_CONTROL,
+            targetPositions=w.home_q_rad.tolist(),
+            forces=[300.0] * len(w.arm_joints),
+        )
+        hand_pos = c.getBasePositionAndOrientation(w.taker_hand)[0]
+        c.createConstraint(
+            w.taker_hand, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], hand_pos
+        )
+        for _ in range(24):  # settle before timing
+            c.stepSimulation()
+        step = c.stepSimulation
+        start = time.perf_counter()
+        for _ in range(steps):
+            step()
+        return (time.perf_counter() - start) / steps
+
+
+def run_profile(trials: int) -> dict[str, Any]:
+    """Where a trial's wall time goes (sim/step_clock.py), over `trials` trials of the
+    benchmark's batch in this process, with each trial's single replay built after it; and
+    the physics-only floor beside it. Shares are of the summed wall time of all sections."""
+    if trials < 1:
+        raise ValueError(f"need at least 1 trial to profile, got {trials}")
+    clock = StepClock()
+    steps = 0
+    sim_s = 0.0
+    for context, seed in _jobs(trials):
+        result = run_trial(context, INITIAL_MEAN, seed, config=TrialConfig(), clock=clock)
+        steps += len(result.trajectory.arrays["step_time_s"])
+        sim_s += result.metrics.duration_s
+        start = time.perf_counter()
+        replay.single_replay(result.trajectory)
+        clock.seconds["replay build"] += time.perf_counter() - start
+    floor = physics_floor_s_per_step()
+    total = sum(clock.seconds.values())
+    loop = total - clock.seconds["replay build"] - clock.seconds["world build"]
+    return {
+        "trials": trials,
+        "steps": steps,
+        "simulated_s": sim_s,
+        "seconds": dict(clock.seconds),
+        "shares": {k: v / total for k, v in clock.seconds.items()},
+        "loop_s_per_step": loop / steps,
+        "floor_s_per_step": floor,
+        "floor_realtime_factor": world.TIME_STEP_S / floor,
+        "trial_realtime_factor": sim_s / (total - clock.seconds["replay build"]),
+        "floor_over_loop": floor / (loop / steps),
+    }
+
+
+def format_profile(figures: dict[str, Any]) -> str:
+    n = figures["trials"]
+    sections = [*SECTIONS, "replay build"]
+    lines = [
+        f"{n} trials, {figures['steps']} physics steps, {figures['simulated_s']:.1f} s "
+        "simulated; wall time per section (sim/step_clock.py), summed over the trials",
+        f"{'section':<30}{'s per trial':>12}{'share':>8}",
+    ]
+    for name in sections:
+        s = figures["seconds"].get(name, 0.0)
+        lines.append(f"{name:<30}{s / n:>12.3f}{100 * figures['shares'].get(name, 0.0):>7.1f}%")
+    lines += [
+        "",
+        f"loop per physics step (all but world build and replay): "
+        f"{1e6 * figures['loop_s_per_step']:.0f} µs",
+        f"physics-only floor (stepSimulation alone, the same world): "
+        f"{1e6 * figures['floor_s_per_step']:.0f} µs a step, "
+        f"{figures['floor_realtime_factor']:.1f}x real time",
+        f"trials without their replays: {figures['trial_realtime_factor']:.1f}x real time; "
+        f"the floor is {100 * figures['floor_over_loop']:.0f} % of the loop's cost per step",
+    ]
+    return "\n".join(lines)

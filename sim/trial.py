@@ -28,6 +28,7 @@ import numpy.typing as npt
 from sim import assets, taker, world
 from sim import metrics as outcome
 from sim.params import ControllerParams
+from sim.step_clock import NO_CLOCK, StepClock
 from sim.trajectory import Trajectory
 from sim.trial_context import ContextEstimator, ParamsOrPolicy, Policy, Vec
 from sim.trial_context import resolve as _resolve
@@ -101,14 +102,22 @@ class TrialResult:
 
 
 def run_trial(
-    context: float, params: ParamsOrPolicy, seed: int, *, config: TrialConfig | None = None
+    context: float,
+    params: ParamsOrPolicy,
+    seed: int,
+    *,
+    config: TrialConfig | None = None,
+    clock: StepClock | None = None,
 ) -> TrialResult:
     """Simulate one handover at true approach speed `context` (m/s).
 
     Raises ValueError for a context outside [0.1, 1.6] m/s, a negative or non-integer seed,
-    or parameters out of their box (naming the parameter and its bounds).
+    or parameters out of their box (naming the parameter and its bounds). A `clock`
+    (sim/step_clock.py) is charged the wall time of each section of the loop.
     """
     cfg = config or TrialConfig()
+    clock = clock or NO_CLOCK
+    clock.start()
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     seed = int(seed)
@@ -120,7 +129,10 @@ def run_trial(
     tracker = taker.Tracker(cfg.tracker, np.random.default_rng(tracker_seq))
 
     with world.fresh_world() as w:
-        return _simulate(w, cfg, float(context), params, fixed, seed, person, tracker)
+        clock.lap("world build")
+        result = _simulate(w, cfg, float(context), params, fixed, seed, person, tracker, clock)
+    clock.lap("world build")  # the client's disconnect
+    return result
 
 
 def _simulate(
@@ -132,6 +144,7 @@ def _simulate(
     seed: int,
     person: taker.Person,
     tracker: taker.Tracker,
+    clock: StepClock,
 ) -> TrialResult:
     """Step the world, the person, the tracker and the robot until the episode ends."""
     client = w.client
@@ -165,6 +178,7 @@ def _simulate(
         dt_s=dt,
     )
 
+    clock.lap("world build")
     for k in range(max_steps):
         if k >= events.end_step:
             break
@@ -177,6 +191,7 @@ def _simulate(
         if k > 0:
             human_force.update(f_load)
             controller.fade_payload(dt)
+        clock.lap("state and sensor reads")
 
         if settled and the_taker is None:
             the_taker = taker.Taker(
@@ -194,6 +209,7 @@ def _simulate(
                 tracker.context_time_s = t
                 chosen = _resolve(params, estimated)
                 controller.adopt(chosen)
+        clock.lap("the taker")
 
         # Finger law; once the hand is lost, the safe hold: the grip of an untouched bottle.
         f_for_fingers = human_force.force_n if not events.track_lost else 0.0
@@ -210,6 +226,7 @@ def _simulate(
             returning=released,
             dt_s=dt,
         )
+        clock.lap("control law")
 
         # The person.
         if the_taker is not None and hand_true is not None:
@@ -217,6 +234,7 @@ def _simulate(
             events.note_reach(t, hand_true, grip_point)
             the_taker.step(t, dt, grip_point, robot_released=released, hand=hand_true)
             events.note_taker(t, k, the_taker)
+        clock.lap("the taker")
 
         if settled:
             recorder.record_step(
@@ -235,13 +253,19 @@ def _simulate(
                 palm_pos_world=reading.palm_pos_world,
                 hand_true_world=hand_true,
             )
+        clock.lap("recording")
 
         client.stepSimulation()
+        clock.lap("physics stepping")
 
         if settled and the_taker is not None:
             events.note_after_step(
                 client, w, step=k, t_s=t, t_after_s=t + dt, bottle_pos_world=bottle_pos
             )
+        clock.lap("contact queries and events")
+
+    arrays = recorder.arrays(tracker.samples)
+    clock.lap("recording")
 
     return _result(
         w,
@@ -254,7 +278,8 @@ def _simulate(
         person=person,
         the_taker=the_taker,
         events=events.events(),
-        arrays=recorder.arrays(tracker.samples),
+        arrays=arrays,
+        clock=clock,
     )
 
 
@@ -271,6 +296,7 @@ def _result(
     the_taker: taker.Taker | None,
     events: outcome.Events,
     arrays: dict[str, npt.NDArray[Any]],
+    clock: StepClock,
 ) -> TrialResult:
     """The finished episode's metrics and trajectory."""
     result_metrics = outcome.compute_metrics(
@@ -282,6 +308,7 @@ def _result(
         grasp_offset_m=the_taker.grasp_offset_m if the_taker else None,
         bottle_slip_in_grip_m=the_taker.max_slip_m if the_taker else 0.0,
     )
+    clock.lap("metrics")
     meta = trajectory_meta(
         w.client,
         w,
@@ -300,6 +327,7 @@ def _result(
             "tracker": cfg.tracker.__dict__,
         },
     )
+    clock.lap("recording")
     return TrialResult(
         context_m_per_s=context,
         context_estimated_m_per_s=estimated,
