@@ -129,19 +129,30 @@ def physics_floor_s_per_step(steps: int = FLOOR_STEPS) -> float:
 def run_profile(trials: int) -> dict[str, Any]:
     """Where a trial's wall time goes (sim/step_clock.py), over `trials` trials of the
     benchmark's batch in this process, with each trial's single replay built after it; and
-    the physics-only floor beside it. Shares are of the summed wall time of all sections."""
+    the physics-only floor beside it. Shares are of the summed wall time of all sections.
+    Each trial after the first is also put in a pair replay beside the one before (not a
+    section: a comparison's cost), and both replays' median build times are reported."""
     if trials < 1:
         raise ValueError(f"need at least 1 trial to profile, got {trials}")
     clock = StepClock()
     steps = 0
     sim_s = 0.0
+    single_s: list[float] = []
+    pair_s: list[float] = []
+    previous = None
     for context, seed in _jobs(trials):
         result = run_trial(context, INITIAL_MEAN, seed, config=TrialConfig(), clock=clock)
         steps += len(result.trajectory.arrays["step_time_s"])
         sim_s += result.metrics.duration_s
         start = time.perf_counter()
         replay.single_replay(result.trajectory)
-        clock.seconds["replay build"] += time.perf_counter() - start
+        single_s.append(time.perf_counter() - start)
+        clock.seconds["replay build"] += single_s[-1]
+        if previous is not None:  # each trial beside the one before: a comparison's replay
+            start = time.perf_counter()
+            replay.pair_replay(previous, result.trajectory)
+            pair_s.append(time.perf_counter() - start)
+        previous = result.trajectory
     floor = physics_floor_s_per_step()
     total = sum(clock.seconds.values())
     loop = total - clock.seconds["replay build"] - clock.seconds["world build"]
@@ -156,6 +167,8 @@ def run_profile(trials: int) -> dict[str, Any]:
         "floor_realtime_factor": world.TIME_STEP_S / floor,
         "trial_realtime_factor": sim_s / (total - clock.seconds["replay build"]),
         "floor_over_loop": floor / (loop / steps),
+        "single_replay_s_median": statistics.median(single_s),
+        "pair_replay_s_median": statistics.median(pair_s) if pair_s else None,
     }
 
 
@@ -179,5 +192,11 @@ def format_profile(figures: dict[str, Any]) -> str:
         f"{figures['floor_realtime_factor']:.1f}x real time",
         f"trials without their replays: {figures['trial_realtime_factor']:.1f}x real time; "
         f"the floor is {100 * figures['floor_over_loop']:.0f} % of the loop's cost per step",
+        f"replay build, median: single {figures['single_replay_s_median']:.3f} s"
+        + (
+            f", pair {figures['pair_replay_s_median']:.3f} s"
+            if figures["pair_replay_s_median"] is not None
+            else ""
+        ),
     ]
     return "\n".join(lines)

@@ -26,6 +26,8 @@ import numpy as np
 import numpy.typing as npt
 import trimesh
 import viser
+from scipy.spatial.transform import Rotation
+from viser import _messages as viser_messages
 
 from sim import assets
 from sim.figure import FigureFrames, figure_frames
@@ -97,13 +99,56 @@ def wxyz_z_onto(direction: Vec) -> Vec:
     return np.asarray(q / np.linalg.norm(q, axis=1)[:, None], dtype=np.float64)
 
 
+def _set_position(node: viser.SceneNodeHandle, position: tuple[float, ...]) -> None:
+    """viser's public position setter (it skips a pose allclose to the node's)."""
+    node.position = cast(tuple[float, float, float], position)
+
+
+def _set_wxyz(node: viser.SceneNodeHandle, wxyz: tuple[float, ...]) -> None:
+    """viser's public orientation setter (it skips a pose allclose to the node's)."""
+    node.wxyz = cast(tuple[float, float, float, float], wxyz)
+
+
+def _send_position(node: viser.SceneNodeHandle, position: tuple[float, ...]) -> None:
+    """viser's position setter without its `np.allclose` check against the node's pose.
+
+    viser 1.1's setter (viser/_scene_handles.py, `_set_pose_vector`) casts the value, skips
+    it when allclose to the node's, stores it and queues a SetPositionMessage through the
+    scene's `_queue_scene_message`; this does the last two. Private API, pinned by
+    pyproject.toml's viser bound; tests/sim/test_replay_speed.py checks that recordings
+    stay byte for byte those of the public setters.
+    """
+    impl = node._impl
+    impl.position[:] = position
+    impl.api._queue_scene_message(
+        viser_messages.SetPositionMessage(impl.name, cast(tuple[float, float, float], position))
+    )
+
+
+def _send_wxyz(node: viser.SceneNodeHandle, wxyz: tuple[float, ...]) -> None:
+    """viser's orientation setter without its allclose check (see :func:`_send_position`)."""
+    impl = node._impl
+    impl.wxyz[:] = wxyz
+    impl.api._queue_scene_message(
+        viser_messages.SetOrientationMessage(
+            impl.name, cast(tuple[float, float, float, float], wxyz)
+        )
+    )
+
+
 @dataclass
 class _PoseTrack:
     """Scene nodes' per-frame poses, rounded, so that a frame sends only the poses that
-    changed since the frame shown before. viser compares each pose it is given with the
-    node's own (`np.allclose`) and sends nothing for an equal one, so skipping the equal
-    ones here leaves the recording byte for byte the same, and saves viser's check: its
-    pose setters were most of a replay's build (cProfile, 2026-12-18)."""
+    changed since the frame shown before.
+
+    viser compares each pose it is given with the node's own (`np.allclose`, rtol 1e-5,
+    atol 1e-8) and sends nothing for an equal one; that check and the setter's casting were
+    most of a replay's build (cProfile, 2026-12-18). The first frame goes through the public
+    setters, which skip what equals a new node's default pose. After it, a pose is sent only
+    when it differs exactly from the frame shown before; rounded to 1e-3 or 1e-4 and under
+    10 in size (metres, quaternion components), any such change is beyond allclose's
+    tolerance, so it is sent straight (:func:`_send_position`) and the recording stays byte
+    for byte the one the setters make."""
 
     nodes: list[viser.SceneNodeHandle]
     position: Vec  # (n_frames, n_nodes, 3)
@@ -121,20 +166,24 @@ class _PoseTrack:
         if self.shown_frame is None:
             moved = np.ones(len(self.nodes), dtype=bool)
             turned = np.ones(n_turning, dtype=bool)
+            send_position, send_wxyz = _set_position, _set_wxyz
         else:
             moved = np.any(self.position[frame] != self.position[self.shown_frame], axis=1)
             turned = np.any(self.wxyz[frame] != self.wxyz[self.shown_frame], axis=1)
+            send_position, send_wxyz = _send_position, _send_wxyz
+        positions = self.position[frame].tolist()
+        quats = self.wxyz[frame].tolist()
         if self.node_by_node:
             for i, node in enumerate(self.nodes):
                 if moved[i]:
-                    node.position = tuple(self.position[frame, i])
+                    send_position(node, tuple(positions[i]))
                 if i < n_turning and turned[i]:
-                    node.wxyz = tuple(self.wxyz[frame, i])
+                    send_wxyz(node, tuple(quats[i]))
         else:
             for i in np.flatnonzero(moved).tolist():
-                self.nodes[i].position = tuple(self.position[frame, i])
+                send_position(self.nodes[i], tuple(positions[i]))
             for i in np.flatnonzero(turned).tolist():
-                self.nodes[i].wxyz = tuple(self.wxyz[frame, i])
+                send_wxyz(self.nodes[i], tuple(quats[i]))
         self.shown_frame = frame
 
 
@@ -145,51 +194,136 @@ def _wxyz_yaw_pitch(yaw_rad: Vec, pitch_rad: Vec) -> Vec:
     return np.column_stack([c1 * c2, -s1 * s2, c1 * s2, s1 * c2])
 
 
+@functools.lru_cache(maxsize=2)
+def _unit_shape(kind: str) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32]]:
+    """(vertices, faces) of a unit cylinder along z (radius 1, height 1, 12 sides, as the
+    limbs were drawn before) or a unit icosphere (radius 1, 2 subdivisions)."""
+    if kind == "cylinder":
+        mesh = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=12)
+    else:
+        mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    return (np.asarray(mesh.vertices, dtype=np.float32), np.asarray(mesh.faces, dtype=np.uint32))
+
+
+def _linear_rgb(rgb: tuple[int, int, int]) -> tuple[int, int, int]:
+    """An sRGB colour as the linear values a batched mesh's instances are shaded from, so
+    that they show as a node of colour `rgb` does (the sRGB transfer function, IEC 61966-2-1)."""
+    c = np.asarray(rgb, dtype=np.float64) / 255.0
+    linear = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    r, g, b = (int(v) for v in np.round(255.0 * linear))
+    return (r, g, b)
+
+
+def _rounded(values: npt.ArrayLike) -> Vec:
+    """The figure's poses rounded to 1 mm and 1e-3 of a quaternion."""
+    return np.asarray(np.round(np.asarray(values, dtype=np.float64), 3), dtype=np.float64)
+
+
+@dataclass
+class _BatchTrack:
+    """One batched mesh's per-frame instance poses (rounded), sent as one message each
+    when any instance changed since the frame shown before."""
+
+    handle: viser.BatchedMeshHandle
+    position: Vec  # (n_frames, n_instances, 3)
+    wxyz: Vec | None  # (n_frames, n_instances, 4), or None for instances that never turn
+    shown_frame: int | None = None
+
+    def show(self, frame: int) -> None:
+        if self.shown_frame == frame:
+            return
+        last = self.shown_frame
+        if last is None or np.any(self.position[frame] != self.position[last]):
+            self.handle.batched_positions = self.position[frame].astype(np.float32)
+        if self.wxyz is not None and (last is None or np.any(self.wxyz[frame] != self.wxyz[last])):
+            self.handle.batched_wxyzs = self.wxyz[frame].astype(np.float32)
+        self.shown_frame = frame
+
+
+@dataclass
+class _FigureTrack:
+    """The figure's torso (one node), its limbs (a batched mesh) and its joints (two: one
+    for each colour, since a batched mesh's single colour is shaded as a node's is, while
+    per-instance colours came out paler in Chromium)."""
+
+    torso: _PoseTrack
+    limbs: _BatchTrack
+    joints: list[_BatchTrack]  # the clothed joints, then the skin (head and left hand)
+
+    def show(self, frame: int) -> None:
+        self.torso.show(frame)
+        self.limbs.show(frame)
+        for spheres in self.joints:
+            spheres.show(frame)
+
+
 def _add_figure(
     server: viser.ViserServer, prefix: str, fig: FigureFrames, offset: Vec
-) -> _PoseTrack:
+) -> _FigureTrack:
     """The torso box, cylinders between joints and spheres on them (clothing FIGURE_RGB,
-    skin head and left hand; the right hand is the simulated hand's own node)."""
+    skin head and left hand; the right hand is the simulated hand's own node).
+
+    The cylinders are one batched mesh of a unit cylinder scaled to each limb's radius and
+    median length, the spheres two of a unit sphere scaled to each joint's radius: a frame
+    then moves the figure in at most six messages instead of one per part and pose, which
+    made half of a replay's messages (2026-12-18)."""
     scene = server.scene
-    nodes: list[viser.SceneNodeHandle] = []
-    positions, quats = [], []
     width, depth, height = fig.body.torso_box_m()
     pelvis, chest = fig.joint("pelvis") + offset, fig.joint("chest") + offset
     spine = (chest - pelvis) / np.linalg.norm(chest - pelvis, axis=1)[:, None]
-    nodes.append(
-        scene.add_box(f"{prefix}/figure/torso", dimensions=(depth, width, height), color=FIGURE_RGB)
+    torso = _PoseTrack(
+        nodes=[
+            scene.add_box(
+                f"{prefix}/figure/torso", dimensions=(depth, width, height), color=FIGURE_RGB
+            )
+        ],
+        position=_rounded((chest - spine * (height / 2.0))[:, None, :]),
+        wxyz=_rounded(_wxyz_yaw_pitch(fig.facing_rad, fig.torso_pitch_rad)[:, None, :]),
     )
-    positions.append(chest - spine * (height / 2.0))
-    quats.append(_wxyz_yaw_pitch(fig.facing_rad, fig.torso_pitch_rad))
+    positions, quats, scales = [], [], []
     for a, b, radius in fig.limbs:
         pa, pb = fig.joint(a) + offset, fig.joint(b) + offset
         length = float(np.median(np.linalg.norm(pb - pa, axis=1)))
-        nodes.append(
-            scene.add_cylinder(
-                f"{prefix}/figure/{a}-{b}",
-                radius=radius,
-                height=length,
-                color=FIGURE_RGB,
-                radial_segments=12,
-            )
-        )
         positions.append((pa + pb) / 2.0)
         quats.append(wxyz_z_onto(pb - pa))
-    for joint, radius in fig.body.joint_spheres():
-        skin = joint in ("head", "l_hand")
-        nodes.append(
-            scene.add_icosphere(
-                f"{prefix}/figure/{joint}",
-                radius=radius,
-                color=SKIN_RGB if skin else FIGURE_RGB,
-                subdivisions=2,
-            )
+        scales.append((radius, radius, length))
+    limb_position = _rounded(np.stack(positions, axis=1))
+    limb_wxyz = _rounded(np.stack(quats, axis=1))
+    vertices, faces = _unit_shape("cylinder")
+    limbs = scene.add_batched_meshes_simple(
+        f"{prefix}/figure/limbs",
+        vertices=vertices,
+        faces=faces,
+        batched_wxyzs=limb_wxyz[0],
+        batched_positions=limb_position[0],
+        batched_scales=np.array(scales),
+        batched_colors=_linear_rgb(FIGURE_RGB),
+        lod="off",
+    )
+    spheres = []
+    for part, skin in (("joints", False), ("skin", True)):  # clothing, then head and left hand
+        chosen = [
+            (joint, radius)
+            for joint, radius in fig.body.joint_spheres()
+            if (joint in ("head", "l_hand")) == skin
+        ]
+        position = _rounded(np.stack([fig.joint(j) + offset for j, _ in chosen], axis=1))
+        vertices, faces = _unit_shape("icosphere")
+        handle = scene.add_batched_meshes_simple(
+            f"{prefix}/figure/{part}",
+            vertices=vertices,
+            faces=faces,
+            batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (len(chosen), 1)),
+            batched_positions=position[0],
+            batched_scales=np.array([radius for _, radius in chosen]),
+            batched_colors=_linear_rgb(SKIN_RGB if skin else FIGURE_RGB),
+            lod="off",
         )
-        positions.append(fig.joint(joint) + offset)
-    return _PoseTrack(
-        nodes=nodes,
-        position=np.round(np.stack(positions, axis=1), 3).astype(np.float64),
-        wxyz=np.round(np.stack(quats, axis=1), 3).astype(np.float64),
+        spheres.append(_BatchTrack(handle, position=position, wxyz=None, shown_frame=0))
+    return _FigureTrack(
+        torso=torso,
+        limbs=_BatchTrack(limbs, position=limb_position, wxyz=limb_wxyz, shown_frame=0),
+        joints=spheres,
     )
 
 
@@ -201,7 +335,7 @@ class _Placed:
     prefix: str
     offset: Vec
     bodies: _PoseTrack
-    figure: _PoseTrack
+    figure: _FigureTrack
     arrow_name: str
     arrow_shown: bool
     start_s: float
@@ -222,7 +356,7 @@ def _place(server: viser.ViserServer, traj: Trajectory, prefix: str, offset: Vec
     )
     nodes: list[viser.SceneNodeHandle] = []
     for name in traj.body_names:
-        node = f"{prefix}/{name}"
+        node = f"{prefix}/{PALM}/{name}" if name.startswith(FINGER_PREFIX) else f"{prefix}/{name}"
         nodes.append(scene.add_frame(node, show_axes=False))
         if name == "bottle":
             scene.add_cylinder(
@@ -256,13 +390,8 @@ def _place(server: viser.ViserServer, traj: Trajectory, prefix: str, offset: Vec
                 receive_shadow=False,
             )
             halos.append((float(when), halo))
-    quat = np.asarray(traj.arrays["body_quat_xyzw"], dtype=np.float64)
-    bodies = _PoseTrack(  # the rounding each pose was sent with before: the same bytes
-        nodes=nodes,
-        position=np.round(np.asarray(traj.arrays["body_pos_world"]) + offset, 4),
-        wxyz=np.round(quat[..., [3, 0, 1, 2]], 4),
-        node_by_node=True,
-    )
+    position, wxyz = _body_poses(traj, offset)
+    bodies = _PoseTrack(nodes=nodes, position=position, wxyz=wxyz, node_by_node=True)
     return _Placed(
         traj=traj,
         prefix=prefix,
@@ -274,6 +403,36 @@ def _place(server: viser.ViserServer, traj: Trajectory, prefix: str, offset: Vec
         start_s=_replay_start(traj),
         halos=halos,
     )
+
+
+PALM = "hand_palm"
+FINGER_PREFIX = "finger_"
+
+
+def _body_poses(traj: Trajectory, offset: Vec) -> tuple[Vec, Vec]:
+    """Each body's pose per frame as its scene node takes it: positions (n_frames, n, 3)
+    and quaternions (n_frames, n, 4) (w, x, y, z), rounded to 0.1 mm and 1e-4.
+
+    In the world frame (shifted by `offset`), but the fingers' phalanges in the palm's
+    frame: they are the palm node's children, so a frame in which only the arm moves sends
+    no finger pose (nine of the seventeen links; 2026-12-18). p_local = R_palmᵀ (p − p_palm),
+    q_local = q_palm⁻¹ ⊗ q, with w ≥ 0, the quaternion rounded to 1e-3 (a turn of about
+    0.1°, 0.1 mm at a phalanx's tip): the squeezing springs jitter the phalanges by less
+    than that in almost every frame, which at 1e-4 was a message a frame for each.
+    """
+    names = traj.body_names
+    position = np.asarray(traj.arrays["body_pos_world"], dtype=np.float64) + offset
+    quat_xyzw = np.array(traj.arrays["body_quat_xyzw"], dtype=np.float64)  # a copy
+    fingers = [i for i, name in enumerate(names) if name.startswith(FINGER_PREFIX)]
+    if fingers:
+        palm = names.index(PALM)
+        n_frames = position.shape[0]
+        to_palm = Rotation.from_quat(quat_xyzw[:, palm]).inv()  # (n_frames,)
+        for i in fingers:
+            position[:, i] = to_palm.apply(position[:, i] - position[:, palm])
+            local = to_palm * Rotation.from_quat(quat_xyzw[:, i])
+            quat_xyzw[:, i] = np.round(local.as_quat(canonical=True).reshape(n_frames, 4), 3)
+    return np.round(position, 4), np.round(quat_xyzw[..., [3, 0, 1, 2]], 4)
 
 
 def human_force_on_bottle_world(traj: Trajectory) -> Vec:
@@ -297,7 +456,8 @@ def _update(server: viser.ViserServer, placed: _Placed, t_s: float) -> None:
         showing = when <= t_s < when + EVENT_HALO_S
         if showing:
             halo.position = tuple(np.round(bottle, 3))
-        halo.visible = showing
+        if halo.visible != showing:  # viser sends nothing for an unchanged one either
+            halo.visible = showing
     events = placed.traj.meta.get("events", {})
     contact, release = events.get("first_contact_s"), events.get("release_s")
     step = _index_at(arrays["step_time_s"], t_s)

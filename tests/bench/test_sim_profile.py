@@ -9,12 +9,13 @@ from sim.step_clock import SECTIONS
 
 
 def test_the_profile_accounts_for_every_section_and_the_floor() -> None:
-    figures = run_profile(1)
+    figures = run_profile(2)
     assert set(figures["seconds"]) == {*SECTIONS, "replay build"}
     assert sum(figures["shares"].values()) == pytest.approx(1.0)
     physics_per_step = figures["seconds"]["physics stepping"] / figures["steps"]
     assert figures["loop_s_per_step"] > physics_per_step > 0.0
     assert figures["floor_s_per_step"] > 0.0
+    assert figures["pair_replay_s_median"] > 0.0  # the second trial beside the first
     text = format_profile(figures)
     assert "replay build" in text and "physics-only floor" in text
     with pytest.raises(ValueError, match="at least 1 trial"):

@@ -87,53 +87,65 @@ def test_single_and_pair_replays_are_viser_recordings(pair: tuple) -> None:
         assert both.count(side + b"lbr_iiwa_link_4") >= 2  # added, then moved frame by frame
         assert side + b"force" in both
         assert side + b"contact_halo" in both and side + b"release_halo" in both
-        for part in (b"figure/torso", b"figure/head", b"figure/l_knee-l_ankle"):
+        for part in (b"figure/torso", b"figure/limbs", b"figure/joints"):
             assert both.count(side + part) >= 2  # the person is drawn, and walks
     # No text in the scene: the page draws the A/B badges and the event timeline.
     assert b"LabelMessage" not in one and b"LabelMessage" not in both
     assert b"/a/label" not in both
 
 
-class _Node:
-    """A scene node that keeps what it was given, in order (a viser handle's pose props)."""
-
-    def __init__(self, log: list[tuple[int, str, tuple]], k: int) -> None:
-        self.__dict__.update(_log=log, _k=k, position=None, wxyz=None)
-
-    def __setattr__(self, name: str, value: tuple) -> None:
-        self._log.append((self._k, name, tuple(float(v) for v in value)))
-        self.__dict__[name] = value
-
-
 def test_a_pose_track_sends_a_frame_s_changed_poses_only_and_ends_on_the_frame() -> None:
-    """Frames A, A, B, A: all of A, nothing, B's changed poses, A's again; each node ends
-    holding the shown frame's pose; node by node, a node's position comes before its turn."""
+    """Frames A, A, B, A on real viser nodes: A's poses but the one equal to a new node's
+    default (the public setters' skip), nothing, B's changed poses, A's again; each node
+    ends holding the shown frame's pose; node by node, a node's position comes before its
+    turn. (The recorder's message list is read from viser's serializer.)"""
+    from sim.replay import _recording_server
     from sim.replay_scene import _PoseTrack
 
-    a_pos, b_pos = np.zeros((2, 3)), np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
-    a_turn, b_turn = np.array([[1.0, 0, 0, 0]]), np.array([[0.0, 1.0, 0, 0]])
-    log: list[tuple[int, str, tuple]] = []
-    nodes = [_Node(log, k) for k in range(2)]
-    track = _PoseTrack(
-        nodes=nodes,  # type: ignore[arg-type]
-        position=np.stack([a_pos, a_pos, b_pos, a_pos]),
-        wxyz=np.stack([a_turn, a_turn, b_turn, a_turn]),  # node 0 turns, node 1 does not
-        node_by_node=True,
-    )
-    sent = []
-    for frame in range(4):
-        track.show(frame)
-        sent.append([(k, name) for k, name, _ in log])
-        log.clear()
-        for k, node in enumerate(nodes):
-            assert node.position == tuple(track.position[frame, k])
-        assert nodes[0].wxyz == tuple(track.wxyz[frame, 0])
+    a_pos = np.array([[0.1, 0.0, 0.0], [0.0, 0.0, 0.0]])  # node 1 starts at viser's default
+    b_pos = np.array([[0.1, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    a_turn, b_turn = np.array([[0.0, 0.0, 0.0, 1.0]]), np.array([[0.0, 1.0, 0.0, 0.0]])
+    with _recording_server() as server:
+        nodes = [server.scene.add_frame(f"/n{k}", show_axes=False) for k in range(2)]
+        serializer = server.get_scene_serializer()
+        track = _PoseTrack(
+            nodes=nodes,
+            position=np.stack([a_pos, a_pos, b_pos, a_pos]),
+            wxyz=np.stack([a_turn, a_turn, b_turn, a_turn]),  # node 0 turns, node 1 does not
+            node_by_node=True,
+        )
+        sent = []
+        for frame in range(4):
+            before = len(serializer._messages)
+            track.show(frame)
+            sent.append([(m["name"], m["type"]) for _, m in serializer._messages[before:]])
+            for k, node in enumerate(nodes):
+                assert tuple(node.position) == tuple(track.position[frame, k])
+            assert tuple(nodes[0].wxyz) == tuple(track.wxyz[frame, 0])
+    pos, turn = "SetPositionMessage", "SetOrientationMessage"
     assert sent == [
-        [(0, "position"), (0, "wxyz"), (1, "position")],
+        [("/n0", pos), ("/n0", turn)],
         [],
-        [(0, "wxyz"), (1, "position")],
-        [(0, "wxyz"), (1, "position")],
+        [("/n0", turn), ("/n1", pos)],
+        [("/n0", turn), ("/n1", pos)],
     ]
+
+
+def test_a_replay_is_the_one_viser_s_public_setters_make() -> None:
+    """The pose track sends poses past viser's setters (sim/replay_scene.py
+    `_send_position`); with every pose through the public setters instead, a single and a
+    pair replay come out byte for byte the same."""
+    from sim import replay_scene
+
+    trajectories = [
+        cached_trial(c, tuple(INITIAL_MEAN), seed).trajectory for c, seed in ((0.5, 0), (0.2, 1))
+    ]
+    direct = (replay.single_replay(trajectories[0]), replay.pair_replay(*trajectories))
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(replay_scene, "_send_position", replay_scene._set_position)
+        patch.setattr(replay_scene, "_send_wxyz", replay_scene._set_wxyz)
+        public = (replay.single_replay(trajectories[0]), replay.pair_replay(*trajectories))
+    assert direct == public
 
 
 def test_a_replay_is_bit_reproducible(pair: tuple) -> None:
