@@ -29,6 +29,7 @@ from sim import assets, taker, world
 from sim import metrics as outcome
 from sim.params import ControllerParams
 from sim.step_clock import NO_CLOCK, StepClock
+from sim.tracker import Tracker, TrackerConfig
 from sim.trajectory import Trajectory
 from sim.trial_context import ContextEstimator, ParamsOrPolicy, Policy, Vec
 from sim.trial_context import resolve as _resolve
@@ -80,7 +81,7 @@ class TrialConfig:
     settle_s: float = 0.1  # from world.FINGER_GRASP_Q_RAD the grasp settles within 0.1 s
     after_release_s: float = 0.6
     after_failure_s: float = 0.4
-    tracker: taker.TrackerConfig = field(default_factory=taker.TrackerConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
     p_min_counts: float = P_MIN_COUNTS
     # Holding command before ω is known (the initial policy's slope).
     pre_context_slope_counts_per_n: float = 2.75
@@ -126,7 +127,7 @@ def run_trial(
         fixed = _resolve(params, math.nan)
     person_seq, tracker_seq = np.random.SeedSequence(seed).spawn(2)
     person = taker.sample_person(float(context), np.random.default_rng(person_seq))
-    tracker = taker.Tracker(cfg.tracker, np.random.default_rng(tracker_seq))
+    tracker = Tracker(cfg.tracker, np.random.default_rng(tracker_seq))
 
     with world.fresh_world() as w:
         clock.lap("world build")
@@ -143,7 +144,7 @@ def _simulate(
     fixed: ControllerParams | None,
     seed: int,
     person: taker.Person,
-    tracker: taker.Tracker,
+    tracker: Tracker,
     clock: StepClock,
 ) -> TrialResult:
     """Step the world, the person, the tracker and the robot until the episode ends."""

@@ -2,7 +2,7 @@
 
 One job: from the tracker's samples [(t (s), hand position (3,) m, world frame)], estimate
 the person's approach speed (m/s) once, when the tracked hand first comes within
-taker.CONTEXT_WINDOW_M (1 m) of the bottle's grip point; and turn `params` (a fixed ω or a
+CONTEXT_WINDOW_M (1 m) of the bottle's grip point; and turn `params` (a fixed ω or a
 policy, a callable from the estimated speed to ω) into ControllerParams.
 
 The estimate uses the samples from beyond 1 m, or all the tracker delivered if fewer than
@@ -17,8 +17,12 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import numpy.typing as npt
 
-from sim import taker
 from sim.params import ControllerParams, validate
+from sim.tracker import estimate_speed
+
+# The robot estimates the approach speed while the tracked hand is farther than this from
+# the bottle's grip point (ours; the paper: "while the person is still more than 1 m away").
+CONTEXT_WINDOW_M = 1.0
 
 Vec = npt.NDArray[np.float64]
 Policy = Callable[[float], "ControllerParams | Sequence[float] | npt.NDArray[np.float64]"]
@@ -64,12 +68,12 @@ class ContextEstimator:
             and (len(far_samples) == 0 or samples[-1] is not far_samples[-1])
         ):
             latest = samples[-1]
-            if math.hypot(*(latest[1] - self.grip_home_world)) > taker.CONTEXT_WINDOW_M:
+            if math.hypot(*(latest[1] - self.grip_home_world)) > CONTEXT_WINDOW_M:
                 far_samples.append(latest)
             elif len(far_samples) >= 3 or len(samples) >= 3:
                 # Normally from the samples beyond 1 m; if the tracker delivered too
                 # few of those, from everything it delivered so far.
-                self.estimated_m_per_s = taker.estimate_speed(
+                self.estimated_m_per_s = estimate_speed(
                     far_samples if len(far_samples) >= 3 else samples
                 )
                 return self.estimated_m_per_s

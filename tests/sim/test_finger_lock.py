@@ -12,15 +12,16 @@ import numpy as np
 import pybullet
 import pytest
 
-from sim import control, taker, world
+from sim import control, world
 from sim.finger_lock import FingerLock
 from sim.params import INITIAL_MEAN, LOW
+from sim.tracker import TrackerConfig
 from sim.trial import G_BOTTLE_N, TrialConfig
 from tests.sim.conftest import cached_trial
 
 P_MIN = TrialConfig().p_min_counts
 HOLDING = P_MIN + G_BOTTLE_N * 2.75  # the untouched bottle's command at the initial slope
-GEAR = TrialConfig(tracker=taker.TrackerConfig(loss_probability=0.0), finger_gear=True)
+GEAR = TrialConfig(tracker=TrackerConfig(loss_probability=0.0), finger_gear=True)
 
 
 def held_hand(

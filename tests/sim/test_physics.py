@@ -9,11 +9,12 @@ import pytest
 
 from sim import taker
 from sim.params import HIGH, INITIAL_MEAN, LOW
+from sim.tracker import TrackerConfig
 from sim.trial import G_BOTTLE_N, TrialConfig, run_trial
 from tests.sim.conftest import cached_trial, omega_with
 
 STATIC_SEEDS = range(4)
-NO_TRACKING_LOSS = TrialConfig(tracker=taker.TrackerConfig(loss_probability=0.0))
+NO_TRACKING_LOSS = TrialConfig(tracker=TrackerConfig(loss_probability=0.0))
 
 
 @pytest.mark.parametrize("seed", STATIC_SEEDS)
@@ -201,7 +202,7 @@ def test_window_that_never_contains_the_hand_keeps_the_arm_home() -> None:
 
 def test_lost_track_is_reported_and_the_arm_stops_following() -> None:
     config = TrialConfig(
-        tracker=taker.TrackerConfig(loss_probability=1.0, loss_after_context_s=(0.5, 0.5))
+        tracker=TrackerConfig(loss_probability=1.0, loss_after_context_s=(0.5, 0.5))
     )
     result = run_trial(0.4, INITIAL_MEAN, 5, config=config)
     assert result.metrics.failure_kind == "tracking_lost"
@@ -228,7 +229,7 @@ def test_wrist_sensor_reads_the_bottle_weight_while_holding() -> None:
 
 def test_a_hand_lost_after_the_handover_does_not_spoil_it() -> None:
     late_loss = TrialConfig(
-        tracker=taker.TrackerConfig(loss_probability=1.0, loss_after_context_s=(2.5, 2.5))
+        tracker=TrackerConfig(loss_probability=1.0, loss_after_context_s=(2.5, 2.5))
     )
     result = run_trial(0.5, INITIAL_MEAN, 0, config=late_loss)
     assert result.events.release_s is not None
