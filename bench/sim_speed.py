@@ -140,9 +140,11 @@ def run_profile(trials: int) -> dict[str, Any]:
     single_s: list[float] = []
     pair_s: list[float] = []
     previous = None
+    config = TrialConfig()
+    settle_steps = round(config.settle_s / world.TIME_STEP_S)  # stepped, not recorded
     for context, seed in _jobs(trials):
-        result = run_trial(context, INITIAL_MEAN, seed, config=TrialConfig(), clock=clock)
-        steps += len(result.trajectory.arrays["step_time_s"])
+        result = run_trial(context, INITIAL_MEAN, seed, config=config, clock=clock)
+        steps += len(result.trajectory.arrays["step_time_s"]) + settle_steps
         sim_s += result.metrics.duration_s
         start = time.perf_counter()
         replay.single_replay(result.trajectory)
@@ -156,6 +158,8 @@ def run_profile(trials: int) -> dict[str, Any]:
     floor = physics_floor_s_per_step()
     total = sum(clock.seconds.values())
     loop = total - clock.seconds["replay build"] - clock.seconds["world build"]
+    physics = clock.seconds["physics stepping"] / steps
+    trials_s = total - clock.seconds["replay build"]
     return {
         "trials": trials,
         "steps": steps,
@@ -163,10 +167,13 @@ def run_profile(trials: int) -> dict[str, Any]:
         "seconds": dict(clock.seconds),
         "shares": {k: v / total for k, v in clock.seconds.items()},
         "loop_s_per_step": loop / steps,
+        "physics_s_per_step": physics,
+        "physics_realtime_factor": world.TIME_STEP_S / physics,
         "floor_s_per_step": floor,
         "floor_realtime_factor": world.TIME_STEP_S / floor,
-        "trial_realtime_factor": sim_s / (total - clock.seconds["replay build"]),
-        "floor_over_loop": floor / (loop / steps),
+        "trial_realtime_factor": sim_s / trials_s,
+        "physics_over_loop": physics / (loop / steps),
+        "trial_over_physics": (sim_s / trials_s) / (world.TIME_STEP_S / physics),
         "single_replay_s_median": statistics.median(single_s),
         "pair_replay_s_median": statistics.median(pair_s) if pair_s else None,
     }
@@ -186,12 +193,15 @@ def format_profile(figures: dict[str, Any]) -> str:
     lines += [
         "",
         f"loop per physics step (all but world build and replay): "
-        f"{1e6 * figures['loop_s_per_step']:.0f} µs",
-        f"physics-only floor (stepSimulation alone, the same world): "
+        f"{1e6 * figures['loop_s_per_step']:.0f} µs, of which stepSimulation "
+        f"{1e6 * figures['physics_s_per_step']:.0f} µs "
+        f"({100 * figures['physics_over_loop']:.0f} %; alone "
+        f"{figures['physics_realtime_factor']:.1f}x real time)",
+        f"physics-only floor (the same world stepped alone, the arm held by motors): "
         f"{1e6 * figures['floor_s_per_step']:.0f} µs a step, "
         f"{figures['floor_realtime_factor']:.1f}x real time",
-        f"trials without their replays: {figures['trial_realtime_factor']:.1f}x real time; "
-        f"the floor is {100 * figures['floor_over_loop']:.0f} % of the loop's cost per step",
+        f"trials without their replays: {figures['trial_realtime_factor']:.1f}x real time, "
+        f"{100 * figures['trial_over_physics']:.0f} % of the in-trial physics' speed",
         f"replay build, median: single {figures['single_replay_s_median']:.3f} s"
         + (
             f", pair {figures['pair_replay_s_median']:.3f} s"

@@ -53,7 +53,7 @@ def finger_motor_targets(p_counts: float, q_fingers_rad: Vec) -> tuple[Vec, Vec]
     (implicit, stable) position motor whose torque cap is k·|q_t − q|, clipped to
     [holding, limit]: a blocked finger squeezes in proportion to how far its command lies
     inside the object, as the real gripper's position control with a force limit does.
-    (An explicit spring torque on the 15-gram phalanges diverges at 240 Hz.)
+    (An explicit spring torque on the 50-120 g phalanges diverges at 240 Hz.)
     """
     q_target = FINGER_OPEN_RAD + (FINGER_CLOSED_RAD - FINGER_OPEN_RAD) * (
         p_counts / FINGER_COUNTS_MAX
@@ -67,7 +67,7 @@ def finger_motor_targets(p_counts: float, q_fingers_rad: Vec) -> tuple[Vec, Vec]
     return q_target, caps
 
 
-FINGER_CAP_SMOOTHING = 0.2  # per step: a low-pass with a time constant of about 17 ms
+FINGER_CAP_SMOOTHING = 0.2  # per step: a low-pass with a time constant of about 19 ms
 
 
 class FingerDrive:

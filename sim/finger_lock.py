@@ -8,15 +8,21 @@ gripper's force-limited position control does, but a pull of about 40 N drags th
 out through them at any command.
 
 Here each phalanx joint j keeps its spring and gets a lower joint limit L_j, the motor's
-position, that a load cannot move: a pull pushes the phalanx open only down to L_j.
-With q_j the phalanx angle and q_t,j the command's angle (q_open + (q_closed − q_open)·p/255),
-each physics step:
+position, that a load cannot move: a pull pushes the phalanx open only down to L_j; and an
+upper limit U_j just past the command, so that the motor drives the phalanx open when the
+command opens (by the limit's constraint, not the spring's capped torque). With q_j the
+phalanx angle, q_t,j the command's angle (q_open + (q_closed − q_open)·p/255) and s the
+slack LOCK_SLACK_RAD, each physics step:
 
-    L_j ← max(L_j, q_j − LOCK_SLACK_RAD)   while q_t,j > q_j  (the motor follows a closing finger)
-    L_j ← min(L_j, q_t,j)                  (the command alone opens it)
+    L_j ← max(L_j, q_j − s)   while q_t,j > q_j  (the motor follows a closing finger)
+    L_j ← max(min(L_j, q_t,j), lower_j)          (the command alone opens it)
+    U_j ← min(q_t,j + s, upper_j)
 
-so the spring still sets the squeeze, and the finger law alone lets the bottle go: the
-phalanges open past where they hold the bottle only once the command is below it. Joint
+(lower_j, upper_j the joint's own range). The spring still sets the squeeze, and the finger
+law alone lets the bottle go: the phalanges open past where they hold the bottle only once
+the command is below it. A phalanx that starts more than s past the command (the settled
+grasp leaves finger a's distal one 9 mrad past the holding command) is set back on the
+first step. Joint
 limits are solved as constraints in PyBullet (changeDynamics jointLowerLimit, measured
 here to act at run time), which keeps the stop stiff without the chatter of a stiff motor
 on 50-120 g phalanges at 240 Hz (docs/world.md#fingers-a-pull-cannot-open).

@@ -10,10 +10,11 @@ flashes round the bottle, at release an orange one, each for EVENT_HALO_S of tri
 There is no text in the scene: the page draws the A/B badges and the event timeline.
 The lighting is :func:`_light`'s.
 
-Poses are rounded (robot and bottle to 0.1 mm and 1e-4 of a quaternion, the figure to
-1 mm and 1e-3), invisibly, so that a still node sends nothing and the file compresses
-well. sim/replay.py owns the recording server and the frame loop; this module adds one
-trial's nodes to a server (:func:`_place`) and sets them for a trial time (:func:`_update`).
+Poses are rounded (robot and bottle to 0.1 mm and 1e-4 of a quaternion, the phalanges'
+turns in the palm's frame to 1e-3, the figure to 1 mm and 1e-3), invisibly, so that a still
+node sends nothing and the file compresses well. sim/replay.py owns the recording server
+and the frame loop; this module adds one trial's nodes to a server (:func:`_place`) and
+sets them for a trial time (:func:`_update`).
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ FORCE_ARROW_M_PER_N = 0.01
 EVENT_HALO_S = 0.3  # the contact / release halo shows this long (trial time)
 MESH_DIR = assets.IIWA_URDF.parent / "meshes"
 G_BOTTLE_N = assets.BOTTLE.mass_kg * 9.81
+PALM = assets.PALM_LINK_NAME
+FINGER_PREFIX = "finger_"  # the phalanges' link names (sim/assets.py finger_joint_names)
 
 # Colours. FIGURE_RGB is the person's clothing and nothing else in the scene uses its hue
 # (a browser test finds the figure's pixels by it).
@@ -76,7 +79,7 @@ def _add_link_geometry(server: viser.ViserServer, node: str, link: str) -> None:
             color=(60, 60, 70),
             position=(0.0, 0.0, assets.PALM_SIZE_M[2] / 2),
         )
-    elif link.startswith("finger_"):
+    elif link.startswith(FINGER_PREFIX):
         index = int(link.rsplit("_", 1)[1]) - 1
         length = assets.PHALANGES[index].length_m
         scene.add_box(
@@ -115,8 +118,9 @@ def _send_position(node: viser.SceneNodeHandle, position: tuple[float, ...]) -> 
     viser 1.1's setter (viser/_scene_handles.py, `_set_pose_vector`) casts the value, skips
     it when allclose to the node's, stores it and queues a SetPositionMessage through the
     scene's `_queue_scene_message`; this does the last two. Private API, pinned by
-    pyproject.toml's viser bound; tests/sim/test_replay_speed.py checks that recordings
-    stay byte for byte those of the public setters.
+    pyproject.toml's viser bound; tests/sim/test_trajectory_and_replay.py
+    (test_a_replay_is_the_one_viser_s_public_setters_make) checks that recordings stay byte
+    for byte those of the public setters.
     """
     impl = node._impl
     impl.position[:] = position
@@ -136,6 +140,12 @@ def _send_wxyz(node: viser.SceneNodeHandle, wxyz: tuple[float, ...]) -> None:
     )
 
 
+# Below this size (m) a change of a pose rounded to 1e-4 is never within np.allclose's
+# tolerance (atol 1e-8 + rtol 1e-5 · |value| < 1e-4 for |value| < 9.999): a track whose
+# poses all stay under it may send past viser's check, any other goes through the setters.
+DIRECT_SEND_MAX = 9.0
+
+
 @dataclass
 class _PoseTrack:
     """Scene nodes' per-frame poses, rounded, so that a frame sends only the poses that
@@ -146,9 +156,10 @@ class _PoseTrack:
     most of a replay's build (cProfile, 2026-12-18). The first frame goes through the public
     setters, which skip what equals a new node's default pose. After it, a pose is sent only
     when it differs exactly from the frame shown before; rounded to 1e-3 or 1e-4 and under
-    10 in size (metres, quaternion components), any such change is beyond allclose's
-    tolerance, so it is sent straight (:func:`_send_position`) and the recording stays byte
-    for byte the one the setters make."""
+    DIRECT_SEND_MAX in size (metres, quaternion components), any such change is beyond
+    allclose's tolerance, so it is sent straight (:func:`_send_position`) and the recording
+    stays byte for byte the one the setters make. A track with a larger pose keeps the
+    setters throughout."""
 
     nodes: list[viser.SceneNodeHandle]
     position: Vec  # (n_frames, n_nodes, 3)
@@ -158,19 +169,23 @@ class _PoseTrack:
     # and then every orientation (the figure's): the recording's message order
     node_by_node: bool = False
 
+    def __post_init__(self) -> None:
+        self.direct = bool(np.abs(self.position).max(initial=0.0) < DIRECT_SEND_MAX)
+
     def show(self, frame: int) -> None:
         """Give the nodes frame `frame`'s poses, those that changed only."""
         if self.shown_frame == frame:
             return
         n_turning = self.wxyz.shape[1]
+        send_position, send_wxyz = _set_position, _set_wxyz
         if self.shown_frame is None:
             moved = np.ones(len(self.nodes), dtype=bool)
             turned = np.ones(n_turning, dtype=bool)
-            send_position, send_wxyz = _set_position, _set_wxyz
         else:
             moved = np.any(self.position[frame] != self.position[self.shown_frame], axis=1)
             turned = np.any(self.wxyz[frame] != self.wxyz[self.shown_frame], axis=1)
-            send_position, send_wxyz = _send_position, _send_wxyz
+            if self.direct:
+                send_position, send_wxyz = _send_position, _send_wxyz
         positions = self.position[frame].tolist()
         quats = self.wxyz[frame].tolist()
         if self.node_by_node:
@@ -242,9 +257,9 @@ class _BatchTrack:
 
 @dataclass
 class _FigureTrack:
-    """The figure's torso (one node), its limbs (a batched mesh) and its joints (two: one
-    for each colour, since a batched mesh's single colour is shaded as a node's is, while
-    per-instance colours came out paler in Chromium)."""
+    """The figure's torso (one node), its limbs (a batched mesh) and its joints (two, one
+    for each colour; a batched mesh's colour, one or per instance, is shaded as linear, so
+    it is given linear (:func:`_linear_rgb`) to show as a node of that colour does)."""
 
     torso: _PoseTrack
     limbs: _BatchTrack
@@ -405,10 +420,6 @@ def _place(server: viser.ViserServer, traj: Trajectory, prefix: str, offset: Vec
     )
 
 
-PALM = "hand_palm"
-FINGER_PREFIX = "finger_"
-
-
 def _body_poses(traj: Trajectory, offset: Vec) -> tuple[Vec, Vec]:
     """Each body's pose per frame as its scene node takes it: positions (n_frames, n, 3)
     and quaternions (n_frames, n, 4) (w, x, y, z), rounded to 0.1 mm and 1e-4.
@@ -456,7 +467,7 @@ def _update(server: viser.ViserServer, placed: _Placed, t_s: float) -> None:
         showing = when <= t_s < when + EVENT_HALO_S
         if showing:
             halo.position = tuple(np.round(bottle, 3))
-        if halo.visible != showing:  # viser sends nothing for an unchanged one either
+        if halo.visible != showing:  # as viser's setter would skip it, without the call
             halo.visible = showing
     events = placed.traj.meta.get("events", {})
     contact, release = events.get("first_contact_s"), events.get("release_s")

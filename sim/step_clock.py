@@ -11,7 +11,8 @@ from __future__ import annotations
 import time
 from collections import defaultdict
 
-# The sections, in the order a trial meets them (docs/benchmarks.md#simulator-speed).
+# The sections, in the order a trial meets them (docs/benchmarks.md, "Where a trial's
+# time goes").
 SECTIONS = (
     "world build",
     "state and sensor reads",

@@ -118,7 +118,6 @@ def run_trial(
     """
     cfg = config or TrialConfig()
     clock = clock or NO_CLOCK
-    clock.start()
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     seed = int(seed)
@@ -129,6 +128,7 @@ def run_trial(
     person = taker.sample_person(float(context), np.random.default_rng(person_seq))
     tracker = Tracker(cfg.tracker, np.random.default_rng(tracker_seq))
 
+    clock.start()
     with world.fresh_world() as w:
         clock.lap("world build")
         result = _simulate(w, cfg, float(context), params, fixed, seed, person, tracker, clock)

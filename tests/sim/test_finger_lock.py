@@ -118,10 +118,9 @@ def test_the_command_filter_is_the_authors_low_pass() -> None:
     for dt_s in (1.0 / 240.0, 1.0 / 1000.0):
         f = control.FingerCommandFilter(dt_s)
         assert f.update(100.0) == 100.0
-        steps = round(0.1 / dt_s)
-        for _ in range(steps):
+        for _ in range(round(0.1 / dt_s)):  # 100 ms: ten of their cycles
             p = f.update(0.0)
-        assert p == pytest.approx(100.0 * 0.9 ** (steps * dt_s / 0.01), rel=1e-9)
+        assert p == pytest.approx(34.87, abs=0.01)  # 100 × 0.9¹⁰
     time_constant_s = -control.AUTHORS_CYCLE_S / math.log(control.AUTHORS_FILTER_KEEP)
     assert 0.090 < time_constant_s < 0.100
 
@@ -130,17 +129,15 @@ def test_the_command_filter_is_the_authors_low_pass() -> None:
 def test_the_disliked_static_controller_releases_late_at_a_high_force(seed: int) -> None:
     """The paper: low translational stiffness with a stiff finger releases too late (1-2 s)
     and is disliked. With the stops, the bottle comes free only once the person's pull has
-    opened the stiff finger law far enough: the handover takes at least 0.25 s longer than
-    the initial mean's, beyond 1 s, at 25 N more pull (or it is not released at all)."""
+    opened the stiff finger law far enough: every one is released (the paper's were not),
+    but the handover takes at least 0.25 s longer than the initial mean's, beyond 1 s, at
+    25 N more pull."""
     disliked = INITIAL_MEAN.copy()
     disliked[1:4] = LOW[1:4]
     disliked[4] = LOW[4]
     m = cached_trial(0.2, tuple(disliked), seed, GEAR).metrics
     usual = cached_trial(0.2, tuple(INITIAL_MEAN), seed, GEAR).metrics
     assert usual.success and usual.handover_duration_s is not None
-    if not m.success:
-        assert m.failure_kind == "not_released"
-        return
-    assert m.handover_duration_s is not None
+    assert m.success and m.handover_duration_s is not None
     assert m.handover_duration_s > max(1.0, usual.handover_duration_s + 0.25)
     assert m.peak_human_force_n > usual.peak_human_force_n + 25.0

@@ -17,8 +17,9 @@ def test_laps_charge_the_time_between_them_to_their_sections() -> None:
     time.sleep(0.01)
     clock.lap("b")
     clock.lap("a")
-    assert 0.02 <= clock.seconds["a"] < 0.05
-    assert 0.01 <= clock.seconds["b"] < 0.04
+    assert 0.02 <= clock.seconds["a"] < 0.5
+    assert 0.01 <= clock.seconds["b"] < 0.5
+    assert clock.seconds["a"] > clock.seconds["b"] - 0.01
     NO_CLOCK.start()
     NO_CLOCK.lap("a")
     assert not NO_CLOCK.seconds

@@ -365,3 +365,42 @@ def test_halos_flash_at_contact_and_release_on_the_views_clock(pair: tuple) -> N
         when = view["trials"][0]["events_s"][event]
         assert when - 1e-9 <= on[0] < when + dt + 1e-9  # from the first frame at the event ...
         assert off[0] - on[0] == pytest.approx(replay.EVENT_HALO_S, abs=dt + 1e-9)  # ~0.3 s
+
+
+def test_the_phalanges_are_posed_in_the_palm_s_frame_and_land_where_they_were(
+    pair: tuple,
+) -> None:
+    """The replay's node poses (sim/replay_scene.py `_body_poses`): bodies in the world
+    frame, shifted; phalanges in the palm's, which, composed with the palm's node pose as
+    the client does, puts each where the simulation had it (within the rounding: 0.5 mm,
+    0.005 rad); the trajectory itself is left as it was."""
+    from scipy.spatial.transform import Rotation
+
+    from sim.replay_scene import PALM, _body_poses
+
+    traj = pair[1]
+    before = {k: v.copy() for k, v in traj.arrays.items()}
+    offset = np.array([0.3, -1.95, 0.0])
+    position, wxyz = _body_poses(traj, offset)
+    world_p = traj.arrays["body_pos_world"] + offset
+    world_q = Rotation.from_quat(traj.arrays["body_quat_xyzw"].reshape(-1, 4))
+    world_q_nodes = world_q.as_quat().reshape(world_p.shape[0], -1, 4)
+    palm = traj.body_names.index(PALM)
+    to_world = Rotation.from_quat(wxyz[:, palm][:, [1, 2, 3, 0]])
+    phalanges = 0
+    for i, name in enumerate(traj.body_names):
+        truth = Rotation.from_quat(world_q_nodes[:, i])
+        if name.startswith("finger_"):
+            phalanges += 1
+            p = position[:, palm] + to_world.apply(position[:, i])
+            q = to_world * Rotation.from_quat(wxyz[:, i][:, [1, 2, 3, 0]])
+            # in the palm's frame, not the world's: a phalanx is close to the palm
+            assert np.max(np.linalg.norm(position[:, i], axis=1)) < 0.3
+        else:
+            p = position[:, i]
+            q = Rotation.from_quat(wxyz[:, i][:, [1, 2, 3, 0]])
+        assert np.max(np.linalg.norm(p - world_p[:, i], axis=1)) < 5e-4, name
+        assert np.max((q.inv() * truth).magnitude()) < 5e-3, name
+    assert phalanges == 9
+    for key, values in before.items():
+        assert np.array_equal(traj.arrays[key], values), key
