@@ -191,6 +191,13 @@ def experiment(
             '"score_offset", "scale": [low, high], "random"} (app/learning/rater_panel.py)',
         ),
     ] = None,
+    raters_per_trial: Annotated[
+        int,
+        typer.Option(
+            help="with --raters, how many of the panel's raters answer each trial (the same "
+            "queries, each its own draws; the server's raters_per_trial)",
+        ),
+    ] = 1,
     through_server: Annotated[
         bool,
         typer.Option(
@@ -259,9 +266,12 @@ def experiment(
         evaluation = EvaluationConfig.for_preset(
             preset(contexts), seeds=tuple(910_001 + i for i in range(eval_seeds))
         )
-        if through_server and (utility is not None or oracle or panel is not None):
+        if through_server and (
+            utility is not None or oracle or panel is not None or raters_per_trial != 1
+        ):
             raise ValueError(
-                "--through-server runs the server's own rater: no --utility, --oracle or --raters"
+                "--through-server runs the server's own rater: no --utility, --oracle, "
+                "--raters or --raters-per-trial"
             )
         ray_address = ray_address_of(on_ray, ray_address)
         if through_server and ray_address is not None:
@@ -288,6 +298,7 @@ def experiment(
                     oracle=oracle,
                     first_seed=first_seed,
                     panel=raters_panel,
+                    raters_per_trial=raters_per_trial,
                     ray_address=ray_address,
                 )
     except ValueError as exc:

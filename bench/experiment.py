@@ -28,7 +28,7 @@ from app.learning.blas import single_threaded_blas
 from app.learning.evaluation import EvaluationConfig
 from app.learning.jobs import MapFn, SimulatedTrial
 from app.learning.protocol import ParameterSpace, ProtocolConfig
-from app.learning.rater_panel import PanelRater
+from app.learning.rater_panel import PanelRater, raters_of
 from app.learning.study import HandoverStudy
 from app.learning.study_record import study_records_as_dicts
 from sim import params as sim_params
@@ -188,11 +188,13 @@ def run_benchmark(
     oracle: bool = False,
     first_seed: int = 0,
     panel: list[PanelRater] | None = None,
+    raters_per_trial: int = 1,
     ray_address: str | None = None,
 ) -> dict[str, Any]:
     """Run the study for seeds first_seed .. first_seed + seeds − 1 up to `trials` trials
     each; JSON-able figures. With a `panel` (app/learning/rater_panel.py) its raters give
-    the feedback in turn, and "panel" reports each one's settings, its fitted noise scale
+    the feedback in turn, `raters_per_trial` of them on each trial (to the same queries),
+    and "panel" reports each one's settings, its fitted noise scale
     after the last refit, per seed ("noise_scale", None without per-rater noise), and per
     seed the answers it had given at the first refit that fitted it a noise scale of
     NOISE_SCALE_TO_FLAG or more, the dashboard's flag ("flagged_at_answers", None: never).
@@ -201,8 +203,9 @@ def run_benchmark(
     "true_utility_mean", "true_utility_std", "latent_reward_mean"), "success_rate" (the
     batches' success, mean over seeds), feedback counts, "policy_mean_static" /
     "policy_mean_dynamic" ({name: [per record]}), "per_seed" (every record), "goals",
-    "config", "seeds", "workers", "oracle" (the artificial samples scored by the true
-    utility of simulated handovers instead of the GP: `HandoverStudy`'s oracle).
+    "config", "seeds", "workers", "raters_per_trial", "oracle" (the artificial samples
+    scored by the true utility of simulated handovers instead of the GP: `HandoverStudy`'s
+    oracle).
 
     ray_address: run on Ray instead of a local process pool (bench/ray_engine.py): "local"
     starts a Ray of this machine's cores, "auto" or "ray://host:port" joins a cluster;
@@ -232,7 +235,11 @@ def run_benchmark(
     n_records = 1 + math.ceil((trials - cfg.n_initial_trials) / cfg.batch_size)
     single_threaded_blas()
     study_seeds = list(range(first_seed, first_seed + seeds))
-    study = SeedStudy(trials, rater, cfg, ev, oracle, panel)
+    if panel is None and raters_per_trial != 1:
+        raise ValueError(f"raters_per_trial {raters_per_trial} needs a panel (--raters)")
+    if panel is not None:
+        raters_of(panel, 0, raters_per_trial)  # checks k against the panel, naming both
+    study = SeedStudy(trials, rater, cfg, ev, oracle, panel, raters_per_trial)
     outcomes: list[SeedOutcome]
     if ray_address is not None:
         from bench.ray_engine import run_seeds_on_ray
@@ -251,7 +258,7 @@ def run_benchmark(
     per_seed = [o.records for o in outcomes]
     fitted = [o.noise_by_rater for o in outcomes]
     fitted_scores = [o.score_noise_by_rater for o in outcomes]
-    return study_result(
+    result = study_result(
         per_seed,
         space,
         cfg,
@@ -272,6 +279,8 @@ def run_benchmark(
             for r in panel
         ],
     )
+    result["raters_per_trial"] = raters_per_trial
+    return result
 
 
 def flagged_at(records: list[dict[str, Any]], name: str) -> int | None:
@@ -308,6 +317,7 @@ class SeedStudy:
     evaluation: EvaluationConfig
     oracle: bool
     panel: list[PanelRater] | None
+    raters_per_trial: int = 1
 
     def run(self, seed: int, map_fn: MapFn, on_record: Callable[[], None]) -> SeedOutcome:
         """The study of `seed`, its simulations through `map_fn`; `on_record()` after each
@@ -322,6 +332,7 @@ class SeedStudy:
             map_fn=map_fn,
             oracle=self.oracle,
             panel=self.panel,
+            raters_per_trial=self.raters_per_trial,
         )
         for _ in study.run(self.trials):
             on_record()

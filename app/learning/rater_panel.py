@@ -123,6 +123,13 @@ def parse_panel(spec: str) -> list[PanelRater]:
     return panel
 
 
-def rater_of(panel: Sequence[PanelRater], trial_index: int) -> PanelRater:
-    """The panel rater who gives trial `trial_index` its feedback (each its share in turn)."""
-    return panel[trial_index % len(panel)]
+def raters_of(panel: Sequence[PanelRater], trial_index: int, k: int) -> list[PanelRater]:
+    """The k panel raters who each give trial `trial_index` feedback: panel[(i·k + r) mod n]
+    for r = 0..k−1, so that k consecutive raters take each trial, the next trial the next
+    k, and over n trials every rater answers k of them (k = 1: each its share in turn).
+
+    Raises ValueError unless 1 <= k <= n (k raters must differ)."""
+    n = len(panel)
+    if not 1 <= k <= n:
+        raise ValueError(f"raters_per_trial must be between 1 and the panel's {n} raters, got {k}")
+    return [panel[(trial_index * k + r) % n] for r in range(k)]

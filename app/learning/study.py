@@ -57,7 +57,7 @@ from app.learning.jobs import (
 )
 from app.learning.protocol import ParameterSpace, ProtocolConfig
 from app.learning.query_choice import choose_queries
-from app.learning.rater_panel import PanelRater, rater_of
+from app.learning.rater_panel import PanelRater, raters_of
 from app.learning.refit import RefitResult, fit_reward, refit
 from app.learning.reward import Hyperparameters
 from app.learning.streams import protocol_rng
@@ -105,13 +105,20 @@ class HandoverStudy:
         map_fn: MapFn | None = None,
         oracle: bool = False,
         panel: Sequence[PanelRater] | None = None,
+        raters_per_trial: int = 1,
     ) -> None:
         self.space = space
         self.simulate = simulate
         self.seed = seed
         self.rater = rater or raters.SyntheticRater()
-        # None: `rater` answers everything (answers of rater 0); else panel raters in turn
+        # None: `rater` answers everything (answers of rater 0); else panel raters in turn,
+        # `raters_per_trial` of them on each trial (rater_panel.raters_of)
         self.panel = list(panel) if panel else None
+        if self.panel is None and raters_per_trial != 1:
+            raise ValueError(f"raters_per_trial {raters_per_trial} needs a panel of raters")
+        if self.panel is not None:
+            raters_of(self.panel, 0, raters_per_trial)  # checks k against the panel
+        self.raters_per_trial = raters_per_trial
         self.config = (config or ProtocolConfig()).validate()
         self.evaluation = evaluation or EvaluationConfig()
         self.map_fn: MapFn = map_fn or map
@@ -185,8 +192,8 @@ class HandoverStudy:
 
     def give_feedback(self, new: int) -> tuple[int, int, int]:
         """The synthetic rater's answers about trial `new` (protocol: queries); with a
-        panel, its rater's (`rater_panel.rater_of`). Returns (preferences, ties, scores)
-        given."""
+        panel, each of its `raters_per_trial` raters' (`rater_panel.raters_of`), to the same
+        queries, each with draws of its own. Returns (preferences, ties, scores) given."""
         fit = None
         before = feedback_before(new, self.scores, self.preferences)
         if self.config.query_strategy in queries.PAIR_CRITERIA and before is not None:
@@ -210,28 +217,37 @@ class HandoverStudy:
             contexts_m_per_s=self.contexts,
         )
         n_pref = n_tie = n_score = 0
-        who = None if self.panel is None else rater_of(self.panel, new)
-        name: Any = 0 if who is None else who.name
-        for j in choice.partners:
-            rng = protocol_rng(self.seed, "compare", j, new, RATER_SEED)
-            a, b = self.outcomes[j], self.outcomes[new]
-            answer = (
-                self.rater.compare(a, b, rng) if who is None else who.compare(self.rater, a, b, rng)
-            )
-            self.preferences.append(Preference(j, new, answer, name))  # A earlier, B new
-            n_tie += answer == "equal"
-            n_pref += answer != "equal"
-        if choice.ask_score:
-            rng = protocol_rng(self.seed, "score", new, RATER_SEED)
-            outcome = self.outcomes[new]
-            value = (
-                self.rater.score(outcome, rng)
-                if who is None
-                else who.score(self.rater, outcome, rng)
-            )
-            if value is not None:
-                self.scores.append(Score(new, float(value), name))
-                n_score += 1
+        panel_raters: list[PanelRater | None] = (
+            [None]
+            if self.panel is None
+            else list(raters_of(self.panel, new, self.raters_per_trial))
+        )
+        for r, who in enumerate(panel_raters):
+            name: Any = 0 if who is None else who.name
+            # the r-th rater's own draws; the first rater's keys are the single rater's
+            extra = () if r == 0 else (r,)
+            for j in choice.partners:
+                rng = protocol_rng(self.seed, "compare", j, new, RATER_SEED, *extra)
+                a, b = self.outcomes[j], self.outcomes[new]
+                answer = (
+                    self.rater.compare(a, b, rng)
+                    if who is None
+                    else who.compare(self.rater, a, b, rng)
+                )
+                self.preferences.append(Preference(j, new, answer, name))  # A earlier, B new
+                n_tie += answer == "equal"
+                n_pref += answer != "equal"
+            if choice.ask_score:
+                rng = protocol_rng(self.seed, "score", new, RATER_SEED, *extra)
+                outcome = self.outcomes[new]
+                value = (
+                    self.rater.score(outcome, rng)
+                    if who is None
+                    else who.score(self.rater, outcome, rng)
+                )
+                if value is not None:
+                    self.scores.append(Score(new, float(value), name))
+                    n_score += 1
         return n_pref, n_tie, n_score
 
     def oracle_rewards(self, contexts_m_per_s: FloatArray, omega: FloatArray) -> FloatArray:

@@ -13,7 +13,7 @@ from app.learning import raters
 from app.learning.evaluation import EvaluationConfig
 from app.learning.jobs import SimulatedTrial
 from app.learning.protocol import ProtocolConfig, RaterNoise
-from app.learning.rater_panel import PanelRater, parse_panel, rater_of
+from app.learning.rater_panel import PanelRater, parse_panel, raters_of
 from app.learning.study import HandoverStudy
 from app.learning.study_record import study_records_as_dicts
 from bench.experiment import flagged_at, parameter_space
@@ -62,12 +62,27 @@ def test_a_random_clicker_ignores_what_it_was_shown() -> None:
     assert 0.42 < answers.count("a") / 400 < 0.58  # a fair coin, though a is far better
     assert {clicker.score(TRUTH, {"u": 9.0}, rng) for _ in range(200)} == set(range(1, 11))
     panel = [PanelRater("x"), clicker]
-    assert [rater_of(panel, i).name for i in range(4)] == ["x", "c", "x", "c"]
+    assert [[r.name for r in raters_of(panel, i, 1)] for i in range(4)] == [["x"], ["c"]] * 2
 
 
-def _attentive_and_clicker(trials: int, rater_noise: RaterNoise) -> HandoverStudy:
-    """A study of `trials` trials (40 initial, batches of 10) on an analytic utility of ω,
-    answered in turn by an attentive rater and a random clicker, with `rater_noise`."""
+def test_k_raters_take_each_trial_in_turn_and_every_one_its_share() -> None:
+    """raters_of: trial i goes to panel[(i·k + r) mod n], r < k: k different raters a
+    trial, and over n trials each rater answers k of them; k outside 1..n is refused."""
+    panel = [PanelRater(name) for name in "abcde"]
+    taken = [[r.name for r in raters_of(panel, i, 2)] for i in range(5)]
+    assert taken == [["a", "b"], ["c", "d"], ["e", "a"], ["b", "c"], ["d", "e"]]
+    for name in "abcde":
+        assert sum(name in names for names in taken) == 2
+    for k in (0, 6):
+        with pytest.raises(ValueError, match="between 1 and the panel's 5 raters"):
+            raters_of(panel, 0, k)
+
+
+def _analytic_study(
+    panel: list[PanelRater], rater_noise: RaterNoise = "shared", raters_per_trial: int = 1
+) -> HandoverStudy:
+    """A study (40 initial trials, batches of 10) on an analytic utility of ω, its feedback
+    from `panel`."""
     space = parameter_space()
 
     def analytic(context_m_per_s: float, policy: Any, seed: int) -> SimulatedTrial:
@@ -81,17 +96,53 @@ def _attentive_and_clicker(trials: int, rater_noise: RaterNoise) -> HandoverStud
     config = ProtocolConfig(
         n_initial_trials=40, batch_size=10, n_artificial=100, restarts=0, rater_noise=rater_noise
     )
-    study = HandoverStudy(
+    return HandoverStudy(
         space,
         analytic,
         seed=3,
         rater=TRUTH,
         config=config,
         evaluation=EvaluationConfig(seeds=(1,)),
-        panel=[PanelRater("attentive", compare_noise=0.2), PanelRater("clicker", random=True)],
+        panel=panel,
+        raters_per_trial=raters_per_trial,
+    )
+
+
+def _attentive_and_clicker(trials: int, rater_noise: RaterNoise) -> HandoverStudy:
+    """A study of `trials` trials answered in turn by an attentive rater and a random
+    clicker, with `rater_noise`."""
+    study = _analytic_study(
+        [PanelRater("attentive", compare_noise=0.2), PanelRater("clicker", random=True)],
+        rater_noise,
     )
     list(study.run(trials))
     return study
+
+
+def test_with_two_raters_a_trial_every_trial_is_answered_by_both_of_its_raters() -> None:
+    """raters_per_trial = 2 of three: each trial's comparison and score come from the two
+    raters raters_of names, asked the same queries, each with draws of its own (two exact
+    raters agree on every answer; two noisy ones do not); one rater needs no panel, two do."""
+    exact = [PanelRater(n, compare_noise=0.0, score_noise=0.0, tie_threshold=0.0) for n in "xyz"]
+    noisy = [PanelRater(n, compare_noise=1.5, score_noise=1.5) for n in "xyz"]
+    answers = {}
+    for label, panel in (("exact", exact), ("noisy", noisy)):
+        study = _analytic_study(panel, raters_per_trial=2)
+        list(study.run(40))
+        for trial in range(1, 40):
+            given = [p for p in study.preferences if p.b == trial]
+            assert [p.rater for p in given] == [r.name for r in raters_of(panel, trial, 2)]
+            assert given[0].a == given[1].a  # the same partner for both
+            scored = [s.rater for s in study.scores if s.trial == trial]
+            assert scored == [r.name for r in raters_of(panel, trial, 2)]  # always_score
+        answers[label] = [
+            (p.answer, q.answer)
+            for p, q in zip(study.preferences[::2], study.preferences[1::2], strict=True)
+        ]
+    assert all(a == b for a, b in answers["exact"])
+    assert any(a != b for a, b in answers["noisy"])
+    with pytest.raises(ValueError, match="needs a panel"):
+        HandoverStudy(parameter_space(), lambda *_: None, seed=0, raters_per_trial=2)  # type: ignore[arg-type, return-value]
 
 
 def test_in_the_study_a_clicker_in_the_panel_gets_the_larger_noise_scale() -> None:
