@@ -132,20 +132,22 @@ def format_table(result: dict[str, Any]) -> str:
         f"x stiffness lower when dynamic: {g['x_stiffness_lower_when_dynamic']}; "
         f"finger firmer when dynamic: {g['finger_firmer_when_dynamic']}"
     )
-    lines.extend(_panel_lines(result.get("panel")))
+    lines.extend(_panel_lines(result.get("panel"), int(result.get("raters_per_trial", 1))))
     return "\n".join(lines)
 
 
-def _panel_lines(panel: list[dict[str, Any]] | None) -> list[str]:
-    """The panel's raters, how each answers, its fitted noise scale after the last refit
-    (mean over seeds; "-" without per-rater noise; with one per kind, its comparisons' and
-    its scores'), and per seed its answers when the reward model first fitted it a noise
-    scale of 3 or more (the dashboard's flag; "-": never)."""
+def _panel_lines(panel: list[dict[str, Any]] | None, raters_per_trial: int = 1) -> list[str]:
+    """The panel's raters (in turn, `raters_per_trial` a trial), how each answers, its
+    fitted noise scale after the last refit (mean over seeds; "-" without per-rater noise;
+    with one per kind, its comparisons' and its scores'), and per seed its answers when the
+    reward model first fitted it a noise scale of 3 or more (the dashboard's flag; "-":
+    never)."""
     if not panel:
         return []
+    who = "raters (in turn)" if raters_per_trial == 1 else f"raters ({raters_per_trial} a trial)"
     lines = [
         "",
-        "raters (in turn)          compare noise  score noise  offset  scale  fitted κ"
+        f"{who:<26}compare noise  score noise  offset  scale  fitted κ"
         "  (scores')  flagged at (answers, per seed)",
     ]
 

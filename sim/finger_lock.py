@@ -41,14 +41,15 @@ Vec = npt.NDArray[np.float64]
 # How far a phalanx held by its stop can be pushed open from where it last closed: the
 # play of the gear train (ours).
 LOCK_SLACK_RAD = 0.01
-# A stop is sent to PyBullet only when it moved more than this.
+# A limit is sent to PyBullet only when it moved more than this.
 LOCK_RESEND_RAD = 1e-4
 UPPER_RAD = np.array([p.upper_rad for p in assets.PHALANGES] * len(assets.FINGERS))
 LOWER_RAD = np.array([p.lower_rad for p in assets.PHALANGES] * len(assets.FINGERS))
 
 
 class FingerLock:
-    """The moving stops L (9,) rad of one hand's phalanges (module docstring)."""
+    """The moving limits of one hand's phalanges (module docstring): the stops L (9,) rad a
+    pull cannot move, and the upper limits just past the command that drive them open."""
 
     def __init__(self, client: BulletClient, robot: int, finger_joints: list[int]) -> None:
         self.client = client
