@@ -16,6 +16,7 @@ from typing import Any
 import pybullet
 
 from sim import control, replay, world
+from sim.calibration import command_held_hand
 from sim.params import INITIAL_MEAN
 from sim.step_clock import SECTIONS, StepClock
 from sim.trial import G_BOTTLE_N, P_MIN_COUNTS, TrialConfig, run_trial
@@ -96,22 +97,12 @@ def physics_floor_s_per_step(steps: int = FLOOR_STEPS) -> float:
         c = w.client
         for j, q_rad in zip(w.finger_joints, world.FINGER_GRASP_Q_RAD, strict=True):
             c.resetJointState(w.robot, j, float(q_rad))
-        target, caps = control.FingerDrive().command(
-            P_MIN_COUNTS + 2.75 * G_BOTTLE_N, world.FINGER_GRASP_Q_RAD
-        )
-        c.setJointMotorControlArray(
-            w.robot,
-            w.finger_joints,
-            pybullet.POSITION_CONTROL,
-            targetPositions=target.tolist(),
-            forces=caps.tolist(),
-        )
-        c.setJointMotorControlArray(
-            w.robot,
-            w.arm_joints,
-            pybullet.POSITION_CONTROL,
-            targetPositions=w.home_q_rad.tolist(),
-            forces=[300.0] * len(w.arm_joints),
+        command_held_hand(
+            c,
+            w,
+            *control.FingerDrive().command(
+                P_MIN_COUNTS + 2.75 * G_BOTTLE_N, world.FINGER_GRASP_Q_RAD
+            ),
         )
         hand_pos = c.getBasePositionAndOrientation(w.taker_hand)[0]
         c.createConstraint(

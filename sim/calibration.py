@@ -11,12 +11,37 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 import pybullet
+from pybullet_utils.bullet_client import BulletClient
 
 from sim import control, world
 
 HOLD_S = 1.0
 SLIP_TOLERANCE_M = 0.01
 TOLERANCE_COUNTS = 1.0
+
+
+def command_held_hand(
+    client: BulletClient,
+    w: world.World,
+    target_rad: npt.NDArray[np.float64],
+    caps_nm: npt.NDArray[np.float64],
+) -> None:
+    """Send the fingers' targets (9,) rad with force caps (9,) N·m, and hold the arm at
+    home with PyBullet's position motors: a hand held still, for one physics step."""
+    client.setJointMotorControlArray(
+        w.robot,
+        w.finger_joints,
+        pybullet.POSITION_CONTROL,
+        targetPositions=target_rad.tolist(),
+        forces=caps_nm.tolist(),
+    )
+    client.setJointMotorControlArray(
+        w.robot,
+        w.arm_joints,
+        pybullet.POSITION_CONTROL,
+        targetPositions=w.home_q_rad.tolist(),
+        forces=[300.0] * len(w.arm_joints),
+    )
 
 
 def hold_still(w: world.World, p_counts: float, steps: int) -> npt.NDArray[np.float64]:
@@ -29,21 +54,7 @@ def hold_still(w: world.World, p_counts: float, steps: int) -> npt.NDArray[np.fl
     q = np.zeros(len(w.finger_joints))
     for _ in range(steps):
         q = np.array([s[0] for s in client.getJointStates(w.robot, w.finger_joints)])
-        target, caps = fingers.command(p_counts, q)
-        client.setJointMotorControlArray(
-            w.robot,
-            w.finger_joints,
-            pybullet.POSITION_CONTROL,
-            targetPositions=target.tolist(),
-            forces=caps.tolist(),
-        )
-        client.setJointMotorControlArray(
-            w.robot,
-            w.arm_joints,
-            pybullet.POSITION_CONTROL,
-            targetPositions=w.home_q_rad.tolist(),
-            forces=[300.0] * len(w.arm_joints),
-        )
+        command_held_hand(client, w, *fingers.command(p_counts, q))
         client.stepSimulation()
     return q
 

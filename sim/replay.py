@@ -7,8 +7,9 @@ plays the bytes with `?playbackPath=`. Recording prints nothing (viser's banner 
 "Server stopped" line are silenced, see :func:`_quiet_console`).
 
 The parts, one job each: sim/replay_scene.py draws the scene (arm, hand, bottle, the
-person, the force arrow and the event halos; FIGURE_RGB and the other colours) and moves
-it frame by frame; sim/replay_clock.py is the clock (a recording starts LEAD_IN_S before
+force arrow and the event halos, and the colours) and moves it frame by frame, with
+sim/replay_figure.py drawing the person (FIGURE_RGB) and sim/replay_tracks.py sending each
+frame's changed poses; sim/replay_clock.py is the clock (a recording starts LEAD_IN_S before
 the person's reach and ends with the trial; when a trial has been watched);
 sim/replay_camera.py frames the page's view. This module keeps the entry points:
 :func:`single_replay`, :func:`pair_replay`, :func:`write_replay` and :func:`replay_view`
@@ -55,11 +56,11 @@ from sim.replay_clock import (
     replay_start_s,
     watch_until_s,
 )
+from sim.replay_figure import FIGURE_RGB, wxyz_z_onto
 from sim.replay_scene import (
     ARM_RGB,
     CONTACT_RGB,
     EVENT_HALO_S,
-    FIGURE_RGB,
     FORCE_ARROW_M_PER_N,
     G_BOTTLE_N,
     GROUND_RGB,
@@ -72,7 +73,6 @@ from sim.replay_scene import (
     _update,
     human_force_on_bottle_world,
     wxyz_from_xyzw,
-    wxyz_z_onto,
 )
 from sim.trajectory import Trajectory
 

@@ -13,6 +13,7 @@ import pybullet
 import pytest
 
 from sim import control, world
+from sim.calibration import command_held_hand
 from sim.finger_lock import FingerLock
 from sim.params import INITIAL_MEAN, LOW
 from sim.tracker import TrackerConfig
@@ -48,20 +49,7 @@ def held_hand(
                 target, caps = fingers.command(p_counts, q)
                 if lock:
                     stops.update(target, q)
-                c.setJointMotorControlArray(
-                    w.robot,
-                    w.finger_joints,
-                    pybullet.POSITION_CONTROL,
-                    targetPositions=target.tolist(),
-                    forces=caps.tolist(),
-                )
-                c.setJointMotorControlArray(
-                    w.robot,
-                    w.arm_joints,
-                    pybullet.POSITION_CONTROL,
-                    targetPositions=w.home_q_rad.tolist(),
-                    forces=[300.0] * len(w.arm_joints),
-                )
+                command_held_hand(c, w, target, caps)
                 if last and pull_n:
                     pos = c.getBasePositionAndOrientation(w.bottle)[0]
                     c.applyExternalForce(

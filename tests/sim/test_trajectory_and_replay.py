@@ -100,7 +100,7 @@ def test_a_pose_track_sends_a_frame_s_changed_poses_only_and_ends_on_the_frame()
     ends holding the shown frame's pose; node by node, a node's position comes before its
     turn. (The recorder's message list is read from viser's serializer.)"""
     from sim.replay import _recording_server
-    from sim.replay_scene import _PoseTrack
+    from sim.replay_tracks import _PoseTrack
 
     a_pos = np.array([[0.1, 0.0, 0.0], [0.0, 0.0, 0.0]])  # node 1 starts at viser's default
     b_pos = np.array([[0.1, 0.0, 0.0], [1.0, 0.0, 0.0]])
@@ -132,18 +132,18 @@ def test_a_pose_track_sends_a_frame_s_changed_poses_only_and_ends_on_the_frame()
 
 
 def test_a_replay_is_the_one_viser_s_public_setters_make() -> None:
-    """The pose track sends poses past viser's setters (sim/replay_scene.py
+    """The pose track sends poses past viser's setters (sim/replay_tracks.py
     `_send_position`); with every pose through the public setters instead, a single and a
     pair replay come out byte for byte the same."""
-    from sim import replay_scene
+    from sim import replay_tracks
 
     trajectories = [
         cached_trial(c, tuple(INITIAL_MEAN), seed).trajectory for c, seed in ((0.5, 0), (0.2, 1))
     ]
     direct = (replay.single_replay(trajectories[0]), replay.pair_replay(*trajectories))
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(replay_scene, "_send_position", replay_scene._set_position)
-        patch.setattr(replay_scene, "_send_wxyz", replay_scene._set_wxyz)
+        patch.setattr(replay_tracks, "_send_position", replay_tracks._set_position)
+        patch.setattr(replay_tracks, "_send_wxyz", replay_tracks._set_wxyz)
         public = (replay.single_replay(trajectories[0]), replay.pair_replay(*trajectories))
     assert direct == public
 
